@@ -155,3 +155,11 @@ def planar_chain_urdf(
     )
     parts.append("</robot>\n")
     return "\n".join(parts)
+
+
+def num_joints_of(model: str) -> int:
+    """Number of joints of a shipped model (parses it once)."""
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, model)
+    plant.Finalize()
+    return plant.num_positions()

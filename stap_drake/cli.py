@@ -1,0 +1,113 @@
+"""``stap-drake`` command line: simulate, compare, sweep, arm-driver."""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from stap_drake.scenario import ScenarioError, load_scenario
+
+EXIT_BAD_INPUT = 2
+
+
+def _add_scenario_args(p: argparse.ArgumentParser):
+    p.add_argument("scenario", help="scenario YAML file")
+    p.add_argument("--scenario-name", default=None, help="named entry of the file")
+    p.add_argument("--scenario-text", default=None, help="YAML overrides, e.g. '{duration_s: 5}'")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def _load(args):
+    return load_scenario(
+        args.scenario, scenario_name=args.scenario_name, scenario_text=args.scenario_text
+    )
+
+
+def cmd_simulate(args) -> int:
+    from stap_drake.simulate import run_scenario
+
+    scenario = _load(args)
+    meshcat = None
+    if args.record or args.meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+
+        meshcat = Meshcat(MeshcatParams(port=args.port)) if args.meshcat else Meshcat()
+        if args.meshcat:
+            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    lcm = None
+    before_start = None
+    from stap_drake.scenario import LcmHardware
+
+    if isinstance(scenario.hardware, LcmHardware):
+        from stap_drake.lcm_run import prepare_lcm_run
+
+        lcm, before_start = prepare_lcm_run(scenario)
+    summary = run_scenario(
+        scenario,
+        args.out,
+        record=args.record,
+        meshcat=meshcat,
+        realtime=args.realtime,
+        lcm=lcm,
+        before_start=before_start,
+    )
+    summary.pop("log")
+    keys = (
+        "converged",
+        "convergence_time_s",
+        "final_position_error_m",
+        "final_attitude_error_rad",
+        "null_space_drift_rad",
+        "path_length_m",
+        "max_joint_speed_rad_s",
+        "max_joint_accel_rad_s2",
+        "collided",
+        "min_clearance_m",
+        "real_time_factor",
+    )
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    print(f"wrote {Path(args.out) / 'summary.json'}", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="stap-drake", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("simulate", help="run one scenario headless")
+    _add_scenario_args(p)
+    p.add_argument("--record", action="store_true", help="save recording.html")
+    p.add_argument("--meshcat", action="store_true", help="serve Meshcat live")
+    p.add_argument("--port", type=int, default=7000, help="Meshcat port with --meshcat")
+    p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
+    p.set_defaults(func=cmd_simulate)
+    try:
+        from stap_drake import arm_driver
+
+        d = sub.add_parser("arm-driver", help="play the robot on an LCM bus")
+        arm_driver.add_arguments(d)
+        d.set_defaults(func=arm_driver.run)
+    except ImportError:
+        pass
+    try:
+        from stap_drake import study
+
+        study.add_subcommands(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ScenarioError as e:
+        print(f"stap-drake: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("stap-drake: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

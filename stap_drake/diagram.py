@@ -1,0 +1,152 @@
+"""Wires the whole run: source -> planner -> hardware interface -> planner, plus Meshcat.
+
+::
+
+    scripted_source --target_pose, target_velocity, obstacles--> planner
+    hardware_interface --arm.state_estimated, arm.status_valid--> planner
+    planner --position_command, velocity_command--> hardware_interface
+    arm.position_measured + obstacles --> scene (SceneGraph) --> Meshcat
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+from stap_drake.avoidance import make_avoidance
+from stap_drake.hardware import make_controller_plant, make_hardware_interface
+from stap_drake.planner import StapPlanner
+from stap_drake.scenario import Scenario
+from stap_drake.scene import SceneModel, ScenePositions
+from stap_drake.sources import ScriptedSource
+from stap_drake.visualization import TargetAndTrail
+
+
+@dataclass
+class BuiltDiagram:
+    """The diagram and the handles a runner needs (all owned by ``diagram``)."""
+
+    diagram: Diagram
+    planner: StapPlanner
+    hardware: Diagram
+    source: ScriptedSource
+    controller_plant: object
+    logs: dict[str, VectorLogSink]
+    visualizer: MeshcatVisualizer | None
+
+
+def build_diagram(
+    scenario: Scenario,
+    *,
+    meshcat: Meshcat | None = None,
+    lcm=None,
+    log_period_s: float | None = None,
+) -> BuiltDiagram:
+    """Builds the planner diagram for ``scenario``.
+
+    Args:
+        scenario: the scenario (not modified).
+        meshcat: where to draw, or None for no visualisation.
+        lcm: a ``DrakeLcm`` for the LCM hardware backend.
+        log_period_s: sampling period of the loggers (default: planner period).
+
+    Returns:
+        A :class:`BuiltDiagram`.
+    """
+    builder = DiagramBuilder()
+    controller_plant = make_controller_plant(scenario.model)
+    s = controller_plant.num_positions()
+    params = scenario.planner
+    period = params.period_s if log_period_s is None else log_period_s
+
+    hardware = builder.AddNamedSystem(
+        "hardware_interface", make_hardware_interface(scenario, controller_plant, lcm=lcm)
+    )
+    source = builder.AddNamedSystem(
+        "scripted_source", ScriptedSource(scenario.target, scenario.obstacles)
+    )
+    avoidance = make_avoidance(scenario, controller_plant)
+    planner = builder.AddNamedSystem(
+        "planner",
+        StapPlanner(
+            controller_plant,
+            params,
+            num_obstacles=len(scenario.obstacles),
+            avoidance=avoidance,
+            track_attitude=scenario.track_attitude,
+        ),
+    )
+    builder.Connect(
+        hardware.GetOutputPort("arm.state_estimated"), planner.GetInputPort("measured_state")
+    )
+    builder.Connect(
+        hardware.GetOutputPort("arm.status_valid"), planner.GetInputPort("status_valid")
+    )
+    for name in ("target_pose", "target_velocity", "obstacles"):
+        builder.Connect(source.GetOutputPort(name), planner.GetInputPort(name))
+    builder.Connect(
+        planner.GetOutputPort("position_command"), hardware.GetInputPort("arm.position")
+    )
+    builder.Connect(
+        planner.GetOutputPort("velocity_command"), hardware.GetInputPort("arm.velocity")
+    )
+
+    logs = {
+        "state": LogVectorOutput(hardware.GetOutputPort("arm.state_estimated"), builder, period),
+        "q_d": LogVectorOutput(planner.GetOutputPort("position_command"), builder, period),
+        "qdot_d": LogVectorOutput(planner.GetOutputPort("velocity_command"), builder, period),
+        "diagnostics": LogVectorOutput(planner.GetOutputPort("diagnostics"), builder, period),
+        "target": LogVectorOutput(source.GetOutputPort("target_pose"), builder, period),
+        "status_age": LogVectorOutput(hardware.GetOutputPort("arm.status_age_s"), builder, period),
+    }
+    if scenario.obstacles:
+        logs["obstacles"] = LogVectorOutput(source.GetOutputPort("obstacles"), builder, period)
+    for name, sink in logs.items():
+        sink.set_name(f"log_{name}")
+
+    visualizer = None
+    if meshcat is not None:
+        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+        scene = SceneModel(scenario, scene_graph)
+        positions = builder.AddNamedSystem("scene_positions", ScenePositions(scene, s))
+        to_pose = builder.AddNamedSystem(
+            "scene_poses", MultibodyPositionToGeometryPose(scene.plant)
+        )
+        builder.Connect(
+            hardware.GetOutputPort("arm.position_measured"), positions.GetInputPort("arm_positions")
+        )
+        builder.Connect(source.GetOutputPort("obstacles"), positions.GetInputPort("obstacles"))
+        builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+        builder.Connect(
+            to_pose.get_output_port(), scene_graph.get_source_pose_port(scene.plant.get_source_id())
+        )
+        vis_params = MeshcatVisualizerParams(
+            role=Role.kIllustration, publish_period=1.0 / scenario.visualization.frames_per_second
+        )
+        visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, vis_params)
+        marks = builder.AddNamedSystem(
+            "target_and_trail",
+            TargetAndTrail(
+                meshcat,
+                controller_plant,
+                duration_s=scenario.duration_s,
+                trail_points=scenario.visualization.trail_points,
+                period_s=1.0 / scenario.visualization.frames_per_second,
+            ),
+        )
+        builder.Connect(source.GetOutputPort("target_pose"), marks.GetInputPort("target_pose"))
+        builder.Connect(
+            hardware.GetOutputPort("arm.position_measured"), marks.GetInputPort("arm_positions")
+        )
+
+    diagram = builder.Build()
+    diagram.set_name("stap_drake")
+    return BuiltDiagram(diagram, planner, hardware, source, controller_plant, logs, visualizer)
+
+
+def initial_positions(scenario: Scenario) -> np.ndarray:
+    """The scenario's start configuration in rad."""
+    return np.radians(np.asarray(scenario.q0_deg, dtype=float))

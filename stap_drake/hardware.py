@@ -1,0 +1,130 @@
+"""The hardware seam: one factory, simulated arm or real arm, same ports.
+
+Exported ports of the returned ``hardware_interface`` diagram (s joints):
+
+- inputs ``arm.position`` (s), ``arm.velocity`` (s): planned commands;
+- outputs ``arm.position_measured`` (s), ``arm.velocity_measured`` (s),
+  ``arm.state_estimated`` (2s), ``arm.status_valid`` (1),
+  ``arm.status_age_s`` (1).
+
+The simulated backend is a discrete MultibodyPlant whose joint actuators are
+PD servos on ``[q_d; qdot_d]`` (as a commercial position/velocity joint driver
+is), sampled by a zero-order hold at the bus period.
+"""
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    Multiplexer,
+    ZeroOrderHold,
+)
+
+from stap_drake.models import add_arm
+from stap_drake.scenario import LcmHardware, Scenario, SimHardware
+
+PORT_NAMES_IN = ("arm.position", "arm.velocity")
+PORT_NAMES_OUT = (
+    "arm.position_measured",
+    "arm.velocity_measured",
+    "arm.state_estimated",
+    "arm.status_valid",
+    "arm.status_age_s",
+)
+
+
+def make_controller_plant(model: str = "planar7") -> MultibodyPlant:
+    """A finalized plant of the arm alone, for the planner's kinematics."""
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, model)
+    plant.Finalize()
+    return plant
+
+
+def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant, *, lcm=None):
+    """Builds the robot side of the diagram for ``scenario.hardware``.
+
+    Args:
+        scenario: the scenario (not modified).
+        controller_plant: plant of the arm alone (joint count and limits).
+        lcm: an existing ``DrakeLcm`` for the LCM backend, or None.
+
+    Returns:
+        A ``Diagram`` named ``hardware_interface`` with the ports listed in
+        this module's docstring.
+    """
+    hw = scenario.hardware
+    if isinstance(hw, SimHardware):
+        return _make_sim_interface(scenario.model, hw)
+    if isinstance(hw, LcmHardware):
+        from stap_drake.hardware_lcm import make_lcm_hardware_interface
+
+        return make_lcm_hardware_interface(hw, controller_plant, lcm=lcm)
+    raise TypeError(f"hardware: unknown backend {type(hw).__name__}")
+
+
+class SimHardwareInterface(Diagram):
+    """Simulated arm: a discrete MultibodyPlant with PD joint drivers.
+
+    .. pydrake_system::
+
+        name: hardware_interface
+        input_ports:
+        - arm.position
+        - arm.velocity
+        output_ports:
+        - arm.position_measured
+        - arm.velocity_measured
+        - arm.state_estimated
+        - arm.status_valid
+        - arm.status_age_s
+    """
+
+    def __init__(self, model: str, config: SimHardware):
+        super().__init__()
+        builder = DiagramBuilder()
+        plant = builder.AddNamedSystem("plant", MultibodyPlant(config.plant_time_step_s))
+        instance = add_arm(plant, model)
+        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        for i in range(plant.num_actuators()):
+            plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
+                PdControllerGains(p=config.kp, d=config.kd)
+            )
+        plant.Finalize()
+        s = plant.num_positions(instance)
+        mux = builder.AddNamedSystem("desired_state", Multiplexer([s, s]))
+        builder.Connect(mux.get_output_port(), plant.get_desired_state_input_port(instance))
+        builder.ExportInput(mux.get_input_port(0), "arm.position")
+        builder.ExportInput(mux.get_input_port(1), "arm.velocity")
+        zoh = builder.AddNamedSystem("bus_sampler", ZeroOrderHold(config.bus_period_s, 2 * s))
+        builder.Connect(plant.get_state_output_port(instance), zoh.get_input_port())
+        demux = builder.AddNamedSystem("state_split", Demultiplexer([s, s]))
+        builder.Connect(zoh.get_output_port(), demux.get_input_port())
+        builder.ExportOutput(demux.get_output_port(0), "arm.position_measured")
+        builder.ExportOutput(demux.get_output_port(1), "arm.velocity_measured")
+        builder.ExportOutput(zoh.get_output_port(), "arm.state_estimated")
+        ok = builder.AddNamedSystem("status_valid", ConstantVectorSource([1.0]))
+        age = builder.AddNamedSystem("status_age", ConstantVectorSource([0.0]))
+        builder.ExportOutput(ok.get_output_port(), "arm.status_valid")
+        builder.ExportOutput(age.get_output_port(), "arm.status_age_s")
+        builder.BuildInto(self)
+        self.set_name("hardware_interface")
+        self.plant = plant
+        self.instance = instance
+        self._zoh = zoh
+
+    def set_initial_positions(self, context, q0) -> None:
+        """Puts the simulated arm at rest at ``q0`` (and the bus sample with it)."""
+        q0 = np.asarray(q0, dtype=float)
+        plant_context = self.plant.GetMyMutableContextFromRoot(context)
+        self.plant.SetPositions(plant_context, self.instance, q0)
+        self.plant.SetVelocities(plant_context, self.instance, np.zeros_like(q0))
+        zoh_context = self._zoh.GetMyMutableContextFromRoot(context)
+        self._zoh.SetVectorState(zoh_context, np.concatenate([q0, np.zeros_like(q0)]))
+
+
+def _make_sim_interface(model: str, config: SimHardware) -> SimHardwareInterface:
+    return SimHardwareInterface(model, config)

@@ -1,0 +1,95 @@
+"""Run metrics computed from the logs of one simulation (SI units)."""
+
+import numpy as np
+
+#: Position / attitude tolerances of "converged" (paper's Fig. 8 scale), m and rad.
+POSITION_TOL_M = 1e-3
+ATTITUDE_TOL_RAD = 0.01
+
+
+def convergence_time(t, pos_err, att_err=None, pos_tol=POSITION_TOL_M, att_tol=ATTITUDE_TOL_RAD):
+    """First time after which the errors stay below tolerance to the end, or None."""
+    bad = pos_err >= pos_tol
+    if att_err is not None:
+        bad |= att_err >= att_tol
+    if not np.any(bad):
+        return float(t[0])
+    last_bad = int(np.flatnonzero(bad)[-1])
+    if last_bad + 1 >= len(t):
+        return None
+    return float(t[last_bad + 1])
+
+
+def first_arrival_index(pos_err, tol=POSITION_TOL_M):
+    """Index of the first sample with the position error below ``tol``, or None."""
+    idx = np.flatnonzero(pos_err < tol)
+    return int(idx[0]) if len(idx) else None
+
+
+def path_length(p_xy) -> float:
+    """Length of a polyline given as (T, 2) points."""
+    return float(np.sum(np.linalg.norm(np.diff(p_xy, axis=0), axis=1)))
+
+
+def acceleration(t, qdot):
+    """Finite-difference acceleration (T-1, s) of a velocity log (T, s)."""
+    return np.diff(qdot, axis=0) / np.diff(t)[:, None]
+
+
+def jerk_rms(t, qdot) -> float:
+    """RMS over joints and samples of the planned jerk."""
+    a = acceleration(t, qdot)
+    j = np.diff(a, axis=0) / np.diff(t)[1:, None]
+    return float(np.sqrt(np.mean(j**2))) if j.size else 0.0
+
+
+def high_frequency_share(t, qdot, cutoff_hz: float = 5.0) -> float:
+    """Share of the planned-acceleration signal energy above ``cutoff_hz``."""
+    a = acceleration(t, qdot)
+    if len(a) < 8:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    spec = np.abs(np.fft.rfft(a - a.mean(axis=0), axis=0)) ** 2
+    f = np.fft.rfftfreq(len(a), dt)
+    total = spec.sum()
+    return float(spec[f > cutoff_hz].sum() / total) if total > 0 else 0.0
+
+
+def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
+    """The tracking summary of one run.
+
+    Args:
+        t: sample times (T,).
+        q, qdot: measured joint positions and velocities (T, s).
+        qdot_d: planned joint velocities (T, s).
+        ee: end-effector pose (T, 3) as (x, y, phi).
+        target: target pose (T, 3).
+        track_attitude: whether the attitude error counts.
+    """
+    from stap_drake.kinematics import wrap_angle
+
+    pos_err = np.linalg.norm(target[:, :2] - ee[:, :2], axis=1)
+    att_err = np.abs(wrap_angle(target[:, 2] - ee[:, 2]))
+    t_conv = convergence_time(t, pos_err, att_err if track_attitude else None)
+    arrive = first_arrival_index(pos_err)
+    a = acceleration(t, qdot_d)
+    drift = None
+    if arrive is not None:
+        qa = q[arrive:]
+        drift = float(np.max(qa.max(axis=0) - qa.min(axis=0)))
+    return {
+        "converged": t_conv is not None,
+        "convergence_time_s": t_conv,
+        "first_arrival_time_s": float(t[arrive]) if arrive is not None else None,
+        "final_position_error_m": float(pos_err[-1]),
+        "final_attitude_error_rad": float(att_err[-1]),
+        "path_length_m": path_length(ee[:, :2]),
+        "max_joint_speed_rad_s": float(np.max(np.abs(qdot))),
+        "max_planned_joint_speed_rad_s": float(np.max(np.abs(qdot_d))),
+        "max_joint_accel_rad_s2": float(np.max(np.abs(a))) if a.size else 0.0,
+        "accel_total_variation": float(np.sum(np.abs(np.diff(a, axis=0)))) if len(a) > 1 else 0.0,
+        "jerk_rms_rad_s3": jerk_rms(t, qdot_d),
+        "accel_high_frequency_share": high_frequency_share(t, qdot_d),
+        "null_space_drift_rad": drift,
+        "sim_time_s": float(t[-1] - t[0]),
+    }

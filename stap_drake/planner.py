@@ -1,0 +1,427 @@
+"""The STAP planner as a Drake LeafSystem.
+
+State, by kind (all of it in the Context):
+
+- continuous ``[z, w]`` (2s): ``z`` integrates the switching term of the
+  super-twisting law, ``w`` integrates ``u`` (eqs. 11-12);
+- discrete ``q_d`` and ``qdot_d`` (s each), updated every ``period_s`` by
+  eq. 14 and published through state output ports, so the commands have no
+  direct feedthrough from the measured state;
+- discrete ``mode`` (1): 0 = not yet seeded (waiting for a first valid
+  status), 1 = planning, 2 = holding (stale or invalid status/inputs).
+
+Two forms are selectable (``PlannerParams.form``):
+
+``literal``
+    eqs. 1-14 as printed: ``beta = J* alpha + (I - J* J) v``,
+    ``w' = u``, ``qdot_d = varrho w``.
+``robust`` (default)
+    three changes, each switchable on its own for measurement:
+
+    1. *null-space damping*: ``beta = J* alpha + (I - J* J)(v - eta_d qdot)``.
+       The paper replaces ``eta_d J* J qddot`` by ``eta_d qddot`` (it assumes
+       ``J* J = I``); adding the null-space part of ``-eta_d qdot`` to the
+       system error makes ``d beta / d qddot = -eta_d I`` hold exactly, so
+       the super-twisting law also drives the null-space velocity to zero and
+       the redundant joints stop drifting.
+    2. *S-function off the output*: ``qdot_d = w / eta_d``, i.e. ``varrho``
+       held at its saturation value ``1 / eta_d``. The literal
+       ``qdot_d = varrho w`` shrinks the loop gain near the target and the
+       error cycles; with ``w = eta_d qdot_d`` the identity ``u = eta_d qddot``
+       of eq. 9 is exact.
+    3. *limit shaping* (the anti-windup): the planned acceleration
+       ``u / eta_d`` passes through a smooth S-shaped saturation into an
+       interval that respects acceleration, velocity and position limits
+       before it is integrated, so ``w`` cannot wind up and the commands
+       never need clipping.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from stap_drake import laws
+from stap_drake.kinematics import ArmKinematics, pose_error
+
+MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
+
+#: Size of one obstacle's entry on the ``obstacles`` input: p_WO (3), v_WO (3), radius.
+OBSTACLE_STRIDE = 7
+
+
+@dataclass
+class PlannerParams:
+    """Planner parameters.
+
+    Gains act on task coordinates whose lengths are expressed in
+    ``task_length_unit_m`` (default millimetres: the paper's Table 2 behaves
+    as published only in mm; see README). Angles are in rad, time in s.
+    """
+
+    law: str = "sta_tanh"
+    form: str = "robust"
+    k_a: float = 25.0
+    k_r: float = 1.0
+    rho: float = 15.0
+    eta_p: float = 0.05
+    eta_d: float = 0.05
+    lambda_sq: float = 0.01
+    epsilon: float = 3.0
+    #: Gain K of the fixed-proportion baseline ``qdot_d = K beta``.
+    fixed_proportion_gain: float = 12.0
+    task_length_unit_m: float = 0.001
+    period_s: float = 0.001
+    joint_limit_weighting: bool = True
+    #: Time constant with which limit shaping steers a joint off a limit, s.
+    limit_shaping_tau_s: float = 0.05
+    #: Fraction of the model's velocity/acceleration limits the planner may use.
+    limit_fraction: float = 0.95
+    #: Overrides of the three robust changes (None: follow ``form``).
+    null_space_damping: bool | None = None
+    s_function_on_output: bool | None = None
+    limit_shaping: bool | None = None
+    # Obstacle avoidance (eq. 3); see stap_drake.avoidance.
+    avoidance: bool = True
+    avoidance_form: str = "robust"
+    d_m_m: float = 0.08
+    #: ||xdot_o|| = max(speed_factor * ||xdot_obs||, min_escape_speed), m/s.
+    escape_speed_factor: float = 1.5
+    min_escape_speed_m_s: float = 0.05
+    #: Robust form: bound on ||v|| (rad/s) and on k_o.
+    max_avoidance_speed_rad_s: float = 1.5
+    max_avoidance_gain: float = 20.0
+
+    def resolved(self) -> dict:
+        """The three robust switches after applying ``form``."""
+        robust = self.form == "robust"
+
+        def pick(v, default):
+            return default if v is None else bool(v)
+
+        return dict(
+            null_space_damping=pick(self.null_space_damping, robust),
+            s_function_on_output=pick(self.s_function_on_output, not robust),
+            limit_shaping=pick(self.limit_shaping, robust),
+        )
+
+
+class DiagnosticsLayout:
+    """Names the entries of the planner's ``diagnostics`` output vector."""
+
+    def __init__(self, num_joints: int, task_dim: int = 3):
+        s, n = num_joints, task_dim
+        names = [("alpha", n), ("beta", s), ("u", s), ("w", s), ("v", s)]
+        names += [
+            (k, 1)
+            for k in (
+                "varrho",
+                "position_error_m",
+                "attitude_error_rad",
+                "k_o",
+                "clearance_m",
+                "mode",
+                "fault",
+            )
+        ]
+        self.slices = {}
+        i = 0
+        for name, size in names:
+            self.slices[name] = (
+                slice(i, i + size) if size > 1 or name in ("alpha", "beta", "u", "w", "v") else i
+            )
+            i += size
+        self.size = i
+
+    def get(self, data: np.ndarray, name: str) -> np.ndarray:
+        """Entry ``name`` of a diagnostics vector (or of a (size, T) log)."""
+        return data[self.slices[name]]
+
+
+@dataclass
+class _Eval:
+    """Everything the planner computes from one Context (cached)."""
+
+    alpha: np.ndarray
+    beta: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    varrho: float
+    zdot: np.ndarray
+    wdot: np.ndarray
+    qdot_cmd: np.ndarray
+    e_pos: float
+    e_att: float
+    k_o: float
+    clearance: float
+    valid: bool
+
+
+class StapPlanner(LeafSystem):
+    """Real-time joint angular-acceleration planner (the paper's method).
+
+    .. pydrake_system::
+
+        name: StapPlanner
+        input_ports:
+        - measured_state
+        - target_pose
+        - target_velocity
+        - obstacles
+        - status_valid
+        output_ports:
+        - position_command
+        - velocity_command
+        - diagnostics
+
+    ``measured_state`` is ``[q; qdot]`` of the arm; ``target_pose`` and
+    ``target_velocity`` are planar ``(x, y, phi)`` in m, rad and their rates;
+    ``obstacles`` holds ``OBSTACLE_STRIDE`` numbers per obstacle; a
+    ``status_valid`` below 0.5 makes the planner hold position.
+
+    Args:
+        plant: a finalized plant of the arm alone (the controller model).
+        params: planner parameters.
+        num_obstacles: number of obstacles on the ``obstacles`` input.
+        avoidance: an object with ``compute(q, obstacles) -> (v, k_o, d_min)``
+            giving the joint-space avoidance velocity (see
+            ``stap_drake.avoidance``), or None.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        params: PlannerParams,
+        *,
+        num_obstacles: int = 0,
+        avoidance=None,
+        track_attitude: bool = True,
+        ee_frame: str = "ee",
+    ):
+        super().__init__()
+        if params.law not in laws.LAWS:
+            raise ValueError(f"planner.law: {params.law!r} is not one of {laws.LAWS}")
+        if params.form not in ("robust", "literal"):
+            raise ValueError(f"planner.form: {params.form!r} is not 'robust' or 'literal'")
+        self._p = params
+        self._switches = params.resolved()
+        self._kin = ArmKinematics(plant, ee_frame)
+        self._avoidance = avoidance
+        s = self._s = plant.num_positions()
+        self._num_obstacles = num_obstacles
+        self._q_lo = plant.GetPositionLowerLimits()
+        self._q_hi = plant.GetPositionUpperLimits()
+        self._v_max = params.limit_fraction * plant.GetVelocityUpperLimits()
+        self._a_max = params.limit_fraction * plant.GetAccelerationUpperLimits()
+        if not (np.all(np.isfinite(self._v_max)) and np.all(np.isfinite(self._a_max))):
+            raise ValueError("the arm model must declare finite velocity and acceleration limits")
+        unit = params.task_length_unit_m
+        # Task rows: (x, y, phi), or (x, y) when the attitude is not tracked.
+        self._rows = [0, 1, 2] if track_attitude else [0, 1]
+        self._S = np.array([1.0 / unit, 1.0 / unit, 1.0])[self._rows]
+        self.layout = DiagnosticsLayout(s)
+
+        self._measured = self.DeclareVectorInputPort("measured_state", 2 * s)
+        self._target_pose = self.DeclareVectorInputPort("target_pose", 3)
+        self._target_vel = self.DeclareVectorInputPort("target_velocity", 3)
+        self._obstacles = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
+        self._status = self.DeclareVectorInputPort("status_valid", 1)
+
+        self.DeclareContinuousState(2 * s)
+        self._q_d = self.DeclareDiscreteState(s)
+        self._qdot_d = self.DeclareDiscreteState(s)
+        self._mode = self.DeclareDiscreteState(1)
+
+        self._eval = self.DeclareCacheEntry(
+            description="planner evaluation",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_eval
+            ),
+        )
+
+        self.DeclareStateOutputPort("position_command", self._q_d)
+        self.DeclareStateOutputPort("velocity_command", self._qdot_d)
+        self.DeclareVectorOutputPort("diagnostics", self.layout.size, self._calc_diagnostics)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            period_sec=params.period_s, offset_sec=0.0, update=self._update
+        )
+
+    # ---------------------------------------------------------------- maths
+    def num_joints(self) -> int:
+        return self._s
+
+    def _calc_eval(self, context, abstract_value):
+        abstract_value.set_value(self._evaluate(context))
+
+    def _evaluate(self, context) -> _Eval:
+        p, sw_ = self._p, self._switches
+        s = self._s
+        xs = self._measured.Eval(context)
+        q, qdot = xs[:s], xs[s:]
+        x_r = self._target_pose.Eval(context)
+        xdot_r = self._target_vel.Eval(context)
+        zw = context.get_continuous_state_vector().CopyToVector()
+        z, w = zw[:s], zw[s:]
+        valid = bool(self._status.Eval(context)[0] >= 0.5) and bool(
+            np.all(np.isfinite(xs)) and np.all(np.isfinite(x_r)) and np.all(np.isfinite(xdot_r))
+        )
+        zeros = np.zeros(s)
+        if not valid:
+            return _Eval(
+                np.zeros(3),
+                zeros,
+                zeros,
+                zeros,
+                0.0,
+                zeros,
+                zeros,
+                zeros,
+                np.nan,
+                np.nan,
+                0.0,
+                np.inf,
+                False,
+            )
+
+        x, J = self._kin.pose_and_jacobian(q)
+        e_full = pose_error(x_r, x)
+        rows = self._rows
+        e, J = e_full[rows], J[rows]
+        Js = self._S[:, None] * J
+        alpha = p.eta_p * self._S * e + p.eta_d * self._S * (xdot_r[rows] - J @ qdot)
+        weights = (
+            laws.joint_limit_weights(q, self._q_lo, self._q_hi) if p.joint_limit_weighting else None
+        )
+        J_star = laws.dls_inverse(Js, p.lambda_sq, weights)
+
+        v, k_o, clearance = zeros, 0.0, np.inf
+        if self._avoidance is not None and self._num_obstacles > 0:
+            obstacles = self._obstacles.Eval(context).reshape(-1, OBSTACLE_STRIDE)
+            v, k_o, clearance = self._avoidance.compute(q, obstacles)
+        null_term = v - p.eta_d * qdot if sw_["null_space_damping"] else v
+        beta = J_star @ alpha + null_term - J_star @ (Js @ null_term)
+
+        varrho = laws.s_function(
+            float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), p.eta_d, p.epsilon
+        )
+        q_d = context.get_discrete_state(self._q_d).get_value()
+        if p.law == "fixed_proportion":
+            u = zeros
+            zdot = wdot = zeros
+            qdot_cmd = p.fixed_proportion_gain * beta
+        else:
+            sw = laws.switching(beta, p.law, p.rho)
+            u = laws.super_twisting(beta, z, p.k_a, p.k_r, sw)
+            zdot = sw
+            if sw_["limit_shaping"]:
+                qdot_plan = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
+                a_lo, a_hi = laws.acceleration_bounds(
+                    q_d,
+                    qdot_plan,
+                    self._q_lo,
+                    self._q_hi,
+                    self._v_max,
+                    self._a_max,
+                    p.limit_shaping_tau_s,
+                )
+                wdot = p.eta_d * laws.soft_saturate(u / p.eta_d, a_lo, a_hi)
+            else:
+                wdot = u
+            qdot_cmd = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
+        alpha3 = np.zeros(3)
+        alpha3[: len(rows)] = alpha
+        return _Eval(
+            alpha3,
+            beta,
+            u,
+            v,
+            varrho,
+            zdot,
+            wdot,
+            qdot_cmd,
+            float(np.hypot(e_full[0], e_full[1])),
+            float(abs(e_full[2])),
+            k_o,
+            clearance,
+            True,
+        )
+
+    # ---------------------------------------------------------------- events
+    def _initialize(self, context, state):
+        self._seed_or_hold(context, state)
+
+    def _seed_or_hold(self, context, state):
+        s = self._s
+        xs = self._measured.Eval(context)
+        ok = self._status.Eval(context)[0] >= 0.5 and np.all(np.isfinite(xs[:s]))
+        state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * s))
+        state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(s))
+        if ok:
+            q0 = np.clip(xs[:s], self._q_lo, self._q_hi)
+            state.get_mutable_discrete_state(self._q_d).set_value(q0)
+            state.get_mutable_discrete_state(self._mode).set_value([MODE_PLANNING])
+        else:
+            mode = context.get_discrete_state(self._mode).get_value()[0]
+            state.get_mutable_discrete_state(self._mode).set_value(
+                [MODE_UNSEEDED if mode == MODE_UNSEEDED else MODE_HOLDING]
+            )
+
+    def _update(self, context, state):
+        mode = context.get_discrete_state(self._mode).get_value()[0]
+        ev = self._eval.Eval(context)
+        if not ev.valid:
+            # Hold: keep q_d, command zero velocity, unwind the integrals so
+            # that motion resumes from rest when the status returns.
+            state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
+            state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(self._s))
+            if mode != MODE_UNSEEDED:
+                state.get_mutable_discrete_state(self._mode).set_value([MODE_HOLDING])
+            return
+        if mode == MODE_UNSEEDED:
+            self._seed_or_hold(context, state)
+            return
+        if mode == MODE_HOLDING:
+            # Resume from the commanded hold position (not the measurement), at rest.
+            state.get_mutable_discrete_state(self._mode).set_value([MODE_PLANNING])
+            return
+        qdot = ev.qdot_cmd
+        if not np.all(np.isfinite(qdot)):
+            qdot = np.zeros(self._s)
+            state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
+        # Last-resort guard (never active with limit shaping on): the command
+        # stays inside the model's velocity and position limits.
+        qdot = np.clip(qdot, -self._v_max, self._v_max)
+        q_d = context.get_discrete_state(self._q_d).get_value()
+        q_next = np.clip(q_d + qdot * self._p.period_s, self._q_lo, self._q_hi)
+        state.get_mutable_discrete_state(self._qdot_d).set_value(qdot)
+        state.get_mutable_discrete_state(self._q_d).set_value(q_next)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        ev = self._eval.Eval(context)
+        mode = context.get_discrete_state(self._mode).get_value()[0]
+        if not ev.valid or mode != MODE_PLANNING:
+            derivatives.get_mutable_vector().SetFromVector(np.zeros(2 * self._s))
+            return
+        derivatives.get_mutable_vector().SetFromVector(np.concatenate([ev.zdot, ev.wdot]))
+
+    def _calc_diagnostics(self, context, output: BasicVector):
+        ev = self._eval.Eval(context)
+        L = self.layout
+        d = np.zeros(L.size)
+        zw = context.get_continuous_state_vector().CopyToVector()
+        d[L.slices["alpha"]] = ev.alpha
+        d[L.slices["beta"]] = ev.beta
+        d[L.slices["u"]] = ev.u
+        d[L.slices["w"]] = zw[self._s :]
+        d[L.slices["v"]] = ev.v
+        d[L.slices["varrho"]] = ev.varrho
+        d[L.slices["position_error_m"]] = ev.e_pos
+        d[L.slices["attitude_error_rad"]] = ev.e_att
+        d[L.slices["k_o"]] = ev.k_o
+        d[L.slices["clearance_m"]] = ev.clearance if np.isfinite(ev.clearance) else -1.0
+        d[L.slices["mode"]] = context.get_discrete_state(self._mode).get_value()[0]
+        d[L.slices["fault"]] = 0.0 if ev.valid else 1.0
+        output.SetFromVector(d)

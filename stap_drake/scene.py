@@ -1,0 +1,99 @@
+"""The world model: the arm plus the scripted obstacles, in a SceneGraph.
+
+One function builds it, for two users: the visualisation (Meshcat shows the
+measured arm and the obstacles) and the clearance queries (SceneGraph
+signed distances between the arm's and the obstacles' collision geometry).
+The obstacles are free bodies whose poses are set from the scripted source;
+nothing in this plant is simulated.
+"""
+
+import numpy as np
+from pydrake.geometry import Cylinder as DrakeCylinder
+from pydrake.geometry import SceneGraph
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from stap_drake.models import add_arm
+from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.scenario import Cylinder, Scenario
+
+OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
+
+
+class SceneModel:
+    """Plant + SceneGraph holding the arm and one free body per obstacle.
+
+    The plant is registered with ``scene_graph`` but is not itself a system
+    of any diagram: poses reach SceneGraph through
+    ``MultibodyPositionToGeometryPose`` (visualisation) or a scratch context
+    (clearance queries).
+
+    Args:
+        scenario: supplies the model and the obstacle shapes.
+        scene_graph: the SceneGraph to register geometry with.
+    """
+
+    def __init__(self, scenario: Scenario, scene_graph: SceneGraph):
+        plant = MultibodyPlant(0.0)
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        self.arm = add_arm(plant, scenario.model)
+        self.obstacle_bodies = []
+        for o in scenario.obstacles:
+            instance = plant.AddModelInstance(f"obstacle_{o.name}")
+            body = plant.AddRigidBody(
+                o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
+            )
+            shape = (
+                DrakeCylinder(o.shape.radius_m, o.shape.length_m)
+                if isinstance(o.shape, Cylinder)
+                else DrakeSphere(o.shape.radius_m)
+            )
+            plant.RegisterVisualGeometry(body, RigidTransform(), shape, o.name, OBSTACLE_RGBA)
+            plant.RegisterCollisionGeometry(
+                body, RigidTransform(), shape, o.name, CoulombFriction(0.5, 0.5)
+            )
+            self.obstacle_bodies.append(body)
+        plant.Finalize()
+        self.plant = plant
+        self.scene_graph = scene_graph
+        self._context = plant.CreateDefaultContext()
+
+    def full_positions(self, q_arm, obstacles_flat) -> np.ndarray:
+        """Plant positions for arm joints ``q_arm`` and the obstacle rows."""
+        plant, ctx = self.plant, self._context
+        plant.SetPositions(ctx, self.arm, q_arm)
+        rows = np.asarray(obstacles_flat).reshape(-1, OBSTACLE_STRIDE)
+        for body, row in zip(self.obstacle_bodies, rows, strict=True):
+            plant.SetFreeBodyPose(ctx, body, RigidTransform(row[:3]))
+        return plant.GetPositions(ctx)
+
+
+class ScenePositions(LeafSystem):
+    """Muxes measured arm joints and obstacle states into the scene plant's q.
+
+    .. pydrake_system::
+
+        name: ScenePositions
+        input_ports:
+        - arm_positions
+        - obstacles
+        output_ports:
+        - scene_positions
+    """
+
+    def __init__(self, scene: SceneModel, num_joints: int):
+        super().__init__()
+        self._scene = scene
+        self._q = self.DeclareVectorInputPort("arm_positions", num_joints)
+        self._obs = self.DeclareVectorInputPort(
+            "obstacles", OBSTACLE_STRIDE * len(scene.obstacle_bodies)
+        )
+        self.DeclareVectorOutputPort("scene_positions", scene.plant.num_positions(), self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(
+            self._scene.full_positions(self._q.Eval(context), self._obs.Eval(context))
+        )

@@ -1,0 +1,147 @@
+"""Runs one scenario headless and writes summary.json, log.npz, plots.png (+ recording)."""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+
+from stap_drake.diagram import build_diagram, initial_positions
+from stap_drake.hardware import SimHardwareInterface
+from stap_drake.kinematics import ArmKinematics
+from stap_drake.metrics import summarize
+from stap_drake.scenario import Scenario
+
+
+def _progress(frac: float, wall: float, stream=sys.stderr):
+    n = int(30 * frac)
+    stream.write(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%  {wall:6.1f} s wall")
+    stream.flush()
+
+
+def run_scenario(
+    scenario: Scenario,
+    out_dir: str | Path | None = None,
+    *,
+    record=False,
+    meshcat=None,
+    realtime: float | None = None,
+    progress=True,
+    lcm=None,
+    before_start=None,
+) -> dict:
+    """Simulates ``scenario`` and returns (and optionally writes) its results.
+
+    Args:
+        scenario: the validated scenario.
+        out_dir: folder for summary.json, log.npz, plots.png, recording.html;
+            None writes nothing.
+        record: save a self-contained Meshcat recording (needs ``meshcat``).
+        meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
+        realtime: target real-time rate, or None to run as fast as possible.
+        progress: print a progress bar on stderr.
+        lcm: a ``DrakeLcm`` for the LCM hardware backend.
+        before_start: called with (built, context) after initial conditions are
+            set, before the simulator initializes (e.g. to wait for hardware).
+
+    Returns:
+        The summary dict; its ``"log"`` entry holds the time series.
+    """
+    built = build_diagram(scenario, meshcat=meshcat, lcm=lcm)
+    diagram = built.diagram
+    context = diagram.CreateDefaultContext()
+    q0 = initial_positions(scenario)
+    if isinstance(built.hardware, SimHardwareInterface):
+        built.hardware.set_initial_positions(context, q0)
+    if before_start is not None:
+        before_start(built, context)
+    simulator = Simulator(diagram, context)
+    # The planner's integrals are advanced once per planner period (explicit
+    # Euler), as on a controller; the plant and the bus are discrete.
+    ApplySimulatorConfig(
+        SimulatorConfig(
+            integration_scheme="explicit_euler",
+            max_step_size=scenario.planner.period_s,
+            use_error_control=False,
+            target_realtime_rate=realtime or 0.0,
+        ),
+        simulator,
+    )
+    if meshcat is not None and record:
+        built.visualizer.StartRecording(set_transforms_while_recording=True)
+    wall0 = time.perf_counter()
+    simulator.Initialize()
+    T = scenario.duration_s
+    steps = max(1, min(100, int(T / 0.1)))
+    for k in range(1, steps + 1):
+        simulator.AdvanceTo(T * k / steps)
+        if progress:
+            _progress(k / steps, time.perf_counter() - wall0)
+    wall = time.perf_counter() - wall0
+    if progress:
+        sys.stderr.write("\n")
+
+    logs = {k: v.FindLog(context) for k, v in built.logs.items()}
+    t = logs["state"].sample_times()
+    s = built.controller_plant.num_positions()
+    x = logs["state"].data().T
+    q, qdot = x[:, :s], x[:, s:]
+    kin = ArmKinematics(built.controller_plant)
+    ee = np.array([kin.pose(qi) for qi in q])
+    layout = built.planner.layout
+    diag = logs["diagnostics"].data()
+    series = {
+        "t": t,
+        "q": q,
+        "qdot": qdot,
+        "q_d": logs["q_d"].data().T,
+        "qdot_d": logs["qdot_d"].data().T,
+        "u": layout.get(diag, "u").T,
+        "beta": layout.get(diag, "beta").T,
+        "alpha": layout.get(diag, "alpha").T,
+        "varrho": layout.get(diag, "varrho"),
+        "planner_mode": layout.get(diag, "mode"),
+        "k_o": layout.get(diag, "k_o"),
+        "clearance_m": layout.get(diag, "clearance_m"),
+        "ee_pose": ee,
+        "target_pose": logs["target"].data().T,
+        "status_age_s": logs["status_age"].data().ravel(),
+    }
+    if "obstacles" in logs:
+        series["obstacles"] = logs["obstacles"].data().T
+    summary = summarize(
+        t,
+        q,
+        qdot,
+        series["qdot_d"],
+        ee,
+        series["target_pose"],
+        track_attitude=scenario.track_attitude,
+    )
+    summary["wall_time_s"] = wall
+    summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
+    summary["law"] = scenario.planner.law
+    summary["form"] = scenario.planner.form
+    summary["hold_time_s"] = (
+        float(np.sum(series["planner_mode"] != 1.0) * np.median(np.diff(t))) if len(t) > 1 else 0.0
+    )
+    if out_dir is not None:
+        write_outputs(Path(out_dir), scenario, summary, series, meshcat if record else None, built)
+    summary["log"] = series
+    return summary
+
+
+def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:
+    """Writes summary.json, log.npz, plots.png and (with meshcat) recording.html."""
+    from stap_drake.plots import plot_run
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    np.savez_compressed(out / "log.npz", **series)
+    plot_run(series, out / "plots.png", title=f"{scenario.planner.law} ({scenario.planner.form})")
+    if meshcat is not None:
+        built.visualizer.StopRecording()
+        built.visualizer.PublishRecording()
+        (out / "recording.html").write_text(meshcat.StaticHtml())
