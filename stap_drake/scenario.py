@@ -117,6 +117,9 @@ class LcmHardware:
     bus_period_s: float = 0.005
     status_timeout_s: float = 0.1
     first_status_timeout_s: float = 10.0
+    #: The adapter never commands a joint farther than this from its last measured
+    #: position (radians); keep it below the driver's own jump refusal threshold.
+    max_command_jump_rad: float = 0.1
 
 
 @dataclass
