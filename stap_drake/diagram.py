@@ -17,6 +17,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from stap_drake.avoidance import make_avoidance
+from stap_drake.baselines import BASELINE_LAWS, make_baseline_planner
 from stap_drake.hardware import make_controller_plant, make_hardware_interface
 from stap_drake.planner import StapPlanner
 from stap_drake.scenario import Scenario
@@ -69,16 +70,24 @@ def build_diagram(
         "scripted_source", ScriptedSource(scenario.target, scenario.obstacles)
     )
     avoidance = make_avoidance(scenario, controller_plant)
-    planner = builder.AddNamedSystem(
-        "planner",
-        StapPlanner(
+    if params.law in BASELINE_LAWS:
+        # A baseline (e.g. Drake's differential IK) with the planner's port names.
+        planner_system = make_baseline_planner(
+            params.law,
+            controller_plant,
+            params,
+            num_obstacles=len(scenario.obstacles),
+            track_attitude=scenario.track_attitude,
+        )
+    else:
+        planner_system = StapPlanner(
             controller_plant,
             params,
             num_obstacles=len(scenario.obstacles),
             avoidance=avoidance,
             track_attitude=scenario.track_attitude,
-        ),
-    )
+        )
+    planner = builder.AddNamedSystem("planner", planner_system)
     builder.Connect(
         hardware.GetOutputPort("arm.state_estimated"), planner.GetInputPort("measured_state")
     )

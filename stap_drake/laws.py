@@ -10,6 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 LAWS = ("sta_tanh", "sta_sign", "fixed_proportion")
+#: Every law a scenario may name: ``LAWS`` (inside StapPlanner) and the baselines that
+#: replace the planner (``stap_drake.baselines.BASELINE_LAWS``).
+ALL_LAWS = LAWS + ("drake_diffik",)
 
 
 def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:
@@ -93,7 +96,10 @@ def soft_saturate(x, lo, hi):
     """
     mid = 0.5 * (hi + lo)
     half = 0.5 * (hi - lo)
-    return mid + half * np.tanh((x - mid) / half)
+    y = mid + half * np.tanh((x - mid) / half)
+    # tanh rounds to +-1 for far-out x and mid +- half can round past a bound by
+    # an ulp: keep the result strictly inside, as documented.
+    return np.clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
 
 
 def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau: float):
@@ -118,7 +124,9 @@ def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau: float):
     a_lo = np.clip((v_lo - qdot) / tau, -a_max, a_max)
     # Keep a strictly positive width: a tiny band around the braking value.
     width = np.maximum(a_hi - a_lo, 1e-3 * a_max)
-    centre = 0.5 * (a_hi + a_lo)
+    # Keep the widened band inside [-a_max, a_max] (both ends clip to the same
+    # bound when the joint is far over speed); it still contains [a_lo, a_hi].
+    centre = np.clip(0.5 * (a_hi + a_lo), -a_max + 0.5 * width, a_max - 0.5 * width)
     return centre - 0.5 * width, centre + 0.5 * width
 
 

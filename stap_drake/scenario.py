@@ -268,10 +268,10 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
             raise ScenarioError(f"planner.{name}: must be >= 0")
     if not 0 < p.limit_fraction <= 1:
         raise ScenarioError("planner.limit_fraction: must be in (0, 1]")
-    from stap_drake.laws import LAWS
+    from stap_drake.laws import ALL_LAWS
 
-    if p.law not in LAWS:
-        raise ScenarioError(f"planner.law: {p.law!r} is not one of {', '.join(LAWS)}")
+    if p.law not in ALL_LAWS:
+        raise ScenarioError(f"planner.law: {p.law!r} is not one of {', '.join(ALL_LAWS)}")
     if p.form not in ("robust", "literal"):
         raise ScenarioError(f"planner.form: {p.form!r} is not 'robust' or 'literal'")
     if p.avoidance_form not in ("robust", "literal"):
