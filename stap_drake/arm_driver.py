@@ -1,0 +1,492 @@
+"""``stap-drake arm-driver``: a separate process that plays the robot on an LCM bus.
+
+It does what a joint driver on a real arm does (drake-iiwa-driver for a KUKA
+iiwa, say): it receives ``lcmt_iiwa_command`` on the command channel, tracks
+the commanded positions with PD servos on its own discrete MultibodyPlant of
+the same URDF (velocity feed-forward from successive commands), and publishes
+``lcmt_iiwa_status`` at its own rate. Its protections:
+
+- it holds its position until the first command (an empty command,
+  ``num_joints = 0``, is "nothing commanded" and is ignored);
+- commands with the wrong joint count or non-finite values are refused;
+- commanded positions are clamped to the URDF joint limits;
+- a command farther than ``--max-jump-rad`` from the current position is
+  refused (the arm keeps tracking the last accepted command);
+- the velocity feed-forward drops to zero when commands stop coming.
+
+For tests it can inject faults on its status stream (``--drop``,
+``--delay-s``, ``--duplicate``, ``--reorder``, ``--pause``,
+``--wrong-joint-count``, ``--nan``). It stops after ``--duration`` seconds and
+on SIGINT/SIGTERM, and prints a one-line JSON summary on stdout when it does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.lcm import DrakeLcm, DrakeLcmInterface
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
+from pydrake.systems.analysis import Simulator
+
+from stap_drake.hardware_lcm import STATUS_ARRAYS
+from stap_drake.models import add_arm
+from stap_drake.scenario import LcmHardware
+
+
+@dataclass
+class Faults:
+    """Faults injected on the status stream (times in seconds since the start)."""
+
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay_s: float = 0.0
+    pause: list[tuple[float, float]] = field(default_factory=list)
+    wrong_joint_count: list[tuple[float, float]] = field(default_factory=list)
+    wrong_joint_count_value: int | None = None
+    nan: list[tuple[float, float]] = field(default_factory=list)
+
+    @staticmethod
+    def active(windows, t: float) -> bool:
+        return any(start <= t < start + duration for start, duration in windows)
+
+
+class ArmDriver:
+    """The robot: a PD-servoed plant that tracks commands and reports status.
+
+    Args:
+        lcm: the bus.
+        command_channel, status_channel: channel names.
+        model: shipped model name (same URDF as the controller).
+        q0: initial joint positions (rad).
+        time_step_s: plant time step.
+        kp, kd: joint servo gains (N m/rad, N m s/rad).
+        max_jump_rad: commands farther than this from the current position are refused.
+        command_timeout_s: velocity feed-forward is zeroed when the last command is older.
+        faults: status faults to inject.
+        seed: seed of the fault random generator.
+        log: stream for refusal messages (rate-limited), or None.
+    """
+
+    def __init__(
+        self,
+        lcm: DrakeLcmInterface,
+        *,
+        command_channel: str,
+        status_channel: str,
+        model: str = "planar7",
+        q0=None,
+        time_step_s: float = 0.001,
+        kp: float = 400.0,
+        kd: float = 8.0,
+        max_jump_rad: float = 0.2,
+        command_timeout_s: float = 0.1,
+        faults: Faults | None = None,
+        seed: int = 0,
+        log=sys.stderr,
+    ):
+        self._lcm = lcm
+        self._status_channel = status_channel
+        plant = MultibodyPlant(time_step_s)
+        self._instance = add_arm(plant, model)
+        # The arm moves in the horizontal plane: gravity does no work on it.
+        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        for i in range(plant.num_actuators()):
+            plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
+                PdControllerGains(p=kp, d=kd)
+            )
+        plant.Finalize()
+        self._plant = plant
+        s = self.num_joints = plant.num_positions()
+        self._lo = plant.GetPositionLowerLimits()
+        self._hi = plant.GetPositionUpperLimits()
+        self._v_max = plant.GetVelocityUpperLimits()
+        q0 = np.zeros(s) if q0 is None else np.asarray(q0, dtype=float)
+        if q0.shape != (s,):
+            raise ValueError(f"q0: expected {s} joint positions, got {q0.size}")
+        q0 = np.clip(q0, self._lo, self._hi)
+        self._simulator = Simulator(plant)
+        self._context = self._simulator.get_mutable_context()
+        plant.SetPositions(self._context, q0)
+        plant.get_actuation_input_port().FixValue(self._context, np.zeros(plant.num_actuators()))
+        self._q_desired = q0.copy()
+        self._v_desired = np.zeros(s)
+        self._desired_port = plant.get_desired_state_input_port(self._instance)
+        self._apply_desired()
+        self._simulator.Initialize()
+        self._max_jump = max_jump_rad
+        self._command_timeout = command_timeout_s
+        self._faults = faults or Faults()
+        self._rng = np.random.default_rng(seed)
+        self._log = log
+        self._last_log: dict[str, float] = {}
+        self._inbox: list[bytes] = []
+        self._last_command: tuple[float, np.ndarray] | None = None  # (utime s, q)
+        self._last_command_time = -math.inf
+        self._outbox: collections.deque = collections.deque()  # (due time, bytes)
+        self._held_back: bytes | None = None
+        self._t = 0.0
+        self._utime0 = int(time.time() * 1e6)
+        self.counts = collections.Counter()
+        self.refusals = collections.Counter()
+        lcm.Subscribe(command_channel, self._inbox.append)
+
+    # ------------------------------------------------------------ queries
+    def position(self) -> np.ndarray:
+        return self._plant.GetPositions(self._context).copy()
+
+    def velocity(self) -> np.ndarray:
+        return self._plant.GetVelocities(self._context).copy()
+
+    def summary(self) -> dict:
+        return {
+            **{k: int(v) for k, v in sorted(self.counts.items())},
+            "refusals": dict(sorted(self.refusals.items())),
+            "final_position": [round(float(v), 6) for v in self.position()],
+        }
+
+    # ------------------------------------------------------------ commands
+    def _apply_desired(self):
+        self._desired_port.FixValue(
+            self._context, np.concatenate([self._q_desired, self._v_desired])
+        )
+
+    def _refuse(self, kind: str, detail: str):
+        self.refusals[kind] += 1
+        if self._log is not None and self._t - self._last_log.get(kind, -math.inf) >= 1.0:
+            self._last_log[kind] = self._t
+            print(f"arm-driver: refused command ({detail})", file=self._log)
+
+    def _take_command(self, data: bytes):
+        self.counts["commands_received"] += 1
+        try:
+            msg = lcmt_iiwa_command.decode(data)
+        except Exception as e:  # noqa: BLE001 -- garbage on the channel is refused
+            self._refuse("undecodable", str(e))
+            return
+        if msg.num_joints == 0:
+            self.counts["commands_empty"] += 1  # "nothing commanded yet": hold
+            return
+        if msg.num_joints != self.num_joints:
+            self._refuse("joint_count", f"num_joints={msg.num_joints}, arm has {self.num_joints}")
+            return
+        q = np.asarray(msg.joint_position, dtype=float)
+        if not np.all(np.isfinite(q)):
+            self._refuse("non_finite", "non-finite joint_position")
+            return
+        clamped = np.clip(q, self._lo, self._hi)
+        if np.any(clamped != q):
+            self.counts["commands_clamped"] += 1
+        jump = np.max(np.abs(clamped - self.position()))
+        if jump > self._max_jump:
+            self._refuse("jump", f"{jump:.3f} rad from the current position > {self._max_jump}")
+            return
+        utime_s = msg.utime * 1e-6
+        v = np.zeros(self.num_joints)
+        if self._last_command is not None:
+            dt = utime_s - self._last_command[0]
+            if 0.0 < dt <= self._command_timeout:
+                v = np.clip((clamped - self._last_command[1]) / dt, -self._v_max, self._v_max)
+        self._last_command = (utime_s, clamped)
+        self._last_command_time = self._t
+        self._q_desired, self._v_desired = clamped, v
+        self.counts["commands_accepted"] += 1
+
+    # ------------------------------------------------------------ status
+    def _status(self) -> lcmt_iiwa_status:
+        s = self.num_joints
+        q, v = self.position(), self.velocity()
+        tau = self._plant.get_net_actuation_output_port().Eval(self._context)
+        m = lcmt_iiwa_status()
+        m.utime = self._utime0 + int(round(self._t * 1e6))
+        m.num_joints = s
+        m.joint_position_measured = list(q)
+        m.joint_velocity_estimated = list(v)
+        m.joint_position_commanded = list(self._q_desired)
+        m.joint_position_ipo = list(self._q_desired)
+        m.joint_torque_measured = list(tau)
+        m.joint_torque_commanded = list(tau)
+        m.joint_torque_external = [0.0] * s
+        return m
+
+    def _corrupt(self, m: lcmt_iiwa_status) -> lcmt_iiwa_status:
+        f, t = self._faults, self._t
+        if Faults.active(f.wrong_joint_count, t):
+            n = f.wrong_joint_count_value
+            n = self.num_joints + 1 if n is None else n
+            for name in STATUS_ARRAYS:
+                values = list(getattr(m, name))[:n]
+                setattr(m, name, values + [0.0] * (n - len(values)))
+            m.num_joints = n
+            self.counts["status_wrong_joint_count"] += 1
+        if Faults.active(f.nan, t):
+            m.joint_position_measured = [math.nan] * m.num_joints
+            self.counts["status_nan"] += 1
+        return m
+
+    def _send_status(self):
+        f = self._faults
+        self.counts["status_sampled"] += 1
+        if Faults.active(f.pause, self._t):
+            self.counts["status_paused"] += 1
+            return
+        if self._rng.random() < f.drop:
+            self.counts["status_dropped"] += 1
+            return
+        data = self._corrupt(self._status()).encode()
+        copies = [data]
+        if self._rng.random() < f.duplicate:
+            copies.append(data)
+            self.counts["status_duplicated"] += 1
+        if self._held_back is not None:
+            copies.append(self._held_back)  # the older message after the newer one
+            self._held_back = None
+        elif self._rng.random() < f.reorder:
+            self._held_back = copies.pop(0)
+            self.counts["status_reordered"] += 1
+        due = self._t + f.delay_s
+        self._outbox.extend((due, c) for c in copies)
+
+    def _flush(self):
+        while self._outbox and self._outbox[0][0] <= self._t:
+            self._lcm.Publish(self._status_channel, self._outbox.popleft()[1])
+            self.counts["status_published"] += 1
+
+    # ------------------------------------------------------------ loop
+    def step(self, t: float, *, publish: bool = True):
+        """Handles received commands, advances the arm to ``t`` and publishes.
+
+        Args:
+            t: seconds since the driver started (monotonic).
+            publish: sample and send a status message at ``t``.
+        """
+        self._t = t
+        inbox, self._inbox[:] = list(self._inbox), []
+        for data in inbox:
+            self._take_command(data)
+        if t - self._last_command_time > self._command_timeout and np.any(self._v_desired):
+            self._v_desired = np.zeros(self.num_joints)
+        self._apply_desired()
+        self._simulator.AdvanceTo(max(t, self._context.get_time()))
+        if publish:
+            self._send_status()
+        self._flush()
+
+    def run(self, *, rate_hz: float, duration_s: float | None, should_stop=lambda: False):
+        """Runs in real time until ``duration_s`` elapsed or ``should_stop()``."""
+        period = 1.0 / rate_hz
+        start = time.monotonic()
+        next_tick = start
+        while not should_stop():
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            wait = min(next_tick, self._next_due(start)) - now
+            if wait > 0:
+                self._lcm.HandleSubscriptions(max(1, int(wait * 1000)))
+                continue
+            self._lcm.HandleSubscriptions(0)
+            tick = now >= next_tick
+            self.step(now - start, publish=tick)
+            if tick:
+                next_tick += period
+                if next_tick < now:  # fell behind: skip, do not burst
+                    next_tick = now + period
+
+    def _next_due(self, start: float) -> float:
+        return start + self._outbox[0][0] if self._outbox else math.inf
+
+
+# ------------------------------------------------------------------ CLI
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declares the ``arm-driver`` options on ``parser``."""
+    d = LcmHardware()
+    parser.add_argument("--lcm-url", default=d.lcm_url, help="LCM URL (default %(default)s)")
+    parser.add_argument("--command-channel", default=d.command_channel)
+    parser.add_argument("--status-channel", default=d.status_channel)
+    parser.add_argument("--model", default="planar7", help="shipped arm model")
+    parser.add_argument(
+        "--q0-deg",
+        type=float,
+        nargs="+",
+        default=None,
+        help="initial joint angles in degrees (default: the default scenario's q0_deg)",
+    )
+    parser.add_argument("--rate-hz", type=float, default=200.0, help="status rate")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds (default: run until SIGINT/SIGTERM)",
+    )
+    parser.add_argument("--time-step", type=float, default=0.001, help="plant time step (s)")
+    parser.add_argument("--kp", type=float, default=400.0, help="servo stiffness (N m/rad)")
+    parser.add_argument("--kd", type=float, default=8.0, help="servo damping (N m s/rad)")
+    parser.add_argument(
+        "--max-jump-rad",
+        type=float,
+        default=0.2,
+        help="refuse commands farther than this from the current position",
+    )
+    parser.add_argument(
+        "--command-timeout-s",
+        type=float,
+        default=0.1,
+        help="zero the velocity feed-forward when commands are older than this",
+    )
+    g = parser.add_argument_group("fault injection (status stream)")
+    g.add_argument(
+        "--drop",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="drop this fraction of status messages",
+    )
+    g.add_argument(
+        "--duplicate", type=float, default=0.0, metavar="FRACTION", help="send this fraction twice"
+    )
+    g.add_argument(
+        "--reorder",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="send this fraction after the next message",
+    )
+    g.add_argument("--delay-s", type=float, default=0.0, help="delay every status message")
+    for name, what in (
+        ("pause", "publish nothing"),
+        ("wrong-joint-count", "send a wrong num_joints"),
+        ("nan", "send NaN positions"),
+    ):
+        g.add_argument(
+            f"--{name}",
+            type=float,
+            nargs=2,
+            action="append",
+            default=[],
+            metavar=("START_S", "DURATION_S"),
+            help=f"{what} in this window (repeatable)",
+        )
+    g.add_argument(
+        "--wrong-joint-count-value",
+        type=int,
+        default=None,
+        help="num_joints sent by --wrong-joint-count (default: joints + 1)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+
+
+def _check_args(args) -> str | None:
+    for name in ("drop", "duplicate", "reorder"):
+        v = getattr(args, name)
+        if not 0.0 <= v <= 1.0:
+            return f"--{name}: must be in [0, 1], got {v}"
+    for name in ("rate_hz", "time_step", "kp", "max_jump_rad", "command_timeout_s"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            return f"--{name.replace('_', '-')}: must be > 0, got {v}"
+    if args.kd < 0 or args.delay_s < 0:
+        return "--kd and --delay-s: must be >= 0"
+    if args.duration is not None and not args.duration > 0:
+        return f"--duration: must be > 0, got {args.duration}"
+    if args.wrong_joint_count_value is not None and args.wrong_joint_count_value < 0:
+        return "--wrong-joint-count-value: must be >= 0"
+    return None
+
+
+def _default_q0_deg(num_joints: int):
+    from stap_drake.scenario import Scenario
+
+    q0 = Scenario().q0_deg
+    return q0 if len(q0) == num_joints else [0.0] * num_joints
+
+
+def run(args) -> int:
+    """Runs the driver; returns the process exit code."""
+    problem = _check_args(args)
+    if problem:
+        print(f"arm-driver: error: {problem}", file=sys.stderr)
+        return 2
+    faults = Faults(
+        drop=args.drop,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+        delay_s=args.delay_s,
+        pause=[tuple(w) for w in args.pause],
+        wrong_joint_count=[tuple(w) for w in args.wrong_joint_count],
+        wrong_joint_count_value=args.wrong_joint_count_value,
+        nan=[tuple(w) for w in args.nan],
+    )
+    try:
+        lcm = DrakeLcm(args.lcm_url)
+    except Exception as e:  # noqa: BLE001 -- report a bad URL in one line
+        print(f"arm-driver: error: --lcm-url {args.lcm_url!r}: {e}", file=sys.stderr)
+        return 2
+    try:
+        from stap_drake.models import num_joints_of
+
+        s = num_joints_of(args.model)
+        q0_deg = args.q0_deg if args.q0_deg is not None else _default_q0_deg(s)
+        driver = ArmDriver(
+            lcm,
+            command_channel=args.command_channel,
+            status_channel=args.status_channel,
+            model=args.model,
+            q0=np.radians(q0_deg),
+            time_step_s=args.time_step,
+            kp=args.kp,
+            kd=args.kd,
+            max_jump_rad=args.max_jump_rad,
+            command_timeout_s=args.command_timeout_s,
+            faults=faults,
+            seed=args.seed,
+        )
+    except (ValueError, RuntimeError) as e:
+        print(f"arm-driver: error: {e}", file=sys.stderr)
+        return 2
+
+    stop = []
+    previous = {}
+
+    def on_signal(signum, _frame):
+        stop.append(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, on_signal)
+        except ValueError:  # not the main thread: rely on --duration
+            pass
+    print(
+        f"arm-driver: {driver.num_joints} joints, status on {args.status_channel!r} at "
+        f"{args.rate_hz:g} Hz, commands on {args.command_channel!r}, {args.lcm_url}",
+        file=sys.stderr,
+    )
+    try:
+        driver.run(rate_hz=args.rate_hz, duration_s=args.duration, should_stop=lambda: bool(stop))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    summary = driver.summary()
+    summary["stopped_by"] = signal.Signals(stop[0]).name if stop else "duration"
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="stap-drake arm-driver", description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
