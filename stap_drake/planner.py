@@ -70,8 +70,11 @@ class PlannerParams:
     eta_d: float = 0.05
     lambda_sq: float = 0.01
     epsilon: float = 3.0
-    #: Gain K of the fixed-proportion baseline ``qdot_d = K beta``.
-    fixed_proportion_gain: float = 12.0
+    #: Gain K of the fixed-proportion baseline ``qdot_d = K beta`` (1/s). 17.5 makes it
+    #: converge in about 12 s on fig8, as the paper set its baselines (measured with
+    #: ``stap-drake sweep diagrams/fig10.yaml --param fixed_proportion_gain=...``:
+    #: K = 16, 17, 18 give 12.6, 12.2, 11.9 s; see docs/REPRODUCTION.md).
+    fixed_proportion_gain: float = 17.5
     task_length_unit_m: float = 0.001
     period_s: float = 0.001
     joint_limit_weighting: bool = True
