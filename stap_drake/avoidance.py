@@ -1,6 +1,240 @@
-"""Obstacle avoidance (eq. 3): placeholder until clearance queries land."""
+"""Obstacle avoidance (eq. 3) with clearance from SceneGraph distance queries.
+
+For every obstacle, SceneGraph gives the signed distance ``d`` between the
+obstacle's collision geometry and the closest collision geometry of the arm,
+with the witness point ``x_o`` on the arm. The plant gives the translational
+Jacobian ``J_o`` of that point on its link. The push is eq. 3:
+
+``v = k_o J_o* xdot_o``,  ``k_o = (d_m / d)^2 - 1`` for ``d < d_m``,
+
+with ``xdot_o`` pointing from the obstacle to the arm and
+``||xdot_o|| = max(escape_speed_factor ||xdot_obs||, min_escape_speed)``,
+which is larger than the obstacle's speed as eq. 3 asks.
+
+Several obstacles: their pushes are summed (each acts on its own closest
+point); the planner projects the sum into the task's null space.
+
+``avoidance_form: literal`` uses eq. 3 as printed: ``k_o`` grows without bound
+(inf at contact). ``robust`` (default) bounds ``k_o`` smoothly by
+``max_avoidance_gain``, bounds ``||v||`` smoothly by
+``max_avoidance_speed_rad_s`` and reports a *priority* ``gamma`` in [0, 1]
+that rises from 0 at ``d = d_m / 2`` to 1 at contact: the planner then
+blends from null-space avoidance (the paper) to avoidance over tracking,
+since a null-space push alone cannot stop an obstacle that crosses the
+end-effector's path.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    Role,
+    SceneGraph,
+)
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import DiagramBuilder
+
+from stap_drake import laws
+from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.scenario import Scenario
+from stap_drake.scene import populate_scene
 
 
-def make_avoidance(scenario, controller_plant):
-    """Returns the avoidance term for the scenario's obstacles, or None."""
-    return None
+@dataclass
+class ClosestPoint:
+    """Closest arm point to one obstacle."""
+
+    distance: float
+    p_WA: np.ndarray  # witness point on the arm, world
+    p_WB: np.ndarray  # witness point on the obstacle, world
+    body_index: object  # arm body holding p_WA
+    p_BA: np.ndarray  # the point in that body's frame
+    n_away_W: np.ndarray  # unit normal from the obstacle towards the arm, world
+
+
+class ClearanceModel:
+    """Signed distances between the arm's and the obstacles' collision geometry.
+
+    Owns a small diagram (a plant with the arm and one free body per
+    obstacle, and its SceneGraph) and a scratch context that is written
+    before every query.
+
+    Args:
+        scenario: supplies the arm model and the obstacle shapes.
+    """
+
+    def __init__(self, scenario: Scenario):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        self.arm, self._bodies = populate_scene(plant, scenario)
+        plant.Finalize()
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        self.plant = plant
+        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
+        sg_context = scene_graph.GetMyMutableContextFromRoot(self._context)
+        inspector = scene_graph.model_inspector()
+        arm_ids, obs_ids = [], []
+        for gid in inspector.GetGeometryIds(
+            GeometrySet(inspector.GetAllGeometryIds()), Role.kProximity
+        ):
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+            (arm_ids if body.model_instance() == self.arm else obs_ids).append(gid)
+        self._arm_ids = set(arm_ids)
+        # Only arm-obstacle pairs matter: filter arm-arm and obstacle-obstacle.
+        manager = scene_graph.collision_filter_manager(sg_context)
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(arm_ids)))
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(obs_ids)))
+        self._obs_index = {}
+        for i, body in enumerate(self._bodies):
+            for gid in inspector.GetGeometries(
+                plant.GetBodyFrameIdOrThrow(body.index()), Role.kProximity
+            ):
+                self._obs_index[gid] = i
+        self._inspector = inspector
+        self.num_obstacles = len(self._bodies)
+        # Velocity indices of the arm's joints in the full (arm + obstacles) plant.
+        self._arm_v = [
+            j
+            for ji in plant.GetJointIndices(self.arm)
+            for j in range(
+                plant.get_joint(ji).velocity_start(),
+                plant.get_joint(ji).velocity_start() + plant.get_joint(ji).num_velocities(),
+            )
+        ]
+
+    def set_configuration(self, q_arm, obstacles_rows) -> None:
+        from pydrake.math import RigidTransform
+
+        self.plant.SetPositions(self._plant_context, self.arm, q_arm)
+        for body, row in zip(self._bodies, obstacles_rows, strict=True):
+            self.plant.SetFreeBodyPose(self._plant_context, body, RigidTransform(row[:3]))
+
+    def closest_points(self, q_arm, obstacles_rows, max_distance=np.inf) -> list:
+        """Per obstacle, the closest arm point (or None beyond ``max_distance``)."""
+        self.set_configuration(q_arm, obstacles_rows)
+        query = self.plant.get_geometry_query_input_port().Eval(self._plant_context)
+        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        best: list[ClosestPoint | None] = [None] * self.num_obstacles
+        for pair in pairs:
+            # nhat_BA_W points out of B towards A, also in penetration.
+            if pair.id_A in self._arm_ids:
+                id_arm, id_obs, p_GA, p_GB = pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb
+                n_away = np.array(pair.nhat_BA_W)
+            else:
+                id_arm, id_obs, p_GA, p_GB = pair.id_B, pair.id_A, pair.p_BCb, pair.p_ACa
+                n_away = -np.array(pair.nhat_BA_W)
+            i = self._obs_index[id_obs]
+            if best[i] is not None and best[i].distance <= pair.distance:
+                continue
+            X_BG_arm = self._inspector.GetPoseInFrame(id_arm)
+            body = self.plant.GetBodyFromFrameId(self._inspector.GetFrameId(id_arm))
+            p_BA = X_BG_arm.multiply(p_GA)
+            X_WB = body.EvalPoseInWorld(self._plant_context)
+            obs_body = self._bodies[i]
+            X_WO = obs_body.EvalPoseInWorld(self._plant_context)
+            p_WB = X_WO.multiply(self._inspector.GetPoseInFrame(id_obs).multiply(p_GB))
+            best[i] = ClosestPoint(
+                float(pair.distance), X_WB.multiply(p_BA), p_WB, body.index(), p_BA, n_away
+            )
+        return best
+
+    def min_distance(self, q_arm, obstacles_rows) -> float:
+        """Smallest signed distance arm-obstacles (inf without obstacles)."""
+        pts = self.closest_points(q_arm, obstacles_rows)
+        ds = [p.distance for p in pts if p is not None]
+        return min(ds) if ds else np.inf
+
+    def point_jacobian(self, cp: ClosestPoint) -> np.ndarray:
+        """3 x s translational Jacobian of the arm point ``cp`` w.r.t. the arm joints.
+
+        Uses the configuration of the last query.
+        """
+        body = self.plant.get_body(cp.body_index)
+        Jv = self.plant.CalcJacobianTranslationalVelocity(
+            self._plant_context,
+            JacobianWrtVariable.kV,
+            body.body_frame(),
+            cp.p_BA,
+            self.plant.world_frame(),
+            self.plant.world_frame(),
+        )
+        return Jv[:, self._arm_v]
+
+
+@dataclass
+class AvoidanceTerm:
+    v: np.ndarray  # joint-space push, rad/s
+    k_o: float  # largest gain over obstacles
+    clearance: float  # smallest signed distance, m
+    priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
+
+
+class Avoidance:
+    """Computes eq. 3 for all obstacles; see the module docstring."""
+
+    def __init__(self, scenario: Scenario):
+        p = scenario.planner
+        self._p = p
+        self._model = ClearanceModel(scenario)
+        self._robust = p.avoidance_form == "robust"
+        self._s = self._model.plant.num_positions(self._model.arm)
+        self._unit = p.task_length_unit_m
+        # Queries reach out far enough for the clearance diagnostic.
+        self._reach = max(4.0 * p.d_m_m, 0.3)
+
+    def compute(self, q, obstacles_rows) -> AvoidanceTerm:
+        p = self._p
+        v = np.zeros(self._s)
+        k_max, priority = 0.0, 0.0
+        points = self._model.closest_points(q, obstacles_rows, self._reach)
+        ds = [cp.distance for cp in points if cp is not None]
+        clearance = min(ds) if ds else np.inf
+        for cp, row in zip(points, obstacles_rows, strict=True):
+            if cp is None or cp.distance >= p.d_m_m:
+                continue
+            if self._robust:
+                k_lit = (p.d_m_m / max(cp.distance, 1e-9)) ** 2 - 1.0 if cp.distance > 0 else np.inf
+                k_o = p.max_avoidance_gain * np.tanh(k_lit / p.max_avoidance_gain)
+                priority = max(
+                    priority, float(np.clip(1.0 - cp.distance / (0.5 * p.d_m_m), 0.0, 1.0)) ** 2
+                )
+            else:
+                k_o = laws.avoidance_gain(cp.distance, p.d_m_m)
+            away = cp.n_away_W.copy()
+            away[2] = 0.0  # planar arm: push within the plane
+            n = np.linalg.norm(away)
+            if not n > 1e-9:  # degenerate normal: push away from the obstacle centre
+                away = cp.p_WA - row[:3]
+                away[2] = 0.0
+                n = np.linalg.norm(away)
+                if not n > 1e-9:
+                    continue
+            speed = max(p.escape_speed_factor * np.linalg.norm(row[3:5]), p.min_escape_speed_m_s)
+            xdot_o = (speed / n) * away[:2] / self._unit
+            J_o = self._model.point_jacobian(cp)[:2] / self._unit
+            v = v + k_o * (laws.dls_inverse(J_o, p.lambda_sq) @ xdot_o)
+            k_max = max(k_max, k_o)
+        if self._robust:
+            nv = np.linalg.norm(v)
+            vmax = p.max_avoidance_speed_rad_s
+            if nv > 1e-12:
+                v = v * (vmax * np.tanh(nv / vmax) / nv)
+        return AvoidanceTerm(v, float(k_max), float(clearance), float(priority))
+
+
+def make_avoidance(scenario: Scenario, controller_plant=None):
+    """The avoidance term for the scenario's obstacles, or None (none/off)."""
+    if not scenario.obstacles or not scenario.planner.avoidance:
+        return None
+    return Avoidance(scenario)
+
+
+def obstacle_rows(flat) -> np.ndarray:
+    return np.asarray(flat, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+
+
+__all__ = ["Avoidance", "AvoidanceTerm", "ClearanceModel", "make_avoidance", "SceneGraph"]

@@ -23,6 +23,32 @@ from stap_drake.scenario import Cylinder, Scenario
 OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
 
 
+def populate_scene(plant: MultibodyPlant, scenario: Scenario):
+    """Adds the arm (welded) and one free body per obstacle to ``plant``.
+
+    Returns:
+        ``(arm_instance, obstacle_bodies)``.
+    """
+    arm = add_arm(plant, scenario.model)
+    bodies = []
+    for o in scenario.obstacles:
+        instance = plant.AddModelInstance(f"obstacle_{o.name}")
+        body = plant.AddRigidBody(
+            o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
+        )
+        shape = (
+            DrakeCylinder(o.shape.radius_m, o.shape.length_m)
+            if isinstance(o.shape, Cylinder)
+            else DrakeSphere(o.shape.radius_m)
+        )
+        plant.RegisterVisualGeometry(body, RigidTransform(), shape, o.name, OBSTACLE_RGBA)
+        plant.RegisterCollisionGeometry(
+            body, RigidTransform(), shape, o.name, CoulombFriction(0.5, 0.5)
+        )
+        bodies.append(body)
+    return arm, bodies
+
+
 class SceneModel:
     """Plant + SceneGraph holding the arm and one free body per obstacle.
 
@@ -39,23 +65,7 @@ class SceneModel:
     def __init__(self, scenario: Scenario, scene_graph: SceneGraph):
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        self.arm = add_arm(plant, scenario.model)
-        self.obstacle_bodies = []
-        for o in scenario.obstacles:
-            instance = plant.AddModelInstance(f"obstacle_{o.name}")
-            body = plant.AddRigidBody(
-                o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
-            )
-            shape = (
-                DrakeCylinder(o.shape.radius_m, o.shape.length_m)
-                if isinstance(o.shape, Cylinder)
-                else DrakeSphere(o.shape.radius_m)
-            )
-            plant.RegisterVisualGeometry(body, RigidTransform(), shape, o.name, OBSTACLE_RGBA)
-            plant.RegisterCollisionGeometry(
-                body, RigidTransform(), shape, o.name, CoulombFriction(0.5, 0.5)
-            )
-            self.obstacle_bodies.append(body)
+        self.arm, self.obstacle_bodies = populate_scene(plant, scenario)
         plant.Finalize()
         self.plant = plant
         self.scene_graph = scene_graph
