@@ -265,6 +265,32 @@ class StatusGate(LeafSystem):
     def last_reject_reason(self, context) -> str:
         return context.get_abstract_state(int(self._reason)).get_value()
 
+    def num_joints(self) -> int:
+        return self._s
+
+    def seed(self, context, msg: lcmt_iiwa_status) -> None:
+        """Accepts ``msg`` as if it had just arrived (call before the simulator starts).
+
+        Seeding the gate with the message from :func:`wait_for_first_status`
+        makes the measured state valid at initialization, so the planner seeds
+        its plan from the real position and the first command is that position.
+
+        Args:
+            context: this system's context.
+            msg: a valid status message.
+
+        Raises:
+            HardwareError: when ``msg`` is not valid.
+        """
+        reason = check_status(msg, self._s, None)
+        if reason is not None:
+            raise HardwareError(f"cannot start from this status: {reason}")
+        data = msg.encode()
+        w = np.array([1.0, context.get_time(), msg.utime, 0.0, 1.0, -1.0])
+        context.SetDiscreteState(int(self._watchdog), w)
+        context.get_mutable_abstract_state(int(self._accepted_bytes)).set_value(data)
+        context.get_mutable_abstract_state(int(self._seen_bytes)).set_value(data)
+
     # ------------------------------------------------------------ events
     def _age_at(self, context, w) -> float:
         if w[self._HAS] < 0.5:
@@ -339,11 +365,12 @@ class CommandGuard(LeafSystem):
         - position_command
         - armed
 
-    Sampled every ``period_s``. The guard arms on the first valid status,
-    starting from the measured position. Once armed, each non-finite entry of
-    ``position`` is replaced by the last good command, the command is clamped
-    to ``[q_lower, q_upper]`` and to ``max_jump_rad`` around the measured
-    position; while the status is stale the last good command is held.
+    Sampled every ``period_s`` and at initialization. The guard arms on the
+    first valid status, starting from the measured position. Once armed, each
+    non-finite entry of ``position`` is replaced by the last good command, the
+    command is clamped to ``max_jump_rad`` around the measured position and to
+    ``[q_lower, q_upper]``; while the status is stale the last good command is
+    held.
     ``armed`` is 0 until the first valid status (the gate after the sender
     then publishes an empty command). Non-finite ``position`` or ``velocity``
     inputs are counted (see :meth:`sanitized_commands`).
@@ -373,6 +400,8 @@ class CommandGuard(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=period_s, offset_sec=0.0, update=self._update
         )
+        # Arms already at initialization when the status gate was seeded.
+        self.DeclareInitializationDiscreteUpdateEvent(update=self._update)
 
     def sanitized_commands(self, context) -> int:
         return int(context.get_discrete_state(self._flags).value()[1])
@@ -550,6 +579,49 @@ def make_lcm_hardware_interface(
     diagram = builder.Build()
     diagram.set_name("hardware_interface")
     return diagram
+
+
+def seed_first_status(hardware_interface: Diagram, root_context, msg: lcmt_iiwa_status) -> None:
+    """Starts the LCM hardware interface from ``msg`` (see :meth:`StatusGate.seed`).
+
+    Args:
+        hardware_interface: the diagram from :func:`make_lcm_hardware_interface`.
+        root_context: the context of the root diagram it is part of.
+        msg: the message returned by :func:`wait_for_first_status`.
+    """
+    gate = hardware_interface.GetSubsystemByName("status_gate")
+    gate.seed(gate.GetMyMutableContextFromRoot(root_context), msg)
+
+
+def make_lcm_run_hooks(config: LcmHardware, *, lcm: DrakeLcmInterface | None = None):
+    """What a runner needs for an LCM run: the bus and a ``before_start`` hook.
+
+    Args:
+        config: the scenario's ``LcmHardware``.
+        lcm: an existing bus, or None for a ``DrakeLcm`` on ``config.lcm_url``.
+
+    Returns:
+        ``(lcm, before_start)``. Pass ``lcm`` to the diagram factory; call
+        ``before_start(built, root_context)`` (``built.hardware`` is the
+        hardware interface) after the initial conditions are set and before the
+        simulator initializes: it waits up to ``config.first_status_timeout_s``
+        for a valid status and seeds the interface with it.
+
+    Raises:
+        HardwareError: from ``before_start``, when no valid status arrives.
+    """
+    _validate(config)
+    bus = DrakeLcm(config.lcm_url) if lcm is None else lcm
+
+    def before_start(built, root_context) -> None:
+        hardware = getattr(built, "hardware", built)
+        gate = hardware.GetSubsystemByName("status_gate")
+        msg = wait_for_first_status(
+            bus, config.status_channel, gate.num_joints(), config.first_status_timeout_s
+        )
+        seed_first_status(hardware, root_context, msg)
+
+    return bus, before_start
 
 
 # ------------------------------------------------------------------ measurements
