@@ -360,57 +360,90 @@ def _executor(args):
     return None, None
 
 
-def _run_with(args, base, param_sets, keep_files):
-    executor, client = _executor(args)
-    try:
-        return run_study(
-            base, param_sets, args.out, executor=executor, keep_files=keep_files, progress=True
-        )
-    finally:
-        if client is not None:
-            client.close()
-        elif executor is not None:
-            executor.shutdown()
+def compare(
+    base: Scenario,
+    laws: list[str],
+    out_dir: str | Path,
+    *,
+    executor: cf.Executor | None = None,
+    progress: bool = True,
+    title: str = "",
+) -> tuple[list[dict], str]:
+    """Runs each law on ``base``; writes comparison.json, comparison.md, compare.png.
 
+    Each run also keeps its summary.json, log.npz and plots.png in ``out_dir/runs/<key>/``.
 
-def cmd_compare(args) -> int:
-    """``stap-drake compare``: every law on the same scenario."""
-    base = _load(args)
-    laws = parse_laws(args.laws)
-    records = _run_with(args, base, [{"planner.law": law} for law in laws], keep_files=True)
-    out = Path(args.out)
+    Args:
+        base: the scenario.
+        laws: law names (see :func:`parse_laws`).
+        out_dir: output folder.
+        executor: where to run (default: a local process pool).
+        progress: print a progress bar on stderr.
+        title: title of the table and the figure.
+
+    Returns:
+        ``(rows, markdown table)``; one row per law, in order.
+    """
+    records = run_study(
+        base,
+        [{"planner.law": law} for law in laws],
+        out_dir,
+        executor=executor,
+        keep_files=True,
+        progress=progress,
+    )
+    out = Path(out_dir)
     rows = [_row(r, law=law) for law, r in zip(laws, records, strict=True)]
-    doc = {"scenario": str(args.scenario), "scenario_text": args.scenario_text, "rows": rows}
+    doc = {"title": title, "rows": rows}
     (out / "comparison.json").write_text(json.dumps(doc, indent=2) + "\n")
     table = markdown_table(records, "law", laws)
-    title = f"{args.scenario}" + (f" with {args.scenario_text}" if args.scenario_text else "")
     (out / "comparison.md").write_text(f"# Comparison: {title}\n\n{table}")
     from stap_drake.study_plots import plot_compare
 
     logs = {law: out / "runs" / r["key"] / "log.npz" for law, r in zip(laws, records, strict=True)}
     plot_compare({k: p for k, p in logs.items() if p.is_file()}, out / "compare.png", title=title)
-    print(table, end="")
-    print(f"wrote {out / 'comparison.md'}, comparison.json, compare.png", file=sys.stderr)
-    return 0
+    return rows, table
 
 
-def cmd_sweep(args) -> int:
-    """``stap-drake sweep``: one parameter at a time, the others at the scenario's values."""
-    base = _load(args)
-    sweeps = [parse_param(base, spec) for spec in args.param]
+def sweep(
+    base: Scenario,
+    sweeps: list[tuple[str, list]],
+    out_dir: str | Path,
+    *,
+    executor: cf.Executor | None = None,
+    progress: bool = True,
+    title: str = "",
+) -> tuple[list[dict], str]:
+    """Sweeps each parameter with the others at ``base``'s values (paper Fig. 5).
+
+    Writes sweep.json, sweep.md and sweep.png (path length against each parameter).
+
+    Args:
+        base: the scenario.
+        sweeps: ``(dotted path, values)`` pairs (see :func:`parse_param`).
+        out_dir: output folder.
+        executor: where to run (default: a local process pool).
+        progress: print a progress bar on stderr.
+        title: title of the tables and the figure.
+
+    Returns:
+        ``(rows, markdown text)``; one row per (parameter, value), in order.
+    """
     if len({p for p, _ in sweeps}) != len(sweeps):
         raise ScenarioError("--param: a parameter is swept twice")
-    param_sets, labels = [], []
-    for path, values in sweeps:
-        for v in values:
-            param_sets.append({path: v})
-            labels.append((path, v))
-    records = _run_with(args, base, param_sets, keep_files=False)
-    out = Path(args.out)
+    labels = [(path, v) for path, values in sweeps for v in values]
+    records = run_study(
+        base,
+        [{p: v} for p, v in labels],
+        out_dir,
+        executor=executor,
+        keep_files=False,
+        progress=progress,
+    )
+    out = Path(out_dir)
     rows = [_row(r, param=p, value=v) for (p, v), r in zip(labels, records, strict=True)]
-    doc = {"scenario": str(args.scenario), "scenario_text": args.scenario_text, "rows": rows}
+    doc = {"title": title, "rows": rows}
     (out / "sweep.json").write_text(json.dumps(doc, indent=2) + "\n")
-    title = f"{args.scenario}" + (f" with {args.scenario_text}" if args.scenario_text else "")
     parts = [f"# Sweep: {title}", ""]
     for path, _ in sweeps:
         idx = [i for i, (p, _) in enumerate(labels) if p == path]
@@ -425,8 +458,49 @@ def cmd_sweep(args) -> int:
     from stap_drake.study_plots import plot_sweep
 
     plot_sweep(rows, [p for p, _ in sweeps], out / "sweep.png", title=title)
+    return rows, text
+
+
+def _title(args) -> str:
+    return f"{args.scenario}" + (f" with {args.scenario_text}" if args.scenario_text else "")
+
+
+def _with_executor(args, fn):
+    executor, client = _executor(args)
+    try:
+        return fn(executor)
+    finally:
+        if client is not None:
+            client.close()
+        elif executor is not None:
+            executor.shutdown()
+
+
+def cmd_compare(args) -> int:
+    """``stap-drake compare``: every law on the same scenario."""
+    base = _load(args)
+    laws = parse_laws(args.laws)
+    _, table = _with_executor(
+        args, lambda ex: compare(base, laws, args.out, executor=ex, title=_title(args))
+    )
+    print(table, end="")
+    print(
+        f"wrote {Path(args.out) / 'comparison.md'}, comparison.json, compare.png", file=sys.stderr
+    )
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    """``stap-drake sweep``: one parameter at a time, the others at the scenario's values."""
+    base = _load(args)
+    sweeps = [parse_param(base, spec) for spec in args.param]
+    if len({p for p, _ in sweeps}) != len(sweeps):
+        raise ScenarioError("--param: a parameter is swept twice")
+    _, text = _with_executor(
+        args, lambda ex: sweep(base, sweeps, args.out, executor=ex, title=_title(args))
+    )
     print(text, end="")
-    print(f"wrote {out / 'sweep.md'}, sweep.json, sweep.png", file=sys.stderr)
+    print(f"wrote {Path(args.out) / 'sweep.md'}, sweep.json, sweep.png", file=sys.stderr)
     return 0
 
 
