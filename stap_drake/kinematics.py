@@ -50,6 +50,9 @@ class ArmKinematics:
             plant.num_positions() if instance is None else (plant.num_positions(instance))
         )
         self._instance = instance
+        # Model-only constants, allocated once (the Jacobian is asked for every period).
+        self._planar_rows = np.array(_PLANAR_ROWS)
+        self._p_EoEo = np.zeros(3)
 
     def _set(self, q):
         if self._instance is None:
@@ -73,7 +76,7 @@ class ArmKinematics:
             self._context,
             JacobianWrtVariable.kQDot,
             self._frame_E,
-            np.zeros(3),
+            self._p_EoEo,
             self._world,
             self._world,
         )
@@ -82,7 +85,7 @@ class ArmKinematics:
         R = X_WE.rotation().matrix()
         p = X_WE.translation()
         x = np.array([p[0], p[1], np.arctan2(R[1, 0], R[0, 0])])
-        return x, J6[list(_PLANAR_ROWS), :]
+        return x, J6[self._planar_rows]
 
     def positions_of_points(self, q, frame_names, p_FQ_list) -> np.ndarray:
         """World positions of points fixed in named frames (rows), metres."""

@@ -31,9 +31,12 @@ def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:
     """
     J = np.asarray(J, dtype=float)
     JWinv_T = J.T if weights is None else J.T / np.asarray(weights, dtype=float)[:, None]
-    A = J @ JWinv_T + lambda_sq * np.eye(J.shape[0])
-    # A is symmetric positive definite (for lambda > 0 or full-rank J): solve, do not invert.
-    return np.linalg.solve(A, JWinv_T.T).T
+    A = J @ JWinv_T
+    A.flat[:: A.shape[0] + 1] += lambda_sq
+    # A is N x N (N <= 6), symmetric positive definite and well conditioned for
+    # lambda > 0: its explicit inverse is accurate, and numpy's per-call overhead
+    # (not arithmetic) makes np.linalg.inv about twice as fast as np.linalg.solve here.
+    return JWinv_T @ np.linalg.inv(A)
 
 
 def joint_limit_weights(q, q_lower, q_upper) -> np.ndarray:
@@ -87,6 +90,11 @@ def super_twisting(beta: np.ndarray, z: np.ndarray, k_a: float, k_r: float, sw: 
     return k_a * np.sqrt(np.abs(beta)) * sw + 0.5 * k_r * z
 
 
+def _clip(x, lo, hi):
+    """``np.clip`` by its definition, without its Python-level dispatch (about 1 us a call)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def soft_saturate(x, lo, hi):
     """Smooth, monotone S-shaped map of ``x`` into ``(lo, hi)``.
 
@@ -99,7 +107,7 @@ def soft_saturate(x, lo, hi):
     y = mid + half * np.tanh((x - mid) / half)
     # tanh rounds to +-1 for far-out x and mid +- half can round past a bound by
     # an ulp: keep the result strictly inside, as documented.
-    return np.clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
+    return _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
 
 
 def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau: float):
@@ -120,13 +128,13 @@ def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau: float):
     d_lo = np.maximum(q - q_lower, 0.0)
     v_hi = np.minimum(v_max, np.sqrt(2.0 * a_max * d_hi))
     v_lo = -np.minimum(v_max, np.sqrt(2.0 * a_max * d_lo))
-    a_hi = np.clip((v_hi - qdot) / tau, -a_max, a_max)
-    a_lo = np.clip((v_lo - qdot) / tau, -a_max, a_max)
+    a_hi = _clip((v_hi - qdot) / tau, -a_max, a_max)
+    a_lo = _clip((v_lo - qdot) / tau, -a_max, a_max)
     # Keep a strictly positive width: a tiny band around the braking value.
     width = np.maximum(a_hi - a_lo, 1e-3 * a_max)
     # Keep the widened band inside [-a_max, a_max] (both ends clip to the same
     # bound when the joint is far over speed); it still contains [a_lo, a_hi].
-    centre = np.clip(0.5 * (a_hi + a_lo), -a_max + 0.5 * width, a_max - 0.5 * width)
+    centre = _clip(0.5 * (a_hi + a_lo), -a_max + 0.5 * width, a_max - 0.5 * width)
     return centre - 0.5 * width, centre + 0.5 * width
 
 

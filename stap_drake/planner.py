@@ -143,7 +143,7 @@ class DiagnosticsLayout:
         return data[self.slices[name]]
 
 
-@dataclass
+@dataclass(slots=True)
 class _Eval:
     """Everything the planner computes from one Context (cached)."""
 
@@ -259,20 +259,21 @@ class StapPlanner(LeafSystem):
     def _calc_eval(self, context, abstract_value):
         abstract_value.set_value(self._evaluate(context))
 
+    def _inputs_valid(self, context, xs, x_r, xdot_r) -> bool:
+        """The status is valid and the measured state and target are finite."""
+        return bool(self._status.Eval(context)[0] >= 0.5) and bool(
+            np.isfinite(xs).all() and np.isfinite(x_r).all() and np.isfinite(xdot_r).all()
+        )
+
     def _evaluate(self, context) -> _Eval:
-        p, sw_ = self._p, self._switches
+        """Reads the Context and runs :meth:`plan` on it."""
         s = self._s
         xs = self._measured.Eval(context)
-        q, qdot = xs[:s], xs[s:]
         x_r = self._target_pose.Eval(context)
         xdot_r = self._target_vel.Eval(context)
         zw = context.get_continuous_state_vector().CopyToVector()
-        z, w = zw[:s], zw[s:]
-        valid = bool(self._status.Eval(context)[0] >= 0.5) and bool(
-            np.all(np.isfinite(xs)) and np.all(np.isfinite(x_r)) and np.all(np.isfinite(xdot_r))
-        )
-        zeros = np.zeros(s)
-        if not valid:
+        if not self._inputs_valid(context, xs, x_r, xdot_r):
+            zeros = np.zeros(s)
             return _Eval(
                 np.zeros(3),
                 zeros,
@@ -288,7 +289,29 @@ class StapPlanner(LeafSystem):
                 np.inf,
                 False,
             )
+        obstacles = (
+            self._obstacles.Eval(context)
+            if self._avoidance is not None and self._num_obstacles > 0
+            else None
+        )
+        q_d = context.get_discrete_state(self._q_d).get_value()
+        return self.plan(xs[:s], xs[s:], x_r, xdot_r, zw[:s], zw[s:], q_d, obstacles)
 
+    def plan(self, q, qdot, x_r, xdot_r, z, w, q_d, obstacles) -> _Eval:
+        """The method's maths for one period, on numpy arrays (no Context).
+
+        Args:
+            q, qdot: measured joint positions and velocities.
+            x_r, xdot_r: target pose ``(x, y, phi)`` and its rate.
+            z, w: the continuous state (the two integrals).
+            q_d: the planned position (discrete state).
+            obstacles: the ``obstacles`` input (flat), or None without avoidance.
+
+        Returns:
+            The evaluation every output and event of the planner reads.
+        """
+        p, sw_ = self._p, self._switches
+        zeros = np.zeros(self._s)
         x, J = self._kin.pose_and_jacobian(q)
         e_full = pose_error(x_r, x)
         rows = self._rows
@@ -302,7 +325,7 @@ class StapPlanner(LeafSystem):
 
         v, k_o, clearance = zeros, 0.0, np.inf
         if self._avoidance is not None and self._num_obstacles > 0:
-            obstacles = self._obstacles.Eval(context).reshape(-1, OBSTACLE_STRIDE)
+            obstacles = np.reshape(obstacles, (-1, OBSTACLE_STRIDE))
             v, k_o, clearance = self._avoidance.compute(q, obstacles)
         null_term = v - p.eta_d * qdot if sw_["null_space_damping"] else v
         beta = J_star @ alpha + null_term - J_star @ (Js @ null_term)
@@ -310,7 +333,6 @@ class StapPlanner(LeafSystem):
         varrho = laws.s_function(
             float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), p.eta_d, p.epsilon
         )
-        q_d = context.get_discrete_state(self._q_d).get_value()
         if p.law == "fixed_proportion":
             u = zeros
             zdot = wdot = zeros
@@ -372,10 +394,26 @@ class StapPlanner(LeafSystem):
                 [MODE_UNSEEDED if mode == MODE_UNSEEDED else MODE_HOLDING]
             )
 
+    def _planned_velocity(self, context) -> tuple[bool, np.ndarray]:
+        """``(valid, qdot_d)`` for the update event.
+
+        With ``qdot_d = w / eta_d`` (robust form) the command is read off the
+        state and the update needs no evaluation of the maths: in a simulation
+        the Context changes at every update, so the derivatives evaluate the
+        maths again right after it anyway. Other forms read the evaluation.
+        """
+        if self._p.law != "fixed_proportion" and not self._switches["s_function_on_output"]:
+            xs = self._measured.Eval(context)
+            x_r, xdot_r = self._target_pose.Eval(context), self._target_vel.Eval(context)
+            w = context.get_continuous_state_vector().CopyToVector()[self._s :]
+            return self._inputs_valid(context, xs, x_r, xdot_r), w / self._p.eta_d
+        ev = self._eval.Eval(context)
+        return ev.valid, ev.qdot_cmd
+
     def _update(self, context, state):
         mode = context.get_discrete_state(self._mode).get_value()[0]
-        ev = self._eval.Eval(context)
-        if not ev.valid:
+        valid, qdot = self._planned_velocity(context)
+        if not valid:
             # Hold: keep q_d, command zero velocity, unwind the integrals so
             # that motion resumes from rest when the status returns.
             state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
@@ -390,7 +428,6 @@ class StapPlanner(LeafSystem):
             # Resume from the commanded hold position (not the measurement), at rest.
             state.get_mutable_discrete_state(self._mode).set_value([MODE_PLANNING])
             return
-        qdot = ev.qdot_cmd
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self._s)
             state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))

@@ -31,6 +31,7 @@ def run_scenario(
     progress=True,
     lcm=None,
     before_start=None,
+    log_period_s: float | None = None,
 ) -> dict:
     """Simulates ``scenario`` and returns (and optionally writes) its results.
 
@@ -45,11 +46,14 @@ def run_scenario(
         lcm: a ``DrakeLcm`` for the LCM hardware backend.
         before_start: called with (built, context) after initial conditions are
             set, before the simulator initializes (e.g. to wait for hardware).
+        log_period_s: sampling period of the logged series (default: the
+            planner period). Every logged sample evaluates the planner's
+            diagnostics, so a coarser period makes the run faster.
 
     Returns:
         The summary dict; its ``"log"`` entry holds the time series.
     """
-    built = build_diagram(scenario, meshcat=meshcat, lcm=lcm)
+    built = build_diagram(scenario, meshcat=meshcat, lcm=lcm, log_period_s=log_period_s)
     diagram = built.diagram
     context = diagram.CreateDefaultContext()
     q0 = initial_positions(scenario)
