@@ -1,0 +1,582 @@
+"""Benchmarks: the planner's cost per step, against Drake's differential IK, and how it scales.
+
+One command, one process::
+
+    python benchmarks/run.py [--smoke] [--out DIR]
+
+writes ``results.json``, ``results.md``, ``scaling.png`` and, per closed-loop
+scenario, ``<name>.prof`` (cProfile) and ``<name>_profile.txt`` into ``DIR``
+(default: ``benchmarks/``). ``--smoke`` runs a few iterations of everything
+(CI), so that the script cannot rot; its timings mean nothing.
+
+What is timed (per call, ``time.perf_counter_ns``, after a warm-up):
+
+- ``planner_step``: the planner as Drake runs it: on a Context with fixed
+  inputs, the measured state is nudged (outside the timed region) so that the
+  cache is invalid, then ``EvalTimeDerivatives`` + the periodic unrestricted
+  update are timed;
+- ``planner_maths``: the same maths without the framework
+  (``StapPlanner.plan`` on numpy arrays);
+- ``drake_diffik``: ``DoDifferentialInverseKinematics`` on the same arm, state
+  and target (SetPositions/SetVelocities + the call);
+- ``closed_loop``: fig8 (and fig11) simulated, real-time factor without
+  recording, and a cProfile split into planner / source / plant / framework;
+- ``scaling``: generated planar chains of 7-56 joints with 0-16 obstacles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import cProfile
+import importlib.metadata
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import subprocess
+import sys
+import time
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from pydrake.math import RigidTransform, RotationMatrix  # noqa: E402
+from pydrake.multibody.inverse_kinematics import (  # noqa: E402
+    DifferentialInverseKinematicsParameters,
+    DoDifferentialInverseKinematics,
+)
+from pydrake.multibody.plant import MultibodyPlant  # noqa: E402
+from pydrake.systems.analysis import Simulator  # noqa: E402
+
+from stap_drake import avoidance as avoidance_module  # noqa: E402
+from stap_drake import models  # noqa: E402
+from stap_drake import scene as scene_module  # noqa: E402
+from stap_drake.diagram import initial_positions  # noqa: E402
+from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
+from stap_drake.planner import OBSTACLE_STRIDE, StapPlanner  # noqa: E402
+from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
+
+FIG8 = REPO / "diagrams" / "fig8.yaml"
+FIG11 = REPO / "diagrams" / "fig11.yaml"
+#: Total reach of the generated chains (that of planar7), metres.
+CHAIN_REACH_M = sum(models.PLANAR7_LINK_LENGTHS_M)
+
+
+# ------------------------------------------------------------------ timing
+def time_calls(fn, n: int, warmup: int, before=None) -> dict:
+    """Median, p99 and max of ``fn()`` in microseconds (``before()`` is not timed)."""
+    for i in range(warmup):
+        if before is not None:
+            before(i)
+        fn()
+    samples = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        if before is not None:
+            before(i)
+        t0 = clock()
+        fn()
+        samples[i] = clock() - t0
+    us = samples / 1e3
+    return {
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "max_us": float(np.max(us)),
+        "n": n,
+    }
+
+
+# ------------------------------------------------------------------ arms and cases
+def chain_urdf(num_joints: int) -> str:
+    return models.planar_chain_urdf([CHAIN_REACH_M / num_joints] * num_joints)
+
+
+@contextlib.contextmanager
+def arm_model(urdf_text: str | None):
+    """Makes the scene (clearance queries) use a generated chain instead of ``scenario.model``.
+
+    The scenario schema names only shipped models; the scaling benchmark
+    swaps the arm in for the duration of one construction.
+    """
+    if urdf_text is None:
+        yield
+        return
+
+    def add_generated(plant, model="planar7", **_):
+        return models.add_arm(plant, urdf_text=urdf_text)
+
+    with mock.patch.object(scene_module, "add_arm", add_generated):
+        yield
+
+
+def controller_plant_for(urdf_text: str | None) -> MultibodyPlant:
+    if urdf_text is None:
+        return make_controller_plant("planar7")
+    plant = MultibodyPlant(0.0)
+    models.add_arm(plant, urdf_text=urdf_text)
+    plant.Finalize()
+    return plant
+
+
+def start_configuration(num_joints: int) -> np.ndarray:
+    """fig8's start for 7 joints; a similar gentle curl for longer chains."""
+    if num_joints == 7:
+        return np.radians([-1.0, 5, 8, 10, 10, 20, 20])
+    return np.full(num_joints, np.radians(92.0 / num_joints))
+
+
+def obstacles_near_arm(plant, q, count: int) -> list[ObstacleSpec]:
+    """``count`` static spheres 50 mm beside points of the arm (inside d_m = 80 mm)."""
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    n = plant.num_positions()
+    specs = []
+    for i in range(count):
+        k = n - (i * n) // max(count, 1)  # from the tip towards the base
+        frame = plant.GetFrameByName(f"link{k}") if k < n else plant.GetFrameByName("ee")
+        X_WF = frame.CalcPoseInWorld(ctx)
+        side = 1.0 if i % 2 == 0 else -1.0
+        p = X_WF.multiply([0.0, side * (0.05 + 0.002 * i), 0.0])
+        specs.append(ObstacleSpec(f"obs{i}", Sphere(0.02), Static([p[0], p[1], 0.0])))
+    return specs
+
+
+class PlannerCase:
+    """A planner on a Context with fixed inputs (fig8's parameters and target)."""
+
+    def __init__(self, num_joints=7, num_obstacles=0, *, generated=False, law="sta_tanh"):
+        urdf = chain_urdf(num_joints) if generated else None
+        self.plant = controller_plant_for(urdf)
+        s = self.s = self.plant.num_positions()
+        self.q = start_configuration(s)
+        scenario = load_scenario(FIG8)
+        scenario.model = "planar7"
+        scenario.planner.law = law
+        scenario.q0_deg = list(np.degrees(self.q))
+        scenario.obstacles = obstacles_near_arm(self.plant, self.q, num_obstacles)
+        with arm_model(urdf):
+            self.avoidance = avoidance_module.make_avoidance(scenario, self.plant)
+        self.planner = StapPlanner(
+            self.plant, scenario.planner, num_obstacles=num_obstacles, avoidance=self.avoidance
+        )
+        self.context = self.planner.CreateDefaultContext()
+        self.qdot = np.full(s, 0.01)
+        self.x_r = np.asarray(scenario.target.motion.position, dtype=float)
+        self.obstacles = np.concatenate(
+            [np.r_[o.motion.position, np.zeros(3), o.shape.radius_m] for o in scenario.obstacles]
+            or [np.zeros(0)]
+        )
+        assert self.obstacles.size == OBSTACLE_STRIDE * num_obstacles
+        p = self.planner
+        self._measured = p.GetInputPort("measured_state")
+        self._measured.FixValue(self.context, np.r_[self.q, self.qdot])
+        p.GetInputPort("target_pose").FixValue(self.context, self.x_r)
+        p.GetInputPort("target_velocity").FixValue(self.context, np.zeros(3))
+        p.GetInputPort("obstacles").FixValue(self.context, self.obstacles)
+        p.GetInputPort("status_valid").FixValue(self.context, [1.0])
+        p.ExecuteInitializationEvents(self.context)
+        # Mid-motion integrals, so that the law does real work.
+        self.context.SetContinuousState(np.r_[np.full(s, 0.01), np.full(s, 0.002)])
+        self._scratch = self.context.Clone()
+        self._state = self._scratch.get_mutable_state()
+
+    def nudge(self, i: int):
+        """Changes the measured state slightly: the planner's cache is invalid."""
+        q = self.q + (1e-9 if i % 2 else 0.0)
+        self._measured.FixValue(self.context, np.r_[q, self.qdot])
+
+    def step(self):
+        """What the simulator asks of the planner in one period."""
+        self.planner.EvalTimeDerivatives(self.context)
+        self.planner._update(self.context, self._state)
+
+    def maths(self):
+        """The same maths on numpy arrays, no framework."""
+        s = self.s
+        zw = self.context.get_continuous_state_vector().CopyToVector()
+        return self.planner.plan(
+            self.q,
+            self.qdot,
+            self.x_r,
+            np.zeros(3),
+            zw[:s],
+            zw[s:],
+            self.q,
+            self.obstacles,
+        )
+
+
+class DiffIkCase:
+    """Drake's differential IK on the same arm, state and target (planar velocity rows)."""
+
+    def __init__(self, case: PlannerCase, period_s: float = 0.001):
+        self.case = case
+        plant = self.plant = case.plant
+        self.context = plant.CreateDefaultContext()
+        self.frame_E = plant.GetFrameByName("ee")
+        s = plant.num_positions()
+        params = self.params = DifferentialInverseKinematicsParameters(s, s)
+        params.set_time_step(period_s)
+        # Planar task: angular z, translational x and y.
+        params.set_end_effector_velocity_flag([False, False, True, True, True, False])
+        params.set_joint_position_limits(
+            (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits())
+        )
+        v = plant.GetVelocityUpperLimits()
+        params.set_joint_velocity_limits((-v, v))
+        x, y, phi = case.x_r
+        self.X_WE_desired = RigidTransform(RotationMatrix.MakeZRotation(phi), [x, y, 0.0])
+        self.gain = 1.0 / 0.05  # the planner's eta_d as a bandwidth, 1/s
+
+    def step(self, i: int = 0):
+        plant, ctx = self.plant, self.context
+        plant.SetPositions(ctx, self.case.q + (1e-9 if i % 2 else 0.0))
+        plant.SetVelocities(ctx, self.case.qdot)
+        X_WE = self.frame_E.CalcPoseInWorld(ctx)
+        V = np.zeros(6)
+        V[3:] = self.gain * (self.X_WE_desired.translation() - X_WE.translation())
+        R = self.X_WE_desired.rotation().multiply(X_WE.rotation().inverse())
+        V[:3] = self.gain * R.ToAngleAxis().angle() * R.ToAngleAxis().axis()
+        return DoDifferentialInverseKinematics(plant, ctx, V, self.frame_E, self.params)
+
+
+# ------------------------------------------------------------------ benchmarks
+def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
+    case = PlannerCase(7, num_obstacles)
+    out = {
+        "planner_step": time_calls(case.step, n, warmup, before=case.nudge),
+        "planner_maths": time_calls(case.maths, n, warmup),
+        "avoidance": case.avoidance is not None,
+    }
+    if case.avoidance is not None and num_obstacles:
+        obstacles = case.obstacles.reshape(-1, OBSTACLE_STRIDE)
+        out["avoidance_compute"] = time_calls(
+            lambda: case.avoidance.compute(case.q, obstacles), n, warmup
+        )
+    return out
+
+
+def bench_breakdown(n: int, warmup: int) -> dict:
+    """Cost of the pieces of one step (7 joints, no obstacles)."""
+    from stap_drake import laws
+    from stap_drake.kinematics import pose_error
+
+    case = PlannerCase(7, 0)
+    p = case.planner
+    kin = p._kin
+    x, J = kin.pose_and_jacobian(case.q)
+    Js = p._S[:, None] * J[p._rows]
+    w = laws.joint_limit_weights(case.q, p._q_lo, p._q_hi)
+    parts = {
+        "kinematics (Drake pose + Jacobian)": lambda: kin.pose_and_jacobian(case.q),
+        "pose error": lambda: pose_error(case.x_r, x),
+        "joint-limit weights": lambda: laws.joint_limit_weights(case.q, p._q_lo, p._q_hi),
+        "DLS inverse": lambda: laws.dls_inverse(Js, 0.01, w),
+        "acceleration bounds": lambda: laws.acceleration_bounds(
+            case.q, case.qdot, p._q_lo, p._q_hi, p._v_max, p._a_max, 0.05
+        ),
+        "framework: read inputs and state": lambda: (
+            p._measured.Eval(case.context),
+            case.context.get_continuous_state_vector().CopyToVector(),
+        ),
+    }
+    return {name: time_calls(fn, n, warmup) for name, fn in parts.items()}
+
+
+def bench_diffik(n: int, warmup: int) -> dict:
+    case = PlannerCase(7, 0)
+    dik = DiffIkCase(case)
+    result = dik.step()
+    counter = iter(range(10**9))
+    stats = time_calls(lambda: dik.step(next(counter)), n, warmup)
+    stats["status"] = str(result.status)
+    return stats
+
+
+def hardware_step_cost(scenario, seconds: float) -> float:
+    """Wall seconds per simulated second of the simulated arm alone (fixed commands)."""
+    plant = make_controller_plant(scenario.model)
+    hw = make_hardware_interface(scenario, plant)
+    ctx = hw.CreateDefaultContext()
+    q0 = initial_positions(scenario)
+    hw.set_initial_positions(ctx, q0)
+    hw.GetInputPort("arm.position").FixValue(ctx, q0)
+    hw.GetInputPort("arm.velocity").FixValue(ctx, np.zeros_like(q0))
+    sim = Simulator(hw, ctx)
+    sim.Initialize()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(seconds)
+    return (time.perf_counter() - t0) / seconds
+
+
+def _profile_shares(stats: pstats.Stats, total_s: float, hardware_s: float) -> dict:
+    """Splits profiled wall time by who was called from the framework."""
+    planner_fns = ("_update", "DoCalcTimeDerivatives", "_calc_diagnostics", "_initialize")
+    source_fns = ("_calc_pose", "_calc_velocity", "_calc_obstacles")
+    planner = source = 0.0
+    for (filename, _, name), (_, _, _, cum, _) in stats.stats.items():
+        if filename.endswith("planner.py") and name in planner_fns:
+            planner += cum
+        elif filename.endswith("sources.py") and name in source_fns:
+            source += cum
+    plant = min(hardware_s, max(total_s - planner - source, 0.0))
+    framework = max(total_s - planner - source - plant, 0.0)
+    return {
+        "planner": planner / total_s,
+        "source": source / total_s,
+        "plant_and_bus (C++, measured alone)": plant / total_s,
+        "framework_and_loggers": framework / total_s,
+    }
+
+
+def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_period_s) -> dict:
+    from stap_drake.simulate import run_scenario
+
+    text = None if duration_s is None else f"{{duration_s: {duration_s}}}"
+    scenario = load_scenario(path, scenario_text=text)
+    name = path.stem
+    result = {"scenario": str(path.relative_to(REPO)), "duration_s": scenario.duration_s}
+    runs = {}
+    for label, lp in (("log_every_period", None), ("log_every_10ms", log_period_s)):
+        kwargs = {} if lp is None else {"log_period_s": lp}
+        try:
+            summary = run_scenario(scenario, None, progress=False, **kwargs)
+        except TypeError:  # run_scenario without log_period_s
+            continue
+        runs[label] = {
+            "real_time_factor": summary["real_time_factor"],
+            "wall_time_s": summary["wall_time_s"],
+            "converged": summary.get("converged"),
+            "convergence_time_s": summary.get("convergence_time_s"),
+            "final_position_error_m": summary.get("final_position_error_m"),
+            "null_space_drift_rad": summary.get("null_space_drift_rad"),
+        }
+    result["runs"] = runs
+
+    # Profile (slower than the timed run; only the shares are used).
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    run_scenario(scenario, None, progress=False)
+    prof.disable()
+    total = time.perf_counter() - t0
+    prof.dump_stats(str(out / f"{name}.prof"))
+    stats = pstats.Stats(prof)
+    hardware_s = hardware_step_cost(scenario, min(scenario.duration_s, 2.0)) * scenario.duration_s
+    result["profile"] = {
+        "wall_s": total,
+        "hardware_alone_wall_s": hardware_s,
+        "hardware_alone_real_time_factor": scenario.duration_s / hardware_s,
+        "shares": _profile_shares(stats, total, hardware_s),
+        "file": f"{name}.prof",
+    }
+    text_out = io.StringIO()
+    pstats.Stats(prof, stream=text_out).sort_stats("tottime").print_stats(25)
+    (out / f"{name}_profile.txt").write_text(
+        f"cProfile of {result['scenario']} ({scenario.duration_s} s simulated)\n"
+        f"shares of wall time: {json.dumps(result['profile']['shares'], indent=2)}\n\n"
+        + text_out.getvalue()
+    )
+    return result
+
+
+def bench_scaling(joints, obstacles, n: int, warmup: int) -> list[dict]:
+    rows = []
+    for s in joints:
+        for k in obstacles:
+            case = PlannerCase(s, k, generated=True)
+            stats = time_calls(case.step, n, warmup, before=case.nudge)
+            rows.append({"joints": s, "obstacles": k, **stats})
+    return rows
+
+
+def plot_scaling(rows, path: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    joints = sorted({r["joints"] for r in rows})
+    obstacles = sorted({r["obstacles"] for r in rows})
+    for k in obstacles:
+        sel = [r for r in rows if r["obstacles"] == k]
+        ax1.plot([r["joints"] for r in sel], [r["median_us"] for r in sel], "o-", label=f"{k} obs")
+    for s in joints:
+        sel = [r for r in rows if r["joints"] == s]
+        ax2.plot([r["obstacles"] for r in sel], [r["median_us"] for r in sel], "o-", label=f"{s} j")
+    ax1.set(xlabel="joints", ylabel="planner step, median (µs)", xscale="log", yscale="log")
+    ax2.set(xlabel="obstacles", ylabel="planner step, median (µs)")
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("STAP planner step cost (sta_tanh, generated planar chains)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ report
+def machine() -> dict:
+    info = {"python": platform.python_version(), "platform": platform.platform()}
+    try:
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        for line in lscpu.splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("Model name", "CPU(s)", "Thread(s) per core"):
+                info[key.strip()] = value.strip()
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    try:
+        info["drake"] = importlib.metadata.version("drake")
+    except importlib.metadata.PackageNotFoundError:
+        info["drake"] = "unknown"
+    info["load_average_1min"] = os.getloadavg()[0]
+    return info
+
+
+def _fmt(stats) -> str:
+    return f"{stats['median_us']:.1f} | {stats['p99_us']:.1f} | {stats['max_us']:.1f}"
+
+
+def write_markdown(res: dict, path: Path):
+    m = res["machine"]
+    lines = [
+        "# Benchmark results",
+        "",
+        f"Machine: {m.get('Model name', '?')}, {m.get('CPU(s)', '?')} CPUs; "
+        f"Python {m['python']}, Drake {m['drake']}."
+        + (" **Smoke run: timings are meaningless.**" if res["smoke"] else ""),
+        "",
+        "## Per call (µs)",
+        "",
+        "| what | median | p99 | max |",
+        "|---|---|---|---|",
+    ]
+    for k, r in res["step"].items():
+        lines.append(f"| planner step, sta_tanh, {k} obstacles | {_fmt(r['planner_step'])} |")
+        maths = _fmt(r["planner_maths"])
+        lines.append(f"| planner maths (no framework), {k} obstacles | {maths} |")
+        if "avoidance_compute" in r:
+            lines.append(f"| avoidance.compute, {k} obstacles | {_fmt(r['avoidance_compute'])} |")
+    lines.append(f"| Drake DoDifferentialInverseKinematics | {_fmt(res['drake_diffik'])} |")
+    h = res["headline"]
+    lines += [
+        "",
+        f"**Ratio planner step / Drake diff IK (median, 0 obstacles): {h['ratio_median']:.2f}**; "
+        f"planner step p99 {h['planner_p99_us']:.1f} µs.",
+        "",
+        "## Where one step goes (7 joints, 0 obstacles, µs median)",
+        "",
+        "| piece | median | p99 | max |",
+        "|---|---|---|---|",
+    ]
+    for name, r in res["breakdown"].items():
+        lines.append(f"| {name} | {_fmt(r)} |")
+    lines += ["", "## Closed loop", ""]
+    for name, r in res["closed_loop"].items():
+        if "skipped" in r:
+            lines.append(f"- {name}: skipped ({r['skipped']})")
+            continue
+        for label, run in r["runs"].items():
+            lines.append(
+                f"- {name} ({r['duration_s']} s, {label}): real-time factor "
+                f"**{run['real_time_factor']:.2f}**"
+            )
+        prof = r["profile"]
+        shares = ", ".join(f"{k} {100 * v:.0f}%" for k, v in prof["shares"].items())
+        lines.append(
+            f"  - profile shares: {shares}; the simulated arm alone runs at "
+            f"{prof['hardware_alone_real_time_factor']:.1f}x real time (`{prof['file']}`)"
+        )
+    lines += [
+        "",
+        "## Scaling (planner step, median µs)",
+        "",
+        "![scaling](scaling.png)",
+        "",
+    ]
+    obstacles = sorted({r["obstacles"] for r in res["scaling"]})
+    lines.append("| joints | " + " | ".join(f"{k} obs" for k in obstacles) + " |")
+    lines.append("|---" * (len(obstacles) + 1) + "|")
+    for s in sorted({r["joints"] for r in res["scaling"]}):
+        cells = [
+            f"{r['median_us']:.0f}"
+            for k in obstacles
+            for r in res["scaling"]
+            if r["joints"] == s and r["obstacles"] == k
+        ]
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _check_finite(obj, where="results"):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_finite(v, f"{where}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_finite(v, f"{where}[{i}]")
+    elif isinstance(obj, float) and not math.isfinite(obj):
+        raise ValueError(f"{where} is not finite: {obj}")
+
+
+def run(out: Path, smoke: bool) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    n, warmup = (20, 5) if smoke else (5000, 500)
+    res = {"smoke": smoke, "machine": machine()}
+    res["step"] = {str(k): bench_step(k, n, warmup) for k in (0, 1, 4)}
+    res["breakdown"] = bench_breakdown(n, warmup)
+    res["drake_diffik"] = bench_diffik(n, warmup)
+    step0 = res["step"]["0"]["planner_step"]
+    res["headline"] = {
+        "ratio_median": step0["median_us"] / res["drake_diffik"]["median_us"],
+        "ratio_p99": step0["p99_us"] / res["drake_diffik"]["p99_us"],
+        "planner_median_us": step0["median_us"],
+        "planner_p99_us": step0["p99_us"],
+        "diffik_median_us": res["drake_diffik"]["median_us"],
+    }
+    res["closed_loop"] = {}
+    for path in (FIG8, FIG11):
+        if not path.is_file():
+            res["closed_loop"][path.stem] = {"skipped": f"{path.name} not found"}
+            continue
+        res["closed_loop"][path.stem] = bench_closed_loop(
+            path, out, 0.2 if smoke else None, log_period_s=0.01
+        )
+    joints = (7, 14) if smoke else (7, 14, 28, 56)
+    obstacles = (0, 1) if smoke else (0, 1, 2, 4, 8, 16)
+    res["scaling"] = bench_scaling(joints, obstacles, max(n // 5, 10), max(warmup // 5, 2))
+    plot_scaling(res["scaling"], out / "scaling.png")
+    _check_finite(res)
+    (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    write_markdown(res, out / "results.md")
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true", help="a few iterations (CI)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent), help="output folder")
+    args = ap.parse_args(argv)
+    res = run(Path(args.out), args.smoke)
+    h = res["headline"]
+    print(
+        f"planner step {h['planner_median_us']:.1f} µs median, p99 {h['planner_p99_us']:.1f} µs;"
+        f" Drake diff IK {h['diffik_median_us']:.1f} µs; ratio {h['ratio_median']:.2f}"
+    )
+    for name, r in res["closed_loop"].items():
+        for label, run_ in r.get("runs", {}).items():
+            print(f"{name} {label}: real-time factor {run_['real_time_factor']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

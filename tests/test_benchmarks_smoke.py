@@ -1,0 +1,74 @@
+"""The benchmark runs end to end in --smoke mode (no timing assertions: CI machines vary)."""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+RUN = Path(__file__).resolve().parent.parent / "benchmarks" / "run.py"
+
+
+def _load_benchmark():
+    spec = importlib.util.spec_from_file_location("stap_benchmarks_run", RUN)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _numbers(obj):
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _numbers(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _numbers(v)
+    elif isinstance(obj, float):
+        yield obj
+
+
+def _check_timing(stats, where):
+    for key in ("median_us", "p99_us", "max_us"):
+        value = stats[key]
+        assert math.isfinite(value) and value > 0.0, f"{where}.{key} = {value}"
+    assert stats["median_us"] <= stats["p99_us"] <= stats["max_us"], where
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    assert _load_benchmark().main(["--smoke", "--out", str(out)]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_writes_every_artefact(smoke):
+    out, _ = smoke
+    for name in ("results.json", "results.md", "scaling.png", "fig8.prof", "fig8_profile.txt"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+
+
+def test_results_have_expected_keys_and_finite_positive_timings(smoke):
+    _, res = smoke
+    assert res["smoke"] is True
+    assert set(res["step"]) == {"0", "1", "4"}
+    for k, r in res["step"].items():
+        _check_timing(r["planner_step"], f"step[{k}].planner_step")
+        _check_timing(r["planner_maths"], f"step[{k}].planner_maths")
+    _check_timing(res["drake_diffik"], "drake_diffik")
+    for name, r in res["breakdown"].items():
+        _check_timing(r, f"breakdown[{name}]")
+    h = res["headline"]
+    for key in ("ratio_median", "planner_median_us", "planner_p99_us", "diffik_median_us"):
+        assert math.isfinite(h[key]) and h[key] > 0.0, key
+    fig8 = res["closed_loop"]["fig8"]
+    assert fig8["runs"], "no closed-loop run"
+    for run in fig8["runs"].values():
+        assert math.isfinite(run["real_time_factor"]) and run["real_time_factor"] > 0.0
+    shares = fig8["profile"]["shares"]
+    assert all(0.0 <= v <= 1.0 for v in shares.values())
+    assert res["scaling"], "no scaling rows"
+    for row in res["scaling"]:
+        assert row["joints"] >= 7 and row["obstacles"] >= 0
+        _check_timing(row, f"scaling[{row['joints']}, {row['obstacles']}]")
+    assert all(math.isfinite(x) for x in _numbers(res))
