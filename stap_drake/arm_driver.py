@@ -3,7 +3,8 @@
 It does what a joint driver on a real arm does (drake-iiwa-driver for a KUKA
 iiwa, say): it receives ``lcmt_iiwa_command`` on the command channel, tracks
 the commanded positions with PD servos on its own discrete MultibodyPlant of
-the same URDF (velocity feed-forward from successive commands), and publishes
+the same URDF, interpolating between commands along the velocity of successive
+commands (a first-order hold, as a driver's interpolator does), and publishes
 ``lcmt_iiwa_status`` at its own rate. Its protections:
 
 - it holds its position until the first command (an empty command,
@@ -12,7 +13,7 @@ the same URDF (velocity feed-forward from successive commands), and publishes
 - commanded positions are clamped to the URDF joint limits;
 - a command farther than ``--max-jump-rad`` from the current position is
   refused (the arm keeps tracking the last accepted command);
-- the velocity feed-forward drops to zero when commands stop coming.
+- when commands stop coming it holds still after one command interval.
 
 For tests it can inject faults on its status stream (``--drop``,
 ``--delay-s``, ``--duplicate``, ``--reorder``, ``--pause``,
@@ -72,7 +73,8 @@ class ArmDriver:
         time_step_s: plant time step.
         kp, kd: joint servo gains (N m/rad, N m s/rad).
         max_jump_rad: commands farther than this from the current position are refused.
-        command_timeout_s: velocity feed-forward is zeroed when the last command is older.
+        command_timeout_s: commands further apart get no velocity feed-forward, and the
+            set point is never extrapolated longer than this.
         faults: status faults to inject.
         seed: seed of the fault random generator.
         log: stream for refusal messages (rate-limited), or None.
@@ -119,8 +121,12 @@ class ArmDriver:
         self._context = self._simulator.get_mutable_context()
         plant.SetPositions(self._context, q0)
         plant.get_actuation_input_port().FixValue(self._context, np.zeros(plant.num_actuators()))
+        self._time_step = time_step_s
         self._q_desired = q0.copy()
         self._v_desired = np.zeros(s)
+        # The accepted command being interpolated: q(tau) = q + v (tau - t), for
+        # tau - t up to horizon (the interval between the last two commands).
+        self._ipo = (q0.copy(), np.zeros(s), 0.0, 0.0)
         self._desired_port = plant.get_desired_state_input_port(self._instance)
         self._apply_desired()
         self._simulator.Initialize()
@@ -132,7 +138,6 @@ class ArmDriver:
         self._last_log: dict[str, float] = {}
         self._inbox: list[bytes] = []
         self._last_command: tuple[float, np.ndarray] | None = None  # (utime s, q)
-        self._last_command_time = -math.inf
         self._outbox: collections.deque = collections.deque()  # (due time, bytes)
         self._held_back: bytes | None = None
         self._t = 0.0
@@ -197,10 +202,25 @@ class ArmDriver:
             dt = utime_s - self._last_command[0]
             if 0.0 < dt <= self._command_timeout:
                 v = np.clip((clamped - self._last_command[1]) / dt, -self._v_max, self._v_max)
+        horizon = 0.0
+        if self._last_command is not None:
+            horizon = min(max(utime_s - self._last_command[0], 0.0), self._command_timeout)
         self._last_command = (utime_s, clamped)
-        self._last_command_time = self._t
-        self._q_desired, self._v_desired = clamped, v
+        self._ipo = (clamped, v, self._t, horizon)
         self.counts["commands_accepted"] += 1
+
+    def _interpolate(self, tau: float):
+        # A joint driver interpolates between the sparse commands (KUKA's "ipo"):
+        # first-order hold along the feed-forward for one command interval, then
+        # hold still (commands late or stopped).
+        q, v, t_received, horizon = self._ipo
+        elapsed = tau - t_received
+        if elapsed < horizon:
+            self._q_desired = np.clip(q + v * max(elapsed, 0.0), self._lo, self._hi)
+            self._v_desired = v
+        else:
+            self._q_desired = np.clip(q + v * horizon, self._lo, self._hi)
+            self._v_desired = np.zeros(self.num_joints)
 
     # ------------------------------------------------------------ status
     def _status(self) -> lcmt_iiwa_status:
@@ -212,7 +232,7 @@ class ArmDriver:
         m.num_joints = s
         m.joint_position_measured = list(q)
         m.joint_velocity_estimated = list(v)
-        m.joint_position_commanded = list(self._q_desired)
+        m.joint_position_commanded = list(self._ipo[0])
         m.joint_position_ipo = list(self._q_desired)
         m.joint_torque_measured = list(tau)
         m.joint_torque_commanded = list(tau)
@@ -274,10 +294,12 @@ class ArmDriver:
         inbox, self._inbox[:] = list(self._inbox), []
         for data in inbox:
             self._take_command(data)
-        if t - self._last_command_time > self._command_timeout and np.any(self._v_desired):
-            self._v_desired = np.zeros(self.num_joints)
-        self._apply_desired()
-        self._simulator.AdvanceTo(max(t, self._context.get_time()))
+        # Step the plant one time step at a time so the servo set point moves smoothly.
+        h = self._time_step
+        while self._context.get_time() + h <= t + 1e-9:
+            self._interpolate(self._context.get_time())
+            self._apply_desired()
+            self._simulator.AdvanceTo(self._context.get_time() + h)
         if publish:
             self._send_status()
         self._flush()
@@ -342,7 +364,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--command-timeout-s",
         type=float,
         default=0.1,
-        help="zero the velocity feed-forward when commands are older than this",
+        help="longest command interval that is interpolated (s)",
     )
     g = parser.add_argument_group("fault injection (status stream)")
     g.add_argument(

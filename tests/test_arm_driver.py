@@ -87,10 +87,10 @@ def test_tracks_a_moving_command_with_velocity_feed_forward():
     np.testing.assert_allclose(b.driver.position(), q_cmd(b.t - 0.005), atol=3e-3)
     np.testing.assert_allclose(b.driver.velocity(), rate, atol=0.05)
     assert b.driver.counts["commands_accepted"] == 200
-    # Commands stop: the feed-forward is dropped and the arm stops where it was sent.
+    # Commands stop: the set point is extrapolated for one command interval, then held.
     last = q_cmd(b.t - 0.005)
     b.run(0.5)
-    np.testing.assert_allclose(b.driver.position(), last, atol=1e-3)
+    np.testing.assert_allclose(b.driver.position(), last + rate * 0.005, atol=1e-3)
     np.testing.assert_allclose(b.driver.velocity(), 0.0, atol=1e-3)
 
 
