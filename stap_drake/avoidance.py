@@ -96,6 +96,14 @@ class ClearanceModel:
                 self._obs_index[gid] = i
         self._inspector = inspector
         self.num_obstacles = len(self._bodies)
+        # Model-only lookups, cached: geometry id -> (body, X_BG).
+        self._geometry_body = {
+            gid: (
+                plant.GetBodyFromFrameId(inspector.GetFrameId(gid)),
+                inspector.GetPoseInFrame(gid),
+            )
+            for gid in arm_ids + obs_ids
+        }
         # Velocity indices of the arm's joints in the full (arm + obstacles) plant.
         self._arm_v = [
             j
@@ -118,8 +126,18 @@ class ClearanceModel:
         self.set_configuration(q_arm, obstacles_rows)
         query = self.plant.get_geometry_query_input_port().Eval(self._plant_context)
         pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
-        best: list[ClosestPoint | None] = [None] * self.num_obstacles
+        # First the winner per obstacle from ids and distances only (cheap),
+        # then the witness geometry for the winners alone.
+        winner: list = [None] * self.num_obstacles
         for pair in pairs:
+            id_obs = pair.id_B if pair.id_A in self._arm_ids else pair.id_A
+            i = self._obs_index[id_obs]
+            if winner[i] is None or pair.distance < winner[i].distance:
+                winner[i] = pair
+        best: list[ClosestPoint | None] = [None] * self.num_obstacles
+        for i, pair in enumerate(winner):
+            if pair is None:
+                continue
             # nhat_BA_W points out of B towards A, also in penetration.
             if pair.id_A in self._arm_ids:
                 id_arm, id_obs, p_GA, p_GB = pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb
@@ -127,16 +145,11 @@ class ClearanceModel:
             else:
                 id_arm, id_obs, p_GA, p_GB = pair.id_B, pair.id_A, pair.p_BCb, pair.p_ACa
                 n_away = -np.array(pair.nhat_BA_W)
-            i = self._obs_index[id_obs]
-            if best[i] is not None and best[i].distance <= pair.distance:
-                continue
-            X_BG_arm = self._inspector.GetPoseInFrame(id_arm)
-            body = self.plant.GetBodyFromFrameId(self._inspector.GetFrameId(id_arm))
-            p_BA = X_BG_arm.multiply(p_GA)
+            body, X_BG = self._geometry_body[id_arm]
+            p_BA = X_BG.multiply(p_GA)
             X_WB = body.EvalPoseInWorld(self._plant_context)
-            obs_body = self._bodies[i]
-            X_WO = obs_body.EvalPoseInWorld(self._plant_context)
-            p_WB = X_WO.multiply(self._inspector.GetPoseInFrame(id_obs).multiply(p_GB))
+            X_WO = self._bodies[i].EvalPoseInWorld(self._plant_context)
+            p_WB = X_WO.multiply(self._geometry_body[id_obs][1].multiply(p_GB))
             best[i] = ClosestPoint(
                 float(pair.distance), X_WB.multiply(p_BA), p_WB, body.index(), p_BA, n_away
             )
@@ -200,7 +213,7 @@ class Avoidance:
                 k_lit = (p.d_m_m / max(cp.distance, 1e-9)) ** 2 - 1.0 if cp.distance > 0 else np.inf
                 k_o = p.max_avoidance_gain * np.tanh(k_lit / p.max_avoidance_gain)
                 priority = max(
-                    priority, float(np.clip(1.0 - cp.distance / (0.5 * p.d_m_m), 0.0, 1.0)) ** 2
+                    priority, float(np.clip(1.0 - cp.distance / (p.priority_fraction * p.d_m_m), 0.0, 1.0)) ** 2
                 )
             else:
                 k_o = laws.avoidance_gain(cp.distance, p.d_m_m)

@@ -96,6 +96,9 @@ class PlannerParams:
     #: Robust form: bound on ||v|| (rad/s) and on k_o.
     max_avoidance_speed_rad_s: float = 1.5
     max_avoidance_gain: float = 20.0
+    #: Robust form: avoidance priority gamma rises from 0 at
+    #: ``priority_fraction * d_m`` to 1 at contact.
+    priority_fraction: float = 0.5
 
     def resolved(self) -> dict:
         """The three robust switches after applying ``form``."""
@@ -323,12 +326,21 @@ class StapPlanner(LeafSystem):
         )
         J_star = laws.dls_inverse(Js, p.lambda_sq, weights)
 
-        v, k_o, clearance = zeros, 0.0, np.inf
+        v, k_o, clearance, gamma = zeros, 0.0, np.inf, 0.0
         if self._avoidance is not None and self._num_obstacles > 0:
             obstacles = np.reshape(obstacles, (-1, OBSTACLE_STRIDE))
-            v, k_o, clearance = self._avoidance.compute(q, obstacles)
-        null_term = v - p.eta_d * qdot if sw_["null_space_damping"] else v
-        beta = J_star @ alpha + null_term - J_star @ (Js @ null_term)
+            term = self._avoidance.compute(q, obstacles)
+            v, k_o, clearance, gamma = term.v, term.k_o, term.clearance, term.priority
+        if sw_["null_space_damping"]:
+            # v is a joint velocity: compare it with qdot on the same eta_d scale
+            # as the task term, so that beta = 0 means N qdot = N v exactly.
+            null_term = p.eta_d * (v - qdot)
+        else:
+            null_term = v
+        # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
+        # obstacle about to touch): avoidance takes priority over tracking.
+        task = (1.0 - gamma) * (J_star @ alpha)
+        beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
 
         varrho = laws.s_function(
             float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), p.eta_d, p.epsilon

@@ -124,6 +124,7 @@ def run_scenario(
         series["target_pose"],
         track_attitude=scenario.track_attitude,
     )
+    summary.update(obstacle_metrics(scenario, series))
     summary["wall_time_s"] = wall
     summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
     summary["law"] = scenario.planner.law
@@ -149,3 +150,45 @@ def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:
         built.visualizer.StopRecording()
         built.visualizer.PublishRecording()
         (out / "recording.html").write_text(meshcat.StaticHtml())
+
+
+def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
+    """Clearance and moving-target tracking metrics (empty without obstacles).
+
+    The clearance is recomputed from the logged measured joints and obstacle
+    states with SceneGraph signed distances (independent of what the planner
+    saw), so ``collided`` means real penetration of arm and obstacle geometry.
+    """
+    from stap_drake.avoidance import ClearanceModel, obstacle_rows
+
+    out = {}
+    t, ee, tgt = series["t"], series["ee_pose"], series["target_pose"]
+    err = np.linalg.norm(tgt[:, :2] - ee[:, :2], axis=1)
+    moving = np.r_[False, np.linalg.norm(np.diff(tgt[:, :2], axis=0), axis=1) > 1e-9]
+    start = np.flatnonzero(err < 1e-3)
+    if not len(start):
+        start = np.flatnonzero(err < 1e-2)
+    window = moving.copy()
+    if len(start):
+        window[: start[0]] = False
+    else:
+        window[:] = False
+    out["tracking_rms_error_m"] = (
+        float(np.sqrt(np.mean(err[window] ** 2))) if window.any() else None
+    )
+    out["tracking_max_error_m"] = float(np.max(err[window])) if window.any() else None
+    if not scenario.obstacles:
+        return out
+    model = ClearanceModel(scenario)
+    d = np.array(
+        [
+            model.min_distance(q, obstacle_rows(o))
+            for q, o in zip(series["q"], series["obstacles"], strict=True)
+        ]
+    )
+    series["clearance_true_m"] = d
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    out["min_clearance_m"] = float(np.min(d))
+    out["collided"] = bool(np.any(d < 0.0))
+    out["time_within_critical_distance_s"] = float(np.sum(d < scenario.planner.d_m_m) * dt)
+    return out
