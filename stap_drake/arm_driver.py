@@ -505,7 +505,11 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="stap-drake arm-driver", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="stap-drake arm-driver",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -23,6 +23,13 @@ guard before the bus: commands are finite, inside the URDF limits and within
 the first valid status. ``lcmt_iiwa_command`` has no velocity field, so
 ``arm.velocity`` is checked but not sent; a driver derives its velocity
 feed-forward from successive positions (as ``stap-drake arm-driver`` does).
+
+A runner starts with :func:`make_lcm_run_hooks`: it waits for the first valid
+status (:func:`wait_for_first_status`) and seeds the gate with it
+(:func:`seed_first_status`), so the planner starts from the real position.
+Run it paced in real time: the watchdog counts in the diagram's clock.
+:func:`summarize_status_age`, :func:`hardware_counters` and
+:class:`DeadlineMonitor` measure a run. See docs/HARDWARE.md.
 """
 
 from __future__ import annotations
@@ -39,6 +46,10 @@ from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.manipulation import IiwaCommandSender, IiwaControlMode, IiwaStatusReceiver
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+
+# _Serializer_[T] is the C++ serializer that LcmSubscriberSystem.Make(...,
+# use_cpp_serializer=True) builds; the gate needs it to hand IiwaStatusReceiver
+# a C++ lcmt_iiwa_status after checking the message in Python.
 from pydrake.systems.lcm import (
     LcmInterfaceSystem,
     LcmPublisherSystem,

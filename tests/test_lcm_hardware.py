@@ -512,6 +512,9 @@ def _run_against_driver(url, driver_args, *, duration_s=2.0, offset_rad=0.15):
         seed_first_status(hw, context, first)
         simulator = Simulator(diagram, context)
         simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()
+        # The driver's clock started about when it sent ``first`` (same host clock).
+        ahead_s = time.time() - first.utime * 1e-6
         simulator.AdvanceTo(duration_s)
         context = simulator.get_context()
         result = {name: log.FindLog(context) for name, log in logs.items()}
@@ -519,7 +522,7 @@ def _run_against_driver(url, driver_args, *, duration_s=2.0, offset_rad=0.15):
         result["driver"] = driver.stop()
     finally:
         driver.kill()
-    result.update(config=config, plant=plant, target=target, q_start=q_start)
+    result.update(config=config, plant=plant, target=target, q_start=q_start, ahead_s=ahead_s)
     return result
 
 
@@ -593,7 +596,8 @@ def test_stale_status_goes_invalid_then_recovers(udpm_url_factory, fault, reason
     assert stale.size > 0, "status_valid never dropped during the fault"
     # 0.7 s without valid status, of which the first 0.2 s (the timeout) still count as fresh.
     assert 0.3 < stale.size * r["config"].bus_period_s < 0.75
-    assert 0.6 < stale[0] < 1.0
+    expected = 0.5 + r["config"].status_timeout_s - r["ahead_s"]  # in simulation time
+    assert abs(stale[0] - expected) < 0.1
     age = r["arm.status_age_s"].data()[0]
     assert age[valid == 0.0].min() > r["config"].status_timeout_s - 1e-9
     if reason is None:
@@ -619,15 +623,23 @@ def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
         f"status_channel: {config.status_channel}, status_timeout_s: 0.2}}}}"
     )
     scenario = load_scenario(os.path.join(REPO, "diagrams", "fig8.yaml"), scenario_text=text)
-    driver = _Driver(config, "--pause", "1.0", "0.6")
+    lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
+    drivers = []
+
+    def before_start(built, context):
+        # Start the driver only now, so that its clock (and the pause window)
+        # starts with the simulation rather than while the diagram is built.
+        drivers.append(_Driver(config, "--pause", "1.0", "0.6"))
+        wait_and_seed(built, context)
+
     try:
-        lcm, before_start = make_lcm_run_hooks(scenario.hardware)
         summary = run_scenario(
             scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
         )
-        report = driver.stop()
+        report = drivers[0].stop()
     finally:
-        driver.kill()
+        for driver in drivers:
+            driver.kill()
     log = summary["log"]
     age, q, q_d = log["status_age_s"], log["q"], log["q_d"]
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(q_d))
