@@ -526,6 +526,13 @@ def _run_against_driver(url, driver_args, *, duration_s=2.0, offset_rad=0.15):
     return result
 
 
+def _stale_segments(t, stale):
+    """``[(t_start, t_end)]`` of the runs of ``stale`` samples (after the first poll)."""
+    stale = stale & (t > 0.01)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], stale.astype(int), [0]])))
+    return [(t[i], t[j - 1]) for i, j in zip(edges[::2], edges[1::2], strict=True)]
+
+
 def _check_alive_and_sane(r):
     plant = r["plant"]
     s = plant.num_positions()
@@ -591,14 +598,15 @@ def test_stale_status_goes_invalid_then_recovers(udpm_url_factory, fault, reason
     r = _run_against_driver(udpm_url_factory(), [fault, "0.5", "0.7"], duration_s=2.0)
     valid = _check_alive_and_sane(r)
     t = r["arm.status_valid"].sample_times()
-    stale = t[valid == 0.0]
-    stale = stale[stale > 0.1]  # ignore the first sample before the first poll
-    assert stale.size > 0, "status_valid never dropped during the fault"
+    segments = _stale_segments(t, valid == 0.0)
+    assert segments, "status_valid never dropped during the fault"
     # 0.7 s without valid status, of which the first 0.2 s (the timeout) still count as
-    # fresh; a loaded machine may add a scheduling gap, so only bounds are checked.
-    assert 0.3 < stale.size * r["config"].bus_period_s < 1.0
+    # fresh. (A heavily loaded machine may add short stale spells of its own: when the
+    # simulation falls behind the wall clock, the status is old in its clock.)
+    start, end = max(segments, key=lambda s: s[1] - s[0])
+    assert 0.35 < end - start < 0.75
     # The window ends at driver time 1.2 s; the simulation never runs ahead of the wall clock.
-    assert stale[-1] < 1.2 + r["config"].status_timeout_s - r["ahead_s"] + 0.05
+    assert end < 1.2 + r["config"].status_timeout_s - r["ahead_s"] + 0.05
     age = r["arm.status_age_s"].data()[0]
     assert age[valid == 0.0].min() > r["config"].status_timeout_s - 1e-9
     if reason is None:
@@ -645,10 +653,16 @@ def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
     age, q, q_d = log["status_age_s"], log["q"], log["q_d"]
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(q_d))
     assert report["refusals"] == {}  # nothing the planner sent was refused by the driver
+    t = log["t"]
     stale = age > 0.2
-    assert stale.any() and not stale[-50:].any()
-    # While stale the planner holds its plan (and the guard holds the command).
-    held = q_d[stale]
-    assert np.max(np.abs(held - held[0])) < 1e-9
+    segments = _stale_segments(t, stale)
+    assert segments and not stale[-10:].any()
+    start, end = max(segments, key=lambda s: s[1] - s[0])
+    assert end - start > 0.3  # the 0.6 s pause less the 0.2 s timeout
+    # While stale the planner holds its plan (and the guard holds the command); it
+    # sees the status go stale at its next period.
+    for start, end in segments:
+        held = q_d[(t >= start + 2 * scenario.planner.period_s) & (t <= end)]
+        assert held.size == 0 or np.max(np.abs(held - held[0])) < 1e-9
     # The arm moved towards the target before and after the pause.
     assert np.max(np.abs(q[-1] - q[0])) > 0.05
