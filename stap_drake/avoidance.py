@@ -213,7 +213,9 @@ class Avoidance:
                 k_lit = (p.d_m_m / max(cp.distance, 1e-9)) ** 2 - 1.0 if cp.distance > 0 else np.inf
                 k_o = p.max_avoidance_gain * np.tanh(k_lit / p.max_avoidance_gain)
                 priority = max(
-                    priority, float(np.clip(1.0 - cp.distance / (p.priority_fraction * p.d_m_m), 0.0, 1.0)) ** 2
+                    priority,
+                    float(np.clip(1.0 - cp.distance / (p.priority_fraction * p.d_m_m), 0.0, 1.0))
+                    ** 2,
                 )
             else:
                 k_o = laws.avoidance_gain(cp.distance, p.d_m_m)

@@ -5,9 +5,11 @@ import json
 import sys
 from pathlib import Path
 
+from stap_drake.hardware_lcm import HardwareError
 from stap_drake.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
+EXIT_HARDWARE = 3
 
 
 def _add_scenario_args(p: argparse.ArgumentParser):
@@ -42,6 +44,11 @@ def cmd_simulate(args) -> int:
         from stap_drake.lcm_run import prepare_lcm_run
 
         lcm, before_start = prepare_lcm_run(scenario)
+        if not args.realtime:
+            # The bus watchdog counts in the diagram's clock: a run faster than
+            # the wall clock would see every status as stale.
+            args.realtime = 1.0
+            print("LCM backend: pacing at --realtime 1.0", file=sys.stderr)
     summary = run_scenario(
         scenario,
         args.out,
@@ -104,6 +111,9 @@ def main(argv=None) -> int:
     except ScenarioError as e:
         print(f"stap-drake: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except HardwareError as e:
+        print(f"stap-drake: hardware error: {e}", file=sys.stderr)
+        return EXIT_HARDWARE
     except KeyboardInterrupt:
         print("stap-drake: interrupted", file=sys.stderr)
         return 130

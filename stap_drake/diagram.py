@@ -37,6 +37,7 @@ class BuiltDiagram:
     controller_plant: object
     logs: dict[str, VectorLogSink]
     visualizer: MeshcatVisualizer | None
+    deadline_monitor: object = None
 
 
 def build_diagram(
@@ -45,6 +46,7 @@ def build_diagram(
     meshcat: Meshcat | None = None,
     lcm=None,
     log_period_s: float | None = None,
+    realtime_rate: float | None = None,
 ) -> BuiltDiagram:
     """Builds the planner diagram for ``scenario``.
 
@@ -53,6 +55,7 @@ def build_diagram(
         meshcat: where to draw, or None for no visualisation.
         lcm: a ``DrakeLcm`` for the LCM hardware backend.
         log_period_s: sampling period of the loggers (default: planner period).
+        realtime_rate: for paced runs, adds a deadline monitor at this rate.
 
     Returns:
         A :class:`BuiltDiagram`.
@@ -151,9 +154,19 @@ def build_diagram(
             hardware.GetOutputPort("arm.position_measured"), marks.GetInputPort("arm_positions")
         )
 
+    deadline_monitor = None
+    if realtime_rate:
+        from stap_drake.hardware_lcm import DeadlineMonitor
+
+        deadline_monitor = builder.AddSystem(
+            DeadlineMonitor(params.period_s, realtime_rate=realtime_rate)
+        )
+
     diagram = builder.Build()
     diagram.set_name("stap_drake")
-    return BuiltDiagram(diagram, planner, hardware, source, controller_plant, logs, visualizer)
+    return BuiltDiagram(
+        diagram, planner, hardware, source, controller_plant, logs, visualizer, deadline_monitor
+    )
 
 
 def initial_positions(scenario: Scenario) -> np.ndarray:

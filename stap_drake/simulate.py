@@ -12,7 +12,7 @@ from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
 from stap_drake.kinematics import ArmKinematics
 from stap_drake.metrics import summarize
-from stap_drake.scenario import Scenario
+from stap_drake.scenario import LcmHardware, Scenario
 
 
 def _progress(frac: float, wall: float, stream=sys.stderr):
@@ -53,7 +53,9 @@ def run_scenario(
     Returns:
         The summary dict; its ``"log"`` entry holds the time series.
     """
-    built = build_diagram(scenario, meshcat=meshcat, lcm=lcm, log_period_s=log_period_s)
+    built = build_diagram(
+        scenario, meshcat=meshcat, lcm=lcm, log_period_s=log_period_s, realtime_rate=realtime
+    )
     diagram = built.diagram
     context = diagram.CreateDefaultContext()
     q0 = initial_positions(scenario)
@@ -125,6 +127,14 @@ def run_scenario(
         track_attitude=scenario.track_attitude,
     )
     summary.update(obstacle_metrics(scenario, series))
+    if built.deadline_monitor is not None:
+        summary.update(
+            built.deadline_monitor.summary(built.deadline_monitor.GetMyContextFromRoot(context))
+        )
+    if isinstance(scenario.hardware, LcmHardware):
+        from stap_drake.lcm_run import lcm_metrics
+
+        summary.update(lcm_metrics(scenario, built, context, series))
     summary["wall_time_s"] = wall
     summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
     summary["law"] = scenario.planner.law
