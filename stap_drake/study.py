@@ -44,10 +44,12 @@ METRICS = (
     ("final_attitude_error_rad", "final e_phi (rad)", 1.0),
     ("null_space_drift_rad", "null drift (rad)", 1.0),
 )
-#: Columns shown only when some run reports them (scenarios with obstacles).
+#: Columns shown only when some run reports them (obstacles, moving targets).
 OBSTACLE_METRICS = (
     ("min_clearance_m", "min clearance (mm)", 1e3),
     ("collided", "collided", None),
+    ("time_within_critical_distance_s", "t within d_m (s)", 1.0),
+    ("tracking_rms_error_m", "tracking RMS (mm)", 1e3),
 )
 
 
@@ -300,7 +302,7 @@ def metric_columns(records: list[dict]):
     """The metric columns to show (obstacle ones only if some run reports them)."""
     cols = list(METRICS)
     for key, header, scale in OBSTACLE_METRICS:
-        if any(r["summary"] and key in r["summary"] for r in records):
+        if any(r["summary"] and r["summary"].get(key) is not None for r in records):
             cols.append((key, header, scale))
     return cols
 
