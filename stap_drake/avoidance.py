@@ -11,8 +11,10 @@ with ``xdot_o`` pointing from the obstacle to the arm and
 ``||xdot_o|| = max(escape_speed_factor ||xdot_obs||, min_escape_speed)``,
 which is larger than the obstacle's speed as eq. 3 asks.
 
-Several obstacles: their pushes are summed (each acts on its own closest
-point); the planner projects the sum into the task's null space.
+Several obstacles: the literal form sums the pushes of eq. 3 (each acting on
+its own closest point); the robust form solves for all close points at once
+with one stacked DLS inverse, so one push cannot drive another link into its
+obstacle. The planner projects ``v`` into the task's null space.
 
 ``avoidance_form: literal`` uses eq. 3 as printed: ``k_o`` grows without bound
 (inf at contact). ``robust`` (default) bounds ``k_o`` smoothly by
@@ -53,6 +55,7 @@ class ClosestPoint:
     body_index: object  # arm body holding p_WA
     p_BA: np.ndarray  # the point in that body's frame
     n_away_W: np.ndarray  # unit normal from the obstacle towards the arm, world
+    axis_W: np.ndarray  # the link's x axis (along the link), world
 
 
 class ClearanceModel:
@@ -151,7 +154,13 @@ class ClearanceModel:
             X_WO = self._bodies[i].EvalPoseInWorld(self._plant_context)
             p_WB = X_WO.multiply(self._geometry_body[id_obs][1].multiply(p_GB))
             best[i] = ClosestPoint(
-                float(pair.distance), X_WB.multiply(p_BA), p_WB, body.index(), p_BA, n_away
+                float(pair.distance),
+                X_WB.multiply(p_BA),
+                p_WB,
+                body.index(),
+                p_BA,
+                n_away,
+                X_WB.rotation().matrix()[:, 0],
             )
         return best
 
@@ -206,6 +215,7 @@ class Avoidance:
         points = self._model.closest_points(q, obstacles_rows, self._reach)
         ds = [cp.distance for cp in points if cp is not None]
         clearance = min(ds) if ds else np.inf
+        J_rows, xdot_rows = [], []
         for cp, row in zip(points, obstacles_rows, strict=True):
             if cp is None or cp.distance >= p.d_m_m:
                 continue
@@ -219,26 +229,44 @@ class Avoidance:
                 )
             else:
                 k_o = laws.avoidance_gain(cp.distance, p.d_m_m)
-            away = cp.n_away_W.copy()
-            away[2] = 0.0  # planar arm: push within the plane
-            n = np.linalg.norm(away)
-            if not n > 1e-9:  # degenerate normal: push away from the obstacle centre
-                away = cp.p_WA - row[:3]
-                away[2] = 0.0
-                n = np.linalg.norm(away)
-                if not n > 1e-9:
-                    continue
             speed = max(p.escape_speed_factor * np.linalg.norm(row[3:5]), p.min_escape_speed_m_s)
-            xdot_o = (speed / n) * away[:2] / self._unit
+            xdot_o = speed * _in_plane_escape(cp, row) / self._unit
             J_o = self._model.point_jacobian(cp)[:2] / self._unit
-            v = v + k_o * (laws.dls_inverse(J_o, p.lambda_sq) @ xdot_o)
+            if self._robust:
+                J_rows.append(J_o)
+                xdot_rows.append(k_o * xdot_o)
+            else:
+                # Eq. 3 per obstacle, pushes summed.
+                v = v + k_o * (laws.dls_inverse(J_o, p.lambda_sq) @ xdot_o)
             k_max = max(k_max, k_o)
+        if J_rows:
+            # All close points at once (stacked DLS): one obstacle's push must not
+            # drive another link into its own obstacle, as summed pushes can.
+            v = laws.dls_inverse(np.vstack(J_rows), p.lambda_sq) @ np.concatenate(xdot_rows)
         if self._robust:
             nv = np.linalg.norm(v)
             vmax = p.max_avoidance_speed_rad_s
             if nv > 1e-12:
                 v = v * (vmax * np.tanh(nv / vmax) / nv)
         return AvoidanceTerm(v, float(k_max), float(clearance), float(priority))
+
+
+def _in_plane_escape(cp: ClosestPoint, row) -> np.ndarray:
+    """Unit direction, in the arm's plane, that takes the arm point away from the obstacle.
+
+    Normally the contact normal. When it is out of the plane (the obstacle's
+    centre on a link's axis, deep penetration) the push is perpendicular to
+    the link, on the side the obstacle is not moving towards.
+    """
+    n = cp.n_away_W[:2]
+    if np.linalg.norm(n) > 0.3:
+        return n / np.linalg.norm(n)
+    a = cp.axis_W[:2]
+    perp = np.array([-a[1], a[0]]) / max(np.linalg.norm(a), 1e-12)
+    side = cp.p_WA[:2] - row[:2]
+    if abs(np.dot(side, perp)) > 1e-6:
+        return perp * np.sign(np.dot(side, perp))
+    return -perp if np.dot(row[3:5], perp) > 0 else perp
 
 
 def make_avoidance(scenario: Scenario, controller_plant=None):

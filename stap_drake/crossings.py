@@ -24,8 +24,8 @@ from stap_drake.scenario import ConstantVelocity, ObstacleSpec, Scenario, Sphere
 
 START_Q_DEG = [-5.0, 5, 5, 10, 10, 20, 20]
 OBSTACLE_RADIUS_M = 0.010
-APPROACH_M = 0.12  # obstacle starts this far before the crossed point
-START_CLEARANCE_M = 0.08  # ... and at least this far from every link
+APPROACH_M = 0.16  # obstacle starts this far before the crossed point
+START_CLEARANCE_M = 0.06  # ... and at least this far from every link
 RECOVERY_S = 2.0
 
 
@@ -52,7 +52,9 @@ def make_crossings(n: int = 20, seed: int = 0, *, speed_range=(0.03, 0.10)) -> l
     clearance = ClearanceModel(_probe_scenario())
     rng = np.random.default_rng(seed)
     out = []
-    while len(out) < n:
+    for _ in range(1000 * n):
+        if len(out) == n:
+            break
         link = int(rng.integers(2, 7))  # links 2..6: the redundant middle of the chain
         frac = float(rng.uniform(0.2, 0.8))
         p = kin.positions_of_points(
@@ -89,6 +91,8 @@ def make_crossings(n: int = 20, seed: int = 0, *, speed_range=(0.03, 0.10)) -> l
         ]
         s.planner = dataclasses.replace(s.planner, lambda_sq=3.0)
         out.append(s)
+    if len(out) < n:
+        raise RuntimeError(f"could only generate {len(out)} of {n} crossings")
     return out
 
 

@@ -1,0 +1,142 @@
+"""Obstacle avoidance: SceneGraph clearance, eq. 3, safety of the commands.
+
+Tolerances: SceneGraph's sphere-capsule distance is closed form, so it must
+match the hand computation to 1e-9 m (we allow 1e-7 m for the witness
+points' round-off through three frame transforms); finite-difference
+Jacobians are compared to 1e-6 (central differences, h = 1e-6 rad, truncation
+error O(h^2) times link lengths below 1 m).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stap_drake import laws
+from stap_drake.avoidance import Avoidance, ClearanceModel, obstacle_rows
+from stap_drake.hardware import make_controller_plant
+from stap_drake.kinematics import ArmKinematics
+from stap_drake.models import LINK_RADIUS_M, PLANAR7_LINK_LENGTHS_M
+from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, Static
+from stap_drake.simulate import run_scenario
+
+R_OBS = 0.01
+
+
+def _scenario_with(points, **planner):
+    s = Scenario()
+    s.obstacles = [
+        ObstacleSpec(name=f"o{i}", shape=Sphere(R_OBS), motion=Static(list(p)))
+        for i, p in enumerate(points)
+    ]
+    s.planner = dataclasses.replace(s.planner, **planner)
+    return s
+
+
+def _joint_points(q):
+    """Hand FK: base, every joint and the tip of the chain (x, y)."""
+    c = np.cumsum(q)
+    steps = np.c_[np.cos(c), np.sin(c)] * np.asarray(PLANAR7_LINK_LENGTHS_M)[:, None]
+    return np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)])
+
+
+def _hand_clearance(q, p_obs):
+    """Sphere (centre p_obs, radius R_OBS) to the link capsules, by hand."""
+    pts = _joint_points(q)
+    best = np.inf
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        ab = b - a
+        s = np.clip(np.dot(p_obs - a, ab) / np.dot(ab, ab), 0.0, 1.0)
+        best = min(best, np.linalg.norm(p_obs - (a + s * ab)) - LINK_RADIUS_M - R_OBS)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_clearance_matches_hand_computation(seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-1.2, 1.2, 7)
+    p = rng.uniform([-0.2, -0.2], [0.5, 0.5])
+    model = ClearanceModel(_scenario_with([[p[0], p[1], 0.0]]))
+    rows = obstacle_rows([p[0], p[1], 0.0, 0, 0, 0, R_OBS])
+    assert model.min_distance(q, rows) == pytest.approx(_hand_clearance(q, p), abs=1e-9)
+    (cp,) = model.closest_points(q, rows)
+    # The witness points lie on the surfaces: |p_WB - p_obs| = R_OBS.
+    assert np.linalg.norm(cp.p_WB[:2] - p) == pytest.approx(R_OBS, abs=1e-7)
+    assert np.linalg.norm(cp.p_WA - cp.p_WB) == pytest.approx(abs(cp.distance), abs=1e-7)
+
+
+def test_point_jacobian_matches_finite_differences():
+    q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
+    model = ClearanceModel(_scenario_with([[0.3, 0.1, 0.0]]))
+    rows = obstacle_rows([0.3, 0.1, 0.0, 0, 0, 0, R_OBS])
+    (cp,) = model.closest_points(q, rows)
+    J = model.point_jacobian(cp)
+    kin = ArmKinematics(make_controller_plant())
+    name = model.plant.get_body(cp.body_index).name()
+    h = 1e-6
+    J_fd = np.zeros((3, 7))
+    for i in range(7):
+        dq = np.zeros(7)
+        dq[i] = h
+        up = kin.positions_of_points(q + dq, [name], [cp.p_BA])[0]
+        down = kin.positions_of_points(q - dq, [name], [cp.p_BA])[0]
+        J_fd[:, i] = (up - down) / (2 * h)
+    np.testing.assert_allclose(J, J_fd, atol=1e-6)
+
+
+def test_avoidance_is_invisible_to_the_end_effector_at_lambda_zero():
+    """Proposition of the paper: with lambda = 0 the null-space push moves no EE."""
+    q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
+    s = _scenario_with([[0.25, 0.05, 0.0]])
+    term = Avoidance(s).compute(q, obstacle_rows([0.25, 0.05, 0.0, 0, 0, 0, R_OBS]))
+    assert np.linalg.norm(term.v) > 0.1  # the obstacle is inside d_m: a real push
+    _, J = ArmKinematics(make_controller_plant()).pose_and_jacobian(q)
+    Js = np.diag([1e3, 1e3, 1.0]) @ J
+    J_star = laws.dls_inverse(Js, 0.0, laws.joint_limit_weights(q, -2.96, 2.96))
+    null_push = term.v - J_star @ (Js @ term.v)
+    # Relative to the push itself, the EE velocity it causes is round-off.
+    assert np.linalg.norm(Js @ null_push) < 1e-9 * np.linalg.norm(Js @ term.v) + 1e-12
+    # ... while with lambda > 0 the projector is only approximate (and the test can fail).
+    J_star_d = laws.dls_inverse(Js, 3.0)
+    leak = Js @ (term.v - J_star_d @ (Js @ term.v))
+    assert np.linalg.norm(leak) > 1e3 * np.linalg.norm(Js @ null_push)
+
+
+def test_literal_gain_is_unbounded_and_robust_gain_is_not():
+    d_m = 0.08
+    assert laws.avoidance_gain(0.0, d_m) > 1e15  # eq. 3 as printed: infinite at contact
+    q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
+    p = _joint_points(q)[3] + np.array([0.0, 0.005])  # penetrating joint 3
+    row = obstacle_rows([p[0], p[1], 0.0, 0, 0, 0, R_OBS])
+    robust = Avoidance(_scenario_with([[p[0], p[1], 0.0]])).compute(q, row)
+    assert robust.clearance < 0
+    assert np.all(np.isfinite(robust.v)) and np.linalg.norm(robust.v) <= 1.5 + 1e-9
+    literal = Avoidance(_scenario_with([[p[0], p[1], 0.0]], avoidance_form="literal"))
+    term = literal.compute(q, row)
+    assert term.k_o > 1e3  # the literal gain explodes near contact
+
+
+@pytest.fixture(scope="module")
+def touching_run():
+    """An obstacle spawned inside link 3: the commands stay finite and in limits."""
+    q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
+    p = _joint_points(q)[2] + 0.5 * (_joint_points(q)[3] - _joint_points(q)[2])
+    s = _scenario_with([[p[0], p[1], 0.0]])
+    s.q0_deg = [-5.0, 5, 5, 10, 10, 20, 20]
+    s.duration_s = 1.5
+    return s, run_scenario(s, None, progress=False)
+
+
+def test_obstacle_spawned_touching_gives_finite_limited_commands(touching_run):
+    s, r = touching_run
+    log = r["log"]
+    plant = make_controller_plant()
+    for key in ("q_d", "qdot_d", "u", "beta"):
+        assert np.all(np.isfinite(log[key])), key
+    assert np.all(log["q_d"] <= plant.GetPositionUpperLimits() + 1e-12)
+    assert np.all(log["q_d"] >= plant.GetPositionLowerLimits() - 1e-12)
+    assert np.max(np.abs(log["qdot_d"])) <= plant.GetVelocityUpperLimits()[0] + 1e-9
+    # Planned accelerations are shaped, never stepped past the model's limit.
+    assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
+    # And the arm does get out: the clearance ends positive.
+    assert log["clearance_true_m"][-1] > 0
