@@ -255,8 +255,8 @@ def _in_plane_escape(cp: ClosestPoint, row) -> np.ndarray:
     """Unit direction, in the arm's plane, that takes the arm point away from the obstacle.
 
     Normally the contact normal. When it is out of the plane (the obstacle's
-    centre on a link's axis, deep penetration) the push is perpendicular to
-    the link, on the side the obstacle is not moving towards.
+    centre on a link's axis) the push is perpendicular to the link, on the
+    side the obstacle is not moving towards.
     """
     n = cp.n_away_W[:2]
     if np.linalg.norm(n) > 0.3:

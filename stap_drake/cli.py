@@ -36,6 +36,8 @@ def cmd_simulate(args) -> int:
         meshcat = Meshcat(MeshcatParams(port=args.port)) if args.meshcat else Meshcat()
         if args.meshcat:
             print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+            if args.realtime is None:
+                args.realtime = 1.0  # live mode: watch it at the speed it happens
     lcm = None
     before_start = None
     from stap_drake.scenario import LcmHardware
@@ -83,7 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="run one scenario headless")
     _add_scenario_args(p)
     p.add_argument("--record", action="store_true", help="save recording.html")
-    p.add_argument("--meshcat", action="store_true", help="serve Meshcat live")
+    p.add_argument(
+        "--meshcat", action="store_true", help="serve Meshcat live (paced at --realtime, default 1)"
+    )
     p.add_argument("--port", type=int, default=7000, help="Meshcat port with --meshcat")
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)

@@ -7,7 +7,8 @@ speed up to the end effector's typical speed, from either side. The line is
 chosen so that the base and the end effector lie on the same side of it:
 the arm can always clear it by reshaping in the null space (an obstacle whose
 line separates the base from the held end-effector would cut every possible
-chain and cannot be avoided without giving up the task).
+chain and cannot be avoided without giving up the task), and so that the line
+keeps clear of the welded base and of the held end effector.
 
 ``python -m stap_drake.crossings [--n 20] [--seed 0]`` prints the table.
 """
@@ -22,11 +23,13 @@ from stap_drake.avoidance import ClearanceModel
 from stap_drake.kinematics import ArmKinematics
 from stap_drake.scenario import ConstantVelocity, ObstacleSpec, Scenario, Sphere, Static, TargetSpec
 
-START_Q_DEG = [-5.0, 5, 5, 10, 10, 20, 20]
+#: Where fig8 ends (EE at (249, 279) mm): a posture with room in the null space.
+START_Q_DEG = [-25.3, 14.8, 36.6, 43.0, 30.9, 14.9, -23.0]
 OBSTACLE_RADIUS_M = 0.010
 APPROACH_M = 0.16  # obstacle starts this far before the crossed point
 START_CLEARANCE_M = 0.06  # ... and at least this far from every link
 RECOVERY_S = 2.0
+BASE_MARGIN_M = 0.06  # the obstacle's path keeps this far from the base
 
 
 def _probe_scenario() -> Scenario:
@@ -64,8 +67,9 @@ def make_crossings(n: int = 20, seed: int = 0, *, speed_range=(0.03, 0.10)) -> l
         d = np.array([np.cos(theta), np.sin(theta)])
         if np.sign(_cross(d, -p)) != np.sign(_cross(d, ee[:2] - p)):
             continue  # the line would separate base and end effector
-        # Keep clear of the end effector itself (that is the tracking task's point).
-        if np.linalg.norm(p - ee[:2]) < 0.06:
+        # Keep clear of the end effector (the tracking task's point) and of the
+        # welded base (the root of link 1 cannot move): no method avoids those.
+        if np.linalg.norm(p - ee[:2]) < 0.06 or abs(_cross(d, -p)) < BASE_MARGIN_M:
             continue
         speed = float(rng.uniform(*speed_range))
         start = p - APPROACH_M * d
@@ -105,6 +109,8 @@ def run_crossings(scenarios, *, avoidance: bool = True, log_period_s: float = 0.
         s = dataclasses.replace(s, planner=dataclasses.replace(s.planner, avoidance=avoidance))
         r = run_scenario(s, None, progress=False, log_period_s=log_period_s)
         err = np.linalg.norm(r["log"]["target_pose"][:, :2] - r["log"]["ee_pose"][:, :2], axis=1)
+        near = np.flatnonzero(r["log"]["clearance_true_m"] < s.planner.d_m_m)
+        before = err[: near[0]] if len(near) else err
         rows.append(
             {
                 "index": i,
@@ -113,6 +119,8 @@ def run_crossings(scenarios, *, avoidance: bool = True, log_period_s: float = 0.
                 "min_clearance_m": r["min_clearance_m"],
                 "max_tracking_error_m": float(err.max()),
                 "final_tracking_error_m": float(err[-1]),
+                # Tracking while the obstacle is still farther than d_m.
+                "max_error_before_near_m": float(before.max()) if len(before) else 0.0,
                 "max_joint_accel_rad_s2": r["max_joint_accel_rad_s2"],
                 "finite": bool(np.isfinite(r["log"]["q_d"]).all()),
             }
