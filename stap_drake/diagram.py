@@ -120,7 +120,14 @@ def build_diagram(
         sink.set_name(f"log_{name}")
 
     visualizer = None
+    # Drawing must not change the run: a publish period that is a whole
+    # number of planner periods never splits an integration step.
+    vis_period = params.period_s * max(
+        1, round(1.0 / (scenario.visualization.frames_per_second * params.period_s))
+    )
     if meshcat is not None:
+        # Look down on the arm's plane (slightly tilted: three.js keeps +z up).
+        meshcat.SetCameraPose(camera_in_world=[0.2, -0.45, 0.85], target_in_world=[0.2, 0.12, 0.0])
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
         scene = SceneModel(scenario, scene_graph)
         positions = builder.AddNamedSystem("scene_positions", ScenePositions(scene, s))
@@ -135,9 +142,7 @@ def build_diagram(
         builder.Connect(
             to_pose.get_output_port(), scene_graph.get_source_pose_port(scene.plant.get_source_id())
         )
-        vis_params = MeshcatVisualizerParams(
-            role=Role.kIllustration, publish_period=1.0 / scenario.visualization.frames_per_second
-        )
+        vis_params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=vis_period)
         visualizer = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, vis_params)
         marks = builder.AddNamedSystem(
             "target_and_trail",
@@ -146,7 +151,7 @@ def build_diagram(
                 controller_plant,
                 duration_s=scenario.duration_s,
                 trail_points=scenario.visualization.trail_points,
-                period_s=1.0 / scenario.visualization.frames_per_second,
+                period_s=vis_period,
             ),
         )
         builder.Connect(source.GetOutputPort("target_pose"), marks.GetInputPort("target_pose"))
