@@ -140,3 +140,33 @@ def test_obstacle_spawned_touching_gives_finite_limited_commands(touching_run):
     assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
     # And the arm does get out: the clearance ends positive.
     assert log["clearance_true_m"][-1] > 0
+
+
+@pytest.fixture(scope="module")
+def fig11_runs():
+    from stap_drake.scenario import load_scenario
+
+    out = {}
+    for name, text in (("on", None), ("off", "{planner: {avoidance: false}}")):
+        s = load_scenario("diagrams/fig11.yaml", scenario_text=text)
+        out[name] = run_scenario(s, None, progress=False, log_period_s=0.002)
+    return out
+
+
+def test_fig11_is_collision_free_and_tracks(fig11_runs):
+    r = fig11_runs["on"]
+    assert r["collided"] is False and r["min_clearance_m"] > 0.0
+    # While the object moves, the end effector follows it within a few mm
+    # (paper Fig. 12(f) shows errors of this order); 5 mm is the bound.
+    assert r["tracking_max_error_m"] < 5e-3
+    assert r["final_position_error_m"] < 5e-3
+    plant = make_controller_plant()
+    assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
+    assert r["max_planned_joint_speed_rad_s"] <= plant.GetVelocityUpperLimits()[0]
+
+
+def test_fig11_collides_without_avoidance(fig11_runs):
+    # The same check fails when the safety feature is off: the obstacles are
+    # scripted to cut through where the links are.
+    r = fig11_runs["off"]
+    assert r["collided"] is True and r["min_clearance_m"] < -0.01
