@@ -182,10 +182,20 @@ def load_scenario(
         except Exception as e:  # pydrake raises RuntimeError/KeyError/TypeError here
             raise ScenarioError(f"{path}: {_first_line(e)}") from None
     if scenario_text:
-        try:
-            scenario = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
-        except Exception as e:
-            raise ScenarioError(f"--scenario-text: {_first_line(e)}") from None
+        return override_scenario(scenario, scenario_text)
+    validate(scenario)
+    return scenario
+
+
+def override_scenario(base: Scenario, text: str, where: str = "--scenario-text") -> Scenario:
+    """A new, validated scenario: ``base`` with the YAML ``text`` merged in.
+
+    ``base`` is not modified. Errors name ``where`` and the field.
+    """
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text, defaults=base)
+    except Exception as e:
+        raise ScenarioError(f"{where}: {_first_line(e)}") from None
     validate(scenario)
     return scenario
 

@@ -151,17 +151,10 @@ def apply_overrides(base: Scenario, overrides: dict) -> Scenario:
     Raises:
         ScenarioError: the result is not a valid scenario.
     """
-    from pydrake.common.yaml import yaml_load_typed
-
-    from stap_drake.scenario import validate
+    from stap_drake.scenario import override_scenario
 
     text = json.dumps(_nested(overrides))
-    try:
-        scenario = yaml_load_typed(schema=Scenario, data=text, defaults=base)
-    except Exception as e:
-        raise ScenarioError(f"{text}: {str(e).strip().splitlines()[0]}") from None
-    validate(scenario)
-    return scenario
+    return override_scenario(base, text, where=text)
 
 
 def run_key(base: Scenario, overrides: dict) -> str:
