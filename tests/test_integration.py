@@ -186,3 +186,35 @@ def test_recording_opens_offline_with_arm_and_target(recorded_cli_run):
     fps = load_scenario(FIG8).visualization.frames_per_second
     duration = result["animation_duration_s"]
     assert RECORD_DURATION_S - 1.0 / fps - 1e-6 <= duration <= RECORD_DURATION_S + 1e-6
+
+
+REPO_FIG11 = FIG8.parent / "fig11.yaml"
+
+
+def test_fig11_recording_has_obstacles_that_move(tmp_path):
+    """Obstacles are in the scene from the first frame and move by transforms."""
+    browser = pytest.importorskip("browser")
+    try:
+        browser.chromium_path()
+    except browser.ChromiumNotFoundError as exc:
+        pytest.skip(f"headless browser check needs Debian chromium: {exc}")
+    out = tmp_path / "fig11"
+    proc = subprocess.run(
+        cli_args(REPO_FIG11, out, scenario_text="{duration_s: 2.0}", extra=["--record"]),
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = browser.inspect_recording(out / "recording.html", timeout_s=90)
+    for name in ("obstacle1", "obstacle2"):
+        assert any(p.endswith(f"/{name}") for p in result["scene_paths"]), name
+        tracks = [
+            track
+            for clip in result["animation_clips"]
+            if name in clip["path"]
+            for track in clip["tracks"]
+        ]
+        assert any("position" in track for track in tracks), (name, result["animation_clips"][:3])
+    assert result["blocked_requests"] == []
