@@ -33,8 +33,8 @@ from pydrake.geometry import (
     CollisionFilterDeclaration,
     GeometrySet,
     Role,
-    SceneGraph,
 )
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
@@ -118,8 +118,6 @@ class ClearanceModel:
         ]
 
     def set_configuration(self, q_arm, obstacles_rows) -> None:
-        from pydrake.math import RigidTransform
-
         self.plant.SetPositions(self._plant_context, self.arm, q_arm)
         for body, row in zip(self._bodies, obstacles_rows, strict=True):
             self.plant.SetFreeBodyPose(self._plant_context, body, RigidTransform(row[:3]))
@@ -277,7 +275,5 @@ def make_avoidance(scenario: Scenario, controller_plant=None):
 
 
 def obstacle_rows(flat) -> np.ndarray:
+    """The ``obstacles`` port vector as one row per obstacle."""
     return np.asarray(flat, dtype=float).reshape(-1, OBSTACLE_STRIDE)
-
-
-__all__ = ["Avoidance", "AvoidanceTerm", "ClearanceModel", "make_avoidance", "SceneGraph"]
