@@ -162,7 +162,7 @@ class PlannerCase:
         scenario.q0_deg = list(np.degrees(self.q))
         scenario.obstacles = obstacles_near_arm(self.plant, self.q, num_obstacles)
         with arm_model(urdf):
-            self.avoidance = avoidance_module.make_avoidance(scenario, self.plant)
+            self.avoidance = avoidance_module.make_avoidance(scenario)
         self.planner = StapPlanner(
             self.plant, scenario.planner, num_obstacles=num_obstacles, avoidance=self.avoidance
         )

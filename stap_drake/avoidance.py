@@ -267,7 +267,7 @@ def _in_plane_escape(cp: ClosestPoint, row) -> np.ndarray:
     return -perp if np.dot(row[3:5], perp) > 0 else perp
 
 
-def make_avoidance(scenario: Scenario, controller_plant=None):
+def make_avoidance(scenario: Scenario):
     """The avoidance term for the scenario's obstacles, or None (none/off)."""
     if not scenario.obstacles or not scenario.planner.avoidance:
         return None

@@ -72,7 +72,7 @@ def build_diagram(
     source = builder.AddNamedSystem(
         "scripted_source", ScriptedSource(scenario.target, scenario.obstacles)
     )
-    avoidance = make_avoidance(scenario, controller_plant)
+    avoidance = make_avoidance(scenario)
     if params.law in BASELINE_LAWS:
         # A baseline (e.g. Drake's differential IK) with the planner's port names.
         planner_system = make_baseline_planner(

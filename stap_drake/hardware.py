@@ -58,7 +58,7 @@ def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant
     """
     hw = scenario.hardware
     if isinstance(hw, SimHardware):
-        return _make_sim_interface(scenario.model, hw)
+        return SimHardwareInterface(scenario.model, hw)
     if isinstance(hw, LcmHardware):
         from stap_drake.hardware_lcm import make_lcm_hardware_interface
 
@@ -124,7 +124,3 @@ class SimHardwareInterface(Diagram):
         self.plant.SetVelocities(plant_context, self.instance, np.zeros_like(q0))
         zoh_context = self._zoh.GetMyMutableContextFromRoot(context)
         self._zoh.SetVectorState(zoh_context, np.concatenate([q0, np.zeros_like(q0)]))
-
-
-def _make_sim_interface(model: str, config: SimHardware) -> SimHardwareInterface:
-    return SimHardwareInterface(model, config)

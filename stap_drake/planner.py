@@ -256,9 +256,6 @@ class StapPlanner(LeafSystem):
         )
 
     # ---------------------------------------------------------------- maths
-    def num_joints(self) -> int:
-        return self._s
-
     def _calc_eval(self, context, abstract_value):
         abstract_value.set_value(self._evaluate(context))
 
@@ -353,11 +350,11 @@ class StapPlanner(LeafSystem):
             sw = laws.switching(beta, p.law, p.rho)
             u = laws.super_twisting(beta, z, p.k_a, p.k_r, sw)
             zdot = sw
+            qdot_cmd = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
             if sw_["limit_shaping"]:
-                qdot_plan = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
                 a_lo, a_hi = laws.acceleration_bounds(
                     q_d,
-                    qdot_plan,
+                    qdot_cmd,
                     self._q_lo,
                     self._q_hi,
                     self._v_max,
@@ -367,7 +364,6 @@ class StapPlanner(LeafSystem):
                 wdot = p.eta_d * laws.soft_saturate(u / p.eta_d, a_lo, a_hi)
             else:
                 wdot = u
-            qdot_cmd = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
         alpha3 = np.zeros(3)
         alpha3[: len(rows)] = alpha
         return _Eval(
