@@ -455,10 +455,14 @@ def run(args) -> int:
         print(f"arm-driver: error: --lcm-url {args.lcm_url!r}: {e}", file=sys.stderr)
         return 2
     try:
-        from stap_drake.models import num_joints_of
+        from stap_drake.hardware import make_controller_plant
+        from stap_drake.scenario import check_start_deg
 
-        s = num_joints_of(args.model)
+        plant = make_controller_plant(args.model)
+        s = plant.num_positions()
         q0_deg = args.q0_deg if args.q0_deg is not None else _default_q0_deg(s)
+        if len(q0_deg) == s:  # a wrong count is the driver's own error below
+            check_start_deg(q0_deg, plant, args.model, where="--q0-deg")
         driver = ArmDriver(
             lcm,
             command_channel=args.command_channel,

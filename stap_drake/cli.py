@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -25,10 +26,33 @@ def _load(args):
     )
 
 
+def prepare_out(out: str) -> Path:
+    """Creates the ``--out`` folder before any work starts, so a long run is not lost at the end.
+
+    Args:
+        out: the folder named by ``--out``.
+
+    Returns:
+        The folder.
+
+    Raises:
+        ScenarioError: it cannot be created or written to.
+    """
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ScenarioError(f"--out: cannot create {out}: {e.strerror or e}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ScenarioError(f"--out: cannot write to {out}: permission denied")
+    return path
+
+
 def cmd_simulate(args) -> int:
     from stap_drake.simulate import run_scenario
 
     scenario = _load(args)
+    prepare_out(args.out)
     meshcat = None
     if args.record or args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams

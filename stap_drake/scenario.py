@@ -7,12 +7,18 @@ name says ``_deg``. Motions and hardware backends are YAML-tagged variants,
 e.g. ``motion: !Circle {center: [0.2, 0.3, 0.0], radius_m: 0.05, period_s: 8}``.
 """
 
+import collections.abc
 import dataclasses
+import difflib
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_load_typed
+import yaml
+from pydrake.common import pretty_class_name
+from pydrake.common.yaml import yaml_load, yaml_load_typed
 
 from stap_drake.planner import PlannerParams
 
@@ -148,6 +154,206 @@ def _first_line(e: Exception) -> str:
     return text[0] if text else type(e).__name__
 
 
+def variant_tags(annotation) -> list[str]:
+    """The YAML tags a tagged field accepts, from its type annotation.
+
+    ``Static | ConstantVelocity`` gives ``["!Static", "!ConstantVelocity"]``
+    (the names ``yaml_load_typed`` matches tags against); a field that is not
+    a union of classes gives ``[]``.
+    """
+    return [
+        f"!{pretty_class_name(a).split('[', 1)[0]}"
+        for a in typing.get_args(annotation)
+        if isinstance(a, type) and a is not type(None) and a not in _SCALARS
+    ]
+
+
+_SCALARS = (bool, int, float, str)
+
+
+class _Problem(Exception):
+    """A schema mismatch at ``path`` (a list of keys and indices) of the YAML data."""
+
+    def __init__(self, path: list, message: str, *, at_key: bool = False):
+        super().__init__(message)
+        self.path = path
+        self.message = message
+        #: Point at the key itself (an unknown key) rather than at its value.
+        self.at_key = at_key
+
+
+def _dotted(path: list) -> str:
+    out = ""
+    for part in path:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _kind(value) -> str:
+    if isinstance(value, dict):
+        tag = value.get("_tag")
+        return f"a mapping tagged {tag}" if tag else "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    if value is None:
+        return "null"
+    return repr(value)
+
+
+def _check_yaml(value, schema, path: list) -> None:
+    """Checks raw YAML data (``pydrake.common.yaml.yaml_load``) against ``schema``.
+
+    Mirrors what ``yaml_load_typed`` accepts, but raises a :class:`_Problem`
+    that knows where it is, so the message can name the dotted path (and the
+    line) instead of the last key. Tag lists come from the type annotations,
+    so every tagged field, present or future, is covered.
+    """
+    origin, args = typing.get_origin(schema), typing.get_args(schema)
+    if schema is typing.Any:
+        return
+    if schema in (float, int):
+        if isinstance(value, bool) or not isinstance(value, int | float | str):
+            raise _Problem(path, f"expected a number, got {_kind(value)}")
+        if isinstance(value, str):
+            try:
+                schema(value)
+            except ValueError:
+                raise _Problem(path, f"expected a number, got {value!r}") from None
+        elif schema is int and isinstance(value, float) and not value.is_integer():
+            raise _Problem(path, f"expected an integer, got {value!r}")
+        return
+    if schema is bool:
+        if not isinstance(value, bool) and value not in ("true", "false"):
+            raise _Problem(path, f"expected true or false, got {_kind(value)}")
+        return
+    if schema is str:
+        if not isinstance(value, str):
+            raise _Problem(path, f"expected a string, got {_kind(value)}")
+        return
+    if origin in (list, typing.List):  # noqa: UP006 -- matches what pydrake accepts
+        if not isinstance(value, list):
+            raise _Problem(path, f"expected a list, got {_kind(value)}")
+        for i, item in enumerate(value):
+            _check_yaml(item, args[0], [*path, i])
+        return
+    if origin in (dict, collections.abc.Mapping):
+        if not isinstance(value, dict):
+            raise _Problem(path, f"expected a mapping, got {_kind(value)}")
+        for key, item in value.items():
+            _check_yaml(item, args[1], [*path, key])
+        return
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in args if a is not type(None)]
+        if value is None:
+            if type(None) in args:
+                return
+            raise _Problem(path, "expected a value, got null")
+        if len(options) == 1:  # Optional[X]
+            _check_yaml(value, options[0], path)
+            return
+        tags = variant_tags(schema)
+        if isinstance(value, dict) and "_tag" in value:
+            tag = value["_tag"]
+            for option in options:
+                if f"!{pretty_class_name(option).split('[', 1)[0]}" == tag:
+                    _check_yaml({k: v for k, v in value.items() if k != "_tag"}, option, path)
+                    return
+            raise _Problem(path, f"unknown tag {tag}; expected one of {', '.join(tags)}")
+        if isinstance(value, dict):
+            _check_yaml(value, options[0], path)  # untagged: the first option, as pydrake
+            return
+        if type(value) in args or not tags:
+            return
+        raise _Problem(path, f"expected one of {', '.join(tags)}, got {_kind(value)}")
+    if dataclasses.is_dataclass(schema):
+        name = schema.__name__
+        if not isinstance(value, dict):
+            raise _Problem(path, f"expected a mapping of {name} fields, got {_kind(value)}")
+        if "_tag" in value:
+            raise _Problem(path, f"{name} takes no tag, got {value['_tag']}")
+        hints = typing.get_type_hints(schema)
+        fields = [f.name for f in dataclasses.fields(schema)]
+        for key, item in value.items():
+            if key not in fields:
+                close = difflib.get_close_matches(str(key), fields, n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise _Problem([*path, key], f"unknown field{hint}", at_key=True)
+            _check_yaml(item, hints[key], [*path, key])
+        return
+    # Anything else (Path, numpy arrays, ...) is left to yaml_load_typed.
+
+
+def _node_mark(node, path: list, at_key: bool):
+    """The start mark of the YAML node at ``path`` (or of the deepest one that exists)."""
+    mark = node.start_mark if node is not None else None
+    for i, part in enumerate(path):
+        last = i == len(path) - 1
+        if isinstance(node, yaml.MappingNode):
+            for key, child in node.value:
+                if key.value == part:
+                    mark = key.start_mark if last and at_key else child.start_mark
+                    node = child
+                    break
+            else:
+                return mark
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if part >= len(node.value):
+                return mark
+            node = node.value[part]
+            mark = node.start_mark
+        else:
+            return mark
+    return mark
+
+
+def _at(mark) -> str:
+    return f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+
+
+def _parse(where: str, *, data: str | None = None, filename: str | None = None):
+    """Parses YAML text or a file into (raw data, node tree); syntax errors name line and column."""
+    text = data if data is not None else Path(filename).read_text()
+    try:
+        empty = not text.strip()  # pydrake's yaml_load takes "" for "no data given"
+        raw = None if empty else yaml_load(data=text)
+        node = None if empty else yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as e:
+        context = f" ({e.context})" if e.context else ""
+        raise ScenarioError(f"{where}, {_at(e.problem_mark)}: {e.problem}{context}") from None
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: {_first_line(e)}") from None
+    return raw, node
+
+
+def _check_document(where: str, raw, node, *, child_name: str | None = None) -> None:
+    """Checks a parsed scenario document; raises ScenarioError naming path and line."""
+    if child_name is not None:
+        if not isinstance(raw, dict) or child_name not in raw:
+            names = ", ".join(str(k) for k in raw) if isinstance(raw, dict) else ""
+            raise ScenarioError(
+                f"{where}: --scenario-name {child_name!r} is not an entry of the file"
+                + (f" (entries: {names})" if names else "")
+            )
+        raw = raw[child_name]
+        node = _node_mark_child(node, child_name)
+        where = f"{where} [{child_name}]"
+    try:
+        _check_yaml(raw, Scenario, [])
+    except _Problem as p:
+        mark = _node_mark(node, p.path, p.at_key)
+        at = f", {_at(mark)}" if mark is not None else ""
+        field_ = _dotted(p.path)
+        raise ScenarioError(f"{where}{at}: {field_ + ': ' if field_ else ''}{p.message}") from None
+
+
+def _node_mark_child(node, name):
+    if isinstance(node, yaml.MappingNode):
+        for key, child in node.value:
+            if key.value == name:
+                return child
+    return None
+
+
 def load_scenario(
     filename: str | Path | None = None,
     *,
@@ -165,13 +371,16 @@ def load_scenario(
         The validated scenario.
 
     Raises:
-        ScenarioError: with one line naming the file and field that is wrong.
+        ScenarioError: with one line naming the file, the field's dotted path
+            and, for YAML errors, the line and column.
     """
     scenario = Scenario()
     if filename is not None:
         path = Path(filename)
         if not path.is_file():
             raise ScenarioError(f"{path}: scenario file not found")
+        raw, node = _parse(str(path), filename=str(path))
+        _check_document(str(path), raw, node, child_name=scenario_name)
         try:
             scenario = yaml_load_typed(
                 schema=Scenario,
@@ -192,6 +401,8 @@ def override_scenario(base: Scenario, text: str, where: str = "--scenario-text")
 
     ``base`` is not modified. Errors name ``where`` and the field.
     """
+    raw, node = _parse(where, data=text)
+    _check_document(where, raw, node)
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text, defaults=base)
     except Exception as e:
@@ -246,20 +457,57 @@ def _check_motion(m, dim: int, where: str):
             raise ScenarioError(f"{where}.ramp_s: must be >= 0")
 
 
+def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
+    """Raises ScenarioError unless a start configuration lies inside the joint limits.
+
+    Args:
+        q0_deg: joint angles in degrees, one per position of ``plant``.
+        plant: finalized plant of the arm alone.
+        model: the model's name, for the message.
+        where: the field or option named in the message.
+    """
+    from pydrake.multibody.tree import JointIndex
+
+    names = [""] * plant.num_positions()
+    for i in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(i))
+        for k in range(joint.num_positions()):
+            names[joint.position_start() + k] = joint.name()
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for i, q in enumerate(q0_deg):
+        # 1e-9 rad: a start given exactly at a limit in degrees is inside.
+        if not lower[i] - 1e-9 <= math.radians(q) <= upper[i] + 1e-9:
+            raise ScenarioError(
+                f"{where}[{i}]: {q:g} deg is outside the joint limits "
+                f"[{math.degrees(lower[i]):.4g}, {math.degrees(upper[i]):.4g}] of model "
+                f"{model!r} (joint {names[i]!r})"
+            )
+
+
 def validate(s: Scenario, num_joints: int | None = None) -> None:
-    """Checks values that the YAML schema cannot; raises ScenarioError."""
+    """Checks values that the YAML schema cannot; raises ScenarioError.
+
+    Args:
+        s: the scenario.
+        num_joints: the model's joint count if already known (then the model
+            is not loaded and the start is not checked against its limits).
+    """
     _check_finite(s, "")
+    plant = None
     if num_joints is None:
-        from stap_drake.models import num_joints_of
+        from stap_drake.hardware import make_controller_plant
 
         try:
-            num_joints = num_joints_of(s.model)
+            plant = make_controller_plant(s.model)
         except Exception as e:
             raise ScenarioError(f"model: {_first_line(e)}") from None
+        num_joints = plant.num_positions()
     if len(s.q0_deg) != num_joints:
         raise ScenarioError(
             f"q0_deg: expected {num_joints} joint angles for model {s.model!r}, got {len(s.q0_deg)}"
         )
+    if plant is not None:
+        check_start_deg(s.q0_deg, plant, s.model)
     _positive(s.duration_s, "duration_s")
     p = s.planner
     for name in (

@@ -329,10 +329,14 @@ def _load(args) -> Scenario:
     )
 
 
-def _executor(args):
-    """The executor named on the command line (None: run_study's process pool)."""
+def _executor_args_ok(args) -> None:
     if args.jobs is not None and args.jobs < 1:
         raise ScenarioError(f"--jobs: must be >= 1, got {args.jobs}")
+
+
+def _executor(args):
+    """The executor named on the command line (None: run_study's process pool)."""
+    _executor_args_ok(args)
     if args.dask_scheduler:
         try:
             from distributed import Client
@@ -473,8 +477,12 @@ def _with_executor(args, fn):
 
 def cmd_compare(args) -> int:
     """``stap-drake compare``: every law on the same scenario."""
+    from stap_drake.cli import prepare_out
+
     base = _load(args)
     laws = parse_laws(args.laws)
+    _executor_args_ok(args)
+    prepare_out(args.out)
     _, table = _with_executor(
         args, lambda ex: compare(base, laws, args.out, executor=ex, title=_title(args))
     )
@@ -487,10 +495,14 @@ def cmd_compare(args) -> int:
 
 def cmd_sweep(args) -> int:
     """``stap-drake sweep``: one parameter at a time, the others at the scenario's values."""
+    from stap_drake.cli import prepare_out
+
     base = _load(args)
     sweeps = [parse_param(base, spec) for spec in args.param]
     if len({p for p, _ in sweeps}) != len(sweeps):
         raise ScenarioError("--param: a parameter is swept twice")
+    _executor_args_ok(args)
+    prepare_out(args.out)
     _, text = _with_executor(
         args, lambda ex: sweep(base, sweeps, args.out, executor=ex, title=_title(args))
     )

@@ -1,0 +1,311 @@
+"""Every class of bad input the project rejects, through the command line, one row each.
+
+For each row the command must exit 2 with exactly one stderr line that starts
+with ``<prog>: error:`` and contains every needle (the field, the value, ...),
+print no traceback and nothing on stdout, and leave ``--out`` empty or absent.
+
+**Adding a class is one tuple in ROWS**: ``(id, argv, needles)`` or
+``(id, argv, needles, files)``.
+
+- ``argv``: the ``stap-drake`` arguments. ``sim(text)`` is
+  ``simulate diagrams/fig8.yaml --scenario-text TEXT``. ``{tmp}`` in any
+  argument is replaced by a fresh folder, into which ``files``
+  (``{name: content}``) are written first. Commands that take ``--out`` get
+  ``--out {tmp}/out`` appended unless the row names its own ``--out``.
+- ``needles``: substrings the one error line must contain.
+
+The rows run in process (``cli.main``) for speed; ``test_process_rows`` runs a
+few of them as real processes (exit status and stderr bytes of the process).
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from stap_drake import cli
+
+REPO = Path(__file__).resolve().parent.parent
+FIG8 = str(REPO / "diagrams" / "fig8.yaml")
+FIG5 = str(REPO / "diagrams" / "fig5.yaml")
+TAKES_OUT = {"simulate", "compare", "sweep"}
+PREFIX = {"arm-driver": "arm-driver: error: "}  # others: "stap-drake: error: "
+
+
+def sim(text: str) -> list[str]:
+    """``simulate fig8.yaml --scenario-text TEXT``."""
+    return ["simulate", FIG8, "--scenario-text", text]
+
+
+def sweep(*argv: str) -> list[str]:
+    return ["sweep", FIG5, "--scenario-text", "{duration_s: 0.05}", *argv]
+
+
+def compare(*argv: str) -> list[str]:
+    return ["compare", FIG8, "--scenario-text", "{duration_s: 0.05}", *argv]
+
+
+def driver(*argv: str) -> list[str]:
+    return ["arm-driver", "--lcm-url", "memq://", "--duration", "0.05", *argv]
+
+
+BAD_FILE = ["simulate", "{tmp}/bad.yaml"]
+Q0_400 = "{q0_deg: [400, 0, 0, 0, 0, 0, 0]}"
+
+ROWS = [
+    # --- scenario schema (yaml_load_typed plus the path-aware checks) ---
+    ("unknown_key", sim("{bogus_key: 1}"), ["bogus_key", "unknown field"]),
+    (
+        "unknown_nested_key_text",
+        sim("{planner: {avodance: 1}}"),
+        ["planner.avodance", "unknown field", "avoidance"],
+    ),
+    (
+        "unknown_nested_key_in_file",
+        BAD_FILE,
+        ["bad.yaml", "line 2, column 3", "planner.k_aa", "unknown field"],
+        {"bad.yaml": "planner:\n  k_aa: 1.0\n"},
+    ),
+    (
+        "unknown_key_in_list_item",
+        sim("{obstacles: [{name: a}, {motion: !Circle {radiuss: 1}}]}"),
+        ["obstacles[1].motion.radiuss", "radius_m"],
+    ),
+    ("not_a_number", sim("{planner: {k_a: abc}}"), ["planner.k_a", "number", "abc"]),
+    ("list_for_a_number", sim("{duration_s: [1, 2]}"), ["duration_s", "number", "list"]),
+    ("not_a_bool", sim("{track_attitude: 1}"), ["track_attitude", "true or false"]),
+    ("not_a_mapping", sim("{planner: 3}"), ["planner", "mapping"]),
+    ("root_not_a_mapping", sim("5"), ["--scenario-text", "mapping"]),
+    # --- tagged fields: the tags allowed, by name ---
+    (
+        "unknown_motion_tag",
+        sim("{target: {motion: !Teleport {}}}"),
+        [
+            "target.motion: unknown tag !Teleport; "
+            "expected one of !Static, !ConstantVelocity, !Waypoints, !Circle"
+        ],
+    ),
+    (
+        "unknown_hardware_tag",
+        sim("{hardware: !FooHardware {}}"),
+        ["hardware: unknown tag !FooHardware; expected one of !SimHardware, !LcmHardware"],
+    ),
+    (
+        "unknown_shape_tag",
+        sim("{obstacles: [{shape: !Box {}}]}"),
+        ["obstacles[0].shape: unknown tag !Box; expected one of !Sphere, !Cylinder"],
+    ),
+    ("tag_on_untagged_field", sim("{planner: !Fast {}}"), ["planner", "no tag", "!Fast"]),
+    # --- YAML syntax: line and column ---
+    (
+        "malformed_yaml_text",
+        sim("{duration_s: [1, 2"),
+        ["--scenario-text", "line 1, column 19", "flow sequence"],
+    ),
+    (
+        "malformed_yaml_file",
+        BAD_FILE,
+        ["bad.yaml", "line 2, column 6", "mapping values are not allowed"],
+        {"bad.yaml": "duration_s: 5\n  bad: : x\n"},
+    ),
+    # --- files and named entries ---
+    (
+        "missing_file",
+        ["simulate", "{tmp}/no_such_scenario.yaml"],
+        ["no_such_scenario.yaml", "not found"],
+    ),
+    (
+        "unknown_scenario_name",
+        ["simulate", "{tmp}/named.yaml", "--scenario-name", "nothere"],
+        ["--scenario-name", "nothere", "short"],
+        {"named.yaml": "short:\n  duration_s: 0.05\n"},
+    ),
+    # --- values (scenario.validate) ---
+    ("wrong_joint_count", sim("{q0_deg: [1, 2, 3]}"), ["q0_deg", "expected 7", "got 3"]),
+    (
+        "q0_outside_joint_limits",
+        sim(Q0_400),
+        ["q0_deg[0]: 400 deg is outside the joint limits [-170, 170] of model 'planar7'"],
+    ),
+    ("unknown_model", sim("{model: nosuch}"), ["model", "nosuch", "planar7"]),
+    ("nan_number", sim("{duration_s: .nan}"), ["duration_s", "finite"]),
+    ("inf_in_list", sim("{q0_deg: [0, 0, 0, .inf, 0, 0, 0]}"), ["q0_deg[3]", "finite"]),
+    (
+        "inf_nested_in_file",
+        BAD_FILE,
+        ["planner.k_a", "finite"],
+        {"bad.yaml": "planner:\n  k_a: -.inf\n"},
+    ),
+    ("non_positive_duration", sim("{duration_s: 0}"), ["duration_s", "> 0"]),
+    ("negative_gain", sim("{planner: {k_r: -1}}"), ["planner.k_r", ">= 0"]),
+    ("limit_fraction_range", sim("{planner: {limit_fraction: 1.5}}"), ["planner.limit_fraction"]),
+    ("bad_law", sim("{planner: {law: sta_bogus}}"), ["planner.law", "sta_bogus"]),
+    ("bad_form", sim("{planner: {form: sloppy}}"), ["planner.form", "sloppy"]),
+    (
+        "bad_avoidance_form",
+        sim("{planner: {avoidance_form: maybe}}"),
+        ["planner.avoidance_form", "maybe"],
+    ),
+    (
+        "target_vector_length",
+        sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
+        ["target.motion.position", "expected 3", "got 2"],
+    ),
+    (
+        "waypoint_times_not_increasing",
+        sim("{target: {motion: !Waypoints {times_s: [1, 1], points: [[0, 0, 0], [0, 0, 0]]}}}"),
+        ["target.motion.times_s", "increasing"],
+    ),
+    (
+        "circle_radius",
+        sim("{target: {motion: !Circle {radius_m: 0}}}"),
+        ["target.motion.radius_m", "> 0"],
+    ),
+    (
+        "obstacle_name_twice",
+        sim("{obstacles: [{name: a}, {name: a}]}"),
+        ["obstacles[1].name", "twice"],
+    ),
+    (
+        "obstacle_radius",
+        sim("{obstacles: [{shape: !Sphere {radius_m: -0.01}}]}"),
+        ["obstacles[0].shape.radius_m", "> 0"],
+    ),
+    (
+        "bus_period",
+        sim("{hardware: !SimHardware {bus_period_s: 0}}"),
+        ["hardware.bus_period_s", "> 0"],
+    ),
+    (
+        "trail_points",
+        sim("{visualization: {trail_points: -1}}"),
+        ["visualization.trail_points", ">= 0"],
+    ),
+    # --- the output folder ---
+    (
+        "out_not_creatable",
+        [*sim("{duration_s: 0.05}"), "--out", "/proc/nope"],
+        ["--out: cannot create /proc/nope: "],
+    ),
+    (
+        "out_is_a_file",
+        [*sim("{duration_s: 0.05}"), "--out", "{tmp}/file"],
+        ["--out: cannot create", "file"],
+        {"file": "not a folder\n"},
+    ),
+    (
+        "compare_out_not_creatable",
+        [*compare("--laws", "sta_tanh"), "--out", "/proc/nope"],
+        ["--out: cannot create /proc/nope"],
+    ),
+    (
+        "sweep_out_not_creatable",
+        [*sweep("--param", "k_a=5"), "--out", "/proc/nope"],
+        ["--out: cannot create /proc/nope"],
+    ),
+    # --- compare and sweep options ---
+    ("sweep_param_no_values", sweep("--param", "k_a"), ["--param", "NAME=V1"]),
+    ("sweep_unknown_param", sweep("--param", "no_such=1,2"), ["--param", "no_such"]),
+    ("sweep_value_not_a_number", sweep("--param", "k_a=1,abc"), ["--param", "abc"]),
+    ("sweep_param_twice", sweep("--param", "k_a=1", "--param", "k_a=2"), ["--param", "twice"]),
+    ("sweep_non_scalar_param", sweep("--param", "q0_deg=1,2"), ["--param", "q0_deg", "scalar"]),
+    (
+        "sweep_bad_scenario",
+        ["sweep", FIG5, "--scenario-text", "{bogus: 1}", "--param", "k_a=1"],
+        ["bogus"],
+    ),
+    ("compare_unknown_law", compare("--laws", "sta_tanh,bogus"), ["--laws", "bogus"]),
+    ("compare_empty_laws", compare("--laws", ","), ["--laws"]),
+    ("compare_law_twice", compare("--laws", "sta_tanh,sta_tanh"), ["--laws", "twice"]),
+    ("compare_jobs", compare("--jobs", "0"), ["--jobs", ">= 1"]),
+    # --- arm-driver ---
+    (
+        "driver_q0_outside_joint_limits",
+        driver("--q0-deg", "0", "0", "0", "0", "0", "0", "400"),
+        ["--q0-deg[6]: 400 deg is outside the joint limits [-170, 170] of model 'planar7'"],
+    ),
+    ("driver_q0_count", driver("--q0-deg", "1", "2"), ["q0", "expected 7", "got 2"]),
+    ("driver_drop_range", driver("--drop", "1.5"), ["--drop", "[0, 1]"]),
+    ("driver_rate", driver("--rate-hz", "0"), ["--rate-hz", "> 0"]),
+    ("driver_duration", ["arm-driver", "--lcm-url", "memq://", "--duration", "-1"], ["--duration"]),
+]
+
+#: Rows also run as real processes (the exit status and stderr bytes of the process).
+PROCESS_ROWS = ("q0_outside_joint_limits", "out_not_creatable", "unknown_motion_tag")
+
+
+def _unpack(row):
+    case_id, argv, needles, *rest = row
+    return case_id, argv, needles, (rest[0] if rest else {})
+
+
+ROW_BY_ID = {_unpack(r)[0]: _unpack(r) for r in ROWS}
+
+
+def _materialise(row, tmp: Path) -> tuple[list[str], Path | None]:
+    """The command line of a row, with its files written; and the --out folder."""
+    _, argv, _, files = _unpack(row)
+    for name, content in files.items():
+        (tmp / name).write_text(content)
+    argv = [str(a).replace("{tmp}", str(tmp)) for a in argv]
+    if argv[0] in TAKES_OUT and "--out" not in argv:
+        argv += ["--out", str(tmp / "out")]
+    out = Path(argv[argv.index("--out") + 1]) if "--out" in argv else None
+    return argv, out
+
+
+def _check(case_id, needles, rc, stdout, stderr, out: Path | None, prog: str):
+    assert rc == 2, f"{case_id}: exit {rc}\n{stderr}"
+    assert "Traceback" not in stderr and "Traceback" not in stdout, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, f"{case_id}: expected one stderr line, got:\n{stderr}"
+    (line,) = lines
+    assert line.startswith(PREFIX.get(prog, "stap-drake: error: ")), line
+    for needle in needles:
+        assert needle in line, f"{case_id}: {needle!r} not in {line!r}"
+    assert stdout == "", stdout
+    if out is not None:
+        assert not out.is_dir() or not any(out.iterdir()), f"{case_id}: wrote {list(out.iterdir())}"
+
+
+def test_row_ids_are_unique():
+    ids = [_unpack(r)[0] for r in ROWS]
+    assert len(ids) == len(set(ids))
+
+
+@pytest.mark.parametrize("case_id", list(ROW_BY_ID))
+def test_bad_input_exits_2_with_one_line(case_id, tmp_path, capfd):
+    row = ROW_BY_ID[case_id]
+    argv, out = _materialise(row, tmp_path)
+    try:
+        rc = cli.main(argv)
+    except SystemExit as e:  # argparse's own usage errors
+        rc = e.code
+    stdout, stderr = capfd.readouterr()
+    _check(case_id, row[2], rc, stdout, stderr, out, argv[0])
+
+
+def test_process_rows(tmp_path_factory):
+    """A few rows as real processes, started together: the process's exit status and bytes."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    procs = {}
+    for case_id in PROCESS_ROWS:
+        tmp = tmp_path_factory.mktemp(case_id)
+        argv, out = _materialise(ROW_BY_ID[case_id], tmp)
+        cmd = [sys.executable, "-m", "stap_drake.cli", *argv]
+        procs[case_id] = (subprocess.Popen(cmd, stdout=-1, stderr=-1, env=env, cwd=tmp), out, argv)
+    for case_id, (proc, out, argv) in procs.items():
+        stdout, stderr = proc.communicate(timeout=120)
+        assert b"\r" not in stderr
+        _check(
+            case_id,
+            ROW_BY_ID[case_id][2],
+            proc.returncode,
+            stdout.decode(),
+            stderr.decode(),
+            out,
+            argv[0],
+        )
