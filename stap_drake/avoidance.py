@@ -39,7 +39,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from stap_drake import laws
+from stap_drake import core, laws
 from stap_drake.planner import OBSTACLE_STRIDE
 from stap_drake.scenario import Scenario
 from stap_drake.scene import populate_scene
@@ -193,6 +193,17 @@ class AvoidanceTerm:
     priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
 
 
+@dataclass
+class AvoidanceRows:
+    """The avoidance data the numeric core takes (see ``stap_drake.core.avoidance_velocity``)."""
+
+    J_obs: np.ndarray  # (2 k) x s: stacked Jacobians of the k close points, task units/rad
+    xdot_obs: np.ndarray  # 2 k: stacked gain-weighted escape velocities k_o xdot_o
+    k_o: float  # largest gain over obstacles
+    clearance: float  # smallest signed distance, m
+    priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
+
+
 class Avoidance:
     """Computes eq. 3 for all obstacles; see the module docstring."""
 
@@ -206,9 +217,17 @@ class Avoidance:
         # Queries reach out far enough for the clearance diagnostic.
         self._reach = max(4.0 * p.d_m_m, 0.3)
 
-    def compute(self, q, obstacles_rows) -> AvoidanceTerm:
+    #: Rows of ``J_obs`` per close point (the planar task pushes in x and y).
+    block_rows = 2
+
+    @property
+    def core_mode(self) -> int:
+        """How the numeric core combines the rows (``stap_drake.core.AVOID_*``)."""
+        return core.AVOID_STACKED if self._robust else core.AVOID_SUMMED
+
+    def rows(self, q, obstacles_rows) -> AvoidanceRows:
+        """The clearance queries of eq. 3: the close points' rows for the numeric core."""
         p = self._p
-        v = np.zeros(self._s)
         k_max, priority = 0.0, 0.0
         points = self._model.closest_points(q, obstacles_rows, self._reach)
         ds = [cp.distance for cp in points if cp is not None]
@@ -229,24 +248,30 @@ class Avoidance:
                 k_o = laws.avoidance_gain(cp.distance, p.d_m_m)
             speed = max(p.escape_speed_factor * np.linalg.norm(row[3:5]), p.min_escape_speed_m_s)
             xdot_o = speed * _in_plane_escape(cp, row) / self._unit
-            J_o = self._model.point_jacobian(cp)[:2] / self._unit
-            if self._robust:
-                J_rows.append(J_o)
-                xdot_rows.append(k_o * xdot_o)
-            else:
-                # Eq. 3 per obstacle, pushes summed.
-                v = v + k_o * (laws.dls_inverse(J_o, p.lambda_sq) @ xdot_o)
+            J_rows.append(self._model.point_jacobian(cp)[:2] / self._unit)
+            xdot_rows.append(k_o * xdot_o)
             k_max = max(k_max, k_o)
-        if J_rows:
-            # All close points at once (stacked DLS): one obstacle's push must not
-            # drive another link into its own obstacle, as summed pushes can.
-            v = laws.dls_inverse(np.vstack(J_rows), p.lambda_sq) @ np.concatenate(xdot_rows)
-        if self._robust:
-            nv = np.linalg.norm(v)
-            vmax = p.max_avoidance_speed_rad_s
-            if nv > 1e-12:
-                v = v * (vmax * np.tanh(nv / vmax) / nv)
-        return AvoidanceTerm(v, float(k_max), float(clearance), float(priority))
+        J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
+        xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
+        return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
+
+    def compute(self, q, obstacles_rows) -> AvoidanceTerm:
+        """The joint-space push ``v`` (numpy reference of the core's avoidance solve).
+
+        Robust form: all close points at once (stacked DLS), so one obstacle's
+        push cannot drive another link into its own obstacle, as summed pushes
+        can; ``||v||`` bounded smoothly. Literal form: eq. 3 per obstacle, summed.
+        """
+        r = self.rows(q, obstacles_rows)
+        v = core.avoidance_velocity(
+            r.J_obs,
+            r.xdot_obs,
+            self._p.lambda_sq,
+            self.core_mode,
+            self.block_rows,
+            self._p.max_avoidance_speed_rad_s,
+        )
+        return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
 
 
 def _in_plane_escape(cp: ClosestPoint, row) -> np.ndarray:

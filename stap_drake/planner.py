@@ -43,10 +43,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from stap_drake import laws
+from stap_drake import core, laws
 from stap_drake.kinematics import ArmKinematics, pose_error
 
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
+
+#: Values of ``PlannerParams.backend``.
+BACKENDS = ("compiled", "reference")
 
 #: Size of one obstacle's entry on the ``obstacles`` input: p_WO (3), v_WO (3), radius.
 OBSTACLE_STRIDE = 7
@@ -99,6 +102,9 @@ class PlannerParams:
     #: Robust form: avoidance priority gamma rises from 0 at
     #: ``priority_fraction * d_m`` to 1 at contact.
     priority_fraction: float = 0.5
+    #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
+    #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
+    backend: str = "compiled"
 
     def resolved(self) -> dict:
         """The three robust switches after applying ``form``."""
@@ -144,6 +150,15 @@ class DiagnosticsLayout:
     def get(self, data: np.ndarray, name: str) -> np.ndarray:
         """Entry ``name`` of a diagnostics vector (or of a (size, T) log)."""
         return data[self.slices[name]]
+
+
+def _core_function(backend: str):
+    """The numeric core for ``backend`` (the compiled one imports numba on first use)."""
+    if backend == "compiled":
+        from stap_drake import kernel
+
+        return kernel.plan_core
+    return core.plan_core
 
 
 @dataclass(slots=True)
@@ -228,6 +243,16 @@ class StapPlanner(LeafSystem):
         self._rows = [0, 1, 2] if track_attitude else [0, 1]
         self._S = np.array([1.0 / unit, 1.0 / unit, 1.0])[self._rows]
         self.layout = DiagnosticsLayout(s)
+        if params.backend not in BACKENDS:
+            raise ValueError(f"planner.backend: {params.backend!r} is not one of {BACKENDS}")
+        self._core = _core_function(params.backend)
+        if avoidance is None or num_obstacles == 0:
+            mode, block = core.AVOID_NONE, 2
+        else:
+            mode, block = avoidance.core_mode, avoidance.block_rows
+        self._gains, self._flags = core.pack_params(params, self._switches, mode, block)
+        # Avoidance arrays of a period without obstacles: (J_obs, xdot_obs, k_o, clearance, gamma).
+        self._no_avoidance = (np.zeros((0, s)), np.zeros(0), 0.0, np.inf, 0.0)
 
         self._measured = self.DeclareVectorInputPort("measured_state", 2 * s)
         self._target_pose = self.DeclareVectorInputPort("target_pose", 3)
@@ -309,61 +334,46 @@ class StapPlanner(LeafSystem):
 
         Returns:
             The evaluation every output and event of the planner reads.
+
+        The Drake calls (kinematics, clearance queries) run here; the maths
+        after them is one call of the numeric core, :func:`stap_drake.core.plan_core`
+        (numpy reference) or :func:`stap_drake.kernel.plan_core` (compiled), as
+        ``PlannerParams.backend`` selects.
         """
-        p, sw_ = self._p, self._switches
-        zeros = np.zeros(self._s)
-        x, J = self._kin.pose_and_jacobian(q)
+        # ---- task block: x, J, error, rows, unit scaling (the task-space seam) ----
+        x, J_full = self._kin.pose_and_jacobian(q)
         e_full = pose_error(x_r, x)
         rows = self._rows
-        e, J = e_full[rows], J[rows]
-        Js = self._S[:, None] * J
-        alpha = p.eta_p * self._S * e + p.eta_d * self._S * (xdot_r[rows] - J @ qdot)
-        weights = (
-            laws.joint_limit_weights(q, self._q_lo, self._q_hi) if p.joint_limit_weighting else None
-        )
-        J_star = laws.dls_inverse(Js, p.lambda_sq, weights)
+        e, J, xdot_t, S = e_full[rows], J_full[rows], xdot_r[rows], self._S
+        e_pos, e_att = float(np.hypot(e_full[0], e_full[1])), float(abs(e_full[2]))
+        # ---- end of task block ----
 
-        v, k_o, clearance, gamma = zeros, 0.0, np.inf, 0.0
+        J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
         if self._avoidance is not None and self._num_obstacles > 0:
             obstacles = np.reshape(obstacles, (-1, OBSTACLE_STRIDE))
-            term = self._avoidance.compute(q, obstacles)
-            v, k_o, clearance, gamma = term.v, term.k_o, term.clearance, term.priority
-        if sw_["null_space_damping"]:
-            # v is a joint velocity: compare it with qdot on the same eta_d scale
-            # as the task term, so that beta = 0 means N qdot = N v exactly.
-            null_term = p.eta_d * (v - qdot)
-        else:
-            null_term = v
-        # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
-        # obstacle about to touch): avoidance takes priority over tracking.
-        task = (1.0 - gamma) * (J_star @ alpha)
-        beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
-
-        varrho = laws.s_function(
-            float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), p.eta_d, p.epsilon
+            rows_ = self._avoidance.rows(q, obstacles)
+            J_obs, xdot_obs = rows_.J_obs, rows_.xdot_obs
+            k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+        alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd = self._core(
+            e,
+            J,
+            xdot_t,
+            S,
+            q,
+            qdot,
+            z,
+            w,
+            q_d,
+            self._q_lo,
+            self._q_hi,
+            self._v_max,
+            self._a_max,
+            J_obs,
+            xdot_obs,
+            gamma,
+            self._gains,
+            self._flags,
         )
-        if p.law == "fixed_proportion":
-            u = zeros
-            zdot = wdot = zeros
-            qdot_cmd = p.fixed_proportion_gain * beta
-        else:
-            sw = laws.switching(beta, p.law, p.rho)
-            u = laws.super_twisting(beta, z, p.k_a, p.k_r, sw)
-            zdot = sw
-            qdot_cmd = w * varrho if sw_["s_function_on_output"] else w / p.eta_d
-            if sw_["limit_shaping"]:
-                a_lo, a_hi = laws.acceleration_bounds(
-                    q_d,
-                    qdot_cmd,
-                    self._q_lo,
-                    self._q_hi,
-                    self._v_max,
-                    self._a_max,
-                    p.limit_shaping_tau_s,
-                )
-                wdot = p.eta_d * laws.soft_saturate(u / p.eta_d, a_lo, a_hi)
-            else:
-                wdot = u
         alpha3 = np.zeros(3)
         alpha3[: len(rows)] = alpha
         return _Eval(
@@ -371,12 +381,12 @@ class StapPlanner(LeafSystem):
             beta,
             u,
             v,
-            varrho,
+            float(varrho),
             zdot,
             wdot,
             qdot_cmd,
-            float(np.hypot(e_full[0], e_full[1])),
-            float(abs(e_full[2])),
+            e_pos,
+            e_att,
             k_o,
             clearance,
             True,

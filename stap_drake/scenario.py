@@ -534,6 +534,10 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
         raise ScenarioError(f"planner.form: {p.form!r} is not 'robust' or 'literal'")
     if p.avoidance_form not in ("robust", "literal"):
         raise ScenarioError(f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal")
+    from stap_drake.planner import BACKENDS
+
+    if p.backend not in BACKENDS:
+        raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
     _check_motion(s.target.motion, 3, "target.motion")
     names = set()
     for i, o in enumerate(s.obstacles):

@@ -1,0 +1,221 @@
+"""The planner's numeric core: one period of the method on plain arrays (the reference).
+
+:class:`~stap_drake.planner.StapPlanner` splits a period in two:
+
+1. the Drake part (Python): the end-effector pose and Jacobian from the
+   MultibodyPlant, the task error and rows, the SceneGraph clearance queries
+   of the avoidance term;
+2. this core: everything after those calls (the task and system errors
+   ``alpha``/``beta`` with the weighted DLS inverse and the null-space term,
+   the avoidance solve, the S-function, the law and limit shaping).
+
+:func:`plan_core` is the readable numpy reference, composed of the functions
+in :mod:`stap_drake.laws`. :func:`stap_drake.kernel.plan_core` is the same
+function compiled with numba, with the identical signature; the tests compare
+the two. ``PlannerParams.backend`` selects one ("compiled" by default).
+
+The signature is fixed and generic in the number of task rows N (2, 3 or 6)
+and joints s. Scalar parameters travel in two small arrays so that the
+compiled function never recompiles for a new parameter set:
+
+- ``gains`` (float64, ``NUM_GAINS``), indexed by the ``G_*`` constants;
+- ``flags`` (int64, ``NUM_FLAGS``), indexed by the ``F_*`` constants.
+
+Build both with :func:`pack_params`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stap_drake import laws
+
+# Indices into ``gains``.
+G_ETA_P = 0
+G_ETA_D = 1
+G_LAMBDA_SQ = 2
+G_EPSILON = 3
+G_K_A = 4
+G_K_R = 5
+G_RHO = 6
+G_LIMIT_TAU = 7
+G_FIXED_GAIN = 8
+G_AVOID_SPEED = 9  # bound on the norm of v (rad/s), robust avoidance
+NUM_GAINS = 10
+
+# Indices into ``flags``.
+F_LAW = 0  # LAW_CODES
+F_NULL_SPACE_DAMPING = 1
+F_S_FUNCTION_ON_OUTPUT = 2
+F_LIMIT_SHAPING = 3
+F_JOINT_LIMIT_WEIGHTING = 4
+F_AVOIDANCE = 5  # AVOID_*
+F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
+NUM_FLAGS = 7
+
+LAW_CODES = {"sta_tanh": 0, "sta_sign": 1, "fixed_proportion": 2}
+LAW_STA_TANH, LAW_STA_SIGN, LAW_FIXED_PROPORTION = 0, 1, 2
+
+#: No avoidance term (``J_obs`` has no rows).
+AVOID_NONE = 0
+#: Robust form: one stacked DLS over all close points, then ``||v||`` bounded smoothly.
+AVOID_STACKED = 1
+#: Literal form (eq. 3 as printed): one DLS per point (``F_AVOID_BLOCK_ROWS`` rows), summed.
+AVOID_SUMMED = 2
+
+
+def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
+    """``(gains, flags)`` arrays for :func:`plan_core` from planner parameters.
+
+    Args:
+        params: a :class:`~stap_drake.planner.PlannerParams`.
+        switches: ``params.resolved()`` (the three robust switches).
+        avoidance_mode: ``AVOID_NONE``, ``AVOID_STACKED`` or ``AVOID_SUMMED``.
+        block_rows: rows of ``J_obs`` per obstacle point (2 planar, 3 spatial).
+
+    Returns:
+        ``gains`` (float64) and ``flags`` (int64).
+    """
+    gains = np.zeros(NUM_GAINS)
+    gains[G_ETA_P] = params.eta_p
+    gains[G_ETA_D] = params.eta_d
+    gains[G_LAMBDA_SQ] = params.lambda_sq
+    gains[G_EPSILON] = params.epsilon
+    gains[G_K_A] = params.k_a
+    gains[G_K_R] = params.k_r
+    gains[G_RHO] = params.rho
+    gains[G_LIMIT_TAU] = params.limit_shaping_tau_s
+    gains[G_FIXED_GAIN] = params.fixed_proportion_gain
+    gains[G_AVOID_SPEED] = params.max_avoidance_speed_rad_s
+    flags = np.zeros(NUM_FLAGS, dtype=np.int64)
+    flags[F_LAW] = LAW_CODES[params.law]
+    flags[F_NULL_SPACE_DAMPING] = bool(switches["null_space_damping"])
+    flags[F_S_FUNCTION_ON_OUTPUT] = bool(switches["s_function_on_output"])
+    flags[F_LIMIT_SHAPING] = bool(switches["limit_shaping"])
+    flags[F_JOINT_LIMIT_WEIGHTING] = bool(params.joint_limit_weighting)
+    flags[F_AVOIDANCE] = avoidance_mode
+    flags[F_AVOID_BLOCK_ROWS] = block_rows
+    return gains, flags
+
+
+def avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed) -> np.ndarray:
+    """Joint-space avoidance velocity ``v`` from the stacked rows of the close points (eq. 3).
+
+    Args:
+        J_obs: M x s translational Jacobians of the close arm points, stacked
+            (task length units per rad).
+        xdot_obs: M gain-weighted escape velocities ``k_o xdot_o``, stacked.
+        lambda_sq: DLS damping.
+        mode: ``AVOID_NONE``, ``AVOID_STACKED`` or ``AVOID_SUMMED``.
+        block_rows: rows per point for ``AVOID_SUMMED``.
+        max_speed: smooth bound on ``||v||`` for ``AVOID_STACKED`` (rad/s).
+
+    Returns:
+        ``v`` (s), zero without rows.
+    """
+    s = J_obs.shape[1]
+    v = np.zeros(s)
+    if mode == AVOID_NONE:
+        return v
+    if mode == AVOID_SUMMED:
+        for r in range(0, J_obs.shape[0], block_rows):
+            J_o = J_obs[r : r + block_rows]
+            v = v + laws.dls_inverse(J_o, lambda_sq) @ xdot_obs[r : r + block_rows]
+        return v
+    if J_obs.shape[0]:
+        v = laws.dls_inverse(J_obs, lambda_sq) @ xdot_obs
+    nv = np.linalg.norm(v)
+    if nv > 1e-12:
+        v = v * (max_speed * np.tanh(nv / max_speed) / nv)
+    return v
+
+
+def plan_core(
+    e,
+    J,
+    xdot_t,
+    S,
+    q,
+    qdot,
+    z,
+    w,
+    q_d,
+    q_lo,
+    q_hi,
+    v_max,
+    a_max,
+    J_obs,
+    xdot_obs,
+    gamma,
+    gains,
+    flags,
+):
+    """One period of the method after the Drake calls (numpy reference).
+
+    Args:
+        e: task error ``x_r - x`` (N; m and rad).
+        J: task Jacobian (N x s; m/rad and rad/rad).
+        xdot_t: target task velocity (N).
+        S: per-row scaling of task coordinates to the gains' units (N;
+            ``1 / task_length_unit_m`` on length rows, 1 on angle rows).
+        q, qdot: measured joint positions and velocities (s).
+        z, w: the two integrals (continuous state, s each).
+        q_d: the planned position (s).
+        q_lo, q_hi, v_max, a_max: joint limits the planner respects (s each).
+        J_obs, xdot_obs, gamma: avoidance rows (see :func:`avoidance_velocity`)
+            and the priority ``gamma`` in [0, 1].
+        gains, flags: from :func:`pack_params`.
+
+    Returns:
+        ``(alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd)``: the task error
+        (N, in gain units), the system error, the control input, the
+        avoidance velocity, the S-function, the derivatives of ``z`` and
+        ``w``, and the planned velocity command (s each; ``varrho`` a float).
+    """
+    eta_p, eta_d, lambda_sq = gains[G_ETA_P], gains[G_ETA_D], gains[G_LAMBDA_SQ]
+    zeros = np.zeros(q.shape[0])
+    Js = S[:, None] * J
+    alpha = eta_p * S * e + eta_d * S * (xdot_t - J @ qdot)
+    weights = laws.joint_limit_weights(q, q_lo, q_hi) if flags[F_JOINT_LIMIT_WEIGHTING] else None
+    J_star = laws.dls_inverse(Js, lambda_sq, weights)
+
+    v = avoidance_velocity(
+        J_obs,
+        xdot_obs,
+        lambda_sq,
+        flags[F_AVOIDANCE],
+        flags[F_AVOID_BLOCK_ROWS],
+        gains[G_AVOID_SPEED],
+    )
+    if flags[F_NULL_SPACE_DAMPING]:
+        # v is a joint velocity: compare it with qdot on the same eta_d scale
+        # as the task term, so that beta = 0 means N qdot = N v exactly.
+        null_term = eta_d * (v - qdot)
+    else:
+        null_term = v
+    # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
+    # obstacle about to touch): avoidance takes priority over tracking.
+    task = (1.0 - gamma) * (J_star @ alpha)
+    beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
+
+    varrho = laws.s_function(
+        float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), eta_d, gains[G_EPSILON]
+    )
+    law = flags[F_LAW]
+    if law == LAW_FIXED_PROPORTION:
+        u = zeros
+        zdot = wdot = zeros
+        qdot_cmd = gains[G_FIXED_GAIN] * beta
+    else:
+        sw = laws.switching(beta, "sta_tanh" if law == LAW_STA_TANH else "sta_sign", gains[G_RHO])
+        u = laws.super_twisting(beta, z, gains[G_K_A], gains[G_K_R], sw)
+        zdot = sw
+        qdot_cmd = w * varrho if flags[F_S_FUNCTION_ON_OUTPUT] else w / eta_d
+        if flags[F_LIMIT_SHAPING]:
+            a_lo, a_hi = laws.acceleration_bounds(
+                q_d, qdot_cmd, q_lo, q_hi, v_max, a_max, gains[G_LIMIT_TAU]
+            )
+            wdot = eta_d * laws.soft_saturate(u / eta_d, a_lo, a_hi)
+        else:
+            wdot = u
+    return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd

@@ -1,0 +1,247 @@
+"""The planner's numeric core compiled with numba (``PlannerParams.backend: compiled``).
+
+:func:`plan_core` has the signature and results of the numpy reference
+:func:`stap_drake.core.plan_core` (see that module for the arguments); the
+tests compare the two on random inputs. The reference composes
+:mod:`stap_drake.laws`; this module writes the same formulas as loops over
+the (small) arrays, so that a period costs about a microsecond instead of
+the ~60 numpy calls of the reference. Two differences in how, not what:
+
+- the DLS inverse is never formed: ``J* r = W^-1 J^T A^-1 r`` with
+  ``A = J W^-1 J^T + lambda^2 I`` solved by a Cholesky factorisation (``A`` is
+  symmetric positive definite for ``lambda^2 > 0``);
+- ``beta`` uses ``J* alpha - J* (J n) = J* (alpha - J n)`` (one solve).
+
+``cache=True`` keeps the machine code in ``__pycache__``: the first run in a
+fresh checkout compiles (a few seconds), later processes load it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from stap_drake.core import (
+    AVOID_NONE,
+    AVOID_SUMMED,
+    F_AVOID_BLOCK_ROWS,
+    F_AVOIDANCE,
+    F_JOINT_LIMIT_WEIGHTING,
+    F_LAW,
+    F_LIMIT_SHAPING,
+    F_NULL_SPACE_DAMPING,
+    F_S_FUNCTION_ON_OUTPUT,
+    G_AVOID_SPEED,
+    G_EPSILON,
+    G_ETA_D,
+    G_ETA_P,
+    G_FIXED_GAIN,
+    G_K_A,
+    G_K_R,
+    G_LAMBDA_SQ,
+    G_LIMIT_TAU,
+    G_RHO,
+    LAW_FIXED_PROPORTION,
+    LAW_STA_TANH,
+)
+
+
+@njit(cache=True)
+def _dls_apply(J, lambda_sq, winv, r):
+    """``J* r`` for the weighted DLS inverse of ``J`` (N x s), ``winv = 1 / weights`` (s)."""
+    n, s = J.shape
+    A = np.empty((n, n))
+    for i in range(n):
+        for k in range(i + 1):
+            acc = 0.0
+            for j in range(s):
+                acc += J[i, j] * winv[j] * J[k, j]
+            A[i, k] = acc
+        A[i, i] += lambda_sq
+    # Cholesky A = L L^T (lower triangle, in place), then L L^T y = r.
+    for i in range(n):
+        for k in range(i + 1):
+            acc = A[i, k]
+            for j in range(k):
+                acc -= A[i, j] * A[k, j]
+            if i == k:
+                A[i, i] = math.sqrt(acc)
+            else:
+                A[i, k] = acc / A[k, k]
+    y = np.empty(n)
+    for i in range(n):
+        acc = r[i]
+        for j in range(i):
+            acc -= A[i, j] * y[j]
+        y[i] = acc / A[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for j in range(i + 1, n):
+            acc -= A[j, i] * y[j]
+        y[i] = acc / A[i, i]
+    out = np.zeros(s)
+    for j in range(s):
+        acc = 0.0
+        for i in range(n):
+            acc += J[i, j] * y[i]
+        out[j] = winv[j] * acc
+    return out
+
+
+@njit(cache=True)
+def _joint_limit_weights(q, lo, hi):
+    """Mirror of :func:`stap_drake.laws.joint_limit_weights`."""
+    s = q.shape[0]
+    out = np.empty(s)
+    for i in range(s):
+        span = hi[i] - lo[i]
+        d_hi = max(hi[i] - q[i], 1e-6 * span)
+        d_lo = max(q[i] - lo[i], 1e-6 * span)
+        grad = span * span * (d_lo - d_hi) / (4.0 * d_hi * d_hi * d_lo * d_lo)
+        out[i] = 1.0 + min(abs(grad), 1e6)
+    return out
+
+
+@njit(cache=True)
+def _norm(x):
+    """Euclidean norm by a loop (numba's ``np.dot`` needs SciPy's BLAS)."""
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i] * x[i]
+    return math.sqrt(acc)
+
+
+@njit(cache=True)
+def _clip(x, lo, hi):
+    return min(max(x, lo), hi)
+
+
+@njit(cache=True)
+def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed):
+    """Mirror of :func:`stap_drake.core.avoidance_velocity`."""
+    m, s = J_obs.shape
+    v = np.zeros(s)
+    if mode == AVOID_NONE:
+        return v
+    ones = np.ones(s)
+    if mode == AVOID_SUMMED:
+        for r in range(0, m, block_rows):
+            v += _dls_apply(
+                J_obs[r : r + block_rows], lambda_sq, ones, xdot_obs[r : r + block_rows]
+            )
+        return v
+    if m:
+        v = _dls_apply(J_obs, lambda_sq, ones, xdot_obs)
+    nv = _norm(v)
+    if nv > 1e-12:
+        v *= max_speed * math.tanh(nv / max_speed) / nv
+    return v
+
+
+@njit(cache=True)
+def plan_core(
+    e,
+    J,
+    xdot_t,
+    S,
+    q,
+    qdot,
+    z,
+    w,
+    q_d,
+    q_lo,
+    q_hi,
+    v_max,
+    a_max,
+    J_obs,
+    xdot_obs,
+    gamma,
+    gains,
+    flags,
+):
+    """Compiled :func:`stap_drake.core.plan_core` (same arguments and results)."""
+    n, s = J.shape
+    eta_p = gains[G_ETA_P]
+    eta_d = gains[G_ETA_D]
+    lambda_sq = gains[G_LAMBDA_SQ]
+    Js = np.empty((n, s))
+    alpha = np.empty(n)
+    for i in range(n):
+        jq = 0.0
+        for j in range(s):
+            Js[i, j] = S[i] * J[i, j]
+            jq += J[i, j] * qdot[j]
+        alpha[i] = eta_p * S[i] * e[i] + eta_d * S[i] * (xdot_t[i] - jq)
+    if flags[F_JOINT_LIMIT_WEIGHTING]:
+        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi)
+    else:
+        winv = np.ones(s)
+
+    v = _avoidance_velocity(
+        J_obs,
+        xdot_obs,
+        lambda_sq,
+        flags[F_AVOIDANCE],
+        flags[F_AVOID_BLOCK_ROWS],
+        gains[G_AVOID_SPEED],
+    )
+    if flags[F_NULL_SPACE_DAMPING]:
+        null_term = eta_d * (v - qdot)
+    else:
+        null_term = v.copy()
+    # beta = null_term + (1 - gamma) J* (alpha - Js null_term)
+    r = alpha.copy()
+    for i in range(n):
+        acc = 0.0
+        for j in range(s):
+            acc += Js[i, j] * null_term[j]
+        r[i] -= acc
+    beta = null_term + (1.0 - gamma) * _dls_apply(Js, lambda_sq, winv, r)
+
+    total = _norm(alpha) + _norm(v)
+    varrho = total / (eta_d * (total + gains[G_EPSILON]))
+    law = flags[F_LAW]
+    u = np.zeros(s)
+    zdot = np.zeros(s)
+    wdot = np.zeros(s)
+    qdot_cmd = np.empty(s)
+    if law == LAW_FIXED_PROPORTION:
+        for j in range(s):
+            qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
+        return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
+    rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
+    tau = gains[G_LIMIT_TAU]
+    s_on_output = flags[F_S_FUNCTION_ON_OUTPUT]
+    shaping = flags[F_LIMIT_SHAPING]
+    for j in range(s):
+        if law == LAW_STA_TANH:
+            sw = math.tanh(rho * beta[j])
+        else:
+            sw = np.sign(beta[j])
+        u[j] = k_a * math.sqrt(abs(beta[j])) * sw + 0.5 * k_r * z[j]
+        zdot[j] = sw
+        qdot_cmd[j] = w[j] * varrho if s_on_output else w[j] / eta_d
+        if not shaping:
+            wdot[j] = u[j]
+            continue
+        # acceleration_bounds (laws), per joint
+        d_hi = max(q_hi[j] - q_d[j], 0.0)
+        d_lo = max(q_d[j] - q_lo[j], 0.0)
+        v_hi = min(v_max[j], math.sqrt(2.0 * a_max[j] * d_hi))
+        v_lo = -min(v_max[j], math.sqrt(2.0 * a_max[j] * d_lo))
+        a_hi = _clip((v_hi - qdot_cmd[j]) / tau, -a_max[j], a_max[j])
+        a_lo = _clip((v_lo - qdot_cmd[j]) / tau, -a_max[j], a_max[j])
+        width = max(a_hi - a_lo, 1e-3 * a_max[j])
+        centre = _clip(0.5 * (a_hi + a_lo), -a_max[j] + 0.5 * width, a_max[j] - 0.5 * width)
+        lo = centre - 0.5 * width
+        hi = centre + 0.5 * width
+        # soft_saturate (laws)
+        x = u[j] / eta_d
+        mid = 0.5 * (hi + lo)
+        half = 0.5 * (hi - lo)
+        y = mid + half * math.tanh((x - mid) / half)
+        y = _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
+        wdot[j] = eta_d * y
+    return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
