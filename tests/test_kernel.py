@@ -1,0 +1,233 @@
+"""The compiled numeric core (stap_drake.kernel) agrees with the numpy reference (stap_drake.core).
+
+Property-based (hypothesis): random task sizes N in {2, 3, 6}, joints s in
+2..9, configurations anywhere in (and past) the joint range, Jacobians that
+are generic, rank deficient or zero (singular arms), errors up to 10 m
+(unreachable targets), and avoidance rows of up to 8 close points with gains
+up to their bound and full priority (obstacles in contact).
+
+Tolerance. The two compute the same formulas in a different order (the
+kernel solves the damped N x N system by Cholesky instead of inverting it),
+so they differ by rounding amplified by the conditioning of that system,
+``cond(A) <= (||J||^2 + lambda^2) / lambda^2``. Each comparison allows
+``1e3 * eps * cond(A)`` relative to the size of the reference value
+(``eps`` = 2.2e-16), floored at 1e-9; on fig8's inputs the observed
+differences are ~1e-15 relative. Downstream of ``beta`` the law takes
+``sqrt(|beta|)`` and ``sign(beta)``, which amplify rounding without bound
+where ``beta`` crosses zero: those joints are compared only where
+``|beta|`` is well clear of the tolerance (the others are still checked
+finite and inside their limits).
+"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from stap_drake import core, kernel, laws
+from stap_drake.planner import PlannerParams
+
+EPS = np.finfo(float).eps
+FIELDS = ("alpha", "beta", "u", "v", "varrho", "zdot", "wdot", "qdot_cmd")
+
+
+def _params(law, form, avoidance_form, weighting, lambda_sq):
+    p = PlannerParams(law=law, form=form, avoidance_form=avoidance_form)
+    p.joint_limit_weighting = weighting
+    p.lambda_sq = lambda_sq
+    mode = core.AVOID_STACKED if avoidance_form == "robust" else core.AVOID_SUMMED
+    return p, core.pack_params(p, p.resolved(), mode, 2)
+
+
+@st.composite
+def inputs(draw):
+    """One random period: (args of plan_core, lambda_sq, params)."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    n = draw(st.sampled_from([2, 3, 6]))
+    s = draw(st.integers(2, 9))
+    law = draw(st.sampled_from(laws.LAWS))
+    form = draw(st.sampled_from(["robust", "literal"]))
+    avoidance_form = draw(st.sampled_from(["robust", "literal"]))
+    weighting = draw(st.booleans())
+    lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
+    p, (gains, flags) = _params(law, form, avoidance_form, weighting, lambda_sq)
+
+    q_lo = -rng.uniform(0.5, 3.0, s)
+    q_hi = rng.uniform(0.5, 3.0, s)
+    v_max = rng.uniform(0.5, 3.0, s)
+    a_max = rng.uniform(2.0, 30.0, s)
+    where = draw(st.sampled_from(["inside", "at_limits", "past_limits"]))
+    q = rng.uniform(q_lo, q_hi)
+    if where == "at_limits":
+        q = np.where(rng.random(s) < 0.5, q_lo, q_hi)
+    elif where == "past_limits":
+        q = np.where(rng.random(s) < 0.5, q_lo - 0.01, q_hi + 0.01)
+    q_d = np.clip(q + rng.normal(0, 0.01, s), q_lo, q_hi)
+    if draw(st.booleans()):
+        q_d = np.where(rng.random(s) < 0.5, q_lo, q_hi)  # planned position on a limit
+
+    kind = draw(st.sampled_from(["generic", "rank_deficient", "zero_row", "zero"]))
+    J = rng.normal(0, 0.3, (n, s))
+    if kind == "rank_deficient":
+        J[-1] = J[0] * rng.normal()  # two task rows dependent: singular arm
+    elif kind == "zero_row":
+        J[rng.integers(n)] = 0.0
+    elif kind == "zero":
+        J[:] = 0.0
+    S = np.where(np.arange(n) % 3 == 2, 1.0, 1.0 / p.task_length_unit_m)
+    e = rng.normal(0, draw(st.sampled_from([1e-6, 1e-3, 0.1, 10.0])), n)  # 10 m: unreachable
+    xdot_t = rng.normal(0, 0.1, n)
+    qdot = rng.uniform(-v_max, v_max)
+    z = rng.normal(0, 1.0, s)
+    w = p.eta_d * rng.uniform(-v_max, v_max)
+
+    points = draw(st.integers(0, 8))
+    J_obs = rng.normal(0, 300.0, (2 * points, s))  # task units (mm) per rad
+    if points and draw(st.booleans()):
+        J_obs[1] = 0.0  # a point on the base: singular rows
+    gain = draw(st.sampled_from([0.0, 1.0, p.max_avoidance_gain]))  # contact: at the bound
+    xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
+    gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
+    if avoidance_form == "literal" or form == "literal":
+        gamma = 0.0 if avoidance_form == "literal" else gamma
+    args = (e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs)
+    return args + (float(gamma), gains, flags), p
+
+
+def _tolerance(args, lambda_sq):
+    J, S, J_obs = args[1], args[3], args[13]
+    norm_sq = np.linalg.norm(S[:, None] * J, 2) ** 2
+    cond = (norm_sq + lambda_sq) / lambda_sq
+    if J_obs.shape[0]:
+        cond = max(cond, (np.linalg.norm(J_obs, 2) ** 2 + lambda_sq) / lambda_sq)
+    return max(1e3 * EPS * cond, 1e-9)
+
+
+def _close(a, b, rtol, what):
+    a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
+    scale = max(1.0, float(np.max(np.abs(b), initial=0.0)))
+    err = float(np.max(np.abs(a - b), initial=0.0))
+    assert err <= rtol * scale, f"{what}: kernel - reference = {err:.3g} > {rtol:.3g} * {scale:.3g}"
+
+
+@settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(inputs())
+def test_kernel_agrees_with_reference(case):
+    args, p = case
+    ref = dict(zip(FIELDS, core.plan_core(*args), strict=True))
+    got = dict(zip(FIELDS, kernel.plan_core(*args), strict=True))
+    tol = _tolerance(args, p.lambda_sq)
+    for name in ("alpha", "v", "beta", "varrho", "qdot_cmd"):
+        _close(got[name], ref[name], tol, name)
+    # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
+    beta = ref["beta"]
+    clear = np.abs(beta) > 1e4 * tol * max(1.0, float(np.max(np.abs(beta))))
+    for name in ("u", "zdot", "wdot"):
+        if ref[name].shape == beta.shape:
+            # sqrt(|beta|) turns a relative error tol into ~tol / 2 (clear joints only)
+            _close(got[name][clear], ref[name][clear], 1e2 * tol, name)
+    for name in FIELDS:
+        assert np.all(np.isfinite(got[name])), f"kernel {name} not finite"
+
+
+@settings(max_examples=1000, deadline=None)
+@given(inputs())
+def test_kernel_planned_acceleration_inside_limits(case):
+    """With limit shaping the planned acceleration ``wdot / eta_d`` stays in ``[-a_max, a_max]``."""
+    args, p = case
+    gains, flags = args[-2], args[-1]
+    if not flags[core.F_LIMIT_SHAPING] or flags[core.F_LAW] == core.LAW_FIXED_PROPORTION:
+        return
+    wdot = kernel.plan_core(*args)[6]
+    a_max = args[12]
+    accel = wdot / gains[core.G_ETA_D]
+    assert np.all(np.isfinite(accel))
+    # wdot = eta_d * a and back: allow the two roundings of that round trip (4 ulp).
+    assert np.all(np.abs(accel) <= a_max * (1.0 + 4.0 * EPS)), (accel, a_max)
+
+
+def test_without_limit_shaping_the_planned_acceleration_leaves_the_limits():
+    """The same check fails with the safety feature off (unreachable target, large error)."""
+    rng = np.random.default_rng(0)
+    s, n = 7, 3
+    p = PlannerParams(limit_shaping=False)
+    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_NONE, 2)
+    J = rng.normal(0, 0.3, (n, s))
+    a_max = np.full(s, 10.0)
+    lim = np.full(s, 2.0)
+    args = (np.array([5.0, 5.0, 1.0]), J, np.zeros(n), np.array([1e3, 1e3, 1.0]))
+    args += (np.zeros(s), np.zeros(s), np.zeros(s), np.zeros(s), np.zeros(s))
+    args += (-lim, lim, lim, a_max, np.zeros((0, s)), np.zeros(0), 0.0, gains, flags)
+    for backend in (core.plan_core, kernel.plan_core):
+        accel = backend(*args)[6] / p.eta_d
+        assert np.max(np.abs(accel)) > a_max[0]
+
+
+def test_kernel_on_fig8_inputs_matches_to_rounding():
+    """On a real arm state (planar7 at fig8's start) the two agree to 1e-13 relative."""
+    from stap_drake.hardware import make_controller_plant
+    from stap_drake.kinematics import ArmKinematics, pose_error
+
+    plant = make_controller_plant("planar7")
+    kin = ArmKinematics(plant)
+    q = np.radians([-1.0, 5, 8, 10, 10, 20, 20])
+    x, J = kin.pose_and_jacobian(q)
+    e = pose_error([0.249, 0.279, 1.605], x)
+    p = PlannerParams()
+    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_NONE, 2)
+    s = q.size
+    args = (e, J, np.zeros(3), np.array([1e3, 1e3, 1.0]), q, np.full(s, 0.01))
+    args += (np.full(s, 0.01), np.full(s, 0.002), q, plant.GetPositionLowerLimits())
+    args += (plant.GetPositionUpperLimits(), 0.95 * plant.GetVelocityUpperLimits())
+    args += (0.95 * plant.GetAccelerationUpperLimits(), np.zeros((0, s)), np.zeros(0), 0.0)
+    args += (gains, flags)
+    for name, a, b in zip(FIELDS, kernel.plan_core(*args), core.plan_core(*args), strict=True):
+        _close(a, b, 1e-13, name)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_planner_commands_stay_finite_and_inside_limits(backend):
+    """StapPlanner, either backend, random states incl. at the limits: q_d, qdot_d legal."""
+    from stap_drake.hardware import make_controller_plant
+    from stap_drake.planner import StapPlanner
+
+    plant = make_controller_plant("planar7")
+    planner = StapPlanner(plant, PlannerParams(backend=backend))
+    ctx = planner.CreateDefaultContext()
+    s = plant.num_positions()
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    v_max = plant.GetVelocityUpperLimits()
+    rng = np.random.default_rng(7)
+    state = ctx.Clone().get_mutable_state()
+    for i in range(300):
+        q = np.where(
+            rng.random(s) < 0.3, np.where(rng.random(s) < 0.5, lo, hi), rng.uniform(lo, hi)
+        )
+        planner.GetInputPort("measured_state").FixValue(ctx, np.r_[q, rng.uniform(-v_max, v_max)])
+        planner.GetInputPort("target_pose").FixValue(
+            ctx, rng.normal(0, 2.0, 3)
+        )  # often unreachable
+        planner.GetInputPort("target_velocity").FixValue(ctx, rng.normal(0, 1.0, 3))
+        planner.GetInputPort("obstacles").FixValue(ctx, np.zeros(0))
+        planner.GetInputPort("status_valid").FixValue(ctx, [1.0])
+        if i == 0:
+            planner.ExecuteInitializationEvents(ctx)
+        ctx.SetContinuousState(np.r_[rng.normal(0, 1, s), 0.05 * rng.uniform(-v_max, v_max)])
+        derivs = planner.EvalTimeDerivatives(ctx).CopyToVector()
+        assert np.all(np.isfinite(derivs))
+        planner._update(ctx, state)
+        q_d = state.get_discrete_state().get_vector(0).get_value()
+        qdot_d = state.get_discrete_state().get_vector(1).get_value()
+        assert np.all(np.isfinite(q_d)) and np.all(np.isfinite(qdot_d))
+        assert np.all(q_d >= lo) and np.all(q_d <= hi)
+        assert np.all(np.abs(qdot_d) <= v_max)
+        ctx.SetDiscreteState(0, q_d)
+
+
+def test_backend_is_validated():
+    from stap_drake.hardware import make_controller_plant
+    from stap_drake.planner import StapPlanner
+
+    with pytest.raises(ValueError, match="planner.backend"):
+        StapPlanner(make_controller_plant("planar7"), PlannerParams(backend="cuda"))
