@@ -148,6 +148,7 @@ ROWS = [
         sim("{planner: {avoidance_form: maybe}}"),
         ["planner.avoidance_form", "maybe"],
     ),
+    ("bad_backend", sim("{planner: {backend: cuda}}"), ["planner.backend", "cuda"]),
     (
         "target_vector_length",
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
