@@ -4,6 +4,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from stap_drake.hardware_lcm import HardwareError
@@ -57,9 +58,16 @@ def cmd_simulate(args) -> int:
     if args.record or args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams
 
-        meshcat = Meshcat(MeshcatParams(port=args.port)) if args.meshcat else Meshcat()
+        try:
+            meshcat = Meshcat(MeshcatParams(port=args.port)) if args.meshcat else Meshcat()
+        except RuntimeError as e:  # the port is taken (or none is free)
+            where = (
+                f"--port: cannot serve Meshcat on port {args.port}" if args.meshcat else "Meshcat"
+            )
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+            raise ScenarioError(f"{where}: {first}") from None
         if args.meshcat:
-            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+            print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr, flush=True)
             if args.realtime is None:
                 args.realtime = 1.0  # live mode: watch it at the speed it happens
     lcm = None
@@ -80,6 +88,7 @@ def cmd_simulate(args) -> int:
         args.out,
         record=args.record,
         meshcat=meshcat,
+        replay=args.meshcat,
         realtime=args.realtime,
         lcm=lcm,
         before_start=before_start,
@@ -98,9 +107,32 @@ def cmd_simulate(args) -> int:
         "min_clearance_m",
         "real_time_factor",
     )
-    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
-    print(f"wrote {Path(args.out) / 'summary.json'}", file=sys.stderr)
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2), flush=True)
+    print(f"wrote {Path(args.out) / 'summary.json'}", file=sys.stderr, flush=True)
+    if args.meshcat and not args.no_wait:
+        serve_until_interrupted(meshcat)
     return 0
+
+
+def serve_until_interrupted(meshcat, stream=None) -> None:
+    """Keeps Meshcat serving the finished run (its replay published) until Ctrl-C.
+
+    Args:
+        meshcat: the live ``Meshcat``; its recording has been published.
+        stream: where to say so (default: stderr).
+    """
+    stream = sys.stderr if stream is None else stream
+    print(
+        f"Meshcat: the run has ended; replay it at {meshcat.web_url()} (Animation controls). "
+        "Serving until Ctrl-C (--no-wait: exit at once).",
+        file=stream,
+        flush=True,
+    )
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("Meshcat: stopped", file=stream, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -110,9 +142,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(p)
     p.add_argument("--record", action="store_true", help="save recording.html")
     p.add_argument(
-        "--meshcat", action="store_true", help="serve Meshcat live (paced at --realtime, default 1)"
+        "--meshcat",
+        action="store_true",
+        help="serve Meshcat live (paced at --realtime, default 1); keeps serving the replay after",
     )
-    p.add_argument("--port", type=int, default=7000, help="Meshcat port with --meshcat")
+    p.add_argument(
+        "--port", type=int, default=7000, help="Meshcat port with --meshcat (0: any free port)"
+    )
+    p.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="with --meshcat, exit when the run ends (default: serve its replay until Ctrl-C)",
+    )
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)
     try:

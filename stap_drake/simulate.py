@@ -1,7 +1,6 @@
 """Runs one scenario headless and writes summary.json, log.npz, plots.png (+ recording)."""
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -12,13 +11,8 @@ from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
 from stap_drake.kinematics import ArmKinematics
 from stap_drake.metrics import summarize
+from stap_drake.progress import Progress
 from stap_drake.scenario import LcmHardware, Scenario
-
-
-def _progress(frac: float, wall: float, stream=sys.stderr):
-    n = int(30 * frac)
-    stream.write(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}%  {wall:6.1f} s wall")
-    stream.flush()
 
 
 def run_scenario(
@@ -29,6 +23,7 @@ def run_scenario(
     meshcat=None,
     realtime: float | None = None,
     progress=True,
+    replay=False,
     lcm=None,
     before_start=None,
     log_period_s: float | None = None,
@@ -42,7 +37,10 @@ def run_scenario(
         record: save a self-contained Meshcat recording (needs ``meshcat``).
         meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
         realtime: target real-time rate, or None to run as fast as possible.
-        progress: print a progress bar on stderr.
+        progress: show progress on stderr (a bar with ETA on a terminal, a few
+            plain lines otherwise; see :mod:`stap_drake.progress`).
+        replay: record the run in ``meshcat`` and publish it there when it
+            ends, so the live viewer can replay it (``record`` implies it).
         lcm: a ``DrakeLcm`` for the LCM hardware backend.
         before_start: called with (built, context) after initial conditions are
             set, before the simulator initializes (e.g. to wait for hardware).
@@ -75,19 +73,26 @@ def run_scenario(
         ),
         simulator,
     )
-    if meshcat is not None and record:
+    recording = meshcat is not None and (record or replay)
+    if recording:
         built.visualizer.StartRecording(set_transforms_while_recording=True)
     wall0 = time.perf_counter()
     simulator.Initialize()
     T = scenario.duration_s
     steps = max(1, min(100, int(T / 0.1)))
-    for k in range(1, steps + 1):
-        simulator.AdvanceTo(T * k / steps)
-        if progress:
-            _progress(k / steps, time.perf_counter() - wall0)
+    bar = Progress(T, "simulate", "s") if progress else None
+    try:
+        for k in range(1, steps + 1):
+            simulator.AdvanceTo(T * k / steps)
+            if bar is not None:
+                bar.update_to(T * k / steps)
+    finally:
+        if bar is not None:
+            bar.close()
     wall = time.perf_counter() - wall0
-    if progress:
-        sys.stderr.write("\n")
+    if recording:
+        built.visualizer.StopRecording()
+        built.visualizer.PublishRecording()
 
     logs = {k: v.FindLog(context) for k, v in built.logs.items()}
     t = logs["state"].sample_times()
@@ -149,16 +154,17 @@ def run_scenario(
 
 
 def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:
-    """Writes summary.json, log.npz, plots.png and (with meshcat) recording.html."""
+    """Writes summary.json, log.npz, plots.png and (with meshcat) recording.html.
+
+    ``meshcat``, if given, holds the run's published recording.
+    """
     from stap_drake.plots import plot_run
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     np.savez_compressed(out / "log.npz", **series)
     plot_run(series, out / "plots.png", title=f"{scenario.planner.law} ({scenario.planner.form})")
-    if meshcat is not None:
-        built.visualizer.StopRecording()
-        built.visualizer.PublishRecording()
+    if meshcat is not None:  # the recording was published when the run ended
         (out / "recording.html").write_text(meshcat.StaticHtml())
 
 

@@ -5,8 +5,11 @@ Both commands describe each run as a set of overrides of one base scenario
 ``concurrent.futures.Executor`` (a local process pool by default, a Dask
 cluster with ``--dask-scheduler``) and cache each run's result as
 ``DIR/runs/<key>.json``, the key naming the overrides and hashing the base
-scenario, so a re-run skips what is already done. A run that fails is a row
-of the table with its error, never an exception of the study.
+scenario and the code (package version plus a hash of the package source and
+models, :func:`code_id`), so a re-run skips what is already done by the same
+code and the table's ``from cache`` column says which results were reused.
+A run that fails is a row of the table with its error, never an exception of
+the study.
 
 ::
 
@@ -20,14 +23,16 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import dataclasses
+import functools
 import hashlib
+import importlib.metadata
 import json
 import os
 import re
 import sys
-import time
 from pathlib import Path
 
+from stap_drake.progress import Progress
 from stap_drake.scenario import Scenario, ScenarioError, load_scenario
 
 #: Metric columns of the tables: (summary key, header, scale).
@@ -157,11 +162,57 @@ def apply_overrides(base: Scenario, overrides: dict) -> Scenario:
     return override_scenario(base, text, where=text)
 
 
-def run_key(base: Scenario, overrides: dict) -> str:
-    """File-name key of a run: readable overrides plus a hash of the whole run."""
+def source_digest(package_dir: str | Path | None = None) -> str:
+    """SHA-256 of the code a run's result depends on: the package's Python source and models.
+
+    Args:
+        package_dir: the package folder (default: this installed ``stap_drake``).
+
+    Returns:
+        The hex digest; it changes with any edit of a ``.py`` file of the
+        package or of a file in the model folder, not with where they live.
+    """
+    from stap_drake.models import models_dir
+
+    root = Path(__file__).resolve().parent if package_dir is None else Path(package_dir)
+    files = [(f"pkg/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
+    models = models_dir()
+    files += [(f"models/{f.relative_to(models).as_posix()}", f) for f in sorted(models.rglob("*"))]
+    h = hashlib.sha256()
+    for name, f in files:
+        if f.is_file() and "__pycache__" not in f.parts:
+            h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+@functools.cache
+def code_id() -> str:
+    """``<package version>+<source digest>``: cached runs are reused only by the same code."""
+    try:
+        version = importlib.metadata.version("stap_drake")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    return f"{version}+{source_digest()[:12]}"
+
+
+def run_key(base: Scenario, overrides: dict, code: str | None = None) -> str:
+    """File-name key of a run: readable overrides plus a hash of the whole run.
+
+    Args:
+        base: the base scenario.
+        overrides: the run's dotted-path overrides.
+        code: the code's identity (default: :func:`code_id`), so a code change
+            never returns a stale cached result.
+
+    Returns:
+        ``<overrides slug>-<10 hex digits>``.
+    """
+    code = code_id() if code is None else code
     slug = "_".join(f"{p.split('.')[-1]}={v}" for p, v in sorted(overrides.items())) or "base"
     slug = re.sub(r"[^A-Za-z0-9_.=+-]", "-", slug)[:80]
-    digest = hashlib.sha256((repr(base) + json.dumps(overrides, sort_keys=True)).encode())
+    digest = hashlib.sha256(
+        (code + "\n" + repr(base) + json.dumps(overrides, sort_keys=True)).encode()
+    )
     return f"{slug}-{digest.hexdigest()[:10]}"
 
 
@@ -191,15 +242,6 @@ def run_one(base: Scenario, overrides: dict, out_dir: str | None = None) -> dict
     return record
 
 
-def _progress(done: int, total: int, t0: float, failed: int, stream=sys.stderr):
-    n = int(30 * done / max(total, 1))
-    stream.write(
-        f"\r  [{'#' * n}{'.' * (30 - n)}] {done}/{total} runs"
-        f"{f', {failed} failed' if failed else ''}  {time.perf_counter() - t0:6.1f} s wall"
-    )
-    stream.flush()
-
-
 def run_study(
     base: Scenario,
     param_sets: list[dict],
@@ -208,6 +250,7 @@ def run_study(
     executor: cf.Executor | None = None,
     keep_files: bool = False,
     progress: bool = True,
+    code: str | None = None,
 ) -> list[dict]:
     """Runs every parameter set (skipping cached ones) and returns their records in order.
 
@@ -217,17 +260,21 @@ def run_study(
         out_dir: study folder; results are cached in ``out_dir/runs/<key>.json``.
         executor: where to run (default: a local process pool over all cores).
         keep_files: also keep each run's log.npz and plots.png in ``runs/<key>/``.
-        progress: print a progress bar on stderr.
+        progress: show progress on stderr (see :mod:`stap_drake.progress`).
+        code: identity of the code (default: :func:`code_id`, the package
+            version plus a hash of its source); a cached run is reused only
+            if it was made by the same code.
 
     Returns:
         One record per parameter set, with ``key`` and ``cached`` added.
     """
+    code = code_id() if code is None else code
     runs = Path(out_dir) / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     records: list[dict | None] = [None] * len(param_sets)
     todo = []
     for i, ps in enumerate(param_sets):
-        key = run_key(base, ps)
+        key = run_key(base, ps, code)
         cache = runs / f"{key}.json"
         files_ok = not keep_files or (runs / key / "log.npz").is_file()
         if cache.is_file() and files_ok:
@@ -248,14 +295,15 @@ def run_study(
         executor = cf.ProcessPoolExecutor(
             max_workers=min(len(todo), os.cpu_count() or 1), mp_context=mp.get_context("spawn")
         )
-    t0, done, failed = time.perf_counter(), len(param_sets) - len(todo), 0
+    done, failed, bar = len(param_sets) - len(todo), 0, None
     try:
         futures = {}
         for i, key in todo:
             out = str(runs / key) if keep_files else None
             futures[executor.submit(run_one, base, param_sets[i], out)] = (i, key)
         if progress and param_sets:
-            _progress(done, len(param_sets), t0, failed)
+            bar = Progress(len(param_sets), "runs", "runs")
+            bar.update_to(done)
         for fut in cf.as_completed(futures):
             i, key = futures[fut]
             try:
@@ -267,17 +315,18 @@ def run_study(
                     "error": f"{type(e).__name__}: {e}",
                     "summary": None,
                 }
+            rec = {**rec, "code": code}
             (runs / f"{key}.json").write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n")
             records[i] = {**rec, "key": key, "cached": False}
             done += 1
             failed += rec["status"] != "ok"
-            if progress:
-                _progress(done, len(param_sets), t0, failed)
+            if bar is not None:
+                bar.update_to(done, f"{failed} failed" if failed else "")
     finally:
         if own:
             executor.shutdown()
-        if progress and param_sets:
-            sys.stderr.write("\n")
+        if bar is not None:
+            bar.close()
     return records
 
 
@@ -301,23 +350,34 @@ def metric_columns(records: list[dict]):
 
 
 def markdown_table(records: list[dict], label: str, labels: list[str]) -> str:
-    """A markdown table with one row per record (failed runs show their error)."""
+    """A markdown table with one row per record (failed runs show their error).
+
+    The ``from cache`` column says which results were reused from an earlier
+    run of the same code rather than computed now.
+    """
     cols = metric_columns(records)
-    head = [label, "status", *(h for _, h, _ in cols)]
+    head = [label, "status", "from cache", *(h for _, h, _ in cols)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for lab, r in zip(labels, records, strict=True):
+        cached = "yes" if r.get("cached") else "no"
         if r["status"] != "ok":
             err = (r["error"] or "").replace("|", "/")
-            cells = [lab, f"failed: {err}"] + ["-"] * len(cols)
+            cells = [lab, f"failed: {err}", cached] + ["-"] * len(cols)
         else:
-            cells = [lab, "ok"] + [_fmt(r["summary"].get(k), s) for k, _, s in cols]
+            cells = [lab, "ok", cached] + [_fmt(r["summary"].get(k), s) for k, _, s in cols]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def _row(record: dict, **extra) -> dict:
     row = dict(extra)
-    row.update(status=record["status"], error=record["error"], run=record["key"])
+    row.update(
+        status=record["status"],
+        error=record["error"],
+        run=record["key"],
+        cached=bool(record.get("cached")),
+        code=record.get("code"),
+    )
     row.update(record["summary"] or {})
     return row
 

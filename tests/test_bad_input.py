@@ -310,3 +310,24 @@ def test_process_rows(tmp_path_factory):
             out,
             argv[0],
         )
+
+
+def test_meshcat_port_in_use(tmp_path, capfd):
+    """A --port that another Meshcat holds is bad input too (needs a live port, so not a row)."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    holder = Meshcat(MeshcatParams(port=0))
+    capfd.readouterr()  # Drake's own "listening" line for the holder
+    out = tmp_path / "out"
+    argv = [*sim("{duration_s: 0.05}"), "--meshcat", "--port", str(holder.port())]
+    rc = cli.main([*argv, "--out", str(out), "--no-wait"])
+    stdout, stderr = capfd.readouterr()
+    _check(
+        "port_in_use",
+        [f"--port: cannot serve Meshcat on port {holder.port()}"],
+        rc,
+        stdout,
+        stderr,
+        out,
+        "simulate",
+    )

@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -121,3 +122,110 @@ def test_cli_unknown_argument_is_a_usage_error(tmp_path):
     assert proc.returncode == EXIT_BAD_INPUT
     assert "Traceback" not in proc.stderr
     assert "--bogus" in proc.stderr
+
+
+def _short_run(out, *extra):
+    return cli_args(
+        REPO / "diagrams" / "fig8.yaml", out, scenario_text="{duration_s: 0.5}", extra=extra
+    )
+
+
+def test_progress_into_a_log_file_is_a_few_plain_lines(tmp_path):
+    # stderr is a file, as under nohup or CI: whole lines, no carriage-return redraws.
+    log = tmp_path / "stderr.log"
+    with log.open("wb") as stderr:
+        proc = subprocess.run(
+            _short_run(tmp_path / "out"),
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            env=cli_env(),
+            timeout=120,
+        )
+    assert proc.returncode == 0, log.read_text()
+    data = log.read_bytes()
+    assert b"\r" not in data
+    progress = [line for line in data.decode().splitlines() if line.startswith("simulate:")]
+    # 0.5 s in 5 chunks of 0.1 s: one line at each quarter it passes, not one per chunk.
+    assert 2 <= len(progress) <= 4, progress
+    assert "100%" in progress[-1] and "0.5/0.5 s" in progress[-1]
+
+
+def _read_until(stream, needle: str, timeout_s: float) -> list[str]:
+    """Lines of ``stream`` up to and including the first that holds ``needle``.
+
+    A reader thread does the blocking reads, so a process that never prints
+    ``needle`` fails the test after ``timeout_s`` instead of hanging it.
+    """
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+
+    def read():
+        for line in iter(stream.readline, ""):
+            lines.put(line)
+            if needle in line:
+                return
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    got, deadline = [], time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if line is None:
+            break
+        got.append(line)
+        if needle in line:
+            return got
+    raise AssertionError(f"{needle!r} never printed; got {got}")
+
+
+def test_meshcat_keeps_serving_the_replay_after_the_run_until_ctrl_c(tmp_path):
+    import signal
+    import urllib.request
+
+    proc = subprocess.Popen(
+        _short_run(tmp_path / "out", "--meshcat", "--port", "0", "--realtime", "0"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(),
+    )
+    try:
+        lines = _read_until(proc.stderr, "the run has ended", 120)
+        url_lines = [i for i, line in enumerate(lines) if line.startswith("Meshcat: http")]
+        progress = [i for i, line in enumerate(lines) if line.startswith("simulate:")]
+        assert url_lines and progress and url_lines[0] < progress[0], lines  # URL first
+        url = lines[url_lines[0]].split()[1]
+        time.sleep(1.0)  # the browser comes late: the run is over
+        assert proc.poll() is None  # still serving
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and b"meshcat" in r.read().lower()
+        # The run's replay is in the live scene: Meshcat's own snapshot holds the animation.
+        with urllib.request.urlopen(f"{url}/download", timeout=30) as r:
+            assert b"set_animation" in r.read()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    assert (tmp_path / "out" / "summary.json").is_file()
+
+
+def test_meshcat_no_wait_exits_when_the_run_ends(tmp_path):
+    proc = subprocess.run(
+        _short_run(tmp_path / "out", "--meshcat", "--port", "0", "--realtime", "0", "--no-wait"),
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "the run has ended" not in proc.stderr
+    assert json.loads(proc.stdout)["converged"] is False  # 0.5 s: far from converged

@@ -3,13 +3,14 @@
 import concurrent.futures as cf
 import json
 import multiprocessing as mp
+import shutil
 from pathlib import Path
 
 import pytest
 
 from stap_drake import cli
 from stap_drake.scenario import ScenarioError, load_scenario
-from stap_drake.study import parse_laws, parse_param, run_key, run_study
+from stap_drake.study import code_id, parse_laws, parse_param, run_key, run_study, source_digest
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 FIG8 = DIAGRAMS / "fig8.yaml"
@@ -149,3 +150,42 @@ def test_parsers():
     assert parse_laws("sta_tanh, drake_diffik") == ["sta_tanh", "drake_diffik"]
     with pytest.raises(ScenarioError):
         parse_param(base, "track_attitude=maybe")
+
+
+def test_cache_is_keyed_by_the_code_and_the_table_says_what_was_reused(tmp_path, capfd):
+    argv = ["sweep", FIG5, "--scenario-text", "{duration_s: 0.05}", "--param", "k_a=5"]
+    argv += ["--out", tmp_path, "--jobs", "1"]
+
+    def table():
+        rc = cli.main([str(a) for a in argv])
+        out, err = capfd.readouterr()
+        assert rc == 0, err
+        assert "\r" not in err  # stderr is not a terminal here: plain progress lines
+        (row,) = [line for line in out.splitlines() if line.startswith("| 5.0 ")]
+        header = next(line for line in out.splitlines() if "from cache" in line)
+        column = [c.strip() for c in header.split("|")].index("from cache")
+        return [c.strip() for c in row.split("|")][column]
+
+    assert table() == "no"
+    assert table() == "yes"
+    doc = json.loads((tmp_path / "sweep.json").read_text())
+    assert doc["rows"][0]["cached"] is True and doc["rows"][0]["code"] == code_id()
+    # Other code (another version or source hash) never reuses these results.
+    base = load_scenario(FIG5, scenario_text="{duration_s: 0.05}")
+    with cf.ThreadPoolExecutor(1) as ex:
+        same = run_study(base, [{"planner.k_a": 5.0}], tmp_path, executor=ex, progress=False)
+        other = run_study(
+            base, [{"planner.k_a": 5.0}], tmp_path, executor=ex, progress=False, code="0.0+edited"
+        )
+    assert same[0]["cached"] is True and other[0]["cached"] is False
+
+
+def test_source_digest_follows_the_source_not_its_location(tmp_path):
+    package = Path(cli.__file__).resolve().parent
+    copy = tmp_path / "stap_drake"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert source_digest(copy) == source_digest(package)
+    with (copy / "laws.py").open("a") as f:
+        f.write("\n# an edit\n")
+    assert source_digest(copy) != source_digest(package)
+    assert code_id().endswith("+" + source_digest()[:12])
