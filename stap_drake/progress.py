@@ -10,6 +10,8 @@ they read like the bar: percentage, done/total, elapsed, ETA.
 
 from __future__ import annotations
 
+import io
+import os
 import sys
 import time
 
@@ -24,6 +26,13 @@ def _is_terminal(stream) -> bool:
         return bool(stream.isatty())
     except (AttributeError, ValueError):  # no isatty, or a closed stream
         return False
+
+
+def _columns(stream) -> int:
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+        return 0
 
 
 class Progress:
@@ -53,12 +62,17 @@ class Progress:
         self._seconds = unit == "s"
         self._bar = None
         if self._terminal:
+            sized = _columns(self._stream) > 0
             self._bar = tqdm(
                 total=self._total if self._seconds else int(total),
                 desc=desc,
                 unit=unit,
                 file=self._stream,
-                dynamic_ncols=True,
+                # Follow the window's size. A terminal that reports none (a pty
+                # opened without a size) would make tqdm print nothing at all.
+                dynamic_ncols=sized,
+                ncols=None if sized else 80,
+                nrows=None if sized else 24,
                 leave=True,
                 bar_format=_SECONDS_FORMAT if self._seconds else None,
             )

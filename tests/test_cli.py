@@ -229,3 +229,33 @@ def test_meshcat_no_wait_exits_when_the_run_ends(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "the run has ended" not in proc.stderr
     assert json.loads(proc.stdout)["converged"] is False  # 0.5 s: far from converged
+
+
+def test_progress_on_a_terminal_is_a_bar_with_an_eta(tmp_path):
+    # stderr is a pseudo-terminal that reports no window size (as some CI runners do).
+    import pty
+
+    leader, follower = pty.openpty()
+    try:
+        proc = subprocess.Popen(
+            _short_run(tmp_path / "out"), stdout=subprocess.DEVNULL, stderr=follower, env=cli_env()
+        )
+        os.close(follower)
+        data = b""
+        while True:
+            try:
+                chunk = os.read(leader, 4096)
+            except OSError:  # the process closed its end
+                break
+            if not chunk:
+                break
+            data += chunk
+        proc.wait(timeout=120)
+    finally:
+        os.close(leader)
+    assert proc.returncode == 0, data
+    redraws = data.decode(errors="replace").split("\r")
+    bars = [r for r in redraws if r.startswith("simulate:")]
+    assert len(bars) >= 3  # redrawn in place
+    assert "<" in bars[1]  # [elapsed<remaining]: the ETA
+    assert "100%" in bars[-1] and "0.5/0.5 s" in bars[-1]
