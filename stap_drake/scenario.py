@@ -335,18 +335,19 @@ def _check_document(where: str, raw, node, *, child_name: str | None = None) -> 
                 + (f" (entries: {names})" if names else "")
             )
         raw = raw[child_name]
-        node = _node_mark_child(node, child_name)
+        node = _child_node(node, child_name)
         where = f"{where} [{child_name}]"
     try:
         _check_yaml(raw, Scenario, [])
     except _Problem as p:
         mark = _node_mark(node, p.path, p.at_key)
         at = f", {_at(mark)}" if mark is not None else ""
-        field_ = _dotted(p.path)
-        raise ScenarioError(f"{where}{at}: {field_ + ': ' if field_ else ''}{p.message}") from None
+        name = _dotted(p.path)
+        field_part = f"{name}: " if name else ""
+        raise ScenarioError(f"{where}{at}: {field_part}{p.message}") from None
 
 
-def _node_mark_child(node, name):
+def _child_node(node, name):
     if isinstance(node, yaml.MappingNode):
         for key, child in node.value:
             if key.value == name:
