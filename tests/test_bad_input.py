@@ -331,3 +331,19 @@ def test_meshcat_port_in_use(tmp_path, capfd):
         out,
         "simulate",
     )
+
+
+def test_what_the_joint_limit_check_prevents():
+    """With the start check off, a start beyond the limits is simulated from there."""
+    import numpy as np
+
+    from stap_drake.scenario import ScenarioError, load_scenario, validate
+    from stap_drake.simulate import run_scenario
+
+    s = load_scenario(FIG8, scenario_text="{duration_s: 0.01}")
+    s.q0_deg = [400.0, 0, 0, 0, 0, 0, 0]
+    validate(s, num_joints=7)  # the model is not loaded: no limits, no check
+    q = run_scenario(s, None, progress=False)["log"]["q"]
+    assert np.degrees(q[0, 0]) > 390.0  # the arm starts 230 deg past its 170 deg limit
+    with pytest.raises(ScenarioError, match=r"q0_deg\[0\]: 400 deg is outside"):
+        validate(s)  # the check (on by default) refuses it
