@@ -11,6 +11,13 @@ with ``xdot_o`` pointing from the obstacle to the arm and
 ``||xdot_o|| = max(escape_speed_factor ||xdot_obs||, min_escape_speed)``,
 which is larger than the obstacle's speed as eq. 3 asks.
 
+Everything is 3-D: witness points, normals, the 3 x s point Jacobians and
+the obstacles' velocities. The escape direction is projected onto the
+directions the arm can move its points in (an orthonormal basis ``B`` of
+them: the plane z = 0 for the planar arm, R^3 for a spatial one), and the
+numeric core gets ``B^T J_o`` and ``B^T xdot_o``: r = 2 rows per close point
+for the planar arm, 3 for a spatial one, with no planar special case.
+
 Several obstacles: the literal form sums the pushes of eq. 3 (each acting on
 its own closest point); the robust form solves for all close points at once
 with one stacked DLS inverse, so one push cannot drive another link into its
@@ -197,8 +204,8 @@ class AvoidanceTerm:
 class AvoidanceRows:
     """The avoidance data the numeric core takes (see ``stap_drake.core.avoidance_velocity``)."""
 
-    J_obs: np.ndarray  # (2 k) x s: stacked Jacobians of the k close points, task units/rad
-    xdot_obs: np.ndarray  # 2 k: stacked gain-weighted escape velocities k_o xdot_o
+    J_obs: np.ndarray  # (r k) x s: stacked Jacobians of the k close points, task units/rad
+    xdot_obs: np.ndarray  # r k: stacked gain-weighted escape velocities k_o xdot_o
     k_o: float  # largest gain over obstacles
     clearance: float  # smallest signed distance, m
     priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
@@ -216,9 +223,15 @@ class Avoidance:
         self._unit = p.task_length_unit_m
         # Queries reach out far enough for the clearance diagnostic.
         self._reach = max(4.0 * p.d_m_m, 0.3)
+        # Orthonormal basis B (3 x r) of the directions the arm moves its points in;
+        # the core gets B^T J_o and B^T xdot_o (r rows per close point).
+        self._B = arm_motion_basis(self._model)
+        self._P = self._B @ self._B.T
 
-    #: Rows of ``J_obs`` per close point (the planar task pushes in x and y).
-    block_rows = 2
+    @property
+    def block_rows(self) -> int:
+        """Rows of ``J_obs`` per close point: 2 for the planar arm (z = 0), 3 spatial."""
+        return self._B.shape[1]
 
     @property
     def core_mode(self) -> int:
@@ -246,9 +259,9 @@ class Avoidance:
                 )
             else:
                 k_o = laws.avoidance_gain(cp.distance, p.d_m_m)
-            speed = max(p.escape_speed_factor * np.linalg.norm(row[3:5]), p.min_escape_speed_m_s)
-            xdot_o = speed * _in_plane_escape(cp, row) / self._unit
-            J_rows.append(self._model.point_jacobian(cp)[:2] / self._unit)
+            speed = max(p.escape_speed_factor * np.linalg.norm(row[3:6]), p.min_escape_speed_m_s)
+            xdot_o = self._B.T @ (speed * escape_direction(cp, row, self._P)) / self._unit
+            J_rows.append(self._B.T @ self._model.point_jacobian(cp) / self._unit)
             xdot_rows.append(k_o * xdot_o)
             k_max = max(k_max, k_o)
         J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
@@ -274,22 +287,93 @@ class Avoidance:
         return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
 
 
-def _in_plane_escape(cp: ClosestPoint, row) -> np.ndarray:
-    """Unit direction, in the arm's plane, that takes the arm point away from the obstacle.
+def motion_projector(J: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
+    """3 x 3 orthogonal projector onto the range of a translational Jacobian ``J`` (3 x k).
 
-    Normally the contact normal. When it is out of the plane (the obstacle's
-    centre on a link's axis) the push is perpendicular to the link, on the
-    side the obstacle is not moving towards.
+    Args:
+        J: translational Jacobian(s), stacked side by side (any length unit).
+        rtol: singular values below ``rtol`` times the largest count as zero.
+
+    Returns:
+        ``U_r U_r^T`` with ``U_r`` the left singular vectors of the kept values.
     """
-    n = cp.n_away_W[:2]
+    U, sv, _ = np.linalg.svd(np.asarray(J, dtype=float), full_matrices=False)
+    if sv.size == 0 or sv[0] <= 0.0:
+        return np.zeros((3, 3))
+    U_r = U[:, sv > rtol * sv[0]]
+    return U_r @ U_r.T
+
+
+def arm_motion_basis(model: ClearanceModel, seed: int = 0) -> np.ndarray:
+    """Orthonormal basis (3 x r) of the directions the arm moves its points in.
+
+    The range of the translational Jacobians of every arm body's origin (side
+    by side) at a random configuration inside the joint limits (generic, so
+    not singular): the plane z = 0 for the planar arm (r = 2), all of R^3 for
+    a spatial one. A range spanned by coordinate axes gets those axes exactly
+    (so the planar arm's maths is its x, y rows, without round-off).
+
+    Args:
+        model: the clearance model (its plant holds the arm).
+        seed: seed of the configuration.
+
+    Returns:
+        The 3 x r basis ``B``; ``B B^T`` projects onto the range.
+    """
+    plant, arm = model.plant, model.arm
+    lo = np.maximum(plant.GetPositionsFromArray(arm, plant.GetPositionLowerLimits()), -np.pi)
+    hi = np.minimum(plant.GetPositionsFromArray(arm, plant.GetPositionUpperLimits()), np.pi)
+    q = np.random.default_rng(seed).uniform(0.9 * lo + 0.1 * hi, 0.1 * lo + 0.9 * hi)
+    model.set_configuration(q, np.zeros((model.num_obstacles, OBSTACLE_STRIDE)))
+    blocks = [
+        model.point_jacobian(ClosestPoint(0.0, None, None, index, np.zeros(3), None, None))
+        for index in plant.GetBodyIndices(arm)
+    ]
+    P = motion_projector(np.hstack(blocks))
+    rank = int(round(np.trace(P)))
+    axes = [i for i in range(3) if abs(P[i, i] - 1.0) < 1e-9]
+    if len(axes) == rank and np.allclose(
+        P, np.diag([float(i in axes) for i in range(3)]), atol=1e-9
+    ):
+        return np.eye(3)[:, axes]
+    U, _, _ = np.linalg.svd(P)
+    return U[:, :rank]
+
+
+def escape_direction(cp: ClosestPoint, row, P: np.ndarray) -> np.ndarray:
+    """Unit 3-D direction that takes the arm point away from the obstacle.
+
+    Normally the contact normal ``n`` (obstacle -> arm) projected onto the
+    directions the arm moves in (``P``, from :func:`arm_motion_basis`; for
+    the planar arm the normal's in-plane part). When that projection is
+    small (the normal points where the arm cannot go: an obstacle above the
+    planar arm, or centred on a link's axis), the push is perpendicular to
+    the link inside those directions, on the obstacle's far side, or else
+    opposite to the obstacle's velocity. The DLS inverse of the point's
+    Jacobian then finds the joint motion that comes closest to it.
+
+    Args:
+        cp: the closest point.
+        row: the obstacle's row ``[p_WO (3), v_WO (3), radius]``.
+        P: 3 x 3 projector onto the directions the arm can move in.
+
+    Returns:
+        A unit 3-vector in world coordinates (zero only if ``P`` is zero).
+    """
+    n = P @ cp.n_away_W
     if np.linalg.norm(n) > 0.3:
         return n / np.linalg.norm(n)
-    a = cp.axis_W[:2]
-    perp = np.array([-a[1], a[0]]) / max(np.linalg.norm(a), 1e-12)
-    side = cp.p_WA[:2] - row[:2]
-    if abs(np.dot(side, perp)) > 1e-6:
-        return perp * np.sign(np.dot(side, perp))
-    return -perp if np.dot(row[3:5], perp) > 0 else perp
+    a = cp.axis_W / max(np.linalg.norm(cp.axis_W), 1e-12)
+    # Movable directions perpendicular to the link.
+    Q = P @ (np.eye(3) - np.outer(a, a))
+    side = Q @ (cp.p_WA - row[:3])
+    if np.linalg.norm(side) > 1e-6:
+        return side / np.linalg.norm(side)
+    w = Q @ row[3:6]
+    if np.linalg.norm(w) > 1e-12:
+        return -w / np.linalg.norm(w)
+    U, sv, _ = np.linalg.svd(Q)
+    return U[:, 0] if sv[0] > 1e-9 else np.zeros(3)
 
 
 def make_avoidance(scenario: Scenario):

@@ -170,3 +170,29 @@ def test_fig11_collides_without_avoidance(fig11_runs):
     # scripted to cut through where the links are.
     r = fig11_runs["off"]
     assert r["collided"] is True and r["min_clearance_m"] < -0.01
+
+
+def test_escape_is_3d_and_projected_onto_what_the_arm_can_move():
+    """The planar arm is the 3-D case z = 0: an obstacle above a link still pushes in-plane."""
+    from stap_drake.avoidance import arm_motion_basis, escape_direction
+
+    q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
+    mid = 0.5 * (_joint_points(q)[3] + _joint_points(q)[4])
+    # Centre 30 mm above link 4 and 5 mm to one side: the normal is mostly +z.
+    side = np.array([-np.sin(np.sum(q[:4])), np.cos(np.sum(q[:4]))])
+    p = np.r_[mid + 0.005 * side, 0.03]
+    model = ClearanceModel(_scenario_with([p]))
+    row = obstacle_rows([*p, 0, 0, 0, R_OBS])[0]
+    (cp,) = model.closest_points(q, row[None])
+    assert abs(cp.n_away_W[2]) > 0.9  # the obstacle is above the link
+    # The planar arm moves its points in z = 0 only (the z rows of its Jacobians are zero).
+    B = arm_motion_basis(model)
+    np.testing.assert_array_equal(B, np.eye(3)[:, :2])
+    P = B @ B.T
+    e = escape_direction(cp, row, P)
+    assert np.linalg.norm(e) == pytest.approx(1.0, abs=1e-12) and abs(e[2]) < 1e-9
+    # In-plane, perpendicular to the link and away from the obstacle's side.
+    assert np.dot(e[:2], -side) == pytest.approx(1.0, abs=1e-6)
+    # The avoidance term is finite and non-zero.
+    term = Avoidance(_scenario_with([p])).compute(q, row[None])
+    assert np.all(np.isfinite(term.v)) and np.linalg.norm(term.v) > 0.0
