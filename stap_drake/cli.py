@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -49,9 +50,20 @@ def prepare_out(out: str) -> Path:
     return path
 
 
+def _check_simulate_args(args) -> None:
+    """The options argparse cannot check; raises ScenarioError naming the option."""
+    if args.realtime is not None and not (math.isfinite(args.realtime) and args.realtime >= 0):
+        raise ScenarioError(
+            f"--realtime: must be a rate >= 0 (0: as fast as possible), got {args.realtime}"
+        )
+    if args.port != 0 and not 1024 <= args.port <= 65535:
+        raise ScenarioError(f"--port: must be 0 (any free port) or in 1024..65535, got {args.port}")
+
+
 def cmd_simulate(args) -> int:
     from stap_drake.simulate import run_scenario
 
+    _check_simulate_args(args)
     scenario = _load(args)
     prepare_out(args.out)
     meshcat = None

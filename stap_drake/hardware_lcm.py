@@ -484,7 +484,8 @@ class CommandGate(LeafSystem):
 
 
 # ------------------------------------------------------------------ factory
-def _validate(config: LcmHardware) -> None:
+def check_config(config: LcmHardware) -> None:
+    """Raises ValueError naming the ``hardware.*`` field of ``config`` that is wrong."""
     for name in ("bus_period_s", "status_timeout_s", "first_status_timeout_s"):
         value = getattr(config, name)
         if not (math.isfinite(value) and value > 0):
@@ -526,7 +527,7 @@ def make_lcm_hardware_interface(
     Raises:
         ValueError: naming the ``hardware.*`` field that is wrong.
     """
-    _validate(config)
+    check_config(config)
     if not controller_plant.is_finalized():
         raise ValueError("controller_plant: must be finalized")
     s = controller_plant.num_positions()
@@ -621,7 +622,7 @@ def make_lcm_run_hooks(config: LcmHardware, *, lcm: DrakeLcmInterface | None = N
     Raises:
         HardwareError: from ``before_start``, when no valid status arrives.
     """
-    _validate(config)
+    check_config(config)
     bus = DrakeLcm(config.lcm_url) if lcm is None else lcm
 
     def before_start(built, root_context) -> None:

@@ -485,6 +485,23 @@ def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
             )
 
 
+def _check_hardware(hw) -> None:
+    """Hardware values that would otherwise fail only when the diagram is built."""
+    if isinstance(hw, SimHardware):
+        # Drake aborts the process on negative servo gains (set_controller_gains).
+        if hw.kp is not None and not hw.kp > 0:
+            raise ScenarioError(f"hardware.kp: must be > 0, got {hw.kp}")
+        if hw.kd is not None and not hw.kd >= 0:
+            raise ScenarioError(f"hardware.kd: must be >= 0, got {hw.kd}")
+    elif isinstance(hw, LcmHardware):
+        from stap_drake.hardware_lcm import check_config
+
+        try:
+            check_config(hw)
+        except ValueError as e:
+            raise ScenarioError(_first_line(e)) from None
+
+
 def validate(s: Scenario, num_joints: int | None = None) -> None:
     """Checks values that the YAML schema cannot; raises ScenarioError.
 
@@ -510,6 +527,7 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
     if plant is not None:
         check_start_deg(s.q0_deg, plant, s.model)
     _positive(s.duration_s, "duration_s")
+    _check_hardware(s.hardware)
     p = s.planner
     for name in (
         "k_a",

@@ -179,6 +179,28 @@ ROWS = [
         sim("{hardware: !SimHardware {bus_period_s: 0}}"),
         ["hardware.bus_period_s", "> 0"],
     ),
+    ("servo_gain", sim("{hardware: !SimHardware {kp: -1}}"), ["hardware.kp", "> 0"]),
+    ("servo_damping", sim("{hardware: !SimHardware {kd: -1}}"), ["hardware.kd", ">= 0"]),
+    (
+        "lcm_command_jump",
+        sim("{hardware: !LcmHardware {max_command_jump_rad: -1}}"),
+        ["hardware.max_command_jump_rad", "> 0"],
+    ),
+    (
+        "lcm_empty_channel",
+        sim("{hardware: !LcmHardware {command_channel: ''}}"),
+        ["hardware.command_channel", "empty"],
+    ),
+    (
+        "lcm_same_channels",
+        sim("{hardware: !LcmHardware {command_channel: A, status_channel: A}}"),
+        ["hardware.command_channel", "differ"],
+    ),
+    (
+        "lcm_timeout_below_bus_period",
+        sim("{hardware: !LcmHardware {status_timeout_s: 0.001, bus_period_s: 0.005}}"),
+        ["hardware.status_timeout_s", "stale"],
+    ),
     (
         "trail_points",
         sim("{visualization: {trail_points: -1}}"),
@@ -206,6 +228,11 @@ ROWS = [
         [*sweep("--param", "k_a=5"), "--out", "/proc/nope"],
         ["--out: cannot create /proc/nope"],
     ),
+    # --- simulate options ---
+    ("realtime_negative", [*sim("{duration_s: 0.05}"), "--realtime", "-1"], ["--realtime", "-1"]),
+    ("realtime_nan", [*sim("{duration_s: 0.05}"), "--realtime", "nan"], ["--realtime", "nan"]),
+    ("port_out_of_range", [*sim("{duration_s: 0.05}"), "--port", "70000"], ["--port", "70000"]),
+    ("port_privileged", [*sim("{duration_s: 0.05}"), "--port", "80"], ["--port", "1024"]),
     # --- compare and sweep options ---
     ("sweep_param_no_values", sweep("--param", "k_a"), ["--param", "NAME=V1"]),
     ("sweep_unknown_param", sweep("--param", "no_such=1,2"), ["--param", "no_such"]),
