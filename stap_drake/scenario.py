@@ -174,12 +174,14 @@ _SCALARS = (bool, int, float, str)
 class _Problem(Exception):
     """A schema mismatch at ``path`` (a list of keys and indices) of the YAML data."""
 
-    def __init__(self, path: list, message: str, *, at_key: bool = False):
+    def __init__(self, path: list, message: str, *, at_key: bool = False, repeated=False):
         super().__init__(message)
         self.path = path
         self.message = message
         #: Point at the key itself (an unknown key) rather than at its value.
         self.at_key = at_key
+        #: Point at the key's last occurrence (a repeated key).
+        self.repeated = repeated
 
 
 def _dotted(path: list) -> str:
@@ -283,19 +285,35 @@ def _check_yaml(value, schema, path: list) -> None:
     # Anything else (Path, numpy arrays, ...) is left to yaml_load_typed.
 
 
-def _node_mark(node, path: list, at_key: bool):
-    """The start mark of the YAML node at ``path`` (or of the deepest one that exists)."""
+def _check_unique_keys(node, path: list) -> None:
+    """PyYAML keeps the last of repeated keys silently; a scenario must not repeat one."""
+    if isinstance(node, yaml.MappingNode):
+        seen = set()
+        for key, child in node.value:
+            if key.value in seen:
+                raise _Problem([*path, key.value], "repeated key", at_key=True, repeated=True)
+            seen.add(key.value)
+            _check_unique_keys(child, [*path, key.value])
+    elif isinstance(node, yaml.SequenceNode):
+        for i, child in enumerate(node.value):
+            _check_unique_keys(child, [*path, i])
+
+
+def _node_mark(node, path: list, at_key: bool, repeated: bool = False):
+    """The start mark of the YAML node at ``path`` (or of the deepest one that exists).
+
+    ``at_key``: the mark of the last key rather than of its value;
+    ``repeated``: of the last occurrence of that key (a repeated key).
+    """
     mark = node.start_mark if node is not None else None
     for i, part in enumerate(path):
-        last = i == len(path) - 1
+        final = i == len(path) - 1
         if isinstance(node, yaml.MappingNode):
-            for key, child in node.value:
-                if key.value == part:
-                    mark = key.start_mark if last and at_key else child.start_mark
-                    node = child
-                    break
-            else:
+            matches = [(k, v) for k, v in node.value if k.value == part]
+            if not matches:
                 return mark
+            key, node = matches[-1] if final and repeated else matches[0]
+            mark = key.start_mark if final and at_key else node.start_mark
         elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
             if part >= len(node.value):
                 return mark
@@ -338,9 +356,10 @@ def _check_document(where: str, raw, node, *, child_name: str | None = None) -> 
         node = _child_node(node, child_name)
         where = f"{where} [{child_name}]"
     try:
+        _check_unique_keys(node, [])
         _check_yaml(raw, Scenario, [])
     except _Problem as p:
-        mark = _node_mark(node, p.path, p.at_key)
+        mark = _node_mark(node, p.path, p.at_key, p.repeated)
         at = f", {_at(mark)}" if mark is not None else ""
         name = _dotted(p.path)
         field_part = f"{name}: " if name else ""
@@ -485,6 +504,13 @@ def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
             )
 
 
+def _check_shapes(obstacles) -> None:
+    """Obstacle sizes Drake would otherwise abort on when the scene is built."""
+    for i, o in enumerate(obstacles):
+        if isinstance(o.shape, Cylinder):
+            _positive(o.shape.length_m, f"obstacles[{i}].shape.length_m")
+
+
 def _check_hardware(hw) -> None:
     """Hardware values that would otherwise fail only when the diagram is built."""
     if isinstance(hw, SimHardware):
@@ -528,6 +554,7 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
         check_start_deg(s.q0_deg, plant, s.model)
     _positive(s.duration_s, "duration_s")
     _check_hardware(s.hardware)
+    _check_shapes(s.obstacles)
     p = s.planner
     for name in (
         "k_a",

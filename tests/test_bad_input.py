@@ -73,6 +73,11 @@ ROWS = [
         sim("{obstacles: [{name: a}, {motion: !Circle {radiuss: 1}}]}"),
         ["obstacles[1].motion.radiuss", "radius_m"],
     ),
+    (
+        "repeated_key",
+        sim("{planner: {k_a: 5, k_r: 1, k_a: 6}}"),
+        ["line 1, column 28", "planner.k_a: repeated key"],
+    ),
     ("not_a_number", sim("{planner: {k_a: abc}}"), ["planner.k_a", "number", "abc"]),
     ("list_for_a_number", sim("{duration_s: [1, 2]}"), ["duration_s", "number", "list"]),
     ("not_a_bool", sim("{track_attitude: 1}"), ["track_attitude", "true or false"]),
@@ -178,6 +183,11 @@ ROWS = [
         "bus_period",
         sim("{hardware: !SimHardware {bus_period_s: 0}}"),
         ["hardware.bus_period_s", "> 0"],
+    ),
+    (
+        "cylinder_length",
+        sim("{obstacles: [{shape: !Cylinder {length_m: 0}}]}"),
+        ["obstacles[0].shape.length_m", "> 0"],
     ),
     ("servo_gain", sim("{hardware: !SimHardware {kp: -1}}"), ["hardware.kp", "> 0"]),
     ("servo_damping", sim("{hardware: !SimHardware {kd: -1}}"), ["hardware.kd", ">= 0"]),

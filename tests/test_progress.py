@@ -34,7 +34,7 @@ def test_a_log_gets_one_line_per_quarter_and_no_carriage_returns():
         "simulate:  75%",
         "simulate: 100%",
     ]
-    assert "2.0/2.0 s" in lines[-1]
+    assert "2/2 s" in lines[-1]
 
 
 def test_counted_work_shows_counts_and_postfix_in_a_log():
