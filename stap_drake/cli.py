@@ -117,6 +117,12 @@ def cmd_simulate(args) -> int:
         "max_joint_accel_rad_s2",
         "collided",
         "min_clearance_m",
+        "estimate_error_rms_mm",
+        "estimate_error_max_mm",
+        "detection_rate",
+        "obstacle_estimate_error_rms_mm",
+        "obstacle_detection_rate",
+        "end_to_end_latency_mean_s",
         "real_time_factor",
     )
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2), flush=True)

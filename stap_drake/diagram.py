@@ -19,10 +19,10 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from stap_drake.avoidance import make_avoidance
 from stap_drake.baselines import BASELINE_LAWS, make_baseline_planner
 from stap_drake.hardware import make_controller_plant, make_hardware_interface
+from stap_drake.perception import make_perception, system_name, truth_port
 from stap_drake.planner import StapPlanner
 from stap_drake.scenario import Scenario
 from stap_drake.scene import SceneModel, ScenePositions
-from stap_drake.sources import ScriptedSource
 from stap_drake.visualization import TargetAndTrail
 
 
@@ -33,7 +33,7 @@ class BuiltDiagram:
     diagram: Diagram
     planner: StapPlanner
     hardware: Diagram
-    source: ScriptedSource
+    source: object  # ScriptedSource, or CameraPerception (stap_drake.perception)
     controller_plant: object
     logs: dict[str, VectorLogSink]
     visualizer: MeshcatVisualizer | None
@@ -70,8 +70,12 @@ def build_diagram(
         "hardware_interface", make_hardware_interface(scenario, controller_plant, lcm=lcm)
     )
     source = builder.AddNamedSystem(
-        "scripted_source", ScriptedSource(scenario.target, scenario.obstacles)
+        system_name(scenario), make_perception(scenario, controller_plant)
     )
+    if source.HasInputPort("arm_positions"):  # a camera sees the arm, too
+        builder.Connect(
+            hardware.GetOutputPort("arm.position_measured"), source.GetInputPort("arm_positions")
+        )
     avoidance = make_avoidance(scenario)
     if params.law in BASELINE_LAWS:
         # A baseline (e.g. Drake's differential IK) with the planner's port names.
@@ -111,11 +115,23 @@ def build_diagram(
         "q_d": LogVectorOutput(planner.GetOutputPort("position_command"), builder, period),
         "qdot_d": LogVectorOutput(planner.GetOutputPort("velocity_command"), builder, period),
         "diagnostics": LogVectorOutput(planner.GetOutputPort("diagnostics"), builder, period),
-        "target": LogVectorOutput(source.GetOutputPort("target_pose"), builder, period),
+        # The truth: what tracking error and clearance are measured against.
+        "target": LogVectorOutput(truth_port(source, "target_pose"), builder, period),
         "status_age": LogVectorOutput(hardware.GetOutputPort("arm.status_age_s"), builder, period),
     }
     if scenario.obstacles:
-        logs["obstacles"] = LogVectorOutput(source.GetOutputPort("obstacles"), builder, period)
+        logs["obstacles"] = LogVectorOutput(truth_port(source, "obstacles"), builder, period)
+    if source.HasOutputPort("perception_status"):  # what the planner saw, and how fresh
+        for key, port in (
+            ("target_estimate", "target_pose"),
+            ("target_velocity_estimate", "target_velocity"),
+            ("perception_status", "perception_status"),
+        ):
+            logs[key] = LogVectorOutput(source.GetOutputPort(port), builder, period)
+        if scenario.obstacles:
+            logs["obstacles_estimate"] = LogVectorOutput(
+                source.GetOutputPort("obstacles"), builder, period
+            )
     for name, sink in logs.items():
         sink.set_name(f"log_{name}")
 
@@ -137,7 +153,7 @@ def build_diagram(
         builder.Connect(
             hardware.GetOutputPort("arm.position_measured"), positions.GetInputPort("arm_positions")
         )
-        builder.Connect(source.GetOutputPort("obstacles"), positions.GetInputPort("obstacles"))
+        builder.Connect(truth_port(source, "obstacles"), positions.GetInputPort("obstacles"))
         builder.Connect(positions.get_output_port(), to_pose.get_input_port())
         builder.Connect(
             to_pose.get_output_port(), scene_graph.get_source_pose_port(scene.plant.get_source_id())
@@ -154,10 +170,14 @@ def build_diagram(
                 period_s=vis_period,
             ),
         )
-        builder.Connect(source.GetOutputPort("target_pose"), marks.GetInputPort("target_pose"))
+        builder.Connect(truth_port(source, "target_pose"), marks.GetInputPort("target_pose"))
         builder.Connect(
             hardware.GetOutputPort("arm.position_measured"), marks.GetInputPort("arm_positions")
         )
+        if source.HasOutputPort("detections"):  # draw what the camera sees
+            from stap_drake.perception.view import add_camera_view
+
+            add_camera_view(builder, source, meshcat, scenario, vis_period)
 
     deadline_monitor = None
     if realtime_rate:

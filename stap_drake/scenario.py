@@ -20,6 +20,7 @@ import yaml
 from pydrake.common import pretty_class_name
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 
+from stap_drake.perception.config import Camera, Scripted, validate_perception
 from stap_drake.planner import PlannerParams
 
 
@@ -145,6 +146,9 @@ class Scenario:
     target: TargetSpec = field(default_factory=TargetSpec)
     obstacles: list[ObstacleSpec] = field(default_factory=list)
     hardware: SimHardware | LcmHardware = field(default_factory=SimHardware)
+    #: Where the planner's target and obstacles come from (``!Scripted`` truth or
+    #: ``!Camera``: see :mod:`stap_drake.perception`).
+    perception: Scripted | Camera = field(default_factory=Scripted)
     visualization: VisualizationParams = field(default_factory=VisualizationParams)
 
 
@@ -600,6 +604,7 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
     else:
         _positive(hw.status_timeout_s, "hardware.status_timeout_s")
         _positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
+    validate_perception(s.perception, len(s.obstacles), ScenarioError)
     if s.visualization.trail_points < 0:
         raise ScenarioError("visualization.trail_points: must be >= 0")
     _positive(s.visualization.frames_per_second, "visualization.frames_per_second")

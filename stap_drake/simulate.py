@@ -122,6 +122,9 @@ def run_scenario(
     }
     if "obstacles" in logs:
         series["obstacles"] = logs["obstacles"].data().T
+    for key in ("target_estimate", "target_velocity_estimate", "obstacles_estimate"):
+        if key in logs:  # what a camera gave the planner (stap_drake.perception)
+            series[key] = logs[key].data().T
     summary = summarize(
         t,
         q,
@@ -132,6 +135,12 @@ def run_scenario(
         track_attitude=scenario.track_attitude,
     )
     summary.update(obstacle_metrics(scenario, series))
+    if "perception_status" in logs:
+        from stap_drake.perception.metrics import perception_metrics
+
+        series["perception_status"] = logs["perception_status"].data().T
+        counts = built.source.frame_counts(context)
+        summary.update(perception_metrics(scenario, series, counts))
     if built.deadline_monitor is not None:
         summary.update(
             built.deadline_monitor.summary(built.deadline_monitor.GetMyContextFromRoot(context))

@@ -1,0 +1,149 @@
+"""The camera perception diagram: truth -> rendered frames -> detector/filter -> estimates.
+
+::
+
+    truth (ScriptedSource) --target_pose, obstacles--> scene_positions --> scene_poses
+    arm_positions ----------------------------------^          |
+    camera_scene_graph (RenderEngineVtk) <---------------------+
+    camera (RgbdSensor) --color_image--> tracker (VisionTracker) --> estimates
+
+The scripted source is still there, as the world's truth: it places the
+object and the obstacles the camera renders, and the run's metrics (tracking
+error, clearance) are measured against it. The planner sees only the
+tracker's estimates.
+"""
+
+import numpy as np
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from stap_drake.perception.detector import Detector, Pinhole, camera_pose
+from stap_drake.perception.scene import PerceptionScene, PerceptionScenePositions
+from stap_drake.perception.tracker import VisionTracker
+from stap_drake.sources import ScriptedSource
+
+RENDERER = "vtk"
+#: Near and far clipping planes of the colour and depth cameras (m).
+NEAR_M, FAR_M = 0.05, 10.0
+
+
+def camera_info(camera) -> CameraInfo:
+    """Drake's intrinsics for the scenario's camera."""
+    return CameraInfo(int(camera.width_px), int(camera.height_px), float(camera.fov_y_rad))
+
+
+def make_pinhole(camera) -> Pinhole:
+    """Intrinsics and pose of the scenario's camera."""
+    X_WC = camera_pose(camera.position_m, camera.look_at_m, camera.up_hint)
+    return Pinhole.from_camera_info(camera_info(camera), X_WC)
+
+
+class CameraPerception(Diagram):
+    """A camera, a detector and a filter with the scripted source's port names.
+
+    .. pydrake_system::
+
+        name: perception
+        input_ports:
+        - arm_positions
+        output_ports:
+        - target_pose
+        - target_velocity
+        - obstacles
+        - perception_status
+        - detections
+        - truth.target_pose
+        - truth.target_velocity
+        - truth.obstacles
+        - camera.color_image
+
+    Args:
+        scenario: supplies the camera (``scenario.perception``), the target and
+            obstacle scripts and ``track_attitude``.
+        controller_plant: the arm alone.
+    """
+
+    def __init__(self, scenario, controller_plant):
+        super().__init__()
+        cam = scenario.perception
+        s = controller_plant.num_positions()
+        builder = DiagramBuilder()
+        truth = builder.AddNamedSystem("truth", ScriptedSource(scenario.target, scenario.obstacles))
+        scene_graph = builder.AddNamedSystem("camera_scene_graph", SceneGraph())
+        scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
+        scene = PerceptionScene(scenario, scene_graph)
+        positions = builder.AddNamedSystem("scene_positions", PerceptionScenePositions(scene, s))
+        to_pose = builder.AddNamedSystem(
+            "scene_poses", MultibodyPositionToGeometryPose(scene.plant)
+        )
+        builder.Connect(truth.GetOutputPort("target_pose"), positions.GetInputPort("target_pose"))
+        builder.Connect(truth.GetOutputPort("obstacles"), positions.GetInputPort("obstacles"))
+        builder.Connect(positions.get_output_port(), to_pose.get_input_port())
+        builder.Connect(
+            to_pose.get_output_port(),
+            scene_graph.get_source_pose_port(scene.plant.get_source_id()),
+        )
+        self.pinhole = make_pinhole(cam)
+        core = RenderCameraCore(
+            RENDERER, camera_info(cam), ClippingRange(NEAR_M, FAR_M), RigidTransform()
+        )
+        sensor = builder.AddNamedSystem(
+            "camera",
+            RgbdSensor(
+                scene_graph.world_frame_id(),
+                self.pinhole.X_WC,
+                ColorRenderCamera(core, False),
+                DepthRenderCamera(core, DepthRange(NEAR_M, FAR_M)),
+            ),
+        )
+        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+        detector = Detector(
+            cam,
+            self.pinhole,
+            [o.shape.radius_m for o in scenario.obstacles],
+            track_attitude=scenario.track_attitude,
+        )
+        tracker = builder.AddNamedSystem(
+            "tracker", VisionTracker(scenario, detector, controller_plant)
+        )
+        builder.Connect(sensor.color_image_output_port(), tracker.GetInputPort("color_image"))
+        builder.ExportInput(positions.GetInputPort("arm_positions"), "arm_positions")
+        builder.ConnectInput("arm_positions", tracker.GetInputPort("arm_positions"))
+        for name in ("target_pose", "target_velocity", "obstacles", "perception_status", "detections"):
+            builder.ExportOutput(tracker.GetOutputPort(name), name)
+        for name in ("target_pose", "target_velocity", "obstacles"):
+            builder.ExportOutput(truth.GetOutputPort(name), f"truth.{name}")
+        builder.ExportOutput(sensor.color_image_output_port(), "camera.color_image")
+        builder.BuildInto(self)
+        self.set_name("perception")
+        self.tracker = tracker
+        self.camera = sensor
+        self.scene = scene
+        self.num_obstacles = len(scenario.obstacles)
+
+    def frame_counts(self, root_context) -> dict:
+        """Frames and detections so far (see :meth:`VisionTracker.frame_counts`)."""
+        return self.tracker.frame_counts(root_context)
+
+
+def frustum_corners(camera, depth_m: float) -> np.ndarray:
+    """World corners (4, 3) of the image's frustum at ``depth_m`` along the optical axis."""
+    ph = make_pinhole(camera)
+    w, h = int(camera.width_px), int(camera.height_px)
+    out = []
+    for u, v in ((-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)):
+        d_C = np.array([(u - ph.cx) / ph.fx, (v - ph.cy) / ph.fy, 1.0]) * depth_m
+        out.append(ph.X_WC @ d_C)
+    return np.array(out)

@@ -1,0 +1,260 @@
+"""Colour-blob detector: one frame in, object pose and obstacle positions out.
+
+Per frame (the paper's "morphology with OpenCV"): Gaussian pixel noise is
+added; the image is segmented by hue in HSV; each class mask is cleaned by a
+morphological opening (drops specks) and closing (fills pinholes); the
+largest external contour of each class is kept and located by its moments.
+A blob that no longer fills its enclosing circle is partly hidden (by the arm,
+or the image border): its centre is then the enclosing circle's, which a cut
+cannot pull towards the visible side, as long as it stays the expected size.
+Pixels are back-projected through the pinhole intrinsics and the camera pose
+onto a known horizontal plane: the object's top face, or the arm's plane
+(z = 0) for the obstacle centres.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from stap_drake.perception.scene import (
+    MARKER_RGB,
+    OBJECT_RGB,
+    OBSTACLE_COLOURS,
+    object_top_z,
+)
+
+#: Hue band (degrees either side), and the least saturation and value, of a class.
+HUE_BAND_DEG = 10.0
+MIN_SATURATION = 0.5
+MIN_VALUE = 0.25
+#: A blob counts as whole when its area is this share of its enclosing circle's.
+WHOLE_FILL = 0.75
+#: A partly hidden blob is used only when its enclosing radius is within this
+#: share of the expected one.
+RADIUS_TOLERANCE = 0.3
+#: Where RenderEngineVtk puts the principal point, relative to CameraInfo's (px).
+RENDER_OFFSET_PX = 0.5
+#: Plane of the obstacle centres in the planar set-up (the arm's plane), m.
+ARM_PLANE_Z_M = 0.0
+
+
+def camera_pose(position, look_at, up_hint) -> RigidTransform:
+    """``X_WC`` of a camera at ``position`` looking at ``look_at``.
+
+    Drake's camera frame: +x right, +y down in the image, +z along the optical
+    axis. ``up_hint`` is the world direction that appears upwards.
+    """
+    p = np.asarray(position, dtype=float)
+    z = np.asarray(look_at, dtype=float) - p
+    z /= np.linalg.norm(z)
+    up = np.asarray(up_hint, dtype=float)
+    y = -(up - up.dot(z) * z)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return RigidTransform(RotationMatrix(np.column_stack([x, y, z])), p)
+
+
+@dataclass
+class Pinhole:
+    """Intrinsics (pixels, Drake's convention: pixel centres at integers) and pose."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    X_WC: RigidTransform
+
+    @staticmethod
+    def from_camera_info(info, X_WC) -> "Pinhole":
+        """The rendered image's pinhole for Drake's ``CameraInfo``.
+
+        RenderEngineVtk draws half a pixel up and left of ``CameraInfo``'s
+        principal point (measured: flat discs and spheres at known poses render
+        0.5 px up-left of their projection); a real camera's intrinsic
+        calibration would absorb this, here it is :data:`RENDER_OFFSET_PX`.
+        """
+        return Pinhole(
+            info.focal_x(),
+            info.focal_y(),
+            info.center_x() - RENDER_OFFSET_PX,
+            info.center_y() - RENDER_OFFSET_PX,
+            X_WC,
+        )
+
+    def project(self, p_W) -> np.ndarray:
+        """Pixel ``(u, v)`` of the world point ``p_W``."""
+        p_C = self.X_WC.inverse() @ np.asarray(p_W, dtype=float)
+        return np.array([self.fx * p_C[0] / p_C[2] + self.cx, self.fy * p_C[1] / p_C[2] + self.cy])
+
+    def back_project(self, u: float, v: float, plane_z: float) -> np.ndarray | None:
+        """World point where the ray of pixel ``(u, v)`` meets the plane ``z = plane_z``.
+
+        Returns None when the ray runs parallel to the plane or away from it.
+        """
+        d_C = np.array([(u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0])
+        R = self.X_WC.rotation().matrix()
+        d_W = R @ d_C
+        p = self.X_WC.translation()
+        if abs(d_W[2]) < 1e-9:
+            return None
+        s = (plane_z - p[2]) / d_W[2]
+        return p + s * d_W if s > 0 else None
+
+    def radius_px(self, p_W, radius_m: float) -> float:
+        """Apparent radius (pixels) of a disc of ``radius_m`` at ``p_W``, facing the camera."""
+        depth = (self.X_WC.inverse() @ np.asarray(p_W, dtype=float))[2]
+        return float(self.fx * radius_m / depth) if depth > 0 else 0.0
+
+
+def _hue_deg(rgb) -> float:
+    hsv = cv2.cvtColor(np.uint8([[np.round(255 * np.asarray(rgb))]]), cv2.COLOR_RGB2HSV)
+    return 2.0 * float(hsv[0, 0, 0])
+
+
+def hue_mask(hsv: np.ndarray, hue_deg: float) -> np.ndarray:
+    """Pixels within ``HUE_BAND_DEG`` of ``hue_deg`` (wrapping at 0/360), saturated and lit."""
+    lo, hi = (hue_deg - HUE_BAND_DEG) / 2.0, (hue_deg + HUE_BAND_DEG) / 2.0  # OpenCV: 0..180
+    s_min, v_min = int(255 * MIN_SATURATION), int(255 * MIN_VALUE)
+
+    def band(a, b):
+        return cv2.inRange(hsv, (int(np.ceil(a)), s_min, v_min), (int(np.floor(b)), 255, 255))
+
+    if lo < 0:
+        return band(0, hi) | band(180 + lo, 179)
+    if hi > 179:
+        return band(lo, 179) | band(0, hi - 180)
+    return band(lo, hi)
+
+
+@dataclass
+class Blob:
+    """A located blob: centre (pixels), area (pixels^2), whether it was whole."""
+
+    u: float
+    v: float
+    area_px: float
+    whole: bool
+
+
+@dataclass
+class Detection:
+    """One frame's detections (world, m and rad); None where an item was missed."""
+
+    target_xy: np.ndarray | None
+    target_phi: float | None
+    obstacles: list  # of np.ndarray (3,) or None
+
+
+class Detector:
+    """Finds the object (and its attitude) and each obstacle in an RGB frame.
+
+    Args:
+        camera: the scenario's ``Camera`` parameters.
+        pinhole: intrinsics and pose.
+        obstacle_radii: radius (m) of each obstacle, in scenario order.
+        track_attitude: read the object's attitude from its marker.
+    """
+
+    def __init__(self, camera, pinhole: Pinhole, obstacle_radii, *, track_attitude: bool):
+        self._cam = camera
+        self.pinhole = pinhole
+        self._radii = [float(r) for r in obstacle_radii]
+        self._track_attitude = track_attitude
+        k = int(camera.morphology_kernel_px)
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        self._object_hue = _hue_deg(OBJECT_RGB)
+        self._marker_hue = _hue_deg(MARKER_RGB)
+        self._obstacle_hues = [_hue_deg(c) for c in OBSTACLE_COLOURS[: len(self._radii)]]
+        self._z_top = object_top_z(camera)
+
+    def noisy(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``rgb`` (uint8) with the camera's Gaussian pixel noise (rounded to levels).
+
+        OpenCV draws the noise (several times faster than numpy's normal on a
+        frame), seeded from ``rng`` so a run is reproducible.
+        """
+        sigma = float(self._cam.pixel_noise_std)
+        if sigma == 0:
+            return rgb
+        noise = np.empty(rgb.shape, dtype=np.int16)
+        cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+        cv2.randn(noise, (0.0,) * 3, (sigma,) * 3)  # one scalar would noise channel 0 only
+        return np.clip(rgb.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+
+    def clean(self, mask: np.ndarray) -> np.ndarray:
+        """Morphological opening then closing."""
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
+        return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+
+    def _largest(self, mask: np.ndarray):
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        best, best_area = None, 0.0
+        for c in contours:
+            # Pixel count of the blob (the contour polygon runs through boundary
+            # pixel centres, so its own area is smaller by about half a perimeter).
+            area = cv2.contourArea(c) + 0.5 * cv2.arcLength(c, True)
+            if area >= self._cam.min_blob_area_px and area > best_area:
+                best, best_area = c, area
+        return best, best_area
+
+    def _locate(self, mask, radius_m: float, plane_z: float) -> Blob | None:
+        c, area = self._largest(mask)
+        if c is None:
+            return None
+        m = cv2.moments(c)
+        if m["m00"] > 0:
+            u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
+        else:
+            u, v = (float(x) for x in c.reshape(-1, 2).mean(axis=0))
+        (uc, vc), r_enc = cv2.minEnclosingCircle(c)
+        r_enc += 0.5  # to the pixels' outer edge
+        if area >= WHOLE_FILL * np.pi * r_enc**2:
+            return Blob(u, v, area, True)
+        # Partly hidden: trust the enclosing circle if it has the expected size.
+        p = self.pinhole.back_project(uc, vc, plane_z)
+        if p is None:
+            return None
+        r_exp = self.pinhole.radius_px(p, radius_m)
+        if abs(r_enc - r_exp) <= RADIUS_TOLERANCE * r_exp:
+            return Blob(uc, vc, area, False)
+        return None
+
+    def detect(self, rgb: np.ndarray) -> Detection:
+        """Detections in one (already noisy) RGB frame, shape (H, W, 3), uint8."""
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        marker = hue_mask(hsv, self._marker_hue)
+        # The marker lies on the object: together they are the whole disc.
+        obj_mask = self.clean(hue_mask(hsv, self._object_hue) | marker)
+        blob = self._locate(obj_mask, self._cam.object_radius_m, self._z_top)
+        target_xy, phi = None, None
+        if blob is not None:
+            p = self.pinhole.back_project(blob.u, blob.v, self._z_top)
+            if p is not None:
+                target_xy = p[:2]
+                if self._track_attitude:
+                    phi = self._attitude(marker, blob, p)
+        obstacles = []
+        for hue, r in zip(self._obstacle_hues, self._radii, strict=True):
+            b = self._locate(self.clean(hue_mask(hsv, hue)), r, ARM_PLANE_Z_M)
+            p = None if b is None else self.pinhole.back_project(b.u, b.v, ARM_PLANE_Z_M)
+            obstacles.append(p)
+        return Detection(target_xy, phi, obstacles)
+
+    def _attitude(self, marker_mask, blob: Blob, p_object) -> float | None:
+        """Object attitude: direction from the disc's centre to its marker bar's centroid."""
+        marker_mask = cv2.morphologyEx(marker_mask, cv2.MORPH_OPEN, self._kernel)
+        c, _ = self._largest(marker_mask)
+        if c is None:
+            return None
+        m = cv2.moments(c)
+        if m["m00"] <= 0:
+            return None
+        p = self.pinhole.back_project(m["m10"] / m["m00"], m["m01"] / m["m00"], self._z_top)
+        if p is None:
+            return None
+        d = p[:2] - p_object[:2]
+        if np.linalg.norm(d) > 1.2 * self._cam.object_radius_m or np.linalg.norm(d) < 1e-4:
+            return None  # not this object's marker
+        return float(np.arctan2(d[1], d[0]))

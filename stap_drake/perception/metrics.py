@@ -1,0 +1,62 @@
+"""What the camera cost: estimate errors against the truth, detection rate, latency."""
+
+import numpy as np
+
+from stap_drake.planner import OBSTACLE_STRIDE
+
+
+def perception_metrics(scenario, series: dict, counts: dict) -> dict:
+    """Summary entries of a camera run (empty for ``!Scripted``).
+
+    Args:
+        scenario: the scenario (``scenario.perception`` is a ``Camera``).
+        series: the logged series: ``target_pose`` and ``obstacles`` are the
+            truth, ``target_estimate``, ``obstacles_estimate`` and
+            ``perception_status`` what the planner was given.
+        counts: the tracker's frame and detection counts.
+
+    Returns:
+        Flat summary entries, lengths in mm as their names say.
+    """
+    from stap_drake.kinematics import wrap_angle
+
+    cam = scenario.perception
+    t = series["t"]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    truth, est = series["target_pose"], series["target_estimate"]
+    status = np.atleast_2d(series["perception_status"])
+    err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
+    frames = max(1, counts["frames"])
+    out = {
+        "perception": "camera",
+        "perception_filter": cam.filter,
+        "perception_frame_rate_hz": float(cam.frame_rate_hz),
+        "perception_latency_s": float(cam.latency_s),
+        "perception_frames": counts["frames"],
+        "detection_rate": counts["target_detected"] / frames,
+        "estimate_error_rms_mm": float(1e3 * np.sqrt(np.mean(err**2))),
+        "estimate_error_max_mm": float(1e3 * np.max(err)),
+        # Age of the information the planner acted on: capture to use, including
+        # the configured latency and the hold between frames.
+        "end_to_end_latency_mean_s": float(np.mean(status[:, 1])),
+        "end_to_end_latency_max_s": float(np.max(status[:, 1])),
+        "perception_flagged_time_s": float(np.sum(status[:, 0] < 0.5) * dt),
+        "estimate_finite": bool(
+            all(np.isfinite(series[k]).all() for k in series if k.endswith("_estimate"))
+        ),
+    }
+    if scenario.track_attitude:
+        out["attitude_detection_rate"] = counts["attitude_detected"] / frames
+        out["estimate_attitude_error_max_rad"] = float(
+            np.max(np.abs(wrap_angle(est[:, 2] - truth[:, 2])))
+        )
+    if scenario.obstacles:
+        n = len(scenario.obstacles)
+        tr = series["obstacles"].reshape(len(t), n, OBSTACLE_STRIDE)
+        es = series["obstacles_estimate"].reshape(len(t), n, OBSTACLE_STRIDE)
+        e = np.linalg.norm(es[:, :, :3] - tr[:, :, :3], axis=2)
+        out["obstacle_detection_rate"] = float(np.sum(counts["obstacles_detected"]) / (n * frames))
+        out["obstacle_estimate_error_rms_mm"] = float(1e3 * np.sqrt(np.mean(e**2)))
+        out["obstacle_estimate_error_max_mm"] = float(1e3 * np.max(e))
+        out["obstacle_radius_growth_max_mm"] = float(1e3 * np.max(es[:, :, 6] - tr[:, :, 6]))
+    return out

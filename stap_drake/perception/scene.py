@@ -1,0 +1,143 @@
+"""What the camera looks at: the arm, the object and the obstacles, in colour.
+
+A plant of its own (never simulated) registered with the perception
+SceneGraph, which renders with ``RenderEngineVtk``. The arm's URDF visuals
+carry the perception role; the object is a flat disc with a marker bar along
+its x axis (for the attitude), under the arm's plane; each obstacle has its
+own colour so the detector can tell them apart without data association.
+"""
+
+import numpy as np
+from pydrake.geometry import Box, SceneGraph
+from pydrake.geometry import Cylinder as DrakeCylinder
+from pydrake.geometry import Sphere as DrakeSphere
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from stap_drake.models import add_arm
+from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.scenario import Cylinder
+
+#: Colours (RGB, 0..1) the detector segments by hue; the arm is blue-violet
+#: (hue 222-313 degrees) and the background pale blue (low saturation).
+OBJECT_RGB = (0.95, 0.82, 0.10)  # hue ~51 deg
+MARKER_RGB = (0.10, 0.70, 0.15)  # hue ~125 deg
+OBSTACLE_COLOURS = (
+    (0.90, 0.10, 0.10),  # red, hue 0
+    (0.10, 0.80, 0.85),  # cyan, hue ~184
+    (1.00, 0.50, 0.00),  # orange, hue 30
+    (0.10, 0.90, 0.60),  # spring green, hue ~158
+)
+#: Thickness of the object disc and of its marker bar (m).
+OBJECT_THICKNESS_M = 0.004
+MARKER_THICKNESS_M = 0.001
+#: Marker bar along the object's x axis: length, width, centre offset (fractions
+#: of the object radius).
+MARKER_LENGTH_FRAC = 0.6
+MARKER_WIDTH_FRAC = 0.35
+MARKER_OFFSET_FRAC = 0.4
+
+
+def object_top_z(camera) -> float:
+    """Height (m) of the object's top face: the plane its pixels are back-projected onto."""
+    return -float(camera.object_depth_m)
+
+
+class PerceptionScene:
+    """Plant of the arm, the object and the obstacles, registered with ``scene_graph``.
+
+    Args:
+        scenario: supplies the model, the obstacle shapes and the camera (object size).
+        scene_graph: the perception SceneGraph.
+    """
+
+    def __init__(self, scenario, scene_graph: SceneGraph):
+        cam = scenario.perception
+        plant = MultibodyPlant(0.0)
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        self.arm = add_arm(plant, scenario.model)
+        instance = plant.AddModelInstance("seen_object")
+        r = float(cam.object_radius_m)
+        self.object_body = plant.AddRigidBody(
+            "object", instance, SpatialInertia.SolidSphereWithMass(1.0, r)
+        )
+        # Body frame at the centre of the top face; the disc hangs below it.
+        plant.RegisterVisualGeometry(
+            self.object_body,
+            RigidTransform([0, 0, -OBJECT_THICKNESS_M / 2]),
+            DrakeCylinder(r, OBJECT_THICKNESS_M),
+            "object_disc",
+            np.array([*OBJECT_RGB, 1.0]),
+        )
+        plant.RegisterVisualGeometry(
+            self.object_body,
+            RigidTransform([MARKER_OFFSET_FRAC * r, 0, MARKER_THICKNESS_M / 2]),
+            Box(MARKER_LENGTH_FRAC * r, MARKER_WIDTH_FRAC * r, MARKER_THICKNESS_M),
+            "object_marker",
+            np.array([*MARKER_RGB, 1.0]),
+        )
+        self.obstacle_bodies = []
+        for i, o in enumerate(scenario.obstacles):
+            inst = plant.AddModelInstance(f"seen_obstacle_{o.name}")
+            body = plant.AddRigidBody(
+                o.name, inst, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
+            )
+            shape = (
+                DrakeCylinder(o.shape.radius_m, o.shape.length_m)
+                if isinstance(o.shape, Cylinder)
+                else DrakeSphere(o.shape.radius_m)
+            )
+            plant.RegisterVisualGeometry(
+                body, RigidTransform(), shape, o.name, np.array([*OBSTACLE_COLOURS[i], 1.0])
+            )
+            self.obstacle_bodies.append(body)
+        plant.Finalize()
+        self.plant = plant
+        self._z_top = object_top_z(cam)
+        self._context = plant.CreateDefaultContext()
+
+    def full_positions(self, q_arm, target_pose, obstacles_flat) -> np.ndarray:
+        """Plant positions for arm joints, the object's pose (x, y, phi) and obstacle rows."""
+        plant, ctx = self.plant, self._context
+        plant.SetPositions(ctx, self.arm, q_arm)
+        x, y, phi = target_pose
+        X_WO = RigidTransform(RotationMatrix.MakeZRotation(phi), [x, y, self._z_top])
+        plant.SetFreeBodyPose(ctx, self.object_body, X_WO)
+        rows = np.asarray(obstacles_flat).reshape(-1, OBSTACLE_STRIDE)
+        for body, row in zip(self.obstacle_bodies, rows, strict=True):
+            plant.SetFreeBodyPose(ctx, body, RigidTransform(row[:3]))
+        return plant.GetPositions(ctx)
+
+
+class PerceptionScenePositions(LeafSystem):
+    """The perception plant's q from the arm joints and the true object and obstacles.
+
+    .. pydrake_system::
+
+        name: PerceptionScenePositions
+        input_ports:
+        - arm_positions
+        - target_pose
+        - obstacles
+        output_ports:
+        - scene_positions
+    """
+
+    def __init__(self, scene: PerceptionScene, num_joints: int):
+        super().__init__()
+        self._scene = scene
+        self._q = self.DeclareVectorInputPort("arm_positions", num_joints)
+        self._target = self.DeclareVectorInputPort("target_pose", 3)
+        self._obs = self.DeclareVectorInputPort(
+            "obstacles", OBSTACLE_STRIDE * len(scene.obstacle_bodies)
+        )
+        self.DeclareVectorOutputPort("scene_positions", scene.plant.num_positions(), self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        output.SetFromVector(
+            self._scene.full_positions(
+                self._q.Eval(context), self._target.Eval(context), self._obs.Eval(context)
+            )
+        )

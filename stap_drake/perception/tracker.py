@@ -1,0 +1,276 @@
+"""The vision tracker: frames in, the planner's target and obstacle estimates out.
+
+At each frame (an initialization event at t = 0, then a periodic event at the
+frame rate) the tracker takes the rendered colour image, adds the pixel
+noise, detects, and updates one filter per item. Every update leaves a
+snapshot stamped with its capture time; an output at time ``t`` is computed
+from the newest snapshot captured at or before ``t - latency_s`` and brought
+to ``t`` by the filter (so a latency costs what a real pipeline's would).
+
+Missed detections hold and age the estimate (see :mod:`.filters`) and show
+in ``perception_status``. Before the object is first seen the target is the
+end effector's own pose (the planner holds still); an obstacle never seen is
+placed far away. No output can be NaN.
+"""
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.sensors import ImageRgba8U
+
+from stap_drake.kinematics import ArmKinematics, wrap_angle
+from stap_drake.perception.detector import Detection, Detector
+from stap_drake.perception.filters import make_filter
+from stap_drake.planner import OBSTACLE_STRIDE
+
+#: Where an obstacle that has never been seen is reported (far above the arm).
+UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
+#: Noise of the attitude filter: detector std (rad) and white angular
+#: acceleration (rad/s^2).
+ATTITUDE_MEAS_STD_RAD = 0.05
+ATTITUDE_ACCEL_STD = 5.0
+
+
+@dataclass
+class Snapshot:
+    t_capture: float
+    target: object  # filter copy
+    attitude: object  # filter copy or None
+    obstacles: list
+    detection: Detection
+    fallback_pose: np.ndarray
+
+
+@dataclass
+class TrackerState:
+    """Everything the tracker remembers (lives in the Context's abstract state)."""
+
+    target: object
+    attitude: object
+    obstacles: list
+    history: list = field(default_factory=list)
+    rng: object = None
+    fallback_pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    frames: int = 0
+    target_detected: int = 0
+    attitude_detected: int = 0
+    obstacles_detected: list = field(default_factory=list)
+    last_phi: float = 0.0
+
+
+def status_size(num_obstacles: int) -> int:
+    """``perception_status``: [all fresh, target age (s), obstacle ages (s)...]."""
+    return 2 + num_obstacles
+
+
+def detections_size(num_obstacles: int) -> int:
+    """``detections``: [seen, x, y, phi] for the object, then [seen, x, y] per obstacle."""
+    return 4 + 3 * num_obstacles
+
+
+class VisionTracker(LeafSystem):
+    """Detector and filters on the camera's frames.
+
+    .. pydrake_system::
+
+        name: VisionTracker
+        input_ports:
+        - color_image
+        - arm_positions
+        output_ports:
+        - target_pose
+        - target_velocity
+        - obstacles
+        - perception_status
+        - detections
+
+    Args:
+        scenario: supplies the camera, the obstacles and ``track_attitude``.
+        detector: a :class:`Detector` for this camera.
+        controller_plant: the arm alone (end-effector pose before the object is seen).
+    """
+
+    def __init__(self, scenario, detector: Detector, controller_plant):
+        super().__init__()
+        cam = scenario.perception
+        self._cam = cam
+        self._detector = detector
+        self._track_attitude = scenario.track_attitude
+        self._radii = np.array([o.shape.radius_m for o in scenario.obstacles], dtype=float)
+        self._n = len(scenario.obstacles)
+        self._frame_period = 1.0 / cam.frame_rate_hz
+        self._latency = float(cam.latency_s)
+        self._kin = ArmKinematics(controller_plant)
+        self._image = self.DeclareAbstractInputPort("color_image", AbstractValue.Make(ImageRgba8U()))
+        self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
+        self._state = self.DeclareAbstractState(AbstractValue.Make(self._initial_state()))
+        deps = {self.time_ticket(), self.all_state_ticket()}
+        self._out = self.DeclareCacheEntry(
+            description="estimates",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(None), calc=self._calc_estimates
+            ),
+            prerequisites_of_calc=deps,
+        )
+        ticket = {self._out.ticket()}
+        for name, size, key in (
+            ("target_pose", 3, "pose"),
+            ("target_velocity", 3, "velocity"),
+            ("obstacles", OBSTACLE_STRIDE * self._n, "obstacles"),
+            ("perception_status", status_size(self._n), "status"),
+            ("detections", detections_size(self._n), "detections"),
+        ):
+            self.DeclareVectorOutputPort(
+                name, size, self._copier(key), prerequisites_of_calc=ticket
+            )
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._frame)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            self._frame_period, self._frame_period, self._frame
+        )
+
+    # ---------------------------------------------------------------- state
+    def _initial_state(self) -> TrackerState:
+        cam = self._cam
+        return TrackerState(
+            target=make_filter(cam, 2),
+            attitude=(
+                make_filter(
+                    cam, 1, meas_std=ATTITUDE_MEAS_STD_RAD, accel_std=ATTITUDE_ACCEL_STD
+                )
+                if self._track_attitude
+                else None
+            ),
+            obstacles=[make_filter(cam, 3) for _ in range(self._n)],
+            rng=np.random.default_rng(cam.seed),
+            obstacles_detected=[0] * self._n,
+        )
+
+    def tracker_state(self, context) -> TrackerState:
+        """The tracker's state in ``context`` (this system's or the root's)."""
+        return self.GetMyContextFromRoot(context).get_abstract_state(0).get_value()
+
+    def frame_counts(self, context) -> dict:
+        """Frames processed and detections counted so far (for the summary)."""
+        st = self.tracker_state(context)
+        return {
+            "frames": st.frames,
+            "target_detected": st.target_detected,
+            "attitude_detected": st.attitude_detected,
+            "obstacles_detected": list(st.obstacles_detected),
+        }
+
+    def _frame(self, context, state):
+        st = copy.deepcopy(context.get_abstract_state(0).get_value())
+        t = context.get_time()
+        image = self._image.Eval(context)
+        rgb = np.asarray(image.data)[:, :, :3]
+        det = self._detector.detect(self._detector.noisy(rgb, st.rng))
+        st.frames += 1
+        if det.target_xy is not None and np.all(np.isfinite(det.target_xy)):
+            st.target.update(t, det.target_xy)
+            st.target_detected += 1
+        if st.attitude is not None and det.target_phi is not None:
+            # Unwrap next to the last estimate so the attitude is continuous.
+            phi = st.last_phi + wrap_angle(det.target_phi - st.last_phi)
+            st.attitude.update(t, [phi])
+            st.last_phi = phi
+            st.attitude_detected += 1
+        for i, p in enumerate(det.obstacles):
+            if p is not None and np.all(np.isfinite(p)):
+                st.obstacles[i].update(t, p)
+                st.obstacles_detected[i] += 1
+        if st.target.t is None:
+            st.fallback_pose = np.asarray(self._kin.pose(self._q.Eval(context)), dtype=float)
+        snap = Snapshot(
+            t,
+            copy.deepcopy(st.target),
+            copy.deepcopy(st.attitude),
+            copy.deepcopy(st.obstacles),
+            det,
+            st.fallback_pose.copy(),
+        )
+        st.history.append(snap)
+        # Keep the newest snapshot already delivered and every one after it.
+        ready = [k for k, s in enumerate(st.history) if s.t_capture + self._latency <= t + 1e-9]
+        if ready:
+            del st.history[: ready[-1]]
+        state.get_mutable_abstract_state(0).set_value(st)
+
+    # ---------------------------------------------------------------- outputs
+    def _snapshot(self, st: TrackerState, t: float) -> tuple[Snapshot, bool]:
+        ready = [s for s in st.history if s.t_capture + self._latency <= t + 1e-9]
+        if ready:
+            return ready[-1], True
+        return st.history[0], False  # before the first frame is delivered
+
+    def _calc_estimates(self, context, value):
+        st = context.get_abstract_state(0).get_value()
+        t = context.get_time()
+        out = {}
+        if not st.history:  # only before initialization
+            out["pose"], out["velocity"] = np.zeros(3), np.zeros(3)
+            out["obstacles"] = np.tile(
+                np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, 0], self._n
+            ) if self._n else np.zeros(0)
+            out["status"] = np.zeros(status_size(self._n))
+            out["detections"] = np.zeros(detections_size(self._n))
+            value.set_value(out)
+            return
+        snap, delivered = self._snapshot(st, t)
+        fresh = delivered and t - snap.t_capture <= self._latency + self._frame_period + 1e-9
+        pose, vel = snap.fallback_pose.copy(), np.zeros(3)
+        est = snap.target.estimate(t)
+        target_age = t - snap.target.t if est is not None else t + self._frame_period
+        all_seen = est is not None and snap.target.t == snap.t_capture
+        if est is not None:
+            pose[:2], vel[:2] = est
+            pose[2] = 0.0
+        if snap.attitude is not None:
+            a = snap.attitude.estimate(t)
+            if a is not None:
+                pose[2], vel[2] = a[0][0], a[1][0]
+        elif est is not None:
+            pose[2] = 0.0  # attitude untracked
+        rows, ages = [], []
+        for f, r in zip(snap.obstacles, self._radii, strict=True):
+            e = f.estimate(t)
+            if e is None:
+                rows.append(np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, r])
+                ages.append(t + self._frame_period)
+                all_seen = False
+                continue
+            age = t - f.t
+            missed = age - self._latency - self._frame_period
+            growth = 0.0
+            if missed > 1e-9:
+                growth = min(np.linalg.norm(f.v) * missed, self._cam.max_radius_growth_m)
+            all_seen &= f.t == snap.t_capture
+            rows.append(np.r_[e[0], e[1], r + growth])
+            ages.append(age)
+        det = snap.detection
+        d = [0.0, 0.0, 0.0, 0.0]
+        if det.target_xy is not None:
+            d = [1.0, *det.target_xy, det.target_phi if det.target_phi is not None else 0.0]
+        for p in det.obstacles:
+            d += [0.0, 0.0, 0.0] if p is None else [1.0, p[0], p[1]]
+        out["pose"] = _finite(pose)
+        out["velocity"] = _finite(vel)
+        out["obstacles"] = _finite(np.concatenate(rows)) if rows else np.zeros(0)
+        out["status"] = _finite(np.r_[float(fresh and all_seen), target_age, ages])
+        out["detections"] = _finite(np.asarray(d, dtype=float))
+        value.set_value(out)
+
+    def _copier(self, key):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._out.Eval(context)[key])
+
+        return calc
+
+
+def _finite(x: np.ndarray) -> np.ndarray:
+    """``x`` with any non-finite entry replaced by 0 (defence in depth: never a NaN out)."""
+    x = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(x), x, 0.0)
