@@ -1,20 +1,14 @@
-# Paper Fig. 11-12: tracking a moving object among two moving obstacles,
-# Table 3 parameters. Lengths in m (gains act on mm: task_length_unit_m).
-#
-# Motions (the paper does not give them; chosen so that both obstacles cross
-# the arm's workspace into where the arm is):
-# - object: static at (210, 316) mm for 6.5 s, then a circle of radius 40 mm
-#   (period 12 s) about (170, 316) mm, i.e. it starts moving from its
-#   static position with a smooth 1 s speed ramp;
-# - obstacle 1 (r = 10 mm): from (416, -172) mm (beside link 5 at the start)
-#   to (277, 196) mm at 9 s, which is where the middle of link 5 is at 9 s
-#   when the arm tracks WITHOUT avoidance, then out again through
-#   (420, 330) mm at 16 s to (470, 480) mm at 25 s;
-# - obstacle 2 (r = 10 mm): from (106, 164) mm (on the line from the base to
-#   the object), static for 4 s, then to (226, 28) mm at 13 s, the middle of
-#   link 3 at 13 s without avoidance, and back out to (60, 260) mm at 21 s.
-# So without avoidance both obstacles hit the arm (try the override
-# '{planner: {avoidance: false}}'); with it they pass.
+# Paper Fig. 11-12 seen through a camera (issue 12): the same object, obstacles
+# and planner as diagrams/fig11.yaml (read its header for the motions), but the
+# planner no longer gets the scripted truth. A fixed camera 1 m above the arm's
+# plane renders the scene (Drake RgbdSensor, RenderEngineVtk, 320 x 240 px,
+# about 3.3 mm per pixel on the plane, 30 frames/s, 6 levels of pixel noise);
+# an OpenCV colour-blob detector finds the yellow object disc and the red and
+# cyan obstacles in each frame; a constant-velocity Kalman filter per item turns
+# the detections into the planner's target_pose, target_velocity and obstacles.
+# Tracking error and clearance in summary.json are still measured against the
+# truth; the estimate errors, detection rate and latency are added.
+# Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
 model: planar7
 q0_deg: [-45, 12, 8, 25, 13, 25, 35]
 duration_s: 25.0
@@ -56,4 +50,15 @@ planner:
   avoidance_form: robust
   d_m_m: 0.08
 hardware: !SimHardware {}
-perception: !Camera {}
+perception: !Camera
+  frame_rate_hz: 30.0
+  width_px: 320
+  height_px: 240
+  fov_y_rad: 0.75
+  position_m: [0.2, 0.15, 1.0]
+  look_at_m: [0.2, 0.15, 0.0]
+  up_hint: [0.0, 1.0, 0.0]
+  pixel_noise_std: 6.0
+  latency_s: 0.0
+  filter: kalman
+  seed: 0

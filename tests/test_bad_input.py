@@ -216,6 +216,62 @@ ROWS = [
         sim("{visualization: {trail_points: -1}}"),
         ["visualization.trail_points", ">= 0"],
     ),
+    # --- perception: !Camera (issue 12) ---
+    (
+        "unknown_perception_tag",
+        sim("{perception: !Eyes {}}"),
+        ["perception: unknown tag !Eyes", "!Scripted", "!Camera"],
+    ),
+    (
+        "camera_frame_rate",
+        sim("{perception: !Camera {frame_rate_hz: 0}}"),
+        ["perception.frame_rate_hz", "> 0"],
+    ),
+    (
+        "camera_width",
+        sim("{perception: !Camera {width_px: 4}}"),
+        ["perception.width_px", "[16, 4096]", "4"],
+    ),
+    (
+        "camera_fov",
+        sim("{perception: !Camera {fov_y_rad: 3.1}}"),
+        ["perception.fov_y_rad", "0.95 pi"],
+    ),
+    (
+        "camera_latency",
+        sim("{perception: !Camera {latency_s: -0.01}}"),
+        ["perception.latency_s", ">= 0"],
+    ),
+    (
+        "camera_noise",
+        sim("{perception: !Camera {pixel_noise_std: -1}}"),
+        ["perception.pixel_noise_std", ">= 0"],
+    ),
+    (
+        "camera_position_len",
+        sim("{perception: !Camera {position_m: [0, 1]}}"),
+        ["perception.position_m", "expected 3 numbers"],
+    ),
+    (
+        "camera_looks_up",
+        sim("{perception: !Camera {position_m: [0, 0, -1]}}"),
+        ["perception.position_m", "look down"],
+    ),
+    (
+        "camera_look_at_self",
+        sim("{perception: !Camera {look_at_m: [0.2, 0.15, 1.0]}}"),
+        ["perception.look_at_m", "must differ"],
+    ),
+    (
+        "camera_filter",
+        sim("{perception: !Camera {filter: median}}"),
+        ["perception.filter", "'median'", "kalman, gaussian"],
+    ),
+    (
+        "camera_nan",
+        sim("{perception: !Camera {latency_s: .nan}}"),
+        ["perception.latency_s", "finite"],
+    ),
     # --- the output folder ---
     (
         "out_not_creatable",

@@ -121,7 +121,13 @@ class CameraPerception(Diagram):
         builder.Connect(sensor.color_image_output_port(), tracker.GetInputPort("color_image"))
         builder.ExportInput(positions.GetInputPort("arm_positions"), "arm_positions")
         builder.ConnectInput("arm_positions", tracker.GetInputPort("arm_positions"))
-        for name in ("target_pose", "target_velocity", "obstacles", "perception_status", "detections"):
+        for name in (
+            "target_pose",
+            "target_velocity",
+            "obstacles",
+            "perception_status",
+            "detections",
+        ):
             builder.ExportOutput(tracker.GetOutputPort(name), name)
         for name in ("target_pose", "target_velocity", "obstacles"):
             builder.ExportOutput(truth.GetOutputPort(name), f"truth.{name}")

@@ -40,9 +40,10 @@ class Camera:
     #: ``kalman`` (constant-velocity Kalman filter, extrapolated to the output time)
     #: or ``gaussian`` (the paper's Gaussian smoothing of the last detections).
     filter: str = "kalman"
-    #: Kalman: white-acceleration process noise (std of the acceleration, m/s^2)
-    #: and the detector's position noise (std, m).
-    kalman_accel_std_m_s2: float = 0.5
+    #: Kalman: spectral density of the white acceleration (m^2/s^3; per frame
+    #: ``Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]``) and the detector's position
+    #: noise (std, m). 0.001 smooths 1.5 mm detections to ~0.85 mm at 30 Hz.
+    kalman_accel_psd_m2_s3: float = 0.001
     measurement_std_m: float = 0.0015
     #: Gaussian: kernel width and window, in frames (causal half-kernel).
     gaussian_sigma_frames: float = 1.5
@@ -78,7 +79,7 @@ def validate_perception(p, num_obstacles: int, error) -> None:
     def where(name):
         return f"perception.{name}"
 
-    for name in ("frame_rate_hz", "fov_y_rad", "measurement_std_m", "kalman_accel_std_m_s2"):
+    for name in ("frame_rate_hz", "fov_y_rad", "measurement_std_m", "kalman_accel_psd_m2_s3"):
         if not getattr(p, name) > 0:
             raise error(f"{where(name)}: must be > 0, got {getattr(p, name)}")
     for name in ("width_px", "height_px"):

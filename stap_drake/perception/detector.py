@@ -243,18 +243,21 @@ class Detector:
         return Detection(target_xy, phi, obstacles)
 
     def _attitude(self, marker_mask, blob: Blob, p_object) -> float | None:
-        """Object attitude: direction from the disc's centre to its marker bar's centroid."""
-        marker_mask = cv2.morphologyEx(marker_mask, cv2.MORPH_OPEN, self._kernel)
-        c, _ = self._largest(marker_mask)
-        if c is None:
-            return None
-        m = cv2.moments(c)
-        if m["m00"] <= 0:
+        """Object attitude: direction from the disc's centre to its marker bar's centroid.
+
+        The bar is only a few pixels wide, so it is not opened (that would erase
+        it); specks are excluded by keeping only marker pixels on the disc.
+        """
+        r_px = self.pinhole.radius_px(p_object, self._cam.object_radius_m)
+        disc = np.zeros_like(marker_mask)
+        cv2.circle(disc, (round(blob.u), round(blob.v)), max(1, round(r_px)), 255, -1)
+        m = cv2.moments(marker_mask & disc, binaryImage=True)
+        if m["m00"] < self._cam.min_blob_area_px:
             return None
         p = self.pinhole.back_project(m["m10"] / m["m00"], m["m01"] / m["m00"], self._z_top)
         if p is None:
             return None
         d = p[:2] - p_object[:2]
-        if np.linalg.norm(d) > 1.2 * self._cam.object_radius_m or np.linalg.norm(d) < 1e-4:
-            return None  # not this object's marker
+        if np.linalg.norm(d) < 0.1 * self._cam.object_radius_m:
+            return None  # the bar is hidden: its centroid says nothing
         return float(np.arctan2(d[1], d[0]))

@@ -7,7 +7,10 @@ detection, ``estimate(t)`` at any later time):
   acceleration noise. For a target moving at constant velocity it has no
   steady-state lag, and ``estimate`` extrapolates the last update to the
   asked time, which also removes a known latency. Under acceleration ``a``
-  its lag is of order ``a / q`` terms only (a few um for fig11's circle).
+  it settles to a constant lag; with the default noise (q = 0.001 m^2/s^3)
+  that is ``0.0067 s^2 * a`` at 30 Hz and ``0.0080 s^2 * a`` at 15 Hz
+  (measured; 0.3 mm at 0.05 m/s^2, 7 um for fig11's circling object at
+  0.0011 m/s^2), and 1.5 mm detections come out at ~0.85 mm (30 Hz).
 - :class:`GaussianSmoother`: the paper's Gaussian smoothing. The position is
   the mean of the last detections weighted by a causal half-Gaussian of
   ``sigma`` frames; the velocity is the weighted least-squares slope. It is
@@ -40,14 +43,14 @@ class ConstantVelocityKalman:
 
     Args:
         dim: number of axes (2 for a planar position, 1 for an attitude).
-        accel_std: standard deviation of the white acceleration (units/s^2).
+        accel_psd: spectral density of the white acceleration (units^2/s^3).
         meas_std: standard deviation of a measured position (units).
         max_coast_s: a missed item coasts at most this long, then holds.
         init_speed_std: prior spread of the velocity at the first detection.
     """
 
-    def __init__(self, dim, accel_std, meas_std, max_coast_s, init_speed_std=0.3):
-        self._q = float(accel_std) ** 2
+    def __init__(self, dim, accel_psd, meas_std, max_coast_s, init_speed_std=0.3):
+        self._q = float(accel_psd)
         self._r = float(meas_std) ** 2
         self._v0 = float(init_speed_std) ** 2
         self.max_coast_s = float(max_coast_s)
@@ -138,18 +141,18 @@ class GaussianSmoother:
         return self.p.copy(), v
 
 
-def make_filter(camera, dim: int, *, meas_std=None, accel_std=None):
+def make_filter(camera, dim: int, *, meas_std=None, accel_psd=None):
     """The scenario's filter for one item of ``dim`` axes.
 
     Args:
         camera: the ``Camera`` parameters.
         dim: number of axes.
-        meas_std, accel_std: override the Kalman noises (e.g. for an attitude, in rad).
+        meas_std, accel_psd: override the Kalman noises (e.g. for an attitude, in rad).
     """
     if camera.filter == "kalman":
         return ConstantVelocityKalman(
             dim,
-            camera.kalman_accel_std_m_s2 if accel_std is None else accel_std,
+            camera.kalman_accel_psd_m2_s3 if accel_psd is None else accel_psd,
             camera.measurement_std_m if meas_std is None else meas_std,
             camera.max_coast_s,
         )

@@ -36,7 +36,7 @@ MARKER_THICKNESS_M = 0.001
 #: Marker bar along the object's x axis: length, width, centre offset (fractions
 #: of the object radius).
 MARKER_LENGTH_FRAC = 0.6
-MARKER_WIDTH_FRAC = 0.35
+MARKER_WIDTH_FRAC = 0.5
 MARKER_OFFSET_FRAC = 0.4
 
 

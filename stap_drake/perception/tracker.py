@@ -28,10 +28,10 @@ from stap_drake.planner import OBSTACLE_STRIDE
 
 #: Where an obstacle that has never been seen is reported (far above the arm).
 UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
-#: Noise of the attitude filter: detector std (rad) and white angular
-#: acceleration (rad/s^2).
+#: Noise of the attitude filter: detector std (rad) and the white angular
+#: acceleration's spectral density (rad^2/s^3).
 ATTITUDE_MEAS_STD_RAD = 0.05
-ATTITUDE_ACCEL_STD = 5.0
+ATTITUDE_ACCEL_PSD = 1.0
 
 
 @dataclass
@@ -104,7 +104,9 @@ class VisionTracker(LeafSystem):
         self._frame_period = 1.0 / cam.frame_rate_hz
         self._latency = float(cam.latency_s)
         self._kin = ArmKinematics(controller_plant)
-        self._image = self.DeclareAbstractInputPort("color_image", AbstractValue.Make(ImageRgba8U()))
+        self._image = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U())
+        )
         self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
         self._state = self.DeclareAbstractState(AbstractValue.Make(self._initial_state()))
         deps = {self.time_ticket(), self.all_state_ticket()}
@@ -137,9 +139,7 @@ class VisionTracker(LeafSystem):
         return TrackerState(
             target=make_filter(cam, 2),
             attitude=(
-                make_filter(
-                    cam, 1, meas_std=ATTITUDE_MEAS_STD_RAD, accel_std=ATTITUDE_ACCEL_STD
-                )
+                make_filter(cam, 1, meas_std=ATTITUDE_MEAS_STD_RAD, accel_psd=ATTITUDE_ACCEL_PSD)
                 if self._track_attitude
                 else None
             ),
@@ -212,9 +212,9 @@ class VisionTracker(LeafSystem):
         out = {}
         if not st.history:  # only before initialization
             out["pose"], out["velocity"] = np.zeros(3), np.zeros(3)
-            out["obstacles"] = np.tile(
-                np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, 0], self._n
-            ) if self._n else np.zeros(0)
+            out["obstacles"] = (
+                np.tile(np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, 0], self._n) if self._n else np.zeros(0)
+            )
             out["status"] = np.zeros(status_size(self._n))
             out["detections"] = np.zeros(detections_size(self._n))
             value.set_value(out)

@@ -58,8 +58,10 @@ class CameraView(LeafSystem):
         self._target = self.DeclareVectorInputPort("true_target_pose", 3)
         # Frustum: camera centre to the corners where the view meets z = 0.
         p_C = np.asarray(cam.position_m, dtype=float)
-        depth = (p_C[2] - 0.0) / max(1e-6, p_C[2] - cam.look_at_m[2]) * np.linalg.norm(
-            np.subtract(cam.look_at_m, p_C)
+        depth = (
+            (p_C[2] - 0.0)
+            / max(1e-6, p_C[2] - cam.look_at_m[2])
+            * np.linalg.norm(np.subtract(cam.look_at_m, p_C))
         )
         corners = frustum_corners(cam, depth)
         starts = np.column_stack([np.tile(p_C[:, None], 4), corners.T])

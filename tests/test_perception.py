@@ -1,0 +1,294 @@
+"""Perception (issue 12): camera, detector, filters, the hold on a miss, the full loop.
+
+Bounds and why:
+- detector, object disc: 1 mm without pixel noise, 1.5 mm with 6 levels (a
+  pixel is 3.3 mm on the plane; a 60 mm disc is ~250 px, so its centroid is
+  good to a small fraction of a pixel; measured <= 0.4 mm / <= 0.8 mm);
+- detector, obstacle spheres: 3 mm (a 20 mm sphere is ~30 px and its shaded
+  rim loses pixels on the dark side; measured <= 2.1 mm);
+- partly hidden object (the end effector over it): 3 mm (enclosing circle).
+"""
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from stap_drake.diagram import build_diagram
+from stap_drake.hardware import make_controller_plant
+from stap_drake.kinematics import ArmKinematics
+from stap_drake.perception import Camera, Scripted
+from stap_drake.perception.camera import CameraPerception
+from stap_drake.perception.filters import (
+    ConstantVelocityKalman,
+    GaussianSmoother,
+    gaussian_lag_s,
+)
+from stap_drake.scenario import (
+    ConstantVelocity,
+    ObstacleSpec,
+    Scenario,
+    Sphere,
+    Static,
+    TargetSpec,
+    load_scenario,
+)
+from stap_drake.simulate import run_scenario
+
+FIG11_VISION = "diagrams/fig11_vision.yaml"
+
+
+def _render(scenario, q, times):
+    """Truth and detections of the camera's frames at ``times`` (arm fixed at ``q``)."""
+    perception = CameraPerception(scenario, make_controller_plant(scenario.model))
+    ctx = perception.CreateDefaultContext()
+    perception.GetInputPort("arm_positions").FixValue(ctx, q)
+    det = perception.tracker._detector
+    rng = np.random.default_rng(1)
+    out = []
+    for t in times:
+        ctx.SetTime(t)
+        rgb = np.asarray(perception.GetOutputPort("camera.color_image").Eval(ctx).data)[:, :, :3]
+        out.append(
+            (
+                perception.GetOutputPort("truth.target_pose").Eval(ctx).copy(),
+                perception.GetOutputPort("truth.obstacles").Eval(ctx).reshape(-1, 7).copy(),
+                det.detect(det.noisy(rgb, rng)),
+            )
+        )
+    return out
+
+
+# ---------------------------------------------------------------- structure
+def test_default_is_scripted_and_its_diagram_is_unchanged():
+    assert isinstance(Scenario().perception, Scripted)
+    s = load_scenario("diagrams/fig11.yaml")
+    built = build_diagram(s)
+    names = {sys.get_name() for sys in built.diagram.GetSystems()}
+    assert "scripted_source" in names and "perception" not in names
+    assert not any(k.endswith("_estimate") for k in built.logs)
+
+
+def test_camera_exports_the_scripted_source_ports():
+    s = load_scenario(FIG11_VISION)
+    built = build_diagram(s)
+    src = built.source
+    assert src.get_name() == "perception"
+    n = len(s.obstacles)
+    for name, size in (("target_pose", 3), ("target_velocity", 3), ("obstacles", 7 * n)):
+        assert src.GetOutputPort(name).size() == size
+        assert src.GetOutputPort(f"truth.{name}").size() == size
+    assert src.GetOutputPort("perception_status").size() == 2 + n
+    # The planner reads the estimates; the logs and the scene keep the truth.
+    wires = {
+        (dst.get_name(), dst.get_input_port(di).get_name()): (
+            src.get_name(),
+            src.get_output_port(so).get_name(),
+        )
+        for (dst, di), (src, so) in built.diagram.connection_map().items()
+    }
+    for name in ("target_pose", "target_velocity", "obstacles"):
+        assert wires[("planner", name)] == ("perception", name)
+    assert wires[("perception", "arm_positions")] == ("hardware_interface", "arm.position_measured")
+    assert wires[("log_target", "data")] == ("perception", "truth.target_pose")
+    assert wires[("log_obstacles", "data")] == ("perception", "truth.obstacles")
+
+
+# ---------------------------------------------------------------- detector
+@pytest.mark.parametrize("noise, obj_tol", [(0.0, 1.0e-3), (6.0, 1.5e-3)])
+def test_detector_on_rendered_frames(noise, obj_tol):
+    s = load_scenario(FIG11_VISION)
+    s.perception = dataclasses.replace(s.perception, pixel_noise_std=noise)
+    # Arm pointing along +y, clear of the object and the obstacles' paths.
+    q = np.radians([90, 0, 0, 0, 0, 0, 0])
+    for truth, obstacles, d in _render(s, q, [0.0, 6.0, 8.0, 10.0, 12.0, 14.0]):
+        assert d.target_xy is not None
+        assert np.linalg.norm(d.target_xy - truth[:2]) < obj_tol
+        for row, p in zip(obstacles, d.obstacles, strict=True):
+            assert p is not None and np.linalg.norm(p[:2] - row[:2]) < 3e-3
+
+
+def test_detector_reads_the_attitude_from_the_marker():
+    s = load_scenario(FIG11_VISION)
+    s.track_attitude = True
+    q = np.radians([90, 0, 0, 0, 0, 0, 0])
+    for phi in (-2.5, -0.3, 1.0, 2.9):
+        s.target = TargetSpec(Static([0.2, 0.1, phi]))
+        ((_, _, d),) = _render(s, q, [0.0])
+        # A marker bar 12 mm from the centre, centroid good to ~0.3 mm.
+        assert abs(np.angle(np.exp(1j * (d.target_phi - phi)))) < 0.05
+
+
+def test_detector_finds_the_object_under_the_end_effector():
+    s = load_scenario(FIG11_VISION)
+    q = np.radians(s.q0_deg)
+    ee = ArmKinematics(make_controller_plant()).pose(q)
+    s.target = TargetSpec(Static([float(ee[0]), float(ee[1]), 0.0]))
+    s.obstacles = []
+    ((truth, _, d),) = _render(s, q, [0.0])
+    # The last link hides part of the disc; the enclosing circle still finds it.
+    assert d.target_xy is not None and np.linalg.norm(d.target_xy - truth[:2]) < 3e-3
+
+
+# ---------------------------------------------------------------- filters
+def _ramp(speed=0.1, fps=30.0, seconds=8.0, noise=1.5e-3, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 1.0 / fps)
+    truth = np.column_stack([speed * t, 0.5 * speed * t])
+    return t, truth, truth + rng.normal(0.0, noise, truth.shape)
+
+
+def test_kalman_has_no_lag_on_a_ramp_and_reduces_the_noise():
+    t, truth, z = _ramp()
+    f = ConstantVelocityKalman(2, accel_psd=1e-3, meas_std=1.5e-3, max_coast_s=0.3)
+    err, verr, ahead = [], [], []
+    for k in range(len(t)):
+        f.update(t[k], z[k])
+        if t[k] > 2.0:  # after the filter has settled (~1.5 s from a 0.3 m/s prior)
+            p, v = f.estimate(t[k])
+            err.append(p - truth[k])
+            verr.append(v - [0.1, 0.05])
+            # Extrapolated 50 ms ahead (a latency), still on the line.
+            p50, _ = f.estimate(t[k] + 0.05)
+            ahead.append(p50 - (truth[k] + 0.05 * np.array([0.1, 0.05])))
+    err, verr, ahead = map(np.asarray, (err, verr, ahead))
+    # Lag: the mean error (bias) stays below 0.3 mm = 3 ms at 0.1 m/s.
+    assert np.all(np.abs(err.mean(axis=0)) < 3e-4)
+    assert np.all(np.abs(ahead.mean(axis=0)) < 5e-4)
+    # Noise: the estimate is quieter than the 1.5 mm measurements.
+    assert np.sqrt(np.mean(err**2)) < 1.0e-3
+    assert np.all(np.abs(verr.mean(axis=0)) < 5e-3)
+
+
+def test_gaussian_smoothing_lags_by_its_kernel_mean_age():
+    t, truth, _ = _ramp(noise=0.0)
+    _, _, z = _ramp()
+    sigma, window, fps = 1.5, 6, 30.0
+    lag = gaussian_lag_s(sigma, window, fps)
+    assert 0.02 < lag < 0.05  # ~1.2 frames at 30 Hz
+    clean = GaussianSmoother(2, sigma, window, fps, 0.3)
+    noisy = GaussianSmoother(2, sigma, window, fps, 0.3)
+    lags, resid = [], []
+    for k in range(len(t)):
+        clean.update(t[k], truth[k])
+        noisy.update(t[k], z[k])
+        if k >= window:
+            lags.append((truth[k, 0] - clean.estimate(t[k])[0][0]) / 0.1)
+            resid.append(noisy.estimate(t[k])[0] - clean.estimate(t[k])[0])
+    assert np.allclose(lags, lag, rtol=1e-6)  # exact on a noise-free ramp
+    assert np.sqrt(np.mean(np.square(resid))) < 1.0e-3  # quieter than 1.5 mm
+
+
+# ---------------------------------------------------------------- misses
+def _leaving_scenario(**camera):
+    """Object and obstacle both leave the camera's view at about 0.5 s."""
+    s = Scenario()
+    s.track_attitude = False
+    s.target = TargetSpec(ConstantVelocity([0.2, 0.3, 0.0], [-1.2, 0.0, 0.0]))
+    s.obstacles = [
+        ObstacleSpec(
+            name="o", shape=Sphere(0.01), motion=ConstantVelocity([0.3, 0.3, 0.0], [0.0, 0.6, 0.0])
+        )
+    ]
+    s.perception = Camera(**camera)
+    return s
+
+
+def _run_perception(s, seconds, q):
+    builder = DiagramBuilder()
+    perception = builder.AddSystem(CameraPerception(s, make_controller_plant()))
+    logs = {
+        name: LogVectorOutput(perception.GetOutputPort(name), builder, 0.01)
+        for name in ("target_pose", "target_velocity", "obstacles", "perception_status")
+    }
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    perception.GetInputPort("arm_positions").FixValue(perception.GetMyContextFromRoot(ctx), q)
+    sim = Simulator(diagram, ctx)
+    sim.AdvanceTo(seconds)
+    out = {k: v.FindLog(ctx).data().T for k, v in logs.items()}
+    out["t"] = logs["target_pose"].FindLog(ctx).sample_times()
+    return out
+
+
+def test_a_missed_item_is_held_flagged_and_never_nan():
+    s = _leaving_scenario(max_coast_s=0.2, max_radius_growth_m=0.03)
+    out = _run_perception(s, 1.5, np.radians([-90, 0, 0, 0, 0, 0, 0]))
+    t = out["t"]
+    for k in ("target_pose", "target_velocity", "obstacles", "perception_status"):
+        assert np.isfinite(out[k]).all(), k
+    status = out["perception_status"]
+    early, late = t < 0.3, t > 1.0
+    assert np.all(status[early, 0] == 1.0)  # all seen, fresh
+    assert np.all(status[late, 0] == 0.0)  # flagged
+    # Ages grow with time once the items are gone.
+    assert np.all(np.diff(status[late, 1]) > 0) and np.all(np.diff(status[late, 2]) > 0)
+    # Held: coasted at most max_coast_s, then constant, with zero velocity.
+    pose, vel, obs = out["target_pose"], out["target_velocity"], out["obstacles"]
+    assert np.ptp(pose[late, :2], axis=0).max() < 1e-12
+    assert np.all(vel[late] == 0.0) and np.all(obs[late, 3:6] == 0.0)
+    assert np.ptp(obs[late, :3], axis=0).max() < 1e-12
+    # The held object is where it left the view, not wherever it is now.
+    x_exit = -0.32  # left edge of the view on the plane, about
+    assert abs(pose[late, 0][0] - x_exit) < 0.3 * 1.2 + 0.05
+    # The held obstacle's radius has grown, and is bounded.
+    assert obs[late, 6].max() > 0.01 + 0.02
+    assert obs[:, 6].max() <= 0.01 + 0.03 + 1e-12
+
+
+def test_without_radius_growth_a_missed_obstacle_stays_its_size():
+    s = _leaving_scenario(max_radius_growth_m=0.0)
+    out = _run_perception(s, 1.2, np.radians([-90, 0, 0, 0, 0, 0, 0]))
+    assert np.all(out["obstacles"][:, 6] == 0.01)
+
+
+def test_an_object_never_seen_gives_the_end_effector_pose():
+    s = _leaving_scenario()
+    s.target = TargetSpec(Static([2.0, 2.0, 0.0]))  # far out of view
+    q = np.radians([-90, 0, 0, 0, 0, 0, 0])
+    out = _run_perception(s, 0.2, q)
+    ee = ArmKinematics(make_controller_plant()).pose(q)
+    assert np.allclose(out["target_pose"][:, :2], ee[:2])
+    assert np.all(out["perception_status"][:, 0] == 0.0)
+
+
+# ---------------------------------------------------------------- full loop
+@pytest.fixture(scope="module")
+def fig11_vision_run():
+    # 10 s: the object starts moving at 6.5 s and obstacle 1 passes link 5
+    # closest at about 9 s (diagrams/fig11.yaml).
+    s = load_scenario(FIG11_VISION, scenario_text="{duration_s: 10.0}")
+    return run_scenario(s, None, progress=False, log_period_s=0.005)
+
+
+def test_fig11_vision_is_collision_free_and_tracks_the_truth(fig11_vision_run):
+    r = fig11_vision_run
+    assert r["collided"] is False and r["min_clearance_m"] > 0.0
+    assert r["estimate_finite"] is True
+    assert r["detection_rate"] >= 0.95 and r["obstacle_detection_rate"] >= 0.95
+    # Estimates within a few pixels-worth (1 px = 3.3 mm) of the truth.
+    assert r["estimate_error_rms_mm"] < 2.0 and r["obstacle_estimate_error_rms_mm"] < 3.0
+    # Tracking measured against the truth, not the estimate.
+    log = r["log"]
+    from stap_drake.sources import MotionFn
+
+    truth = MotionFn(load_scenario(FIG11_VISION).target.motion)
+    k = len(log["t"]) // 2
+    assert np.allclose(log["target_pose"][k], truth(log["t"][k])[0])
+    assert not np.allclose(log["target_estimate"], log["target_pose"])
+    # Arrived (5.5 s) and following the object as it starts to move (6.5 s),
+    # before obstacle 1 drags the arm aside (scripted: 2.0-3.3 mm here too).
+    err = np.linalg.norm(log["target_pose"][:, :2] - log["ee_pose"][:, :2], axis=1)
+    window = (log["t"] > 5.5) & (log["t"] < 7.0)
+    assert np.max(err[window]) < 5e-3
+
+
+def test_scenario_copies_are_independent():
+    s = load_scenario(FIG11_VISION)
+    t = copy.deepcopy(s)
+    t.perception.latency_s = 0.05
+    assert s.perception.latency_s == 0.0
