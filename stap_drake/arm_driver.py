@@ -417,8 +417,17 @@ def _check_args(args) -> str | None:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             return f"--{name.replace('_', '-')}: must be > 0, got {v}"
-    if args.kd < 0 or args.delay_s < 0:
-        return "--kd and --delay-s: must be >= 0"
+    for name in ("kd", "delay_s"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v >= 0):  # NaN gains abort Drake
+            return f"--{name.replace('_', '-')}: must be >= 0, got {v}"
+    for name in ("pause", "wrong_joint_count", "nan"):
+        for start, duration in getattr(args, name):
+            if not (math.isfinite(start) and math.isfinite(duration) and duration > 0):
+                return (
+                    f"--{name.replace('_', '-')}: expected START_S DURATION_S with "
+                    f"DURATION_S > 0, got {start:g} {duration:g}"
+                )
     if args.duration is not None and not args.duration > 0:
         return f"--duration: must be > 0, got {args.duration}"
     if args.wrong_joint_count_value is not None and args.wrong_joint_count_value < 0:

@@ -499,6 +499,8 @@ def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
             names[joint.position_start() + k] = joint.name()
     lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     for i, q in enumerate(q0_deg):
+        if not math.isfinite(q):
+            raise ScenarioError(f"{where}[{i}]: must be a finite number, got {q}")
         # 1e-9 rad: a start given exactly at a limit in degrees is inside.
         if not lower[i] - 1e-9 <= math.radians(q) <= upper[i] + 1e-9:
             raise ScenarioError(
