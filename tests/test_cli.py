@@ -145,8 +145,9 @@ def test_progress_into_a_log_file_is_a_few_plain_lines(tmp_path):
     data = log.read_bytes()
     assert b"\r" not in data
     progress = [line for line in data.decode().splitlines() if line.startswith("simulate:")]
-    # 0.5 s in 5 chunks of 0.1 s: one line at each quarter it passes, not one per chunk.
-    assert 2 <= len(progress) <= 4, progress
+    # 0.5 s in 5 chunks of 0.1 s: one line at each quarter it passes (4), not one per
+    # chunk; a chunk slower than 30 s (a loaded machine) may add one more.
+    assert 3 <= len(progress) <= 5, progress
     assert "100%" in progress[-1] and "0.5/0.5 s" in progress[-1]
 
 
