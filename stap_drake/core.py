@@ -41,7 +41,8 @@ G_RHO = 6
 G_LIMIT_TAU = 7
 G_FIXED_GAIN = 8
 G_AVOID_SPEED = 9  # bound on the norm of v (rad/s), robust avoidance
-NUM_GAINS = 10
+G_PERIOD = 10  # the planner period dT the integration uses (s), for limit shaping
+NUM_GAINS = 11
 
 # Indices into ``flags``.
 F_LAW = 0  # LAW_CODES
@@ -87,6 +88,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
     gains[G_LIMIT_TAU] = params.limit_shaping_tau_s
     gains[G_FIXED_GAIN] = params.fixed_proportion_gain
     gains[G_AVOID_SPEED] = params.max_avoidance_speed_rad_s
+    gains[G_PERIOD] = params.period_s
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)
     flags[F_LAW] = LAW_CODES[params.law]
     flags[F_NULL_SPACE_DAMPING] = bool(switches["null_space_damping"])
@@ -213,7 +215,7 @@ def plan_core(
         qdot_cmd = w * varrho if flags[F_S_FUNCTION_ON_OUTPUT] else w / eta_d
         if flags[F_LIMIT_SHAPING]:
             a_lo, a_hi = laws.acceleration_bounds(
-                q_d, qdot_cmd, q_lo, q_hi, v_max, a_max, gains[G_LIMIT_TAU]
+                q_d, qdot_cmd, q_lo, q_hi, v_max, a_max, gains[G_LIMIT_TAU], gains[G_PERIOD]
             )
             wdot = eta_d * laws.soft_saturate(u / eta_d, a_lo, a_hi)
         else:

@@ -42,10 +42,12 @@ from stap_drake.core import (
     G_K_R,
     G_LAMBDA_SQ,
     G_LIMIT_TAU,
+    G_PERIOD,
     G_RHO,
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
+from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
 
 
 @njit(cache=True)
@@ -102,6 +104,16 @@ def _joint_limit_weights(q, lo, hi):
         grad = span * span * (d_lo - d_hi) / (4.0 * d_hi * d_hi * d_lo * d_lo)
         out[i] = 1.0 + min(abs(grad), 1e6)
     return out
+
+
+@njit(cache=True)
+def _upper_acceleration(d, v, v_max, a_max, tau, period):
+    """Mirror of :func:`stap_drake.laws._upper_acceleration` (one joint)."""
+    ad = BRAKE_FRACTION * a_max * period
+    v_brake = math.sqrt(ad * ad + 2.0 * BRAKE_FRACTION * a_max * d) - ad
+    gap = min(v_max - LIMIT_MARGIN, v_brake) - v
+    a = gap / max(tau, period) if gap >= 0.0 else gap / period
+    return min(a, a_max)
 
 
 @njit(cache=True)
@@ -213,6 +225,7 @@ def plan_core(
         return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
+    period = gains[G_PERIOD]
     s_on_output = flags[F_S_FUNCTION_ON_OUTPUT]
     shaping = flags[F_LIMIT_SHAPING]
     for j in range(s):
@@ -227,16 +240,19 @@ def plan_core(
             wdot[j] = u[j]
             continue
         # acceleration_bounds (laws), per joint
-        d_hi = max(q_hi[j] - q_d[j], 0.0)
-        d_lo = max(q_d[j] - q_lo[j], 0.0)
-        v_hi = min(v_max[j], math.sqrt(2.0 * a_max[j] * d_hi))
-        v_lo = -min(v_max[j], math.sqrt(2.0 * a_max[j] * d_lo))
-        a_hi = _clip((v_hi - qdot_cmd[j]) / tau, -a_max[j], a_max[j])
-        a_lo = _clip((v_lo - qdot_cmd[j]) / tau, -a_max[j], a_max[j])
-        width = max(a_hi - a_lo, 1e-3 * a_max[j])
-        centre = _clip(0.5 * (a_hi + a_lo), -a_max[j] + 0.5 * width, a_max[j] - 0.5 * width)
-        lo = centre - 0.5 * width
-        hi = centre + 0.5 * width
+        a_m = a_max[j]
+        d_hi = max(q_hi[j] - q_d[j] - LIMIT_MARGIN, 0.0)
+        d_lo = max(q_d[j] - q_lo[j] - LIMIT_MARGIN, 0.0)
+        hi = max(_upper_acceleration(d_hi, qdot_cmd[j], v_max[j], a_m, tau, period), -a_m)
+        lo = min(-_upper_acceleration(d_lo, -qdot_cmd[j], v_max[j], a_m, tau, period), a_m)
+        width = 1e-3 * a_m
+        if hi - lo < width:
+            if qdot_cmd[j] >= 0.0:
+                lo = max(hi - width, -a_m)
+                hi = lo + width
+            else:
+                hi = min(lo + width, a_m)
+                lo = hi - width
         # soft_saturate (laws)
         x = u[j] / eta_d
         mid = 0.5 * (hi + lo)

@@ -110,32 +110,108 @@ def soft_saturate(x, lo, hi):
     return _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
 
 
-def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau: float):
-    """Per-joint planned-acceleration interval that keeps every limit reachable.
+#: Share of ``a_max`` the braking curve plans with. The rest (0.2 %) is room for the
+#: minimum band width of :func:`acceleration_bounds` below the braking value.
+BRAKE_FRACTION = 0.998
+#: Distance (rad) and speed (rad/s) kept from the limits, so that rounding in
+#: ``w / eta_d`` and ``q_d + qdot_d dT`` cannot put a command an ulp past them.
+LIMIT_MARGIN = 1e-9
 
-    The velocity is steered towards the nearest of: the velocity limit, and
-    the largest speed from which the joint can still brake before its position
-    limit at ``a_max`` (``sqrt(2 a_max d)``). ``tau`` is the time constant of
-    that steering. The interval always contains a braking acceleration, so it
-    is never empty.
+
+def _braking_speed(d, a_brake, period_s):
+    """Largest speed ``v`` with ``v dT + v^2 / (2 a_brake) <= d`` (``d >= 0``)."""
+    ad = a_brake * period_s
+    return np.sqrt(ad * ad + 2.0 * a_brake * d) - ad
+
+
+def _upper_acceleration(d, v, v_max, a_max, tau, period_s):
+    """Upper acceleration bound for one side: distance ``d`` to it, velocity ``v`` towards it."""
+    v_hi = np.minimum(v_max - LIMIT_MARGIN, _braking_speed(d, BRAKE_FRACTION * a_max, period_s))
+    gap = v_hi - v
+    # Below the curve: approach it with the lag tau (never faster than in one step);
+    # above it (the curve moved down by up to a_brake dT in the last step): back in one step.
+    lag = np.maximum(tau, period_s)
+    return np.minimum(np.where(gap >= 0.0, gap / lag, gap / period_s), a_max)
+
+
+def acceleration_bounds(
+    q, qdot, q_lower, q_upper, v_max, a_max, tau: float, period_s: float = 0.001
+):
+    """Per-joint planned-acceleration interval that keeps ``q_d`` inside its limits.
+
+    The planner integrates a discrete double integrator with period ``dT``
+    (``period_s``): at step k the update event sets ``qdot_d = v_k = w_k / eta_d``
+    and ``q_d = p_k = p_{k-1} + v_k dT``; then explicit Euler gives
+    ``v_{k+1} = v_k + a_k dT`` with ``a_k`` the shaped acceleration, evaluated at
+    ``(p_k, v_k)``, i.e. at this function's ``(q, qdot)``. Hence
+    ``p_{k+1} = p_k + v_{k+1} dT``.
+
+    Derivation (upper limit ``q_hi``; the lower one is its mirror image). Let
+    ``B = BRAKE_FRACTION a_max`` and call ``(p, v)`` *safe* if
+    ``p + max(v, 0)^2 / (2 B) <= q_hi``.
+
+    1. *The next state is safe iff* ``v_{k+1} <= V(d)``, ``d = q_hi - p_k``,
+       ``V(d) = sqrt((B dT)^2 + 2 B d) - B dT`` (the root of
+       ``v dT + v^2/(2B) = d``). So ``a_k <= (V(d) - v_k) / dT`` keeps it safe,
+       and a safe ``p`` is inside the limit.
+    2. *Full braking keeps a safe state safe*: if ``v_k >= B dT``, ``a_k = -B``
+       gives ``p_k + v_k^2/(2B) - B dT^2/2 <= q_hi``; if ``v_k < B dT`` the
+       velocity becomes negative and ``p`` does not grow. So for a safe state
+       ``(V(d) - v_k) / dT >= -B``: the bound never asks for more than ``B``.
+    3. *The lag* ``tau``: below the curve (``v_k <= V``) the bound is
+       ``(V - v_k) / max(tau, dT)``, no more than the one-step bound of 1, so
+       the joint approaches the curve smoothly; above it (the curve has
+       dropped by at most ``B dT`` since the last step) the bound is the
+       one-step ``(V - v_k) / dT``, at least ``-B`` by 2. The old continuous
+       lag ``(sqrt(2 a_max d) - v) / tau`` stayed above the curve, where
+       following it needs ``a_max v / v_hi > a_max``: it overshot.
+    4. The velocity limit gets the same rule with ``V = v_max``, so
+       ``|v_{k+1}| <= v_max``.
+
+    By induction from a safe start (the planner seeds ``q_d`` inside the limits
+    at rest), every planned ``q_d`` stays inside ``[q_lower, q_upper]`` and
+    ``|qdot_d| <= v_max``, so the planner's last-resort clip never acts and
+    ``qdot_d`` is exactly the change of ``q_d`` over ``dT``. This holds for
+    ``qdot_d = w / eta_d`` (the robust form); with the S-function on the
+    output the velocity is not the integral of the bounded acceleration. The
+    limits are planned ``LIMIT_MARGIN`` inside, against rounding.
+
+    The band is widened to at least ``1e-3 a_max`` (``soft_saturate`` needs
+    ``lo < hi``), on the side away from the limit the joint moves towards;
+    ``B < a_max`` leaves room for that inside ``[-a_max, a_max]``.
+
+    Args:
+        q, qdot: the planned position ``q_d`` and velocity ``qdot_d`` (rad, rad/s).
+        q_lower, q_upper: position limits (rad).
+        v_max, a_max: velocity and acceleration limits (> 0).
+        tau: time constant of the approach to the braking curve (s).
+        period_s: the planner period ``dT`` the integration uses (s).
 
     Returns:
-        ``(a_lo, a_hi)`` arrays with ``-a_max <= a_lo < a_hi <= a_max``.
+        ``(a_lo, a_hi)`` arrays with ``-a_max <= a_lo < a_hi <= a_max`` (rad/s^2)
+        for every state reachable from a safe one.
     """
     q = np.asarray(q, dtype=float)
     qdot = np.asarray(qdot, dtype=float)
-    d_hi = np.maximum(q_upper - q, 0.0)
-    d_lo = np.maximum(q - q_lower, 0.0)
-    v_hi = np.minimum(v_max, np.sqrt(2.0 * a_max * d_hi))
-    v_lo = -np.minimum(v_max, np.sqrt(2.0 * a_max * d_lo))
-    a_hi = _clip((v_hi - qdot) / tau, -a_max, a_max)
-    a_lo = _clip((v_lo - qdot) / tau, -a_max, a_max)
-    # Keep a strictly positive width: a tiny band around the braking value.
-    width = np.maximum(a_hi - a_lo, 1e-3 * a_max)
-    # Keep the widened band inside [-a_max, a_max] (both ends clip to the same
-    # bound when the joint is far over speed); it still contains [a_lo, a_hi].
-    centre = _clip(0.5 * (a_hi + a_lo), -a_max + 0.5 * width, a_max - 0.5 * width)
-    return centre - 0.5 * width, centre + 0.5 * width
+    d_hi = np.maximum(q_upper - q - LIMIT_MARGIN, 0.0)
+    d_lo = np.maximum(q - q_lower - LIMIT_MARGIN, 0.0)
+    a_hi = _upper_acceleration(d_hi, qdot, v_max, a_max, tau, period_s)
+    a_lo = -_upper_acceleration(d_lo, -qdot, v_max, a_max, tau, period_s)
+    a_hi = np.maximum(a_hi, -a_max)
+    a_lo = np.minimum(a_lo, a_max)
+    # Keep a strictly positive width, giving way on the side the joint moves away from.
+    width = 1e-3 * a_max
+    narrow = a_hi - a_lo < width
+    up = qdot >= 0.0
+    # (Inside [-a_max, a_max] always; past the braking curve by more than one step,
+    # which no safe start reaches, that may cost the guarantee.)
+    lo_up = np.maximum(a_hi - width, -a_max)
+    hi_down = np.minimum(a_lo + width, a_max)
+    a_lo, a_hi = (
+        np.where(narrow, np.where(up, lo_up, hi_down - width), a_lo),
+        np.where(narrow, np.where(up, lo_up + width, hi_down), a_hi),
+    )
+    return a_lo, a_hi
 
 
 def avoidance_gain(d: float, d_m: float) -> float:

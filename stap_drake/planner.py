@@ -32,8 +32,9 @@ Two forms are selectable (``PlannerParams.form``):
     3. *limit shaping* (the anti-windup): the planned acceleration
        ``u / eta_d`` passes through a smooth S-shaped saturation into an
        interval that respects acceleration, velocity and position limits
-       before it is integrated, so ``w`` cannot wind up and the commands
-       never need clipping.
+       before it is integrated, so ``w`` cannot wind up. The interval is
+       derived for this discrete integration (period and lag included, see
+       :func:`laws.acceleration_bounds`), so the commands never need clipping.
 """
 
 from dataclasses import dataclass
@@ -449,8 +450,11 @@ class StapPlanner(LeafSystem):
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self._s)
             state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
-        # Last-resort guard (never active with limit shaping on): the command
-        # stays inside the model's velocity and position limits.
+        # Last-resort guard: the command stays inside the model's velocity and
+        # position limits. With limit shaping on and qdot_d = w / eta_d (robust
+        # form) it never acts: laws.acceleration_bounds is derived for exactly this
+        # update (tests/test_limit_safety.py); without shaping, or with the
+        # S-function on the output, it may.
         qdot = np.clip(qdot, -self._v_max, self._v_max)
         q_d = context.get_discrete_state(self._q_d).get_value()
         q_next = np.clip(q_d + qdot * self._p.period_s, self._q_lo, self._q_hi)

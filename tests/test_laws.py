@@ -250,15 +250,17 @@ def test_acceleration_bounds_never_empty_within_limits_and_contain_braking():
     # Include the over-speed corner, where both ends of the interval clip at the same bound.
     qdot = rng.uniform(-5.0 * v_max, 5.0 * v_max, size=n)
     q[:10], qdot[:10] = 0.0, np.array([30.0, -30.0, 3.0, -3.0, 0.0, 1e3, -1e3, 2.9, -2.9, 6.0])
-    a_lo, a_hi = laws.acceleration_bounds(q, qdot, LO, HI, v_max, a_max, tau)
+    dT = 1e-3
+    a_lo, a_hi = laws.acceleration_bounds(q, qdot, LO, HI, v_max, a_max, tau, period_s=dT)
     assert np.all(a_lo < a_hi)
     # The documented contract -a_max <= a_lo < a_hi <= a_max; 1e-12 for rounding only.
     assert np.all(a_lo >= -a_max - 1e-12)
     assert np.all(a_hi <= a_max + 1e-12)
-    # Braking (steering the velocity to rest at the shaping time constant, within the
-    # acceleration limit) is always allowed, wherever the joint is.
-    brake = np.clip(-qdot / tau, -a_max, a_max)
-    assert np.all((a_lo <= brake + 1e-12) & (brake <= a_hi + 1e-12))
+    # Braking (to rest at the shaping time constant, or at least at the deceleration
+    # B = BRAKE_FRACTION a_max the braking curve plans with) is always allowed, wherever
+    # the joint is and however fast it moves.
+    brake = np.minimum(np.abs(qdot) / tau, laws.BRAKE_FRACTION * a_max)
+    assert np.all(np.where(qdot > 0, a_lo <= -brake + 1e-12, a_hi >= brake - 1e-12))
     # Moving fast towards a limit, the interval excludes speeding up.
     i = np.flatnonzero((q > HI - 0.01) & (q < HI) & (qdot > v_max))
     assert len(i) > 0 and np.all(a_hi[i] < 0)
