@@ -42,7 +42,10 @@ G_LIMIT_TAU = 7
 G_FIXED_GAIN = 8
 G_AVOID_SPEED = 9  # bound on the norm of v (rad/s), robust avoidance
 G_PERIOD = 10  # the planner period dT the integration uses (s), for limit shaping
-NUM_GAINS = 11
+G_DAMP_MAX = 11  # variable damping: largest unit-free lambda^2
+G_DAMP_SIGMA = 12  # variable damping: unit-free singular value where it starts
+G_ROW_SCALE = 13  # variable damping: 6 slots, task units per unit-free unit, per task row
+NUM_GAINS = 19
 
 # Indices into ``flags``.
 F_LAW = 0  # LAW_CODES
@@ -52,7 +55,10 @@ F_LIMIT_SHAPING = 3
 F_JOINT_LIMIT_WEIGHTING = 4
 F_AVOIDANCE = 5  # AVOID_*
 F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
-NUM_FLAGS = 7
+F_DAMPING = 7  # DAMPING_CODES
+NUM_FLAGS = 8
+
+DAMPING_CODES = {"constant": 0, "variable": 1}
 
 LAW_CODES = {"sta_tanh": 0, "sta_sign": 1, "fixed_proportion": 2}
 LAW_STA_TANH, LAW_STA_SIGN, LAW_FIXED_PROPORTION = 0, 1, 2
@@ -65,7 +71,7 @@ AVOID_STACKED = 1
 AVOID_SUMMED = 2
 
 
-def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
+def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, row_scale=None):
     """``(gains, flags)`` arrays for :func:`plan_core` from planner parameters.
 
     Args:
@@ -73,6 +79,8 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
         switches: ``params.resolved()`` (the three robust switches).
         avoidance_mode: ``AVOID_NONE``, ``AVOID_STACKED`` or ``AVOID_SUMMED``.
         block_rows: rows of ``J_obs`` per obstacle point (2 planar, 3 spatial).
+        row_scale: per task row (N <= 6), task units per unit-free unit, for
+            ``damping: variable`` (see :func:`stap_drake.laws.variable_damping`).
 
     Returns:
         ``gains`` (float64) and ``flags`` (int64).
@@ -89,6 +97,10 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
     gains[G_FIXED_GAIN] = params.fixed_proportion_gain
     gains[G_AVOID_SPEED] = params.max_avoidance_speed_rad_s
     gains[G_PERIOD] = params.period_s
+    gains[G_DAMP_MAX] = params.damping_lambda_max_sq
+    gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
+    if row_scale is not None:
+        gains[G_ROW_SCALE : G_ROW_SCALE + len(row_scale)] = row_scale
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)
     flags[F_LAW] = LAW_CODES[params.law]
     flags[F_NULL_SPACE_DAMPING] = bool(switches["null_space_damping"])
@@ -97,6 +109,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int):
     flags[F_JOINT_LIMIT_WEIGHTING] = bool(params.joint_limit_weighting)
     flags[F_AVOIDANCE] = avoidance_mode
     flags[F_AVOID_BLOCK_ROWS] = block_rows
+    flags[F_DAMPING] = DAMPING_CODES[params.damping]
     return gains, flags
 
 
@@ -179,7 +192,13 @@ def plan_core(
     Js = S[:, None] * J
     alpha = eta_p * S * e + eta_d * S * (xdot_t - J @ qdot)
     weights = laws.joint_limit_weights(q, q_lo, q_hi) if flags[F_JOINT_LIMIT_WEIGHTING] else None
-    J_star = laws.dls_inverse(Js, lambda_sq, weights)
+    task_lambda_sq = lambda_sq
+    if flags[F_DAMPING]:
+        row_scale = gains[G_ROW_SCALE : G_ROW_SCALE + Js.shape[0]]
+        task_lambda_sq = laws.variable_damping(
+            Js, weights, row_scale, gains[G_DAMP_MAX], gains[G_DAMP_SIGMA]
+        )
+    J_star = laws.dls_inverse(Js, task_lambda_sq, weights)
 
     v = avoidance_velocity(
         J_obs,

@@ -60,6 +60,11 @@ class ArmKinematics:
         else:
             self.plant.SetPositions(self._context, self._instance, q)
 
+    def ee_position(self, q) -> np.ndarray:
+        """Position ``p_WE`` of the end effector in the world frame, m."""
+        self._set(q)
+        return self._frame_E.CalcPoseInWorld(self._context).translation().copy()
+
     def pose(self, q) -> np.ndarray:
         """Planar pose ``(x, y, phi)`` of the end effector, in m and rad."""
         self._set(q)

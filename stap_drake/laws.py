@@ -23,7 +23,9 @@ def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:
 
     Args:
         J: N x s Jacobian.
-        lambda_sq: damping ``lambda^2`` >= 0 (task units squared).
+        lambda_sq: damping ``lambda^2`` >= 0 (task units squared): one number
+            (the paper's ``lambda^2 I``), or one per task row (``diag(lambda_i^2)``,
+            as :func:`variable_damping` gives).
         weights: length-s positive joint weights (diagonal of ``W``), or None.
 
     Returns:
@@ -37,6 +39,40 @@ def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:
     # lambda > 0: its explicit inverse is accurate, and numpy's per-call overhead
     # (not arithmetic) makes np.linalg.inv about twice as fast as np.linalg.solve here.
     return JWinv_T @ np.linalg.inv(A)
+
+
+def variable_damping(
+    J, weights, row_scale, lambda_max_sq: float, sigma_threshold: float
+) -> np.ndarray:
+    """Per-row damping that does not depend on the length unit, and vanishes away from
+    singularities (Nakamura & Hanafusa 1986; Chiaverini 1997).
+
+    The rows of ``J`` are first made unit-free, ``J_n = diag(1 / r) J``: a
+    position row divided by a characteristic length of the arm (its reach, in
+    the task's length unit), an attitude row by 1. With ``sigma`` the smallest
+    singular value of ``J_n W^-1/2``, the unit-free damping is
+    ``lambda_n^2 = lambda_max^2 (1 - (sigma / sigma_threshold)^2)`` below the
+    threshold and 0 above it. Damping ``J_n`` by ``lambda_n^2 I`` is damping
+    ``J`` by ``diag(lambda_n^2 r_i^2)``, which this returns: changing the length
+    unit scales ``r`` with ``J``'s position rows, so ``J* alpha`` is unchanged.
+
+    Args:
+        J: N x s Jacobian in task units.
+        weights: length-s joint weights (diagonal of ``W``), or None.
+        row_scale: length-N ``r`` (task units per unit-free unit).
+        lambda_max_sq: largest unit-free damping (at a singularity).
+        sigma_threshold: unit-free singular value below which damping starts.
+
+    Returns:
+        Length-N ``lambda_i^2`` for :func:`dls_inverse`.
+    """
+    r = np.asarray(row_scale, dtype=float)
+    Jn = np.asarray(J, dtype=float) / r[:, None]
+    JnW = Jn.T if weights is None else Jn.T / np.asarray(weights, dtype=float)[:, None]
+    sigma_sq = max(float(np.linalg.eigvalsh(Jn @ JnW)[0]), 0.0)
+    ratio = sigma_sq / sigma_threshold**2
+    lam = lambda_max_sq * (1.0 - ratio) if ratio < 1.0 else 0.0
+    return lam * r * r
 
 
 def joint_limit_weights(q, q_lower, q_upper) -> np.ndarray:

@@ -49,6 +49,9 @@ from stap_drake.kinematics import ArmKinematics, pose_error
 
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
 
+#: The damping of the DLS inverse (``PlannerParams.damping``).
+DAMPINGS = ("constant", "variable")
+
 #: Values of ``PlannerParams.backend``.
 BACKENDS = ("compiled", "reference")
 
@@ -72,7 +75,21 @@ class PlannerParams:
     rho: float = 15.0
     eta_p: float = 0.05
     eta_d: float = 0.05
+    #: The paper's constant damping ``lambda^2`` (``damping: constant``), in task units
+    #: squared: mm^2 on the position rows and rad^2 on the attitude row alike, so its
+    #: effect depends on the length unit (Table 2's 0.01 barely damps the mm rows).
     lambda_sq: float = 0.01
+    #: ``constant`` (default, the paper's ``J W^-1 J^T + lambda^2 I``) or ``variable``:
+    #: unit-free per-row damping that is zero away from singularities and rises to
+    #: ``damping_lambda_max_sq`` at one (``laws.variable_damping``; Nakamura/Chiaverini).
+    damping: str = "constant"
+    #: ``variable`` damping: the largest unit-free ``lambda^2`` (at a singularity).
+    damping_lambda_max_sq: float = 0.01
+    #: ``variable`` damping: the unit-free smallest singular value below which it starts.
+    damping_sigma_threshold: float = 0.1
+    #: ``variable`` damping: the length that makes position rows unit-free, m; 0 takes the
+    #: arm's reach (distance of the end effector from the world origin at q = 0).
+    characteristic_length_m: float = 0.0
     epsilon: float = 3.0
     #: Gain K of the fixed-proportion baseline ``qdot_d = K beta`` (1/s). 17.5 makes it
     #: converge in about 12 s on fig8, as the paper set its baselines (measured with
@@ -227,6 +244,8 @@ class StapPlanner(LeafSystem):
             raise ValueError(f"planner.law: {params.law!r} is not one of {laws.LAWS}")
         if params.form not in ("robust", "literal"):
             raise ValueError(f"planner.form: {params.form!r} is not 'robust' or 'literal'")
+        if params.damping not in DAMPINGS:
+            raise ValueError(f"planner.damping: {params.damping!r} is not one of {DAMPINGS}")
         self._p = params
         self._switches = params.resolved()
         self._kin = ArmKinematics(plant, ee_frame)
@@ -243,15 +262,24 @@ class StapPlanner(LeafSystem):
         # Task rows: (x, y, phi), or (x, y) when the attitude is not tracked.
         self._rows = [0, 1, 2] if track_attitude else [0, 1]
         self._S = np.array([1.0 / unit, 1.0 / unit, 1.0])[self._rows]
+        reach = params.characteristic_length_m or float(
+            np.linalg.norm(self._kin.ee_position(np.zeros(s)))
+        )
+        # Task units per unit-free unit, for variable damping: the reach on position rows.
+        self._row_scale = np.array([reach / unit, reach / unit, 1.0])[self._rows]
         self.layout = DiagnosticsLayout(s)
         if params.backend not in BACKENDS:
             raise ValueError(f"planner.backend: {params.backend!r} is not one of {BACKENDS}")
-        self._core = _core_function(params.backend)
+        # The compiled kernel mirrors the reference core; variable damping runs on the
+        # reference until the kernel has it (it needs a symmetric eigenvalue solve).
+        self._core = _core_function("reference" if params.damping != "constant" else params.backend)
         if avoidance is None or num_obstacles == 0:
             mode, block = core.AVOID_NONE, 2
         else:
             mode, block = avoidance.core_mode, avoidance.block_rows
-        self._gains, self._flags = core.pack_params(params, self._switches, mode, block)
+        self._gains, self._flags = core.pack_params(
+            params, self._switches, mode, block, row_scale=self._row_scale
+        )
         # Avoidance arrays of a period without obstacles: (J_obs, xdot_obs, k_o, clearance, gamma).
         self._no_avoidance = (np.zeros((0, s)), np.zeros(0), 0.0, np.inf, 0.0)
 

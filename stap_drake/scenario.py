@@ -21,7 +21,7 @@ from pydrake.common import pretty_class_name
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 
 from stap_drake.perception.config import Camera, Scripted, validate_perception
-from stap_drake.planner import PlannerParams
+from stap_drake.planner import DAMPINGS, PlannerParams
 
 
 class ScenarioError(ValueError):
@@ -571,9 +571,10 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
         "d_m_m",
         "limit_shaping_tau_s",
         "fixed_proportion_gain",
+        "damping_sigma_threshold",
     ):
         _positive(getattr(p, name), f"planner.{name}")
-    for name in ("k_r", "eta_p", "lambda_sq", "epsilon"):
+    for name in ("k_r", "eta_p", "lambda_sq", "epsilon", "damping_lambda_max_sq"):
         if getattr(p, name) < 0:
             raise ScenarioError(f"planner.{name}: must be >= 0")
     if not 0 < p.limit_fraction <= 1:
@@ -584,6 +585,10 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
         raise ScenarioError(f"planner.law: {p.law!r} is not one of {', '.join(ALL_LAWS)}")
     if p.form not in ("robust", "literal"):
         raise ScenarioError(f"planner.form: {p.form!r} is not 'robust' or 'literal'")
+    if p.damping not in DAMPINGS:
+        raise ScenarioError(f"planner.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
+    if p.characteristic_length_m < 0:
+        raise ScenarioError("planner.characteristic_length_m: must be >= 0 (0: the arm's reach)")
     if p.avoidance_form not in ("robust", "literal"):
         raise ScenarioError(f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal")
     from stap_drake.planner import BACKENDS

@@ -332,3 +332,50 @@ def test_sta_fails_to_converge_with_far_too_small_k_a(law, sta_runs):
     # With k_a ~ 0 the loop is x'' = -(k_r/2) sw(x) + A': an undamped oscillator that keeps
     # an amplitude of order |x0| = 1. Require it to stay far outside the boundary layer.
     assert np.abs(x[t > 15.0]).max() > 0.5
+
+
+# ------------------------------------------------------------------ variable damping
+def test_variable_damping_does_not_depend_on_the_length_unit(arm_jacobian_mm):
+    """J* alpha is the same joint velocity in mm and in m with ``variable`` damping.
+
+    Near-singular (stretched arm) and at fig8's start, weighted and not. The paper's
+    constant lambda^2 fails the same check (it damps mm^2 and m^2 rows alike).
+    """
+    kin = ArmKinematics(make_controller_plant())
+    reach_m = float(np.linalg.norm(kin.ee_position(np.zeros(7))))
+    rng = np.random.default_rng(RNG_SEED + 7)
+    J_m = np.diag([1e-3, 1e-3, 1.0]) @ arm_jacobian_mm
+    _, J_straight = kin.pose_and_jacobian(np.radians([0, 1, 1, 1, 1, 1, 1]))
+    for J_si in (J_m, J_straight):
+        alpha_si = rng.normal(size=3) * [1e-2, 1e-2, 1e-1]
+        for w in (None, rng.uniform(1.0, 20.0, size=7)):
+            out = {}
+            for unit in (1e-3, 1.0):
+                S = np.array([1 / unit, 1 / unit, 1.0])
+                r = np.array([reach_m / unit, reach_m / unit, 1.0])
+                lam = laws.variable_damping(S[:, None] * J_si, w, r, 0.01, 0.1)
+                out[unit, "variable"] = laws.dls_inverse(S[:, None] * J_si, lam, w) @ (S * alpha_si)
+                out[unit, "constant"] = laws.dls_inverse(S[:, None] * J_si, 0.01, w) @ (
+                    S * alpha_si
+                )
+            ref = np.linalg.norm(out[1e-3, "variable"])
+            # Same maths on rows scaled by 1e3: equal to rounding, cond^2 eps ~ 1e-9 here.
+            assert np.linalg.norm(out[1e-3, "variable"] - out[1.0, "variable"]) <= 1e-8 * ref
+            # The constant damping changes the answer by far more (percent level at least).
+            gap = np.linalg.norm(out[1e-3, "constant"] - out[1.0, "constant"])
+            assert gap > 1e-2 * np.linalg.norm(out[1e-3, "constant"])
+
+
+def test_variable_damping_is_zero_away_from_singularities_and_rises_near_them():
+    J = np.diag([2.0, 1.0, 0.5]) @ np.eye(3, 7)  # unit-free singular values 2, 1, 0.5
+    r = np.ones(3)
+    assert np.all(laws.variable_damping(J, None, r, 0.01, 0.4) == 0.0)
+    # sigma = 0.05 below sigma_0 = 0.1: lambda^2 = 0.01 (1 - 0.25) on every row (r = 1).
+    J[2] *= 0.1
+    np.testing.assert_allclose(laws.variable_damping(J, None, r, 0.01, 0.1), 0.0075, rtol=1e-12)
+    # Scaled per row by r^2 (task units^2).
+    np.testing.assert_allclose(
+        laws.variable_damping(J * [[10.0], [1.0], [1.0]], None, [10.0, 1, 1], 0.01, 0.1),
+        [0.75, 0.0075, 0.0075],
+        rtol=1e-12,
+    )
