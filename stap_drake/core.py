@@ -56,7 +56,8 @@ F_JOINT_LIMIT_WEIGHTING = 4
 F_AVOIDANCE = 5  # AVOID_*
 F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
-NUM_FLAGS = 8
+F_JOINT_LIMIT_RELAXATION = 8
+NUM_FLAGS = 9
 
 DAMPING_CODES = {"constant": 0, "variable": 1}
 
@@ -110,6 +111,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_AVOIDANCE] = avoidance_mode
     flags[F_AVOID_BLOCK_ROWS] = block_rows
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
+    flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     return gains, flags
 
 
@@ -191,7 +193,11 @@ def plan_core(
     zeros = np.zeros(q.shape[0])
     Js = S[:, None] * J
     alpha = eta_p * S * e + eta_d * S * (xdot_t - J @ qdot)
-    weights = laws.joint_limit_weights(q, q_lo, q_hi) if flags[F_JOINT_LIMIT_WEIGHTING] else None
+    weights = (
+        laws.joint_limit_weights(q, q_lo, q_hi, qdot if flags[F_JOINT_LIMIT_RELAXATION] else None)
+        if flags[F_JOINT_LIMIT_WEIGHTING]
+        else None
+    )
     task_lambda_sq = lambda_sq
     if flags[F_DAMPING]:
         row_scale = gains[G_ROW_SCALE : G_ROW_SCALE + Js.shape[0]]

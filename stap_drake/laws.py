@@ -75,12 +75,16 @@ def variable_damping(
     return lam * r * r
 
 
-def joint_limit_weights(q, q_lower, q_upper) -> np.ndarray:
+def joint_limit_weights(q, q_lower, q_upper, qdot=None) -> np.ndarray:
     """Joint-limit weights ``w_i = 1 + |dH/dq_i|`` (Chan & Dubey, 1995).
 
     ``H = sum_i (q_max - q_min)^2 / (4 (q_max - q_i)(q_i - q_min))`` grows
     without bound at a limit, so a joint near its limit gets a large weight
     and moves little. In the middle of the range ``w_i = 1``.
+
+    With ``qdot`` given, the weight relaxes to 1 for a joint moving away from
+    its nearer limit (``dH/dq_i qdot_i < 0``, i.e. ``|dH/dq_i|`` decreasing), as
+    Chan & Dubey do, so that leaving a limit is not slowed down.
     """
     q = np.asarray(q, dtype=float)
     lo = np.asarray(q_lower, dtype=float)
@@ -91,7 +95,10 @@ def joint_limit_weights(q, q_lower, q_upper) -> np.ndarray:
     d_hi = np.maximum(hi - q, 1e-6 * span)
     d_lo = np.maximum(q - lo, 1e-6 * span)
     grad = span**2 * (d_lo - d_hi) / (4.0 * d_hi**2 * d_lo**2)
-    return 1.0 + np.minimum(np.abs(grad), 1e6)
+    penalty = np.minimum(np.abs(grad), 1e6)
+    if qdot is not None:
+        penalty = np.where(grad * np.asarray(qdot, dtype=float) < 0.0, 0.0, penalty)
+    return 1.0 + penalty
 
 
 def s_function(norm_alpha: float, norm_v: float, eta_d: float, epsilon: float) -> float:

@@ -99,6 +99,8 @@ class PlannerParams:
     task_length_unit_m: float = 0.001
     period_s: float = 0.001
     joint_limit_weighting: bool = True
+    #: Chan & Dubey's relaxation: a joint moving away from its nearer limit gets weight 1.
+    joint_limit_relaxation: bool = False
     #: Time constant with which limit shaping steers a joint off a limit, s.
     limit_shaping_tau_s: float = 0.05
     #: Fraction of the model's velocity/acceleration limits the planner may use.
@@ -270,9 +272,10 @@ class StapPlanner(LeafSystem):
         self.layout = DiagnosticsLayout(s)
         if params.backend not in BACKENDS:
             raise ValueError(f"planner.backend: {params.backend!r} is not one of {BACKENDS}")
-        # The compiled kernel mirrors the reference core; variable damping runs on the
-        # reference until the kernel has it (it needs a symmetric eigenvalue solve).
-        self._core = _core_function("reference" if params.damping != "constant" else params.backend)
+        # The compiled kernel mirrors the reference core; variable damping and the
+        # joint-limit relaxation run on the reference until the kernel has them.
+        needs_reference = params.damping != "constant" or params.joint_limit_relaxation
+        self._core = _core_function("reference" if needs_reference else params.backend)
         if avoidance is None or num_obstacles == 0:
             mode, block = core.AVOID_NONE, 2
         else:

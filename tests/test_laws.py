@@ -379,3 +379,17 @@ def test_variable_damping_is_zero_away_from_singularities_and_rises_near_them():
         [0.75, 0.0075, 0.0075],
         rtol=1e-12,
     )
+
+
+def test_joint_limit_weight_relaxes_when_moving_away_from_the_limit():
+    """Chan & Dubey: weight 1 while |dH/dq| decreases, the full weight while it grows."""
+    q = np.array([HI - 0.05, LO + 0.05, HI - 0.05, LO + 0.05, 0.0])
+    lo, hi = np.full(5, LO), np.full(5, HI)
+    full = laws.joint_limit_weights(q, lo, hi)
+    qdot = np.array([-0.1, 0.1, 0.1, -0.1, 1.0])  # away, away, towards, towards, centre
+    w = laws.joint_limit_weights(q, lo, hi, qdot)
+    np.testing.assert_array_equal(w[:2], 1.0)
+    np.testing.assert_array_equal(w[2:], full[2:])
+    assert np.all(full[:4] > 10.0)  # near a limit the weight is large, so the test bites
+    # At rest the weight applies (nothing says the joint leaves its limit).
+    np.testing.assert_array_equal(laws.joint_limit_weights(q, lo, hi, np.zeros(5)), full)
