@@ -216,7 +216,11 @@ def plan_core(
     )
     if flags[F_NULL_SPACE_DAMPING]:
         # v is a joint velocity: compare it with qdot on the same eta_d scale
-        # as the task term, so that beta = 0 means N qdot = N v exactly.
+        # as the task term. beta = 0 gives N qdot = N v exactly only for
+        # lambda = 0: with damping (Js times beta = 0) it leaves a steady task bias
+        # alpha = -lambda^2 (Js W^-1 Js^T)^-1 Js eta_d (v - qdot) (0.071 on the
+        # attitude row at Table 3's lambda^2 = 3); ``damping: variable`` is zero
+        # away from singularities, and so is the bias.
         null_term = eta_d * (v - qdot)
     else:
         null_term = v

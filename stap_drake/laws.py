@@ -30,6 +30,10 @@ def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:
 
     Returns:
         The s x N inverse.
+
+    With ``W != I`` the paper's Proposition (``J* alpha`` orthogonal to
+    ``(I - J* J) v``) holds in the ``W`` inner product ``<a, b>_W = a^T W b``
+    (exactly at ``lambda = 0``), not in the Euclidean one.
     """
     J = np.asarray(J, dtype=float)
     JWinv_T = J.T if weights is None else J.T / np.asarray(weights, dtype=float)[:, None]
@@ -258,7 +262,12 @@ def acceleration_bounds(
 
 
 def avoidance_gain(d: float, d_m: float) -> float:
-    """Paper's avoidance gain ``k_o = (d_m / d)^2 - 1`` inside ``d_m`` (eq. 3)."""
+    """Paper's avoidance gain ``k_o = (d_m / d)^2 - 1`` inside ``d_m`` (eq. 3).
+
+    In this package ``d`` is the surface-to-surface distance between the obstacle
+    and the arm's collision geometry, not the paper's distance to the obstacle's
+    centre, so ``d_m`` here is the paper's ``d_m`` less the obstacle's radius.
+    """
     if d >= d_m:
         return 0.0
     return (d_m / max(d, 1e-9)) ** 2 - 1.0

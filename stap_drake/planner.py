@@ -112,6 +112,10 @@ class PlannerParams:
     # Obstacle avoidance (eq. 3); see stap_drake.avoidance.
     avoidance: bool = True
     avoidance_form: str = "robust"
+    #: Critical distance of eq. 3, m. Here ``d`` is the surface-to-surface distance
+    #: between the obstacle and the arm's collision geometry (a SceneGraph query), not
+    #: the paper's distance to the obstacle's centre: the paper's ``d_m`` is this plus
+    #: the obstacle's radius.
     d_m_m: float = 0.08
     #: ||xdot_o|| = max(speed_factor * ||xdot_obs||, min_escape_speed), m/s.
     escape_speed_factor: float = 1.5
