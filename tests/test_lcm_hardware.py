@@ -29,6 +29,7 @@ from stap_drake.hardware_lcm import (
     STATUS_ARRAYS,
     DeadlineMonitor,
     HardwareError,
+    check_status,
     hardware_counters,
     make_lcm_hardware_interface,
     make_lcm_run_hooks,
@@ -284,6 +285,33 @@ def test_restarted_driver_clock_is_resynchronised_after_stale():
     np.testing.assert_allclose(b.out("arm.position_measured"), q + 0.05)
 
 
+def test_restarted_clock_needs_two_advancing_messages_not_one():
+    """After a stale spell, one message with a restarted clock is not enough to resync."""
+    q = np.zeros(7)
+    b = _Bench()
+    b.run(0.05, q)
+    b.run(0.2)  # stale
+    assert b.out("arm.status_valid")[0] == 0.0
+    b.publish(_status(10_000, q + 0.05))  # the first message of the restarted clock
+    b.run(0.01)
+    assert b.out("arm.status_valid")[0] == 0.0
+    np.testing.assert_allclose(b.out("arm.position_measured"), q)  # still the old one
+    b.publish(_status(15_000, q + 0.05))  # the second, advancing: now resynchronised
+    b.run(0.01)
+    assert b.out("arm.status_valid")[0] == 1.0
+    np.testing.assert_allclose(b.out("arm.position_measured"), q + 0.05)
+
+
+def test_check_status_rejects_an_equal_time_stamp():
+    """A message that does not advance (same utime, new content) is rejected."""
+    q = np.zeros(7)
+    assert check_status(_status(100, q), 7, None) is None
+    assert check_status(_status(101, q), 7, 100) is None
+    reason = check_status(_status(100, q + 0.1), 7, 100)
+    assert reason is not None and "does not advance" in reason
+    assert "does not advance" in check_status(_status(99, q), 7, 100)
+
+
 def test_garbage_on_the_status_channel_does_not_kill_the_process():
     b = _Bench()
     b.publish(b"this is not an lcmt_iiwa_status")
@@ -429,7 +457,7 @@ def test_deadline_monitor_counts_late_periods():
 # ------------------------------------------------------------------ two processes over udpm
 @pytest.fixture(scope="module")
 def udpm_url_factory():
-    """Checks that loopback multicast works here; skips with the fix otherwise."""
+    """Checks that loopback multicast works here; skips with the fix otherwise (fails in CI)."""
     url = _unique_url()
     lcm = DrakeLcm(url)
     got = []
@@ -439,10 +467,15 @@ def udpm_url_factory():
         lcm.HandleSubscriptions(50)
         if got:
             return _unique_url
-    pytest.skip(
+    why = (
         f"LCM multicast does not loop back on this host ({url}). Typical fix (root): "
         "`ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo`"
     )
+    if os.environ.get("CI", "").lower() in ("true", "1"):
+        # In CI (.ci/run, or any CI that sets CI=true) the two-process tests must run:
+        # fail loudly rather than let the suite pass without them.
+        pytest.fail(f"CI=true: {why}", pytrace=False)
+    pytest.skip(why)
 
 
 class _Driver:
