@@ -68,7 +68,8 @@ class ArmDriver:
     Args:
         lcm: the bus.
         command_channel, status_channel: channel names.
-        model: shipped model name (same URDF as the controller).
+        model: the arm model (same URDF as the controller's; see
+            ``stap_drake.models.resolve_model``).
         q0: initial joint positions (rad).
         time_step_s: plant time step.
         kp, kd: joint servo gains (N m/rad, N m s/rad).
@@ -336,7 +337,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lcm-url", default=d.lcm_url, help="LCM URL (default %(default)s)")
     parser.add_argument("--command-channel", default=d.command_channel)
     parser.add_argument("--status-channel", default=d.status_channel)
-    parser.add_argument("--model", default="planar7", help="shipped arm model")
+    parser.add_argument(
+        "--model",
+        default="planar7",
+        help="arm model: a shipped name (planar7, iiwa14), a URDF/SDF path or a package:// URL",
+    )
     parser.add_argument(
         "--q0-deg",
         type=float,
@@ -352,8 +357,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="stop after this many seconds (default: run until SIGINT/SIGTERM)",
     )
     parser.add_argument("--time-step", type=float, default=0.001, help="plant time step (s)")
-    parser.add_argument("--kp", type=float, default=400.0, help="servo stiffness (N m/rad)")
-    parser.add_argument("--kd", type=float, default=8.0, help="servo damping (N m s/rad)")
+    parser.add_argument(
+        "--kp", type=float, default=None, help="servo stiffness (N m/rad; default: the model's)"
+    )
+    parser.add_argument(
+        "--kd", type=float, default=None, help="servo damping (N m s/rad; default: the model's)"
+    )
     parser.add_argument(
         "--max-jump-rad",
         type=float,
@@ -415,10 +424,14 @@ def _check_args(args) -> str | None:
             return f"--{name}: must be in [0, 1], got {v}"
     for name in ("rate_hz", "time_step", "kp", "max_jump_rad", "command_timeout_s"):
         v = getattr(args, name)
+        if v is None and name == "kp":
+            continue
         if not (math.isfinite(v) and v > 0):
             return f"--{name.replace('_', '-')}: must be > 0, got {v}"
     for name in ("kd", "delay_s"):
         v = getattr(args, name)
+        if v is None and name == "kd":
+            continue
         if not (math.isfinite(v) and v >= 0):  # NaN gains abort Drake
             return f"--{name.replace('_', '-')}: must be >= 0, got {v}"
     for name in ("pause", "wrong_joint_count", "nan"):
@@ -465,6 +478,7 @@ def run(args) -> int:
         return 2
     try:
         from stap_drake.hardware import make_controller_plant
+        from stap_drake.models import servo_gains
         from stap_drake.scenario import check_start_deg
 
         plant = make_controller_plant(args.model)
@@ -472,6 +486,9 @@ def run(args) -> int:
         q0_deg = args.q0_deg if args.q0_deg is not None else _default_q0_deg(s)
         if len(q0_deg) == s:  # a wrong count is the driver's own error below
             check_start_deg(q0_deg, plant, args.model, where="--q0-deg")
+        kp, kd = servo_gains(args.model)
+        kp = kp if args.kp is None else args.kp
+        kd = kd if args.kd is None else args.kd
         driver = ArmDriver(
             lcm,
             command_channel=args.command_channel,
@@ -479,8 +496,8 @@ def run(args) -> int:
             model=args.model,
             q0=np.radians(q0_deg),
             time_step_s=args.time_step,
-            kp=args.kp,
-            kd=args.kd,
+            kp=kp,
+            kd=kd,
             max_jump_rad=args.max_jump_rad,
             command_timeout_s=args.command_timeout_s,
             faults=faults,

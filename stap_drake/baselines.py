@@ -19,7 +19,8 @@ drive the same hardware interface:
 initialization, as Drake recommends). It asks each step for the end-effector
 velocity that would close the pose error in one time step and scales it down
 to the joint velocity limits (``limit_fraction`` of the model's, as the
-planner uses), tracking only the planar components ``(x, y[, phi])``.
+planner uses), tracking the task's components: ``(x, y[, phi])`` of a planar
+arm, ``(p[, R])`` of a spatial one.
 Obstacles are accepted on the ``obstacles`` port and ignored: this baseline
 has no avoidance.
 """
@@ -34,7 +35,6 @@ from pydrake.multibody.inverse_kinematics import (
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
-from stap_drake.kinematics import ArmKinematics, pose_error
 from stap_drake.laws import ALL_LAWS, LAWS
 from stap_drake.planner import (
     MODE_HOLDING,
@@ -43,18 +43,26 @@ from stap_drake.planner import (
     DiagnosticsLayout,
     PlannerParams,
 )
+from stap_drake.task import TaskSpace, make_task, rotation_matrix
 
 #: Laws that are separate systems (not a choice inside StapPlanner).
 BASELINE_LAWS = tuple(law for law in ALL_LAWS if law not in LAWS)
 
 
-class _DesiredPose(LeafSystem):
-    """``target_pose`` (x, y, phi) -> ``X_WE_desired``; holds the command when invalid."""
+def _pose_transform(x, target_size: int) -> RigidTransform:
+    """``X_WE`` of a task pose: planar ``(x, y, phi)`` or spatial ``(p, rotation vector)``."""
+    if target_size == 6:
+        return RigidTransform(RotationMatrix(rotation_matrix(x[3:])), x[:3])
+    return RigidTransform(RotationMatrix.MakeZRotation(x[2]), [x[0], x[1], 0.0])
 
-    def __init__(self, kin: ArmKinematics, s: int):
+
+class _DesiredPose(LeafSystem):
+    """``target_pose`` -> ``X_WE_desired``; holds the command when invalid."""
+
+    def __init__(self, task: TaskSpace, s: int):
         super().__init__()
-        self._kin = kin
-        self._target = self.DeclareVectorInputPort("target_pose", 3)
+        self._task = task
+        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
         self._status = self.DeclareVectorInputPort("status_valid", 1)
         self._q_cmd = self.DeclareVectorInputPort("q_cmd", s)
         self.DeclareAbstractOutputPort(
@@ -65,18 +73,18 @@ class _DesiredPose(LeafSystem):
         x_r = self._target.Eval(context)
         ok = self._status.Eval(context)[0] >= 0.5 and np.all(np.isfinite(x_r))
         # Invalid status or target: ask for the pose of the current command (hold).
-        x = x_r if ok else self._kin.pose(self._q_cmd.Eval(context))
-        output.set_value(RigidTransform(RotationMatrix.MakeZRotation(x[2]), [x[0], x[1], 0.0]))
+        x = x_r if ok else self._task.pose(self._q_cmd.Eval(context))
+        output.set_value(_pose_transform(x, self._task.target_size))
 
 
 class _DiffIkOutput(LeafSystem):
     """Velocity command (finite difference of the position command) and diagnostics."""
 
-    def __init__(self, kin: ArmKinematics, s: int, period_s: float, layout: DiagnosticsLayout):
+    def __init__(self, task: TaskSpace, s: int, period_s: float, layout: DiagnosticsLayout):
         super().__init__()
-        self._kin, self._s, self._dt, self.layout = kin, s, period_s, layout
+        self._task, self._s, self._dt, self.layout = task, s, period_s, layout
         self._measured = self.DeclareVectorInputPort("measured_state", 2 * s)
-        self._target = self.DeclareVectorInputPort("target_pose", 3)
+        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
         self._status = self.DeclareVectorInputPort("status_valid", 1)
         self._q_cmd = self.DeclareVectorInputPort("q_cmd", s)
         # The command of the previous step, to difference against.
@@ -103,9 +111,11 @@ class _DiffIkOutput(LeafSystem):
         L = self.layout
         d = np.zeros(L.size)
         valid = self._status.Eval(context)[0] >= 0.5
-        e = pose_error(self._target.Eval(context), self._kin.pose(self._q_measured(context)))
-        d[L.slices["position_error_m"]] = float(np.hypot(e[0], e[1]))
-        d[L.slices["attitude_error_rad"]] = float(abs(e[2]))
+        task = self._task
+        e = task.full_error(self._target.Eval(context), task.pose(self._q_measured(context)))
+        e_pos, e_att = task.error_norms(e)
+        d[L.slices["position_error_m"]] = e_pos
+        d[L.slices["attitude_error_rad"]] = e_att
         d[L.slices["clearance_m"]] = -1.0
         d[L.slices["mode"]] = MODE_PLANNING if valid else MODE_HOLDING
         d[L.slices["fault"]] = 0.0 if valid else 1.0
@@ -152,10 +162,14 @@ class DrakeDiffIkPlanner(Diagram):
     ):
         super().__init__()
         s = plant.num_positions()
-        self.layout = DiagnosticsLayout(s)
         self._s = s
         # Each subsystem gets its own kinematics workspace (scratch context).
-        kin_pose, kin_out = ArmKinematics(plant, ee_frame), ArmKinematics(plant, ee_frame)
+        task_pose, task_out = (
+            make_task(plant, ee_frame, track_attitude=track_attitude) for _ in range(2)
+        )
+        self.task = task_out
+        n = task_out.target_size
+        self.layout = DiagnosticsLayout(s, n)
 
         ik = DifferentialInverseKinematicsParameters(s, s)
         ik.set_time_step(params.period_s)
@@ -165,7 +179,11 @@ class DrakeDiffIkPlanner(Diagram):
         v_max = params.limit_fraction * plant.GetVelocityUpperLimits()
         ik.set_joint_velocity_limits((-v_max, v_max))
         # V = [w; v]: the planar task is (w_z, v_x, v_y); w_z only with the attitude.
-        ik.set_end_effector_velocity_flag([False, False, track_attitude, True, True, False])
+        # The spatial task is all of V (v only without the attitude).
+        if n == 6:
+            ik.set_end_effector_velocity_flag([track_attitude] * 3 + [True] * 3)
+        else:
+            ik.set_end_effector_velocity_flag([False, False, track_attitude, True, True, False])
         # The requested velocity closes the whole error in one step, so the QP scales it
         # far below 1 (about 1e-3) while the error is large; that is not being stuck.
         ik.set_maximum_scaling_to_report_stuck(0.0)
@@ -177,9 +195,9 @@ class DrakeDiffIkPlanner(Diagram):
                 plant, plant.GetFrameByName(ee_frame), params.period_s, ik
             ),
         )
-        desired = builder.AddNamedSystem("desired_pose", _DesiredPose(kin_pose, s))
+        desired = builder.AddNamedSystem("desired_pose", _DesiredPose(task_pose, s))
         out = builder.AddNamedSystem(
-            "diffik_output", _DiffIkOutput(kin_out, s, params.period_s, self.layout)
+            "diffik_output", _DiffIkOutput(task_out, s, params.period_s, self.layout)
         )
         q_cmd = integrator.GetOutputPort("joint_positions")
         builder.Connect(
@@ -195,7 +213,7 @@ class DrakeDiffIkPlanner(Diagram):
         builder.ExportInput(desired.GetInputPort("status_valid"), "status_valid")
         builder.ConnectInput("status_valid", out.GetInputPort("status_valid"))
         # Unused inputs, exported so that the port set matches StapPlanner's.
-        sink = builder.AddNamedSystem("unused_inputs", _Sink([3, OBSTACLE_STRIDE * num_obstacles]))
+        sink = builder.AddNamedSystem("unused_inputs", _Sink([n, OBSTACLE_STRIDE * num_obstacles]))
         builder.ExportInput(sink.get_input_port(0), "target_velocity")
         builder.ExportInput(sink.get_input_port(1), "obstacles")
 
@@ -225,6 +243,7 @@ def make_baseline_planner(
     *,
     num_obstacles: int = 0,
     track_attitude: bool = True,
+    ee_frame: str = "ee",
 ):
     """The system for a baseline ``law`` (one of :data:`BASELINE_LAWS`).
 
@@ -234,6 +253,7 @@ def make_baseline_planner(
         params: planner parameters.
         num_obstacles: number of obstacles on the ``obstacles`` input.
         track_attitude: whether the attitude is tracked.
+        ee_frame: name of the end-effector frame.
 
     Returns:
         A system with StapPlanner's port names and a ``layout`` attribute.
@@ -243,6 +263,10 @@ def make_baseline_planner(
     """
     if law == "drake_diffik":
         return DrakeDiffIkPlanner(
-            plant, params, num_obstacles=num_obstacles, track_attitude=track_attitude
+            plant,
+            params,
+            num_obstacles=num_obstacles,
+            track_attitude=track_attitude,
+            ee_frame=ee_frame,
         )
     raise ValueError(f"planner.law: {law!r} is not one of {BASELINE_LAWS}")

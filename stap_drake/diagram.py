@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
@@ -85,6 +86,7 @@ def build_diagram(
             params,
             num_obstacles=len(scenario.obstacles),
             track_attitude=scenario.track_attitude,
+            ee_frame=scenario.ee_frame,
         )
     else:
         planner_system = StapPlanner(
@@ -93,6 +95,7 @@ def build_diagram(
             num_obstacles=len(scenario.obstacles),
             avoidance=avoidance,
             track_attitude=scenario.track_attitude,
+            ee_frame=scenario.ee_frame,
         )
     planner = builder.AddNamedSystem("planner", planner_system)
     builder.Connect(
@@ -141,9 +144,21 @@ def build_diagram(
     vis_period = params.period_s * max(
         1, round(1.0 / (scenario.visualization.frames_per_second * params.period_s))
     )
+    task = planner_system.task
     if meshcat is not None:
-        # Look down on the arm's plane (slightly tilted: three.js keeps +z up).
-        meshcat.SetCameraPose(camera_in_world=[0.2, -0.45, 0.85], target_in_world=[0.2, 0.12, 0.0])
+        if task.name == "planar":
+            # Look down on the arm's plane (slightly tilted: three.js keeps +z up).
+            meshcat.SetCameraPose(
+                camera_in_world=[0.2, -0.45, 0.85], target_in_world=[0.2, 0.12, 0.0]
+            )
+        else:
+            # A spatial arm: an oblique 3-D view from the front right, above the
+            # shoulder, framing the arm's reach around its base.
+            reach = _reach_m(controller_plant)
+            meshcat.SetCameraPose(
+                camera_in_world=[1.6 * reach, -1.5 * reach, 1.1 * reach],
+                target_in_world=[0.25 * reach, 0.0, 0.4 * reach],
+            )
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
         scene = SceneModel(scenario, scene_graph)
         positions = builder.AddNamedSystem("scene_positions", ScenePositions(scene, s))
@@ -164,7 +179,7 @@ def build_diagram(
             "target_and_trail",
             TargetAndTrail(
                 meshcat,
-                controller_plant,
+                task,
                 duration_s=scenario.duration_s,
                 trail_points=scenario.visualization.trail_points,
                 period_s=vis_period,
@@ -192,6 +207,16 @@ def build_diagram(
     return BuiltDiagram(
         diagram, planner, hardware, source, controller_plant, logs, visualizer, deadline_monitor
     )
+
+
+def _reach_m(plant) -> float:
+    """Farthest body origin from the world origin with all joints at zero, m (>= 0.3)."""
+    ctx = plant.CreateDefaultContext()
+    far = max(
+        float(np.linalg.norm(plant.get_body(BodyIndex(i)).EvalPoseInWorld(ctx).translation()))
+        for i in range(plant.num_bodies())
+    )
+    return max(far, 0.3)
 
 
 def initial_positions(scenario: Scenario) -> np.ndarray:

@@ -23,7 +23,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from stap_drake.models import add_arm
+from stap_drake.models import add_arm, servo_gains
 from stap_drake.scenario import LcmHardware, Scenario, SimHardware
 
 PORT_NAMES_IN = ("arm.position", "arm.velocity")
@@ -89,9 +89,12 @@ class SimHardwareInterface(Diagram):
         plant = builder.AddNamedSystem("plant", MultibodyPlant(config.plant_time_step_s))
         instance = add_arm(plant, model)
         plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+        kp, kd = servo_gains(model)
+        kp = kp if config.kp is None else config.kp
+        kd = kd if config.kd is None else config.kd
         for i in range(plant.num_actuators()):
             plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
-                PdControllerGains(p=config.kp, d=config.kd)
+                PdControllerGains(p=kp, d=kd)
             )
         plant.Finalize()
         s = plant.num_positions(instance)

@@ -27,7 +27,7 @@ def first_arrival_index(pos_err, tol=POSITION_TOL_M):
 
 
 def path_length(p_xy) -> float:
-    """Length of a polyline given as (T, 2) points."""
+    """Length of a polyline given as (T, 2) or (T, 3) points."""
     return float(np.sum(np.linalg.norm(np.diff(p_xy, axis=0), axis=1)))
 
 
@@ -62,14 +62,18 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
         t: sample times (T,).
         q, qdot: measured joint positions and velocities (T, s).
         qdot_d: planned joint velocities (T, s).
-        ee: end-effector pose (T, 3) as (x, y, phi).
-        target: target pose (T, 3).
+        ee: end-effector pose (T, 3) as planar (x, y, phi), or (T, 6) as
+            spatial (position, rotation vector).
+        target: target pose, same shape.
         track_attitude: whether the attitude error counts.
-    """
-    from stap_drake.kinematics import wrap_angle
 
-    pos_err = np.linalg.norm(target[:, :2] - ee[:, :2], axis=1)
-    att_err = np.abs(wrap_angle(target[:, 2] - ee[:, 2]))
+    The attitude error of a spatial pose is the angle of ``R_r R^T``; the
+    path length is measured in the plane (planar) or in 3-D (spatial).
+    """
+    from stap_drake.task import pose_errors
+
+    pos_err, att_err = pose_errors(target, ee)
+    k = 3 if ee.shape[1] == 6 else 2
     t_conv = convergence_time(t, pos_err, att_err if track_attitude else None)
     arrive = first_arrival_index(pos_err)
     a = acceleration(t, qdot_d)
@@ -83,7 +87,7 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
         "first_arrival_time_s": float(t[arrive]) if arrive is not None else None,
         "final_position_error_m": float(pos_err[-1]),
         "final_attitude_error_rad": float(att_err[-1]),
-        "path_length_m": path_length(ee[:, :2]),
+        "path_length_m": path_length(ee[:, :k]),
         "max_joint_speed_rad_s": float(np.max(np.abs(qdot))),
         "max_planned_joint_speed_rad_s": float(np.max(np.abs(qdot_d))),
         "max_joint_accel_rad_s2": float(np.max(np.abs(a))) if a.size else 0.0,

@@ -14,6 +14,7 @@ and :func:`check_arm` rejects a model the planner cannot drive.
 
 from __future__ import annotations
 
+import functools
 from importlib import resources
 from pathlib import Path
 
@@ -263,6 +264,49 @@ def planar_chain_urdf(
     )
     parts.append("</robot>\n")
     return "\n".join(parts)
+
+
+#: Joint servo gains (N m/rad, N m s/rad) of the simulated drivers of the shipped arms.
+#: planar7's light links (0.1 kg) take 400 / 8; the iiwa's (2-6 kg, 1-3 kg m^2 seen
+#: by the proximal joints) ring at about 2 Hz with those, and follow the plan with
+#: 20000 / 400 (about 20 Hz, well damped).
+SERVO_GAINS = {"planar7": (400.0, 8.0), "iiwa14": (20000.0, 400.0)}
+
+#: Servo bandwidth (Hz) and damping ratio for a model without an entry above.
+_SERVO_HZ, _SERVO_ZETA = 20.0, 0.7
+
+
+@functools.lru_cache(maxsize=32)
+def servo_gains(model: str) -> tuple[float, float]:
+    """``(kp, kd)`` of a model's simulated joint servos.
+
+    The shipped arms have measured values (:data:`SERVO_GAINS`); another arm
+    gets a 20 Hz, damping-ratio-0.7 servo on the largest diagonal entry of its
+    mass matrix at q = 0 (gravity is compensated by the drivers).
+    """
+    if model in SERVO_GAINS:
+        return SERVO_GAINS[model]
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, model)
+    plant.Finalize()
+    m = float(np.max(np.diag(plant.CalcMassMatrix(plant.CreateDefaultContext()))))
+    omega = 2.0 * np.pi * _SERVO_HZ
+    return m * omega**2, 2.0 * _SERVO_ZETA * omega * m
+
+
+@functools.lru_cache(maxsize=32)
+def arm_info(model: str, ee_frame: str = "ee") -> tuple[int, int]:
+    """``(joints, target size)`` of a model: the size is 3 (planar arm) or 6 (spatial).
+
+    The model is checked with :func:`check_arm`. Cached per (model, frame).
+    """
+    from stap_drake.task import is_planar_arm
+
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, model)
+    plant.Finalize()
+    check_arm(plant, ee_frame, model)
+    return plant.num_positions(), 3 if is_planar_arm(plant) else 6
 
 
 def num_joints_of(model: str, ee_frame: str | None = None) -> int:

@@ -45,7 +45,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from stap_drake import core, laws
-from stap_drake.kinematics import ArmKinematics, pose_error
+from stap_drake.task import TaskSpace, make_task
 
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
 
@@ -222,7 +222,9 @@ class StapPlanner(LeafSystem):
         - diagnostics
 
     ``measured_state`` is ``[q; qdot]`` of the arm; ``target_pose`` and
-    ``target_velocity`` are planar ``(x, y, phi)`` in m, rad and their rates;
+    ``target_velocity`` are sized by the task space (:mod:`stap_drake.task`):
+    planar ``(x, y, phi)`` and its rate (3), or spatial ``(p, rotation
+    vector)`` and ``(v, w)``, the angular velocity (6), in m, rad, s;
     ``obstacles`` holds ``OBSTACLE_STRIDE`` numbers per obstacle; a
     ``status_valid`` below 0.5 makes the planner hold position.
 
@@ -233,6 +235,10 @@ class StapPlanner(LeafSystem):
         avoidance: an object with ``compute(q, obstacles) -> (v, k_o, d_min)``
             giving the joint-space avoidance velocity (see
             ``stap_drake.avoidance``), or None.
+        track_attitude: track the attitude rows of the task (else position only).
+        ee_frame: name of the end-effector frame.
+        task: the task space; by default :func:`stap_drake.task.make_task`
+            picks planar or spatial from the arm.
     """
 
     def __init__(
@@ -244,6 +250,7 @@ class StapPlanner(LeafSystem):
         avoidance=None,
         track_attitude: bool = True,
         ee_frame: str = "ee",
+        task: TaskSpace | None = None,
     ):
         super().__init__()
         if params.law not in laws.LAWS:
@@ -254,7 +261,14 @@ class StapPlanner(LeafSystem):
             raise ValueError(f"planner.damping: {params.damping!r} is not one of {DAMPINGS}")
         self._p = params
         self._switches = params.resolved()
-        self._kin = ArmKinematics(plant, ee_frame)
+        if task is None:
+            task = make_task(
+                plant,
+                ee_frame,
+                track_attitude=track_attitude,
+                task_length_unit_m=params.task_length_unit_m,
+            )
+        self.task = task
         self._avoidance = avoidance
         s = self._s = plant.num_positions()
         self._num_obstacles = num_obstacles
@@ -264,16 +278,13 @@ class StapPlanner(LeafSystem):
         self._a_max = params.limit_fraction * plant.GetAccelerationUpperLimits()
         if not (np.all(np.isfinite(self._v_max)) and np.all(np.isfinite(self._a_max))):
             raise ValueError("the arm model must declare finite velocity and acceleration limits")
-        unit = params.task_length_unit_m
-        # Task rows: (x, y, phi), or (x, y) when the attitude is not tracked.
-        self._rows = [0, 1, 2] if track_attitude else [0, 1]
-        self._S = np.array([1.0 / unit, 1.0 / unit, 1.0])[self._rows]
+        n = task.target_size
+        self.layout = DiagnosticsLayout(s, n)
         reach = params.characteristic_length_m or float(
-            np.linalg.norm(self._kin.ee_position(np.zeros(s)))
+            np.linalg.norm(task.ee_position(np.zeros(s)))
         )
         # Task units per unit-free unit, for variable damping: the reach on position rows.
-        self._row_scale = np.array([reach / unit, reach / unit, 1.0])[self._rows]
-        self.layout = DiagnosticsLayout(s)
+        self._row_scale = task.row_scale(reach)
         if params.backend not in BACKENDS:
             raise ValueError(f"planner.backend: {params.backend!r} is not one of {BACKENDS}")
         # The compiled kernel mirrors the reference core; variable damping and the
@@ -291,8 +302,8 @@ class StapPlanner(LeafSystem):
         self._no_avoidance = (np.zeros((0, s)), np.zeros(0), 0.0, np.inf, 0.0)
 
         self._measured = self.DeclareVectorInputPort("measured_state", 2 * s)
-        self._target_pose = self.DeclareVectorInputPort("target_pose", 3)
-        self._target_vel = self.DeclareVectorInputPort("target_velocity", 3)
+        self._target_pose = self.DeclareVectorInputPort("target_pose", n)
+        self._target_vel = self.DeclareVectorInputPort("target_velocity", n)
         self._obstacles = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
         self._status = self.DeclareVectorInputPort("status_valid", 1)
 
@@ -336,7 +347,7 @@ class StapPlanner(LeafSystem):
         if not self._inputs_valid(context, xs, x_r, xdot_r):
             zeros = np.zeros(s)
             return _Eval(
-                np.zeros(3),
+                np.zeros(self.task.target_size),
                 zeros,
                 zeros,
                 zeros,
@@ -363,7 +374,7 @@ class StapPlanner(LeafSystem):
 
         Args:
             q, qdot: measured joint positions and velocities.
-            x_r, xdot_r: target pose ``(x, y, phi)`` and its rate.
+            x_r, xdot_r: target pose and velocity (sized by the task).
             z, w: the continuous state (the two integrals).
             q_d: the planned position (discrete state).
             obstacles: the ``obstacles`` input (flat), or None without avoidance.
@@ -376,12 +387,9 @@ class StapPlanner(LeafSystem):
         (numpy reference) or :func:`stap_drake.kernel.plan_core` (compiled), as
         ``PlannerParams.backend`` selects.
         """
-        # ---- task block: x, J, error, rows, unit scaling (the task-space seam) ----
-        x, J_full = self._kin.pose_and_jacobian(q)
-        e_full = pose_error(x_r, x)
-        rows = self._rows
-        e, J, xdot_t, S = e_full[rows], J_full[rows], xdot_r[rows], self._S
-        e_pos, e_att = float(np.hypot(e_full[0], e_full[1])), float(abs(e_full[2]))
+        # ---- task block: error, Jacobian rows, feed-forward, unit scaling ----
+        tb = self.task.evaluate(q, x_r, xdot_r)
+        e, J, xdot_t, S, e_pos, e_att = tb.e, tb.J, tb.xdot_r, tb.S, tb.e_pos, tb.e_att
         # ---- end of task block ----
 
         J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
@@ -410,10 +418,10 @@ class StapPlanner(LeafSystem):
             self._gains,
             self._flags,
         )
-        alpha3 = np.zeros(3)
-        alpha3[: len(rows)] = alpha
+        alpha_full = np.zeros(self.task.target_size)
+        alpha_full[: len(alpha)] = alpha
         return _Eval(
-            alpha3,
+            alpha_full,
             beta,
             u,
             v,

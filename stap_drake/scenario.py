@@ -59,7 +59,10 @@ class Waypoints:
 class Circle:
     """Circle in the xy plane about ``center``; the other coordinates stay at ``center``.
 
-    The speed ramps up smoothly over ``ramp_s`` so the velocity is continuous.
+    For a 3-D point (an obstacle) or a spatial pose, ``normal`` tilts the
+    circle's plane (it stays perpendicular to ``normal``); a spatial target
+    holds the attitude ``center[3:]``. The speed ramps up smoothly over
+    ``ramp_s`` so the velocity is continuous.
     """
 
     center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -68,6 +71,7 @@ class Circle:
     phase_rad: float = 0.0
     start_time_s: float = 0.0
     ramp_s: float = 1.0
+    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
 
 
 Motion = Static | ConstantVelocity | Waypoints | Circle
@@ -76,7 +80,14 @@ Motion = Static | ConstantVelocity | Waypoints | Circle
 # ------------------------------------------------------------------ objects
 @dataclass
 class TargetSpec:
-    """The tracked object: planar pose ``(x, y, phi)``."""
+    """The tracked object's pose.
+
+    Planar arm: ``(x, y, phi)`` (m, m, rad). Spatial arm:
+    ``[x, y, z, rx, ry, rz]``: position in m, then the rotation vector
+    ``theta k`` in rad (the paper's equivalent angle-axis about the base). A
+    moving spatial target's ``velocity`` (ConstantVelocity) is
+    ``[v (m/s), w (rad/s)]`` with ``w`` the angular velocity in the world frame.
+    """
 
     motion: Motion = field(default_factory=lambda: Static([0.249, 0.279, 1.605]))
 
@@ -109,9 +120,11 @@ class SimHardware:
 
     plant_time_step_s: float = 0.001
     bus_period_s: float = 0.001
-    #: Joint driver gains (N m/rad, N m s/rad), as a position/velocity servo.
-    kp: float = 400.0
-    kd: float = 8.0
+    #: Joint driver gains (N m/rad, N m s/rad), as a position/velocity servo;
+    #: None: the model's (``stap_drake.models.servo_gains``: 400 / 8 for planar7,
+    #: 20000 / 400 for iiwa14).
+    kp: float | None = None
+    kd: float | None = None
 
 
 @dataclass
@@ -137,7 +150,10 @@ class VisualizationParams:
 
 @dataclass
 class Scenario:
+    #: A shipped model (planar7, iiwa14), a URDF/SDF path or a package:// URL.
     model: str = "planar7"
+    #: Name of the end-effector frame in the model.
+    ee_frame: str = "ee"
     q0_deg: list[float] = field(default_factory=lambda: [-1.0, 5, 8, 10, 10, 20, 20])
     duration_s: float = 20.0
     planner: PlannerParams = field(default_factory=PlannerParams)
@@ -475,6 +491,10 @@ def _check_motion(m, dim: int, where: str):
             vec(p, f"points[{i}]")
     elif isinstance(m, Circle):
         vec(m.center, "center")
+        if len(m.normal) != 3 or not any(m.normal):
+            raise ScenarioError(f"{where}.normal: expected 3 numbers, not all zero")
+        if dim == 3 and where.startswith("target") and list(m.normal[:2]) != [0.0, 0.0]:
+            raise ScenarioError(f"{where}.normal: a planar target's circle lies in the xy plane")
         _positive(m.radius_m, f"{where}.radius_m")
         _positive(m.period_s, f"{where}.period_s")
         if m.ramp_s < 0:
@@ -534,24 +554,29 @@ def _check_hardware(hw) -> None:
             raise ScenarioError(_first_line(e)) from None
 
 
-def validate(s: Scenario, num_joints: int | None = None) -> None:
+def validate(s: Scenario, num_joints: int | None = None, target_size: int | None = None) -> None:
     """Checks values that the YAML schema cannot; raises ScenarioError.
 
     Args:
         s: the scenario.
-        num_joints: the model's joint count if already known (then the model
-            is not loaded and the start is not checked against its limits).
+        num_joints, target_size: the arm's joint count and task size (3
+            planar, 6 spatial) if already known (then the model is not
+            loaded and the start is not checked against its limits).
     """
     _check_finite(s, "")
     plant = None
-    if num_joints is None:
+    if num_joints is None or target_size is None:
         from stap_drake.hardware import make_controller_plant
+        from stap_drake.models import check_arm
+        from stap_drake.task import is_planar_arm
 
         try:
             plant = make_controller_plant(s.model)
+            check_arm(plant, s.ee_frame, s.model)
         except Exception as e:
             raise ScenarioError(f"model: {_first_line(e)}") from None
         num_joints = plant.num_positions()
+        target_size = 3 if is_planar_arm(plant) else 6
     if len(s.q0_deg) != num_joints:
         raise ScenarioError(
             f"q0_deg: expected {num_joints} joint angles for model {s.model!r}, got {len(s.q0_deg)}"
@@ -595,7 +620,7 @@ def validate(s: Scenario, num_joints: int | None = None) -> None:
 
     if p.backend not in BACKENDS:
         raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
-    _check_motion(s.target.motion, 3, "target.motion")
+    _check_motion(s.target.motion, target_size, "target.motion")
     names = set()
     for i, o in enumerate(s.obstacles):
         where = f"obstacles[{i}]"

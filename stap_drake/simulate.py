@@ -9,7 +9,6 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
-from stap_drake.kinematics import ArmKinematics
 from stap_drake.metrics import summarize
 from stap_drake.progress import Progress
 from stap_drake.scenario import LcmHardware, Scenario
@@ -99,8 +98,8 @@ def run_scenario(
     s = built.controller_plant.num_positions()
     x = logs["state"].data().T
     q, qdot = x[:, :s], x[:, s:]
-    kin = ArmKinematics(built.controller_plant)
-    ee = np.array([kin.pose(qi) for qi in q])
+    task = built.planner.task
+    ee = np.array([task.pose(qi) for qi in q])
     layout = built.planner.layout
     diag = logs["diagnostics"].data()
     series = {
@@ -185,11 +184,13 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
     saw), so ``collided`` means real penetration of arm and obstacle geometry.
     """
     from stap_drake.avoidance import ClearanceModel, obstacle_rows
+    from stap_drake.task import pose_errors
 
     out = {}
     t, ee, tgt = series["t"], series["ee_pose"], series["target_pose"]
-    err = np.linalg.norm(tgt[:, :2] - ee[:, :2], axis=1)
-    moving = np.r_[False, np.linalg.norm(np.diff(tgt[:, :2], axis=0), axis=1) > 1e-9]
+    err, _ = pose_errors(tgt, ee)
+    k = 3 if tgt.shape[1] == 6 else 2  # position entries: spatial or planar
+    moving = np.r_[False, np.linalg.norm(np.diff(tgt[:, :k], axis=0), axis=1) > 1e-9]
     start = np.flatnonzero(err < 1e-3)
     if not len(start):
         start = np.flatnonzero(err < 1e-2)

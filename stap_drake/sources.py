@@ -2,7 +2,15 @@
 
 Each motion of :mod:`stap_drake.scenario` becomes a function ``t -> (p, v)``
 whose velocity is the exact time derivative of its position.
+
+A spatial pose ``[x, y, z, rx, ry, rz]`` (position, then rotation vector)
+moves its position as a 3-vector does and its attitude as
+:class:`AttitudeFn` says; its velocity is ``[v (3), w (3)]`` with ``w`` the
+angular velocity in the world frame (consistent with the attitude error of
+:mod:`stap_drake.task`), not the rate of the rotation vector.
 """
+
+import dataclasses
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -10,13 +18,97 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from stap_drake.planner import OBSTACLE_STRIDE
 from stap_drake.scenario import Circle, ConstantVelocity, Static, Waypoints
+from stap_drake.task.rotation import rotation_matrix, rotation_vector
 
 
-class MotionFn:
-    """Position and velocity of one scripted motion as functions of time."""
+def motion_size(motion) -> int:
+    """Number of coordinates a motion moves (3 planar/obstacle, 6 spatial pose)."""
+    if isinstance(motion, Static):
+        return len(motion.position)
+    if isinstance(motion, ConstantVelocity):
+        return len(motion.start)
+    if isinstance(motion, Waypoints):
+        return len(motion.points[0])
+    return len(motion.center)
+
+
+def _position_part(motion):
+    """The motion with its vectors cut to their first three entries."""
+    if isinstance(motion, Static):
+        return dataclasses.replace(motion, position=list(motion.position[:3]))
+    if isinstance(motion, ConstantVelocity):
+        return dataclasses.replace(
+            motion, start=list(motion.start[:3]), velocity=list(motion.velocity[:3])
+        )
+    if isinstance(motion, Waypoints):
+        return dataclasses.replace(motion, points=[list(p[:3]) for p in motion.points])
+    return dataclasses.replace(motion, center=list(motion.center[:3]))
+
+
+class AttitudeFn:
+    """Attitude (rotation vector) and angular velocity of a spatial motion.
+
+    - ``Static``, ``Circle``: the attitude is held (``position[3:]``, ``center[3:]``).
+    - ``ConstantVelocity``: ``velocity[3:]`` is a constant angular velocity
+      ``w`` (world frame): ``R(t) = exp(w tau) R_0``.
+    - ``Waypoints``: from each waypoint's attitude to the next along the
+      geodesic ``R(t) = exp(s(u) log(R_k+1 R_k^T)) R_k``, with the smoothstep
+      ``s(u) = 3u^2 - 2u^3`` over the segment, so the angular velocity
+      ``s'(u) log(...) / T_k`` is continuous and zero at each waypoint.
+    """
 
     def __init__(self, motion):
         self._m = motion
+        if isinstance(motion, Static | Circle):
+            held = motion.position if isinstance(motion, Static) else motion.center
+            self._held = rotation_vector(rotation_matrix(held[3:]))
+        elif isinstance(motion, ConstantVelocity):
+            self._R0 = rotation_matrix(motion.start[3:])
+            self._w = np.asarray(motion.velocity[3:], dtype=float)
+        elif isinstance(motion, Waypoints):
+            self._times = np.asarray(motion.times_s, dtype=float)
+            self._Rs = [rotation_matrix(p[3:]) for p in motion.points]
+            self._deltas = [
+                rotation_vector(b @ a.T) for a, b in zip(self._Rs, self._Rs[1:], strict=False)
+            ]
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        m = self._m
+        zero = np.zeros(3)
+        if isinstance(m, Static | Circle):
+            return self._held.copy(), zero
+        tau = max(0.0, t - m.start_time_s)
+        if isinstance(m, ConstantVelocity):
+            R = rotation_matrix(self._w * tau) @ self._R0
+            return rotation_vector(R), (self._w.copy() if t > m.start_time_s else zero)
+        times = self._times
+        if tau <= times[0]:
+            return rotation_vector(self._Rs[0]), zero
+        if tau >= times[-1]:
+            return rotation_vector(self._Rs[-1]), zero
+        k = int(np.searchsorted(times, tau, side="right") - 1)
+        T = times[k + 1] - times[k]
+        u = (tau - times[k]) / T
+        s, s_dot = 3 * u**2 - 2 * u**3, (6 * u - 6 * u**2) / T
+        delta = self._deltas[k]
+        R = rotation_matrix(s * delta) @ self._Rs[k]
+        return rotation_vector(R), s_dot * delta
+
+
+class MotionFn:
+    """Position and velocity of one scripted motion as functions of time.
+
+    A 6-vector motion is a spatial pose: its first three entries move as a
+    3-vector motion does, the rotation vector as :class:`AttitudeFn` says.
+    """
+
+    def __init__(self, motion):
+        self._m = motion
+        self._spatial = motion_size(motion) == 6
+        if self._spatial:
+            self._pos = MotionFn(_position_part(motion))
+            self._att = AttitudeFn(motion)
+            return
         if isinstance(motion, Waypoints):
             times = np.asarray(motion.times_s, dtype=float)
             points = np.asarray(motion.points, dtype=float).T
@@ -28,6 +120,9 @@ class MotionFn:
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         m = self._m
+        if self._spatial:
+            (p, v), (r, w) = self._pos(t), self._att(t)
+            return np.concatenate([p, r]), np.concatenate([v, w])
         if isinstance(m, Static):
             p = np.asarray(m.position, dtype=float)
             return p.copy(), np.zeros_like(p)
@@ -48,7 +143,12 @@ class MotionFn:
 
 
 def _circle(m: Circle, tau: float):
-    """Circle whose angular speed ramps with a C1 smoothstep over ``ramp_s``."""
+    """Circle whose angular speed ramps with a C1 smoothstep over ``ramp_s``.
+
+    The circle lies in the xy plane, or, for a 3-D centre with another
+    ``normal``, in the plane through the centre perpendicular to it (phase 0
+    on the direction of world x projected into that plane, or of world y).
+    """
     omega = 2.0 * np.pi / m.period_s
     T = m.ramp_s
     if T > 0 and tau < T:
@@ -61,6 +161,17 @@ def _circle(m: Circle, tau: float):
         theta_dot = omega
     a = m.phase_rad + theta
     c = np.asarray(m.center, dtype=float)
+    n = np.asarray(m.normal, dtype=float)
+    if len(c) == 3 and (n[0] != 0.0 or n[1] != 0.0):
+        n = n / np.linalg.norm(n)
+        ex = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        e1 = ex - np.dot(ex, n) * n
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        r = m.radius_m
+        p = c + r * (np.cos(a) * e1 + np.sin(a) * e2)
+        v = r * theta_dot * (-np.sin(a) * e1 + np.cos(a) * e2)
+        return p, v
     p = c.copy()
     p[0] += m.radius_m * np.cos(a)
     p[1] += m.radius_m * np.sin(a)
@@ -84,6 +195,10 @@ class ScriptedSource(LeafSystem):
     ``obstacles`` holds ``OBSTACLE_STRIDE`` numbers per obstacle:
     ``p_WO`` (3), ``v_WO`` (3), bounding radius.
 
+    ``target_pose`` and ``target_velocity`` have as many entries as the
+    target's motion: 3 (planar ``(x, y, phi)``) or 6 (spatial
+    ``(p, rotation vector)`` and ``(v, w)``).
+
     Args:
         target: a ``TargetSpec``.
         obstacles: a list of ``ObstacleSpec``.
@@ -94,8 +209,9 @@ class ScriptedSource(LeafSystem):
         self._target = MotionFn(target.motion)
         self._obstacles = [MotionFn(o.motion) for o in obstacles]
         self._radii = [float(o.shape.radius_m) for o in obstacles]
-        self.DeclareVectorOutputPort("target_pose", 3, self._calc_pose)
-        self.DeclareVectorOutputPort("target_velocity", 3, self._calc_velocity)
+        n = motion_size(target.motion)
+        self.DeclareVectorOutputPort("target_pose", n, self._calc_pose)
+        self.DeclareVectorOutputPort("target_velocity", n, self._calc_velocity)
         self.DeclareVectorOutputPort(
             "obstacles", OBSTACLE_STRIDE * len(obstacles), self._calc_obstacles
         )

@@ -10,7 +10,7 @@ from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from stap_drake.kinematics import ArmKinematics
+from stap_drake.task import TaskSpace, rotation_matrix
 
 TARGET_PATH = "/stap/target"
 TRAIL_PATH = "/stap/trail"
@@ -39,13 +39,22 @@ class TargetAndTrail(LeafSystem):
         - arm_positions
 
     The trail is ``trail_points`` small spheres created hidden at start; each
-    is placed and shown at its time, so recordings replay it growing.
+    is placed and shown at its time, so recordings replay it growing. The
+    target pose is planar ``(x, y, phi)`` or spatial ``(p, rotation vector)``
+    as ``task`` says; the trail is the end effector's 3-D path.
+
+    Args:
+        meshcat: where to draw.
+        task: the planner's task space (its pose of the end effector).
+        duration_s: run length, to spread the trail points over.
+        trail_points: number of trail points.
+        period_s: publish period.
     """
 
     def __init__(
         self,
         meshcat: Meshcat,
-        controller_plant,
+        task: TaskSpace,
         *,
         duration_s: float,
         trail_points: int = 150,
@@ -53,9 +62,9 @@ class TargetAndTrail(LeafSystem):
     ):
         super().__init__()
         self._meshcat = meshcat
-        self._kin = ArmKinematics(controller_plant)
-        self._pose = self.DeclareVectorInputPort("target_pose", 3)
-        self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
+        self._task = task
+        self._pose = self.DeclareVectorInputPort("target_pose", task.target_size)
+        self._q = self.DeclareVectorInputPort("arm_positions", task.plant.num_positions())
         self._n = trail_points
         self._trail_dt = duration_s / max(trail_points, 1)
         add_triad(meshcat, TARGET_PATH, length=0.05, radius=0.003)
@@ -75,12 +84,16 @@ class TargetAndTrail(LeafSystem):
 
     def _publish(self, context):
         t = context.get_time()
-        x, y, phi = self._pose.Eval(context)
-        X_WT = RigidTransform(RotationMatrix.MakeZRotation(phi), [x, y, 0.0])
+        x = self._pose.Eval(context)
+        if self._task.target_size == 6:
+            X_WT = RigidTransform(RotationMatrix(rotation_matrix(x[3:])), x[:3])
+        else:
+            X_WT = RigidTransform(RotationMatrix.MakeZRotation(x[2]), [x[0], x[1], 0.0])
         self._meshcat.SetTransform(TARGET_PATH, X_WT, t)
         k = int(np.floor(t / self._trail_dt + 1e-9))
         if 0 <= k < self._n and abs(t - k * self._trail_dt) < 0.5 / 30.0 + 1e-9:
-            p = self._kin.pose(self._q.Eval(context))
+            p = self._task.pose(self._q.Eval(context))
+            p_WE = p[:3] if self._task.target_size == 6 else [p[0], p[1], 0.0]
             path = f"{TRAIL_PATH}/{k}"
-            self._meshcat.SetTransform(path, RigidTransform([p[0], p[1], 0.0]), t)
+            self._meshcat.SetTransform(path, RigidTransform(p_WE), t)
             self._meshcat.SetProperty(path, "visible", True, t)

@@ -1,0 +1,43 @@
+# The paper's spatial task (N = 6) on a 7-DoF KUKA LBR iiwa 14: from a folded
+# posture to a static pose. Lengths in m, angles in rad (gains act on mm and
+# rad: task_length_unit_m).
+#
+# - start: elbow folded (joint 4 at -110 deg), the tool 0.59 m in front of the
+#   base, 0.35 m up, tilted 104 deg from vertical;
+# - target: the tool at (0.5, 0.1, 0.6) m pointing straight down: the rotation
+#   vector (0, pi, 0), i.e. half a turn about world y (the pose given in the
+#   issue); 0.28 m and 1.3 rad from the start.
+#
+# Gains: the paper's Table 2, unchanged. With the position rows in mm and the
+# attitude rows in rad (N = 6), ||alpha|| starts near 0.05 * 280 = 14, the
+# same order as on the planar fig8 (13.8), so the S-function and the
+# super-twisting gains see what they see on the planar arm, and the
+# convergence is like fig8's (about 6 s to 1 mm). The limits (the iiwa's are
+# 1.3-2.3 times lower than planar7's in speed and acceleration) are kept by
+# limit shaping.
+#
+# Hardware: the default SimHardware, whose servo gains come from the model
+# (stap_drake.models.SERVO_GAINS). The iiwa's links weigh 2-6 kg, so its
+# simulated joint servos are stiffer than planar7's: 400 N m/rad and
+# 8 N m s/rad would ring at about 2 Hz with a damping ratio near 0.1 and the
+# arm would not follow the plan; 20000 N m/rad and 400 N m s/rad are about
+# 20 Hz and well damped for the 1-3 kg m^2 the proximal joints see (a
+# position-controlled iiwa is stiffer still). Gravity is compensated by the
+# drivers, as on the robot.
+model: iiwa14
+ee_frame: ee
+q0_deg: [5, 35, -5, -110, 5, -40, 10]
+duration_s: 15.0
+target:
+  motion: !Static {position: [0.5, 0.1, 0.6, 0.0, 3.14159265, 0.0]}
+planner:
+  law: sta_tanh
+  form: robust
+  k_a: 25.0
+  k_r: 1.0
+  rho: 15.0
+  eta_p: 0.05
+  eta_d: 0.05
+  lambda_sq: 0.01
+  epsilon: 3.0
+  task_length_unit_m: 0.001

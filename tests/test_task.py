@@ -1,0 +1,206 @@
+"""Task spaces: planar and spatial behind one interface; rotation vectors; spatial targets."""
+
+import numpy as np
+import pytest
+
+from stap_drake.hardware import make_controller_plant
+from stap_drake.kinematics import ArmKinematics, pose_error
+from stap_drake.scenario import (
+    Circle,
+    ConstantVelocity,
+    ScenarioError,
+    Static,
+    Waypoints,
+    load_scenario,
+)
+from stap_drake.sources import MotionFn
+from stap_drake.task import (
+    PlanarTask,
+    SpatialTask,
+    make_task,
+    pose_errors,
+    rotation_matrix,
+    rotation_vector,
+)
+
+IIWA_LIM = np.radians([170, 120, 170, 120, 170, 120, 175])
+
+
+@pytest.fixture(scope="module")
+def iiwa_task():
+    return make_task(make_controller_plant("iiwa14"))
+
+
+@pytest.fixture(scope="module")
+def planar_task():
+    return make_task(make_controller_plant("planar7"))
+
+
+def _random_rotvecs(n, seed, max_angle=np.pi):
+    rng = np.random.default_rng(seed)
+    k = rng.normal(size=(n, 3))
+    k /= np.linalg.norm(k, axis=1, keepdims=True)
+    return k * rng.uniform(0.0, max_angle, size=(n, 1))
+
+
+def test_make_task_picks_planar_and_spatial(planar_task, iiwa_task):
+    assert isinstance(planar_task, PlanarTask) and planar_task.target_size == 3
+    assert isinstance(iiwa_task, SpatialTask) and iiwa_task.target_size == 6
+    np.testing.assert_array_equal(iiwa_task.S, [1e3, 1e3, 1e3, 1.0, 1.0, 1.0])
+    pos_only = make_task(make_controller_plant("iiwa14"), track_attitude=False)
+    assert pos_only.num_rows == 3
+
+
+def test_planar_task_is_the_old_planar_kinematics_bit_for_bit(planar_task):
+    """The planar numbers stay as they were: same pose, Jacobian rows and error (exactly)."""
+    kin = ArmKinematics(make_controller_plant("planar7"))
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(-2.9, 2.9, 7)
+        x_r = np.array([0.249, 0.279, rng.uniform(-3, 3)])
+        x_old, J_old = kin.pose_and_jacobian(q)
+        x_new, J_new = planar_task.pose_and_jacobian(q)
+        np.testing.assert_array_equal(x_old, x_new)
+        np.testing.assert_array_equal(J_old, J_new)
+        ev = planar_task.evaluate(q, x_r, np.zeros(3))
+        np.testing.assert_array_equal(ev.e, pose_error(x_r, x_old))
+
+
+def test_rotation_vector_round_trip_up_to_180_deg():
+    """log(exp(r)) = r for angles in [0, pi) to 1e-9 (rounding of the trigonometry)."""
+    for r in _random_rotvecs(500, 1, max_angle=np.pi - 1e-6):
+        np.testing.assert_allclose(rotation_vector(rotation_matrix(r)), r, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "axis", [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, -2, 3], [-1, -1, -1]]
+)
+def test_rotation_vector_at_and_near_180_deg_is_consistent(axis):
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    # Exactly pi: either sign is the same rotation; the returned one is a valid
+    # rotation vector of it, of angle pi, chosen by a fixed rule (same R, same answer).
+    R = rotation_matrix(np.pi * k)
+    r = rotation_vector(R)
+    assert abs(np.linalg.norm(r) - np.pi) < 1e-9
+    np.testing.assert_allclose(rotation_matrix(r), R, atol=1e-9)
+    np.testing.assert_array_equal(r, rotation_vector(R.copy()))
+    # Just below pi the axis keeps its sign (no flip), to 1e-6.
+    for eps in (1e-2, 1e-4, 1e-7):
+        np.testing.assert_allclose(
+            rotation_vector(rotation_matrix((np.pi - eps) * k)), (np.pi - eps) * k, atol=1e-6
+        )
+
+
+def test_spatial_attitude_error_is_world_frame_rotation_vector(iiwa_task):
+    """e_R = log(R_r R^T): applying exp(e_R) to R (on the left) gives R_r."""
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        q = rng.uniform(-0.8 * IIWA_LIM, 0.8 * IIWA_LIM)
+        x = iiwa_task.pose(q)
+        x_r = np.concatenate([x[:3] + rng.normal(scale=0.1, size=3), _random_rotvecs(1, _)[0]])
+        ev = iiwa_task.evaluate(q, x_r, np.zeros(6))
+        np.testing.assert_allclose(ev.e[:3], x_r[:3] - x[:3], atol=1e-12)
+        R_r = rotation_matrix(ev.e[3:]) @ rotation_matrix(x[3:])
+        np.testing.assert_allclose(R_r, rotation_matrix(x_r[3:]), atol=1e-9)
+        assert ev.e_att <= np.pi + 1e-12
+
+
+def test_spatial_jacobian_rows_are_position_first_and_match_finite_differences(iiwa_task):
+    """Rows [v; w]: dp/dq, and the angular velocity from R(q + h) R(q)^T; tol 1e-6 (h = 1e-6)."""
+    rng = np.random.default_rng(9)
+    h = 1e-6
+    for _ in range(5):
+        q = rng.uniform(-0.8 * IIWA_LIM, 0.8 * IIWA_LIM)
+        x, J = iiwa_task.pose_and_jacobian(q)
+        R0 = rotation_matrix(x[3:])
+        for i in range(7):
+            dq = np.zeros(7)
+            dq[i] = h
+            xp, xm = iiwa_task.pose(q + dq), iiwa_task.pose(q - dq)
+            np.testing.assert_allclose(J[:3, i], (xp[:3] - xm[:3]) / (2 * h), atol=1e-6)
+            w = (
+                rotation_vector(rotation_matrix(xp[3:]) @ R0.T)
+                - rotation_vector(rotation_matrix(xm[3:]) @ R0.T)
+            ) / (2 * h)
+            np.testing.assert_allclose(J[3:, i], w, atol=1e-6)
+
+
+def test_attitude_error_rate_is_target_minus_ee_angular_velocity(iiwa_task):
+    """Near the target, d e_R / dt = w_r - w_E: the feed-forward is the angular velocity."""
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-0.5 * IIWA_LIM, 0.5 * IIWA_LIM)
+    qdot = rng.normal(scale=0.3, size=7)
+    x, J = iiwa_task.pose_and_jacobian(q)
+    w_r = np.array([0.2, -0.1, 0.3])
+    dt = 1e-6
+    x_r0 = x.copy()
+    x_r1 = x.copy()
+    x_r1[3:] = rotation_vector(rotation_matrix(w_r * dt) @ rotation_matrix(x[3:]))
+    e0 = iiwa_task.evaluate(q, x_r0, np.zeros(6)).e
+    e1 = iiwa_task.evaluate(q + qdot * dt, x_r1, np.zeros(6)).e
+    # 1e-5: first-order difference over dt = 1e-6 of a smooth function.
+    np.testing.assert_allclose((e1 - e0)[3:] / dt, w_r - J[3:] @ qdot, atol=1e-5)
+
+
+def _check_angular_velocity(fn, times):
+    """The motion's w matches R(t + h) R(t)^T = exp(w h), to 1e-5 (h = 1e-6)."""
+    h = 1e-6
+    for t in times:
+        p, v = fn(t)
+        p2, _ = fn(t + h)
+        w_fd = rotation_vector(rotation_matrix(p2[3:]) @ rotation_matrix(p[3:]).T) / h
+        np.testing.assert_allclose(v[3:], w_fd, atol=1e-5)
+        np.testing.assert_allclose(v[:3], (p2[:3] - p[:3]) / h, atol=1e-5)
+
+
+def test_spatial_constant_velocity_and_waypoints_have_consistent_angular_velocity():
+    cv = MotionFn(
+        ConstantVelocity(start=[0.5, 0, 0.6, 0, 3.0, 0], velocity=[0, 0.01, 0, 0.1, 0, 0.2])
+    )
+    _check_angular_velocity(cv, [0.1, 1.3, 7.7])
+    wp = MotionFn(
+        Waypoints(
+            times_s=[0, 2, 5],
+            points=[
+                [0.5, 0, 0.6, 0, 3.1, 0],
+                [0.4, 0.2, 0.7, 0.5, 2.5, 0],
+                [0.5, -0.1, 0.5, 0, 2.9, 0.3],
+            ],
+            start_time_s=1.0,
+        )
+    )
+    _check_angular_velocity(wp, [1.5, 2.9, 3.4, 5.0])
+    # The attitude goes along the geodesic: at the middle of a segment (u = 1/2, s = 1/2)
+    # it is halfway between the waypoints.
+    R0, R1 = rotation_matrix([0, 3.1, 0]), rotation_matrix([0.5, 2.5, 0])
+    half = rotation_matrix(0.5 * rotation_vector(R1 @ R0.T)) @ R0
+    np.testing.assert_allclose(rotation_matrix(wp(2.0)[0][3:]), half, atol=1e-12)
+    # Static and circle hold the attitude.
+    st = MotionFn(Static([0.5, 0, 0.6, 0, 3.1416, 0]))
+    assert np.all(st(3.0)[1] == 0)
+    ci = MotionFn(
+        Circle(center=[0.5, 0, 0.6, 0.1, 3.0, 0], radius_m=0.1, period_s=4, normal=[1, 0, 0])
+    )
+    p, v = ci(2.5)
+    np.testing.assert_allclose(p[3:], [0.1, 3.0, 0], atol=1e-12)
+    assert abs(p[0] - 0.5) < 1e-12 and abs(np.linalg.norm(p[1:3] - [0, 0.6]) - 0.1) < 1e-12
+    _check_angular_velocity(ci, [0.5, 2.5])
+
+
+def test_pose_errors_of_logs_use_the_width():
+    tgt = np.array([[0.5, 0.1, 0.6, 0, np.pi, 0]])
+    ee = np.array([[0.5, 0.1, 0.6, 0, -np.pi, 0]])  # the same rotation, written the other way
+    pos, att = pose_errors(tgt, ee)
+    assert pos[0] == 0 and att[0] < 1e-9
+    pos, att = pose_errors(np.array([[0.0, 0.0, 3.1]]), np.array([[0.003, 0.004, -3.1]]))
+    assert abs(pos[0] - 0.005) < 1e-15 and abs(att[0] - (2 * np.pi - 6.2)) < 1e-12
+
+
+def test_spatial_target_from_scenario_text():
+    s = load_scenario(
+        scenario_text="{model: iiwa14, q0_deg: [0, 30, 0, -60, 0, 60, 0], target: {motion: "
+        "!Static {position: [0.5, 0.1, 0.6, 0.0, 3.1416, 0.0]}}}"
+    )
+    assert len(s.target.motion.position) == 6
+    with pytest.raises(ScenarioError, match=r"target.motion.position: expected 6 numbers, got 3"):
+        load_scenario(scenario_text="{model: iiwa14, q0_deg: [0, 30, 0, -60, 0, 60, 0]}")
