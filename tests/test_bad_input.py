@@ -53,6 +53,19 @@ def driver(*argv: str) -> list[str]:
 
 BAD_FILE = ["simulate", "{tmp}/bad.yaml"]
 Q0_400 = "{q0_deg: [400, 0, 0, 0, 0, 0, 0]}"
+IIWA = "{model: iiwa14, q0_deg: [0, 30, 0, -60, 0, 60, 0]"
+IIWA_TARGET = "target: {motion: !Static {position: [0.5, 0.1, 0.6, 0, 3.1416, 0]}}"
+# Two joints with position and velocity limits but no drake:acceleration.
+NO_LIMITS_URDF = """<?xml version="1.0"?>
+<robot name="nolimits">
+  <link name="base"/><link name="l1"/><link name="ee"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="ee"/>
+    <origin xyz="0.1 0 0"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"""
 
 ROWS = [
     # --- scenario schema (yaml_load_typed plus the path-aware checks) ---
@@ -158,6 +171,30 @@ ROWS = [
         "target_vector_length",
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
         ["target.motion.position", "expected 3", "got 2"],
+    ),
+    # --- spatial arms and bring-your-own models (issue 10) ---
+    (
+        "spatial_target_wrong_length",
+        sim(IIWA + ", target: {motion: !Static {position: [0.5, 0.1, 0.6]}}}"),
+        ["target.motion.position", "expected 6", "got 3"],
+    ),
+    (
+        "unknown_ee_frame",
+        sim(IIWA + ", ee_frame: tool0, " + IIWA_TARGET + "}"),
+        ["model", "no frame named 'tool0'", "ee_frame", "iiwa_link_7"],
+    ),
+    (
+        "model_without_acceleration_limits",
+        sim("{model: '{tmp}/nolimits.urdf', q0_deg: [0, 0]}"),
+        ["model", "nolimits.urdf", "no finite acceleration limit"],
+        {"nolimits.urdf": NO_LIMITS_URDF},
+    ),
+    ("unknown_model_lists_shipped", sim("{model: iiwa15}"), ["model", "iiwa15", "iiwa14, planar7"]),
+    ("model_file_missing", sim("{model: '{tmp}/arm.urdf'}"), ["model", "arm.urdf", "not found"]),
+    (
+        "driver_unknown_model",
+        driver("--model", "iiwa15"),
+        ["iiwa15", "iiwa14, planar7"],
     ),
     (
         "waypoint_times_not_increasing",
