@@ -451,6 +451,17 @@ def override_scenario(base: Scenario, text: str, where: str = "--scenario-text")
     return scenario
 
 
+def _motion_size(m) -> int:
+    """Number of coordinates a motion moves (the length of its first vector)."""
+    if isinstance(m, Static):
+        return len(m.position)
+    if isinstance(m, ConstantVelocity):
+        return len(m.start)
+    if isinstance(m, Waypoints):
+        return len(m.points[0]) if m.points else 0
+    return len(m.center)
+
+
 def _check_finite(value, where: str):
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return
@@ -565,7 +576,11 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     """
     _check_finite(s, "")
     plant = None
-    if num_joints is None or target_size is None:
+    if num_joints is not None and target_size is None:
+        # The model is not loaded: take the target's own size if it is a task's.
+        n = _motion_size(s.target.motion)
+        target_size = n if n in (3, 6) else 3
+    if num_joints is None:
         from stap_drake.hardware import make_controller_plant
         from stap_drake.models import check_arm
         from stap_drake.task import is_planar_arm
