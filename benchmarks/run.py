@@ -266,17 +266,16 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
 def bench_breakdown(n: int, warmup: int) -> dict:
     """Cost of the pieces of one step (7 joints, no obstacles)."""
     from stap_drake import laws
-    from stap_drake.kinematics import pose_error
 
     case = PlannerCase(7, 0)
     p = case.planner
-    kin = p._kin
-    x, J = kin.pose_and_jacobian(case.q)
-    Js = p._S[:, None] * J[p._rows]
+    task = p.task
+    x, J = task.pose_and_jacobian(case.q)
+    Js = task.S[:, None] * J[task.rows]
     w = laws.joint_limit_weights(case.q, p._q_lo, p._q_hi)
     parts = {
-        "kinematics (Drake pose + Jacobian)": lambda: kin.pose_and_jacobian(case.q),
-        "pose error": lambda: pose_error(case.x_r, x),
+        "kinematics (Drake pose + Jacobian)": lambda: task.pose_and_jacobian(case.q),
+        "pose error": lambda: task.full_error(case.x_r, x),
         "joint-limit weights": lambda: laws.joint_limit_weights(case.q, p._q_lo, p._q_hi),
         "DLS inverse": lambda: laws.dls_inverse(Js, 0.01, w),
         "acceleration bounds": lambda: laws.acceleration_bounds(
