@@ -84,6 +84,7 @@ def build_diagram(
             params.law,
             controller_plant,
             params,
+            scenario=scenario,
             num_obstacles=len(scenario.obstacles),
             track_attitude=scenario.track_attitude,
             ee_frame=scenario.ee_frame,

@@ -12,7 +12,7 @@ import numpy as np
 LAWS = ("sta_tanh", "sta_sign", "fixed_proportion")
 #: Every law a scenario may name: ``LAWS`` (inside StapPlanner) and the baselines that
 #: replace the planner (``stap_drake.baselines.BASELINE_LAWS``).
-ALL_LAWS = LAWS + ("drake_diffik",)
+ALL_LAWS = LAWS + ("drake_diffik", "drake_diks")
 
 
 def dls_inverse(J: np.ndarray, lambda_sq: float, weights=None) -> np.ndarray:

@@ -1,4 +1,11 @@
-"""Drake's differential IK in the planner's slot: structure, a smoke run, a full fig8 run."""
+"""Drake's differential IK baselines in the planner's slot: structure, limits, runs.
+
+``drake_diffik`` (DoDifferentialInverseKinematics) and ``drake_diks``
+(DifferentialInverseKinematicsSystem with a CollisionConstraint) both obey the
+planner's joint velocity and acceleration limits; the acceleration bound is
+checked on the planned velocity's finite difference (1e-6 rad/s^2 of
+round-off allowed).
+"""
 
 from pathlib import Path
 
@@ -30,15 +37,22 @@ def _ports(system):
 
 
 def test_laws_tuple():
-    assert set(BASELINE_LAWS) == {"drake_diffik"}
+    assert set(BASELINE_LAWS) == {"drake_diffik", "drake_diks"}
     assert ALL_LAWS == LAWS + BASELINE_LAWS
 
 
+@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks"])
 @pytest.mark.parametrize("num_obstacles", [0, 2])
-def test_ports_match_planner(num_obstacles):
+def test_ports_match_planner(num_obstacles, law):
+    from stap_drake.scenario import ObstacleSpec, Scenario, Sphere
+
     plant = make_controller_plant()
-    params = PlannerParams(law="drake_diffik")
-    dik = make_baseline_planner("drake_diffik", plant, params, num_obstacles=num_obstacles)
+    params = PlannerParams(law=law)
+    scenario = Scenario()
+    scenario.obstacles = [
+        ObstacleSpec(name=f"o{i}", shape=Sphere(0.01)) for i in range(num_obstacles)
+    ]
+    dik = make_baseline_planner(law, plant, params, scenario=scenario, num_obstacles=num_obstacles)
     stap = StapPlanner(plant, PlannerParams(), num_obstacles=num_obstacles)
     assert _ports(dik) == _ports(stap)
     assert dik.layout.size == stap.layout.size
@@ -86,12 +100,15 @@ def test_build_diagram_picks_baseline():
     assert isinstance(build_diagram(load_scenario(FIG8)).planner, StapPlanner)
 
 
-def test_fig8_drake_diffik_reaches_target():
-    # Drake's differential IK converges within about 0.3 s on fig8 (velocity-limited).
-    scenario = load_scenario(FIG8, scenario_text="{duration_s: 1.5, planner: {law: drake_diffik}}")
+@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks"])
+def test_fig8_baselines_keep_the_planners_limits(law):
+    # Before the limits were passed on, drake_diffik planned 2854 rad/s^2 on fig8.
+    scenario = load_scenario(FIG8, scenario_text=f"{{duration_s: 1.5, planner: {{law: {law}}}}}")
     summary = run_scenario(scenario, None, progress=False)
-    assert summary["converged"]
-    assert summary["final_position_error_m"] < 1e-4
-    assert summary["final_attitude_error_rad"] < 1e-3
+    plant = make_controller_plant()
+    a_max = 0.95 * plant.GetAccelerationUpperLimits()[0]
+    assert summary["max_joint_accel_rad_s2"] <= a_max + 1e-6
     assert summary["max_planned_joint_speed_rad_s"] <= 0.95 * 3.0 + 1e-6
-    assert summary["law"] == "drake_diffik"
+    # ... and they move towards the target (0.28 m away at the start).
+    assert summary["final_position_error_m"] < 0.1
+    assert summary["law"] == law
