@@ -251,6 +251,7 @@ def run_study(
     keep_files: bool = False,
     progress: bool = True,
     code: str | None = None,
+    runner=None,
 ) -> list[dict]:
     """Runs every parameter set (skipping cached ones) and returns their records in order.
 
@@ -264,10 +265,14 @@ def run_study(
         code: identity of the code (default: :func:`code_id`, the package
             version plus a hash of its source); a cached run is reused only
             if it was made by the same code.
+        runner: ``runner(base, params, out_dir) -> record``, one run that never
+            raises (default :func:`run_one`; it must be picklable, and
+            ``base`` too: a Scenario, or e.g. a crossing family).
 
     Returns:
         One record per parameter set, with ``key`` and ``cached`` added.
     """
+    runner = run_one if runner is None else runner
     code = code_id() if code is None else code
     runs = Path(out_dir) / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -300,7 +305,7 @@ def run_study(
         futures = {}
         for i, key in todo:
             out = str(runs / key) if keep_files else None
-            futures[executor.submit(run_one, base, param_sets[i], out)] = (i, key)
+            futures[executor.submit(runner, base, param_sets[i], out)] = (i, key)
         if progress and param_sets:
             bar = Progress(len(param_sets), "runs", "runs")
             bar.update_to(done)
