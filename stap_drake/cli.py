@@ -1,4 +1,4 @@
-"""``stap-drake`` command line: simulate, compare, sweep, arm-driver."""
+"""``stap-drake`` command line: simulate, compare, sweep, crossings, arm-driver."""
 
 import argparse
 import json
@@ -188,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
         study.add_subcommands(sub)
     except ImportError:
         pass
+    from stap_drake import crossings
+
+    crossings.add_subcommand(sub)
     return parser
 
 

@@ -30,7 +30,7 @@ from stap_drake import cli
 REPO = Path(__file__).resolve().parent.parent
 FIG8 = str(REPO / "diagrams" / "fig8.yaml")
 FIG5 = str(REPO / "diagrams" / "fig5.yaml")
-TAKES_OUT = {"simulate", "compare", "sweep"}
+TAKES_OUT = {"simulate", "compare", "sweep", "crossings"}
 PREFIX = {"arm-driver": "arm-driver: error: "}  # others: "stap-drake: error: "
 
 
@@ -49,6 +49,10 @@ def compare(*argv: str) -> list[str]:
 
 def driver(*argv: str) -> list[str]:
     return ["arm-driver", "--lcm-url", "memq://", "--duration", "0.05", *argv]
+
+
+def crossings(*argv: str) -> list[str]:
+    return ["crossings", "--n", "1", "--jobs", "1", *argv]
 
 
 BAD_FILE = ["simulate", "{tmp}/bad.yaml"]
@@ -351,6 +355,25 @@ ROWS = [
     ("compare_empty_laws", compare("--laws", ","), ["--laws"]),
     ("compare_law_twice", compare("--laws", "sta_tanh,sta_tanh"), ["--laws", "twice"]),
     ("compare_jobs", compare("--jobs", "0"), ["--jobs", ">= 1"]),
+    # --- crossings campaign: every option checked before the first run ---
+    ("crossings_n_zero", ["crossings", "--n", "0"], ["--n", ">= 1", "0"]),
+    ("crossings_speed_order", crossings("--speed", "0.2", "0.03"), ["--speed", "MIN <= MAX"]),
+    ("crossings_speed_negative", crossings("--speed", "-1", "0.1"), ["--speed", "-1"]),
+    ("crossings_obstacles", crossings("--obstacles", "3"), ["--obstacles", "1 or 2", "3"]),
+    ("crossings_model", crossings("--model", "ur5"), ["--model", "ur5", "planar7"]),
+    ("crossings_law", crossings("--laws", "sta_tanh,bogus"), ["--laws", "bogus"]),
+    ("crossings_jobs", crossings("--jobs", "0"), ["--jobs", ">= 1"]),
+    (
+        "crossings_override_field",
+        crossings("--override", "{planner: {avoidance_from: passing}}"),
+        ["planner.avoidance_from", "unknown field"],
+    ),
+    (
+        "crossings_override_form",
+        crossings("--override", "{planner: {avoidance_form: maybe}}"),
+        ["planner.avoidance_form", "maybe"],
+    ),
+    ("crossings_out", [*crossings(), "--out", "/proc/nope"], ["--out: cannot create /proc/nope"]),
     # --- arm-driver ---
     (
         "driver_q0_outside_joint_limits",
