@@ -175,6 +175,10 @@ class ClearanceModel:
         ds = [p.distance for p in pts if p is not None]
         return min(ds) if ds else np.inf
 
+    def frame_origin_in_world(self, frame) -> np.ndarray:
+        """World position of ``frame``'s origin at the configuration of the last query."""
+        return frame.CalcPoseInWorld(self._plant_context).translation()
+
     def point_jacobian(self, cp: ClosestPoint) -> np.ndarray:
         """3 x s translational Jacobian of the arm point ``cp`` w.r.t. the arm joints.
 
@@ -218,7 +222,12 @@ class Avoidance:
         p = scenario.planner
         self._p = p
         self._model = ClearanceModel(scenario)
-        self._robust = p.avoidance_form == "robust"
+        if p.avoidance_form not in AVOIDANCE_FORMS:
+            raise ValueError(
+                f"planner.avoidance_form: {p.avoidance_form!r} is not one of {AVOIDANCE_FORMS}"
+            )
+        self._form = p.avoidance_form
+        self._robust = p.avoidance_form in ("robust", "passing")
         self._s = self._model.plant.num_positions(self._model.arm)
         self._unit = p.task_length_unit_m
         # Queries reach out far enough for the clearance diagnostic.
@@ -227,6 +236,14 @@ class Avoidance:
         # the core gets B^T J_o and B^T xdot_o (r rows per close point).
         self._B = arm_motion_basis(self._model)
         self._P = self._B @ self._B.T
+        # The chain's anchors (passing form): its welded root and the end effector.
+        plant = self._model.plant
+        self._ee_frame = plant.GetFrameByName("ee", self._model.arm)
+        root = plant.get_body(plant.GetBodyIndices(self._model.arm)[0])
+        self._model.set_configuration(
+            np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
+        )
+        self._p_base = self._model.frame_origin_in_world(root.body_frame())
 
     @property
     def block_rows(self) -> int:
@@ -236,10 +253,24 @@ class Avoidance:
     @property
     def core_mode(self) -> int:
         """How the numeric core combines the rows (``stap_drake.core.AVOID_*``)."""
+        if self._form == "passing":
+            return core.AVOID_PASSING
         return core.AVOID_STACKED if self._robust else core.AVOID_SUMMED
 
-    def rows(self, q, obstacles_rows) -> AvoidanceRows:
-        """The clearance queries of eq. 3: the close points' rows for the numeric core."""
+    def rows(self, q, obstacles_rows, qdot=None) -> AvoidanceRows:
+        """The clearance queries of eq. 3: the close points' rows for the numeric core.
+
+        Args:
+            q: joint positions, rad.
+            obstacles_rows: one row per obstacle, ``[p_WO (3), v_WO (3), radius]``.
+            qdot: joint velocities (the ``passing`` form uses the arm points' own
+                velocities; zero if None).
+
+        Returns:
+            The :class:`AvoidanceRows`.
+        """
+        if self._form == "passing":
+            return self._passing_rows(q, obstacles_rows, qdot)
         p = self._p
         k_max, priority = 0.0, 0.0
         points = self._model.closest_points(q, obstacles_rows, self._reach)
@@ -268,14 +299,92 @@ class Avoidance:
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
         return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
 
-    def compute(self, q, obstacles_rows) -> AvoidanceTerm:
+    def _passing_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
+        """Rows of the ``passing`` form (docs/AVOIDANCE.md): let the obstacle pass.
+
+        Per close point: the gain of the robust form on the distance the
+        obstacle will have after ``avoidance_horizon_s`` at its closing speed
+        (a time-to-contact gain), the direction of :func:`passing_direction`,
+        and the priority of the robust form on that distance (the core scales
+        it by how much of the escape the task's null space cannot give).
+        """
+        p = self._p
+        qdot = np.zeros(self._s) if qdot is None else np.asarray(qdot, dtype=float)
+        points = self._model.closest_points(q, obstacles_rows, self._reach)
+        ds = [cp.distance for cp in points if cp is not None]
+        clearance = min(ds) if ds else np.inf
+        B, unit = self._B, self._unit
+        p_ee = None
+        J_rows, xdot_rows, k_max, priority = [], [], 0.0, 0.0
+        for cp, row in zip(points, obstacles_rows, strict=True):
+            if cp is None:
+                continue
+            J_m = B.T @ self._model.point_jacobian(cp)  # m/rad, r x s
+            n = B.T @ cp.n_away_W
+            n_hat = n / max(np.linalg.norm(n), 1e-12)
+            # The obstacle's velocity relative to the arm point, and its closing speed.
+            u = B.T @ row[3:6] - J_m @ qdot
+            closing = max(0.0, float(u @ n_hat))
+            d_eff = cp.distance - closing * p.avoidance_horizon_s
+            if d_eff >= p.d_m_m:
+                continue
+            k_lit = (p.d_m_m / d_eff) ** 2 - 1.0 if d_eff > 0 else np.inf
+            k_o = p.max_avoidance_gain * np.tanh(k_lit / p.max_avoidance_gain)
+            if p_ee is None:
+                p_ee = self._model.frame_origin_in_world(self._ee_frame)
+            e = passing_direction(
+                n,
+                u,
+                [B.T @ (self._p_base - row[:3]), B.T @ (p_ee - row[:3])],
+                cp.distance,
+                p.d_m_m,
+            )
+            if e is None:  # the normal points where the arm cannot move
+                e = B.T @ escape_direction(cp, row, self._P)
+            speed = max(p.escape_speed_factor * np.linalg.norm(row[3:6]), p.min_escape_speed_m_s)
+            J_rows.append(J_m / unit)
+            xdot_rows.append(k_o * speed * e / unit)
+            priority = max(
+                priority,
+                float(np.clip(1.0 - d_eff / (p.priority_fraction * p.d_m_m), 0.0, 1.0)) ** 2,
+            )
+            k_max = max(k_max, k_o)
+        J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
+        xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
+        return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
+
+    def compute(
+        self, q, obstacles_rows, qdot=None, null_projector=None, weights=None
+    ) -> AvoidanceTerm:
         """The joint-space push ``v`` (numpy reference of the core's avoidance solve).
 
         Robust form: all close points at once (stacked DLS), so one obstacle's
         push cannot drive another link into its own obstacle, as summed pushes
         can; ``||v||`` bounded smoothly. Literal form: eq. 3 per obstacle, summed.
+        Passing form: the escape solved for inside the task's null space
+        (``null_projector``, identity if None), the rest only with priority.
+
+        Args:
+            q, obstacles_rows, qdot: as for :meth:`rows`.
+            null_projector: the task's ``I - J* J`` (passing form).
+            weights: joint-limit weights (passing form; None: unweighted).
+
+        Returns:
+            The :class:`AvoidanceTerm` (its priority as the planner applies it).
         """
-        r = self.rows(q, obstacles_rows)
+        r = self.rows(q, obstacles_rows, qdot)
+        if self._form == "passing":
+            N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
+            v, gamma = core.passing_velocity(
+                r.J_obs,
+                r.xdot_obs,
+                self._p.lambda_sq,
+                N,
+                r.priority,
+                self._p.max_avoidance_speed_rad_s,
+                weights,
+            )
+            return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
         v = core.avoidance_velocity(
             r.J_obs,
             r.xdot_obs,
@@ -285,6 +394,58 @@ class Avoidance:
             self._p.max_avoidance_speed_rad_s,
         )
         return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
+
+
+#: The selectable forms (``PlannerParams.avoidance_form``).
+AVOIDANCE_FORMS = ("robust", "literal", "passing")
+
+
+def passing_direction(n, u, anchors, d, d_m, min_speed=1e-3):
+    """Escape direction that lets the obstacle pass (``passing`` form), or None.
+
+    Across the relative velocity ``u`` (the obstacle's, relative to the arm
+    point), towards the side of the obstacle's path where the chain's anchors
+    (its root and its end effector) are: the chain can be cleared from the
+    path on that side without moving the anchors. Blended with the contact
+    normal by how head-on the obstacle comes, and back to the normal near
+    contact (``d < d_m / 4``).
+
+    Args:
+        n: contact normal, obstacle to arm (motion-space coordinates).
+        u: obstacle velocity relative to the arm point (same coordinates), m/s.
+        anchors: anchor positions minus the obstacle centre.
+        d: signed distance, m.
+        d_m: critical distance, m.
+        min_speed: below this relative speed the normal is used.
+
+    Returns:
+        A unit vector, or None if the normal has no part the arm can move along.
+    """
+    nn = np.linalg.norm(n)
+    if nn < 0.3:
+        return None
+    n = n / nn
+    su = np.linalg.norm(u)
+    if su < min_speed:
+        return n
+    uh = u / su
+    L = np.eye(len(u)) - np.outer(uh, uh)
+    a = np.zeros(len(u))
+    for x in anchors:
+        lx = L @ x
+        if np.linalg.norm(lx) > 1e-9:
+            a += lx / np.linalg.norm(lx)
+    side = L @ a
+    if np.linalg.norm(side) < 0.2:
+        # Anchors on both sides of the path: the normal's side across it.
+        side = L @ n if np.linalg.norm(L @ n) > 0.1 else n
+    side = side / np.linalg.norm(side)
+    head = max(0.0, float(uh @ n))  # 1: the obstacle comes straight at the point
+    near = float(np.clip(d / (0.25 * d_m), 0.0, 1.0))
+    w = head * near
+    e = w * side + (1.0 - w) * n
+    ne = np.linalg.norm(e)
+    return e / ne if ne > 0.1 else n
 
 
 def motion_projector(J: np.ndarray, rtol: float = 1e-6) -> np.ndarray:

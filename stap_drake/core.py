@@ -70,6 +70,9 @@ AVOID_NONE = 0
 AVOID_STACKED = 1
 #: Literal form (eq. 3 as printed): one DLS per point (``F_AVOID_BLOCK_ROWS`` rows), summed.
 AVOID_SUMMED = 2
+#: Passing form: the stacked escape solved inside the task's null space first; the
+#: rest of it (what the null space cannot give) added, with the priority scaled by it.
+AVOID_PASSING = 3
 
 
 def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, row_scale=None):
@@ -147,6 +150,44 @@ def avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed) 
     return v
 
 
+def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=None):
+    """Avoidance velocity and priority of the passing form.
+
+    ``v_N = N (J_obs N)*_DLS xdot_obs`` is the escape inside the task's null
+    space. The share of ``xdot_obs`` it does not deliver,
+    ``c = clip(1 - <J_obs v_N, xdot_obs> / |xdot_obs|^2, 0, 1)``, measures how
+    much task and escape conflict: the priority is ``gamma c`` and, where
+    ``c > 0``, ``v = v_N + J_obs*_DLS (xdot_obs - J_obs v_N)``. ``||v||`` is
+    bounded smoothly as in the robust form.
+
+    Args:
+        J_obs, xdot_obs, lambda_sq: as for :func:`avoidance_velocity`.
+        N: the task's null-space projector ``I - J* J`` (s x s).
+        gamma: the distance-driven priority in [0, 1].
+        max_speed: smooth bound on ``||v||`` (rad/s).
+        weights: joint-limit weights of the DLS inverses (None: unweighted), so
+            the escape does not wind the chain into its joint limits.
+
+    Returns:
+        ``(v, priority)``.
+    """
+    s = J_obs.shape[1]
+    if not J_obs.shape[0]:
+        return np.zeros(s), 0.0
+    JN = J_obs @ N
+    v = N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs)
+    achieved = J_obs @ v
+    denom = float(xdot_obs @ xdot_obs)
+    c = min(max(1.0 - float(achieved @ xdot_obs) / denom, 0.0), 1.0) if denom > 0 else 0.0
+    priority = gamma * c
+    if priority > 0.0:
+        v = v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved)
+    nv = np.linalg.norm(v)
+    if nv > 1e-12:
+        v = v * (max_speed * np.tanh(nv / max_speed) / nv)
+    return v, priority
+
+
 def plan_core(
     e,
     J,
@@ -206,14 +247,20 @@ def plan_core(
         )
     J_star = laws.dls_inverse(Js, task_lambda_sq, weights)
 
-    v = avoidance_velocity(
-        J_obs,
-        xdot_obs,
-        lambda_sq,
-        flags[F_AVOIDANCE],
-        flags[F_AVOID_BLOCK_ROWS],
-        gains[G_AVOID_SPEED],
-    )
+    if flags[F_AVOIDANCE] == AVOID_PASSING:
+        N = np.eye(q.shape[0]) - J_star @ Js
+        v, gamma = passing_velocity(
+            J_obs, xdot_obs, lambda_sq, N, gamma, gains[G_AVOID_SPEED], weights
+        )
+    else:
+        v = avoidance_velocity(
+            J_obs,
+            xdot_obs,
+            lambda_sq,
+            flags[F_AVOIDANCE],
+            flags[F_AVOID_BLOCK_ROWS],
+            gains[G_AVOID_SPEED],
+        )
     if flags[F_NULL_SPACE_DAMPING]:
         # v is a joint velocity: compare it with qdot on the same eta_d scale
         # as the task term. beta = 0 gives N qdot = N v exactly only for

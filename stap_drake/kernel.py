@@ -25,6 +25,7 @@ from numba import njit
 
 from stap_drake.core import (
     AVOID_NONE,
+    AVOID_PASSING,
     AVOID_SUMMED,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
@@ -153,6 +154,51 @@ def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed)
 
 
 @njit(cache=True)
+def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
+    """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here."""
+    m, s = J_obs.shape
+    v = np.zeros(s)
+    if m == 0:
+        return v, 0.0
+    # N column by column: N e_k = e_k - J* (Js e_k).
+    N = np.empty((s, s))
+    for k in range(s):
+        col = _dls_apply(Js, lambda_sq, winv, Js[:, k].copy())
+        for j in range(s):
+            N[j, k] = (1.0 if j == k else 0.0) - col[j]
+    JN = np.zeros((m, s))
+    for i in range(m):
+        for k in range(s):
+            acc = 0.0
+            for j in range(s):
+                acc += J_obs[i, j] * N[j, k]
+            JN[i, k] = acc
+    y = _dls_apply(JN, lambda_sq, winv, xdot_obs)
+    for j in range(s):
+        acc = 0.0
+        for k in range(s):
+            acc += N[j, k] * y[k]
+        v[j] = acc
+    achieved = np.zeros(m)
+    dot, denom = 0.0, 0.0
+    for i in range(m):
+        acc = 0.0
+        for j in range(s):
+            acc += J_obs[i, j] * v[j]
+        achieved[i] = acc
+        dot += acc * xdot_obs[i]
+        denom += xdot_obs[i] * xdot_obs[i]
+    c = _clip(1.0 - dot / denom, 0.0, 1.0) if denom > 0.0 else 0.0
+    priority = gamma * c
+    if priority > 0.0:
+        v += _dls_apply(J_obs, lambda_sq, winv, xdot_obs - achieved)
+    nv = _norm(v)
+    if nv > 1e-12:
+        v *= max_speed * math.tanh(nv / max_speed) / nv
+    return v, priority
+
+
+@njit(cache=True)
 def plan_core(
     e,
     J,
@@ -191,14 +237,19 @@ def plan_core(
     else:
         winv = np.ones(s)
 
-    v = _avoidance_velocity(
-        J_obs,
-        xdot_obs,
-        lambda_sq,
-        flags[F_AVOIDANCE],
-        flags[F_AVOID_BLOCK_ROWS],
-        gains[G_AVOID_SPEED],
-    )
+    if flags[F_AVOIDANCE] == AVOID_PASSING:
+        v, gamma = _passing_velocity(
+            J_obs, xdot_obs, lambda_sq, Js, winv, gamma, gains[G_AVOID_SPEED]
+        )
+    else:
+        v = _avoidance_velocity(
+            J_obs,
+            xdot_obs,
+            lambda_sq,
+            flags[F_AVOIDANCE],
+            flags[F_AVOID_BLOCK_ROWS],
+            gains[G_AVOID_SPEED],
+        )
     if flags[F_NULL_SPACE_DAMPING]:
         null_term = eta_d * (v - qdot)
     else:

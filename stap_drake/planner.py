@@ -126,6 +126,9 @@ class PlannerParams:
     #: Robust form: avoidance priority gamma rises from 0 at
     #: ``priority_fraction * d_m`` to 1 at contact.
     priority_fraction: float = 0.5
+    #: Passing form: the gain acts on the distance the obstacle will have after
+    #: this look-ahead at its closing speed (a time-to-contact gain), s.
+    avoidance_horizon_s: float = 0.3
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"
@@ -395,7 +398,7 @@ class StapPlanner(LeafSystem):
         J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
         if self._avoidance is not None and self._num_obstacles > 0:
             obstacles = np.reshape(obstacles, (-1, OBSTACLE_STRIDE))
-            rows_ = self._avoidance.rows(q, obstacles)
+            rows_ = self._avoidance.rows(q, obstacles, qdot)
             J_obs, xdot_obs = rows_.J_obs, rows_.xdot_obs
             k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
         alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd = self._core(

@@ -629,8 +629,10 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(f"planner.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
     if p.characteristic_length_m < 0:
         raise ScenarioError("planner.characteristic_length_m: must be >= 0 (0: the arm's reach)")
-    if p.avoidance_form not in ("robust", "literal"):
-        raise ScenarioError(f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal")
+    if p.avoidance_form not in ("robust", "literal", "passing"):
+        raise ScenarioError(
+            f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing"
+        )
     from stap_drake.planner import BACKENDS
 
     if p.backend not in BACKENDS:

@@ -35,7 +35,11 @@ def _params(law, form, avoidance_form, weighting, lambda_sq):
     p = PlannerParams(law=law, form=form, avoidance_form=avoidance_form)
     p.joint_limit_weighting = weighting
     p.lambda_sq = lambda_sq
-    mode = core.AVOID_STACKED if avoidance_form == "robust" else core.AVOID_SUMMED
+    mode = {
+        "robust": core.AVOID_STACKED,
+        "literal": core.AVOID_SUMMED,
+        "passing": core.AVOID_PASSING,
+    }[avoidance_form]
     return p, core.pack_params(p, p.resolved(), mode, 2)
 
 
@@ -48,7 +52,7 @@ def inputs(draw):
     s = draw(st.integers(2, 9))
     law = draw(st.sampled_from(laws.LAWS))
     form = draw(st.sampled_from(["robust", "literal"]))
-    avoidance_form = draw(st.sampled_from(["robust", "literal"]))
+    avoidance_form = draw(st.sampled_from(["robust", "literal", "passing"]))
     weighting = draw(st.booleans())
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
     p, (gains, flags) = _params(law, form, avoidance_form, weighting, lambda_sq)
