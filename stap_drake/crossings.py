@@ -144,6 +144,14 @@ def make_crossings(
     q0 = np.radians(q_deg)
     ee = kin.pose(q0)
     ee3 = kin.positions_of_points(q0, ["ee"], [[0.0, 0.0, 0.0]])[0]
+    if planar:
+        target_pose = [ee[0], ee[1], 0.0]
+    else:
+        from stap_drake.task import make_task
+
+        target_pose = list(make_task(plant, "ee", track_attitude=False).pose(q0))
+        if moving_target:
+            raise ScenarioError("--moving-target: only for the planar arm so far")
     links = _link_segments(plant, kin, q0, planar)
     clearance = ClearanceModel(_probe_scenario(model))
     rng = np.random.default_rng(seed)
@@ -195,7 +203,7 @@ def make_crossings(
                 )
             )
         else:
-            s.target = TargetSpec(Static([float(ee[0]), float(ee[1]), 0.0]))
+            s.target = TargetSpec(Static([float(v) for v in target_pose]))
         s.obstacles = [
             ObstacleSpec(
                 name=f"crossing{k}" if k else "crossing",
@@ -294,7 +302,9 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
     """
     log = result["log"]
     t = log["t"]
-    err = np.linalg.norm(log["target_pose"][:, :2] - log["ee_pose"][:, :2], axis=1)
+    from stap_drake.task import pose_errors
+
+    err, _ = pose_errors(log["target_pose"], log["ee_pose"])  # position error, m
     d = log["clearance_true_m"]
     d_m = scenario.planner.d_m_m
     near = np.flatnonzero(d < d_m)
