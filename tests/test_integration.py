@@ -70,10 +70,11 @@ def _after_first_arrival(log):
 # ------------------------------------------------------------------ fig8 (robust form)
 def test_fig8_converges_on_the_papers_time_scale(fig8):
     assert fig8["converged"]
-    # The paper reports ~12 s for Fig. 8; the robust form is faster (~6.5 s per DESIGN.md).
-    # Order of magnitude: more than 1 s (the arm has 35 mm and 1.4 rad to go under its
-    # 19 rad/s^2 shaping limit) and under 15 s.
-    assert 1.0 < fig8["convergence_time_s"] < 15.0
+    # The paper reports ~12 s for Fig. 8; the robust form is faster (~6.5 s per DESIGN.md,
+    # measured 6.26 s here; the run is deterministic). +-1 s around that allows a
+    # legitimate change of shaping or damping, not a return to the paper's 12 s or the
+    # literal form's never.
+    assert 5.3 < fig8["convergence_time_s"] < 7.3
     assert fig8["final_position_error_m"] < POS_TOL_M
     assert fig8["final_attitude_error_rad"] < ATT_TOL_RAD
     # No null-space drift after arrival (the literal form drifts ~0.3-1.3 rad).
@@ -85,28 +86,44 @@ def test_fig8_respects_joint_limits_and_is_finite(fig8):
     log = fig8["log"]
     for key in ("q", "qdot", "q_d", "qdot_d", "u", "beta"):
         assert np.all(np.isfinite(log[key])), key
-    # Planned speeds within the 0.95 * 3 rad/s the planner may use (1e-9: float rounding).
-    assert np.max(np.abs(log["qdot_d"])) <= 0.95 * 3.0 + 1e-9
+    # Planned speeds strictly inside the 0.95 * 3 rad/s the planner may use: the
+    # last-resort clip returns exactly the limit, so "strictly inside" means it never
+    # had to act (limit shaping keeps a margin).
+    assert np.max(np.abs(log["qdot_d"])) < 0.95 * 3.0
     assert np.all(log["planner_mode"] == 1.0)  # planning throughout, never holding
+    # The position clip never acted either: every logged step of q_d is qdot_d dT (the
+    # log samples every planner period; 1e-12 rad covers the rounding of one addition).
+    dT = np.diff(log["t"])
+    assert np.allclose(dT, 1e-3, atol=1e-9)
+    step = np.diff(log["q_d"], axis=0) - log["qdot_d"][1:] * dT[:, None]
+    assert np.max(np.abs(step)) <= 1e-12
 
 
 def test_fig8_summary_matches_its_log(fig8):
+    """The summary against the definitions it states, checked on the log (not by running
+    metrics.py's formulas again): errors by hand forward kinematics of the logged q."""
     log = fig8["log"]
     t = log["t"]
-    pos, att = _errors(log)
-    bad = (pos >= POS_TOL_M) | (att >= ATT_TOL_RAD)
-    t_conv = float(t[np.flatnonzero(bad)[-1] + 1])
-    # Same samples, same definition: equal up to float rounding (1e-12 s).
-    assert fig8["convergence_time_s"] == pytest.approx(t_conv, abs=1e-12)
-    path = np.sum(np.hypot(*np.diff(log["ee_pose"][:, :2], axis=0).T))
-    assert fig8["path_length_m"] == pytest.approx(path, rel=1e-12)
-    assert fig8["final_position_error_m"] == pytest.approx(pos[-1], rel=1e-12)
-    # The logged end-effector pose is the hand forward kinematics of the logged q (1e-9 m:
-    # see test_models).
-    q = log["q"][:: len(t) // 50]
-    theta = np.cumsum(q, axis=1)
+    t_conv = fig8["convergence_time_s"]
+    assert t_conv is not None, "fig8 did not converge"
+    theta = np.cumsum(log["q"], axis=1)
     p = np.stack([np.cos(theta) @ TABLE1_LENGTHS_M, np.sin(theta) @ TABLE1_LENGTHS_M], axis=1)
-    np.testing.assert_allclose(log["ee_pose"][:: len(t) // 50, :2], p, atol=1e-9)
+    # The logged end-effector pose is that hand FK (1e-9 m: see test_models).
+    np.testing.assert_allclose(log["ee_pose"][:, :2], p, atol=1e-9)
+    pos = np.linalg.norm(log["target_pose"][:, :2] - p, axis=1)
+    att = np.abs(wrap_angle(log["target_pose"][:, 2] - theta[:, -1]))
+    # "First time after which both errors stay inside the tolerance, to the end": inside
+    # from t_conv on, outside at the sample before (1e-9 m/rad: the FK agreement above).
+    after = t >= t_conv - 1e-12
+    i = int(np.argmax(after))
+    assert i > 0 and np.all(after[i:])
+    assert np.all(pos[after] < POS_TOL_M + 1e-9) and np.all(att[after] < ATT_TOL_RAD + 1e-9)
+    assert pos[i - 1] >= POS_TOL_M - 1e-9 or att[i - 1] >= ATT_TOL_RAD - 1e-9
+    # Path length: the polyline through the hand-FK points; 20 000 segments each off by
+    # at most 2e-9 m, so 1e-4 relative of 0.28 m.
+    path = np.sum(np.hypot(*np.diff(p, axis=0).T))
+    assert fig8["path_length_m"] == pytest.approx(path, rel=1e-4)
+    assert fig8["final_position_error_m"] == pytest.approx(pos[-1], abs=1e-9)
 
 
 # ------------------------------------------------------------------ literal form

@@ -54,7 +54,7 @@ def test_dls_J_Jstar_tends_to_identity_with_exact_rate(arm_jacobian_mm):
             # exactly lambda^2 / (sigma_min^2 + lambda^2); 1e-9 relative + 1e-13 absolute covers
             # rounding (cond^2 eps) at the smallest damping.
             expected = lambda_sq / (sigma_min**2 + lambda_sq)
-            assert err == pytest.approx(expected, rel=1e-6, abs=1e-12)
+            assert err == pytest.approx(expected, rel=1e-9, abs=1e-13)
             errors.append(err)
         assert all(b < a for a, b in zip(errors, errors[1:], strict=False))
         assert errors[-1] < 1e-8
@@ -145,13 +145,15 @@ def test_proposition_approximately_orthogonal_with_damping(arm_jacobian_mm):
             J_star = laws.dls_inverse(J, lambda_sq)
             P = np.eye(7) - J_star @ J
             bound, u_k, v_k = _orthogonality_bound(J, lambda_sq)
-            # Bound verified: |<J* a, (I - J*J) v>| <= g(lambda) |a||v| <= lambda^2/sigma_min^3.
-            assert bound <= lambda_sq / sigma_min**3 * (1 + 1e-12)
             for _ in range(20):
                 alpha, v = rng.normal(size=3), rng.normal(size=7)
                 ip = (J_star @ alpha) @ (P @ v)
-                # 1e-12 relative slack for rounding of the product.
-                assert abs(ip) <= bound * np.linalg.norm(alpha) * np.linalg.norm(v) * (1 + 1e-9)
+                # 1e-9 relative slack for rounding of the product.
+                norms = np.linalg.norm(alpha) * np.linalg.norm(v)
+                assert abs(ip) <= bound * norms * (1 + 1e-9)
+                # And the paper-level bound on laws.dls_inverse itself (not on the helper):
+                # |<J* a, (I - J*J) v>| <= lambda^2 / sigma_min^3 |a||v|.
+                assert abs(ip) <= lambda_sq / sigma_min**3 * norms * (1 + 1e-9)
             # The bound is tight (attained by the singular pair), so it is not vacuous.
             ip_worst = (J_star @ u_k) @ (P @ v_k)
             assert abs(ip_worst) == pytest.approx(bound, rel=1e-8)
@@ -393,3 +395,24 @@ def test_joint_limit_weight_relaxes_when_moving_away_from_the_limit():
     assert np.all(full[:4] > 10.0)  # near a limit the weight is large, so the test bites
     # At rest the weight applies (nothing says the joint leaves its limit).
     np.testing.assert_array_equal(laws.joint_limit_weights(q, lo, hi, np.zeros(5)), full)
+
+
+def test_super_twisting_matches_eq_11_term_by_term():
+    """u = k_a |beta|^1/2 sw + (k_r / 2) z (eq. 11), each term on its own."""
+    beta = np.array([-4.0, -0.25, 0.0, 0.25, 4.0])
+    z = np.array([1.0, -2.0, 3.0, 0.5, -1.0])
+    sw = np.tanh(15.0 * beta)
+    # Integral term alone (k_a = 0): exactly k_r / 2 times z (k_r = 3: 1.5 z).
+    np.testing.assert_array_equal(laws.super_twisting(beta, z, 0.0, 3.0, sw), 1.5 * z)
+    # Proportional term alone (k_r = 0): 2 * sqrt(|beta|) * sw; sqrt of 4 and 1/4 are exact.
+    np.testing.assert_array_equal(
+        laws.super_twisting(beta, z, 2.0, 0.0, sw), 2.0 * np.array([2.0, 0.5, 0.0, 0.5, 2.0]) * sw
+    )
+    # Both (rounding of one addition: 1e-15 relative).
+    np.testing.assert_allclose(
+        laws.super_twisting(beta, z, 2.0, 3.0, sw),
+        2.0 * np.sqrt(np.abs(beta)) * sw + 1.5 * z,
+        rtol=1e-15,
+    )
+    assert list(laws.switching(beta, "sta_sign", 15.0)) == [-1.0, -1.0, 0.0, 1.0, 1.0]
+    np.testing.assert_array_equal(laws.switching(beta, "sta_tanh", 15.0), sw)

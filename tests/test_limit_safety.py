@@ -87,7 +87,8 @@ def _cases(draw):
     return p, v, push, lo, hi, v_max, a_max, tau, dT, steps
 
 
-@settings(max_examples=60, deadline=None)
+# 60 examples in the suite profile, 8 in the mutation run (tests/conftest.py).
+@settings(deadline=None)
 @given(_cases())
 def test_planned_position_never_passes_a_limit_and_the_clip_never_acts(case):
     p, v, push, lo, hi, v_max, a_max, tau, dT, steps = case

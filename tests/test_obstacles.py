@@ -133,9 +133,19 @@ def test_obstacle_spawned_touching_gives_finite_limited_commands(touching_run):
     plant = make_controller_plant()
     for key in ("q_d", "qdot_d", "u", "beta"):
         assert np.all(np.isfinite(log[key])), key
-    assert np.all(log["q_d"] <= plant.GetPositionUpperLimits() + 1e-12)
-    assert np.all(log["q_d"] >= plant.GetPositionLowerLimits() - 1e-12)
-    assert np.max(np.abs(log["qdot_d"])) <= plant.GetVelocityUpperLimits()[0] + 1e-9
+    # Strictly inside the limits: the last-resort clip returns exactly a limit, so
+    # "strictly inside" means limit shaping kept the commands there, not the clip.
+    assert np.all(log["q_d"] < plant.GetPositionUpperLimits())
+    assert np.all(log["q_d"] > plant.GetPositionLowerLimits())
+    assert (
+        np.max(np.abs(log["qdot_d"])) < s.planner.limit_fraction * plant.GetVelocityUpperLimits()[0]
+    )
+    # And every logged step of q_d is qdot_d dT (the clip never held q_d back; 1e-12 rad
+    # for the rounding of one addition; the log samples every planner period).
+    dT = np.diff(log["t"])
+    assert np.allclose(dT, s.planner.period_s, atol=1e-9)
+    step = np.diff(log["q_d"], axis=0) - log["qdot_d"][1:] * dT[:, None]
+    assert np.max(np.abs(step)) <= 1e-12
     # Planned accelerations are shaped, never stepped past the model's limit.
     assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
     # And the arm does get out: the clearance ends positive.
@@ -162,7 +172,8 @@ def test_fig11_is_collision_free_and_tracks(fig11_runs):
     assert r["final_position_error_m"] < 5e-3
     plant = make_controller_plant()
     assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
-    assert r["max_planned_joint_speed_rad_s"] <= plant.GetVelocityUpperLimits()[0]
+    # Strictly inside the planner's 0.95 share: the clip would return exactly that.
+    assert r["max_planned_joint_speed_rad_s"] < 0.95 * plant.GetVelocityUpperLimits()[0]
 
 
 def test_fig11_collides_without_avoidance(fig11_runs):

@@ -200,6 +200,18 @@ def test_planner_holds_and_never_outputs_nan_for_non_finite_target(controller_pl
     assert np.all(np.isfinite(ctx.get_continuous_state_vector().CopyToVector()))
 
 
+@pytest.mark.parametrize("backend", ["reference", "compiled"])
+def test_without_the_guard_the_planner_maths_turns_a_nan_target_into_nan(controller_plant, backend):
+    """The same planner, its input guard bypassed (plan() called directly, as _evaluate
+    would without the finiteness check): a NaN target gives NaN everywhere, so the
+    finite outputs of the test above are the guard's doing."""
+    planner = _planner(controller_plant, backend=backend)
+    z = np.zeros(S)
+    ev = planner.plan(Q0, z, np.array([np.nan, 0.279, 1.605]), np.zeros(3), z, z + 0.01, Q0, None)
+    assert np.all(np.isnan(ev.beta)) and np.all(np.isnan(ev.u)) and np.isnan(ev.varrho)
+    assert np.all(np.isnan(ev.wdot))  # one Euler step would make w, then qdot_d, NaN
+
+
 def test_without_the_guard_a_nan_target_poisons_the_literal_computation(controller_plant):
     """The raw eqs. 1, 2, 11, 13 fed a NaN target give NaN everywhere: the guard is needed."""
     p = PlannerParams()

@@ -75,8 +75,13 @@ def test_bad_input_raises_scenario_error_naming_the_field(case_id, tmp_path):
     assert "\n" not in message.strip()
     for part in BAD_INPUTS[case_id][2]:
         assert part in message, f"{part!r} not in {message!r}"
-    # A ScenarioError is a ValueError (input validation, never an assert).
-    assert isinstance(info.value, ValueError)
+
+
+def test_scenario_error_is_a_value_error():
+    """Input validation raises a ValueError subclass (never an assert), so callers that
+    catch ValueError see it. (pytest.raises(ScenarioError) alone does not check this.)"""
+    assert issubclass(ScenarioError, ValueError)
+    assert not issubclass(ScenarioError, AssertionError)
 
 
 def test_fig8_file_loads_with_table2_values():

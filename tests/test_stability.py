@@ -14,7 +14,13 @@ def test_f_max_matches_paper():
     assert f_max == pytest.approx(1.6016, abs=1e-4)
     # Eq. (A-30): the maximiser satisfies x tanh x = 0.75; Newton converges far below 1e-6.
     assert x_star * math.tanh(x_star) == pytest.approx(0.75, abs=1e-6)
-    assert st.F_MAX == f_max
+    # F_MAX against an independent evaluation: a dense grid of the formula written out
+    # here. Near the maximum f is flat (f' = 0), so a grid step of 1e-5 is within
+    # f''/2 h^2 ~ 1e-10 of the true maximum; 1e-9 absolute.
+    x = np.linspace(0.5, 1.5, 100_001)
+    f = np.tanh(x) + 2.0 * x * (1.0 - np.tanh(x) ** 2)
+    assert st.F_MAX == pytest.approx(f.max(), abs=1e-9)
+    assert st.F_MAX == pytest.approx(1.601639, abs=1e-6)  # README's printed value
 
 
 def test_f_below_max_on_dense_grid():
@@ -31,8 +37,9 @@ def test_table2_gains_accepted_for_small_deltas():
     res = st.check_gains(25.0, 1.0, 0.01, 0.1, 20.0)
     assert res.satisfied
     assert res.k_a_min == pytest.approx(0.02)
-    expected = st.F_MAX * (25.0**2 * 0.01 + 25.0 * 0.1 / 20.0) / (25.0 - 0.02)
-    assert res.k_r_min == pytest.approx(expected)
+    # Eq. (23) written out with the constant's value (independent of stability.F_MAX).
+    expected = 1.6016389 * (25.0**2 * 0.01 + 25.0 * 0.1 / 20.0) / (25.0 - 0.02)
+    assert res.k_r_min == pytest.approx(expected, rel=1e-7)  # 8 digits of the constant
     assert res.margin_k_a > 0 and res.margin_k_r > 0
     assert "satisfied" in str(res)
 
