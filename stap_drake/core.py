@@ -154,8 +154,9 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
     """Avoidance velocity and priority of the passing form.
 
     ``v_N = N (J_obs N)*_DLS xdot_obs`` is the escape inside the task's null
-    space. The share of ``xdot_obs`` it does not deliver,
-    ``c = clip(1 - <J_obs v_N, xdot_obs> / |xdot_obs|^2, 0, 1)``, measures how
+    space, its norm bounded smoothly by ``max_speed``. The share of ``xdot_obs``
+    it does not deliver, ``c = clip(1 - <J_obs v_N, xdot_obs> / |xdot_obs|^2, 0, 1)``,
+    measures how
     much task and escape conflict: the priority is ``gamma c`` and, where
     ``c > 0``, ``v = v_N + J_obs*_DLS (xdot_obs - J_obs v_N)``. ``||v||`` is
     bounded smoothly as in the robust form.
@@ -175,17 +176,23 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
     if not J_obs.shape[0]:
         return np.zeros(s), 0.0
     JN = J_obs @ N
-    v = N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs)
+    v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed)
+    # What the null space delivers within the speed bound.
     achieved = J_obs @ v
     denom = float(xdot_obs @ xdot_obs)
     c = min(max(1.0 - float(achieved @ xdot_obs) / denom, 0.0), 1.0) if denom > 0 else 0.0
     priority = gamma * c
     if priority > 0.0:
-        v = v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved)
-    nv = np.linalg.norm(v)
-    if nv > 1e-12:
-        v = v * (max_speed * np.tanh(nv / max_speed) / nv)
+        v = _bounded(
+            v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved), max_speed
+        )
     return v, priority
+
+
+def _bounded(v, max_speed):
+    """``v`` with its norm bounded smoothly by ``max_speed`` (tanh)."""
+    nv = np.linalg.norm(v)
+    return v * (max_speed * np.tanh(nv / max_speed) / nv) if nv > 1e-12 else v
 
 
 def plan_core(

@@ -179,6 +179,9 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
         for k in range(s):
             acc += N[j, k] * y[k]
         v[j] = acc
+    nv = _norm(v)
+    if nv > 1e-12:
+        v *= max_speed * math.tanh(nv / max_speed) / nv
     achieved = np.zeros(m)
     dot, denom = 0.0, 0.0
     for i in range(m):
@@ -192,9 +195,9 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
     priority = gamma * c
     if priority > 0.0:
         v += _dls_apply(J_obs, lambda_sq, winv, xdot_obs - achieved)
-    nv = _norm(v)
-    if nv > 1e-12:
-        v *= max_speed * math.tanh(nv / max_speed) / nv
+        nv = _norm(v)
+        if nv > 1e-12:
+            v *= max_speed * math.tanh(nv / max_speed) / nv
     return v, priority
 
 
