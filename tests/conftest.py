@@ -3,8 +3,15 @@ selection, see pyproject ``[tool.mutmut]``), chosen by ``HYPOTHESIS_PROFILE``.""
 
 import os
 
-from hypothesis import settings
+from hypothesis import Phase, settings
 
 settings.register_profile("suite", max_examples=60, deadline=None)
-settings.register_profile("mutation", max_examples=8, deadline=None, derandomize=True)
+# No shrinking: a mutant only needs one failing example, not the smallest.
+settings.register_profile(
+    "mutation",
+    max_examples=8,
+    deadline=None,
+    derandomize=True,
+    phases=(Phase.explicit, Phase.generate),
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "suite"))
