@@ -309,6 +309,20 @@ ROWS = [
         ["perception.filter", "'median'", "kalman, gaussian"],
     ),
     (
+        "camera_spatial_arm",
+        sim("{model: iiwa14, perception: !Camera {}}"),
+        ["perception: !Camera supports the planar arm only", "iiwa14"],
+    ),
+    (
+        "camera_too_many_obstacles",
+        sim(
+            "{perception: !Camera {}, obstacles: ["
+            + ", ".join(f"{{name: o{i}}}" for i in range(5))
+            + "]}"
+        ),
+        ["perception: the camera tells at most 4 obstacles apart", "has 5"],
+    ),
+    (
         "camera_nan",
         sim("{perception: !Camera {latency_s: .nan}}"),
         ["perception.latency_s", "finite"],

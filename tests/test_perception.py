@@ -11,6 +11,8 @@ Bounds and why:
 
 import copy
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,7 +41,8 @@ from stap_drake.scenario import (
 )
 from stap_drake.simulate import run_scenario
 
-FIG11_VISION = "diagrams/fig11_vision.yaml"
+REPO = Path(__file__).resolve().parent.parent
+FIG11_VISION = str(REPO / "diagrams" / "fig11_vision.yaml")
 
 
 def _render(scenario, q, times):
@@ -66,7 +69,7 @@ def _render(scenario, q, times):
 # ---------------------------------------------------------------- structure
 def test_default_is_scripted_and_its_diagram_is_unchanged():
     assert isinstance(Scenario().perception, Scripted)
-    s = load_scenario("diagrams/fig11.yaml")
+    s = load_scenario(str(REPO / "diagrams" / "fig11.yaml"))
     built = build_diagram(s)
     names = {sys.get_name() for sys in built.diagram.GetSystems()}
     assert "scripted_source" in names and "perception" not in names
@@ -169,7 +172,7 @@ def test_gaussian_smoothing_lags_by_its_kernel_mean_age():
     _, _, z = _ramp()
     sigma, window, fps = 1.5, 6, 30.0
     lag = gaussian_lag_s(sigma, window, fps)
-    assert 0.02 < lag < 0.05  # ~1.2 frames at 30 Hz
+    assert 0.02 < lag < 0.05  # 0.91 frames at 30 Hz
     clean = GaussianSmoother(2, sigma, window, fps, 0.3)
     noisy = GaussianSmoother(2, sigma, window, fps, 0.3)
     lags, resid = [], []
@@ -292,3 +295,46 @@ def test_scenario_copies_are_independent():
     t = copy.deepcopy(s)
     t.perception.latency_s = 0.05
     assert s.perception.latency_s == 0.0
+
+
+# ---------------------------------------------------------------- recording
+def test_recording_shows_what_the_camera_sees(tmp_path):
+    """Frustum, detections and estimates are in the scene from the start and move."""
+    import subprocess
+
+    from test_cli import cli_args, cli_env
+
+    browser = pytest.importorskip("browser")
+    try:
+        browser.chromium_path()
+    except browser.ChromiumNotFoundError as exc:
+        pytest.skip(f"headless browser check needs Debian chromium: {exc}")
+    out = tmp_path / "fig11_vision"
+    proc = subprocess.run(
+        cli_args(FIG11_VISION, out, scenario_text="{duration_s: 1.0}", extra=["--record"]),
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)
+    assert printed["collided"] is False
+    assert 0.0 <= printed["detection_rate"] <= 1.0 and "estimate_error_rms_mm" in printed
+    result = browser.inspect_recording(out / "recording.html", timeout_s=120)
+    paths = result["scene_paths"]
+    from stap_drake.perception.view import ROOT
+
+    for leaf in ("frustum", "object/disc", "detections/object", "detections/obstacle1"):
+        assert f"{ROOT}/{leaf}" in paths, (leaf, [p for p in paths if ROOT in p])
+    moved = {
+        clip["path"]
+        for clip in result["animation_clips"]
+        if any("position" in track for track in clip["tracks"])
+    }
+    for leaf in ("detections/obstacle0", "estimates/obstacle0", "object"):
+        assert any(p.endswith(f"{ROOT}/{leaf}") or p == f"{ROOT}/{leaf}" for p in moved), (
+            leaf,
+            sorted(moved)[:10],
+        )
+    assert result["console_errors"] == []

@@ -15,8 +15,9 @@ detection, ``estimate(t)`` at any later time):
   the mean of the last detections weighted by a causal half-Gaussian of
   ``sigma`` frames; the velocity is the weighted least-squares slope. It is
   not extrapolated, so it lags a moving item by the kernel's mean age,
-  ``lag = sum(w_k k) / sum(w_k) / fps`` (``gaussian_lag_s``), about
-  ``0.8 sigma`` frames, plus the latency.
+  ``lag = sum(w_k k) / sum(w_k) / fps`` (``gaussian_lag_s``): 0.91 frames
+  for the default sigma = 1.5 frames over 6 (30 ms at 30 Hz, 61 ms at
+  15 Hz), plus the latency.
 
 Both hold on a missed detection: the estimate coasts on its velocity for at
 most ``max_coast_s`` and then stays where it is with zero velocity. Nothing
