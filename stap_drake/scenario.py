@@ -653,7 +653,9 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     else:
         _positive(hw.status_timeout_s, "hardware.status_timeout_s")
         _positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
-    validate_perception(s.perception, len(s.obstacles), ScenarioError, s.model)
+    validate_perception(
+        s.perception, len(s.obstacles), ScenarioError, s.model, spatial=target_size == 6
+    )
     if s.visualization.trail_points < 0:
         raise ScenarioError("visualization.trail_points: must be >= 0")
     _positive(s.visualization.frames_per_second, "visualization.frames_per_second")

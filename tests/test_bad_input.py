@@ -310,7 +310,12 @@ ROWS = [
     ),
     (
         "camera_spatial_arm",
-        sim("{model: iiwa14, perception: !Camera {}}"),
+        [
+            "simulate",
+            str(REPO / "diagrams" / "iiwa_static.yaml"),
+            "--scenario-text",
+            "{perception: !Camera {}}",
+        ],
         ["perception: !Camera supports the planar arm only", "iiwa14"],
     ),
     (

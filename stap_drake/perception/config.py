@@ -64,25 +64,24 @@ class Camera:
     seed: int = 0
 
 
-#: Models the camera detector handles: it back-projects onto horizontal planes.
-SPATIAL_MODELS = ("iiwa14",)
-
-
-def validate_perception(p, num_obstacles: int, error, model: str = "planar7") -> None:
+def validate_perception(
+    p, num_obstacles: int, error, model: str = "planar7", *, spatial: bool = False
+) -> None:
     """Checks the ``perception`` field; raises ``error`` (ScenarioError) naming the field.
 
     Args:
         p: a ``Scripted`` or ``Camera``.
         num_obstacles: obstacles in the scenario (the camera tells them apart by colour).
         error: the exception class to raise.
-        model: the arm model (the camera handles the planar arm only, so far).
+        model: the arm model's name (for the message).
+        spatial: whether the task is spatial (the camera handles planar tasks only, so far).
     """
     if isinstance(p, Scripted):
         return
-    if model in SPATIAL_MODELS:
+    if spatial:
         raise error(
             f"perception: !Camera supports the planar arm only, not {model!r} "
-            "(the spatial depth camera waits for spatial targets)"
+            "(no spatial depth camera yet)"
         )
     from stap_drake.perception.scene import OBSTACLE_COLOURS
 
