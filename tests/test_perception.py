@@ -37,6 +37,7 @@ from stap_drake.scenario import (
     Sphere,
     Static,
     TargetSpec,
+    Waypoints,
     load_scenario,
 )
 from stap_drake.simulate import run_scenario
@@ -338,3 +339,24 @@ def test_recording_shows_what_the_camera_sees(tmp_path):
             sorted(moved)[:10],
         )
     assert result["console_errors"] == []
+
+
+def test_an_object_hidden_by_the_arm_is_held_and_flagged():
+    # The camera straight above the base; the object slides under the base
+    # (r = 30 mm, as the disc) and stays there, hidden: occluded, not out of view.
+    s = Scenario()
+    s.track_attitude = False
+    s.target = TargetSpec(Waypoints([0.0, 0.5], [[0.12, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    s.perception = Camera(position_m=[0.0, 0.0, 1.0], look_at_m=[0.0, 0.0, 0.0])
+    q = np.radians([90, 0, 0, 0, 0, 0, 0])  # the links point away from the object
+    out = _run_perception(s, 1.2, q)
+    t, pose, status = out["t"], out["target_pose"], out["perception_status"]
+    assert np.isfinite(pose).all() and np.isfinite(status).all()
+    assert np.all(status[t < 0.2, 0] == 1.0)
+    hidden = t > 0.7
+    assert np.all(status[hidden, 0] == 0.0)  # flagged
+    assert np.all(np.diff(status[hidden, 1]) > 0)  # and aging
+    # Coasted on its last velocity for max_coast_s (0.3 s; it was last seen
+    # at ~0.4 s on its way in, so it overshoots the origin by ~6 cm), then held.
+    assert np.ptp(pose[t > 0.9, :2], axis=0).max() < 1e-12
+    assert 0.0 < np.linalg.norm(pose[-1, :2]) < 0.12
