@@ -60,7 +60,7 @@ from stap_drake import models  # noqa: E402
 from stap_drake import scene as scene_module  # noqa: E402
 from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
-from stap_drake.planner import OBSTACLE_STRIDE, StapPlanner  # noqa: E402
+from stap_drake.planner import MODE_PLANNING, OBSTACLE_STRIDE, StapPlanner  # noqa: E402
 from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
 
 FIG8 = REPO / "diagrams" / "fig8.yaml"
@@ -183,9 +183,9 @@ class PlannerCase:
         p.GetInputPort("status_valid").FixValue(self.context, [1.0])
         p.ExecuteInitializationEvents(self.context)
         # Mid-motion integrals, so that the law does real work.
-        self.context.SetContinuousState(np.r_[np.full(s, 0.01), np.full(s, 0.002)])
-        self._scratch = self.context.Clone()
-        self._state = self._scratch.get_mutable_state()
+        self.zw = np.r_[np.full(s, 0.01), np.full(s, 0.002)]
+        self.context.SetDiscreteState(2, np.r_[self.zw, MODE_PLANNING, 0.0])
+        self._state = self.context.Clone().get_mutable_state()
 
     def nudge(self, i: int):
         """Changes the measured state slightly: the planner's cache is invalid."""
@@ -193,14 +193,12 @@ class PlannerCase:
         self._measured.FixValue(self.context, np.r_[q, self.qdot])
 
     def step(self):
-        """What the simulator asks of the planner in one period."""
-        self.planner.EvalTimeDerivatives(self.context)
+        """What the simulator asks of the planner in one period (its one periodic update)."""
         self.planner._update(self.context, self._state)
 
     def maths(self):
         """The same maths on numpy arrays, no framework."""
-        s = self.s
-        zw = self.context.get_continuous_state_vector().CopyToVector()
+        s, zw = self.s, self.zw
         return self.planner.plan(
             self.q,
             self.qdot,
@@ -283,7 +281,7 @@ def bench_breakdown(n: int, warmup: int) -> dict:
         ),
         "framework: read inputs and state": lambda: (
             p._measured.Eval(case.context),
-            case.context.get_continuous_state_vector().CopyToVector(),
+            p.integrals(case.context),
         ),
     }
     return {name: time_calls(fn, n, warmup) for name, fn in parts.items()}

@@ -224,7 +224,7 @@ def plan_core(
         S: per-row scaling of task coordinates to the gains' units (N;
             ``1 / task_length_unit_m`` on length rows, 1 on angle rows).
         q, qdot: measured joint positions and velocities (s).
-        z, w: the two integrals (continuous state, s each).
+        z, w: the two integrals (s each).
         q_d: the planned position (s).
         q_lo, q_hi, v_max, a_max: joint limits the planner respects (s each).
         J_obs, xdot_obs, gamma: avoidance rows (see :func:`avoidance_velocity`)

@@ -1,14 +1,28 @@
 """The STAP planner as a Drake LeafSystem.
 
-State, by kind (all of it in the Context):
+State (all of it discrete, in the Context), updated by one periodic event
+every ``period_s``, which evaluates the method's maths exactly once:
 
-- continuous ``[z, w]`` (2s): ``z`` integrates the switching term of the
-  super-twisting law, ``w`` integrates ``u`` (eqs. 11-12);
-- discrete ``q_d`` and ``qdot_d`` (s each), updated every ``period_s`` by
-  eq. 14 and published through state output ports, so the commands have no
+- ``q_d`` and ``qdot_d`` (s each), published through state output ports
+  (``position_command``, ``velocity_command``), so the commands have no
   direct feedthrough from the measured state;
-- discrete ``mode`` (1): 0 = not yet seeded (waiting for a first valid
-  status), 1 = planning, 2 = holding (stale or invalid status/inputs).
+- ``integrals`` ``[z, w, mode, fresh]`` (2s + 2): ``z`` integrates the
+  switching term of the super-twisting law, ``w`` integrates ``u``
+  (eqs. 11-12), both by explicit Euler over one period (as on a controller);
+  ``mode``: 0 = not yet seeded (waiting for a first valid status),
+  1 = planning, 2 = holding (stale or invalid status/inputs); ``fresh`` = 1
+  right after a seed or a resume (nothing planned yet to integrate);
+- ``diagnostics`` (``DiagnosticsLayout``): what that one evaluation found,
+  held until the next period and published through a state output port, so
+  a logger reads it without evaluating anything.
+
+At ``t_k`` the update reads the bus sample taken at ``t_(k-1)``, when
+``q_d`` took its current value. One evaluation of the maths on them gives
+the derivatives of ``[z, w]`` over the last period (their Euler step to
+``t_k``); from the new ``w`` come the commands the arm follows from ``t_k``.
+The update is unrestricted, so Drake applies it before the plant's and the
+bus's discrete updates of the same instant, and the loop's timing is that of
+a continuous ``[z, w]`` integrated by explicit Euler at the planner period.
 
 Two forms are selectable (``PlannerParams.form``):
 
@@ -40,9 +54,8 @@ Two forms are selectable (``PlannerParams.form``):
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
 from stap_drake import core, laws
 from stap_drake.task import TaskSpace, make_task
@@ -310,29 +323,30 @@ class StapPlanner(LeafSystem):
         self._obstacles = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
         self._status = self.DeclareVectorInputPort("status_valid", 1)
 
-        self.DeclareContinuousState(2 * s)
         self._q_d = self.DeclareDiscreteState(s)
         self._qdot_d = self.DeclareDiscreteState(s)
-        self._mode = self.DeclareDiscreteState(1)
-
-        self._eval = self.DeclareCacheEntry(
-            description="planner evaluation",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(None), calc=self._calc_eval
-            ),
-        )
+        # [z (s), w (s), mode, fresh]; fresh = 1: seeded or resumed, no step to integrate yet.
+        self._integrals = self.DeclareDiscreteState(2 * s + 2)
+        self._diag = self.DeclareDiscreteState(self.layout.size)
 
         self.DeclareStateOutputPort("position_command", self._q_d)
         self.DeclareStateOutputPort("velocity_command", self._qdot_d)
-        self.DeclareVectorOutputPort("diagnostics", self.layout.size, self._calc_diagnostics)
+        self.DeclareStateOutputPort("diagnostics", self._diag)
+        # Unrestricted: Drake applies it before the discrete updates of the same
+        # instant, so the plant steps with the commands computed here.
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             period_sec=params.period_s, offset_sec=0.0, update=self._update
         )
 
     # ---------------------------------------------------------------- maths
-    def _calc_eval(self, context, abstract_value):
-        abstract_value.set_value(self._evaluate(context))
+    def integrals(self, context) -> np.ndarray:
+        """``[z, w]`` (2s) of ``context``."""
+        return context.get_discrete_state(self._integrals).get_value()[: 2 * self._s]
+
+    def mode(self, context) -> float:
+        """``MODE_UNSEEDED``, ``MODE_PLANNING`` or ``MODE_HOLDING``."""
+        return context.get_discrete_state(self._integrals).get_value()[2 * self._s]
 
     def _inputs_valid(self, context, xs, x_r, xdot_r) -> bool:
         """The status is valid and the measured state and target are finite."""
@@ -340,45 +354,13 @@ class StapPlanner(LeafSystem):
             np.isfinite(xs).all() and np.isfinite(x_r).all() and np.isfinite(xdot_r).all()
         )
 
-    def _evaluate(self, context) -> _Eval:
-        """Reads the Context and runs :meth:`plan` on it."""
-        s = self._s
-        xs = self._measured.Eval(context)
-        x_r = self._target_pose.Eval(context)
-        xdot_r = self._target_vel.Eval(context)
-        zw = context.get_continuous_state_vector().CopyToVector()
-        if not self._inputs_valid(context, xs, x_r, xdot_r):
-            zeros = np.zeros(s)
-            return _Eval(
-                np.zeros(self.task.target_size),
-                zeros,
-                zeros,
-                zeros,
-                0.0,
-                zeros,
-                zeros,
-                zeros,
-                np.nan,
-                np.nan,
-                0.0,
-                np.inf,
-                False,
-            )
-        obstacles = (
-            self._obstacles.Eval(context)
-            if self._avoidance is not None and self._num_obstacles > 0
-            else None
-        )
-        q_d = context.get_discrete_state(self._q_d).get_value()
-        return self.plan(xs[:s], xs[s:], x_r, xdot_r, zw[:s], zw[s:], q_d, obstacles)
-
     def plan(self, q, qdot, x_r, xdot_r, z, w, q_d, obstacles) -> _Eval:
         """The method's maths for one period, on numpy arrays (no Context).
 
         Args:
             q, qdot: measured joint positions and velocities.
             x_r, xdot_r: target pose and velocity (sized by the task).
-            z, w: the continuous state (the two integrals).
+            z, w: the two integrals (z of the switching term, w of u).
             q_d: the planned position (discrete state).
             obstacles: the ``obstacles`` input (flat), or None without avoidance.
 
@@ -441,95 +423,116 @@ class StapPlanner(LeafSystem):
 
     # ---------------------------------------------------------------- events
     def _initialize(self, context, state):
-        self._seed_or_hold(context, state)
-
-    def _seed_or_hold(self, context, state):
         s = self._s
         xs = self._measured.Eval(context)
         ok = self._status.Eval(context)[0] >= 0.5 and np.all(np.isfinite(xs[:s]))
-        state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * s))
-        state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(s))
         if ok:
-            q0 = np.clip(xs[:s], self._q_lo, self._q_hi)
-            state.get_mutable_discrete_state(self._q_d).set_value(q0)
-            state.get_mutable_discrete_state(self._mode).set_value([MODE_PLANNING])
+            self._start(state, MODE_PLANNING, np.clip(xs[:s], self._q_lo, self._q_hi))
         else:
-            mode = context.get_discrete_state(self._mode).get_value()[0]
-            state.get_mutable_discrete_state(self._mode).set_value(
-                [MODE_UNSEEDED if mode == MODE_UNSEEDED else MODE_HOLDING]
-            )
+            mode = self.mode(context)
+            self._start(state, MODE_UNSEEDED if mode == MODE_UNSEEDED else MODE_HOLDING)
 
-    def _planned_velocity(self, context) -> tuple[bool, np.ndarray]:
-        """``(valid, qdot_d)`` for the update event.
+    def _start(self, state, mode, q_d=None):
+        """At rest with unwound integrals in ``mode``; q_d kept unless given (a seed).
 
-        With ``qdot_d = w / eta_d`` (robust form) the command is read off the
-        state and the update needs no evaluation of the maths: in a simulation
-        the Context changes at every update, so the derivatives evaluate the
-        maths again right after it anyway. Other forms read the evaluation.
+        Seeded or holding, there is no planned step to integrate at the next update.
         """
-        if self._p.law != "fixed_proportion" and not self._switches["s_function_on_output"]:
-            xs = self._measured.Eval(context)
-            x_r, xdot_r = self._target_pose.Eval(context), self._target_vel.Eval(context)
-            w = context.get_continuous_state_vector().CopyToVector()[self._s :]
-            return self._inputs_valid(context, xs, x_r, xdot_r), w / self._p.eta_d
-        ev = self._eval.Eval(context)
-        return ev.valid, ev.qdot_cmd
+        s = self._s
+        if q_d is not None:
+            state.get_mutable_discrete_state(self._q_d).set_value(q_d)
+        state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(s))
+        zw = np.zeros(2 * s + 2)
+        zw[2 * s], zw[2 * s + 1] = mode, 1.0
+        state.get_mutable_discrete_state(self._integrals).set_value(zw)
+        L = self.layout
+        d = np.zeros(L.size)
+        d[L.slices["position_error_m"]] = np.nan
+        d[L.slices["attitude_error_rad"]] = np.nan
+        d[L.slices["clearance_m"]] = -1.0
+        d[L.slices["mode"]] = mode
+        d[L.slices["fault"]] = 0.0 if mode == MODE_PLANNING else 1.0
+        state.get_mutable_discrete_state(self._diag).set_value(d)
 
     def _update(self, context, state):
-        mode = context.get_discrete_state(self._mode).get_value()[0]
-        valid, qdot = self._planned_velocity(context)
-        if not valid:
-            # Hold: keep q_d, command zero velocity, unwind the integrals so
-            # that motion resumes from rest when the status returns.
-            state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
-            state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(self._s))
-            if mode != MODE_UNSEEDED:
-                state.get_mutable_discrete_state(self._mode).set_value([MODE_HOLDING])
+        """One period: the Euler step of the last period's maths, then the new commands.
+
+        The bus sample the planner reads at ``t_k`` was taken at ``t_(k-1)``,
+        when ``q_d`` took its current value: one evaluation of the maths on
+        them gives the derivatives of ``[z, w]`` over the last period (the
+        Euler step to their values at ``t_k``) and, from the new ``w``, the
+        commands ``qdot_d = w / eta_d`` and ``q_d + period * qdot_d`` that the
+        arm follows from ``t_k``. (Forms with ``qdot_d = varrho w`` or
+        ``K beta`` read ``varrho``/``beta`` off the same evaluation: they do
+        not depend on ``[z, w]`` or ``q_d``.)
+        """
+        s, p = self._s, self._p
+        zw = context.get_discrete_state(self._integrals).get_value()
+        mode, fresh = zw[2 * s], zw[2 * s + 1]
+        xs = self._measured.Eval(context)
+        x_r = self._target_pose.Eval(context)
+        xdot_r = self._target_vel.Eval(context)
+        if not self._inputs_valid(context, xs, x_r, xdot_r):
+            self._start(state, MODE_UNSEEDED if mode == MODE_UNSEEDED else MODE_HOLDING)
             return
         if mode == MODE_UNSEEDED:
-            self._seed_or_hold(context, state)
+            # First valid status: seed q_d at the measurement.
+            self._start(state, MODE_PLANNING, np.clip(xs[:s], self._q_lo, self._q_hi))
             return
         if mode == MODE_HOLDING:
             # Resume from the commanded hold position (not the measurement), at rest.
-            state.get_mutable_discrete_state(self._mode).set_value([MODE_PLANNING])
+            self._start(state, MODE_PLANNING)
             return
-        if not np.all(np.isfinite(qdot)):
-            qdot = np.zeros(self._s)
-            state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * self._s))
+        if fresh:
+            # Seeded or resumed at the last update: nothing planned yet to integrate;
+            # the commands stay at rest for this period.
+            zw_next = zw.copy()
+            zw_next[2 * s + 1] = 0.0
+            state.get_mutable_discrete_state(self._integrals).set_value(zw_next)
+            return
+        q_d = context.get_discrete_state(self._q_d).get_value()
+        obstacles = self._obstacles.Eval(context) if self._num_obstacles else None
+        z, w = zw[:s], zw[s : 2 * s]
+        ev = self.plan(xs[:s], xs[s:], x_r, xdot_r, z, w, q_d, obstacles)
+        h = p.period_s
+        zw_next = np.empty(2 * s + 2)
+        zw_next[:s] = z + h * ev.zdot
+        w_next = zw_next[s : 2 * s] = w + h * ev.wdot
+        zw_next[2 * s], zw_next[2 * s + 1] = MODE_PLANNING, 0.0
+        if p.law == "fixed_proportion":
+            qdot = p.fixed_proportion_gain * ev.beta
+        elif self._switches["s_function_on_output"]:
+            qdot = ev.varrho * w_next
+        else:
+            qdot = w_next / p.eta_d
+        if not (np.isfinite(zw_next).all() and np.isfinite(qdot).all()):
+            # Never integrate or command a non-finite value: hold at q_d.
+            self._start(state, MODE_HOLDING)
+            return
         # Last-resort guard: the command stays inside the model's velocity and
         # position limits. With limit shaping on and qdot_d = w / eta_d (robust
         # form) it never acts: laws.acceleration_bounds is derived for exactly this
         # update (tests/test_limit_safety.py); without shaping, or with the
         # S-function on the output, it may.
-        qdot = np.clip(qdot, -self._v_max, self._v_max)
-        q_d = context.get_discrete_state(self._q_d).get_value()
-        q_next = np.clip(q_d + qdot * self._p.period_s, self._q_lo, self._q_hi)
+        qdot = np.minimum(np.maximum(qdot, -self._v_max), self._v_max)
+        q_next = np.minimum(np.maximum(q_d + qdot * h, self._q_lo), self._q_hi)
         state.get_mutable_discrete_state(self._qdot_d).set_value(qdot)
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
+        state.get_mutable_discrete_state(self._integrals).set_value(zw_next)
+        state.get_mutable_discrete_state(self._diag).set_value(self._diagnostics(ev, w))
 
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        ev = self._eval.Eval(context)
-        mode = context.get_discrete_state(self._mode).get_value()[0]
-        if not ev.valid or mode != MODE_PLANNING:
-            derivatives.get_mutable_vector().SetFromVector(np.zeros(2 * self._s))
-            return
-        derivatives.get_mutable_vector().SetFromVector(np.concatenate([ev.zdot, ev.wdot]))
-
-    def _calc_diagnostics(self, context, output: BasicVector):
-        ev = self._eval.Eval(context)
+    def _diagnostics(self, ev: _Eval, w) -> np.ndarray:
         L = self.layout
-        d = np.zeros(L.size)
-        zw = context.get_continuous_state_vector().CopyToVector()
+        d = np.empty(L.size)
         d[L.slices["alpha"]] = ev.alpha
         d[L.slices["beta"]] = ev.beta
         d[L.slices["u"]] = ev.u
-        d[L.slices["w"]] = zw[self._s :]
+        d[L.slices["w"]] = w
         d[L.slices["v"]] = ev.v
         d[L.slices["varrho"]] = ev.varrho
         d[L.slices["position_error_m"]] = ev.e_pos
         d[L.slices["attitude_error_rad"]] = ev.e_att
         d[L.slices["k_o"]] = ev.k_o
         d[L.slices["clearance_m"]] = ev.clearance if np.isfinite(ev.clearance) else -1.0
-        d[L.slices["mode"]] = context.get_discrete_state(self._mode).get_value()[0]
-        d[L.slices["fault"]] = 0.0 if ev.valid else 1.0
-        output.SetFromVector(d)
+        d[L.slices["mode"]] = MODE_PLANNING
+        d[L.slices["fault"]] = 0.0
+        return d

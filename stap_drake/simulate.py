@@ -61,8 +61,9 @@ def run_scenario(
     if before_start is not None:
         before_start(built, context)
     simulator = Simulator(diagram, context)
-    # The planner's integrals are advanced once per planner period (explicit
-    # Euler), as on a controller; the plant and the bus are discrete.
+    # Every system here is discrete: the planner advances its integrals by
+    # explicit Euler in its periodic update, as on a controller; the plant and
+    # the bus are discrete. The integrator settings only bind a continuous system.
     ApplySimulatorConfig(
         SimulatorConfig(
             integration_scheme="explicit_euler",

@@ -194,7 +194,7 @@ def test_kernel_on_fig8_inputs_matches_to_rounding():
 def test_planner_commands_stay_finite_and_inside_limits(backend):
     """StapPlanner, either backend, random states incl. at the limits: q_d, qdot_d legal."""
     from stap_drake.hardware import make_controller_plant
-    from stap_drake.planner import StapPlanner
+    from stap_drake.planner import MODE_PLANNING, StapPlanner
 
     plant = make_controller_plant("planar7")
     planner = StapPlanner(plant, PlannerParams(backend=backend))
@@ -205,24 +205,22 @@ def test_planner_commands_stay_finite_and_inside_limits(backend):
     rng = np.random.default_rng(7)
     state = ctx.Clone().get_mutable_state()
     for i in range(300):
-        q = np.where(
-            rng.random(s) < 0.3, np.where(rng.random(s) < 0.5, lo, hi), rng.uniform(lo, hi)
-        )
+        at_limit = np.where(rng.random(s) < 0.5, lo, hi)
+        q = np.where(rng.random(s) < 0.3, at_limit, rng.uniform(lo, hi))
         planner.GetInputPort("measured_state").FixValue(ctx, np.r_[q, rng.uniform(-v_max, v_max)])
-        planner.GetInputPort("target_pose").FixValue(
-            ctx, rng.normal(0, 2.0, 3)
-        )  # often unreachable
+        # Targets 2 m away are often out of reach.
+        planner.GetInputPort("target_pose").FixValue(ctx, rng.normal(0, 2.0, 3))
         planner.GetInputPort("target_velocity").FixValue(ctx, rng.normal(0, 1.0, 3))
         planner.GetInputPort("obstacles").FixValue(ctx, np.zeros(0))
         planner.GetInputPort("status_valid").FixValue(ctx, [1.0])
         if i == 0:
             planner.ExecuteInitializationEvents(ctx)
-        ctx.SetContinuousState(np.r_[rng.normal(0, 1, s), 0.05 * rng.uniform(-v_max, v_max)])
-        derivs = planner.EvalTimeDerivatives(ctx).CopyToVector()
-        assert np.all(np.isfinite(derivs))
+        zw = np.r_[rng.normal(0, 1, s), 0.05 * rng.uniform(-v_max, v_max), MODE_PLANNING, 0.0]
+        ctx.SetDiscreteState(2, zw)
         planner._update(ctx, state)
-        q_d = state.get_discrete_state().get_vector(0).get_value()
-        qdot_d = state.get_discrete_state().get_vector(1).get_value()
+        nxt = state.get_discrete_state()
+        q_d, qdot_d = nxt.get_vector(0).get_value(), nxt.get_vector(1).get_value()
+        assert np.all(np.isfinite(nxt.get_vector(2).get_value()))
         assert np.all(np.isfinite(q_d)) and np.all(np.isfinite(qdot_d))
         assert np.all(q_d >= lo) and np.all(q_d <= hi)
         assert np.all(np.abs(qdot_d) <= v_max)

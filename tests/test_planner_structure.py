@@ -172,6 +172,7 @@ def test_planner_holds_while_status_invalid(controller_plant):
         assert layout.get(diag, "mode") == 2.0  # holding
     # The integrals are unwound, so motion resumes from rest.
     np.testing.assert_array_equal(ctx.get_continuous_state_vector().CopyToVector(), 0.0)
+    np.testing.assert_array_equal(planner.integrals(ctx), 0.0)  # [z, w] are discrete state
 
 
 @pytest.mark.parametrize("bad", ["nan_pose", "inf_pose", "nan_velocity"])
@@ -198,6 +199,7 @@ def test_planner_holds_and_never_outputs_nan_for_non_finite_target(controller_pl
         for name in ("alpha", "beta", "u", "w", "v", "varrho"):
             assert np.all(np.isfinite(planner.layout.get(diag, name))), name
     assert np.all(np.isfinite(ctx.get_continuous_state_vector().CopyToVector()))
+    assert np.all(np.isfinite(planner.integrals(ctx)))
 
 
 @pytest.mark.parametrize("backend", ["reference", "compiled"])
