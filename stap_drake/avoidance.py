@@ -37,9 +37,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
+    Box,
+    Capsule,
     CollisionFilterDeclaration,
+    Cylinder,
+    Ellipsoid,
     GeometrySet,
     Role,
+    Sphere,
 )
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
@@ -70,7 +75,18 @@ class ClearanceModel:
 
     Owns a small diagram (a plant with the arm and one free body per
     obstacle, and its SceneGraph) and a scratch context that is written
-    before every query.
+    before every query; the query object is evaluated once and reused (it
+    reads the context's current poses at every query).
+
+    Culling (:meth:`closest_points`): every geometry has a bounding sphere.
+    For an arm geometry A and an obstacle geometry B with centres ``c`` and
+    radii ``r``, ``|c_A - c_B| - r_A - r_B`` is a lower bound and
+    ``|c_A - c_B|`` an upper bound of their signed distance (the centre of
+    each supported shape lies inside it). A pair is queried only when its
+    lower bound is within the query's ``max_distance`` and below the
+    smallest upper bound of its obstacle (it could be the obstacle's closest
+    pair); obstacles with no such pair are never queried. The result is
+    that of the full query (``closest_points_full``; tests/test_clearance.py).
 
     Args:
         scenario: supplies the arm model and the obstacle shapes.
@@ -123,49 +139,150 @@ class ClearanceModel:
                 plant.get_joint(ji).velocity_start() + plant.get_joint(ji).num_velocities(),
             )
         ]
+        self._init_culling(arm_ids, obs_ids)
+
+    def _init_culling(self, arm_ids, obs_ids) -> None:
+        """Index arrays for one-call configuration, bounding spheres, id lookups."""
+        plant, ctx = self.plant, self._plant_context
+        self._q_full = plant.GetPositions(ctx).copy()
+        self._arm_q = np.array(
+            [
+                j
+                for ji in plant.GetJointIndices(self.arm)
+                for j in range(
+                    plant.get_joint(ji).position_start(),
+                    plant.get_joint(ji).position_start() + plant.get_joint(ji).num_positions(),
+                )
+            ],
+            dtype=int,
+        )
+        # A free body's positions are [quaternion (4), p_WB (3)]; obstacles never rotate.
+        self._fast_set = all(b.is_floating_base_body() for b in self._bodies)
+        self._obs_q = np.array(
+            [b.floating_positions_start() + 4 for b in self._bodies] if self._fast_set else [],
+            dtype=int,
+        )
+        for i in self._obs_q:
+            self._q_full[i - 4 : i] = [1.0, 0.0, 0.0, 0.0]
+        # The arm's bounding sphere (about the world origin, any configuration).
+        self._arm_radius = _arm_bounding_radius(plant, self.arm, arm_ids, self._inspector)
+        # Obstacle geometries: obstacle index, offset from the body origin, radius.
+        self._cull_obs_i = np.array([self._obs_index[g] for g in obs_ids], dtype=int)
+        self._cull_obs_c = np.array(
+            [self._geometry_body[g][1].translation() for g in obs_ids]
+        ).reshape(-1, 3)
+        self._cull_obs_r = np.array(
+            [_bounding_radius(self._inspector.GetShape(g)) for g in obs_ids]
+        )
+        # Per geometry id: (is_arm, obstacle index or arm rank); ties go to the first
+        # arm geometry in model order.
+        self._id_info = {g: (True, k) for k, g in enumerate(arm_ids)}
+        self._id_info.update({g: (False, self._obs_index[g]) for g in obs_ids})
+        # Witness geometry in numpy: geometry id -> (R_BG, p_BG).
+        self._X_BG = {
+            g: (X.rotation().matrix(), X.translation()) for g, (_, X) in self._geometry_body.items()
+        }
+        self._query = None
 
     def set_configuration(self, q_arm, obstacles_rows) -> None:
-        self.plant.SetPositions(self._plant_context, self.arm, q_arm)
-        for body, row in zip(self._bodies, obstacles_rows, strict=True):
-            self.plant.SetFreeBodyPose(self._plant_context, body, RigidTransform(row[:3]))
+        """Writes the arm's joints and the obstacles' positions (one plant call)."""
+        if not self._fast_set:
+            self.plant.SetPositions(self._plant_context, self.arm, q_arm)
+            for body, row in zip(self._bodies, obstacles_rows, strict=True):
+                self.plant.SetFreeBodyPose(self._plant_context, body, RigidTransform(row[:3]))
+            return
+        q = self._q_full
+        q[self._arm_q] = q_arm
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        for k in range(3):
+            q[self._obs_q + k] = rows[:, k]
+        self.plant.SetPositions(self._plant_context, q)
+
+    def _query_object(self):
+        """SceneGraph's query object, evaluated once: it reads the current poses."""
+        if self._query is None:
+            self._query = self.plant.get_geometry_query_input_port().Eval(self._plant_context)
+        return self._query
+
+    def reachable(self, obstacles_rows, max_distance) -> np.ndarray:
+        """Per obstacle: may any of its geometry be within ``max_distance`` of the arm?
+
+        The bound: the arm lies in a sphere of radius ``R`` about the world
+        origin whatever its configuration, each obstacle geometry in a sphere
+        about its centre; an obstacle whose spheres are all farther than
+        ``max_distance`` from the arm's cannot hold a pair within it.
+        """
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        c = rows[self._cull_obs_i, :3] + self._cull_obs_c
+        lower = np.linalg.norm(c, axis=1) - self._cull_obs_r - self._arm_radius
+        out = np.zeros(self.num_obstacles, dtype=bool)
+        out[self._cull_obs_i[~(lower > max_distance)]] = True
+        return out
 
     def closest_points(self, q_arm, obstacles_rows, max_distance=np.inf) -> list:
-        """Per obstacle, the closest arm point (or None beyond ``max_distance``)."""
+        """Per obstacle, the closest arm point (or None beyond ``max_distance``).
+
+        Obstacles out of the arm's reach (:meth:`reachable`) are not queried;
+        with none in reach SceneGraph is not asked at all. The result equals
+        :meth:`closest_points_full`.
+        """
+        if not self.reachable(obstacles_rows, max_distance).any():
+            return [None] * self.num_obstacles
+        return self.closest_points_full(q_arm, obstacles_rows, max_distance)
+
+    def closest_points_full(self, q_arm, obstacles_rows, max_distance=np.inf) -> list:
+        """:meth:`closest_points` from SceneGraph's pairwise query, without the reach test."""
         self.set_configuration(q_arm, obstacles_rows)
-        query = self.plant.get_geometry_query_input_port().Eval(self._plant_context)
-        pairs = query.ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(max_distance)
         # First the winner per obstacle from ids and distances only (cheap),
         # then the witness geometry for the winners alone.
         winner: list = [None] * self.num_obstacles
+        key: list = [None] * self.num_obstacles
+        info = self._id_info
         for pair in pairs:
-            id_obs = pair.id_B if pair.id_A in self._arm_ids else pair.id_A
-            i = self._obs_index[id_obs]
-            if winner[i] is None or pair.distance < winner[i].distance:
-                winner[i] = pair
+            arm_a, k_a = info[pair.id_A]
+            rank, i = (k_a, info[pair.id_B][1]) if arm_a else (info[pair.id_B][1], k_a)
+            k = (pair.distance, rank)
+            if key[i] is None or k < key[i]:
+                winner[i], key[i] = pair, k
+        return self._witnesses(winner, obstacles_rows)
+
+    def _witnesses(self, winner, obstacles_rows) -> list:
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         best: list[ClosestPoint | None] = [None] * self.num_obstacles
         for i, pair in enumerate(winner):
             if pair is None:
                 continue
             # nhat_BA_W points out of B towards A, also in penetration.
-            if pair.id_A in self._arm_ids:
-                id_arm, id_obs, p_GA, p_GB = pair.id_A, pair.id_B, pair.p_ACa, pair.p_BCb
+            id_A, id_B = pair.id_A, pair.id_B
+            if self._id_info[id_A][0]:
+                id_arm, id_obs, p_GA, p_GB = id_A, id_B, pair.p_ACa, pair.p_BCb
                 n_away = np.array(pair.nhat_BA_W)
             else:
-                id_arm, id_obs, p_GA, p_GB = pair.id_B, pair.id_A, pair.p_BCb, pair.p_ACa
+                id_arm, id_obs, p_GA, p_GB = id_B, id_A, pair.p_BCb, pair.p_ACa
                 n_away = -np.array(pair.nhat_BA_W)
-            body, X_BG = self._geometry_body[id_arm]
-            p_BA = X_BG.multiply(p_GA)
+            body = self._geometry_body[id_arm][0]
+            R_BG, p_BG = self._X_BG[id_arm]
+            p_BA = R_BG @ p_GA + p_BG
             X_WB = body.EvalPoseInWorld(self._plant_context)
-            X_WO = self._bodies[i].EvalPoseInWorld(self._plant_context)
-            p_WB = X_WO.multiply(self._geometry_body[id_obs][1].multiply(p_GB))
+            R_WB = X_WB.rotation().matrix()
+            R_OG, p_OG = self._X_BG[id_obs]
+            if self._fast_set:  # the obstacle's pose is its row: p_WO, no rotation
+                p_WB = R_OG @ p_GB + p_OG + rows[i, :3]
+            else:
+                p_WB = (
+                    self._bodies[i]
+                    .EvalPoseInWorld(self._plant_context)
+                    .multiply(R_OG @ p_GB + p_OG)
+                )
             best[i] = ClosestPoint(
                 float(pair.distance),
-                X_WB.multiply(p_BA),
+                R_WB @ p_BA + X_WB.translation(),
                 p_WB,
                 body.index(),
                 p_BA,
                 n_away,
-                X_WB.rotation().matrix()[:, 0],
+                R_WB[:, 0],
             )
         return best
 
@@ -535,6 +652,61 @@ def escape_direction(cp: ClosestPoint, row, P: np.ndarray) -> np.ndarray:
         return -w / np.linalg.norm(w)
     U, sv, _ = np.linalg.svd(Q)
     return U[:, 0] if sv[0] > 1e-9 else np.zeros(3)
+
+
+def _bounding_radius(shape) -> float:
+    """Radius of a sphere about the geometry's origin that holds ``shape`` (inf: unknown)."""
+    if isinstance(shape, Sphere):
+        return shape.radius()
+    if isinstance(shape, Capsule):
+        return 0.5 * shape.length() + shape.radius()
+    if isinstance(shape, Cylinder):
+        return float(np.hypot(0.5 * shape.length(), shape.radius()))
+    if isinstance(shape, Box):
+        return 0.5 * float(np.linalg.norm([shape.width(), shape.depth(), shape.height()]))
+    if isinstance(shape, Ellipsoid):
+        return max(shape.a(), shape.b(), shape.c())
+    return np.inf
+
+
+def _arm_bounding_radius(plant, arm, arm_ids, inspector) -> float:
+    """Radius of a sphere about the world origin holding the arm's geometry in any configuration.
+
+    Along the chain from the world to a body, each revolute or weld joint
+    keeps the child's origin within ``|p_PF| + |p_CM|`` (its frames' offsets)
+    of the parent's: the sum over the chain plus the geometry's own sphere
+    bounds every point. Any other joint type (or a floating arm): inf.
+    """
+    joint_of_child = {}
+    for ji in plant.GetJointIndices(arm):
+        joint = plant.get_joint(ji)
+        if joint.type_name() not in ("revolute", "weld"):
+            return np.inf
+        joint_of_child[joint.child_body().index()] = joint
+    world = plant.world_body().index()
+
+    def reach(body_index) -> float:
+        total = 0.0
+        while body_index != world:
+            joint = joint_of_child.get(body_index)
+            if joint is None:
+                return np.inf
+            total += np.linalg.norm(joint.frame_on_parent().GetFixedPoseInBodyFrame().translation())
+            total += np.linalg.norm(joint.frame_on_child().GetFixedPoseInBodyFrame().translation())
+            body_index = joint.parent_body().index()
+        return total
+
+    radius = 0.0
+    for gid in arm_ids:
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+        X_BG = inspector.GetPoseInFrame(gid)
+        radius = max(
+            radius,
+            reach(body.index())
+            + np.linalg.norm(X_BG.translation())
+            + _bounding_radius(inspector.GetShape(gid)),
+        )
+    return float(radius)
 
 
 def make_avoidance(scenario: Scenario):

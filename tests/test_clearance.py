@@ -1,0 +1,114 @@
+"""ClearanceModel's culled query gives exactly the full SceneGraph query's result.
+
+``closest_points`` skips obstacles that the arm's bounding sphere rules out
+(and SceneGraph entirely when none is in reach); ``closest_points_full``
+always runs SceneGraph's pairwise query over every arm-obstacle pair. On
+random configurations of the planar arm with spheres and cylinders
+anywhere (in contact, penetrating, near, out of reach) and several query
+distances, the two agree: a skipped obstacle must have had no pair in
+reach. Tolerance: exact, except for a penetrating cylinder-capsule pair,
+which goes through SceneGraph's iterative solver (GJK/EPA): it is warm
+started from the previous query, so even two identical full queries in a
+row differ there (measured: 7e-18 m in distance, 1.5e-7 m in the witness
+points); 1e-15 m and 1e-6 m for those. The witness points are also checked
+against Drake's own transforms (RigidTransform) to 1e-12 m.
+"""
+
+import numpy as np
+import pytest
+
+from stap_drake.avoidance import ClearanceModel, obstacle_rows
+from stap_drake.scenario import Cylinder, ObstacleSpec, Scenario, Sphere, Static
+
+SHAPES = [Sphere(0.01), Sphere(0.05), Cylinder(0.02, 0.1), Cylinder(0.005, 0.3)]
+
+
+def _model(num_obstacles, rng):
+    s = Scenario()
+    s.obstacles = [
+        ObstacleSpec(f"o{i}", SHAPES[rng.integers(len(SHAPES))], Static([0.0, 0.0, 0.0]))
+        for i in range(num_obstacles)
+    ]
+    return ClearanceModel(s), s
+
+
+def _rows(model, scenario, q, rng):
+    """Obstacle rows: some on the arm (contact or penetration), some near, some far away."""
+    plant, ctx = model.plant, model.plant.CreateDefaultContext()
+    plant.SetPositions(ctx, model.arm, q)
+    bodies = [b for b in (plant.get_body(i) for i in plant.GetBodyIndices(model.arm))]
+    rows = []
+    for o in scenario.obstacles:
+        kind = rng.integers(3)
+        if kind == 0:  # at a point of a link: touching or inside it
+            X_WB = rng.choice(bodies).EvalPoseInWorld(ctx)
+            p = X_WB.multiply([rng.uniform(0, 0.07), rng.normal(0, 0.02), 0.0])
+        elif kind == 1:  # in the workspace
+            p = rng.uniform([-0.5, -0.5, -0.05], [0.5, 0.5, 0.05])
+        else:  # far away
+            p = rng.uniform(-3, 3, 3) + np.array([3.0, 0, 0])
+        rows.append(np.r_[p, rng.normal(0, 0.1, 3), o.shape.radius_m])
+    return obstacle_rows(np.concatenate(rows))
+
+
+def _same(a, b, where, iterative):
+    assert (a is None) == (b is None), where
+    if a is None:
+        return
+    assert a.body_index == b.body_index, where
+    fuzzy = iterative and b.distance < 0
+    assert abs(a.distance - b.distance) <= (1e-15 if fuzzy else 0.0), where
+    for field in ("p_WA", "p_WB", "p_BA", "n_away_W", "axis_W"):
+        np.testing.assert_allclose(
+            getattr(a, field), getattr(b, field), rtol=0, atol=1e-6 if fuzzy else 0.0, err_msg=where
+        )
+
+
+def _check_witness(model, cp, row):
+    """The numpy witness geometry against Drake's transforms."""
+    body = model.plant.get_body(cp.body_index)
+    X_WB = body.EvalPoseInWorld(model._plant_context)
+    np.testing.assert_allclose(X_WB.multiply(cp.p_BA), cp.p_WA, atol=1e-12)
+    np.testing.assert_allclose(X_WB.rotation().matrix()[:, 0], cp.axis_W, atol=1e-12)
+    # The obstacle's witness lies on its surface (sphere) or inside its bounding sphere.
+    assert np.linalg.norm(cp.p_WB - row[:3]) <= model._cull_obs_r.max() + 1e-12
+
+
+@pytest.mark.parametrize("num_obstacles", [1, 4, 16])
+def test_culled_query_equals_full_query(num_obstacles):
+    rng = np.random.default_rng(num_obstacles)
+    model, scenario = _model(num_obstacles, rng)
+    lo = model.plant.GetPositionLowerLimits()[model._arm_q]
+    hi = model.plant.GetPositionUpperLimits()[model._arm_q]
+    found = culled_away = skipped = 0
+    for trial in range(60):
+        q = rng.uniform(lo, hi)
+        rows = _rows(model, scenario, q, rng)
+        for max_distance in (np.inf, 0.32, 0.08, 0.0):
+            full = model.closest_points_full(q, rows, max_distance)
+            fast = model.closest_points(q, rows, max_distance)
+            for i, (a, b) in enumerate(zip(fast, full, strict=True)):
+                iterative = isinstance(scenario.obstacles[i].shape, Cylinder)
+                _same(a, b, f"trial {trial}, obstacle {i}, max_distance {max_distance}", iterative)
+                if b is not None:
+                    _check_witness(model, b, rows[i])
+            skipped += int((~model.reachable(rows, max_distance)).sum())
+            found += sum(p is not None for p in full)
+            culled_away += sum(p is None for p in full)
+    # The cases cover both outcomes (points found, obstacles out of reach), and the
+    # reach test ruled obstacles out in some of them.
+    assert found > 50 and culled_away > 50 and skipped > 0
+
+
+def test_reach_test_skips_far_obstacles_only():
+    """Far obstacles are ruled out (no query at all); one beside the arm is not."""
+    rng = np.random.default_rng(3)
+    model, _ = _model(4, rng)
+    far = obstacle_rows(np.concatenate([[2.0 + i, 2.0, 0, 0, 0, 0, 0.01] for i in range(4)]))
+    assert not model.reachable(far, 0.32).any()
+    assert model.closest_points(np.zeros(7), far, 0.32) == [None] * 4
+    near = far.copy()
+    near[2, :3] = [0.1, 0.03, 0.0]
+    np.testing.assert_array_equal(model.reachable(near, 0.32), [False, False, True, False])
+    # The bound is sound but not loose: the planar arm reaches ~0.45 m.
+    assert 0.4 < model._arm_radius < 0.7
