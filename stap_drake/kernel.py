@@ -202,7 +202,7 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
 
 
 @njit(cache=True)
-def plan_core(
+def plan_core_into(
     e,
     J,
     xdot_t,
@@ -221,8 +221,15 @@ def plan_core(
     gamma,
     gains,
     flags,
+    out,
 ):
-    """Compiled :func:`stap_drake.core.plan_core` (same arguments and results)."""
+    """:func:`plan_core` writing its results into ``out`` (length ``N + 6 s + 1``).
+
+    Layout of ``out``: ``alpha`` (N), then ``beta``, ``u``, ``v``, ``zdot``,
+    ``wdot``, ``qdot_cmd`` (s each), then ``varrho``. Returning seven arrays
+    from numba costs far more than the maths (each is boxed into a new numpy
+    object: ~10x the rest of the call); one caller-owned buffer avoids that.
+    """
     n, s = J.shape
     eta_p = gains[G_ETA_P]
     eta_d = gains[G_ETA_D]
@@ -276,7 +283,8 @@ def plan_core(
     if law == LAW_FIXED_PROPORTION:
         for j in range(s):
             qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
-        return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
+        _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+        return
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
     period = gains[G_PERIOD]
@@ -314,4 +322,96 @@ def plan_core(
         y = mid + half * math.tanh((x - mid) / half)
         y = _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
         wdot[j] = eta_d * y
-    return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
+    _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+
+
+@njit(cache=True)
+def _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho):
+    n, s = alpha.shape[0], beta.shape[0]
+    out[:n] = alpha
+    out[n : n + s] = beta
+    out[n + s : n + 2 * s] = u
+    out[n + 2 * s : n + 3 * s] = v
+    out[n + 3 * s : n + 4 * s] = zdot
+    out[n + 4 * s : n + 5 * s] = wdot
+    out[n + 5 * s : n + 6 * s] = qdot_cmd
+    out[n + 6 * s] = varrho
+
+
+def split_output(out, n: int, s: int):
+    """The results in ``out`` (see :func:`plan_core_into`) as :func:`plan_core` returns them."""
+    return (
+        out[:n],
+        out[n : n + s],
+        out[n + s : n + 2 * s],
+        out[n + 2 * s : n + 3 * s],
+        float(out[n + 6 * s]),
+        out[n + 3 * s : n + 4 * s],
+        out[n + 4 * s : n + 5 * s],
+        out[n + 5 * s : n + 6 * s],
+    )
+
+
+def plan_core(
+    e,
+    J,
+    xdot_t,
+    S,
+    q,
+    qdot,
+    z,
+    w,
+    q_d,
+    q_lo,
+    q_hi,
+    v_max,
+    a_max,
+    J_obs,
+    xdot_obs,
+    gamma,
+    gains,
+    flags,
+):
+    """Compiled :func:`stap_drake.core.plan_core` (same arguments and results)."""
+    n, s = J.shape
+    out = np.empty(n + 6 * s + 1)
+    plan_core_into(
+        e,
+        J,
+        xdot_t,
+        S,
+        q,
+        qdot,
+        z,
+        w,
+        q_d,
+        q_lo,
+        q_hi,
+        v_max,
+        a_max,
+        J_obs,
+        xdot_obs,
+        gamma,
+        gains,
+        flags,
+        out,
+    )
+    return split_output(out, n, s)
+
+
+class PlanCore:
+    """:func:`plan_core` for a caller that runs it every period: a reused output buffer.
+
+    Same arguments and results as :func:`plan_core`; the results are views of
+    one fresh copy of the buffer, so they stay valid after the next call.
+    """
+
+    def __init__(self):
+        self._out = np.empty(0)
+
+    def __call__(self, *args):
+        n, s = args[1].shape
+        if self._out.size != n + 6 * s + 1:
+            self._out = np.empty(n + 6 * s + 1)
+        plan_core_into(*args, self._out)
+        return split_output(self._out.copy(), n, s)

@@ -51,6 +51,7 @@ Two forms are selectable (``PlannerParams.form``):
        :func:`laws.acceleration_bounds`), so the commands never need clipping.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -197,7 +198,7 @@ def _core_function(backend: str):
     if backend == "compiled":
         from stap_drake import kernel
 
-        return kernel.plan_core
+        return kernel.PlanCore()
     return core.plan_core
 
 
@@ -350,8 +351,10 @@ class StapPlanner(LeafSystem):
 
     def _inputs_valid(self, context, xs, x_r, xdot_r) -> bool:
         """The status is valid and the measured state and target are finite."""
-        return bool(self._status.Eval(context)[0] >= 0.5) and bool(
-            np.isfinite(xs).all() and np.isfinite(x_r).all() and np.isfinite(xdot_r).all()
+        # One finiteness test: a sum is finite only if every term is (a sum of huge
+        # finite values that overflows also counts as invalid).
+        return self._status.Eval(context)[0] >= 0.5 and math.isfinite(
+            xs.sum() + x_r.sum() + xdot_r.sum()
         )
 
     def plan(self, q, qdot, x_r, xdot_r, z, w, q_d, obstacles) -> _Eval:
