@@ -717,14 +717,21 @@ class DeadlineMonitor(LeafSystem):
     since its first tick with the simulated time elapsed (divided by
     ``realtime_rate``). A tick that starts more than one period late means the
     previous period's command went out after its deadline. Only meaningful in
-    a run paced with ``Simulator.set_target_realtime_rate``.
+    a run paced with ``Simulator.set_target_realtime_rate``. The lateness of
+    every tick goes into a histogram (``LATENESS_BIN_S`` wide bins up to
+    ``LATENESS_MAX_S``, then one overflow bin), from which :meth:`summary`
+    gives percentiles.
 
     Args:
         period_s: the controller (planner) period.
         realtime_rate: the target real-time rate of the run.
     """
 
-    # [ticks, missed, max_lateness_s, wall0, t0]
+    #: Width and range of the lateness histogram, s.
+    LATENESS_BIN_S = 10e-6
+    LATENESS_MAX_S = 0.02
+
+    # [ticks, missed, max_lateness_s, wall0, t0, histogram...]
     def __init__(self, period_s: float, *, realtime_rate: float = 1.0):
         super().__init__()
         self.set_name("deadline_monitor")
@@ -732,7 +739,8 @@ class DeadlineMonitor(LeafSystem):
             raise ValueError(f"realtime_rate: must be > 0, got {realtime_rate}")
         self._period = period_s
         self._rate = realtime_rate
-        self._stats = self.DeclareDiscreteState(5)
+        self._bins = int(round(self.LATENESS_MAX_S / self.LATENESS_BIN_S)) + 1
+        self._stats = self.DeclareDiscreteState(5 + self._bins)
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=period_s, offset_sec=0.0, update=self._tick
         )
@@ -747,14 +755,36 @@ class DeadlineMonitor(LeafSystem):
             x[2] = max(x[2], lateness)
             if lateness > self._period:
                 x[1] += 1
+            k = min(max(int(lateness / self.LATENESS_BIN_S), 0), self._bins - 1)
+            x[5 + k] += 1
         x[0] += 1
         discrete_state.get_mutable_vector(self._stats).SetFromVector(x)
 
     def summary(self, context) -> dict:
-        """``{"planner_periods", "missed_deadlines", "max_lateness_s"}`` so far."""
+        """``{"planner_periods", "missed_deadlines", "missed_deadline_share",
+        "max_lateness_s", "lateness_p50_s", "lateness_p99_s", "lateness_p999_s"}`` so far.
+
+        Percentiles are upper edges of histogram bins (10 us resolution; early
+        ticks count as on time); the first tick, which sets the clocks, is not
+        counted in them.
+        """
         x = context.get_discrete_state(self._stats).value()
-        return {
+        hist = x[5:]
+        n = hist.sum()
+        out = {
             "planner_periods": int(x[0]),
             "missed_deadlines": int(x[1]),
+            "missed_deadline_share": float(x[1] / max(x[0] - 1, 1)),
             "max_lateness_s": float(x[2]),
         }
+        cum = np.cumsum(hist)
+        for name, q in (
+            ("lateness_p50_s", 0.5),
+            ("lateness_p99_s", 0.99),
+            ("lateness_p999_s", 0.999),
+        ):
+            k = int(np.searchsorted(cum, q * n)) if n else 0
+            out[name] = float((k + 1) * self.LATENESS_BIN_S) if n else 0.0
+            if k >= self._bins - 1:  # in the overflow bin: at least the range
+                out[name] = max(float(x[2]), self.LATENESS_MAX_S)
+        return out

@@ -452,6 +452,10 @@ def test_deadline_monitor_counts_late_periods():
     assert out["planner_periods"] in (50, 51)
     assert out["missed_deadlines"] > 25
     assert out["max_lateness_s"] > 0.05
+    # Lateness grows ~2 ms per tick: the median tick is tens of ms late (past the
+    # histogram's 20 ms range), and the percentiles are ordered.
+    assert out["missed_deadline_share"] > 0.5
+    assert 0.01 < out["lateness_p50_s"] <= out["lateness_p99_s"] <= out["max_lateness_s"]
 
 
 # ------------------------------------------------------------------ two processes over udpm
