@@ -165,14 +165,13 @@ def _push_planner_into_limits(plant, q0, params, seconds):
     pos = planner.GetOutputPort("position_command")
     vel = planner.GetOutputPort("velocity_command")
     for k in range(n):
-        # AdvanceTo((k + 1) dT) integrates up to it but leaves the events at that time
-        # for the next call: the commands are those of the update at k dT, and w is
-        # the one the update at (k + 1) dT will read. Stepping exactly one period per
-        # call keeps the integration as simulate runs it.
+        # AdvanceTo((k + 1) dT) leaves the events at that time for the next call: the
+        # state holds what the update at k dT wrote, the commands and the w (the Euler
+        # step of [z, w] happens in that same update) they were computed from.
         sim.AdvanceTo((k + 1) * dT)
         q_d[k] = pos.Eval(ctx)
         qdot_d[k] = vel.Eval(ctx)
-        w_over[k] = ctx.get_continuous_state_vector().CopyToVector()[s:] / params.eta_d
+        w_over[k] = planner.integrals(ctx)[s:] / params.eta_d
     return q_d, qdot_d, w_over
 
 
@@ -184,9 +183,9 @@ def _limit_check(plant, q_d, qdot_d, w_over_eta_d, dT):
     # one addition at |q| <= 3 rad (4e-16) with margin, and is 1e6 times below a clip
     # of even one micro-radian.
     consistent = bool(np.all(np.abs(np.diff(q_d, axis=0) - qdot_d[1:] * dT) <= 1e-12))
-    # The velocity clip did not act: the command is the w / eta_d that the update read
+    # The velocity clip did not act: the command is the w / eta_d of the same update
     # (rounding of one division, 1e-12 rad/s).
-    unclipped = bool(np.all(np.abs(qdot_d[1:] - w_over_eta_d[:-1]) <= 1e-12))
+    unclipped = bool(np.all(np.abs(qdot_d - w_over_eta_d) <= 1e-12))
     return inside, consistent, unclipped
 
 
