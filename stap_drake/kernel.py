@@ -29,12 +29,16 @@ from stap_drake.core import (
     AVOID_SUMMED,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
+    F_DAMPING,
+    F_JOINT_LIMIT_RELAXATION,
     F_JOINT_LIMIT_WEIGHTING,
     F_LAW,
     F_LIMIT_SHAPING,
     F_NULL_SPACE_DAMPING,
     F_S_FUNCTION_ON_OUTPUT,
     G_AVOID_SPEED,
+    G_DAMP_MAX,
+    G_DAMP_SIGMA,
     G_EPSILON,
     G_ETA_D,
     G_ETA_P,
@@ -45,6 +49,7 @@ from stap_drake.core import (
     G_LIMIT_TAU,
     G_PERIOD,
     G_RHO,
+    G_ROW_SCALE,
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
@@ -53,7 +58,10 @@ from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
 
 @njit(cache=True)
 def _dls_apply(J, lambda_sq, winv, r):
-    """``J* r`` for the weighted DLS inverse of ``J`` (N x s), ``winv = 1 / weights`` (s)."""
+    """``J* r`` for the weighted DLS inverse of ``J`` (N x s), ``winv = 1 / weights`` (s).
+
+    ``lambda_sq``: the damping of each row (N), as :func:`stap_drake.laws.dls_inverse`.
+    """
     n, s = J.shape
     A = np.empty((n, n))
     for i in range(n):
@@ -62,7 +70,7 @@ def _dls_apply(J, lambda_sq, winv, r):
             for j in range(s):
                 acc += J[i, j] * winv[j] * J[k, j]
             A[i, k] = acc
-        A[i, i] += lambda_sq
+        A[i, i] += lambda_sq[i]
     # Cholesky A = L L^T (lower triangle, in place), then L L^T y = r.
     for i in range(n):
         for k in range(i + 1):
@@ -94,8 +102,8 @@ def _dls_apply(J, lambda_sq, winv, r):
 
 
 @njit(cache=True)
-def _joint_limit_weights(q, lo, hi):
-    """Mirror of :func:`stap_drake.laws.joint_limit_weights`."""
+def _joint_limit_weights(q, lo, hi, qdot, relax):
+    """Mirror of :func:`stap_drake.laws.joint_limit_weights` (``qdot`` used if ``relax``)."""
     s = q.shape[0]
     out = np.empty(s)
     for i in range(s):
@@ -103,7 +111,66 @@ def _joint_limit_weights(q, lo, hi):
         d_hi = max(hi[i] - q[i], 1e-6 * span)
         d_lo = max(q[i] - lo[i], 1e-6 * span)
         grad = span * span * (d_lo - d_hi) / (4.0 * d_hi * d_hi * d_lo * d_lo)
-        out[i] = 1.0 + min(abs(grad), 1e6)
+        penalty = min(abs(grad), 1e6)
+        if relax and grad * qdot[i] < 0.0:
+            penalty = 0.0
+        out[i] = 1.0 + penalty
+    return out
+
+
+@njit(cache=True)
+def _smallest_eigenvalue(A):
+    """Smallest eigenvalue of a small symmetric matrix (cyclic Jacobi rotations, in place)."""
+    n = A.shape[0]
+    for _sweep in range(50):
+        off = 0.0
+        diag = 0.0
+        for i in range(n):
+            diag += A[i, i] * A[i, i]
+            for k in range(i + 1, n):
+                off += A[i, k] * A[i, k]
+        if off <= 1e-32 * diag or off == 0.0:
+            break
+        for p in range(n - 1):
+            for r in range(p + 1, n):
+                apr = A[p, r]
+                if apr == 0.0:
+                    continue
+                theta = (A[r, r] - A[p, p]) / (2.0 * apr)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(n):
+                    akp, akr = A[k, p], A[k, r]
+                    A[k, p] = c * akp - sn * akr
+                    A[k, r] = sn * akp + c * akr
+                for k in range(n):
+                    apk, ark = A[p, k], A[r, k]
+                    A[p, k] = c * apk - sn * ark
+                    A[r, k] = sn * apk + c * ark
+    smallest = A[0, 0]
+    for i in range(1, n):
+        smallest = min(smallest, A[i, i])
+    return smallest
+
+
+@njit(cache=True)
+def _variable_damping(Js, winv, row_scale, lambda_max_sq, sigma_threshold):
+    """Mirror of :func:`stap_drake.laws.variable_damping` (per-row lambda^2, N)."""
+    n, s = Js.shape
+    A = np.empty((n, n))
+    for i in range(n):
+        for k in range(n):
+            acc = 0.0
+            for j in range(s):
+                acc += Js[i, j] * winv[j] * Js[k, j]
+            A[i, k] = acc / (row_scale[i] * row_scale[k])
+    sigma_sq = max(_smallest_eigenvalue(A), 0.0)
+    ratio = sigma_sq / (sigma_threshold * sigma_threshold)
+    lam = lambda_max_sq * (1.0 - ratio) if ratio < 1.0 else 0.0
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = lam * row_scale[i] * row_scale[i]
     return out
 
 
@@ -139,14 +206,18 @@ def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed)
     if mode == AVOID_NONE:
         return v
     ones = np.ones(s)
+    lam = np.full(m, lambda_sq)
     if mode == AVOID_SUMMED:
         for r in range(0, m, block_rows):
             v += _dls_apply(
-                J_obs[r : r + block_rows], lambda_sq, ones, xdot_obs[r : r + block_rows]
+                J_obs[r : r + block_rows],
+                lam[r : r + block_rows],
+                ones,
+                xdot_obs[r : r + block_rows],
             )
         return v
     if m:
-        v = _dls_apply(J_obs, lambda_sq, ones, xdot_obs)
+        v = _dls_apply(J_obs, lam, ones, xdot_obs)
     nv = _norm(v)
     if nv > 1e-12:
         v *= max_speed * math.tanh(nv / max_speed) / nv
@@ -154,7 +225,7 @@ def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed)
 
 
 @njit(cache=True)
-def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
+def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed):
     """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here."""
     m, s = J_obs.shape
     v = np.zeros(s)
@@ -163,7 +234,7 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
     # N column by column: N e_k = e_k - J* (Js e_k).
     N = np.empty((s, s))
     for k in range(s):
-        col = _dls_apply(Js, lambda_sq, winv, Js[:, k].copy())
+        col = _dls_apply(Js, task_lambda_sq, winv, Js[:, k].copy())
         for j in range(s):
             N[j, k] = (1.0 if j == k else 0.0) - col[j]
     JN = np.zeros((m, s))
@@ -173,7 +244,8 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
             for j in range(s):
                 acc += J_obs[i, j] * N[j, k]
             JN[i, k] = acc
-    y = _dls_apply(JN, lambda_sq, winv, xdot_obs)
+    lam = np.full(m, lambda_sq)
+    y = _dls_apply(JN, lam, winv, xdot_obs)
     for j in range(s):
         acc = 0.0
         for k in range(s):
@@ -194,7 +266,7 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, winv, gamma, max_speed):
     c = _clip(1.0 - dot / denom, 0.0, 1.0) if denom > 0.0 else 0.0
     priority = gamma * c
     if priority > 0.0:
-        v += _dls_apply(J_obs, lambda_sq, winv, xdot_obs - achieved)
+        v += _dls_apply(J_obs, lam, winv, xdot_obs - achieved)
         nv = _norm(v)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
@@ -243,13 +315,19 @@ def plan_core_into(
             jq += J[i, j] * qdot[j]
         alpha[i] = eta_p * S[i] * e[i] + eta_d * S[i] * (xdot_t[i] - jq)
     if flags[F_JOINT_LIMIT_WEIGHTING]:
-        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi)
+        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, qdot, flags[F_JOINT_LIMIT_RELAXATION])
     else:
         winv = np.ones(s)
+    if flags[F_DAMPING]:
+        task_lambda_sq = _variable_damping(
+            Js, winv, gains[G_ROW_SCALE : G_ROW_SCALE + n], gains[G_DAMP_MAX], gains[G_DAMP_SIGMA]
+        )
+    else:
+        task_lambda_sq = np.full(n, lambda_sq)
 
     if flags[F_AVOIDANCE] == AVOID_PASSING:
         v, gamma = _passing_velocity(
-            J_obs, xdot_obs, lambda_sq, Js, winv, gamma, gains[G_AVOID_SPEED]
+            J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, gains[G_AVOID_SPEED]
         )
     else:
         v = _avoidance_velocity(
@@ -271,7 +349,7 @@ def plan_core_into(
         for j in range(s):
             acc += Js[i, j] * null_term[j]
         r[i] -= acc
-    beta = null_term + (1.0 - gamma) * _dls_apply(Js, lambda_sq, winv, r)
+    beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
 
     total = _norm(alpha) + _norm(v)
     varrho = total / (eta_d * (total + gains[G_EPSILON]))

@@ -304,10 +304,9 @@ class StapPlanner(LeafSystem):
         self._row_scale = task.row_scale(reach)
         if params.backend not in BACKENDS:
             raise ValueError(f"planner.backend: {params.backend!r} is not one of {BACKENDS}")
-        # The compiled kernel mirrors the reference core; variable damping and the
-        # joint-limit relaxation run on the reference until the kernel has them.
-        needs_reference = params.damping != "constant" or params.joint_limit_relaxation
-        self._core = _core_function("reference" if needs_reference else params.backend)
+        # The compiled kernel mirrors the reference core, every option included
+        # (tests/test_kernel.py).
+        self._core = _core_function(params.backend)
         if avoidance is None or num_obstacles == 0:
             mode, block = core.AVOID_NONE, 2
         else:

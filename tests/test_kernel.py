@@ -11,7 +11,9 @@ kernel solves the damped N x N system by Cholesky instead of inverting it),
 so they differ by rounding amplified by the conditioning of that system,
 ``cond(A) <= (||J||^2 + lambda^2) / lambda^2``. Each comparison allows
 ``1e3 * eps * cond(A)`` relative to the size of the reference value
-(``eps`` = 2.2e-16), floored at 1e-9; on fig8's inputs the observed
+(``eps`` = 2.2e-16; ``cond(A)`` of the actual damped matrix, so variable
+damping that vanishes away from singularities is covered), floored at
+1e-9; on fig8's inputs the observed
 differences are ~1e-15 relative. Downstream of ``beta`` the law takes
 ``sqrt(|beta|)`` and ``sign(beta)``, which amplify rounding without bound
 where ``beta`` crosses zero: those joints are compared only where
@@ -31,16 +33,20 @@ EPS = np.finfo(float).eps
 FIELDS = ("alpha", "beta", "u", "v", "varrho", "zdot", "wdot", "qdot_cmd")
 
 
-def _params(law, form, avoidance_form, weighting, lambda_sq):
+def _params(law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n):
     p = PlannerParams(law=law, form=form, avoidance_form=avoidance_form)
     p.joint_limit_weighting = weighting
+    p.joint_limit_relaxation = relaxation
     p.lambda_sq = lambda_sq
+    p.damping = damping
     mode = {
         "robust": core.AVOID_STACKED,
         "literal": core.AVOID_SUMMED,
         "passing": core.AVOID_PASSING,
     }[avoidance_form]
-    return p, core.pack_params(p, p.resolved(), mode, 2)
+    # Task units per unit-free unit: a 0.45 m reach in mm on length rows, 1 on angles.
+    row_scale = np.where(np.arange(n) % 3 == 2, 1.0, 450.0)
+    return p, core.pack_params(p, p.resolved(), mode, 2, row_scale=row_scale)
 
 
 @st.composite
@@ -55,7 +61,11 @@ def inputs(draw):
     avoidance_form = draw(st.sampled_from(["robust", "literal", "passing"]))
     weighting = draw(st.booleans())
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
-    p, (gains, flags) = _params(law, form, avoidance_form, weighting, lambda_sq)
+    damping = draw(st.sampled_from(["constant", "variable"]))
+    relaxation = draw(st.booleans())
+    p, (gains, flags) = _params(
+        law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n
+    )
 
     q_lo = -rng.uniform(0.5, 3.0, s)
     q_hi = rng.uniform(0.5, 3.0, s)
@@ -100,9 +110,21 @@ def inputs(draw):
 
 
 def _tolerance(args, lambda_sq):
-    J, S, J_obs = args[1], args[3], args[13]
-    norm_sq = np.linalg.norm(S[:, None] * J, 2) ** 2
-    cond = (norm_sq + lambda_sq) / lambda_sq
+    """``1e3 eps cond(A)`` of the damped systems the core solves (task and avoidance)."""
+    J, S, q, qdot, q_lo, q_hi, J_obs = (args[i] for i in (1, 3, 4, 5, 9, 10, 13))
+    gains, flags = args[-2], args[-1]
+    Js = S[:, None] * J
+    weights = np.ones(q.size)
+    if flags[core.F_JOINT_LIMIT_WEIGHTING]:
+        relax = qdot if flags[core.F_JOINT_LIMIT_RELAXATION] else None
+        weights = laws.joint_limit_weights(q, q_lo, q_hi, relax)
+    lam = np.full(Js.shape[0], lambda_sq)
+    if flags[core.F_DAMPING]:
+        row_scale = gains[core.G_ROW_SCALE : core.G_ROW_SCALE + Js.shape[0]]
+        lam = laws.variable_damping(
+            Js, weights, row_scale, gains[core.G_DAMP_MAX], gains[core.G_DAMP_SIGMA]
+        )
+    cond = np.linalg.cond(Js @ (Js.T / weights[:, None]) + np.diag(lam))
     if J_obs.shape[0]:
         cond = max(cond, (np.linalg.norm(J_obs, 2) ** 2 + lambda_sq) / lambda_sq)
     return max(1e3 * EPS * cond, 1e-9)
