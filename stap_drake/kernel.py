@@ -493,3 +493,44 @@ class PlanCore:
             self._out = np.empty(n + 6 * s + 1)
         plan_core_into(*args, self._out)
         return split_output(self._out.copy(), n, s)
+
+
+def warm_up() -> None:
+    """Compiles (or loads from the cache) :func:`plan_core_into` now, not in the first period.
+
+    A real-time loop must not pay the one-time cost (seconds to compile, a
+    fraction of a second to load the cache) inside its first deadline.
+    """
+    from stap_drake.core import AVOID_NONE, NUM_FLAGS, NUM_GAINS
+
+    s, n = 2, 2
+    gains = np.ones(NUM_GAINS)
+    flags = np.zeros(NUM_FLAGS, dtype=np.int64)
+    flags[F_AVOIDANCE] = AVOID_NONE
+    v = np.zeros(s)
+    # The planner passes z, w and q_d as read-only views of its Context (another
+    # numba signature than writable arrays): compile both.
+    frozen = np.zeros(s)
+    frozen.setflags(write=False)
+    for state in (v, frozen):
+        plan_core_into(
+            np.zeros(n),
+            np.ones((n, s)),
+            np.zeros(n),
+            np.ones(n),
+            v,
+            v,
+            state,
+            state,
+            state,
+            -np.ones(s),
+            np.ones(s),
+            np.ones(s),
+            np.ones(s),
+            np.zeros((0, s)),
+            np.zeros(0),
+            0.0,
+            gains,
+            flags,
+            np.empty(n + 6 * s + 1),
+        )

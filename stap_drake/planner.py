@@ -198,6 +198,7 @@ def _core_function(backend: str):
     if backend == "compiled":
         from stap_drake import kernel
 
+        kernel.warm_up()
         return kernel.PlanCore()
     return core.plan_core
 
