@@ -2,7 +2,7 @@
 
 One command, one process::
 
-    python benchmarks/run.py [--smoke] [--out DIR]
+    python benchmarks/run.py [--smoke] [--out DIR] [--lcm-seconds S]
 
 writes ``results.json``, ``results.md``, ``scaling.png`` and, per closed-loop
 scenario, ``<name>.prof`` (cProfile) and ``<name>_profile.txt`` into ``DIR``
@@ -258,27 +258,35 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
         out["avoidance_compute"] = time_calls(
             lambda: case.avoidance.compute(case.q, obstacles), n, warmup
         )
+        model = case.avoidance._model
+        reach = case.avoidance._reach
+        out["clearance_query"] = time_calls(
+            lambda: model.closest_points(case.q, obstacles, reach), n, warmup
+        )
+        out["clearance_query_full"] = time_calls(
+            lambda: model.closest_points_full(case.q, obstacles, reach), n, warmup
+        )
     return out
 
 
 def bench_breakdown(n: int, warmup: int) -> dict:
     """Cost of the pieces of one step (7 joints, no obstacles)."""
-    from stap_drake import laws
+    from stap_drake import core, kernel
 
     case = PlannerCase(7, 0)
     p = case.planner
     task = p.task
     x, J = task.pose_and_jacobian(case.q)
-    Js = task.S[:, None] * J[task.rows]
-    w = laws.joint_limit_weights(case.q, p._q_lo, p._q_hi)
+    tb = task.evaluate(case.q, case.x_r, np.zeros_like(case.x_r))
+    s = case.s
+    args = (tb.e, tb.J, tb.xdot_r, tb.S, case.q, case.qdot, *np.split(case.zw, 2))
+    args += (case.q, p._q_lo, p._q_hi, p._v_max, p._a_max, np.zeros((0, s)), np.zeros(0), 0.0)
+    args += (p._gains, p._flags)
     parts = {
         "kinematics (Drake pose + Jacobian)": lambda: task.pose_and_jacobian(case.q),
         "pose error": lambda: task.full_error(case.x_r, x),
-        "joint-limit weights": lambda: laws.joint_limit_weights(case.q, p._q_lo, p._q_hi),
-        "DLS inverse": lambda: laws.dls_inverse(Js, 0.01, w),
-        "acceleration bounds": lambda: laws.acceleration_bounds(
-            case.q, case.qdot, p._q_lo, p._q_hi, p._v_max, p._a_max, 0.05
-        ),
+        "numeric core, compiled kernel": lambda: kernel.plan_core(*args),
+        "numeric core, numpy reference": lambda: core.plan_core(*args),
         "framework: read inputs and state": lambda: (
             p._measured.Eval(case.context),
             p.integrals(case.context),
@@ -316,6 +324,7 @@ def hardware_step_cost(scenario, seconds: float) -> float:
 def _profile_shares(stats: pstats.Stats, total_s: float, hardware_s: float) -> dict:
     """Splits profiled wall time by who was called from the framework."""
     planner_fns = ("_update", "DoCalcTimeDerivatives", "_calc_diagnostics", "_initialize")
+    # (the last two exist only before the one-evaluation planner; the same list serves both)
     source_fns = ("_calc_pose", "_calc_velocity", "_calc_obstacles")
     planner = source = 0.0
     for (filename, _, name), (_, _, _, cum, _) in stats.stats.items():
@@ -356,6 +365,13 @@ def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_perio
             "null_space_drift_rad": summary.get("null_space_drift_rad"),
         }
     result["runs"] = runs
+    # The simulated arm alone (fixed commands), measured right after, in the same process.
+    arm_alone = scenario.duration_s / (
+        hardware_step_cost(scenario, min(scenario.duration_s, 5.0)) * scenario.duration_s
+    )
+    result["arm_alone_real_time_factor"] = arm_alone
+    for run_ in runs.values():
+        run_["ratio_to_arm_alone"] = run_["real_time_factor"] / arm_alone
 
     # Profile (slower than the timed run; only the shares are used).
     prof = cProfile.Profile()
@@ -382,6 +398,132 @@ def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_perio
         + text_out.getvalue()
     )
     return result
+
+
+def _loopback_multicast(url: str) -> bool:
+    from pydrake.lcm import DrakeLcm
+
+    lcm = DrakeLcm(url)
+    got = []
+    lcm.Subscribe("PROBE", got.append)
+    for _ in range(20):
+        lcm.Publish("PROBE", b"probe")
+        lcm.HandleSubscriptions(50)
+        if got:
+            return True
+    return False
+
+
+#: Status faults of the "with faults" LCM run (arm-driver options): lost, doubled and
+#: reordered messages, a 5 ms delay on every message, a 0.3 s pause and NaN positions.
+LCM_FAULTS = ("--drop", "0.1", "--duplicate", "0.05", "--reorder", "0.05", "--delay-s", "0.005")
+
+
+def bench_lcm(duration_s: float, faults: bool) -> dict:
+    """fig8 over LCM at 1 kHz, real time, against ``arm-driver`` in a second process."""
+    import uuid
+
+    from stap_drake.hardware_lcm import make_lcm_run_hooks
+    from stap_drake.simulate import run_scenario
+
+    port = 21000 + os.getpid() % 2000 * 2 + int(faults)
+    url = f"udpm://239.255.76.67:{port}?ttl=0"
+    if not _loopback_multicast(url):
+        return {"skipped": "LCM multicast does not loop back here (ip route 239.0.0.0/8 dev lo)"}
+    suffix = uuid.uuid4().hex[:8]
+    cmd_ch, st_ch = f"IIWA_COMMAND_{suffix}", f"IIWA_STATUS_{suffix}"
+    text = (
+        f"{{duration_s: {duration_s}, hardware: !LcmHardware {{lcm_url: '{url}', "
+        f"command_channel: {cmd_ch}, status_channel: {st_ch}}}}}"
+    )
+    scenario = load_scenario(FIG8, scenario_text=text)
+    lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
+    extra = list(LCM_FAULTS) if faults else []
+    if faults:
+        extra += ["--pause", f"{0.3 * duration_s}", "0.3", "--nan", f"{0.6 * duration_s}", "0.1"]
+    drivers = []
+
+    def before_start(built, context):
+        env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        q0 = [str(v) for v in scenario.q0_deg]
+        drivers.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "stap_drake.arm_driver", "--lcm-url", url]
+                + ["--command-channel", cmd_ch, "--status-channel", st_ch]
+                + ["--duration", str(duration_s + 30.0), "--q0-deg", *q0, *extra],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+                cwd=REPO,
+            )
+        )
+        wait_and_seed(built, context)
+
+    try:
+        summary = run_scenario(
+            scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
+        )
+    finally:
+        for d in drivers:
+            d.terminate()
+            try:
+                d.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                d.kill()
+                d.communicate()
+    keys = (
+        "planner_periods",
+        "missed_deadlines",
+        "missed_deadline_share",
+        "max_lateness_s",
+        "lateness_p50_s",
+        "lateness_p99_s",
+        "lateness_p999_s",
+        "stale_time_s",
+        "rejected_messages",
+        "status_age_p99_s",
+    )
+    out = {k: summary.get(k) for k in keys}
+    out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
+    return out
+
+
+_COMPILE_PROBE = """
+import time
+from stap_drake.hardware import make_controller_plant
+plant = make_controller_plant()
+t0 = time.perf_counter()
+from stap_drake.planner import PlannerParams, StapPlanner
+StapPlanner(plant, PlannerParams(backend="{backend}"))
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_compile() -> dict:
+    """Planner construction in fresh processes: compiled backend with an empty numba cache
+    (first run: compiles), again (cached), and the numpy reference (no numba)."""
+    import tempfile
+
+    def probe(backend, cache_dir):
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        code = _COMPILE_PROBE.format(backend=backend)
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        )
+        return float(proc.stdout.strip().splitlines()[-1])
+
+    with tempfile.TemporaryDirectory() as cache:
+        first = probe("compiled", cache)
+        second = probe("compiled", cache)
+        reference = probe("reference", cache)
+    return {
+        "first_run_compile_s": first,
+        "cached_start_s": second,
+        "reference_start_s": reference,
+        "cached_start_added_s": second - reference,
+    }
 
 
 def bench_scaling(joints, obstacles, n: int, warmup: int) -> list[dict]:
@@ -445,61 +587,88 @@ def _fmt(stats) -> str:
 
 def write_markdown(res: dict, path: Path):
     m = res["machine"]
+    h = res["headline"]
+    c = res["compile"]
     lines = [
         "# Benchmark results",
         "",
         f"Machine: {m.get('Model name', '?')}, {m.get('CPU(s)', '?')} CPUs; "
-        f"Python {m['python']}, Drake {m['drake']}."
+        f"Python {m['python']}, Drake {m['drake']}; 1-min load average at the start "
+        f"{m['load_average_1min']:.1f}."
         + (" **Smoke run: timings are meaningless.**" if res["smoke"] else ""),
         "",
-        "## Per call (µs)",
+        "## Headline",
         "",
-        "| what | median | p99 | max |",
-        "|---|---|---|---|",
+        f"- **Ratio planner step / Drake diff IK (median, 0 obstacles): {h['ratio_median']:.2f}**"
+        f" (goal <= 0.3); floor (Drake pose + Jacobian alone): {h['floor_ratio_median']:.2f}.",
+        f"- Planner step p50 / p99 / max: {h['planner_median_us']:.1f} / "
+        f"{h['planner_p99_us']:.1f} / {h['planner_max_us']:.1f} µs (goal p99 <= 100 µs).",
+        f"- Ratio with 1 / 4 / 16 obstacles: {h['ratio_1_obstacle_median']:.2f} / "
+        f"**{h['ratio_4_obstacles_median']:.2f}** / {h['ratio_16_obstacles_median']:.2f}"
+        " (goal with 4: <= 1).",
+        f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
+        f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
+        f"numpy reference (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
     ]
+    for name, r in res["closed_loop"].items():
+        for label, run_ in r.get("runs", {}).items():
+            lines.append(
+                f"- {name} closed loop ({r['duration_s']} s, {label}): real-time factor "
+                f"**{run_['real_time_factor']:.2f}**, **{run_['ratio_to_arm_alone']:.2f}** of the "
+                f"simulated arm alone ({r['arm_alone_real_time_factor']:.2f}x)."
+            )
+    for label, r in res["lcm"].items():
+        if "skipped" in r:
+            lines.append(f"- LCM {label}: skipped ({r['skipped']}).")
+            continue
+        lines.append(
+            f"- LCM at 1 kHz vs arm-driver, {r['duration_s']:.0f} s real time, {label}: "
+            f"missed **{100 * r['missed_deadline_share']:.3f}%** "
+            f"({r['missed_deadlines']} of {r['planner_periods']}); lateness p50 / p99 / max "
+            f"{1e3 * r['lateness_p50_s']:.2f} / **{1e3 * r['lateness_p99_s']:.2f}** / "
+            f"{1e3 * r['max_lateness_s']:.2f} ms (faults: {r['faults']})."
+        )
+    lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
     for k, r in res["step"].items():
         lines.append(f"| planner step, sta_tanh, {k} obstacles | {_fmt(r['planner_step'])} |")
-        maths = _fmt(r["planner_maths"])
-        lines.append(f"| planner maths (no framework), {k} obstacles | {maths} |")
-        if "avoidance_compute" in r:
-            lines.append(f"| avoidance.compute, {k} obstacles | {_fmt(r['avoidance_compute'])} |")
+        lines.append(
+            f"| planner maths (no framework), {k} obstacles | {_fmt(r['planner_maths'])} |"
+        )
+        for key, what in (
+            ("avoidance_compute", "avoidance.compute"),
+            ("clearance_query", "ClearanceModel.closest_points (culled)"),
+            ("clearance_query_full", "ClearanceModel.closest_points_full"),
+        ):
+            if key in r:
+                lines.append(f"| {what}, {k} obstacles | {_fmt(r[key])} |")
     lines.append(f"| Drake DoDifferentialInverseKinematics | {_fmt(res['drake_diffik'])} |")
-    h = res["headline"]
     lines += [
         "",
-        f"**Ratio planner step / Drake diff IK (median, 0 obstacles): {h['ratio_median']:.2f}**; "
-        f"planner step p99 {h['planner_p99_us']:.1f} µs.",
-        "",
-        "## Where one step goes (7 joints, 0 obstacles, µs median)",
+        "## Where one step goes (7 joints, 0 obstacles)",
         "",
         "| piece | median | p99 | max |",
         "|---|---|---|---|",
     ]
     for name, r in res["breakdown"].items():
         lines.append(f"| {name} | {_fmt(r)} |")
-    lines += ["", "## Closed loop", ""]
+    lines += ["", "## Closed-loop profiles", ""]
     for name, r in res["closed_loop"].items():
         if "skipped" in r:
             lines.append(f"- {name}: skipped ({r['skipped']})")
             continue
-        for label, run in r["runs"].items():
-            lines.append(
-                f"- {name} ({r['duration_s']} s, {label}): real-time factor "
-                f"**{run['real_time_factor']:.2f}**"
-            )
         prof = r["profile"]
         shares = ", ".join(f"{k} {100 * v:.0f}%" for k, v in prof["shares"].items())
-        lines.append(
-            f"  - profile shares: {shares}; the simulated arm alone runs at "
-            f"{prof['hardware_alone_real_time_factor']:.1f}x real time (`{prof['file']}`)"
-        )
-    lines += [
-        "",
-        "## Scaling (planner step, median µs)",
-        "",
-        "![scaling](scaling.png)",
-        "",
-    ]
+        lines.append(f"- {name} (`{prof['file']}`): {shares}")
+        if "profile_before" in r:
+            b = r["profile_before"]
+            shares = ", ".join(f"{k} {100 * v:.0f}%" for k, v in b["profile"]["shares"].items())
+            rtf = ", ".join(f"{k} {v['real_time_factor']:.2f}x" for k, v in b["runs"].items())
+            lines.append(
+                f"- {name} before (`{b['profile']['file']}`, the pre-kernel planner, recorded "
+                f"{b.get('recorded', '?')}, load {b['machine']['load_average_1min']:.1f}): "
+                f"{shares}; real-time factor then {rtf}"
+            )
+    lines += ["", "## Scaling (planner step, median µs)", "", "![scaling](scaling.png)", ""]
     obstacles = sorted({r["obstacles"] for r in res["scaling"]})
     lines.append("| joints | " + " | ".join(f"{k} obs" for k in obstacles) + " |")
     lines.append("|---" * (len(obstacles) + 1) + "|")
@@ -525,20 +694,33 @@ def _check_finite(obj, where="results"):
         raise ValueError(f"{where} is not finite: {obj}")
 
 
-def run(out: Path, smoke: bool) -> dict:
+def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    n, warmup = (20, 5) if smoke else (5000, 500)
+    n, warmup = (20, 5) if smoke else (3000, 300)
     res = {"smoke": smoke, "machine": machine()}
-    res["step"] = {str(k): bench_step(k, n, warmup) for k in (0, 1, 4)}
+    res["compile"] = bench_compile()
+    res["step"] = {}
+    for k in (0, 1, 4, 16):
+        m = n if k < 16 else max(n // 5, 10)
+        res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
     res["breakdown"] = bench_breakdown(n, warmup)
     res["drake_diffik"] = bench_diffik(n, warmup)
     step0 = res["step"]["0"]["planner_step"]
+    dik = res["drake_diffik"]
+    kin = res["breakdown"]["kinematics (Drake pose + Jacobian)"]
     res["headline"] = {
-        "ratio_median": step0["median_us"] / res["drake_diffik"]["median_us"],
-        "ratio_p99": step0["p99_us"] / res["drake_diffik"]["p99_us"],
+        "ratio_median": step0["median_us"] / dik["median_us"],
+        "ratio_p99": step0["p99_us"] / dik["p99_us"],
+        "floor_ratio_median": kin["median_us"] / dik["median_us"],
+        "ratio_1_obstacle_median": res["step"]["1"]["planner_step"]["median_us"] / dik["median_us"],
+        "ratio_4_obstacles_median": res["step"]["4"]["planner_step"]["median_us"]
+        / dik["median_us"],
+        "ratio_16_obstacles_median": res["step"]["16"]["planner_step"]["median_us"]
+        / dik["median_us"],
         "planner_median_us": step0["median_us"],
         "planner_p99_us": step0["p99_us"],
-        "diffik_median_us": res["drake_diffik"]["median_us"],
+        "planner_max_us": step0["max_us"],
+        "diffik_median_us": dik["median_us"],
     }
     res["closed_loop"] = {}
     for path in (FIG8, FIG11):
@@ -548,9 +730,16 @@ def run(out: Path, smoke: bool) -> dict:
         res["closed_loop"][path.stem] = bench_closed_loop(
             path, out, 0.2 if smoke else None, log_period_s=0.01
         )
+    before = Path(__file__).resolve().parent / "fig8_before.json"
+    if before.is_file() and "fig8" in res["closed_loop"]:
+        res["closed_loop"]["fig8"]["profile_before"] = json.loads(before.read_text())
+    res["lcm"] = {
+        "no_faults": bench_lcm(lcm_seconds, faults=False),
+        "status_faults": bench_lcm(lcm_seconds, faults=True),
+    }
     joints = (7, 14) if smoke else (7, 14, 28, 56)
     obstacles = (0, 1) if smoke else (0, 1, 2, 4, 8, 16)
-    res["scaling"] = bench_scaling(joints, obstacles, max(n // 5, 10), max(warmup // 5, 2))
+    res["scaling"] = bench_scaling(joints, obstacles, max(n // 10, 10), max(warmup // 10, 2))
     plot_scaling(res["scaling"], out / "scaling.png")
     _check_finite(res)
     (out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
@@ -562,16 +751,35 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="a few iterations (CI)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent), help="output folder")
+    ap.add_argument(
+        "--lcm-seconds",
+        type=float,
+        default=None,
+        help="length of each real-time LCM run (default 60 s; 2 s with --smoke)",
+    )
     args = ap.parse_args(argv)
-    res = run(Path(args.out), args.smoke)
+    lcm_seconds = args.lcm_seconds if args.lcm_seconds else (2.0 if args.smoke else 60.0)
+    res = run(Path(args.out), args.smoke, lcm_seconds)
     h = res["headline"]
     print(
         f"planner step {h['planner_median_us']:.1f} µs median, p99 {h['planner_p99_us']:.1f} µs;"
         f" Drake diff IK {h['diffik_median_us']:.1f} µs; ratio {h['ratio_median']:.2f}"
+        f" (floor {h['floor_ratio_median']:.2f}; 4 obstacles {h['ratio_4_obstacles_median']:.2f})"
     )
+    for label, r in res["lcm"].items():
+        if "skipped" in r:
+            print(f"LCM {label}: skipped ({r['skipped']})")
+        else:
+            print(
+                f"LCM {label}: missed {100 * r['missed_deadline_share']:.2f}% of"
+                f" {r['planner_periods']} periods, lateness p99 {1e3 * r['lateness_p99_s']:.2f} ms"
+            )
     for name, r in res["closed_loop"].items():
         for label, run_ in r.get("runs", {}).items():
-            print(f"{name} {label}: real-time factor {run_['real_time_factor']:.2f}")
+            print(
+                f"{name} {label}: real-time factor {run_['real_time_factor']:.2f}"
+                f" ({run_['ratio_to_arm_alone']:.2f} of the arm alone)"
+            )
     return 0
 
 

@@ -51,7 +51,7 @@ def test_writes_every_artefact(smoke):
 def test_results_have_expected_keys_and_finite_positive_timings(smoke):
     _, res = smoke
     assert res["smoke"] is True
-    assert set(res["step"]) == {"0", "1", "4"}
+    assert set(res["step"]) == {"0", "1", "4", "16"}
     for k, r in res["step"].items():
         _check_timing(r["planner_step"], f"step[{k}].planner_step")
         _check_timing(r["planner_maths"], f"step[{k}].planner_maths")
@@ -59,12 +59,30 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
     for name, r in res["breakdown"].items():
         _check_timing(r, f"breakdown[{name}]")
     h = res["headline"]
-    for key in ("ratio_median", "planner_median_us", "planner_p99_us", "diffik_median_us"):
+    for key in (
+        "ratio_median",
+        "floor_ratio_median",
+        "ratio_4_obstacles_median",
+        "planner_median_us",
+        "planner_p99_us",
+        "diffik_median_us",
+    ):
         assert math.isfinite(h[key]) and h[key] > 0.0, key
+    assert any("ratio" in key for key in h)
+    for key in ("first_run_compile_s", "cached_start_s", "reference_start_s"):
+        assert res["compile"][key] > 0.0, key
     fig8 = res["closed_loop"]["fig8"]
     assert fig8["runs"], "no closed-loop run"
+    assert fig8["arm_alone_real_time_factor"] > 0.0
     for run in fig8["runs"].values():
         assert math.isfinite(run["real_time_factor"]) and run["real_time_factor"] > 0.0
+        assert run["ratio_to_arm_alone"] > 0.0
+    # The LCM runs ran (or say why not: no loopback multicast on this host).
+    for label in ("no_faults", "status_faults"):
+        r = res["lcm"][label]
+        if "skipped" not in r:
+            assert r["planner_periods"] > 0 and 0.0 <= r["missed_deadline_share"] <= 1.0, label
+            assert 0.0 <= r["lateness_p50_s"] <= r["lateness_p99_s"], label
     shares = fig8["profile"]["shares"]
     assert all(0.0 <= v <= 1.0 for v in shares.values())
     assert res["scaling"], "no scaling rows"
