@@ -152,7 +152,8 @@ def _run(name, spec, venv_python):
         )
         dt = time.perf_counter() - t0
     if proc.returncode == 1:
-        return "killed", dt
+        failed = [ln for ln in proc.stdout.splitlines() if ln.startswith(("FAILED", "ERROR"))]
+        return f"killed by {failed[0].split(' ')[1] if failed else '?'}", dt
     if proc.returncode == 0:
         return "SURVIVED", dt
     return f"error (pytest exit {proc.returncode}): {proc.stdout[-300:]}", dt
@@ -166,8 +167,8 @@ def main(argv=None):
     results = {}
     for name in names:
         results[name], dt = _run(name, MUTANTS[name], sys.executable)
-        print(f"{results[name]:>9}  {name}  ({dt:.0f} s)", flush=True)
-    killed = sum(r == "killed" for r in results.values())
+        print(f"{name}: {results[name]} ({dt:.0f} s)", flush=True)
+    killed = sum(r.startswith("killed") for r in results.values())
     print(f"kill rate: {killed}/{len(results)}")
     return 0 if killed == len(results) else 1
 
