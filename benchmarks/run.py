@@ -184,7 +184,8 @@ class PlannerCase:
         p.ExecuteInitializationEvents(self.context)
         # Mid-motion integrals, so that the law does real work.
         self.zw = np.r_[np.full(s, 0.01), np.full(s, 0.002)]
-        self.context.SetDiscreteState(2, np.r_[self.zw, MODE_PLANNING, 0.0])
+        self.context.SetContinuousState(self.zw)
+        self.context.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
         self._state = self.context.Clone().get_mutable_state()
 
     def nudge(self, i: int):

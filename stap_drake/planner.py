@@ -1,28 +1,36 @@
 """The STAP planner as a Drake LeafSystem.
 
-State (all of it discrete, in the Context), updated by one periodic event
-every ``period_s``, which evaluates the method's maths exactly once:
+State, by kind (all of it in the Context):
 
-- ``q_d`` and ``qdot_d`` (s each), published through state output ports
-  (``position_command``, ``velocity_command``), so the commands have no
-  direct feedthrough from the measured state;
-- ``integrals`` ``[z, w, mode, fresh]`` (2s + 2): ``z`` integrates the
-  switching term of the super-twisting law, ``w`` integrates ``u``
-  (eqs. 11-12), both by explicit Euler over one period (as on a controller);
-  ``mode``: 0 = not yet seeded (waiting for a first valid status),
-  1 = planning, 2 = holding (stale or invalid status/inputs); ``fresh`` = 1
-  right after a seed or a resume (nothing planned yet to integrate);
-- ``diagnostics`` (``DiagnosticsLayout``): what that one evaluation found,
-  held until the next period and published through a state output port, so
-  a logger reads it without evaluating anything.
+- continuous ``[z, w]`` (2s): ``z`` integrates the switching term of the
+  super-twisting law, ``w`` integrates ``u`` (eqs. 11-12);
+- discrete ``q_d`` and ``qdot_d`` (s each), updated every ``period_s`` by
+  eq. 14 and published through state output ports (``position_command``,
+  ``velocity_command``), so the commands have no direct feedthrough from the
+  measured state;
+- discrete ``held`` ``[zdot, wdot, mode, fresh]`` (2s + 2): the derivatives
+  of ``[z, w]`` that the period's one evaluation of the maths found, held
+  over the period (``DoCalcTimeDerivatives`` returns them, as a controller
+  holds its computed rates between samples); ``mode``: 0 = not yet seeded
+  (waiting for a first valid status), 1 = planning, 2 = holding (stale or
+  invalid status/inputs); ``fresh`` = 1 right after a seed or a resume
+  (nothing planned yet to integrate);
+- discrete ``diagnostics`` (``DiagnosticsLayout``): what that one evaluation
+  found, published through a state output port, so a logger reads it
+  without evaluating anything.
 
-At ``t_k`` the update reads the bus sample taken at ``t_(k-1)``, when
-``q_d`` took its current value. One evaluation of the maths on them gives
-the derivatives of ``[z, w]`` over the last period (their Euler step to
-``t_k``); from the new ``w`` come the commands the arm follows from ``t_k``.
-The update is unrestricted, so Drake applies it before the plant's and the
-bus's discrete updates of the same instant, and the loop's timing is that of
-a continuous ``[z, w]`` integrated by explicit Euler at the planner period.
+One periodic (unrestricted) update every ``period_s`` evaluates the method's
+maths exactly once. At ``t_k`` it reads the bus sample taken at ``t_(k-1)``,
+when ``q_d`` took its current value, and the continuous ``[z, w](t_k)``. The
+evaluation gives ``[zdot, wdot]``, held for ``[t_k, t_(k+1)]``; the
+simulator's integrator carries ``[z, w]`` to ``t_(k+1)`` with them (exact for
+any scheme, the rates being constant over the period). The commands for that
+period come from the value the integral reaches at its end,
+``w(t_(k+1)) = w(t_k) + period * wdot``: ``qdot_d = w(t_(k+1)) / eta_d`` and
+``q_d + period * qdot_d`` (the semi-implicit Euler step that
+:func:`laws.acceleration_bounds` is derived for). The update is unrestricted,
+so Drake applies it before the plant's and the bus's discrete updates of the
+same instant.
 
 Two forms are selectable (``PlannerParams.form``):
 
@@ -326,8 +334,11 @@ class StapPlanner(LeafSystem):
 
         self._q_d = self.DeclareDiscreteState(s)
         self._qdot_d = self.DeclareDiscreteState(s)
-        # [z (s), w (s), mode, fresh]; fresh = 1: seeded or resumed, no step to integrate yet.
-        self._integrals = self.DeclareDiscreteState(2 * s + 2)
+        # [z, w]: the two integrals of the law (eqs. 11-12), continuous.
+        self.DeclareContinuousState(2 * s)
+        # [zdot (s), wdot (s), mode, fresh]: the rates of [z, w] held over the period;
+        # fresh = 1: seeded or resumed, no step to integrate yet.
+        self._held = self.DeclareDiscreteState(2 * s + 2)
         self._diag = self.DeclareDiscreteState(self.layout.size)
 
         self.DeclareStateOutputPort("position_command", self._q_d)
@@ -342,12 +353,12 @@ class StapPlanner(LeafSystem):
 
     # ---------------------------------------------------------------- maths
     def integrals(self, context) -> np.ndarray:
-        """``[z, w]`` (2s) of ``context``."""
-        return context.get_discrete_state(self._integrals).get_value()[: 2 * self._s]
+        """``[z, w]`` (2s) of ``context`` (the continuous state)."""
+        return context.get_continuous_state_vector().CopyToVector()
 
     def mode(self, context) -> float:
         """``MODE_UNSEEDED``, ``MODE_PLANNING`` or ``MODE_HOLDING``."""
-        return context.get_discrete_state(self._integrals).get_value()[2 * self._s]
+        return context.get_discrete_state(self._held).get_value()[2 * self._s]
 
     def _inputs_valid(self, context, xs, x_r, xdot_r) -> bool:
         """The status is valid and the measured state and target are finite."""
@@ -444,9 +455,10 @@ class StapPlanner(LeafSystem):
         if q_d is not None:
             state.get_mutable_discrete_state(self._q_d).set_value(q_d)
         state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(s))
-        zw = np.zeros(2 * s + 2)
-        zw[2 * s], zw[2 * s + 1] = mode, 1.0
-        state.get_mutable_discrete_state(self._integrals).set_value(zw)
+        state.get_mutable_continuous_state().SetFromVector(np.zeros(2 * s))
+        held = np.zeros(2 * s + 2)
+        held[2 * s], held[2 * s + 1] = mode, 1.0
+        state.get_mutable_discrete_state(self._held).set_value(held)
         L = self.layout
         d = np.zeros(L.size)
         d[L.slices["position_error_m"]] = np.nan
@@ -457,20 +469,20 @@ class StapPlanner(LeafSystem):
         state.get_mutable_discrete_state(self._diag).set_value(d)
 
     def _update(self, context, state):
-        """One period: the Euler step of the last period's maths, then the new commands.
+        """One period: one evaluation of the maths, its rates held, the new commands.
 
         The bus sample the planner reads at ``t_k`` was taken at ``t_(k-1)``,
         when ``q_d`` took its current value: one evaluation of the maths on
-        them gives the derivatives of ``[z, w]`` over the last period (the
-        Euler step to their values at ``t_k``) and, from the new ``w``, the
-        commands ``qdot_d = w / eta_d`` and ``q_d + period * qdot_d`` that the
+        them and on ``[z, w](t_k)`` gives the rates of ``[z, w]``, held for
+        ``[t_k, t_(k+1)]`` (the integrator carries the continuous state with
+        them) and, from ``w(t_(k+1)) = w(t_k) + period * wdot``, the commands
+        ``qdot_d = w(t_(k+1)) / eta_d`` and ``q_d + period * qdot_d`` that the
         arm follows from ``t_k``. (Forms with ``qdot_d = varrho w`` or
-        ``K beta`` read ``varrho``/``beta`` off the same evaluation: they do
-        not depend on ``[z, w]`` or ``q_d``.)
+        ``K beta`` read ``varrho``/``beta`` off the same evaluation.)
         """
         s, p = self._s, self._p
-        zw = context.get_discrete_state(self._integrals).get_value()
-        mode, fresh = zw[2 * s], zw[2 * s + 1]
+        held = context.get_discrete_state(self._held).get_value()
+        mode, fresh = held[2 * s], held[2 * s + 1]
         xs = self._measured.Eval(context)
         x_r = self._target_pose.Eval(context)
         xdot_r = self._target_vel.Eval(context)
@@ -487,27 +499,30 @@ class StapPlanner(LeafSystem):
             return
         if fresh:
             # Seeded or resumed at the last update: nothing planned yet to integrate;
-            # the commands stay at rest for this period.
-            zw_next = zw.copy()
-            zw_next[2 * s + 1] = 0.0
-            state.get_mutable_discrete_state(self._integrals).set_value(zw_next)
+            # the commands and [z, w] stay at rest for this period.
+            held_next = np.zeros(2 * s + 2)
+            held_next[2 * s] = mode
+            state.get_mutable_discrete_state(self._held).set_value(held_next)
             return
         q_d = context.get_discrete_state(self._q_d).get_value()
         obstacles = self._obstacles.Eval(context) if self._num_obstacles else None
-        z, w = zw[:s], zw[s : 2 * s]
+        zw = context.get_continuous_state_vector().CopyToVector()
+        z, w = zw[:s], zw[s:]
         ev = self.plan(xs[:s], xs[s:], x_r, xdot_r, z, w, q_d, obstacles)
         h = p.period_s
-        zw_next = np.empty(2 * s + 2)
-        zw_next[:s] = z + h * ev.zdot
-        w_next = zw_next[s : 2 * s] = w + h * ev.wdot
-        zw_next[2 * s], zw_next[2 * s + 1] = MODE_PLANNING, 0.0
+        held_next = np.empty(2 * s + 2)
+        held_next[:s] = ev.zdot
+        held_next[s : 2 * s] = ev.wdot
+        held_next[2 * s], held_next[2 * s + 1] = MODE_PLANNING, 0.0
+        # Where the held rates carry the integral by the end of the period.
+        w_next = w + h * ev.wdot
         if p.law == "fixed_proportion":
             qdot = p.fixed_proportion_gain * ev.beta
         elif self._switches["s_function_on_output"]:
             qdot = ev.varrho * w_next
         else:
             qdot = w_next / p.eta_d
-        if not (np.isfinite(zw_next).all() and np.isfinite(qdot).all()):
+        if not (np.isfinite(held_next).all() and np.isfinite(qdot).all()):
             # Never integrate or command a non-finite value: hold at q_d.
             self._start(state, MODE_HOLDING)
             return
@@ -520,8 +535,13 @@ class StapPlanner(LeafSystem):
         q_next = np.minimum(np.maximum(q_d + qdot * h, self._q_lo), self._q_hi)
         state.get_mutable_discrete_state(self._qdot_d).set_value(qdot)
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
-        state.get_mutable_discrete_state(self._integrals).set_value(zw_next)
+        state.get_mutable_discrete_state(self._held).set_value(held_next)
         state.get_mutable_discrete_state(self._diag).set_value(self._diagnostics(ev, w))
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        # The rates the period's evaluation found (zero while seeding or holding).
+        held = context.get_discrete_state(self._held).get_value()
+        derivatives.get_mutable_vector().SetFromVector(held[: 2 * self._s])
 
     def _diagnostics(self, ev: _Eval, w) -> np.ndarray:
         L = self.layout

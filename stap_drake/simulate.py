@@ -61,9 +61,9 @@ def run_scenario(
     if before_start is not None:
         before_start(built, context)
     simulator = Simulator(diagram, context)
-    # Every system here is discrete: the planner advances its integrals by
-    # explicit Euler in its periodic update, as on a controller; the plant and
-    # the bus are discrete. The integrator settings only bind a continuous system.
+    # The planner's integrals [z, w] are continuous, driven by the rates its
+    # periodic update holds over each period: explicit Euler with one step per
+    # planner period integrates them exactly. The plant and the bus are discrete.
     ApplySimulatorConfig(
         SimulatorConfig(
             integration_scheme="explicit_euler",

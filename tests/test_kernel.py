@@ -237,8 +237,8 @@ def test_planner_commands_stay_finite_and_inside_limits(backend):
         planner.GetInputPort("status_valid").FixValue(ctx, [1.0])
         if i == 0:
             planner.ExecuteInitializationEvents(ctx)
-        zw = np.r_[rng.normal(0, 1, s), 0.05 * rng.uniform(-v_max, v_max), MODE_PLANNING, 0.0]
-        ctx.SetDiscreteState(2, zw)
+        ctx.SetContinuousState(np.r_[rng.normal(0, 1, s), 0.05 * rng.uniform(-v_max, v_max)])
+        ctx.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
         planner._update(ctx, state)
         nxt = state.get_discrete_state()
         q_d, qdot_d = nxt.get_vector(0).get_value(), nxt.get_vector(1).get_value()

@@ -72,7 +72,11 @@ def test_planner_port_names_and_sizes(controller_plant, num_obstacles):
         "velocity_command": S,
         "diagnostics": planner.layout.size,
     }
-    # The commands come from discrete state: no direct feedthrough from the measurement.
+    # The integrals are continuous state (2s: z and w); the commands come from discrete
+    # state: no direct feedthrough from the measurement.
+    ctx = planner.CreateDefaultContext()
+    assert ctx.num_continuous_states() == 2 * S
+    assert planner.integrals(ctx).shape == (2 * S,)
     meas = planner.GetInputPort("measured_state").get_index()
     for name in ("position_command", "velocity_command"):
         assert not planner.HasDirectFeedthrough(meas, planner.GetOutputPort(name).get_index())
@@ -172,7 +176,7 @@ def test_planner_holds_while_status_invalid(controller_plant):
         assert layout.get(diag, "mode") == 2.0  # holding
     # The integrals are unwound, so motion resumes from rest.
     np.testing.assert_array_equal(ctx.get_continuous_state_vector().CopyToVector(), 0.0)
-    np.testing.assert_array_equal(planner.integrals(ctx), 0.0)  # [z, w] are discrete state
+    np.testing.assert_array_equal(planner.integrals(ctx), 0.0)  # the continuous [z, w]
 
 
 @pytest.mark.parametrize("bad", ["nan_pose", "inf_pose", "nan_velocity"])
