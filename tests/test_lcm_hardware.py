@@ -310,6 +310,8 @@ def test_check_status_rejects_an_equal_time_stamp():
     reason = check_status(_status(100, q + 0.1), 7, 100)
     assert reason is not None and "does not advance" in reason
     assert "does not advance" in check_status(_status(99, q), 7, 100)
+    # Anything else on the channel is named by its type.
+    assert check_status(5, 7, None) == "unexpected message type int"
 
 
 def test_garbage_on_the_status_channel_does_not_kill_the_process():
