@@ -508,11 +508,12 @@ def warm_up() -> None:
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)
     flags[F_AVOIDANCE] = AVOID_NONE
     v = np.zeros(s)
-    # The planner passes z, w and q_d as read-only views of its Context (another
-    # numba signature than writable arrays): compile both.
+    # The planner passes z, w and q_d as read-only views of its Context: that
+    # signature (numba compiles one per read-only/writable pattern) is the one
+    # to have ready; other callers (tests, benchmarks) load theirs on first use.
     frozen = np.zeros(s)
     frozen.setflags(write=False)
-    for state in (v, frozen):
+    for state in (frozen,):
         plan_core_into(
             np.zeros(n),
             np.ones((n, s)),
