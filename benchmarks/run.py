@@ -194,8 +194,10 @@ class PlannerCase:
         self._measured.FixValue(self.context, np.r_[q, self.qdot])
 
     def step(self):
-        """What the simulator asks of the planner in one period (its one periodic update)."""
+        """What the simulator asks of the planner in one period: its periodic update and
+        the derivatives of [z, w] (the rates the update holds)."""
         self.planner._update(self.context, self._state)
+        self.planner.EvalTimeDerivatives(self.context)
 
     def maths(self):
         """The same maths on numpy arrays, no framework."""
