@@ -15,6 +15,7 @@ and :func:`check_arm` rejects a model the planner cannot drive.
 from __future__ import annotations
 
 import functools
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -54,7 +55,8 @@ def models_dir() -> Path:
 
 
 def ConfigureParser(parser: Parser) -> Parser:
-    """Registers the project's model package with ``parser``.
+    """Registers the project's model package with ``parser`` (and the packages
+    on ``ROS_PACKAGE_PATH``, if set).
 
     Args:
         parser: the parser to configure.
@@ -65,6 +67,9 @@ def ConfigureParser(parser: Parser) -> Parser:
     pm = parser.package_map()
     if not pm.Contains(PACKAGE_NAME):
         pm.AddPackageXml(str(models_dir() / "package.xml"))
+        # The user's own packages (package:// URLs of bring-your-own arms).
+        if os.environ.get("ROS_PACKAGE_PATH"):
+            pm.PopulateFromRosPackagePath()
     return parser
 
 
