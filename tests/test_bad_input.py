@@ -309,14 +309,14 @@ ROWS = [
         ["perception.filter", "'median'", "kalman, gaussian"],
     ),
     (
-        "camera_spatial_arm",
+        "camera_spatial_beyond_depth_range",
         [
             "simulate",
             str(REPO / "diagrams" / "iiwa_static.yaml"),
             "--scenario-text",
-            "{perception: !Camera {}}",
+            "{perception: !Camera {position_m: [20, 0, 1]}}",
         ],
-        ["perception: !Camera supports the planar arm only", "iiwa14"],
+        ["perception.look_at_m", "depth camera measures 0.05 to 10 m"],
     ),
     (
         "camera_too_many_obstacles",

@@ -39,6 +39,7 @@ from stap_drake.scenario import (
     TargetSpec,
     Waypoints,
     load_scenario,
+    override_scenario,
 )
 from stap_drake.simulate import run_scenario
 
@@ -110,8 +111,8 @@ def test_detector_on_rendered_frames(noise, obj_tol):
     # Arm pointing along +y, clear of the object and the obstacles' paths.
     q = np.radians([90, 0, 0, 0, 0, 0, 0])
     for truth, obstacles, d in _render(s, q, [0.0, 6.0, 8.0, 10.0, 12.0, 14.0]):
-        assert d.target_xy is not None
-        assert np.linalg.norm(d.target_xy - truth[:2]) < obj_tol
+        assert d.target_p is not None
+        assert np.linalg.norm(d.target_p - truth[:2]) < obj_tol
         for row, p in zip(obstacles, d.obstacles, strict=True):
             assert p is not None and np.linalg.norm(p[:2] - row[:2]) < 3e-3
 
@@ -135,7 +136,7 @@ def test_detector_finds_the_object_under_the_end_effector():
     s.obstacles = []
     ((truth, _, d),) = _render(s, q, [0.0])
     # The last link hides part of the disc; the enclosing circle still finds it.
-    assert d.target_xy is not None and np.linalg.norm(d.target_xy - truth[:2]) < 3e-3
+    assert d.target_p is not None and np.linalg.norm(d.target_p - truth[:2]) < 3e-3
 
 
 # ---------------------------------------------------------------- filters
@@ -360,3 +361,111 @@ def test_an_object_hidden_by_the_arm_is_held_and_flagged():
     # at ~0.4 s on its way in, so it overshoots the origin by ~6 cm), then held.
     assert np.ptp(pose[t > 0.9, :2], axis=0).max() < 1e-12
     assert 0.0 < np.linalg.norm(pose[-1, :2]) < 0.12
+
+
+# ---------------------------------------------------------------- spatial (RGB-D)
+# Bounds and why (the default spatial view, 320 x 240 px, fov 0.75 rad: a pixel
+# is 4.5-5 mm at the 1.4-1.6 m the items are from the camera):
+# - depth detector, object sphere and obstacle spheres: 4 mm without noise,
+#   5 mm with 6 levels of pixel noise and 1 mm of depth noise. The centroid of
+#   a 6-9 px-radius blob is good to about half a pixel (the shaded rim loses
+#   pixels on the dark side), and the depth window's median sees the surface up
+#   to 0.06 r behind the nearest point (<= 2.4 mm for r = 40 mm), plus the
+#   tessellated sphere; measured: object 2.1 mm / 2.4 mm, obstacles 3.2 mm /
+#   3.6 mm (arm turned away, so nothing is hidden);
+# - full loop on iiwa_static through the camera: the estimate within 5 mm of
+#   the truth at every log sample (the same detector bound, filtered).
+IIWA_STATIC = str(REPO / "diagrams" / "iiwa_static.yaml")
+#: The iiwa turned away from the camera (joint 1 at 180 deg): it hides nothing.
+IIWA_AWAY_DEG = [180, 30, 0, -60, 0, 60, 0]
+
+
+def _spatial_scenario(**camera):
+    s = load_scenario(IIWA_STATIC)
+    s = override_scenario(
+        s,
+        "{target: {motion: !Circle {center: [0.45, 0.05, 0.5, 0.0, 3.14159265, 0.0],"
+        " radius_m: 0.12, period_s: 4.0}},"
+        " obstacles: [{name: a, shape: !Sphere {radius_m: 0.04},"
+        " motion: !Static {position: [0.3, -0.3, 0.3]}},"
+        " {name: b, shape: !Sphere {radius_m: 0.03},"
+        " motion: !Circle {center: [0.6, 0.3, 0.8], radius_m: 0.1, period_s: 3.0}}]}",
+    )
+    s.perception = Camera(**camera)
+    return s
+
+
+def _render_spatial(q, times, attitude, **camera):
+    """Truth (object centre, obstacle centres) and detections at ``times``.
+
+    The target circles with ``attitude``, which sets where the object sphere
+    sits about the target point (the detector measures only its centre).
+    """
+    from stap_drake.perception.scene import object_centre
+
+    s = _spatial_scenario(**camera)
+    s.target.motion.center[3:] = list(attitude)
+    cp = CameraPerception(s, make_controller_plant(s.model))
+    ctx = cp.CreateDefaultContext()
+    cp.GetInputPort("arm_positions").FixValue(ctx, q)
+    det = cp.tracker._detector
+    rng = np.random.default_rng(2)
+    sensor_ctx = cp.camera.GetMyContextFromRoot(ctx)
+    out = []
+    for t in times:
+        ctx.SetTime(t)
+        x = cp.GetOutputPort("truth.target_pose").Eval(ctx)
+        rgb = np.asarray(cp.camera.color_image_output_port().Eval(sensor_ctx).data)[:, :, :3]
+        depth = np.asarray(cp.camera.depth_image_32F_output_port().Eval(sensor_ctx).data)
+        obstacles = cp.GetOutputPort("truth.obstacles").Eval(ctx).reshape(-1, 7)[:, :3].copy()
+        found = det.detect(det.noisy(rgb, rng), depth, rng)
+        out.append((object_centre(s.perception, x), obstacles, found))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("noise", "bound_m"),
+    [({"pixel_noise_std": 0.0, "depth_noise_std_m": 0.0}, 0.004), ({}, 0.005)],
+)
+def test_depth_detector_finds_the_object_and_spheres_in_3d(noise, bound_m):
+    q = np.radians(IIWA_AWAY_DEG)
+    rows = []
+    # Attitudes that put the object below, beside and tilted from the target point.
+    for k, attitude in enumerate(([0, np.pi, 0], [np.pi / 2, 0, 0], [0.5, 2.5, 0.3])):
+        rows += _render_spatial(q, [0.6 * k, 0.6 * k + 1.7], attitude, **noise)
+    worst_t, worst_o = 0.0, 0.0
+    for centre, obstacles, det in rows:
+        assert det.target_p is not None and det.target_p.shape == (3,)
+        worst_t = max(worst_t, np.linalg.norm(det.target_p - centre))
+        for p, truth in zip(det.obstacles, obstacles, strict=True):
+            assert p is not None
+            worst_o = max(worst_o, np.linalg.norm(p - truth))
+    assert worst_t < bound_m, worst_t
+    assert worst_o < bound_m, worst_o
+
+
+def test_spatial_camera_defaults_to_the_spatial_view_and_keeps_a_given_one():
+    from stap_drake.perception.camera import make_pinhole
+    from stap_drake.perception.config import SPATIAL_VIEW
+
+    s = load_scenario(IIWA_STATIC)
+    s = override_scenario(s, "{perception: !Camera {}}")
+    cp = CameraPerception(s, make_controller_plant(s.model))
+    np.testing.assert_allclose(cp.pinhole.X_WC.translation(), SPATIAL_VIEW[0])
+    given = Camera(position_m=[0.0, -1.5, 0.5], look_at_m=[0.4, 0.0, 0.4], up_hint=[0, 0, 1])
+    np.testing.assert_allclose(make_pinhole(given, spatial=True).X_WC.translation(), [0, -1.5, 0.5])
+
+
+def test_spatial_loop_through_the_depth_camera_tracks_the_truth():
+    s = load_scenario(IIWA_STATIC)
+    s = override_scenario(s, "{duration_s: 0.6, perception: !Camera {}}")
+    r = run_scenario(s, None, progress=False)
+    log = r["log"]
+    assert r["estimate_finite"] and np.isfinite(log["q"]).all()
+    assert r["detection_rate"] > 0.9
+    err = np.linalg.norm(log["target_estimate"][:, :3] - log["target_pose"][:, :3], axis=1)
+    assert err.max() < 0.005, err.max()
+    assert r["estimate_error_max_mm"] < 5.0
+    # The attitude is the script's, not measured: exactly the truth's.
+    np.testing.assert_array_equal(log["target_estimate"][:, 3:], log["target_pose"][:, 3:])
+    assert r["perception_attitude"] == "scripted"

@@ -5,12 +5,16 @@
     truth (ScriptedSource) --target_pose, obstacles--> scene_positions --> scene_poses
     arm_positions ----------------------------------^          |
     camera_scene_graph (RenderEngineVtk) <---------------------+
-    camera (RgbdSensor) --color_image--> tracker (VisionTracker) --> estimates
+    camera (RgbdSensor) --color_image (+ depth_image)--> tracker (VisionTracker) --> estimates
 
 The scripted source is still there, as the world's truth: it places the
 object and the obstacles the camera renders, and the run's metrics (tracking
 error, clearance) are measured against it. The planner sees only the
 tracker's estimates.
+
+Planar task: a colour camera looking down (the depth image is not used).
+Spatial task: the same RgbdSensor as an RGB-D camera outside the workspace;
+the tracker reads its colour and depth images.
 """
 
 import numpy as np
@@ -29,14 +33,15 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from stap_drake.perception.config import DEPTH_RANGE_M, camera_view
 from stap_drake.perception.detector import Detector, Pinhole, camera_pose
-from stap_drake.perception.scene import PerceptionScene, PerceptionScenePositions
+from stap_drake.perception.scene import PerceptionScene, PerceptionScenePositions, is_spatial
 from stap_drake.perception.tracker import VisionTracker
 from stap_drake.sources import ScriptedSource
 
 RENDERER = "vtk"
 #: Near and far clipping planes of the colour and depth cameras (m).
-NEAR_M, FAR_M = 0.05, 10.0
+NEAR_M, FAR_M = DEPTH_RANGE_M
 
 
 def camera_info(camera) -> CameraInfo:
@@ -44,9 +49,9 @@ def camera_info(camera) -> CameraInfo:
     return CameraInfo(int(camera.width_px), int(camera.height_px), float(camera.fov_y_rad))
 
 
-def make_pinhole(camera) -> Pinhole:
-    """Intrinsics and pose of the scenario's camera."""
-    X_WC = camera_pose(camera.position_m, camera.look_at_m, camera.up_hint)
+def make_pinhole(camera, *, spatial: bool = False) -> Pinhole:
+    """Intrinsics and pose of the scenario's camera (the task's default view where left out)."""
+    X_WC = camera_pose(*camera_view(camera, spatial=spatial))
     return Pinhole.from_camera_info(camera_info(camera), X_WC)
 
 
@@ -95,7 +100,8 @@ class CameraPerception(Diagram):
             to_pose.get_output_port(),
             scene_graph.get_source_pose_port(scene.plant.get_source_id()),
         )
-        self.pinhole = make_pinhole(cam)
+        spatial = is_spatial(scenario)
+        self.pinhole = make_pinhole(cam, spatial=spatial)
         core = RenderCameraCore(
             RENDERER, camera_info(cam), ClippingRange(NEAR_M, FAR_M), RigidTransform()
         )
@@ -114,11 +120,16 @@ class CameraPerception(Diagram):
             self.pinhole,
             [o.shape.radius_m for o in scenario.obstacles],
             track_attitude=scenario.track_attitude,
+            spatial=spatial,
         )
         tracker = builder.AddNamedSystem(
             "tracker", VisionTracker(scenario, detector, controller_plant)
         )
         builder.Connect(sensor.color_image_output_port(), tracker.GetInputPort("color_image"))
+        if spatial:
+            builder.Connect(
+                sensor.depth_image_32F_output_port(), tracker.GetInputPort("depth_image")
+            )
         builder.ExportInput(positions.GetInputPort("arm_positions"), "arm_positions")
         builder.ConnectInput("arm_positions", tracker.GetInputPort("arm_positions"))
         for name in (
@@ -144,9 +155,9 @@ class CameraPerception(Diagram):
         return self.tracker.frame_counts(root_context)
 
 
-def frustum_corners(camera, depth_m: float) -> np.ndarray:
+def frustum_corners(camera, depth_m: float, *, spatial: bool = False) -> np.ndarray:
     """World corners (4, 3) of the image's frustum at ``depth_m`` along the optical axis."""
-    ph = make_pinhole(camera)
+    ph = make_pinhole(camera, spatial=spatial)
     w, h = int(camera.width_px), int(camera.height_px)
     out = []
     for u, v in ((-0.5, -0.5), (w - 0.5, -0.5), (w - 0.5, h - 0.5), (-0.5, h - 0.5)):

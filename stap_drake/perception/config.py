@@ -8,9 +8,17 @@ intensity levels, as their names say.
 """
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 FILTERS = ("kalman", "gaussian")
+#: Default views ``(position_m, look_at_m, up_hint)``. Planar: straight down
+#: on the arm's plane from 1 m. Spatial (the iiwa's workspace in front of its
+#: base): from 1.5 m in front, to the side and above, looking at the middle of
+#: the reach, z up in the image.
+PLANAR_VIEW = ([0.2, 0.15, 1.0], [0.2, 0.15, 0.0], [0.0, 1.0, 0.0])
+SPATIAL_VIEW = ([1.6, -0.8, 0.9], [0.4, 0.0, 0.45], [0.0, 0.0, 1.0])
+#: Range of the depth camera (m): its clipping planes.
+DEPTH_RANGE_M = (0.05, 10.0)
 
 
 @dataclass
@@ -20,7 +28,14 @@ class Scripted:
 
 @dataclass
 class Camera:
-    """A fixed colour camera, a colour-blob detector and a filter."""
+    """A fixed camera, a colour-blob detector and a filter.
+
+    Planar task: a colour camera looking down at the arm's plane; pixels are
+    back-projected onto known horizontal planes. Spatial task: an RGB-D camera
+    outside the workspace; each blob's centroid is back-projected with its
+    depth. ``position_m``, ``look_at_m`` and ``up_hint`` left out take the
+    task's default view (:data:`PLANAR_VIEW` or :data:`SPATIAL_VIEW`).
+    """
 
     #: Frames per second; a frame is rendered, detected and filtered at each.
     frame_rate_hz: float = 30.0
@@ -29,10 +44,11 @@ class Camera:
     #: Vertical field of view (pinhole, square pixels, centred principal point).
     fov_y_rad: float = 0.75
     #: Camera centre in world (m) and the point it looks at; ``up_hint`` is the
-    #: world direction that appears upwards in the image.
-    position_m: list[float] = field(default_factory=lambda: [0.2, 0.15, 1.0])
-    look_at_m: list[float] = field(default_factory=lambda: [0.2, 0.15, 0.0])
-    up_hint: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
+    #: world direction that appears upwards in the image. None: the task's
+    #: default (filled in by :func:`validate_perception`).
+    position_m: list[float] | None = None
+    look_at_m: list[float] | None = None
+    up_hint: list[float] | None = None
     #: Standard deviation of Gaussian noise added to each colour channel (8-bit levels).
     pixel_noise_std: float = 6.0
     #: Time from capturing a frame to its estimate reaching the planner.
@@ -53,15 +69,34 @@ class Camera:
     #: While an obstacle is missed its bounding radius grows by its estimated
     #: speed times the time since it was last seen, up to this much (m).
     max_radius_growth_m: float = 0.03
-    #: The object: a flat disc of this radius, its top this far below the arm's
-    #: plane (z = 0), with a marker bar along its x axis for the attitude.
+    #: The object. Planar: a flat disc of this radius, its top this far below
+    #: the arm's plane (z = 0), with a marker bar along its x axis for the
+    #: attitude. Spatial: a sphere of this radius whose surface is this far in
+    #: front of the target point along the target's z axis (the tool's approach
+    #: direction): its centre is ``object_depth_m + object_radius_m`` away.
     object_radius_m: float = 0.03
     object_depth_m: float = 0.03
+    #: Spatial: standard deviation of Gaussian noise added to each depth pixel (m).
+    depth_noise_std_m: float = 0.001
     #: Morphological opening/closing kernel (pixels) and the smallest blob kept.
     morphology_kernel_px: int = 3
     min_blob_area_px: int = 6
     #: Seed of the pixel noise.
     seed: int = 0
+
+
+def camera_view(camera, *, spatial: bool) -> tuple[list, list, list]:
+    """``(position_m, look_at_m, up_hint)`` of ``camera``, the task's default where left out.
+
+    Args:
+        camera: a ``Camera``.
+        spatial: whether the task is spatial.
+    """
+    default = SPATIAL_VIEW if spatial else PLANAR_VIEW
+    given = (camera.position_m, camera.look_at_m, camera.up_hint)
+    return tuple(
+        list(map(float, v if v is not None else d)) for v, d in zip(given, default, strict=True)
+    )
 
 
 def validate_perception(
@@ -74,15 +109,12 @@ def validate_perception(
         num_obstacles: obstacles in the scenario (the camera tells them apart by colour).
         error: the exception class to raise.
         model: the arm model's name (for the message).
-        spatial: whether the task is spatial (the camera handles planar tasks only, so far).
+        spatial: whether the task is spatial (an RGB-D camera) or planar.
+
+    The camera's view fields left out (None) are checked as the task's default view.
     """
     if isinstance(p, Scripted):
         return
-    if spatial:
-        raise error(
-            f"perception: !Camera supports the planar arm only, not {model!r} "
-            "(no spatial depth camera yet)"
-        )
     from stap_drake.perception.scene import OBSTACLE_COLOURS
 
     def where(name):
@@ -97,19 +129,26 @@ def validate_perception(
             raise error(f"{where(name)}: must be an integer in [16, 4096], got {v}")
     if not p.fov_y_rad < math.pi * 0.95:
         raise error(f"{where('fov_y_rad')}: must be below 0.95 pi, got {p.fov_y_rad}")
-    for name in ("pixel_noise_std", "latency_s", "max_coast_s", "max_radius_growth_m"):
+    for name in (
+        "pixel_noise_std",
+        "depth_noise_std_m",
+        "latency_s",
+        "max_coast_s",
+        "max_radius_growth_m",
+    ):
         if getattr(p, name) < 0:
             raise error(f"{where(name)}: must be >= 0, got {getattr(p, name)}")
     if p.latency_s > 1.0:
         raise error(f"{where('latency_s')}: must be at most 1 s, got {p.latency_s}")
     for name in ("position_m", "look_at_m", "up_hint"):
-        if len(getattr(p, name)) != 3:
-            raise error(f"{where(name)}: expected 3 numbers, got {len(getattr(p, name))}")
-    view = [b - a for a, b in zip(p.position_m, p.look_at_m, strict=True)]
+        v = getattr(p, name)
+        if v is not None and len(v) != 3:
+            raise error(f"{where(name)}: expected 3 numbers, got {len(v)}")
+    position, look_at, up = camera_view(p, spatial=spatial)
+    view = [b - a for a, b in zip(position, look_at, strict=True)]
     n = math.sqrt(sum(c * c for c in view))
     if n < 1e-6:
         raise error(f"{where('look_at_m')}: must differ from perception.position_m")
-    up = p.up_hint
     cross = [
         view[1] * up[2] - view[2] * up[1],
         view[2] * up[0] - view[0] * up[2],
@@ -135,8 +174,18 @@ def validate_perception(
             f"perception: the camera tells at most {len(OBSTACLE_COLOURS)} obstacles apart "
             f"by colour, the scenario has {num_obstacles}"
         )
+    if spatial:
+        # The depth camera measures only within its clipping range.
+        lo, hi = DEPTH_RANGE_M
+        if not 4 * lo < n < 0.8 * hi:
+            raise error(
+                f"{where('look_at_m')}: {n:.3g} m from perception.position_m; the depth "
+                f"camera measures {lo:g} to {hi:g} m, so the point it looks at must be "
+                f"{4 * lo:g} to {0.8 * hi:g} m away"
+            )
+        return
     # The planar detector back-projects onto horizontal planes: it must look down.
-    if not (p.position_m[2] > 0 and view[2] < -0.5 * n):
+    if not (position[2] > 0 and view[2] < -0.5 * n):
         raise error(
             f"{where('position_m')}: the camera must be above the arm's plane (z > 0) and "
             "look down at it (within 60 degrees of vertical)"

@@ -7,9 +7,19 @@ largest external contour of each class is kept and located by its moments.
 A blob that no longer fills its enclosing circle is partly hidden (by the arm,
 or the image border): its centre is then the enclosing circle's, which a cut
 cannot pull towards the visible side, as long as it stays the expected size.
-Pixels are back-projected through the pinhole intrinsics and the camera pose
-onto a known horizontal plane: the object's top face, or the arm's plane
-(z = 0) for the obstacle centres.
+Pixels are back-projected through the pinhole intrinsics and the camera pose:
+
+- planar task (a colour camera looking down): onto a known horizontal plane,
+  the object's top face, or the arm's plane (z = 0) for the obstacle centres;
+- spatial task (an RGB-D camera): with the depth image. The blob's centroid
+  pixel ``(u, v)`` gives the ray ``d_C = ((u - cx)/fx, (v - cy)/fy, 1)``; the
+  median depth ``z`` of the blob's own pixels within a third of its radius of
+  the centroid gives the surface point ``z d_C``; the sphere's centre is
+  ``radius`` further along the ray, ``z d_C + r d_C / |d_C|``. On the ray
+  through a sphere's centre this is exact; the window's median sees the
+  surface up to ``r (1 - cos(asin(1/3))) = 0.06 r`` behind the nearest point
+  (at most 1.7 mm for a 30 mm sphere, about a third of that for the median).
+  A cylinder (axis across the view) is treated the same way.
 """
 
 from dataclasses import dataclass
@@ -102,6 +112,16 @@ class Pinhole:
         s = (plane_z - p[2]) / d_W[2]
         return p + s * d_W if s > 0 else None
 
+    def centre_behind(self, u: float, v: float, depth: float, radius_m: float) -> np.ndarray:
+        """World centre of a ``radius_m`` sphere whose surface pixel ``(u, v)`` is at ``depth``.
+
+        ``depth`` is along the optical axis (Drake's depth images); the centre
+        is ``radius_m`` beyond the surface point along the pixel's ray.
+        """
+        d_C = np.array([(u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0])
+        p_C = depth * d_C + radius_m * d_C / np.linalg.norm(d_C)
+        return self.X_WC @ p_C
+
     def radius_px(self, p_W, radius_m: float) -> float:
         """Apparent radius (pixels) of a disc of ``radius_m`` at ``p_W``, facing the camera."""
         depth = (self.X_WC.inverse() @ np.asarray(p_W, dtype=float))[2]
@@ -140,28 +160,40 @@ class Blob:
 
 @dataclass
 class Detection:
-    """One frame's detections (world, m and rad); None where an item was missed."""
+    """One frame's detections (world, m and rad); None where an item was missed.
 
-    target_xy: np.ndarray | None
+    ``target_p`` is the target's ``(x, y)`` (planar) or the object sphere's
+    centre ``(x, y, z)`` (spatial: the target point is behind it, see
+    :func:`~stap_drake.perception.scene.object_offset`).
+    """
+
+    target_p: np.ndarray | None
     target_phi: float | None
     obstacles: list  # of np.ndarray (3,) or None
 
 
 class Detector:
-    """Finds the object (and its attitude) and each obstacle in an RGB frame.
+    """Finds the object (and its attitude) and each obstacle in an RGB(-D) frame.
 
     Args:
         camera: the scenario's ``Camera`` parameters.
         pinhole: intrinsics and pose.
         obstacle_radii: radius (m) of each obstacle, in scenario order.
-        track_attitude: read the object's attitude from its marker.
+        track_attitude: read the object's attitude from its marker (planar only:
+            the spatial camera measures positions, never attitudes).
+        spatial: back-project with a depth image (spatial task) instead of
+            onto horizontal planes (planar task).
     """
 
-    def __init__(self, camera, pinhole: Pinhole, obstacle_radii, *, track_attitude: bool):
+    def __init__(
+        self, camera, pinhole: Pinhole, obstacle_radii, *, track_attitude: bool, spatial=False
+    ):
         self._cam = camera
         self.pinhole = pinhole
+        self.spatial = bool(spatial)
+        self.position_size = 3 if spatial else 2
         self._radii = [float(r) for r in obstacle_radii]
-        self._track_attitude = track_attitude
+        self._track_attitude = track_attitude and not spatial
         k = int(camera.morphology_kernel_px)
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
         self._object_hue = _hue_deg(OBJECT_RGB)
@@ -199,7 +231,12 @@ class Detector:
                 best, best_area = c, area
         return best, best_area
 
-    def _locate(self, mask, radius_m: float, plane_z: float) -> Blob | None:
+    def _locate(self, mask, radius_m: float, point_of) -> tuple[Blob, np.ndarray] | None:
+        """The largest blob of ``mask`` and its world point ``point_of(u, v, mask, area)``.
+
+        ``point_of`` back-projects a pixel (None when it cannot): onto a plane
+        (planar) or with the depth image (spatial).
+        """
         c, area = self._largest(mask)
         if c is None:
             return None
@@ -211,35 +248,89 @@ class Detector:
         (uc, vc), r_enc = cv2.minEnclosingCircle(c)
         r_enc += 0.5  # to the pixels' outer edge
         if area >= WHOLE_FILL * np.pi * r_enc**2:
-            return Blob(u, v, area, True)
+            p = point_of(u, v, mask, area)
+            return None if p is None else (Blob(u, v, area, True), p)
         # Partly hidden: trust the enclosing circle if it has the expected size.
-        p = self.pinhole.back_project(uc, vc, plane_z)
+        p = point_of(uc, vc, mask, area)
         if p is None:
             return None
         r_exp = self.pinhole.radius_px(p, radius_m)
         if abs(r_enc - r_exp) <= RADIUS_TOLERANCE * r_exp:
-            return Blob(uc, vc, area, False)
+            return Blob(uc, vc, area, False), p
         return None
 
-    def detect(self, rgb: np.ndarray) -> Detection:
-        """Detections in one (already noisy) RGB frame, shape (H, W, 3), uint8."""
+    def _on_plane(self, plane_z: float):
+        def point_of(u, v, mask, area):
+            return self.pinhole.back_project(u, v, plane_z)
+
+        return point_of
+
+    def _with_depth(self, depth: np.ndarray, radius_m: float, rng):
+        """Back-projection of a blob's pixel with the depth image, to a sphere's centre."""
+        sigma = float(self._cam.depth_noise_std_m)
+
+        def point_of(u, v, mask, area):
+            h, w = mask.shape
+            half = max(1, round(np.sqrt(area / np.pi) / 3.0))
+            iu, iv = round(u), round(v)
+            u0, u1 = max(0, iu - half), min(w, iu + half + 1)
+            v0, v1 = max(0, iv - half), min(h, iv + half + 1)
+            if u0 >= u1 or v0 >= v1:
+                return None
+            z = depth[v0:v1, u0:u1][mask[v0:v1, u0:u1] > 0]
+            z = z[np.isfinite(z) & (z > 0)]
+            if z.size == 0:
+                return None
+            if sigma > 0 and rng is not None:
+                z = z + rng.normal(0.0, sigma, z.size)
+            return self.pinhole.centre_behind(u, v, float(np.median(z)), radius_m)
+
+        return point_of
+
+    def detect(self, rgb: np.ndarray, depth: np.ndarray | None = None, rng=None) -> Detection:
+        """Detections in one (already noisy) frame.
+
+        Args:
+            rgb: colour image (H, W, 3), uint8.
+            depth: spatial: depth image (H, W), m along the optical axis.
+            rng: spatial: draws the depth noise (None: no noise).
+        """
+        if self.spatial:
+            if depth is None:
+                raise ValueError("Detector: the spatial detector needs a depth image")
+            return self._detect_spatial(
+                rgb, np.asarray(depth, dtype=float).reshape(rgb.shape[:2]), rng
+            )
+        return self._detect_planar(rgb)
+
+    def _detect_spatial(self, rgb, depth, rng) -> Detection:
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        r = float(self._cam.object_radius_m)
+        found = self._locate(
+            self.clean(hue_mask(hsv, self._object_hue)), r, self._with_depth(depth, r, rng)
+        )
+        obstacles = []
+        for hue, ro in zip(self._obstacle_hues, self._radii, strict=True):
+            b = self._locate(self.clean(hue_mask(hsv, hue)), ro, self._with_depth(depth, ro, rng))
+            obstacles.append(None if b is None else b[1])
+        return Detection(None if found is None else found[1], None, obstacles)
+
+    def _detect_planar(self, rgb) -> Detection:
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         marker = hue_mask(hsv, self._marker_hue)
         # The marker lies on the object: together they are the whole disc.
         obj_mask = self.clean(hue_mask(hsv, self._object_hue) | marker)
-        blob = self._locate(obj_mask, self._cam.object_radius_m, self._z_top)
+        found = self._locate(obj_mask, self._cam.object_radius_m, self._on_plane(self._z_top))
         target_xy, phi = None, None
-        if blob is not None:
-            p = self.pinhole.back_project(blob.u, blob.v, self._z_top)
-            if p is not None:
-                target_xy = p[:2]
-                if self._track_attitude:
-                    phi = self._attitude(marker, blob, p)
+        if found is not None:
+            blob, p = found
+            target_xy = p[:2]
+            if self._track_attitude:
+                phi = self._attitude(marker, blob, p)
         obstacles = []
         for hue, r in zip(self._obstacle_hues, self._radii, strict=True):
-            b = self._locate(self.clean(hue_mask(hsv, hue)), r, ARM_PLANE_Z_M)
-            p = None if b is None else self.pinhole.back_project(b.u, b.v, ARM_PLANE_Z_M)
-            obstacles.append(p)
+            b = self._locate(self.clean(hue_mask(hsv, hue)), r, self._on_plane(ARM_PLANE_Z_M))
+            obstacles.append(None if b is None else b[1])
         return Detection(target_xy, phi, obstacles)
 
     def _attitude(self, marker_mask, blob: Blob, p_object) -> float | None:

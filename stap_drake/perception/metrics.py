@@ -25,7 +25,8 @@ def perception_metrics(scenario, series: dict, counts: dict) -> dict:
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     truth, est = series["target_pose"], series["target_estimate"]
     status = np.atleast_2d(series["perception_status"])
-    err = np.linalg.norm(est[:, :2] - truth[:, :2], axis=1)
+    k = 3 if truth.shape[1] == 6 else 2  # position coordinates: spatial or planar
+    err = np.linalg.norm(est[:, :k] - truth[:, :k], axis=1)
     frames = max(1, counts["frames"])
     out = {
         "perception": "camera",
@@ -45,7 +46,9 @@ def perception_metrics(scenario, series: dict, counts: dict) -> dict:
             all(np.isfinite(series[k]).all() for k in series if k.endswith("_estimate"))
         ),
     }
-    if scenario.track_attitude:
+    if k == 3:
+        out["perception_attitude"] = "scripted"  # the depth camera measures positions only
+    elif scenario.track_attitude:
         out["attitude_detection_rate"] = counts["attitude_detected"] / frames
         out["estimate_attitude_error_max_rad"] = float(
             np.max(np.abs(wrap_angle(est[:, 2] - truth[:, 2])))

@@ -2,9 +2,11 @@
 
 A plant of its own (never simulated) registered with the perception
 SceneGraph, which renders with ``RenderEngineVtk``. The arm's URDF visuals
-carry the perception role; the object is a flat disc with a marker bar along
-its x axis (for the attitude), under the arm's plane; each obstacle has its
-own colour so the detector can tell them apart without data association.
+carry the perception role. Planar task: the object is a flat disc with a
+marker bar along its x axis (for the attitude), under the arm's plane.
+Spatial task: the object is a sphere just in front of the target point along
+the target's z axis (:func:`object_offset`). Each obstacle has its own colour
+so the detector can tell them apart without data association.
 """
 
 import numpy as np
@@ -19,6 +21,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from stap_drake.models import add_arm
 from stap_drake.planner import OBSTACLE_STRIDE
 from stap_drake.scenario import Cylinder
+from stap_drake.sources import motion_size
+from stap_drake.task.rotation import rotation_matrix
 
 #: Colours (RGB, 0..1) the detector segments by hue; the arm is blue-violet
 #: (hue 222-313 degrees) and the background pale blue (low saturation).
@@ -41,20 +45,39 @@ MARKER_OFFSET_FRAC = 0.4
 
 
 def object_top_z(camera) -> float:
-    """Height (m) of the object's top face: the plane its pixels are back-projected onto."""
+    """Planar: height (m) of the object's top face, the plane its pixels are back-projected onto."""
     return -float(camera.object_depth_m)
+
+
+def is_spatial(scenario) -> bool:
+    """Whether the scenario's target is a spatial pose (6 numbers) rather than planar (3)."""
+    return motion_size(scenario.target.motion) == 6
+
+
+def object_offset(camera) -> np.ndarray:
+    """Spatial: the object sphere's centre in the target's frame (m): along its z axis."""
+    return np.array([0.0, 0.0, float(camera.object_depth_m) + float(camera.object_radius_m)])
+
+
+def object_centre(camera, target_pose) -> np.ndarray:
+    """Spatial: world centre of the object sphere for a target pose ``[p, rotation vector]``."""
+    x = np.asarray(target_pose, dtype=float)
+    return x[:3] + rotation_matrix(x[3:6]) @ object_offset(camera)
 
 
 class PerceptionScene:
     """Plant of the arm, the object and the obstacles, registered with ``scene_graph``.
 
     Args:
-        scenario: supplies the model, the obstacle shapes and the camera (object size).
+        scenario: supplies the model, the target's size, the obstacle shapes and
+            the camera (object size).
         scene_graph: the perception SceneGraph.
     """
 
     def __init__(self, scenario, scene_graph: SceneGraph):
         cam = scenario.perception
+        self._cam = cam
+        self.spatial = is_spatial(scenario)
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
         self.arm = add_arm(plant, scenario.model)
@@ -63,21 +86,16 @@ class PerceptionScene:
         self.object_body = plant.AddRigidBody(
             "object", instance, SpatialInertia.SolidSphereWithMass(1.0, r)
         )
-        # Body frame at the centre of the top face; the disc hangs below it.
-        plant.RegisterVisualGeometry(
-            self.object_body,
-            RigidTransform([0, 0, -OBJECT_THICKNESS_M / 2]),
-            DrakeCylinder(r, OBJECT_THICKNESS_M),
-            "object_disc",
-            np.array([*OBJECT_RGB, 1.0]),
-        )
-        plant.RegisterVisualGeometry(
-            self.object_body,
-            RigidTransform([MARKER_OFFSET_FRAC * r, 0, MARKER_THICKNESS_M / 2]),
-            Box(MARKER_LENGTH_FRAC * r, MARKER_WIDTH_FRAC * r, MARKER_THICKNESS_M),
-            "object_marker",
-            np.array([*MARKER_RGB, 1.0]),
-        )
+        if self.spatial:
+            plant.RegisterVisualGeometry(
+                self.object_body,
+                RigidTransform(),
+                DrakeSphere(r),
+                "object_sphere",
+                np.array([*OBJECT_RGB, 1.0]),
+            )
+        else:
+            self._register_disc(plant, r)
         self.obstacle_bodies = []
         for i, o in enumerate(scenario.obstacles):
             inst = plant.AddModelInstance(f"seen_obstacle_{o.name}")
@@ -98,12 +116,35 @@ class PerceptionScene:
         self._z_top = object_top_z(cam)
         self._context = plant.CreateDefaultContext()
 
+    def _register_disc(self, plant, r):
+        """Planar: the disc (body frame at its top face's centre, hanging below) and marker bar."""
+        plant.RegisterVisualGeometry(
+            self.object_body,
+            RigidTransform([0, 0, -OBJECT_THICKNESS_M / 2]),
+            DrakeCylinder(r, OBJECT_THICKNESS_M),
+            "object_disc",
+            np.array([*OBJECT_RGB, 1.0]),
+        )
+        plant.RegisterVisualGeometry(
+            self.object_body,
+            RigidTransform([MARKER_OFFSET_FRAC * r, 0, MARKER_THICKNESS_M / 2]),
+            Box(MARKER_LENGTH_FRAC * r, MARKER_WIDTH_FRAC * r, MARKER_THICKNESS_M),
+            "object_marker",
+            np.array([*MARKER_RGB, 1.0]),
+        )
+
+    def object_pose(self, target_pose) -> RigidTransform:
+        """World pose of the object's body for a target pose (planar 3 or spatial 6 numbers)."""
+        if self.spatial:
+            return RigidTransform(object_centre(self._cam, target_pose))
+        x, y, phi = target_pose
+        return RigidTransform(RotationMatrix.MakeZRotation(phi), [x, y, self._z_top])
+
     def full_positions(self, q_arm, target_pose, obstacles_flat) -> np.ndarray:
-        """Plant positions for arm joints, the object's pose (x, y, phi) and obstacle rows."""
+        """Plant positions for arm joints, the object's pose and obstacle rows."""
         plant, ctx = self.plant, self._context
         plant.SetPositions(ctx, self.arm, q_arm)
-        x, y, phi = target_pose
-        X_WO = RigidTransform(RotationMatrix.MakeZRotation(phi), [x, y, self._z_top])
+        X_WO = self.object_pose(target_pose)
         plant.SetFreeBodyPose(ctx, self.object_body, X_WO)
         rows = np.asarray(obstacles_flat).reshape(-1, OBSTACLE_STRIDE)
         for body, row in zip(self.obstacle_bodies, rows, strict=True):
@@ -129,7 +170,7 @@ class PerceptionScenePositions(LeafSystem):
         super().__init__()
         self._scene = scene
         self._q = self.DeclareVectorInputPort("arm_positions", num_joints)
-        self._target = self.DeclareVectorInputPort("target_pose", 3)
+        self._target = self.DeclareVectorInputPort("target_pose", 6 if scene.spatial else 3)
         self._obs = self.DeclareVectorInputPort(
             "obstacles", OBSTACLE_STRIDE * len(scene.obstacle_bodies)
         )

@@ -7,6 +7,14 @@ snapshot stamped with its capture time; an output at time ``t`` is computed
 from the newest snapshot captured at or before ``t - latency_s`` and brought
 to ``t`` by the filter (so a latency costs what a real pipeline's would).
 
+Planar task: the target is ``(x, y, phi)``, its position from the camera and
+its attitude from the object's marker (or 0, untracked). Spatial task: the
+target is ``(p, rotation vector)``; the depth camera measures positions only,
+so the attitude (and the angular velocity) is the scenario's scripted one at
+the output time, and the measured position is the object sphere's centre
+less its offset along the scripted attitude's z axis
+(:func:`~stap_drake.perception.scene.object_offset`).
+
 Missed detections hold and age the estimate (see :mod:`.filters`) and show
 in ``perception_status``. Before the object is first seen the target is the
 end effector's own pose (the planner holds still); an obstacle never seen is
@@ -19,12 +27,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
-from pydrake.systems.sensors import ImageRgba8U
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
-from stap_drake.kinematics import ArmKinematics, wrap_angle
+from stap_drake.kinematics import wrap_angle
 from stap_drake.perception.detector import Detection, Detector
 from stap_drake.perception.filters import make_filter
+from stap_drake.perception.scene import object_offset
 from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.sources import MotionFn
+from stap_drake.task import make_task
+from stap_drake.task.rotation import rotation_matrix
 
 #: Where an obstacle that has never been seen is reported (far above the arm).
 UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
@@ -42,6 +54,7 @@ class Snapshot:
     obstacles: list
     detection: Detection
     fallback_pose: np.ndarray
+    measured_target: np.ndarray | None = None
 
 
 @dataclass
@@ -66,9 +79,14 @@ def status_size(num_obstacles: int) -> int:
     return 2 + num_obstacles
 
 
-def detections_size(num_obstacles: int) -> int:
-    """``detections``: [seen, x, y, phi] for the object, then [seen, x, y] per obstacle."""
-    return 4 + 3 * num_obstacles
+def detections_size(num_obstacles: int, spatial: bool = False) -> int:
+    """``detections`` of one frame.
+
+    Planar: [seen, x, y, phi] for the object, then [seen, x, y] per obstacle.
+    Spatial: [seen, x, y, z] of the measured target point, then [seen, x, y, z]
+    of each obstacle's centre.
+    """
+    return 4 + (4 if spatial else 3) * num_obstacles
 
 
 class VisionTracker(LeafSystem):
@@ -79,6 +97,7 @@ class VisionTracker(LeafSystem):
         name: VisionTracker
         input_ports:
         - color_image
+        - depth_image (spatial task only)
         - arm_positions
         output_ports:
         - target_pose
@@ -98,15 +117,24 @@ class VisionTracker(LeafSystem):
         cam = scenario.perception
         self._cam = cam
         self._detector = detector
-        self._track_attitude = scenario.track_attitude
+        self._spatial = detector.spatial
+        self._k = detector.position_size  # measured position coordinates
+        pose_size = 6 if self._spatial else 3  # target_pose and target_velocity
+        self._track_attitude = scenario.track_attitude and not self._spatial
+        self._script = MotionFn(scenario.target.motion)
         self._radii = np.array([o.shape.radius_m for o in scenario.obstacles], dtype=float)
         self._n = len(scenario.obstacles)
         self._frame_period = 1.0 / cam.frame_rate_hz
         self._latency = float(cam.latency_s)
-        self._kin = ArmKinematics(controller_plant)
+        self._task = make_task(controller_plant, scenario.ee_frame)
         self._image = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U())
         )
+        self._depth = None
+        if self._spatial:
+            self._depth = self.DeclareAbstractInputPort(
+                "depth_image", AbstractValue.Make(ImageDepth32F())
+            )
         self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
         self._state = self.DeclareAbstractState(AbstractValue.Make(self._initial_state()))
         deps = {self.time_ticket(), self.all_state_ticket()}
@@ -119,11 +147,11 @@ class VisionTracker(LeafSystem):
         )
         ticket = {self._out.ticket()}
         for name, size, key in (
-            ("target_pose", 3, "pose"),
-            ("target_velocity", 3, "velocity"),
+            ("target_pose", pose_size, "pose"),
+            ("target_velocity", pose_size, "velocity"),
             ("obstacles", OBSTACLE_STRIDE * self._n, "obstacles"),
             ("perception_status", status_size(self._n), "status"),
-            ("detections", detections_size(self._n), "detections"),
+            ("detections", detections_size(self._n, self._spatial), "detections"),
         ):
             self.DeclareVectorOutputPort(
                 name, size, self._copier(key), prerequisites_of_calc=ticket
@@ -137,7 +165,7 @@ class VisionTracker(LeafSystem):
     def _initial_state(self) -> TrackerState:
         cam = self._cam
         return TrackerState(
-            target=make_filter(cam, 2),
+            target=make_filter(cam, self._k),
             attitude=(
                 make_filter(cam, 1, meas_std=ATTITUDE_MEAS_STD_RAD, accel_psd=ATTITUDE_ACCEL_PSD)
                 if self._track_attitude
@@ -146,6 +174,7 @@ class VisionTracker(LeafSystem):
             obstacles=[make_filter(cam, 3) for _ in range(self._n)],
             rng=np.random.default_rng(cam.seed),
             obstacles_detected=[0] * self._n,
+            fallback_pose=np.zeros(6 if self._spatial else 3),
         )
 
     def tracker_state(self, context) -> TrackerState:
@@ -167,10 +196,16 @@ class VisionTracker(LeafSystem):
         t = context.get_time()
         image = self._image.Eval(context)
         rgb = np.asarray(image.data)[:, :, :3]
-        det = self._detector.detect(self._detector.noisy(rgb, st.rng))
+        noisy = self._detector.noisy(rgb, st.rng)
+        if self._spatial:
+            depth = np.asarray(self._depth.Eval(context).data)[:, :, 0]
+            det = self._detector.detect(noisy, depth, st.rng)
+        else:
+            det = self._detector.detect(noisy)
         st.frames += 1
-        if det.target_xy is not None and np.all(np.isfinite(det.target_xy)):
-            st.target.update(t, det.target_xy)
+        z = self._measured_target(t, det)
+        if z is not None:
+            st.target.update(t, z)
             st.target_detected += 1
         if st.attitude is not None and det.target_phi is not None:
             # Unwrap next to the last estimate so the attitude is continuous.
@@ -183,7 +218,7 @@ class VisionTracker(LeafSystem):
                 st.obstacles[i].update(t, p)
                 st.obstacles_detected[i] += 1
         if st.target.t is None:
-            st.fallback_pose = np.asarray(self._kin.pose(self._q.Eval(context)), dtype=float)
+            st.fallback_pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
         snap = Snapshot(
             t,
             copy.deepcopy(st.target),
@@ -191,6 +226,7 @@ class VisionTracker(LeafSystem):
             copy.deepcopy(st.obstacles),
             det,
             st.fallback_pose.copy(),
+            z,
         )
         st.history.append(snap)
         # Keep the newest snapshot already delivered and every one after it.
@@ -198,6 +234,16 @@ class VisionTracker(LeafSystem):
         if ready:
             del st.history[: ready[-1]]
         state.get_mutable_abstract_state(0).set_value(st)
+
+    def _measured_target(self, t: float, det: Detection) -> np.ndarray | None:
+        """The target position this frame measured (None: missed): planar ``(x, y)``;
+        spatial, the sphere's centre less its offset along the scripted attitude."""
+        if det.target_p is None or not np.all(np.isfinite(det.target_p)):
+            return None
+        if not self._spatial:
+            return np.asarray(det.target_p, dtype=float)
+        r = self._script(t)[0][3:6]
+        return np.asarray(det.target_p, dtype=float) - rotation_matrix(r) @ object_offset(self._cam)
 
     # ---------------------------------------------------------------- outputs
     def _snapshot(self, st: TrackerState, t: float) -> tuple[Snapshot, bool]:
@@ -210,29 +256,35 @@ class VisionTracker(LeafSystem):
         st = context.get_abstract_state(0).get_value()
         t = context.get_time()
         out = {}
+        size = 6 if self._spatial else 3
         if not st.history:  # only before initialization
-            out["pose"], out["velocity"] = np.zeros(3), np.zeros(3)
+            out["pose"], out["velocity"] = np.zeros(size), np.zeros(size)
             out["obstacles"] = (
                 np.tile(np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, 0], self._n) if self._n else np.zeros(0)
             )
             out["status"] = np.zeros(status_size(self._n))
-            out["detections"] = np.zeros(detections_size(self._n))
+            out["detections"] = np.zeros(detections_size(self._n, self._spatial))
             value.set_value(out)
             return
         snap, delivered = self._snapshot(st, t)
         fresh = delivered and t - snap.t_capture <= self._latency + self._frame_period + 1e-9
-        pose, vel = snap.fallback_pose.copy(), np.zeros(3)
+        k = self._k
+        pose, vel = snap.fallback_pose.copy(), np.zeros(size)
         est = snap.target.estimate(t)
         target_age = t - snap.target.t if est is not None else t + self._frame_period
         all_seen = est is not None and snap.target.t == snap.t_capture
         if est is not None:
-            pose[:2], vel[:2] = est
-            pose[2] = 0.0
+            pose[:k], vel[:k] = est
+            if self._spatial:  # the camera measures no attitude: the script's
+                x_s, v_s = self._script(t)
+                pose[3:], vel[3:] = x_s[3:6], v_s[3:6]
+            else:
+                pose[2] = 0.0
         if snap.attitude is not None:
             a = snap.attitude.estimate(t)
             if a is not None:
                 pose[2], vel[2] = a[0][0], a[1][0]
-        elif est is not None:
+        elif est is not None and not self._spatial:
             pose[2] = 0.0  # attitude untracked
         rows, ages = [], []
         for f, r in zip(snap.obstacles, self._radii, strict=True):
@@ -252,10 +304,11 @@ class VisionTracker(LeafSystem):
             ages.append(age)
         det = snap.detection
         d = [0.0, 0.0, 0.0, 0.0]
-        if det.target_xy is not None:
-            d = [1.0, *det.target_xy, det.target_phi if det.target_phi is not None else 0.0]
+        if snap.measured_target is not None:
+            extra = [] if self._spatial else [det.target_phi or 0.0]
+            d = [1.0, *snap.measured_target, *extra]
         for p in det.obstacles:
-            d += [0.0, 0.0, 0.0] if p is None else [1.0, p[0], p[1]]
+            d += [0.0] * (k + 1) if p is None else [1.0, *p[:k]]
         out["pose"] = _finite(pose)
         out["velocity"] = _finite(vel)
         out["obstacles"] = _finite(np.concatenate(rows)) if rows else np.zeros(0)

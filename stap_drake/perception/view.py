@@ -119,8 +119,17 @@ class CameraView(LeafSystem):
             self._meshcat.SetTransform(path, RigidTransform(p), t)
 
 
-def add_camera_view(builder, source, meshcat: Meshcat, scenario, period_s: float) -> CameraView:
-    """Adds a :class:`CameraView` fed by a camera ``source``; returns it."""
+def add_camera_view(
+    builder, source, meshcat: Meshcat, scenario, period_s: float
+) -> CameraView | None:
+    """Adds a :class:`CameraView` fed by a camera ``source``; returns it.
+
+    Planar task only, so far: for a spatial task nothing is drawn (None).
+    """
+    from stap_drake.perception.scene import is_spatial
+
+    if is_spatial(scenario):
+        return None
     view = builder.AddNamedSystem("camera_view", CameraView(meshcat, scenario, period_s=period_s))
     builder.Connect(source.GetOutputPort("detections"), view.GetInputPort("detections"))
     builder.Connect(source.GetOutputPort("obstacles"), view.GetInputPort("obstacles_estimate"))
