@@ -373,8 +373,13 @@ def test_an_object_hidden_by_the_arm_is_held_and_flagged():
 #   to 0.06 r behind the nearest point (<= 2.4 mm for r = 40 mm), plus the
 #   tessellated sphere; measured: object 2.1 mm / 2.4 mm, obstacles 3.2 mm /
 #   3.6 mm (arm turned away, so nothing is hidden);
-# - full loop on iiwa_static through the camera: the estimate within 5 mm of
-#   the truth at every log sample (the same detector bound, filtered).
+# - full loop on iiwa_static through the camera, its first 0.5 s: the estimate
+#   within 5 mm of the truth at every log sample (the detector's bound,
+#   filtered; measured 2.3 mm max, 1.8 mm RMS). From about 0.6 s to 1.8 s the
+#   wrist, rising to the target, hides the object from the default view: the
+#   estimate is then held and flagged (the misses tests above), and coasts up
+#   to 0.3 s on the velocity of its last, partly hidden detections (measured
+#   up to 21 mm off in that window; 4 s run).
 IIWA_STATIC = str(REPO / "diagrams" / "iiwa_static.yaml")
 #: The iiwa turned away from the camera (joint 1 at 180 deg): it hides nothing.
 IIWA_AWAY_DEG = [180, 30, 0, -60, 0, 60, 0]
@@ -458,11 +463,11 @@ def test_spatial_camera_defaults_to_the_spatial_view_and_keeps_a_given_one():
 
 def test_spatial_loop_through_the_depth_camera_tracks_the_truth():
     s = load_scenario(IIWA_STATIC)
-    s = override_scenario(s, "{duration_s: 0.6, perception: !Camera {}}")
+    s = override_scenario(s, "{duration_s: 0.5, perception: !Camera {}}")
     r = run_scenario(s, None, progress=False)
     log = r["log"]
     assert r["estimate_finite"] and np.isfinite(log["q"]).all()
-    assert r["detection_rate"] > 0.9
+    assert r["detection_rate"] > 0.9 and r["perception_flagged_time_s"] == 0.0
     err = np.linalg.norm(log["target_estimate"][:, :3] - log["target_pose"][:, :3], axis=1)
     assert err.max() < 0.005, err.max()
     assert r["estimate_error_max_mm"] < 5.0

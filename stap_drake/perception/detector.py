@@ -7,6 +7,10 @@ largest external contour of each class is kept and located by its moments.
 A blob that no longer fills its enclosing circle is partly hidden (by the arm,
 or the image border): its centre is then the enclosing circle's, which a cut
 cannot pull towards the visible side, as long as it stays the expected size.
+With depth (spatial) the expected size is known for every blob, so a blob is
+taken as whole only if it also fills the expected circle and matches its
+radius; else it goes the partly hidden way, and is missed (held, flagged)
+unless its enclosing circle has the expected size.
 Pixels are back-projected through the pinhole intrinsics and the camera pose:
 
 - planar task (a colour camera looking down): onto a known horizontal plane,
@@ -44,6 +48,14 @@ WHOLE_FILL = 0.75
 #: A partly hidden blob is used only when its enclosing radius is within this
 #: share of the expected one.
 RADIUS_TOLERANCE = 0.3
+#: With depth (spatial) the expected size of every blob is known: a blob is
+#: whole only if its area is at least this share of the expected disc's, and
+#: any blob is used only if its enclosing radius is within this share of the
+#: expected one (a tighter bound than without depth: a sphere more than half
+#: hidden has a smaller enclosing circle whose centre is off by up to the
+#: shortfall).
+WHOLE_FILL_DEPTH = 0.85
+DEPTH_RADIUS_TOLERANCE = 0.15
 #: Where RenderEngineVtk puts the principal point, relative to CameraInfo's (px).
 RENDER_OFFSET_PX = 0.5
 #: Plane of the obstacle centres in the planar set-up (the arm's plane), m.
@@ -240,6 +252,7 @@ class Detector:
         c, area = self._largest(mask)
         if c is None:
             return None
+        tolerance = DEPTH_RADIUS_TOLERANCE if self.spatial else RADIUS_TOLERANCE
         m = cv2.moments(c)
         if m["m00"] > 0:
             u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
@@ -249,13 +262,23 @@ class Detector:
         r_enc += 0.5  # to the pixels' outer edge
         if area >= WHOLE_FILL * np.pi * r_enc**2:
             p = point_of(u, v, mask, area)
-            return None if p is None else (Blob(u, v, area, True), p)
+            if p is None:
+                return None
+            if not self.spatial:
+                return Blob(u, v, area, True), p
+            # With depth the blob's expected size is known: a sphere cut along a
+            # chord still fills its (smaller) enclosing circle, but not the
+            # expected one, and its centroid is pulled to the visible side.
+            r_exp = self.pinhole.radius_px(p, radius_m)
+            fill = area / (np.pi * r_exp**2) if r_exp > 0 else 0.0
+            if abs(r_enc - r_exp) <= tolerance * r_exp and fill >= WHOLE_FILL_DEPTH:
+                return Blob(u, v, area, True), p
         # Partly hidden: trust the enclosing circle if it has the expected size.
         p = point_of(uc, vc, mask, area)
         if p is None:
             return None
         r_exp = self.pinhole.radius_px(p, radius_m)
-        if abs(r_enc - r_exp) <= RADIUS_TOLERANCE * r_exp:
+        if abs(r_enc - r_exp) <= tolerance * r_exp:
             return Blob(uc, vc, area, False), p
         return None
 
