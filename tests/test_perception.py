@@ -474,3 +474,10 @@ def test_spatial_loop_through_the_depth_camera_tracks_the_truth():
     # The attitude is the script's, not measured: exactly the truth's.
     np.testing.assert_array_equal(log["target_estimate"][:, 3:], log["target_pose"][:, 3:])
     assert r["perception_attitude"] == "scripted"
+
+
+def test_iiwa_moving_vision_is_iiwa_moving_through_the_camera():
+    vision = load_scenario(str(REPO / "diagrams" / "iiwa_moving_vision.yaml"))
+    assert isinstance(vision.perception, Camera)
+    moving = load_scenario(str(REPO / "diagrams" / "iiwa_moving.yaml"))
+    assert dataclasses.replace(vision, perception=Scripted()) == moving
