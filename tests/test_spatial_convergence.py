@@ -16,16 +16,15 @@ the errors have stayed below both tolerances for 2 s (errors sampled every
 Seeds: targets from ``default_rng(10)``, starts from ``default_rng(20)``;
 nothing was tuned on them.
 
-**Status: the issue's bar (at least 19 of 20) is NOT met.** Measured on the
-first 12 cases (a loaded machine cut the rest short): 7 of 12 converge within
-15 s (t_c 6.0-13.8 s); the others start 0.6-1.1 m and up to pi rad from their
-targets and either end pinned at joint limits (a local method has no way
-around them) or approach slowly near the stretched-elbow singularity.
-``damping: variable`` converged 3 of 11 and 0 of 6 with a 50 % box. The
-family test therefore runs only with ``STAP_SPATIAL_FAMILY=1`` (about 13 CPU
-seconds per case), and ``STAP_SPATIAL_LITERAL=1`` runs the literal form on
-the same family (not measured yet). The always-on check is
-``test_iiwa_static_converges``.
+**Status: the issue's bar (at least 19 of 20) is NOT met.** Measured (all 20,
+robust form): 14 of 20 converge within 15 s (t_c 5.9-14.9 s); cases 0, 1, 2,
+6, 8 and 19 do not: they start 0.5-1.1 m and up to pi rad from their targets
+and either end pinned at joint limits (a local method has no way around
+them) or approach slowly near the stretched-elbow singularity. The literal
+form (``form: literal``): 0 of 20. ``damping: variable``: 3 of the first 11.
+The family therefore runs only with ``STAP_SPATIAL_FAMILY=1`` (about 150 CPU
+seconds), the literal form with ``STAP_SPATIAL_LITERAL=1`` (about 180 CPU
+seconds); the always-on check is ``test_iiwa_static_converges``.
 """
 
 import os
@@ -121,7 +120,7 @@ def test_family_is_well_inside_limits_and_varied():
 
 
 @pytest.mark.skipif(
-    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 5 min)"
+    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 150 CPU s)"
 )
 def test_at_least_19_of_20_random_poses_converge_within_15_s():
     times = _run_family("robust")
@@ -132,7 +131,8 @@ def test_at_least_19_of_20_random_poses_converge_within_15_s():
 
 
 @pytest.mark.skipif(
-    not os.environ.get("STAP_SPATIAL_LITERAL"), reason="set STAP_SPATIAL_LITERAL=1 (about 5 min)"
+    not os.environ.get("STAP_SPATIAL_LITERAL"),
+    reason="set STAP_SPATIAL_LITERAL=1 (about 180 CPU s)",
 )
 def test_literal_form_on_the_same_family():
     """Reports the literal form's count beside the robust one (no threshold: it is the
