@@ -369,17 +369,17 @@ def test_an_object_hidden_by_the_arm_is_held_and_flagged():
 # - depth detector, object sphere and obstacle spheres: 4 mm without noise,
 #   5 mm with 6 levels of pixel noise and 1 mm of depth noise. The centroid of
 #   a 6-9 px-radius blob is good to about half a pixel (the shaded rim loses
-#   pixels on the dark side), and the depth window's median sees the surface up
-#   to 0.06 r behind the nearest point (<= 2.4 mm for r = 40 mm), plus the
-#   tessellated sphere; measured: object 2.1 mm / 2.4 mm, obstacles 3.2 mm /
-#   3.6 mm (arm turned away, so nothing is hidden);
+#   pixels on the dark side); the depth of each visible pixel is turned into
+#   the distance to the centre exactly (Pinhole.sphere_centre), up to the
+#   tessellated sphere; measured: object 0.9 mm / 0.8 mm, obstacles 3.0 mm /
+#   3.4 mm (the 40 mm sphere's shaded side; arm turned away, nothing hidden);
 # - full loop on iiwa_static through the camera, its first 0.5 s: the estimate
 #   within 5 mm of the truth at every log sample (the detector's bound,
-#   filtered; measured 2.3 mm max, 1.8 mm RMS). From about 0.6 s to 1.8 s the
+#   filtered; measured 1.5 mm max, 1.0 mm RMS). From about 0.6 s to 2 s the
 #   wrist, rising to the target, hides the object from the default view: the
 #   estimate is then held and flagged (the misses tests above), and coasts up
 #   to 0.3 s on the velocity of its last, partly hidden detections (measured
-#   up to 21 mm off in that window; 4 s run).
+#   up to 11 mm off in that window; 3 s run).
 IIWA_STATIC = str(REPO / "diagrams" / "iiwa_static.yaml")
 #: The iiwa turned away from the camera (joint 1 at 180 deg): it hides nothing.
 IIWA_AWAY_DEG = [180, 30, 0, -60, 0, 60, 0]

@@ -16,14 +16,15 @@ Pixels are back-projected through the pinhole intrinsics and the camera pose:
 - planar task (a colour camera looking down): onto a known horizontal plane,
   the object's top face, or the arm's plane (z = 0) for the obstacle centres;
 - spatial task (an RGB-D camera): with the depth image. The blob's centroid
-  pixel ``(u, v)`` gives the ray ``d_C = ((u - cx)/fx, (v - cy)/fy, 1)``; the
-  median depth ``z`` of the blob's own pixels within a third of its radius of
-  the centroid gives the surface point ``z d_C``; the sphere's centre is
-  ``radius`` further along the ray, ``z d_C + r d_C / |d_C|``. On the ray
-  through a sphere's centre this is exact; the window's median sees the
-  surface up to ``r (1 - cos(asin(1/3))) = 0.06 r`` behind the nearest point
-  (at most 1.7 mm for a 30 mm sphere, about a third of that for the median).
-  A cylinder (axis across the view) is treated the same way.
+  pixel ``(u, v)`` gives the unit ray ``d``; the sphere's centre is on it at
+  ``s d``. Each of the blob's own pixels within 0.7 of its radius of the
+  centroid is a surface point ``P_i`` (its depth along the optical axis times
+  its pixel's ray); the centre is ``r`` from it when ``s = P_i.d + sqrt(r^2 -
+  |P_i - (P_i.d) d|^2)``, and ``s`` is the median of these
+  (:meth:`Pinhole.sphere_centre`): exact for whichever part of the sphere is
+  seen, not only the pixel on the centre's ray (the surface point plus one
+  radius along the ray, which that pixel alone would give). A cylinder (axis
+  across the view) is treated the same way.
 """
 
 from dataclasses import dataclass
@@ -55,6 +56,9 @@ RADIUS_TOLERANCE = 0.3
 #: hidden has a smaller enclosing circle whose centre is off by up to the
 #: shortfall).
 WHOLE_FILL_DEPTH = 0.85
+#: With depth: a partly hidden blob is used only if it fills at least this
+#: share of its enclosing circle (about: at most half of the disc hidden).
+HIDDEN_FILL_DEPTH = 0.5
 DEPTH_RADIUS_TOLERANCE = 0.15
 #: Where RenderEngineVtk puts the principal point, relative to CameraInfo's (px).
 RENDER_OFFSET_PX = 0.5
@@ -133,6 +137,30 @@ class Pinhole:
         d_C = np.array([(u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0])
         p_C = depth * d_C + radius_m * d_C / np.linalg.norm(d_C)
         return self.X_WC @ p_C
+
+    def sphere_centre(self, u, v, us, vs, depths, radius_m: float) -> np.ndarray:
+        """World centre of a ``radius_m`` sphere on the ray of pixel ``(u, v)``.
+
+        Each surface pixel ``(us[i], vs[i])`` at ``depths[i]`` (along the optical
+        axis) is the point ``P_i``; the centre ``s d`` (``d`` the unit ray of
+        ``(u, v)``) is ``radius_m`` from it when ``s = P_i.d + sqrt(r^2 -
+        |P_i - (P_i.d) d|^2)`` (the centre behind the visible surface). The
+        median over the pixels is exact for any visible part of the sphere,
+        not only for the pixel on the centre's ray.
+        """
+        d = np.array([(u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0])
+        d /= np.linalg.norm(d)
+        P = (
+            np.column_stack(
+                [(np.asarray(us) - self.cx) / self.fx, (np.asarray(vs) - self.cy) / self.fy]
+                + [np.ones(len(depths))]
+            )
+            * np.asarray(depths)[:, None]
+        )
+        along = P @ d
+        across_sq = np.maximum(np.sum(P * P, axis=1) - along**2, 0.0)
+        s = along + np.sqrt(np.maximum(radius_m**2 - across_sq, 0.0))
+        return self.X_WC @ (float(np.median(s)) * d)
 
     def radius_px(self, p_W, radius_m: float) -> float:
         """Apparent radius (pixels) of a disc of ``radius_m`` at ``p_W``, facing the camera."""
@@ -244,7 +272,7 @@ class Detector:
         return best, best_area
 
     def _locate(self, mask, radius_m: float, point_of) -> tuple[Blob, np.ndarray] | None:
-        """The largest blob of ``mask`` and its world point ``point_of(u, v, mask, area)``.
+        """The largest blob of ``mask`` and its world point ``point_of(u, v, mask, r_px)``.
 
         ``point_of`` back-projects a pixel (None when it cannot): onto a plane
         (planar) or with the depth image (spatial).
@@ -261,7 +289,7 @@ class Detector:
         (uc, vc), r_enc = cv2.minEnclosingCircle(c)
         r_enc += 0.5  # to the pixels' outer edge
         if area >= WHOLE_FILL * np.pi * r_enc**2:
-            p = point_of(u, v, mask, area)
+            p = point_of(u, v, mask, np.sqrt(area / np.pi))
             if p is None:
                 return None
             if not self.spatial:
@@ -273,8 +301,14 @@ class Detector:
             fill = area / (np.pi * r_exp**2) if r_exp > 0 else 0.0
             if abs(r_enc - r_exp) <= tolerance * r_exp and fill >= WHOLE_FILL_DEPTH:
                 return Blob(u, v, area, True), p
+        if self.spatial and area < HIDDEN_FILL_DEPTH * np.pi * r_enc**2:
+            # More than about half of the sphere hidden: its enclosing circle
+            # shrinks and its centre is off by pixels (a pixel is ~5 mm), so it
+            # is a miss (held, flagged) rather than a guess. With less than
+            # half hidden the enclosing circle is the whole silhouette's.
+            return None
         # Partly hidden: trust the enclosing circle if it has the expected size.
-        p = point_of(uc, vc, mask, area)
+        p = point_of(uc, vc, mask, r_enc)
         if p is None:
             return None
         r_exp = self.pinhole.radius_px(p, radius_m)
@@ -283,7 +317,7 @@ class Detector:
         return None
 
     def _on_plane(self, plane_z: float):
-        def point_of(u, v, mask, area):
+        def point_of(u, v, mask, r_px):
             return self.pinhole.back_project(u, v, plane_z)
 
         return point_of
@@ -292,21 +326,27 @@ class Detector:
         """Back-projection of a blob's pixel with the depth image, to a sphere's centre."""
         sigma = float(self._cam.depth_noise_std_m)
 
-        def point_of(u, v, mask, area):
+        def point_of(u, v, mask, r_px):
+            # The blob's own pixels within 0.7 of its radius of (u, v): off the
+            # grazing rim, where the depth changes fastest.
             h, w = mask.shape
-            half = max(1, round(np.sqrt(area / np.pi) / 3.0))
+            reach = 0.7 * r_px
+            half = max(1, int(np.ceil(reach)))
             iu, iv = round(u), round(v)
             u0, u1 = max(0, iu - half), min(w, iu + half + 1)
             v0, v1 = max(0, iv - half), min(h, iv + half + 1)
             if u0 >= u1 or v0 >= v1:
                 return None
-            z = depth[v0:v1, u0:u1][mask[v0:v1, u0:u1] > 0]
-            z = z[np.isfinite(z) & (z > 0)]
-            if z.size == 0:
+            vv, uu = np.mgrid[v0:v1, u0:u1]
+            z = depth[v0:v1, u0:u1]
+            keep = (mask[v0:v1, u0:u1] > 0) & np.isfinite(z) & (z > 0)
+            keep &= (uu - u) ** 2 + (vv - v) ** 2 <= max(reach, 1.0) ** 2
+            if not keep.any():
                 return None
+            z = z[keep].astype(float)
             if sigma > 0 and rng is not None:
                 z = z + rng.normal(0.0, sigma, z.size)
-            return self.pinhole.centre_behind(u, v, float(np.median(z)), radius_m)
+            return self.pinhole.sphere_centre(u, v, uu[keep], vv[keep], z, radius_m)
 
         return point_of
 
