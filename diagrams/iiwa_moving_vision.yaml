@@ -15,9 +15,9 @@
 # angular velocity are the script's. Metrics are against the truth.
 # Measured (20 s, this machine, one run; the view was picked from three
 # rendered candidates, nothing else tuned): no collision, min clearance
-# 11.4 mm (scripted: 11.6 mm); tracking vs truth while the target moves
-# 7.1 mm RMS, 15.4 mm max (scripted 4.4 / 13.9 mm); object estimate error
-# 3.2 mm RMS, 7.1 mm max; detection rate 100 % (obstacles 98.6 %).
+# 12.1 mm (scripted: 11.6 mm); tracking vs truth while the target moves
+# 6.8 mm RMS, 14.7 mm max (scripted 4.4 / 13.9 mm); object estimate error
+# 2.8 mm RMS, 7.7 mm max; detection rate 100 % (obstacles 98.6 %).
 # Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
 model: iiwa14
 q0_deg: [22.3, 15.8, -14.3, -80.1, 3.9, 84.5, 8.2]

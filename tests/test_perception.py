@@ -379,7 +379,7 @@ def test_an_object_hidden_by_the_arm_is_held_and_flagged():
 #   wrist, rising to the target, hides the object from the default view: the
 #   estimate is then held and flagged (the misses tests above), and coasts up
 #   to 0.3 s on the velocity of its last, partly hidden detections (measured
-#   up to 11 mm off in that window; 3 s run).
+#   up to 13 mm off in that window; 3 s run).
 IIWA_STATIC = str(REPO / "diagrams" / "iiwa_static.yaml")
 #: The iiwa turned away from the camera (joint 1 at 180 deg): it hides nothing.
 IIWA_AWAY_DEG = [180, 30, 0, -60, 0, 60, 0]

@@ -56,9 +56,6 @@ RADIUS_TOLERANCE = 0.3
 #: hidden has a smaller enclosing circle whose centre is off by up to the
 #: shortfall).
 WHOLE_FILL_DEPTH = 0.85
-#: With depth: a partly hidden blob is used only if it fills at least this
-#: share of its enclosing circle (about: at most half of the disc hidden).
-HIDDEN_FILL_DEPTH = 0.5
 DEPTH_RADIUS_TOLERANCE = 0.15
 #: Where RenderEngineVtk puts the principal point, relative to CameraInfo's (px).
 RENDER_OFFSET_PX = 0.5
@@ -301,12 +298,6 @@ class Detector:
             fill = area / (np.pi * r_exp**2) if r_exp > 0 else 0.0
             if abs(r_enc - r_exp) <= tolerance * r_exp and fill >= WHOLE_FILL_DEPTH:
                 return Blob(u, v, area, True), p
-        if self.spatial and area < HIDDEN_FILL_DEPTH * np.pi * r_enc**2:
-            # More than about half of the sphere hidden: its enclosing circle
-            # shrinks and its centre is off by pixels (a pixel is ~5 mm), so it
-            # is a miss (held, flagged) rather than a guess. With less than
-            # half hidden the enclosing circle is the whole silhouette's.
-            return None
         # Partly hidden: trust the enclosing circle if it has the expected size.
         p = point_of(uc, vc, mask, r_enc)
         if p is None:
