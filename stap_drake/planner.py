@@ -507,6 +507,11 @@ class StapPlanner(LeafSystem):
         q_d = context.get_discrete_state(self._q_d).get_value()
         obstacles = self._obstacles.Eval(context) if self._num_obstacles else None
         zw = context.get_continuous_state_vector().CopyToVector()
+        # Read-only, as q_d (a Context view) is: the compiled kernel then always runs the
+        # one specialization it warmed up (kernel.warm_up). numba picks among compiled
+        # specializations by argument type, and two of them may round differently in
+        # the last bit; fig11 is sensitive enough to flip on that.
+        zw.setflags(write=False)
         z, w = zw[:s], zw[s:]
         ev = self.plan(xs[:s], xs[s:], x_r, xdot_r, z, w, q_d, obstacles)
         h = p.period_s

@@ -65,10 +65,13 @@ def test_tracking_is_kept_while_no_obstacle_is_near(rows_on):
 def test_tracking_recovers_in_most_crossings(rows_on):
     # Measured floor, not a target: near contact the robust form trades
     # tracking for clearance, and a head-on obstacle can sweep the arm along
-    # (README, "Obstacles"). 9 of 20 end within 5 mm after a 2 s recovery;
-    # fewer would mean a regression.
+    # (README, "Obstacles"). Measured on this family (seed 0, runs that end 3 s
+    # after the obstacle has left, commit 5f0dc05, run alone): 17 of 20 end within
+    # 5 mm. The floor is 14: a crossing can flip on a last-bit difference (which
+    # way the chain folds; see the fig11 fixture in test_obstacles.py), so three
+    # are allowed to; losing more is a regression.
     final = np.array([r["final_tracking_error_m"] for r in rows_on])
-    assert np.sum(final < 5e-3) >= 8, np.round(final * 1e3, 1)
+    assert np.sum(final < 5e-3) >= 14, np.round(final * 1e3, 1)
 
 
 # ------------------------------------------------------------------ campaign (CI-sized)

@@ -8,6 +8,7 @@ error O(h^2) times link lengths below 1 m).
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,14 +153,38 @@ def test_obstacle_spawned_touching_gives_finite_limited_commands(touching_run):
     assert log["clearance_true_m"][-1] > 0
 
 
+_FIG11_RUN = """
+import json, sys
+from stap_drake.scenario import load_scenario
+from stap_drake.simulate import run_scenario
+s = load_scenario("diagrams/fig11.yaml", scenario_text=sys.argv[1] or None)
+r = run_scenario(s, None, progress=False, log_period_s=0.002)
+r.pop("log")
+print(json.dumps(r, default=float))
+"""
+
+
 @pytest.fixture(scope="module")
 def fig11_runs():
-    from stap_drake.scenario import load_scenario
+    # Each run in a fresh interpreter, as a user's `stap-drake simulate` runs it: fig11
+    # is sensitive to the last bit (which way the arm dodges can flip on a rounding
+    # difference), and what earlier tests left in this process (which numba
+    # specializations exist, SceneGraph's warm-started distance queries) must not
+    # choose the branch. Run alone, the result is the same every time.
+    import json
+    import subprocess
+    import sys
 
     out = {}
-    for name, text in (("on", None), ("off", "{planner: {avoidance: false}}")):
-        s = load_scenario("diagrams/fig11.yaml", scenario_text=text)
-        out[name] = run_scenario(s, None, progress=False, log_period_s=0.002)
+    for name, text in (("on", ""), ("off", "{planner: {avoidance: false}}")):
+        proc = subprocess.run(
+            [sys.executable, "-c", _FIG11_RUN, text],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
+        out[name] = json.loads(proc.stdout.strip().splitlines()[-1])
     return out
 
 
