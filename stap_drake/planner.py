@@ -341,6 +341,8 @@ class StapPlanner(LeafSystem):
         self._held = self.DeclareDiscreteState(2 * s + 2)
         self._diag = self.DeclareDiscreteState(self.layout.size)
 
+        self._fast = self._compiled_period(params)
+
         self.DeclareStateOutputPort("position_command", self._q_d)
         self.DeclareStateOutputPort("velocity_command", self._qdot_d)
         self.DeclareStateOutputPort("diagnostics", self._diag)
@@ -349,6 +351,41 @@ class StapPlanner(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             period_sec=params.period_s, offset_sec=0.0, update=self._update
+        )
+
+    def _compiled_period(self, params: PlannerParams):
+        """The arguments of :func:`stap_drake.period.period_step` that never change,
+        or None where the period is not compiled end to end (``backend: reference``,
+        or an arm without a serial chain, see :func:`stap_drake.task.chain.serial_chain`).
+        """
+        if params.backend != "compiled" or self.task.name not in ("planar", "spatial"):
+            return None
+        from stap_drake import period
+        from stap_drake.task.chain import serial_chain
+
+        chain = serial_chain(self.task.plant, self.task.frame_name)
+        if chain is None:
+            return None
+        L, s = self.layout, self._s
+        n = self.task.target_size
+        # period_step writes the diagnostics in DiagnosticsLayout's order.
+        if (L.slices["beta"].start, L.slices["fault"], L.size) != (n, n + 4 * s + 6, n + 4 * s + 7):
+            raise RuntimeError("DiagnosticsLayout and stap_drake.period disagree")
+        kind = period.TASK_PLANAR if self.task.name == "planar" else period.TASK_SPATIAL
+        period.warm_up()
+        return (
+            chain.A,
+            chain.axis,
+            chain.kind,
+            chain.qidx,
+            chain.T_E,
+            kind,
+            np.asarray(self.task.rows, dtype=np.int64),
+            np.asarray(self.task.S, dtype=float),
+            self._q_lo,
+            self._q_hi,
+            self._v_max,
+            self._a_max,
         )
 
     # ---------------------------------------------------------------- maths
@@ -481,7 +518,16 @@ class StapPlanner(LeafSystem):
         ``K beta`` read ``varrho``/``beta`` off the same evaluation.)
         """
         s, p = self._s, self._p
-        held = context.get_discrete_state(self._held).get_value()
+        if self._fast is not None:
+            # The state handed to an unrestricted update starts as a copy of the
+            # Context's: read the discrete state from it and write it in place.
+            dv = state.get_mutable_discrete_state()
+            held = dv.get_mutable_value(self._held)
+            if held[2 * s] == MODE_PLANNING and held[2 * s + 1] == 0.0:
+                if self._compiled_update(context, dv, held) == 0:
+                    return
+        else:
+            held = context.get_discrete_state(self._held).get_value()
         mode, fresh = held[2 * s], held[2 * s + 1]
         xs = self._measured.Eval(context)
         x_r = self._target_pose.Eval(context)
@@ -542,6 +588,52 @@ class StapPlanner(LeafSystem):
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
         state.get_mutable_discrete_state(self._held).set_value(held_next)
         state.get_mutable_discrete_state(self._diag).set_value(self._diagnostics(ev, w))
+
+    def _compiled_update(self, context, dv, held) -> int:
+        """A planning period in one compiled call (:func:`stap_drake.period.period_step`).
+
+        Returns its ``STEP_*`` code: 0 when the new state is written; otherwise
+        nothing is written and ``_update`` handles the invalid input or the
+        non-finite result as the reference path does (it holds).
+        """
+        from stap_drake.period import period_step
+
+        xs = self._measured.Eval(context)
+        x_r = self._target_pose.Eval(context)
+        xdot_r = self._target_vel.Eval(context)
+        status = self._status.Eval(context)
+        zw = context.get_continuous_state_vector().CopyToVector()
+        q_d = dv.get_mutable_value(self._q_d)
+        J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
+        if self._avoidance is not None and self._num_obstacles > 0:
+            if not (status[0] >= 0.5 and math.isfinite(xs.sum())):
+                return 1
+            obstacles = np.reshape(self._obstacles.Eval(context), (-1, OBSTACLE_STRIDE))
+            s = self._s
+            rows_ = self._avoidance.rows(xs[:s], obstacles, xs[s:])
+            J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
+            xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
+            k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+        return period_step(
+            xs,
+            x_r,
+            xdot_r,
+            status,
+            zw,
+            q_d,
+            *self._fast,
+            J_obs,
+            xdot_obs,
+            float(gamma),
+            float(k_o),
+            float(clearance),
+            self._gains,
+            self._flags,
+            q_d,
+            dv.get_mutable_value(self._qdot_d),
+            held,
+            dv.get_mutable_value(self._diag),
+        )
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         # The rates the period's evaluation found (zero while seeding or holding).

@@ -64,6 +64,7 @@ class TaskSpace:
         self.plant = plant
         self._context = plant.CreateDefaultContext()
         self._frame_E = plant.GetFrameByName(ee_frame)
+        self.frame_name = ee_frame
         self._world = plant.world_frame()
         self.track_attitude = bool(track_attitude)
         self.task_length_unit_m = float(task_length_unit_m)

@@ -1,0 +1,334 @@
+"""One planner period compiled end to end (``PlannerParams.backend: compiled``).
+
+:func:`period_step` is everything :meth:`stap_drake.planner.StapPlanner._update`
+does in a planning period, after the Context has been read and before it is
+written: the input check, the kinematics (:mod:`stap_drake.task.chain`), the
+task block (pose error, Jacobian rows, feed-forward, scaling; planar or
+spatial), the numeric core (:func:`stap_drake.kernel.plan_core_into`), the
+command step and the diagnostics. The planner's Python is then a handful of
+Context reads and writes around one compiled call, which is what lets a
+period cost a fraction of Drake's differential-IK step (``benchmarks/``).
+
+The readable reference of every piece stays in numpy (``backend: reference``:
+:mod:`stap_drake.task`, :mod:`stap_drake.core`, the planner's ``_update``);
+``tests/test_period.py`` compares the two.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from stap_drake.core import (
+    F_LAW,
+    F_S_FUNCTION_ON_OUTPUT,
+    G_ETA_D,
+    G_FIXED_GAIN,
+    G_PERIOD,
+    LAW_FIXED_PROPORTION,
+)
+from stap_drake.kernel import plan_core_into
+from stap_drake.task.chain import chain_kinematics
+
+TASK_PLANAR, TASK_SPATIAL = 0, 1
+
+#: Results of :func:`period_step`.
+STEP_OK, STEP_INVALID_INPUT, STEP_NOT_FINITE = 0, 1, 2
+
+#: Below this angle (rad) the rotation maps use their first-order forms
+#: (the value of :mod:`stap_drake.task.rotation`).
+_SMALL = 1e-12
+_NEAR_PI = 1e-3
+
+
+@njit(cache=True)
+def rotation_vector_into(R, out):
+    """:func:`stap_drake.task.rotation.rotation_vector` of ``R`` into ``out`` (3,)."""
+    c = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    wx = 0.5 * (R[2, 1] - R[1, 2])
+    wy = 0.5 * (R[0, 2] - R[2, 0])
+    wz = 0.5 * (R[1, 0] - R[0, 1])
+    sin_t = math.sqrt(wx * wx + wy * wy + wz * wz)
+    theta = math.atan2(sin_t, c)
+    if theta < _SMALL:
+        out[0], out[1], out[2] = wx, wy, wz
+        return
+    if theta < math.pi - _NEAR_PI:
+        f = theta / sin_t
+        out[0], out[1], out[2] = f * wx, f * wy, f * wz
+        return
+    # Near pi: (R + R^T) / 2 - cos(theta) I = (1 - cos(theta)) k k^T.
+    B = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            B[i, j] = 0.5 * (R[i, j] + R[j, i]) - (c if i == j else 0.0)
+    i = 0
+    for m in range(1, 3):
+        if B[m, m] > B[i, i]:
+            i = m
+    d = math.sqrt(max(B[i, i], 1e-300) * (1.0 - c))
+    k0, k1, k2 = B[0, i] / d, B[1, i] / d, B[2, i] / d
+    nk = math.sqrt(k0 * k0 + k1 * k1 + k2 * k2)
+    k0, k1, k2 = k0 / nk, k1 / nk, k2 / nk
+    s = k0 * wx + k1 * wy + k2 * wz
+    if abs(s) > 1e-12:
+        sign = 1.0 if s > 0 else -1.0
+    else:
+        big = 0
+        ak = (abs(k0), abs(k1), abs(k2))
+        for m in range(1, 3):
+            if ak[m] > ak[big]:
+                big = m
+        kb = (k0, k1, k2)[big]
+        sign = -1.0 if kb < 0 else 1.0
+    out[0], out[1], out[2] = theta * sign * k0, theta * sign * k1, theta * sign * k2
+
+
+@njit(cache=True)
+def rotation_matrix_into(r, R):
+    """:func:`stap_drake.task.rotation.rotation_matrix` of ``r`` (3,) into ``R`` (3, 3)."""
+    x, y, z = r[0], r[1], r[2]
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < _SMALL:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
+    R[0, 0] = 1.0 - b * (y * y + z * z)
+    R[0, 1] = b * x * y - a * z
+    R[0, 2] = b * x * z + a * y
+    R[1, 0] = b * x * y + a * z
+    R[1, 1] = 1.0 - b * (x * x + z * z)
+    R[1, 2] = b * y * z - a * x
+    R[2, 0] = b * x * z - a * y
+    R[2, 1] = b * y * z + a * x
+    R[2, 2] = 1.0 - b * (x * x + y * y)
+
+
+@njit(cache=True)
+def _wrap(a):
+    """``stap_drake.kinematics.wrap_angle``: to (-pi, pi]."""
+    return math.pi - np.mod(math.pi - a, 2.0 * math.pi)
+
+
+@njit(cache=True)
+def task_block(task_kind, X_WE, J6, x_r, e_full, J_full):
+    """Full pose error and task-ordered Jacobian rows; returns ``(e_pos, e_att)``.
+
+    Planar: ``x = (p_x, p_y, atan2(R_10, R_00))``, error ``x_r - x`` with the
+    angle wrapped, rows ``(v_x, v_y, w_z)`` of ``[w; v]``. Spatial: error
+    ``(p_r - p, log(R_r R^T))``, rows ``(v; w)``.
+    """
+    s = J6.shape[1]
+    if task_kind == TASK_PLANAR:
+        e_full[0] = x_r[0] - X_WE[0, 3]
+        e_full[1] = x_r[1] - X_WE[1, 3]
+        e_full[2] = _wrap(x_r[2] - math.atan2(X_WE[1, 0], X_WE[0, 0]))
+        for j in range(s):
+            J_full[0, j] = J6[3, j]
+            J_full[1, j] = J6[4, j]
+            J_full[2, j] = J6[2, j]
+        return math.hypot(e_full[0], e_full[1]), abs(e_full[2])
+    R_r = np.empty((3, 3))
+    rotation_matrix_into(x_r[3:6], R_r)
+    E = np.empty((3, 3))  # R_r R^T
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R_r[i, 0] * X_WE[j, 0] + R_r[i, 1] * X_WE[j, 1] + R_r[i, 2] * X_WE[j, 2]
+    for i in range(3):
+        e_full[i] = x_r[i] - X_WE[i, 3]
+    rotation_vector_into(E, e_full[3:6])
+    for j in range(s):
+        for i in range(3):
+            J_full[i, j] = J6[3 + i, j]
+            J_full[3 + i, j] = J6[i, j]
+    e_pos = math.sqrt(e_full[0] ** 2 + e_full[1] ** 2 + e_full[2] ** 2)
+    e_att = math.sqrt(e_full[3] ** 2 + e_full[4] ** 2 + e_full[5] ** 2)
+    return e_pos, e_att
+
+
+@njit(cache=True)
+def period_step(
+    xs,
+    x_r,
+    xdot_r,
+    status,
+    zw,
+    q_d,
+    A,
+    axis,
+    kind,
+    qidx,
+    T_E,
+    task_kind,
+    rows,
+    S,
+    q_lo,
+    q_hi,
+    v_max,
+    a_max,
+    J_obs,
+    xdot_obs,
+    gamma,
+    k_o,
+    clearance,
+    gains,
+    flags,
+    q_d_out,
+    qdot_d_out,
+    held_out,
+    diag_out,
+):
+    """One planning period (see the module docstring); returns a ``STEP_*`` code.
+
+    Inputs as the planner reads them (``xs = [q; qdot]``, ``zw = [z; w]``); the
+    chain arrays of a :class:`stap_drake.task.chain.SerialChain`; the task's
+    kind, tracked ``rows`` and scaling ``S``; the avoidance rows of the period
+    and their ``k_o``, ``clearance`` (diagnostics only); the core's ``gains``
+    and ``flags``. Writes ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot,
+    wdot, mode = 1, fresh = 0]``) and ``diag_out`` (the planner's
+    ``DiagnosticsLayout``) only when it returns ``STEP_OK``; ``q_d_out`` may be
+    ``q_d`` itself.
+    """
+    s = q_d.shape[0]
+    n_full = x_r.shape[0]
+    if status[0] < 0.5:
+        return STEP_INVALID_INPUT
+    total = 0.0
+    for i in range(2 * s):
+        total += xs[i]
+    for i in range(n_full):
+        total += x_r[i] + xdot_r[i]
+    if not math.isfinite(total):
+        return STEP_INVALID_INPUT
+    q = xs[:s]
+    qdot = xs[s:]
+    z = zw[:s]
+    w = zw[s:]
+
+    X_WE = np.empty((4, 4))
+    J6 = np.empty((6, s))
+    chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6)
+    e_full = np.empty(n_full)
+    J_full = np.empty((n_full, s))
+    e_pos, e_att = task_block(task_kind, X_WE, J6, x_r, e_full, J_full)
+    n = rows.shape[0]
+    e = np.empty(n)
+    J = np.empty((n, s))
+    xdot_t = np.empty(n)
+    for i in range(n):
+        e[i] = e_full[rows[i]]
+        xdot_t[i] = xdot_r[rows[i]]
+        for j in range(s):
+            J[i, j] = J_full[rows[i], j]
+
+    out = np.empty(n + 6 * s + 1)
+    plan_core_into(
+        e,
+        J,
+        xdot_t,
+        S,
+        q,
+        qdot,
+        z,
+        w,
+        q_d,
+        q_lo,
+        q_hi,
+        v_max,
+        a_max,
+        J_obs,
+        xdot_obs,
+        gamma,
+        gains,
+        flags,
+        out,
+    )
+    beta = out[n : n + s]
+    zdot = out[n + 3 * s : n + 4 * s]
+    wdot = out[n + 4 * s : n + 5 * s]
+    varrho = out[n + 6 * s]
+    h = gains[G_PERIOD]
+    eta_d = gains[G_ETA_D]
+    qdot = np.empty(s)
+    finite = 0.0
+    for j in range(s):
+        w_next = w[j] + h * wdot[j]
+        if flags[F_LAW] == LAW_FIXED_PROPORTION:
+            qdot[j] = gains[G_FIXED_GAIN] * beta[j]
+        elif flags[F_S_FUNCTION_ON_OUTPUT]:
+            qdot[j] = varrho * w_next
+        else:
+            qdot[j] = w_next / eta_d
+        finite += zdot[j] + wdot[j] + qdot[j]
+    if not math.isfinite(finite):
+        return STEP_NOT_FINITE
+    # The planner's last-resort guard (see StapPlanner._update).
+    for j in range(s):
+        v = min(max(qdot[j], -v_max[j]), v_max[j])
+        qdot_d_out[j] = v
+        q_d_out[j] = min(max(q_d[j] + v * h, q_lo[j]), q_hi[j])
+        held_out[j] = zdot[j]
+        held_out[s + j] = wdot[j]
+    held_out[2 * s] = 1.0
+    held_out[2 * s + 1] = 0.0
+    # DiagnosticsLayout: alpha (n_full), beta, u, w, v (s each), varrho,
+    # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault.
+    for i in range(n_full):
+        diag_out[i] = out[i] if i < n else 0.0
+    o = n_full
+    for j in range(s):
+        diag_out[o + j] = beta[j]
+        diag_out[o + s + j] = out[n + s + j]
+        diag_out[o + 2 * s + j] = w[j]
+        diag_out[o + 3 * s + j] = out[n + 2 * s + j]
+    o += 4 * s
+    diag_out[o] = varrho
+    diag_out[o + 1] = e_pos
+    diag_out[o + 2] = e_att
+    diag_out[o + 3] = k_o
+    diag_out[o + 4] = clearance if math.isfinite(clearance) else -1.0
+    diag_out[o + 5] = 1.0
+    diag_out[o + 6] = 0.0
+    return STEP_OK
+
+
+def warm_up() -> None:
+    """Compiles (or loads from the cache) :func:`period_step` for the argument types
+    the planner passes, so that the first period does not pay for it."""
+    from stap_drake.core import NUM_FLAGS, NUM_GAINS
+
+    s, n = 2, 3
+    f = np.zeros
+    period_step(
+        f(2 * s),
+        f(n),
+        f(n),
+        np.ones(1),
+        f(2 * s),
+        f(s),
+        np.tile(np.eye(4), (s, 1, 1)),
+        np.tile(np.array([0.0, 0.0, 1.0]), (s, 1)),
+        np.zeros(s, dtype=np.int64),
+        np.arange(s, dtype=np.int64),
+        np.eye(4),
+        TASK_PLANAR,
+        np.arange(n, dtype=np.int64),
+        np.ones(n),
+        -np.ones(s),
+        np.ones(s),
+        np.ones(s),
+        np.ones(s),
+        f((0, s)),
+        f(0),
+        0.0,
+        0.0,
+        np.inf,
+        np.ones(NUM_GAINS),
+        np.zeros(NUM_FLAGS, dtype=np.int64),
+        f(s),
+        f(s),
+        f(2 * s + 2),
+        f(n + 4 * s + 7),
+    )

@@ -1,0 +1,229 @@
+"""The compiled period (stap_drake.period, stap_drake.task.chain) against Drake and the reference.
+
+Three layers, each against an independent implementation:
+
+- the chain kinematics against the MultibodyPlant's ``CalcPoseInWorld`` and
+  ``CalcJacobianSpatialVelocity``, on the shipped arms, a generated 12-joint
+  chain and a chain with prismatic and weld joints. Tolerance 1e-12 (m, rad):
+  both compose the same transforms in double precision; the observed
+  differences are ~4e-16;
+- the rotation maps against :mod:`stap_drake.task.rotation`, near 0 and at
+  and near 180 deg. Tolerance 1e-12 rad (same algorithm, the same branch
+  taken: observed 0);
+- one whole planner update, ``backend: compiled`` against ``backend:
+  reference`` (Drake kinematics, numpy task block and core, the planner's
+  Python update), on random configurations in and past the limits,
+  unreachable targets, attitude errors near 180 deg and random integrals.
+  Tolerance: the reference's numpy core and the compiled one differ by
+  rounding amplified by the conditioning of the damped system (see
+  tests/test_kernel.py); 1e-6 relative to the size of each compared vector
+  bounds ``1e3 eps cond(A)`` for the ``cond(A) <= (||J||^2 + lambda^2) /
+  lambda^2 ~ 4e6`` of these arms at lambda^2 = 0.01 mm^2 (observed <= 1e-12).
+"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from stap_drake import period
+from stap_drake.hardware import make_controller_plant
+from stap_drake.planner import MODE_PLANNING, PlannerParams, StapPlanner
+from stap_drake.task import rotation
+from stap_drake.task.chain import chain_kinematics, serial_chain
+
+_INERTIAL = (
+    '<inertial><mass value="1"/>'
+    '<inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial>'
+)
+_LIMIT = '<limit lower="-3" upper="3" effort="1" velocity="1"/>'
+
+
+def _joint(name, kind, parent, child, xyz, rpy, axis=None):
+    text = f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+    text += f'<origin xyz="{xyz}" rpy="{rpy}"/>'
+    if axis is not None:
+        text += f'<axis xyz="{axis}"/>{_LIMIT}'
+    return text + "</joint>"
+
+
+_MIXED = (
+    '<?xml version="1.0"?><robot name="mixed"><link name="base"/>'
+    + "".join(f'<link name="{n}">{_INERTIAL}</link>' for n in ("l1", "l2", "l3", "tool"))
+    + _joint("fix", "fixed", "world", "base", "0.1 0 0.2", "0.3 0 0")
+    + _joint("j1", "revolute", "base", "l1", "0 0 0.1", "0 0.2 0.1", "0 0.6 0.8")
+    + _joint("j2", "prismatic", "l1", "l2", "0.2 0 0", "0.1 0 0", "1 0 0")
+    + _joint("w", "fixed", "l2", "l3", "0 0.05 0", "0 0 0.4")
+    + _joint("j3", "revolute", "l3", "tool", "0 0 0.3", "0.5 0 0", "0 0 1")
+    + '<frame name="ee" link="tool" xyz="0.05 0.02 0.1" rpy="0.1 0.2 0.3"/></robot>'
+)
+
+
+def _chain_urdf(num_joints: int) -> str:
+    links = "".join(
+        f'<link name="l{i}"><inertial><mass value="1"/>'
+        '<inertia ixx="1" iyy="1" izz="1" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+        for i in range(num_joints + 1)
+    )
+    joints = '<joint name="root" type="fixed"><parent link="world"/><child link="l0"/></joint>'
+    for i in range(num_joints):
+        axis = ("0 0 1", "0 1 0", "1 0 0")[i % 3]
+        joints += (
+            f'<joint name="j{i}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>'
+            f'<origin xyz="0.1 0.02 0.03" rpy="0.1 -0.2 0.3"/><axis xyz="{axis}"/>'
+            '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        )
+    frame = f'<frame name="ee" link="l{num_joints}" xyz="0.07 0 0"/>'
+    return f'<?xml version="1.0"?><robot name="gen">{links}{joints}{frame}</robot>'
+
+
+def _plant_from(urdf: str) -> MultibodyPlant:
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(urdf, "urdf")
+    plant.Finalize()
+    return plant
+
+
+PLANTS = {
+    "planar7": lambda: make_controller_plant("planar7"),
+    "iiwa14": lambda: make_controller_plant("iiwa14"),
+    "generated12": lambda: _plant_from(_chain_urdf(12)),
+    "prismatic_and_welds": lambda: _plant_from(_MIXED),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PLANTS))
+def test_chain_kinematics_match_the_plant(name):
+    plant = PLANTS[name]()
+    chain = serial_chain(plant, "ee")
+    assert chain is not None
+    ctx = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName("ee")
+    world = plant.world_frame()
+    rng = np.random.default_rng(3)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    X = np.empty((4, 4))
+    J6 = np.empty((6, plant.num_positions()))
+    for _ in range(100):
+        q = rng.uniform(lo - 0.5, hi + 0.5)  # past the limits too: kinematics has none
+        plant.SetPositions(ctx, q)
+        X_ref = frame.CalcPoseInWorld(ctx).GetAsMatrix4()
+        J_ref = plant.CalcJacobianSpatialVelocity(
+            ctx, JacobianWrtVariable.kQDot, frame, np.zeros(3), world, world
+        )
+        chain_kinematics(q, chain.A, chain.axis, chain.kind, chain.qidx, chain.T_E, X, J6)
+        np.testing.assert_allclose(X, X_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(J6, J_ref, rtol=0, atol=1e-12)
+
+
+def test_a_floating_body_has_no_serial_chain():
+    urdf = _MIXED.replace('name="fix" type="fixed"', 'name="fix" type="floating"')
+    assert serial_chain(_plant_from(urdf), "ee") is None
+
+
+def _rotation_cases():
+    rng = np.random.default_rng(5)
+    cases = [np.zeros(3), np.array([1e-13, 0.0, 0.0]), np.array([0.0, 0.0, np.pi])]
+    for _ in range(200):
+        k = rng.normal(size=3)
+        k /= np.linalg.norm(k)
+        theta = rng.choice([rng.uniform(0, np.pi), np.pi - rng.uniform(0, 2e-3), np.pi])
+        cases.append(theta * k)
+    return cases
+
+
+def test_rotation_maps_match_the_reference():
+    R = np.empty((3, 3))
+    r = np.empty(3)
+    for case in _rotation_cases():
+        period.rotation_matrix_into(case, R)
+        np.testing.assert_allclose(R, rotation.rotation_matrix(case), rtol=0, atol=1e-12)
+        period.rotation_vector_into(R, r)
+        np.testing.assert_allclose(r, rotation.rotation_vector(R), rtol=0, atol=1e-12)
+
+
+def _planner(model, backend, law, form):
+    plant = make_controller_plant(model)
+    params = PlannerParams(law=law, form=form, backend=backend)
+    planner = StapPlanner(plant, params)
+    return plant, planner
+
+
+_PAIRS = {}
+
+
+def _pair(model, law, form):
+    key = (model, law, form)
+    if key not in _PAIRS:
+        _PAIRS[key] = tuple(_planner(model, b, law, form) for b in ("compiled", "reference"))
+    return _PAIRS[key]
+
+
+def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d):
+    ctx = planner.CreateDefaultContext()
+    planner.GetInputPort("measured_state").FixValue(ctx, np.r_[q, qdot])
+    planner.GetInputPort("target_pose").FixValue(ctx, x_r)
+    planner.GetInputPort("target_velocity").FixValue(ctx, xdot_r)
+    planner.GetInputPort("obstacles").FixValue(ctx, np.zeros(0))
+    planner.GetInputPort("status_valid").FixValue(ctx, [1.0])
+    s = len(q)
+    ctx.SetContinuousState(zw)
+    ctx.SetDiscreteState(0, q_d)
+    ctx.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
+    state = ctx.Clone().get_mutable_state()
+    planner._update(ctx, state)
+    return [state.get_discrete_state().get_value(i).copy() for i in range(4)]
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    model=st.sampled_from(["planar7", "iiwa14"]),
+    law=st.sampled_from(["sta_tanh", "fixed_proportion"]),
+    form=st.sampled_from(["robust", "literal"]),
+    seed=st.integers(0, 2**32 - 1),
+    far=st.booleans(),
+    near_pi=st.booleans(),
+)
+def test_compiled_update_matches_the_reference(model, law, form, seed, far, near_pi):
+    (plant, fast), (_, ref) = _pair(model, law, form)
+    assert fast._fast is not None and ref._fast is None
+    rng = np.random.default_rng(seed)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    s = plant.num_positions()
+    q = rng.uniform(lo - 0.1, hi + 0.1)
+    q_d = np.clip(q + rng.normal(scale=0.01, size=s), lo, hi)
+    qdot = rng.normal(scale=0.3, size=s)
+    zw = rng.normal(scale=0.05, size=2 * s)
+    pose = ref.task.pose(rng.uniform(lo, hi))
+    n = len(pose)
+    x_r = pose + rng.normal(scale=3.0 if far else 0.05, size=n)  # far: unreachable
+    if near_pi and n == 6:
+        # A target attitude ~180 deg from the arm's (the rotation-vector branch near pi).
+        R = rotation.rotation_matrix(ref.task.pose(q)[3:])
+        k = rng.normal(size=3)
+        k /= np.linalg.norm(k)
+        flip = rotation.rotation_matrix((np.pi - rng.uniform(0, 1e-3)) * k)
+        x_r[3:] = rotation.rotation_vector(flip @ R)
+    xdot_r = rng.normal(scale=0.1, size=n)
+    got = _update_once(fast, q, qdot, x_r, xdot_r, zw, q_d)
+    want = _update_once(ref, q, qdot, x_r, xdot_r, zw, q_d)
+    for name, a, b in zip(("q_d", "qdot_d", "held", "diagnostics"), got, want, strict=True):
+        scale = max(1.0, float(np.max(np.abs(b))))
+        err = float(np.max(np.abs(a - b)))
+        assert err <= 1e-6 * scale, f"{name}: compiled - reference = {err:.3g} (scale {scale:.3g})"
+    assert np.all(np.isfinite(got[0])) and np.all((got[0] >= lo) & (got[0] <= hi))
+
+
+def test_compiled_update_holds_on_invalid_input_as_the_reference_does():
+    (plant, fast), (_, ref) = _pair("planar7", "sta_tanh", "robust")
+    s = plant.num_positions()
+    q = np.full(s, 0.2)
+    x_r = np.array([0.3, 0.3, np.nan])
+    got = _update_once(fast, q, np.zeros(s), x_r, np.zeros(3), np.ones(2 * s), q)
+    want = _update_once(ref, q, np.zeros(s), x_r, np.zeros(3), np.ones(2 * s), q)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert got[2][2 * s] == 2.0  # MODE_HOLDING
