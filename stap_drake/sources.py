@@ -13,7 +13,8 @@ angular velocity in the world frame (consistent with the attitude error of
 import dataclasses
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.trajectories import PiecewisePolynomial
 
 from stap_drake.planner import OBSTACLE_STRIDE
@@ -229,3 +230,59 @@ class ScriptedSource(LeafSystem):
             for fn, r in zip(self._obstacles, self._radii, strict=True)
         ]
         output.SetFromVector(np.concatenate(rows) if rows else np.zeros(0))
+
+
+class StaticSource(Diagram):
+    """:class:`ScriptedSource` for a scene where nothing moves, from Drake primitives.
+
+    .. pydrake_system::
+
+        name: StaticSource
+        output_ports:
+        - target_pose
+        - target_velocity
+        - obstacles
+
+    Three ``ConstantVectorSource`` systems with the values the scripted source
+    gives at every time (zero velocities): no Python runs per period.
+
+    Args:
+        target: a ``TargetSpec`` whose motion is ``Static``.
+        obstacles: ``ObstacleSpec`` whose motions are all ``Static``.
+    """
+
+    def __init__(self, target, obstacles):
+        super().__init__()
+        if not is_static(target, obstacles):
+            raise ValueError("StaticSource: every motion must be !Static")
+        builder = DiagramBuilder()
+        pose, velocity = MotionFn(target.motion)(0.0)
+        rows = [
+            np.r_[np.asarray(o.motion.position, dtype=float), np.zeros(3), o.shape.radius_m]
+            for o in obstacles
+        ]
+        values = {
+            "target_pose": pose,
+            "target_velocity": velocity,
+            "obstacles": np.concatenate(rows) if rows else np.zeros(0),
+        }
+        for name, value in values.items():
+            constant = builder.AddNamedSystem(name, ConstantVectorSource(value))
+            builder.ExportOutput(constant.get_output_port(), name)
+        builder.BuildInto(self)
+        self.set_name("StaticSource")
+
+
+def is_static(target, obstacles) -> bool:
+    """True when the target and every obstacle hold still (``!Static`` motions)."""
+    return isinstance(target.motion, Static) and all(
+        isinstance(o.motion, Static) for o in obstacles
+    )
+
+
+def make_scripted_source(target, obstacles):
+    """The scripted source of a scene: :class:`StaticSource` where nothing moves,
+    else :class:`ScriptedSource` (same ports, same values)."""
+    if is_static(target, obstacles):
+        return StaticSource(target, obstacles)
+    return ScriptedSource(target, obstacles)

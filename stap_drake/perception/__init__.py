@@ -31,9 +31,9 @@ def make_perception(scenario, controller_plant):
     """
     p = scenario.perception
     if isinstance(p, Scripted):
-        from stap_drake.sources import ScriptedSource
+        from stap_drake.sources import make_scripted_source
 
-        return ScriptedSource(scenario.target, scenario.obstacles)
+        return make_scripted_source(scenario.target, scenario.obstacles)
     if isinstance(p, Camera):
         from stap_drake.perception.camera import CameraPerception
 
