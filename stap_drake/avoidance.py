@@ -68,6 +68,8 @@ class ClosestPoint:
     p_BA: np.ndarray  # the point in that body's frame
     n_away_W: np.ndarray  # unit normal from the obstacle towards the arm, world
     axis_W: np.ndarray  # the link's x axis (along the link), world
+    #: 3 x s Jacobian of p_WA w.r.t. the arm joints, when the query computed it.
+    J_W: np.ndarray | None = None
 
 
 class ClearanceModel:
@@ -140,6 +142,99 @@ class ClearanceModel:
             )
         ]
         self._init_culling(arm_ids, obs_ids)
+        self._compiled = self._compile(arm_ids, obs_ids, scenario)
+        # The configuration of the last query, when the compiled query left the
+        # scratch context unwritten (frame_origin_in_world writes it on demand).
+        self._pending = None
+
+    def _compile(self, arm_ids, obs_ids, scenario):
+        """The arrays of :func:`stap_drake.clearance.sphere_clearance`, or None where
+        it does not apply (an obstacle that is not one sphere, an arm shape other
+        than capsule, cylinder or sphere, or an arm without a serial chain)."""
+        from stap_drake import clearance
+        from stap_drake.task.chain import serial_chain
+
+        plant, inspector = self.plant, self._inspector
+        chain = serial_chain(plant, getattr(scenario, "ee_frame", "ee"))
+        if chain is None:
+            return None
+        local = {int(full): k for k, full in enumerate(self._arm_q)}
+        if any(int(i) not in local for i in chain.qidx):
+            return None
+        qidx = np.array([local[int(i)] for i in chain.qidx], dtype=np.int64)
+        kinds = {Sphere: clearance.GEOM_SPHERE, Capsule: clearance.GEOM_CAPSULE}
+        kinds[Cylinder] = clearance.GEOM_CYLINDER
+        geo = []
+        for gid in arm_ids:
+            body, X_BG = self._geometry_body[gid]
+            shape = inspector.GetShape(gid)
+            entry = chain.bodies.get(int(body.index()))
+            if entry is None or type(shape) not in kinds:
+                return None
+            k, X_MB = entry
+            half = 0.0 if isinstance(shape, Sphere) else 0.5 * shape.length()
+            geo.append((k, X_MB, X_BG.GetAsMatrix4(), kinds[type(shape)], shape.radius(), half))
+        per_obstacle = {}
+        for gid in obs_ids:
+            shape = inspector.GetShape(gid)
+            i = self._obs_index[gid]
+            if not isinstance(shape, Sphere) or i in per_obstacle or not self._fast_set:
+                return None
+            per_obstacle[i] = (self._geometry_body[gid][1].translation(), shape.radius())
+        if sorted(per_obstacle) != list(range(self.num_obstacles)):
+            return None
+        order = list(range(self.num_obstacles))
+        self._geo_bodies = [self._geometry_body[g][0].index() for g in arm_ids]
+        return dict(
+            chain=(chain.A, chain.axis, chain.kind, qidx),
+            geometry=(
+                np.array([g[0] for g in geo], dtype=np.int64),
+                np.ascontiguousarray([g[1] for g in geo], dtype=float),
+                np.ascontiguousarray([g[2] for g in geo], dtype=float),
+                np.array([g[3] for g in geo], dtype=np.int64),
+                np.array([g[4] for g in geo], dtype=float),
+                np.array([g[5] for g in geo], dtype=float),
+            ),
+            offsets=np.array([per_obstacle[i][0] for i in order]).reshape(-1, 3),
+            radii=np.array([per_obstacle[i][1] for i in order], dtype=float),
+        )
+
+    def _closest_points_compiled(self, q_arm, obstacles_rows, max_distance) -> list:
+        """:meth:`closest_points_full` in closed form (:mod:`stap_drake.clearance`)."""
+        from stap_drake.clearance import sphere_clearance
+
+        c = self._compiled
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        m, s = self.num_obstacles, len(self._arm_q)
+        d = np.empty(m)
+        g = np.empty(m, dtype=np.int64)
+        pA, pB, n, xB, pBA = (np.empty((m, 3)) for _ in range(5))
+        J = np.empty((m, 3, s))
+        sphere_clearance(
+            np.ascontiguousarray(q_arm, dtype=float),
+            *c["chain"],
+            *c["geometry"],
+            np.ascontiguousarray(rows[:, :3] + c["offsets"]),
+            c["radii"],
+            float(max_distance),
+            d,
+            g,
+            pA,
+            pB,
+            n,
+            J,
+            xB,
+            pBA,
+        )
+        self._pending = (np.array(q_arm, dtype=float), rows.copy())
+        return [
+            None
+            if g[i] < 0
+            else ClosestPoint(
+                float(d[i]), pA[i], pB[i], self._geo_bodies[g[i]], pBA[i], n[i], xB[i], J[i]
+            )
+            for i in range(m)
+        ]
 
     def _init_culling(self, arm_ids, obs_ids) -> None:
         """Index arrays for one-call configuration, bounding spheres, id lookups."""
@@ -186,6 +281,7 @@ class ClearanceModel:
 
     def set_configuration(self, q_arm, obstacles_rows) -> None:
         """Writes the arm's joints and the obstacles' positions (one plant call)."""
+        self._pending = None
         if not self._fast_set:
             self.plant.SetPositions(self._plant_context, self.arm, q_arm)
             for body, row in zip(self._bodies, obstacles_rows, strict=True):
@@ -228,6 +324,8 @@ class ClearanceModel:
         """
         if not self.reachable(obstacles_rows, max_distance).any():
             return [None] * self.num_obstacles
+        if self._compiled is not None:
+            return self._closest_points_compiled(q_arm, obstacles_rows, max_distance)
         return self.closest_points_full(q_arm, obstacles_rows, max_distance)
 
     def closest_points_full(self, q_arm, obstacles_rows, max_distance=np.inf) -> list:
@@ -294,6 +392,8 @@ class ClearanceModel:
 
     def frame_origin_in_world(self, frame) -> np.ndarray:
         """World position of ``frame``'s origin at the configuration of the last query."""
+        if self._pending is not None:
+            self.set_configuration(*self._pending)
         return frame.CalcPoseInWorld(self._plant_context).translation()
 
     def point_jacobian(self, cp: ClosestPoint) -> np.ndarray:
@@ -301,6 +401,10 @@ class ClearanceModel:
 
         Uses the configuration of the last query.
         """
+        if cp.J_W is not None:
+            return cp.J_W
+        if self._pending is not None:
+            self.set_configuration(*self._pending)
         body = self.plant.get_body(cp.body_index)
         Jv = self.plant.CalcJacobianTranslationalVelocity(
             self._plant_context,

@@ -14,6 +14,8 @@ points); 1e-15 m and 1e-6 m for those. The witness points are also checked
 against Drake's own transforms (RigidTransform) to 1e-12 m.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,7 @@ def _check_witness(model, cp, row):
 def test_culled_query_equals_full_query(num_obstacles):
     rng = np.random.default_rng(num_obstacles)
     model, scenario = _model(num_obstacles, rng)
+    model._compiled = None  # the SceneGraph path's culling (the compiled one: below)
     lo = model.plant.GetPositionLowerLimits()[model._arm_q]
     hi = model.plant.GetPositionUpperLimits()[model._arm_q]
     found = culled_away = skipped = 0
@@ -112,3 +115,68 @@ def test_reach_test_skips_far_obstacles_only():
     np.testing.assert_array_equal(model.reachable(near, 0.32), [False, False, True, False])
     # The bound is sound but not loose: the planar arm reaches ~0.45 m.
     assert 0.4 < model._arm_radius < 0.7
+
+
+@pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
+def test_compiled_query_equals_scenegraph(arm):
+    """Spheres against the arm's capsules and cylinders in closed form (stap_drake.clearance).
+
+    Same closest points as SceneGraph's query, in contact, penetrating, near and
+    out of reach. Tolerance 1e-12 m on distances and witnesses, 1e-9 on normals and
+    Jacobians: both evaluate the same closed forms in double precision (observed
+    4e-15 m, 1e-14). Where two links' capsules end in the same sphere at a joint,
+    the closest point is shared: either body is right (same point, same Jacobian).
+    """
+    rng = np.random.default_rng(11)
+    sc = Scenario()
+    sc.model = arm
+    sc.obstacles = [
+        ObstacleSpec(f"o{i}", Sphere(r), Static([0.0, 0.0, 0.0]))
+        for i, r in enumerate((0.01, 0.05, 0.03, 0.1))
+    ]
+    model = ClearanceModel(sc)
+    assert model._compiled is not None
+    plant, ctx = model.plant, model.plant.CreateDefaultContext()
+    lo = plant.GetPositionLowerLimits()[model._arm_q]
+    hi = plant.GetPositionUpperLimits()[model._arm_q]
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(model.arm)]
+    found = penetrating = 0
+    for trial in range(150):
+        q = rng.uniform(lo, hi)
+        plant.SetPositions(ctx, model.arm, q)
+        rows = []
+        for o in sc.obstacles:
+            kind = rng.integers(3)
+            if kind == 0:  # at a link: touching or inside it
+                p = (
+                    bodies[rng.integers(len(bodies))]
+                    .EvalPoseInWorld(ctx)
+                    .multiply(rng.normal(0, 0.05, 3))
+                )
+            elif kind == 1:
+                p = rng.uniform([-0.8, -0.8, -0.2], [0.8, 0.8, 1.2])
+            else:
+                p = rng.uniform(-3, 3, 3) + np.array([4.0, 0, 0])
+            rows.append(np.r_[p, np.zeros(3), o.shape.radius_m])
+        rows = obstacle_rows(np.concatenate(rows))
+        for max_distance in (np.inf, 0.32, 0.0):
+            fast = model.closest_points(q, rows, max_distance)
+            full = model.closest_points_full(q, rows, max_distance)
+            for i, (a, b) in enumerate(zip(fast, full, strict=True)):
+                where = f"trial {trial}, obstacle {i}, max_distance {max_distance}"
+                assert (a is None) == (b is None), where
+                if b is None:
+                    continue
+                found += 1
+                penetrating += b.distance < 0
+                assert abs(a.distance - b.distance) <= 1e-12, where
+                np.testing.assert_allclose(a.p_WA, b.p_WA, atol=1e-12, err_msg=where)
+                np.testing.assert_allclose(a.p_WB, b.p_WB, atol=1e-12, err_msg=where)
+                # Drake's Jacobian of the compiled witness, on the compiled witness's body.
+                J_drake = model.point_jacobian(dataclasses.replace(a, J_W=None))
+                np.testing.assert_allclose(a.J_W, J_drake, atol=1e-9, err_msg=where)
+                if a.body_index == b.body_index:
+                    np.testing.assert_allclose(a.n_away_W, b.n_away_W, atol=1e-9, err_msg=where)
+                    np.testing.assert_allclose(a.p_BA, b.p_BA, atol=1e-12, err_msg=where)
+                    np.testing.assert_allclose(a.axis_W, b.axis_W, atol=1e-12, err_msg=where)
+    assert found > 500 and penetrating > 100

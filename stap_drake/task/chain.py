@@ -53,6 +53,10 @@ class SerialChain:
         qidx: (K,) index of the joint's position in q.
         T_E: (4, 4) from the last joint's frame M to the EE frame.
         num_positions: size of q.
+        bodies: body index -> ``(k, X_MB)`` for every body on the path: ``k``
+            the last actuated joint before the body (-1: none, ``X_MB`` is then
+            ``X_WB``), ``X_MB`` the constant transform from that joint's
+            frame M to the body frame.
     """
 
     A: np.ndarray
@@ -61,6 +65,7 @@ class SerialChain:
     qidx: np.ndarray
     T_E: np.ndarray
     num_positions: int
+    bodies: dict
 
 
 def _homogeneous(X) -> np.ndarray:
@@ -96,6 +101,9 @@ def serial_chain(plant: MultibodyPlant, ee_frame: str) -> SerialChain | None:
 
     A, axes, kinds, qidx = [], [], [], []
     pending = np.eye(4)  # constant transform since the last actuated joint's M frame
+    # Per body on the path: (index of the last actuated joint before it, -1 for
+    # none, and the constant X_MB from that joint's M frame, or the world, to it).
+    bodies = {world: (-1, np.eye(4))}
     for joint in path:
         X_PF = _homogeneous(joint.frame_on_parent().GetFixedPoseInBodyFrame())
         X_CM = _homogeneous(joint.frame_on_child().GetFixedPoseInBodyFrame())
@@ -103,6 +111,7 @@ def serial_chain(plant: MultibodyPlant, ee_frame: str) -> SerialChain | None:
         kind = joint.type_name()
         if kind == "weld":
             pending = pending @ X_PF @ _homogeneous(joint.X_FM()) @ X_MC
+            bodies[int(joint.child_body().index())] = (len(A) - 1, pending.copy())
             continue
         if kind == "revolute":
             axis, k = np.asarray(joint.revolute_axis(), dtype=float), KIND_REVOLUTE
@@ -115,6 +124,7 @@ def serial_chain(plant: MultibodyPlant, ee_frame: str) -> SerialChain | None:
         kinds.append(k)
         qidx.append(joint.position_start())
         pending = X_MC
+        bodies[int(joint.child_body().index())] = (len(A) - 1, pending.copy())
     T_E = pending @ _homogeneous(frame_E.GetFixedPoseInBodyFrame())
     K = len(A)
     return SerialChain(
@@ -124,6 +134,7 @@ def serial_chain(plant: MultibodyPlant, ee_frame: str) -> SerialChain | None:
         qidx=np.asarray(qidx, dtype=np.int64),
         T_E=np.ascontiguousarray(T_E, dtype=float),
         num_positions=plant.num_positions(),
+        bodies=bodies,
     )
 
 
@@ -211,3 +222,29 @@ def chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6):
             J6[3, c] += ay * rz - az * ry
             J6[4, c] += az * rx - ax * rz
             J6[5, c] += ax * ry - ay * rx
+
+
+@njit(cache=True)
+def chain_frames(q, A, axis, kind, qidx, T_M, a_W, o_W):
+    """The pose of every actuated joint's frame M, and its world axis and origin.
+
+    Args:
+        q: joint positions (s,).
+        A, axis, kind, qidx: a :class:`SerialChain`'s arrays.
+        T_M: (K, 4, 4) output, ``X_WM`` of joint k (after its motion).
+        a_W: (K, 3) output, joint k's unit axis in the world.
+        o_W: (K, 3) output, the origin of joint k's frame F in the world.
+    """
+    K = A.shape[0]
+    T = np.eye(4)
+    tmp = np.empty((4, 4))
+    Xj = np.empty((4, 4))
+    for k in range(K):
+        _compose(T, A[k], tmp)
+        a = axis[k]
+        for i in range(3):
+            a_W[k, i] = tmp[i, 0] * a[0] + tmp[i, 1] * a[1] + tmp[i, 2] * a[2]
+            o_W[k, i] = tmp[i, 3]
+        _joint_motion(kind[k], a, q[qidx[k]], Xj)
+        _compose(tmp, Xj, T)
+        T_M[k] = T

@@ -1,0 +1,201 @@
+"""Closest points between the arm and spherical obstacles, compiled.
+
+The avoidance needs, every period and per obstacle, the arm point closest to
+it, the signed distance, the normal and that point's Jacobian. SceneGraph's
+pairwise query gives the first three for any shapes; around it, the Python
+of writing the configuration, evaluating the query and reading each pair
+back costs ~100 us per obstacle (``benchmarks/``). For the case every
+shipped scenario is in, spherical obstacles against an arm made of
+capsules, cylinders and spheres, the distances have closed forms, which
+this module evaluates in numba on the serial chain of
+:mod:`stap_drake.task.chain` (the poses of the arm's bodies and its joint
+axes), Jacobians included.
+
+A sphere of centre ``c`` and radius ``r_o`` against, in the geometry's frame G:
+
+- a capsule of radius ``r`` about the segment ``z in [-h, h]``: the closest
+  axis point ``a = (0, 0, clamp(c_z, -h, h))``, ``d = |c - a| - r - r_o``;
+- a cylinder of radius ``r``, ``z in [-h, h]``: outside, ``q`` the point of
+  the solid closest to ``c`` (side, cap or rim), ``d = |c - q| - r_o``; with
+  ``c`` inside, ``d = -min(r - rho, h - |c_z|) - r_o`` through the nearer face;
+- a sphere of radius ``r``: ``d = |c - o| - r - r_o``.
+
+The normal ``n`` points from the obstacle towards the arm; the witness on the
+arm is the arm surface point along ``-n`` from its deepest point, on the
+obstacle ``c + r_o n``. The Jacobian of the arm witness ``p`` has, for each
+joint before its body, ``a x (p - o)`` (revolute) or ``a`` (prismatic).
+
+:class:`stap_drake.avoidance.ClearanceModel` uses this when every obstacle
+is a sphere and every arm geometry is one of the three shapes on a body of
+the chain; otherwise it asks SceneGraph. ``tests/test_clearance.py`` checks
+that both give the same closest points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from stap_drake.task.chain import KIND_PRISMATIC, chain_frames
+
+GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER = 0, 1, 2
+
+
+@njit(cache=True)
+def _mul(T, X, out):
+    for i in range(3):
+        for j in range(4):
+            acc = T[i, 0] * X[0, j] + T[i, 1] * X[1, j] + T[i, 2] * X[2, j]
+            if j == 3:
+                acc += T[i, 3]
+            out[i, j] = acc
+    out[3, :3] = 0.0
+    out[3, 3] = 1.0
+
+
+@njit(cache=True)
+def _sphere_vs(kind, r, h, cG, r_o, qG, nG):
+    """Signed distance of a sphere (centre ``cG`` in G, radius ``r_o``) from one arm
+    shape; writes the arm witness ``qG`` and the normal ``nG`` (obstacle -> arm) in G."""
+    x, y, z = cG[0], cG[1], cG[2]
+    if kind == GEOM_CYLINDER:
+        rho = math.hypot(x, y)
+        if rho > 0.0:
+            ux, uy = x / rho, y / rho
+        else:
+            ux, uy = 1.0, 0.0
+        inside = rho <= r and abs(z) <= h
+        if inside:
+            side, cap = r - rho, h - abs(z)
+            sz = 1.0 if z >= 0.0 else -1.0
+            if side < cap:
+                qG[0], qG[1], qG[2] = r * ux, r * uy, z
+                nG[0], nG[1], nG[2] = -ux, -uy, 0.0
+                return -side - r_o
+            qG[0], qG[1], qG[2] = x, y, sz * h
+            nG[0], nG[1], nG[2] = 0.0, 0.0, -sz
+            return -cap - r_o
+        rr = min(rho, r)
+        qG[0], qG[1], qG[2] = rr * ux, rr * uy, min(max(z, -h), h)
+        dx, dy, dz = qG[0] - x, qG[1] - y, qG[2] - z
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        nG[0], nG[1], nG[2] = dx / dist, dy / dist, dz / dist
+        return dist - r_o
+    # Capsule (segment on z in [-h, h]) or sphere (h = 0).
+    az = min(max(z, -h), h) if kind == GEOM_CAPSULE else 0.0
+    dx, dy, dz = -x, -y, az - z
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if dist > 0.0:
+        nG[0], nG[1], nG[2] = dx / dist, dy / dist, dz / dist
+    else:  # the centre on the axis: any direction across it
+        nG[0], nG[1], nG[2] = 1.0, 0.0, 0.0
+    qG[0] = -r * nG[0]
+    qG[1] = -r * nG[1]
+    qG[2] = az - r * nG[2]
+    return dist - r - r_o
+
+
+@njit(cache=True)
+def sphere_clearance(
+    q,
+    A,
+    axis,
+    kind,
+    qidx,
+    geo_k,
+    geo_XMB,
+    geo_XBG,
+    geo_kind,
+    geo_r,
+    geo_h,
+    centres,
+    radii,
+    max_distance,
+    out_d,
+    out_g,
+    out_pA,
+    out_pB,
+    out_n,
+    out_J,
+    out_xB,
+    out_pBA,
+):
+    """Per obstacle (row of ``centres``, ``radii``) the closest arm geometry.
+
+    Writes, per obstacle i: ``out_d[i]`` the signed distance (inf if no
+    geometry is within ``max_distance``), ``out_g[i]`` the geometry's index
+    (-1: none; ties go to the lower index), the witnesses ``out_pA`` (arm) and
+    ``out_pB`` (obstacle) and normal ``out_n`` in the world, ``out_J[i]`` the
+    3 x s Jacobian of the arm witness, ``out_xB`` the x axis of its body in
+    the world and ``out_pBA`` the witness in the body's frame.
+    """
+    K = A.shape[0]
+    s = q.shape[0]
+    T_M = np.empty((K, 4, 4))
+    a_W = np.empty((K, 3))
+    o_W = np.empty((K, 3))
+    chain_frames(q, A, axis, kind, qidx, T_M, a_W, o_W)
+    G = geo_k.shape[0]
+    X_WB = np.empty((G, 4, 4))
+    X_WG = np.empty((G, 4, 4))
+    for g in range(G):
+        k = geo_k[g]
+        if k < 0:
+            X_WB[g] = geo_XMB[g]
+        else:
+            _mul(T_M[k], geo_XMB[g], X_WB[g])
+        _mul(X_WB[g], geo_XBG[g], X_WG[g])
+    m = centres.shape[0]
+    cG = np.empty(3)
+    qG = np.empty(3)
+    nG = np.empty(3)
+    for i in range(m):
+        best = np.inf
+        best_g = -1
+        bq = np.empty(3)
+        bn = np.empty(3)
+        for g in range(G):
+            X = X_WG[g]
+            for j in range(3):
+                dj0 = centres[i, 0] - X[0, 3]
+                dj1 = centres[i, 1] - X[1, 3]
+                dj2 = centres[i, 2] - X[2, 3]
+                cG[j] = X[0, j] * dj0 + X[1, j] * dj1 + X[2, j] * dj2
+            d = _sphere_vs(geo_kind[g], geo_r[g], geo_h[g], cG, radii[i], qG, nG)
+            if d <= max_distance and d < best:
+                best, best_g = d, g
+                for j in range(3):
+                    bq[j] = X[j, 0] * qG[0] + X[j, 1] * qG[1] + X[j, 2] * qG[2] + X[j, 3]
+                    bn[j] = X[j, 0] * nG[0] + X[j, 1] * nG[1] + X[j, 2] * nG[2]
+        out_d[i] = best
+        out_g[i] = best_g
+        out_J[i] = 0.0
+        if best_g < 0:
+            continue
+        XB = X_WB[best_g]
+        for j in range(3):
+            out_pA[i, j] = bq[j]
+            out_n[i, j] = bn[j]
+            out_pB[i, j] = centres[i, j] + radii[i] * bn[j]
+            out_xB[i, j] = XB[j, 0]
+        for j in range(3):
+            out_pBA[i, j] = (
+                XB[0, j] * (bq[0] - XB[0, 3])
+                + XB[1, j] * (bq[1] - XB[1, 3])
+                + XB[2, j] * (bq[2] - XB[2, 3])
+            )
+        for k in range(geo_k[best_g] + 1):
+            c = qidx[k]
+            ax, ay, az = a_W[k, 0], a_W[k, 1], a_W[k, 2]
+            if kind[k] == KIND_PRISMATIC:
+                out_J[i, 0, c] += ax
+                out_J[i, 1, c] += ay
+                out_J[i, 2, c] += az
+            else:
+                rx, ry, rz = bq[0] - o_W[k, 0], bq[1] - o_W[k, 1], bq[2] - o_W[k, 2]
+                out_J[i, 0, c] += ay * rz - az * ry
+                out_J[i, 1, c] += az * rx - ax * rz
+                out_J[i, 2, c] += ax * ry - ay * rx
+    return s
