@@ -463,10 +463,14 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
         )
         wait_and_seed(built, context)
 
+    cpu0 = time.process_time()
     try:
         summary = run_scenario(
             scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
         )
+        # CPU the planner process used per period (setup included): the margin a
+        # 1 ms period leaves, independent of what else the machine runs.
+        cpu_per_period_us = (time.process_time() - cpu0) / (duration_s * 1e3) * 1e6
     finally:
         for d in drivers:
             d.terminate()
@@ -489,6 +493,7 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
     )
     out = {k: summary.get(k) for k in keys}
     out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
+    out["planner_process_cpu_per_period_us"] = cpu_per_period_us
     return out
 
 

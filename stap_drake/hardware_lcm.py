@@ -92,12 +92,16 @@ class Undecodable:
         self.error = error
 
 
-class _TolerantStatusSerializer(SerializerInterface):
-    """Decodes ``lcmt_iiwa_status`` in Python and never raises.
+class _RawStatusSerializer(SerializerInterface):
+    """Keeps the status channel's raw bytes; never raises.
 
     The subscriber calls ``Deserialize`` from inside the LCM handler, where an
-    exception would take the process down; a foreign message on the channel
-    becomes an :class:`Undecodable` for the gate to reject instead.
+    exception would take the process down, so nothing is decoded there: the
+    gate decodes each new message once (:func:`decode_status`), and a foreign
+    message becomes an :class:`Undecodable` that it rejects. Holding immutable
+    ``bytes`` also keeps the subscriber's state cheap to copy: Drake copies the
+    whole diagram state at every unrestricted update (1 kHz here), and a
+    decoded message is a Python object that each copy would deep-copy.
     """
 
     def __init__(self):
@@ -107,13 +111,18 @@ class _TolerantStatusSerializer(SerializerInterface):
         return AbstractValue.Make(None)
 
     def Deserialize(self, buffer, abstract_value):
-        try:
-            abstract_value.set_value(lcmt_iiwa_status.decode(buffer))
-        except Exception as e:  # noqa: BLE001 -- any decode failure is a rejected message
-            abstract_value.set_value(Undecodable(len(buffer), str(e)))
+        abstract_value.set_value(bytes(buffer))
 
     def Serialize(self, abstract_value):
-        return abstract_value.get_value().encode()
+        return abstract_value.get_value()
+
+
+def decode_status(data: bytes):
+    """The ``lcmt_iiwa_status`` in ``data``, or an :class:`Undecodable`."""
+    try:
+        return lcmt_iiwa_status.decode(data)
+    except Exception as e:  # noqa: BLE001 -- any decode failure is a rejected message
+        return Undecodable(len(data), str(e))
 
 
 def check_status(msg, num_joints: int, last_utime: float | None) -> str | None:
@@ -309,13 +318,13 @@ class StatusGate(LeafSystem):
         return max(0.0, context.get_time() - w[self._T_ACCEPT])
 
     def _poll(self, context, state):
-        msg = self._raw.Eval(context)
-        if msg is None:
+        data = self._raw.Eval(context)
+        if data is None:
             return
-        data = msg.encode() if isinstance(msg, lcmt_iiwa_status) else repr(vars(msg)).encode()
         if data == context.get_abstract_state(int(self._seen_bytes)).get_value():
             return  # nothing new (or a duplicate of the last message)
         state.get_mutable_abstract_state(int(self._seen_bytes)).set_value(data)
+        msg = decode_status(data)
         w = context.get_discrete_state(self._watchdog).value().copy()
         last = w[self._UTIME] if w[self._HAS] > 0.5 else None
         reason = check_status(msg, self._s, last)
@@ -538,7 +547,7 @@ def make_lcm_hardware_interface(
 
     subscriber = builder.AddNamedSystem(
         "status_subscriber",
-        LcmSubscriberSystem(config.status_channel, _TolerantStatusSerializer(), bus),
+        LcmSubscriberSystem(config.status_channel, _RawStatusSerializer(), bus),
     )
     gate = builder.AddSystem(
         StatusGate(s, poll_period_s=config.bus_period_s, status_timeout_s=config.status_timeout_s)
@@ -746,7 +755,10 @@ class DeadlineMonitor(LeafSystem):
         )
 
     def _tick(self, context, discrete_state):
-        x = context.get_discrete_state(self._stats).value().copy()
+        # In place: the discrete state handed to an update starts as a copy of the
+        # Context's, and copying the histogram out and back would cost more than
+        # the tick itself.
+        x = discrete_state.get_mutable_value(self._stats)
         wall = time.perf_counter()
         if x[0] == 0:
             x[3], x[4] = wall, context.get_time()
@@ -758,7 +770,6 @@ class DeadlineMonitor(LeafSystem):
             k = min(max(int(lateness / self.LATENESS_BIN_S), 0), self._bins - 1)
             x[5 + k] += 1
         x[0] += 1
-        discrete_state.get_mutable_vector(self._stats).SetFromVector(x)
 
     def summary(self, context) -> dict:
         """``{"planner_periods", "missed_deadlines", "missed_deadline_share",

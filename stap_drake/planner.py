@@ -373,6 +373,7 @@ class StapPlanner(LeafSystem):
             raise RuntimeError("DiagnosticsLayout and stap_drake.period disagree")
         kind = period.TASK_PLANAR if self.task.name == "planar" else period.TASK_SPATIAL
         period.warm_up()
+        self._period_step = period.period_step
         return (
             chain.A,
             chain.axis,
@@ -596,8 +597,6 @@ class StapPlanner(LeafSystem):
         nothing is written and ``_update`` handles the invalid input or the
         non-finite result as the reference path does (it holds).
         """
-        from stap_drake.period import period_step
-
         xs = self._measured.Eval(context)
         x_r = self._target_pose.Eval(context)
         xdot_r = self._target_vel.Eval(context)
@@ -614,7 +613,7 @@ class StapPlanner(LeafSystem):
             J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
             xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
             k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
-        return period_step(
+        return self._period_step(
             xs,
             x_r,
             xdot_r,
