@@ -285,7 +285,28 @@ def bench_breakdown(n: int, warmup: int) -> dict:
     args = (tb.e, tb.J, tb.xdot_r, tb.S, case.q, case.qdot, *np.split(case.zw, 2))
     args += (case.q, p._q_lo, p._q_hi, p._v_max, p._a_max, np.zeros((0, s)), np.zeros(0), 0.0)
     args += (p._gains, p._flags)
+    from stap_drake.task.chain import chain_kinematics, serial_chain
+
+    chain = serial_chain(p.task.plant, p.task.frame_name)
+    X_WE, J6 = np.empty((4, 4)), np.empty((6, s))
+    fixed = p._fast
+    dv = case._state.get_mutable_discrete_state()
+    held = dv.get_mutable_value(2)
+    xs, zw = np.r_[case.q, case.qdot], case.zw.copy()
+    q_d = case.q.copy()
+    state_out = (np.empty(s), np.empty(s), held.copy(), np.empty(p.layout.size))
+    period_args = (xs, case.x_r, np.zeros(3), np.ones(1), zw, q_d, *fixed)
+    period_args += (np.zeros((0, s)), np.zeros(0), 0.0, 0.0, np.inf, p._gains, p._flags)
+
+    def compiled_period():
+        q_d[:] = case.q  # the same period every call
+        return p._period_step(*period_args, state_out[0], *state_out[1:])
+
     parts = {
+        "compiled period (period_step: kinematics, task block, core, commands)": compiled_period,
+        "kinematics, compiled serial chain": lambda: chain_kinematics(
+            case.q, chain.A, chain.axis, chain.kind, chain.qidx, chain.T_E, X_WE, J6
+        ),
         "kinematics (Drake pose + Jacobian)": lambda: task.pose_and_jacobian(case.q),
         "pose error": lambda: task.full_error(case.x_r, x),
         "numeric core, compiled kernel": lambda: kernel.plan_core(*args),
@@ -634,7 +655,8 @@ def write_markdown(res: dict, path: Path):
             f"missed **{100 * r['missed_deadline_share']:.3f}%** "
             f"({r['missed_deadlines']} of {r['planner_periods']}); lateness p50 / p99 / max "
             f"{1e3 * r['lateness_p50_s']:.2f} / **{1e3 * r['lateness_p99_s']:.2f}** / "
-            f"{1e3 * r['max_lateness_s']:.2f} ms (faults: {r['faults']})."
+            f"{1e3 * r['max_lateness_s']:.2f} ms (faults: {r['faults']}); planner process CPU "
+            f"{r.get('planner_process_cpu_per_period_us', float('nan')):.0f} µs per 1 ms period."
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
     for k, r in res["step"].items():
@@ -644,8 +666,8 @@ def write_markdown(res: dict, path: Path):
         )
         for key, what in (
             ("avoidance_compute", "avoidance.compute"),
-            ("clearance_query", "ClearanceModel.closest_points (culled)"),
-            ("clearance_query_full", "ClearanceModel.closest_points_full"),
+            ("clearance_query", "ClearanceModel.closest_points (compiled closed form)"),
+            ("clearance_query_full", "ClearanceModel.closest_points_full (SceneGraph)"),
         ):
             if key in r:
                 lines.append(f"| {what}, {k} obstacles | {_fmt(r[key])} |")
