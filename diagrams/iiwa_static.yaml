@@ -24,6 +24,15 @@
 # 20 Hz and well damped for the 1-3 kg m^2 the proximal joints see (a
 # position-controlled iiwa is stiffer still). Gravity is compensated by the
 # drivers, as on the robot.
+#
+# Two additions to the robust form, both off by default (the planar figures)
+# and on for the spatial arm (tests/test_spatial_convergence.py has the
+# diagnosis; stap_drake/core.py the derivations):
+# - integral_anti_windup: z (the super-twisting integral) integrates only what
+#   limit shaping lets through, so it does not wind up while a joint is held at
+#   its speed limit and then stall the approach;
+# - joint_centering_speed_rad_s: 0.3 rad/s at a limit, a gradient-projection
+#   term in the task's null space that keeps the joints away from their limits.
 model: iiwa14
 ee_frame: ee
 q0_deg: [5, 35, -5, -110, 5, -40, 10]
@@ -41,3 +50,5 @@ planner:
   lambda_sq: 0.01
   epsilon: 3.0
   task_length_unit_m: 0.001
+  integral_anti_windup: true
+  joint_centering_speed_rad_s: 0.3

@@ -45,7 +45,8 @@ G_PERIOD = 10  # the planner period dT the integration uses (s), for limit shapi
 G_DAMP_MAX = 11  # variable damping: largest unit-free lambda^2
 G_DAMP_SIGMA = 12  # variable damping: unit-free singular value where it starts
 G_ROW_SCALE = 13  # variable damping: 6 slots, task units per unit-free unit, per task row
-NUM_GAINS = 19
+G_CENTERING_SPEED = 19  # joint centering in the null space: speed at a limit (rad/s), 0 = off
+NUM_GAINS = 20
 
 # Indices into ``flags``.
 F_LAW = 0  # LAW_CODES
@@ -57,7 +58,8 @@ F_AVOIDANCE = 5  # AVOID_*
 F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
-NUM_FLAGS = 9
+F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
+NUM_FLAGS = 10
 
 DAMPING_CODES = {"constant": 0, "variable": 1}
 
@@ -103,6 +105,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     gains[G_PERIOD] = params.period_s
     gains[G_DAMP_MAX] = params.damping_lambda_max_sq
     gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
+    gains[G_CENTERING_SPEED] = params.joint_centering_speed_rad_s
     if row_scale is not None:
         gains[G_ROW_SCALE : G_ROW_SCALE + len(row_scale)] = row_scale
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)
@@ -115,6 +118,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_AVOID_BLOCK_ROWS] = block_rows
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
+    flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
     return gains, flags
 
 
@@ -187,6 +191,90 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
             v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved), max_speed
         )
     return v, priority
+
+
+#: Regularisation of the (otherwise undamped) inverse in :func:`joint_centering_velocity`,
+#: task units squared (mm^2, rad^2): it only keeps the projector finite at a singularity.
+CENTERING_EPS = 1e-6
+
+
+def joint_centering_velocity(Js, weights, q, q_lo, q_hi, speed):
+    """Null-space joint centering: the gradient-projection term (Liegeois 1977).
+
+    The secondary objective is the range-weighted distance from the middle of
+    the joint ranges, ``H(q) = sum_i (q_i - qbar_i)^2 / Delta_i`` with
+    ``qbar_i = (q_lo + q_hi) / 2`` and ``Delta_i = q_hi - q_lo``. Its negative
+    gradient, scaled by ``speed`` (rad/s),
+
+        ``v_c,i = -speed dH/dq_i = -speed 2 (q_i - qbar_i) / Delta_i``,
+
+    is ``speed`` at a limit, pointing inwards, and 0 in the middle. It is
+    projected into the null space of the task with the ``W``-weighted projector
+    ``P = I - Js_W^+ Js``, ``Js_W^+ = W^-1 Js^T (Js W^-1 Js^T + eps I)^-1``
+    (the same joint-limit weights ``W`` as the task inverse; ``eps =
+    CENTERING_EPS`` only keeps it finite at a singularity). So
+    ``Js P v_c = eps (Js W^-1 Js^T + eps I)^-1 Js v_c ~ 0``: the term is
+    invisible to the task. The planner adds ``P v_c`` to the null-space
+    velocity ``v`` (eq. 2's ``(I - J* J) v``; the robust form drives the
+    null-space part of ``qdot`` towards it). Projecting it first matters with
+    damping: ``beta = 0`` leaves the task bias ``alpha = -lambda^2 (Js W^-1
+    Js^T)^-1 Js eta_d (v - qdot)`` (see ``plan_core``), and an unprojected
+    ``v_c`` that never vanishes (one null-space dimension cannot centre seven
+    joints) would leave a steady attitude error (measured: up to 0.015 rad at
+    1 rad/s on iiwa14); with ``Js P v_c ~ 0`` it adds nothing to that bias.
+
+    Args:
+        Js: task Jacobian in gain units (N x s).
+        weights: joint-limit weights (diagonal of ``W``), or None.
+        q: measured joint positions (s).
+        q_lo, q_hi: joint limits (s).
+        speed: the centering speed at a limit, rad/s (> 0).
+
+    Returns:
+        ``P v_c`` (s), rad/s.
+    """
+    v_c = -speed * (2.0 * q - (q_hi + q_lo)) / (q_hi - q_lo)
+    return v_c - laws.dls_inverse(Js, CENTERING_EPS, weights) @ (Js @ v_c)
+
+
+def z_anti_windup(sw, x, lo, hi):
+    """The rate of ``z`` with conditional integration against the limit shaping.
+
+    ``z`` integrates the switching term so that ``(k_r / 2) z`` supplies the
+    part of ``u`` that the proportional term ``k_a |beta|^1/2 sw`` cannot.
+    Limit shaping hands the arm ``a = sigma(x)``, ``x = u / eta_d``, with
+    ``sigma`` the soft saturation into ``[lo, hi]``
+    (:func:`stap_drake.laws.soft_saturate`), whose slope is
+    ``sigma'(x) = 1 - tanh^2((x - m) / h)`` (``m``, ``h`` the band's middle and
+    half-width). While a joint is held at a speed or position limit,
+    ``sigma' ~ 0``: ``z`` keeps integrating a demand that never reaches the arm
+    (windup) and, once the limit is left, has to be unwound at
+    ``|zdot| = |tanh(rho beta)|``, which is small exactly when ``beta`` is
+    small; meanwhile the wound-up ``z`` opposes the task and the error stalls
+    (measured on iiwa14: ``z`` at 0.65 after 0.7 s at the speed limit, then
+    0.075/s of unwinding and the error held near 80 mm for 10 s).
+
+    Conditional integration (Astrom & Hagglund), made smooth: ``z`` integrates
+    only what gets through the saturation,
+
+        ``zdot = tanh(rho beta) sigma'(x)`` if ``tanh(rho beta) (x - m) > 0``
+        (pushing further out of the band's middle), else ``tanh(rho beta)``.
+
+    Unwinding is never slowed, ``|zdot| <= 1`` as before, and away from the
+    band's edges (``sigma' ~ 1``) the law is unchanged.
+
+    Args:
+        sw: the switching term (s).
+        x: the unshaped planned acceleration ``u / eta_d`` (s).
+        lo, hi: the limit-shaping band (s).
+
+    Returns:
+        ``zdot`` (s).
+    """
+    mid = 0.5 * (hi + lo)
+    half = 0.5 * (hi - lo)
+    slope = 1.0 - np.tanh((x - mid) / half) ** 2
+    return np.where(sw * (x - mid) > 0.0, sw * slope, sw)
 
 
 def _bounded(v, max_speed):
@@ -268,6 +356,10 @@ def plan_core(
             flags[F_AVOID_BLOCK_ROWS],
             gains[G_AVOID_SPEED],
         )
+    # The null-space velocity: avoidance, plus the secondary objective (if on).
+    v_null = v
+    if gains[G_CENTERING_SPEED] > 0.0:
+        v_null = v + joint_centering_velocity(Js, weights, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
     if flags[F_NULL_SPACE_DAMPING]:
         # v is a joint velocity: compare it with qdot on the same eta_d scale
         # as the task term. beta = 0 gives N qdot = N v exactly only for
@@ -275,9 +367,9 @@ def plan_core(
         # alpha = -lambda^2 (Js W^-1 Js^T)^-1 Js eta_d (v - qdot) (0.071 on the
         # attitude row at Table 3's lambda^2 = 3); ``damping: variable`` is zero
         # away from singularities, and so is the bias.
-        null_term = eta_d * (v - qdot)
+        null_term = eta_d * (v_null - qdot)
     else:
-        null_term = v
+        null_term = v_null
     # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
     # obstacle about to touch): avoidance takes priority over tracking.
     task = (1.0 - gamma) * (J_star @ alpha)
@@ -301,6 +393,8 @@ def plan_core(
                 q_d, qdot_cmd, q_lo, q_hi, v_max, a_max, gains[G_LIMIT_TAU], gains[G_PERIOD]
             )
             wdot = eta_d * laws.soft_saturate(u / eta_d, a_lo, a_hi)
+            if flags[F_INTEGRAL_ANTI_WINDUP]:
+                zdot = z_anti_windup(sw, u / eta_d, a_lo, a_hi)
         else:
             wdot = u
     return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd

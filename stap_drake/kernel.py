@@ -27,9 +27,11 @@ from stap_drake.core import (
     AVOID_NONE,
     AVOID_PASSING,
     AVOID_SUMMED,
+    CENTERING_EPS,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPING,
+    F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
     F_JOINT_LIMIT_WEIGHTING,
     F_LAW,
@@ -37,6 +39,7 @@ from stap_drake.core import (
     F_NULL_SPACE_DAMPING,
     F_S_FUNCTION_ON_OUTPUT,
     G_AVOID_SPEED,
+    G_CENTERING_SPEED,
     G_DAMP_MAX,
     G_DAMP_SIGMA,
     G_EPSILON,
@@ -99,6 +102,22 @@ def _dls_apply(J, lambda_sq, winv, r):
             acc += J[i, j] * y[i]
         out[j] = winv[j] * acc
     return out
+
+
+@njit(cache=True)
+def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
+    """Mirror of :func:`stap_drake.core.joint_centering_velocity` (``winv = 1 / weights``)."""
+    n, s = Js.shape
+    v_c = np.empty(s)
+    for j in range(s):
+        v_c[j] = -speed * (2.0 * q[j] - (q_hi[j] + q_lo[j])) / (q_hi[j] - q_lo[j])
+    r = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(s):
+            acc += Js[i, j] * v_c[j]
+        r[i] = acc
+    return v_c - _dls_apply(Js, np.full(n, CENTERING_EPS), winv, r)
 
 
 @njit(cache=True)
@@ -338,10 +357,14 @@ def plan_core_into(
             flags[F_AVOID_BLOCK_ROWS],
             gains[G_AVOID_SPEED],
         )
+    # The null-space velocity: avoidance, plus the secondary objective (if on).
+    v_null = v.copy()
+    if gains[G_CENTERING_SPEED] > 0.0:
+        v_null += _joint_centering_velocity(Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
     if flags[F_NULL_SPACE_DAMPING]:
-        null_term = eta_d * (v - qdot)
+        null_term = eta_d * (v_null - qdot)
     else:
-        null_term = v.copy()
+        null_term = v_null
     # beta = null_term + (1 - gamma) J* (alpha - Js null_term)
     r = alpha.copy()
     for i in range(n):
@@ -368,6 +391,7 @@ def plan_core_into(
     period = gains[G_PERIOD]
     s_on_output = flags[F_S_FUNCTION_ON_OUTPUT]
     shaping = flags[F_LIMIT_SHAPING]
+    anti_windup = flags[F_INTEGRAL_ANTI_WINDUP]
     for j in range(s):
         if law == LAW_STA_TANH:
             sw = math.tanh(rho * beta[j])
@@ -397,9 +421,13 @@ def plan_core_into(
         x = u[j] / eta_d
         mid = 0.5 * (hi + lo)
         half = 0.5 * (hi - lo)
-        y = mid + half * math.tanh((x - mid) / half)
+        t = math.tanh((x - mid) / half)
+        y = mid + half * t
         y = _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
         wdot[j] = eta_d * y
+        # z_anti_windup (core): integrate only what gets through the saturation.
+        if anti_windup and sw * (x - mid) > 0.0:
+            zdot[j] = sw * (1.0 - t * t)
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
 
 

@@ -125,6 +125,13 @@ class PlannerParams:
     joint_limit_relaxation: bool = False
     #: Time constant with which limit shaping steers a joint off a limit, s.
     limit_shaping_tau_s: float = 0.05
+    #: Conditional integration of ``z`` against limit shaping (``core.z_anti_windup``):
+    #: ``z`` stops winding up while a joint is held at a speed or position limit.
+    #: Off by default (the planar figures' numbers); on in the iiwa scenarios.
+    integral_anti_windup: bool = False
+    #: Null-space joint centering (gradient projection, ``core.joint_centering_velocity``):
+    #: the centering speed at a joint limit, rad/s; 0 (default) is off.
+    joint_centering_speed_rad_s: float = 0.0
     #: Fraction of the model's velocity/acceleration limits the planner may use.
     limit_fraction: float = 0.95
     #: Overrides of the three robust changes (None: follow ``form``).

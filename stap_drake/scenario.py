@@ -614,7 +614,14 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         "damping_sigma_threshold",
     ):
         _positive(getattr(p, name), f"planner.{name}")
-    for name in ("k_r", "eta_p", "lambda_sq", "epsilon", "damping_lambda_max_sq"):
+    for name in (
+        "k_r",
+        "eta_p",
+        "lambda_sq",
+        "epsilon",
+        "damping_lambda_max_sq",
+        "joint_centering_speed_rad_s",
+    ):
         if getattr(p, name) < 0:
             raise ScenarioError(f"planner.{name}: must be >= 0")
     if not 0 < p.limit_fraction <= 1:

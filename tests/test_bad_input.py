@@ -230,6 +230,11 @@ ROWS = [
         sim("{obstacles: [{shape: !Cylinder {length_m: 0}}]}"),
         ["obstacles[0].shape.length_m", "> 0"],
     ),
+    (
+        "centering_speed_negative",
+        sim("{planner: {joint_centering_speed_rad_s: -0.3}}"),
+        ["planner.joint_centering_speed_rad_s", ">= 0"],
+    ),
     ("servo_gain", sim("{hardware: !SimHardware {kp: -1}}"), ["hardware.kp", "> 0"]),
     ("servo_damping", sim("{hardware: !SimHardware {kd: -1}}"), ["hardware.kd", ">= 0"]),
     (

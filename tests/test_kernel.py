@@ -33,8 +33,12 @@ EPS = np.finfo(float).eps
 FIELDS = ("alpha", "beta", "u", "v", "varrho", "zdot", "wdot", "qdot_cmd")
 
 
-def _params(law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n):
+def _params(
+    law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n, centering=0.0, aw=False
+):
     p = PlannerParams(law=law, form=form, avoidance_form=avoidance_form)
+    p.joint_centering_speed_rad_s = centering
+    p.integral_anti_windup = aw
     p.joint_limit_weighting = weighting
     p.joint_limit_relaxation = relaxation
     p.lambda_sq = lambda_sq
@@ -63,8 +67,19 @@ def inputs(draw):
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
     damping = draw(st.sampled_from(["constant", "variable"]))
     relaxation = draw(st.booleans())
+    centering = draw(st.sampled_from([0.0, 0.3, 2.0]))
+    anti_windup = draw(st.booleans())
     p, (gains, flags) = _params(
-        law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n
+        law,
+        form,
+        avoidance_form,
+        weighting,
+        lambda_sq,
+        damping,
+        relaxation,
+        n,
+        centering,
+        anti_windup,
     )
 
     q_lo = -rng.uniform(0.5, 3.0, s)
@@ -125,6 +140,14 @@ def _tolerance(args, lambda_sq):
             Js, weights, row_scale, gains[core.G_DAMP_MAX], gains[core.G_DAMP_SIGMA]
         )
     cond = np.linalg.cond(Js @ (Js.T / weights[:, None]) + np.diag(lam))
+    if gains[core.G_CENTERING_SPEED] > 0.0:
+        # The centering projector's nearly undamped system (core.CENTERING_EPS).
+        cond = max(
+            cond,
+            np.linalg.cond(
+                Js @ (Js.T / weights[:, None]) + core.CENTERING_EPS * np.eye(Js.shape[0])
+            ),
+        )
     if J_obs.shape[0]:
         cond = max(cond, (np.linalg.norm(J_obs, 2) ** 2 + lambda_sq) / lambda_sq)
     return max(1e3 * EPS * cond, 1e-9)
