@@ -106,9 +106,21 @@ class Cylinder:
 
 
 @dataclass
+class Capsule:
+    """A capsule: a cylinder of ``length_m`` between the centres of two hemispherical caps
+    of ``radius_m`` (overall length ``length_m + 2 radius_m``), centred on the obstacle's
+    position, its axis along the fixed world direction ``axis`` (the obstacle translates
+    with its motion, it never rotates)."""
+
+    radius_m: float = 0.02
+    length_m: float = 0.1
+    axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+
+
+@dataclass
 class ObstacleSpec:
     name: str = "obstacle"
-    shape: Sphere | Cylinder = field(default_factory=Sphere)
+    shape: Sphere | Cylinder | Capsule = field(default_factory=Sphere)
     #: Motion of the obstacle centre ``(x, y, z)``.
     motion: Motion = field(default_factory=Static)
 
@@ -544,8 +556,14 @@ def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
 def _check_shapes(obstacles) -> None:
     """Obstacle sizes Drake would otherwise abort on when the scene is built."""
     for i, o in enumerate(obstacles):
-        if isinstance(o.shape, Cylinder):
+        if isinstance(o.shape, Cylinder | Capsule):
             _positive(o.shape.length_m, f"obstacles[{i}].shape.length_m")
+        if isinstance(o.shape, Capsule):
+            where = f"obstacles[{i}].shape.axis"
+            if len(o.shape.axis) != 3:
+                raise ScenarioError(f"{where}: expected 3 numbers, got {len(o.shape.axis)}")
+            if not math.hypot(*o.shape.axis) > 1e-9:
+                raise ScenarioError(f"{where}: must be a non-zero direction")
 
 
 def _check_hardware(hw) -> None:
@@ -663,6 +681,13 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     validate_perception(
         s.perception, len(s.obstacles), ScenarioError, s.model, spatial=target_size == 6
     )
+    if isinstance(s.perception, Camera):
+        for i, o in enumerate(s.obstacles):
+            if isinstance(o.shape, Capsule):
+                raise ScenarioError(
+                    f"obstacles[{i}].shape: !Capsule is not seen by perception: !Camera "
+                    "(its detector fits spheres and discs); use !Scripted"
+                )
     if s.visualization.trail_points < 0:
         raise ScenarioError("visualization.trail_points: must be >= 0")
     _positive(s.visualization.frames_per_second, "visualization.frames_per_second")

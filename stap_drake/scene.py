@@ -8,19 +8,40 @@ nothing in this plant is simulated.
 """
 
 import numpy as np
+from pydrake.geometry import Capsule as DrakeCapsule
 from pydrake.geometry import Cylinder as DrakeCylinder
 from pydrake.geometry import SceneGraph
 from pydrake.geometry import Sphere as DrakeSphere
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
 from stap_drake.planner import OBSTACLE_STRIDE
-from stap_drake.scenario import Cylinder, Scenario
+from stap_drake.scenario import Capsule, Cylinder, Scenario
 
 OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
+
+
+def obstacle_geometry(spec):
+    """The Drake shape of an obstacle's ``shape`` field and its pose in the obstacle's body.
+
+    Args:
+        spec: a scenario ``Sphere``, ``Cylinder`` (axis world z) or ``Capsule``
+            (axis ``spec.axis``).
+
+    Returns:
+        ``(shape, X_BG)``: a ``pydrake.geometry`` shape and a ``RigidTransform`` (the
+        body never rotates, so ``X_BG`` fixes the axis in the world).
+    """
+    if isinstance(spec, Capsule):
+        axis = np.asarray(spec.axis, dtype=float)
+        R = RotationMatrix.MakeFromOneVector(axis / np.linalg.norm(axis), 2)
+        return DrakeCapsule(spec.radius_m, spec.length_m), RigidTransform(R, np.zeros(3))
+    if isinstance(spec, Cylinder):
+        return DrakeCylinder(spec.radius_m, spec.length_m), RigidTransform()
+    return DrakeSphere(spec.radius_m), RigidTransform()
 
 
 def populate_scene(plant: MultibodyPlant, scenario: Scenario):
@@ -36,15 +57,9 @@ def populate_scene(plant: MultibodyPlant, scenario: Scenario):
         body = plant.AddRigidBody(
             o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
         )
-        shape = (
-            DrakeCylinder(o.shape.radius_m, o.shape.length_m)
-            if isinstance(o.shape, Cylinder)
-            else DrakeSphere(o.shape.radius_m)
-        )
-        plant.RegisterVisualGeometry(body, RigidTransform(), shape, o.name, OBSTACLE_RGBA)
-        plant.RegisterCollisionGeometry(
-            body, RigidTransform(), shape, o.name, CoulombFriction(0.5, 0.5)
-        )
+        shape, X_BG = obstacle_geometry(o.shape)
+        plant.RegisterVisualGeometry(body, X_BG, shape, o.name, OBSTACLE_RGBA)
+        plant.RegisterCollisionGeometry(body, X_BG, shape, o.name, CoulombFriction(0.5, 0.5))
         bodies.append(body)
     return arm, bodies
 

@@ -230,6 +230,37 @@ ROWS = [
         sim("{obstacles: [{shape: !Cylinder {length_m: 0}}]}"),
         ["obstacles[0].shape.length_m", "> 0"],
     ),
+    # --- capsule obstacles (issue 10) ---
+    (
+        "capsule_length",
+        sim("{obstacles: [{shape: !Capsule {length_m: 0}}]}"),
+        ["obstacles[0].shape.length_m", "> 0"],
+    ),
+    (
+        "capsule_radius",
+        sim("{obstacles: [{shape: !Capsule {radius_m: -0.01}}]}"),
+        ["obstacles[0].shape.radius_m", "> 0"],
+    ),
+    (
+        "capsule_axis_count",
+        sim("{obstacles: [{shape: !Capsule {axis: [1.0, 0.0]}}]}"),
+        ["obstacles[0].shape.axis", "expected 3 numbers, got 2"],
+    ),
+    (
+        "capsule_axis_zero",
+        sim("{obstacles: [{shape: !Capsule {axis: [0.0, 0.0, 0.0]}}]}"),
+        ["obstacles[0].shape.axis", "non-zero"],
+    ),
+    (
+        "capsule_unknown_field",
+        sim("{obstacles: [{shape: !Capsule {lenght_m: 0.1}}]}"),
+        ["obstacles[0].shape.lenght_m", "unknown field", "length_m"],
+    ),
+    (
+        "capsule_with_camera",
+        sim("{perception: !Camera {}, obstacles: [{shape: !Capsule {}}]}"),
+        ["obstacles[0].shape", "!Capsule", "!Camera"],
+    ),
     (
         "centering_speed_negative",
         sim("{planner: {joint_centering_speed_rad_s: -0.3}}"),
