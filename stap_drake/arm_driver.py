@@ -300,10 +300,41 @@ class ArmDriver:
         while self._context.get_time() + h <= t + 1e-9:
             self._interpolate(self._context.get_time())
             self._apply_desired()
-            self._simulator.AdvanceTo(self._context.get_time() + h)
+            self._advance(self._context.get_time() + h)
         if publish:
             self._send_status()
         self._flush()
+
+    #: At rest to within this (rad, rad/s), a failed plant step is retried from the set point.
+    REST_TOLERANCE = 1e-6
+
+    def _advance(self, t_next: float) -> None:
+        """One plant step, robust to SAP's failure at rest under stiff servos.
+
+        With stiff joint servos (iiwa14: 20000 N m/rad at a 1 ms step) an arm that
+        settles onto a constant set point approaches it exponentially; once its
+        velocity is ~1e-10 rad/s the SAP solver's convergence test (an absolute
+        tolerance against the round-off of the servo terms) can no longer be met
+        and the step raises (measured: 0.3-0.4 s after the commands stop). Only
+        then, and only if the arm is at rest at its set point to ``REST_TOLERANCE``,
+        the step is retried from exactly the set point at rest (a change of at most
+        1e-6 rad, far below the measured noise of a real arm). Anything else raises.
+        """
+        t_prev = self._context.get_time()
+        try:
+            self._simulator.AdvanceTo(t_next)
+            return
+        except RuntimeError:
+            q, v = self.position(), self.velocity()
+            tol = self.REST_TOLERANCE
+            if np.max(np.abs(v)) > tol or np.max(np.abs(q - self._q_desired)) > tol:
+                raise
+        self.counts["rest_resets"] += 1
+        self._context.SetTime(t_prev)
+        self._plant.SetPositions(self._context, self._q_desired)
+        self._plant.SetVelocities(self._context, np.zeros(self.num_joints))
+        self._simulator.Initialize()
+        self._simulator.AdvanceTo(t_next)
 
     def run(self, *, rate_hz: float, duration_s: float | None, should_stop=lambda: False):
         """Runs in real time until ``duration_s`` elapsed or ``should_stop()``."""

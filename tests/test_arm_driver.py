@@ -94,6 +94,44 @@ def test_tracks_a_moving_command_with_velocity_feed_forward():
     np.testing.assert_allclose(b.driver.velocity(), 0.0, atol=1e-3)
 
 
+IIWA_Q0 = np.radians([5, 35, -5, -110, 5, -40, 10])
+
+
+def _settle_stiff_iiwa():
+    """Moves the iiwa14 for 1 s (0.3 rad/s on every joint), then holds for 1.5 s."""
+    from stap_drake.models import servo_gains
+
+    kp, kd = servo_gains("iiwa14")
+    b = _Bench(q0=IIWA_Q0, model="iiwa14", kp=kp, kd=kd)
+    b.run(1.0, lambda t: IIWA_Q0 + 0.3 * t)
+    b.run(1.5)
+    return b
+
+
+def test_stiff_iiwa14_holds_after_the_commands_stop():
+    """``arm-driver --model iiwa14``: after the commands stop, the arm settles onto the held
+    set point and stays there (Drake's SAP step fails at rest under the iiwa's stiff servos
+    ~0.4 s later, see ``ArmDriver._advance``: the driver retries that step from the set
+    point, a change below 1e-6 rad), at rest and finite."""
+    b = _settle_stiff_iiwa()
+    assert b.driver.counts["rest_resets"] >= 1
+    last = IIWA_Q0 + 0.3 * (1.0 - 0.005)
+    np.testing.assert_allclose(b.driver.position(), last + 0.3 * 0.005, atol=1e-3)
+    np.testing.assert_allclose(b.driver.velocity(), 0.0, atol=1e-6)
+    assert len(b.status) == 500 and not b.driver.refusals
+
+
+def test_without_the_rest_retry_the_stiff_iiwa14_plant_step_fails(monkeypatch):
+    """The same hold with the retry off raises SAP's failure (the driver would exit)."""
+
+    def plain(self, t_next):
+        self._simulator.AdvanceTo(t_next)
+
+    monkeypatch.setattr(ArmDriver, "_advance", plain)
+    with pytest.raises(RuntimeError, match="SAP solver failed to converge"):
+        _settle_stiff_iiwa()
+
+
 def test_protections_refuse_bad_commands():
     b = _Bench(max_jump_rad=0.2)
     b.run(0.05, Q0 + 0.5)  # too far from the current position

@@ -705,3 +705,61 @@ def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
         assert held.size == 0 or np.max(np.abs(held - held[0])) < 1e-9
     # The arm moved towards the target before and after the pause.
     assert np.max(np.abs(q[-1] - q[0])) > 0.05
+
+
+def test_end_to_end_iiwa_static_against_an_iiwa14_driver_process(udpm_url_factory):
+    """The spatial arm over two processes: ``arm-driver --model iiwa14`` plays the robot on
+    ``udpm://`` loopback, the planner runs ``diagrams/iiwa_static.yaml`` against it in real
+    time (6 s of the 15 s scenario).
+
+    Bounds, from the same scenario on ``SimHardware`` (README: converges at 6.2 s): the
+    position error falls from 0.28 m to below 5 mm and the attitude error from 1.3 rad to
+    below 0.05 rad by 6 s, i.e. the arm converges over LCM as it does in simulation (a
+    loaded machine may lose real-time periods, hence not the 1 mm / 0.01 rad of the full
+    run); every measured and planned joint stays finite and inside the iiwa's limits; the
+    driver refuses nothing the planner sent.
+    """
+    from stap_drake.scenario import load_scenario
+    from stap_drake.simulate import run_scenario
+
+    config = _channels(LcmHardware(lcm_url=udpm_url_factory(), status_timeout_s=0.2))
+    text = (
+        "{duration_s: 6.0, hardware: !LcmHardware {"
+        f"lcm_url: '{config.lcm_url}', command_channel: {config.command_channel}, "
+        f"status_channel: {config.status_channel}, status_timeout_s: 0.2}}}}"
+    )
+    path = os.path.join(REPO, "diagrams", "iiwa_static.yaml")
+    scenario = load_scenario(path, scenario_text=text)
+    lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
+    q0 = [str(v) for v in scenario.q0_deg]
+    drivers = []
+
+    def before_start(built, context):
+        drivers.append(_Driver(config, "--model", "iiwa14", "--q0-deg", *q0))
+        wait_and_seed(built, context)
+
+    try:
+        summary = run_scenario(
+            scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
+        )
+        report = drivers[0].stop()
+    finally:
+        for driver in drivers:
+            driver.kill()
+    log = summary["log"]
+    plant = make_controller_plant("iiwa14")
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for key in ("q", "q_d", "qdot_d"):
+        assert np.all(np.isfinite(log[key])), key
+    for key in ("q", "q_d"):
+        assert np.all(log[key] >= lo) and np.all(log[key] <= hi), key
+    assert np.all(np.abs(log["qdot_d"]) <= plant.GetVelocityUpperLimits())
+    assert report["refusals"] == {}
+    np.testing.assert_allclose(report["final_position"], log["q"][-1], atol=0.01)
+    print(
+        f"\niiwa14 over LCM: final error {summary['final_position_error_m'] * 1e3:.2f} mm, "
+        f"{summary['final_attitude_error_rad']:.4f} rad; "
+        f"missed deadlines {summary.get('missed_deadlines')}"
+    )
+    assert summary["final_position_error_m"] < 5e-3
+    assert summary["final_attitude_error_rad"] < 0.05
