@@ -1,109 +1,81 @@
-"""Task-space kinematics of the arm, evaluated by Drake's MultibodyPlant.
+"""Task-space kinematics of an arm, through its task space (:mod:`stap_drake.task`).
 
 The planner never writes its own trigonometry: the end-effector pose and the
-Jacobian come from ``MultibodyPlant.CalcJacobianSpatialVelocity`` on the
-end-effector frame, so any URDF with a planar chain works.
+Jacobian come from Drake's MultibodyPlant (``CalcJacobianSpatialVelocity`` on
+the end-effector frame). :class:`ArmKinematics` is the convenience face of the
+arm's :class:`~stap_drake.task.TaskSpace` (picked by
+:func:`~stap_drake.task.make_task`), for callers that want poses, Jacobians
+and points of an arm without building a planner:
 
-Planar task (N = 3): ``x = (p_WE_x, p_WE_y, phi)`` where ``phi`` is the
-rotation of the end-effector frame about the world z axis.
+- planar arm (every joint axis world z): ``x = (p_WE_x, p_WE_y, phi)``,
+  ``phi`` the rotation of the end-effector frame about world z (N = 3);
+- spatial arm: ``x = (p_WE, rotation vector of R_WE)`` (N = 6), Jacobian
+  rows ``[v; w]``.
+
+:func:`pose_error` is the task's error for either width.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JacobianWrtVariable
 
-#: Rows of the spatial Jacobian ``[w; v]`` used by the planar task (x, y, phi).
-_PLANAR_ROWS = (3, 4, 2)
+from stap_drake.task import make_task
+from stap_drake.task.rotation import rotation_matrix, rotation_vector, wrap_angle
 
-
-def wrap_angle(a):
-    """Wraps an angle (or array of angles) to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+__all__ = ["ArmKinematics", "pose_error", "wrap_angle"]
 
 
 class ArmKinematics:
-    """End-effector pose and Jacobian of a planar arm from a MultibodyPlant.
-
-    Holds a scratch plant context: it is a workspace that is always written
-    (``SetPositions``) before it is read, never state.
+    """End-effector pose, Jacobian and points of an arm, from its task space.
 
     Args:
-        plant: a finalized plant holding the arm (and possibly other bodies).
+        plant: a finalized plant of the arm alone.
         ee_frame: name of the end-effector frame.
-        instance: model instance of the arm, if the plant holds several.
+
+    Attributes:
+        task: the arm's task space (a ``PlanarTask`` or a ``SpatialTask``, attitude
+            tracked).
+        task_dim: entries of a pose (3 planar, 6 spatial).
+        num_joints: joints of the arm.
     """
 
-    task_dim = 3
-
-    def __init__(self, plant: MultibodyPlant, ee_frame: str = "ee", instance=None):
+    def __init__(self, plant: MultibodyPlant, ee_frame: str = "ee"):
         self.plant = plant
-        self._context = plant.CreateDefaultContext()
-        self._frame_E = (
-            plant.GetFrameByName(ee_frame)
-            if instance is None
-            else plant.GetFrameByName(ee_frame, instance)
-        )
-        self._world = plant.world_frame()
-        self.num_joints = (
-            plant.num_positions() if instance is None else (plant.num_positions(instance))
-        )
-        self._instance = instance
-        # Model-only constants, allocated once (the Jacobian is asked for every period).
-        self._planar_rows = np.array(_PLANAR_ROWS)
-        self._p_EoEo = np.zeros(3)
-
-    def _set(self, q):
-        if self._instance is None:
-            self.plant.SetPositions(self._context, q)
-        else:
-            self.plant.SetPositions(self._context, self._instance, q)
+        self.task = make_task(plant, ee_frame)
+        self.task_dim = self.task.target_size
+        self.num_joints = plant.num_positions()
 
     def ee_position(self, q) -> np.ndarray:
         """Position ``p_WE`` of the end effector in the world frame, m."""
-        self._set(q)
-        return self._frame_E.CalcPoseInWorld(self._context).translation().copy()
+        return self.task.ee_position(q)
 
     def pose(self, q) -> np.ndarray:
-        """Planar pose ``(x, y, phi)`` of the end effector, in m and rad."""
-        self._set(q)
-        X_WE = self._frame_E.CalcPoseInWorld(self._context)
-        R = X_WE.rotation().matrix()
-        p = X_WE.translation()
-        return np.array([p[0], p[1], np.arctan2(R[1, 0], R[0, 0])])
+        """End-effector pose in task coordinates (``task_dim``), m and rad."""
+        return self.task.pose(q)
 
     def pose_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """Planar pose and its 3 x s Jacobian ``J = d(x, y, phi)/dq``."""
-        self._set(q)
-        X_WE = self._frame_E.CalcPoseInWorld(self._context)
-        J6 = self.plant.CalcJacobianSpatialVelocity(
-            self._context,
-            JacobianWrtVariable.kQDot,
-            self._frame_E,
-            self._p_EoEo,
-            self._world,
-            self._world,
-        )
-        if self._instance is not None:
-            J6 = self.plant.GetVelocitiesFromArray(self._instance, J6.T).T
-        R = X_WE.rotation().matrix()
-        p = X_WE.translation()
-        x = np.array([p[0], p[1], np.arctan2(R[1, 0], R[0, 0])])
-        return x, J6[self._planar_rows]
+        """Pose (``task_dim``) and its ``task_dim x s`` Jacobian rows ``d x / d q``
+        (planar ``(v_x, v_y, w_z)``; spatial ``[v; w]``)."""
+        return self.task.pose_and_jacobian(q)
 
     def positions_of_points(self, q, frame_names, p_FQ_list) -> np.ndarray:
         """World positions of points fixed in named frames (rows), metres."""
-        self._set(q)
-        out = []
-        for name, p_FQ in zip(frame_names, p_FQ_list, strict=True):
-            X_WF = self.plant.GetFrameByName(name).CalcPoseInWorld(self._context)
-            out.append(X_WF.multiply(np.asarray(p_FQ, dtype=float)))
-        return np.array(out)
+        return self.task.points_in_world(q, frame_names, p_FQ_list)
 
 
 def pose_error(x_r, x) -> np.ndarray:
-    """Pose error ``x_r - x`` with the attitude part wrapped to (-pi, pi]."""
-    e = np.asarray(x_r, dtype=float) - np.asarray(x, dtype=float)
-    e[2] = wrap_angle(e[2])
+    """The task's pose error of ``x`` from ``x_r``: planar ``(x, y, phi)`` (3) with the
+    attitude wrapped to (-pi, pi], or spatial ``(p, rotation vector)`` (6) with the
+    attitude error the rotation vector of ``R_r R^T`` (never a difference of angles).
+    """
+    x_r = np.asarray(x_r, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if x_r.shape != x.shape or x.shape not in ((3,), (6,)):
+        raise ValueError(f"pose_error: expected two 3- or 6-vectors, got {x_r.shape}, {x.shape}")
+    e = x_r - x
+    if x.shape == (3,):
+        e[2] = wrap_angle(e[2])
+    else:
+        e[3:] = rotation_vector(rotation_matrix(x_r[3:]) @ rotation_matrix(x[3:]).T)
     return e

@@ -204,3 +204,55 @@ def test_spatial_target_from_scenario_text():
     assert len(s.target.motion.position) == 6
     with pytest.raises(ScenarioError, match=r"target.motion.position: expected 6 numbers, got 3"):
         load_scenario(scenario_text="{model: iiwa14, q0_deg: [0, 30, 0, -60, 0, 60, 0]}")
+
+
+@pytest.mark.parametrize("model, rows", [("planar7", (3, 4, 2)), ("iiwa14", (3, 4, 5, 0, 1, 2))])
+def test_arm_kinematics_goes_through_the_task_space(model, rows):
+    """``ArmKinematics`` (used by crossings and tests) is the arm's task space, planar or
+    spatial: pose, Jacobian rows and points match Drake's frame pose and spatial Jacobian
+    computed here directly (to 1e-12: the same Drake calls, in another order), and
+    ``pose_error`` is the task's error for either width."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    plant = make_controller_plant(model)
+    kin = ArmKinematics(plant)
+    task = make_task(plant)
+    assert kin.task_dim == task.target_size == (3 if model == "planar7" else 6)
+    ctx = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName("ee")
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        q = rng.uniform(0.9 * lo, 0.9 * hi)
+        plant.SetPositions(ctx, q)
+        X = frame.CalcPoseInWorld(ctx)
+        R, p = X.rotation().matrix(), X.translation()
+        J6 = plant.CalcJacobianSpatialVelocity(
+            ctx,
+            JacobianWrtVariable.kQDot,
+            frame,
+            np.zeros(3),
+            plant.world_frame(),
+            plant.world_frame(),
+        )
+        if model == "planar7":
+            x_direct = np.array([p[0], p[1], np.arctan2(R[1, 0], R[0, 0])])
+        else:
+            x_direct = np.concatenate([p, rotation_vector(R)])
+        x, J = kin.pose_and_jacobian(q)
+        np.testing.assert_allclose(x, x_direct, atol=1e-12)
+        np.testing.assert_allclose(J, J6[list(rows)], atol=1e-12)
+        np.testing.assert_allclose(kin.pose(q), x_direct, atol=1e-12)
+        np.testing.assert_allclose(kin.ee_position(q), p, atol=1e-12)
+        np.testing.assert_allclose(
+            kin.positions_of_points(q, ["ee"], [[0.0, 0.0, 0.1]])[0],
+            X.multiply([0, 0, 0.1]),
+            atol=1e-12,
+        )
+        x_r = task.pose(rng.uniform(0.9 * lo, 0.9 * hi))
+        np.testing.assert_array_equal(pose_error(x_r, x), task.full_error(x_r, x))
+
+
+def test_pose_error_refuses_mixed_widths():
+    with pytest.raises(ValueError, match="3- or 6-vectors"):
+        pose_error(np.zeros(3), np.zeros(6))

@@ -119,6 +119,15 @@ class TaskSpace:
         X_WE = self._frame_E.CalcPoseInWorld(self._context)
         return X_WE.rotation().matrix(), X_WE.translation()
 
+    def points_in_world(self, q, frame_names, p_FQ_list) -> np.ndarray:
+        """World positions (rows, m) of points ``p_FQ`` fixed in the named frames, at ``q``."""
+        self.plant.SetPositions(self._context, q)
+        out = []
+        for name, p_FQ in zip(frame_names, p_FQ_list, strict=True):
+            X_WF = self.plant.GetFrameByName(name).CalcPoseInWorld(self._context)
+            out.append(X_WF.multiply(np.asarray(p_FQ, dtype=float)))
+        return np.array(out).reshape(-1, 3)
+
     def pose(self, q) -> np.ndarray:
         """End-effector pose in task coordinates (``target_size``)."""
         return self.pose_from_transform(*self._transform(q))

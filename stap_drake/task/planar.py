@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from stap_drake.kinematics import wrap_angle
 from stap_drake.task.base import TaskSpace
+from stap_drake.task.rotation import wrap_angle
 
 
 class PlanarTask(TaskSpace):

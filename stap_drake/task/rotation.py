@@ -10,6 +10,12 @@ import math
 
 import numpy as np
 
+
+def wrap_angle(a):
+    """Wraps an angle (or array of angles) to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+
+
 #: Below this angle (rad) the series forms are used (no division by sin).
 _SMALL = 1e-8
 #: Above ``pi - _NEAR_PI`` the axis is read from the symmetric part of R.
