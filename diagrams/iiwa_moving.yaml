@@ -51,6 +51,11 @@
 # collision (min clearance 11.6 mm), tracking error while the target moves
 # 4.4 mm RMS, 13.9 mm max; with '{planner: {avoidance: false}}' the arm
 # is hit (min clearance -14.9 mm) and tracks within 1.4 mm RMS.
+#
+# iiwa_static's two additions (integral_anti_windup, joint_centering_speed_rad_s)
+# are left off here: this scenario was tuned without them, and with them it is
+# still collision-free but with less margin (min clearance 10.3 mm, tracking
+# 4.7 mm RMS, 18.9 mm max while the target moves).
 model: iiwa14
 q0_deg: [22.3, 15.8, -14.3, -80.1, 3.9, 84.5, 8.2]
 duration_s: 20.0

@@ -261,7 +261,9 @@ def test_tuning_family_meets_19_of_20_and_full_diagram_held_out():
 def test_iiwa_static_converges():
     """diagrams/iiwa_static.yaml: converged, final error < 1 mm and < 0.01 rad, drift < 0.1 rad.
 
-    (Measured: 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad of null-space drift.)
+    (Measured with the two additions: 7.0 s, 0.041 mm, 1.4e-4 rad, 0.089 rad of
+    null-space drift, the centering moving the redundant joint after arrival;
+    without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad.)
     """
     from stap_drake.simulate import run_scenario
 
