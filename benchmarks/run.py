@@ -345,6 +345,42 @@ def hardware_step_cost(scenario, seconds: float) -> float:
     return (time.perf_counter() - t0) / seconds
 
 
+def hardware_replay_cost(scenario, log: dict) -> float:
+    """Wall seconds per simulated second of the simulated arm alone, replaying the
+    commands a closed-loop run sent it (``log["q_d"]``, ``log["qdot_d"]``).
+
+    The arm's SAP step costs more when its commands move than when they are
+    constant (more solver iterations), so this is the arm's share of the closed
+    loop: the ceiling a planner that cost nothing would reach.
+    """
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Demultiplexer, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    plant = make_controller_plant(scenario.model)
+    t = np.asarray(log["t"], dtype=float)
+    s = plant.num_positions()
+    commands = np.hstack([log["q_d"], log["qdot_d"]]).T
+    traj = PiecewisePolynomial.ZeroOrderHold(
+        np.r_[t, t[-1] + 1.0], np.c_[commands, commands[:, -1]]
+    )
+    builder = DiagramBuilder()
+    hw = builder.AddSystem(make_hardware_interface(scenario, plant))
+    source = builder.AddSystem(TrajectorySource(traj))
+    demux = builder.AddSystem(Demultiplexer([s, s]))
+    builder.Connect(source.get_output_port(), demux.get_input_port())
+    builder.Connect(demux.get_output_port(0), hw.GetInputPort("arm.position"))
+    builder.Connect(demux.get_output_port(1), hw.GetInputPort("arm.velocity"))
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    hw.set_initial_positions(ctx, initial_positions(scenario))
+    sim = Simulator(diagram, ctx)
+    sim.Initialize()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(float(t[-1]))
+    return (time.perf_counter() - t0) / float(t[-1])
+
+
 def _profile_shares(stats: pstats.Stats, total_s: float, hardware_s: float) -> dict:
     """Splits profiled wall time by who was called from the framework."""
     planner_fns = ("_update", "DoCalcTimeDerivatives", "_calc_diagnostics", "_initialize")
@@ -380,6 +416,8 @@ def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_perio
             summary = run_scenario(scenario, None, progress=False, **kwargs)
         except TypeError:  # run_scenario without log_period_s
             continue
+        if label == "log_every_period":
+            replay = hardware_replay_cost(scenario, summary["log"])
         runs[label] = {
             "real_time_factor": summary["real_time_factor"],
             "wall_time_s": summary["wall_time_s"],
@@ -394,8 +432,10 @@ def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_perio
         hardware_step_cost(scenario, min(scenario.duration_s, 5.0)) * scenario.duration_s
     )
     result["arm_alone_real_time_factor"] = arm_alone
+    result["arm_alone_replayed_commands_real_time_factor"] = 1.0 / replay
     for run_ in runs.values():
         run_["ratio_to_arm_alone"] = run_["real_time_factor"] / arm_alone
+        run_["ratio_to_arm_alone_replayed"] = run_["real_time_factor"] * replay
 
     # Profile (slower than the timed run; only the shares are used).
     prof = cProfile.Profile()
@@ -644,7 +684,10 @@ def write_markdown(res: dict, path: Path):
             lines.append(
                 f"- {name} closed loop ({r['duration_s']} s, {label}): real-time factor "
                 f"**{run_['real_time_factor']:.2f}**, **{run_['ratio_to_arm_alone']:.2f}** of the "
-                f"simulated arm alone ({r['arm_alone_real_time_factor']:.2f}x)."
+                f"simulated arm alone with constant commands "
+                f"({r['arm_alone_real_time_factor']:.2f}x), "
+                f"{run_['ratio_to_arm_alone_replayed']:.2f} of the arm replaying this run's "
+                f"commands ({r['arm_alone_replayed_commands_real_time_factor']:.2f}x)."
             )
     for label, r in res["lcm"].items():
         if "skipped" in r:
