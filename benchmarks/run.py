@@ -487,7 +487,7 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
     """fig8 over LCM at 1 kHz, real time, against ``arm-driver`` in a second process."""
     import uuid
 
-    from stap_drake.hardware_lcm import make_lcm_run_hooks
+    from stap_drake.hardware.lcm_bus import make_lcm_run_hooks
     from stap_drake.simulate import run_scenario
 
     port = 21000 + os.getpid() % 2000 * 2 + int(faults)
@@ -512,7 +512,7 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
         q0 = [str(v) for v in scenario.q0_deg]
         drivers.append(
             subprocess.Popen(
-                [sys.executable, "-m", "stap_drake.arm_driver", "--lcm-url", url]
+                [sys.executable, "-m", "stap_drake.hardware.arm_driver", "--lcm-url", url]
                 + ["--command-channel", cmd_ch, "--status-channel", st_ch]
                 + ["--duration", str(duration_s + 30.0), "--q0-deg", *q0, *extra],
                 stdout=subprocess.PIPE,

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from stap_drake.hardware_lcm import HardwareError
+from stap_drake.hardware.lcm_bus import HardwareError
 from stap_drake.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -87,7 +87,7 @@ def cmd_simulate(args) -> int:
     from stap_drake.scenario import LcmHardware
 
     if isinstance(scenario.hardware, LcmHardware):
-        from stap_drake.lcm_run import prepare_lcm_run
+        from stap_drake.hardware.lcm_run import prepare_lcm_run
 
         lcm, before_start = prepare_lcm_run(scenario)
         if not args.realtime:
@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)
     try:
-        from stap_drake import arm_driver
+        from stap_drake.hardware import arm_driver
 
         d = sub.add_parser("arm-driver", help="play the robot on an LCM bus")
         arm_driver.add_arguments(d)

@@ -575,7 +575,7 @@ def _check_hardware(hw) -> None:
         if hw.kd is not None and not hw.kd >= 0:
             raise ScenarioError(f"hardware.kd: must be >= 0, got {hw.kd}")
     elif isinstance(hw, LcmHardware):
-        from stap_drake.hardware_lcm import check_config
+        from stap_drake.hardware.lcm_bus import check_config
 
         try:
             check_config(hw)

@@ -146,7 +146,7 @@ def run_scenario(
             built.deadline_monitor.summary(built.deadline_monitor.GetMyContextFromRoot(context))
         )
     if isinstance(scenario.hardware, LcmHardware):
-        from stap_drake.lcm_run import lcm_metrics
+        from stap_drake.hardware.lcm_run import lcm_metrics
 
         summary.update(lcm_metrics(scenario, built, context, series))
     summary["wall_time_s"] = wall

@@ -13,9 +13,8 @@ import pytest
 from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm
 
-from stap_drake import arm_driver
-from stap_drake.arm_driver import ArmDriver, Faults
-from stap_drake.hardware import make_controller_plant
+from stap_drake.hardware import arm_driver, make_controller_plant
+from stap_drake.hardware.arm_driver import ArmDriver, Faults
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Q0 = np.radians([-1.0, 5, 8, 10, 10, 20, 20])
@@ -243,7 +242,7 @@ def _spawn(*argv):
 
 
 def test_process_stops_on_sigterm():
-    p = _spawn("-m", "stap_drake.arm_driver", "--lcm-url", "memq://")
+    p = _spawn("-m", "stap_drake.hardware.arm_driver", "--lcm-url", "memq://")
     try:
         banner = p.stderr.readline()  # printed once the driver is running
         assert "arm-driver: 7 joints" in banner

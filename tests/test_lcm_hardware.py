@@ -1,6 +1,6 @@
 """The LCM hardware adapter: structure, in-process (memq) checks, and two-process runs.
 
-The two-process tests start a real ``stap_drake.arm_driver`` subprocess on a
+The two-process tests start a real ``stap_drake.hardware.arm_driver`` subprocess on a
 loopback multicast URL (``udpm://239.255.76.67:<port>?ttl=0``, a port and
 channel suffix unique to the test) and run the adapter in real time against it.
 """
@@ -24,7 +24,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from stap_drake.hardware import PORT_NAMES_IN, PORT_NAMES_OUT, make_controller_plant
-from stap_drake.hardware_lcm import (
+from stap_drake.hardware.lcm_bus import (
     NO_STATUS_AGE_S,
     STATUS_ARRAYS,
     DeadlineMonitor,
@@ -485,7 +485,7 @@ def udpm_url_factory():
 
 
 class _Driver:
-    """A real ``stap_drake.arm_driver`` subprocess."""
+    """A real ``stap_drake.hardware.arm_driver`` subprocess."""
 
     def __init__(self, config: LcmHardware, *args):
         env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -493,7 +493,7 @@ class _Driver:
             [
                 sys.executable,
                 "-m",
-                "stap_drake.arm_driver",
+                "stap_drake.hardware.arm_driver",
                 "--lcm-url",
                 config.lcm_url,
                 "--command-channel",

@@ -60,7 +60,7 @@ def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant
     if isinstance(hw, SimHardware):
         return SimHardwareInterface(scenario.model, hw)
     if isinstance(hw, LcmHardware):
-        from stap_drake.hardware_lcm import make_lcm_hardware_interface
+        from stap_drake.hardware.lcm_bus import make_lcm_hardware_interface
 
         return make_lcm_hardware_interface(hw, controller_plant, lcm=lcm)
     raise TypeError(f"hardware: unknown backend {type(hw).__name__}")

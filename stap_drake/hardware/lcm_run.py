@@ -5,7 +5,7 @@ from stap_drake.scenario import LcmHardware, Scenario
 
 def prepare_lcm_run(scenario: Scenario):
     """``(lcm, before_start)`` for ``run_scenario``: the bus and the first-status wait."""
-    from stap_drake.hardware_lcm import make_lcm_run_hooks
+    from stap_drake.hardware.lcm_bus import make_lcm_run_hooks
 
     assert isinstance(scenario.hardware, LcmHardware)
     return make_lcm_run_hooks(scenario.hardware)
@@ -13,7 +13,7 @@ def prepare_lcm_run(scenario: Scenario):
 
 def lcm_metrics(scenario: Scenario, built, context, series) -> dict:
     """Status-age distribution and bus counters for summary.json."""
-    from stap_drake.hardware_lcm import hardware_counters, summarize_status_age
+    from stap_drake.hardware.lcm_bus import hardware_counters, summarize_status_age
 
     counters = hardware_counters(built.hardware, context)
     out = summarize_status_age(

@@ -39,7 +39,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.analysis import Simulator
 
-from stap_drake.hardware_lcm import STATUS_ARRAYS
+from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
 from stap_drake.models import add_arm
 from stap_drake.scenario import LcmHardware
 

@@ -1,0 +1,28 @@
+"""The hardware seam: one factory, simulated arm or real arm, same ports.
+
+- :mod:`stap_drake.hardware.sim`: the factory (:func:`make_hardware_interface`),
+  the controller plant, and the simulated backend (a discrete MultibodyPlant
+  with PD joint drivers);
+- :mod:`stap_drake.hardware.lcm_bus`: the LCM backend, an adapter onto a
+  real arm's ``lcmt_iiwa_*`` bus (status gate, command guard, deadline
+  monitor);
+- :mod:`stap_drake.hardware.arm_driver`: ``stap-drake arm-driver``, a second
+  process that plays the arm on LCM (with fault injection);
+- :mod:`stap_drake.hardware.lcm_run`: the CLI's glue for LCM runs.
+"""
+
+from stap_drake.hardware.sim import (
+    PORT_NAMES_IN,
+    PORT_NAMES_OUT,
+    SimHardwareInterface,
+    make_controller_plant,
+    make_hardware_interface,
+)
+
+__all__ = [
+    "PORT_NAMES_IN",
+    "PORT_NAMES_OUT",
+    "SimHardwareInterface",
+    "make_controller_plant",
+    "make_hardware_interface",
+]
