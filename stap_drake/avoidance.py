@@ -199,11 +199,15 @@ class ClearanceModel:
             radii=np.array([per_obstacle[i][1] for i in order], dtype=float),
         )
 
-    def _closest_points_compiled(self, q_arm, obstacles_rows, max_distance) -> list:
-        """:meth:`closest_points_full` in closed form (:mod:`stap_drake.clearance`)."""
+    def closest_arrays(self, q_arm, obstacles_rows, max_distance):
+        """The compiled query's arrays ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)`` (see
+        :func:`stap_drake.clearance.sphere_clearance`), or None without a compiled
+        query. The context is written only when a caller needs it."""
         from stap_drake.clearance import sphere_clearance
 
         c = self._compiled
+        if c is None:
+            return None
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         m, s = self.num_obstacles, len(self._arm_q)
         d = np.empty(m)
@@ -227,13 +231,18 @@ class ClearanceModel:
             pBA,
         )
         self._pending = (np.array(q_arm, dtype=float), rows.copy())
+        return d, g, pA, pB, n, J, xB, pBA, rows
+
+    def _closest_points_compiled(self, q_arm, obstacles_rows, max_distance) -> list:
+        """:meth:`closest_points_full` in closed form (:mod:`stap_drake.clearance`)."""
+        d, g, pA, pB, n, J, xB, pBA, _ = self.closest_arrays(q_arm, obstacles_rows, max_distance)
         return [
             None
             if g[i] < 0
             else ClosestPoint(
                 float(d[i]), pA[i], pB[i], self._geo_bodies[g[i]], pBA[i], n[i], xB[i], J[i]
             )
-            for i in range(m)
+            for i in range(self.num_obstacles)
         ]
 
     def _init_culling(self, arm_ids, obs_ids) -> None:
@@ -465,6 +474,14 @@ class Avoidance:
             np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
         )
         self._p_base = self._model.frame_origin_in_world(root.body_frame())
+        #: Robust and literal forms: the rows from the compiled query where it applies
+        #: (:mod:`stap_drake.clearance`; same rows as :meth:`_reference_rows`).
+        self.compiled_rows = self._model._compiled is not None
+        if self.compiled_rows:  # compile (or load) now, not in the first period
+            self._B_c, self._P_c = np.ascontiguousarray(self._B), np.ascontiguousarray(self._P)
+            self._compiled_rows(
+                np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
+            )
 
     @property
     def block_rows(self) -> int:
@@ -492,6 +509,40 @@ class Avoidance:
         """
         if self._form == "passing":
             return self._passing_rows(q, obstacles_rows, qdot)
+        if self.compiled_rows:
+            rows_ = self._compiled_rows(q, obstacles_rows)
+            if rows_ is not None:
+                return rows_
+        return self._reference_rows(q, obstacles_rows)
+
+    def _compiled_rows(self, q, obstacles_rows):
+        """:meth:`_reference_rows` on the compiled query (:func:`stap_drake.clearance.
+        stacked_rows`); None where it does not apply or an escape needs the reference."""
+        from stap_drake.clearance import stacked_rows
+
+        model = self._model
+        if not model.reachable(obstacles_rows, self._reach).any():
+            return AvoidanceRows(np.zeros((0, self._s)), np.zeros(0), 0.0, np.inf, 0.0)
+        arrays = model.closest_arrays(q, obstacles_rows, self._reach)
+        if arrays is None:
+            return None
+        d, g, pA, _, n, J, xB, _, rows = arrays
+        p, r = self._p, self._B.shape[1]
+        J_out = np.empty((r * len(d), self._s))
+        x_out = np.empty(r * len(d))
+        scalars = np.empty(3)
+        count = stacked_rows(
+            d, g, pA, n, J, xB, rows, self._B_c, self._P_c, self._unit, p.d_m_m, self._robust,
+            p.max_avoidance_gain, p.priority_fraction, p.escape_speed_factor,
+            p.min_escape_speed_m_s, J_out, x_out, scalars,
+        )  # fmt: skip
+        if count < 0:
+            return None
+        k_max, clearance, priority = (float(v) for v in scalars)
+        return AvoidanceRows(J_out[: r * count], x_out[: r * count], k_max, clearance, priority)
+
+    def _reference_rows(self, q, obstacles_rows) -> AvoidanceRows:
+        """:meth:`rows` of the robust and literal forms, in numpy on ClosestPoint objects."""
         p = self._p
         k_max, priority = 0.0, 0.0
         points = self._model.closest_points(q, obstacles_rows, self._reach)

@@ -199,3 +199,97 @@ def sphere_clearance(
                 out_J[i, 1, c] += az * rx - ax * rz
                 out_J[i, 2, c] += ax * ry - ay * rx
     return s
+
+
+@njit(cache=True)
+def _escape(n, axis, p_A, row, P, out):
+    """:func:`stap_drake.avoidance.escape_direction` into ``out``; False where it
+    would need its last resort (an SVD), which the caller then computes."""
+    nn = np.empty(3)
+    for i in range(3):
+        nn[i] = P[i, 0] * n[0] + P[i, 1] * n[1] + P[i, 2] * n[2]
+    norm = math.sqrt(nn[0] ** 2 + nn[1] ** 2 + nn[2] ** 2)
+    if norm > 0.3:
+        for i in range(3):
+            out[i] = nn[i] / norm
+        return True
+    la = max(math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2), 1e-12)
+    a = axis / la
+    Q = np.empty((3, 3))  # P (I - a a^T)
+    for i in range(3):
+        for j in range(3):
+            Q[i, j] = P[i, j] - (P[i, 0] * a[0] + P[i, 1] * a[1] + P[i, 2] * a[2]) * a[j]
+    side = np.empty(3)
+    for i in range(3):
+        side[i] = (
+            Q[i, 0] * (p_A[0] - row[0]) + Q[i, 1] * (p_A[1] - row[1]) + Q[i, 2] * (p_A[2] - row[2])
+        )
+    ns = math.sqrt(side[0] ** 2 + side[1] ** 2 + side[2] ** 2)
+    if ns > 1e-6:
+        for i in range(3):
+            out[i] = side[i] / ns
+        return True
+    w = np.empty(3)
+    for i in range(3):
+        w[i] = Q[i, 0] * row[3] + Q[i, 1] * row[4] + Q[i, 2] * row[5]
+    nw = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+    if nw > 1e-12:
+        for i in range(3):
+            out[i] = -w[i] / nw
+        return True
+    return False
+
+
+@njit(cache=True)
+def stacked_rows(
+    d, g, p_A, n, J, x_B, rows, B, P, unit, d_m, robust, max_gain, priority_fraction,
+    speed_factor, min_speed, J_out, x_out, scalars,
+):  # fmt: skip
+    """The robust and literal forms' :meth:`stap_drake.avoidance.Avoidance.rows`
+    on the arrays of :func:`sphere_clearance`.
+
+    Writes the close points' stacked rows into ``J_out`` ((r m) x s) and
+    ``x_out`` (r m), and ``scalars = [k_o max, clearance, priority]``; returns
+    the number of close points, or -1 where an escape direction needs the
+    reference's last resort (the caller then uses the reference).
+    """
+    m = d.shape[0]
+    r = B.shape[1]
+    s = J.shape[2]
+    clearance = np.inf
+    for i in range(m):
+        if g[i] >= 0:
+            clearance = min(clearance, d[i])
+    count = 0
+    k_max = 0.0
+    priority = 0.0
+    e = np.empty(3)
+    for i in range(m):
+        if g[i] < 0 or d[i] >= d_m:
+            continue
+        di = d[i]
+        if robust:
+            k_lit = (d_m / max(di, 1e-9)) ** 2 - 1.0 if di > 0 else np.inf
+            k_o = max_gain * math.tanh(k_lit / max_gain)
+            frac = min(max(1.0 - di / (priority_fraction * d_m), 0.0), 1.0)
+            priority = max(priority, frac * frac)
+        else:
+            k_o = (d_m / max(di, 1e-9)) ** 2 - 1.0
+        if not _escape(n[i], x_B[i], p_A[i], rows[i], P, e):
+            return -1
+        v = math.sqrt(rows[i, 3] ** 2 + rows[i, 4] ** 2 + rows[i, 5] ** 2)
+        speed = max(speed_factor * v, min_speed)
+        for a in range(r):
+            x_out[count * r + a] = k_o * (
+                (B[0, a] * speed * e[0] + B[1, a] * speed * e[1] + B[2, a] * speed * e[2]) / unit
+            )
+            for j in range(s):
+                J_out[count * r + a, j] = (
+                    B[0, a] * J[i, 0, j] + B[1, a] * J[i, 1, j] + B[2, a] * J[i, 2, j]
+                ) / unit
+        count += 1
+        k_max = max(k_max, k_o)
+    scalars[0] = k_max
+    scalars[1] = clearance
+    scalars[2] = priority
+    return count

@@ -180,3 +180,52 @@ def test_compiled_query_equals_scenegraph(arm):
                     np.testing.assert_allclose(a.p_BA, b.p_BA, atol=1e-12, err_msg=where)
                     np.testing.assert_allclose(a.axis_W, b.axis_W, atol=1e-12, err_msg=where)
     assert found > 500 and penetrating > 100
+
+
+@pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
+@pytest.mark.parametrize("form", ["robust", "literal"])
+def test_compiled_avoidance_rows_equal_the_reference(arm, form):
+    """Avoidance.rows from the compiled query (stap_drake.clearance.stacked_rows) against
+    the numpy reference on ClosestPoint objects, with obstacles touching, inside, near
+    and far from the links, moving in random directions. Tolerance 1e-9 relative to
+    each array's size: the same formulas in another order (observed ~1e-15)."""
+    from stap_drake.avoidance import Avoidance
+
+    rng = np.random.default_rng(5)
+    sc = Scenario()
+    sc.model = arm
+    sc.planner.avoidance_form = form
+    sc.obstacles = [
+        ObstacleSpec(f"o{i}", Sphere(r), Static([0.0, 0.0, 0.0]))
+        for i, r in enumerate((0.01, 0.05, 0.03))
+    ]
+    av = Avoidance(sc)
+    assert av.compiled_rows
+    model = av._model
+    plant, ctx = model.plant, model.plant.CreateDefaultContext()
+    lo = plant.GetPositionLowerLimits()[model._arm_q]
+    hi = plant.GetPositionUpperLimits()[model._arm_q]
+    bodies = [plant.get_body(i) for i in plant.GetBodyIndices(model.arm)]
+    close = 0
+    for _ in range(200):
+        q = rng.uniform(lo, hi)
+        plant.SetPositions(ctx, model.arm, q)
+        rows = []
+        for o in sc.obstacles:
+            X = bodies[rng.integers(len(bodies))].EvalPoseInWorld(ctx)
+            p = X.multiply(rng.normal(0, 0.06, 3))
+            if arm == "planar7":
+                p[2] = rng.normal(0, 0.01)
+            rows.append(np.r_[p, rng.normal(0, 0.1, 3), o.shape.radius_m])
+        rows = obstacle_rows(np.concatenate(rows))
+        fast = av.rows(q, rows)
+        ref = av._reference_rows(q, rows)
+        close += len(ref.xdot_obs)
+        assert fast.J_obs.shape == ref.J_obs.shape
+        for a, b in ((fast.J_obs, ref.J_obs), (fast.xdot_obs, ref.xdot_obs)):
+            scale = max(1.0, float(np.max(np.abs(b)))) if b.size else 1.0
+            assert np.max(np.abs(a - b), initial=0.0) <= 1e-9 * scale
+        for a, b in ((fast.k_o, ref.k_o), (fast.clearance, ref.clearance)):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
+        assert fast.priority == pytest.approx(ref.priority, rel=1e-9, abs=1e-12)
+    assert close > 100
