@@ -560,24 +560,33 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
 
 _COMPILE_PROBE = """
 import time
+from pathlib import Path
 from stap_drake.hardware import make_controller_plant
-plant = make_controller_plant()
+from stap_drake.scenario import load_scenario
+scenario = load_scenario(Path("{fig11}"))
+scenario.planner.backend = "{backend}"
+plant = make_controller_plant(scenario.model)
 t0 = time.perf_counter()
-from stap_drake.planner import PlannerParams, StapPlanner
-StapPlanner(plant, PlannerParams(backend="{backend}"))
+# Everything compiled a run loads: the period (kinematics, task block, core) and the
+# avoidance (closed-form clearance, stacked rows).
+from stap_drake.avoidance import make_avoidance
+from stap_drake.planner import StapPlanner
+avoidance = make_avoidance(scenario)
+StapPlanner(plant, scenario.planner, num_obstacles=len(scenario.obstacles), avoidance=avoidance)
 print(time.perf_counter() - t0)
 """
 
 
 def bench_compile() -> dict:
-    """Planner construction in fresh processes: compiled backend with an empty numba cache
-    (first run: compiles), again (cached), and the numpy reference (no numba)."""
+    """Planner and avoidance construction (fig11) in fresh processes: compiled backend
+    with an empty numba cache (first run: compiles), again (cached), and the numpy
+    reference (no numba for the planner; the avoidance's closed forms still load)."""
     import tempfile
 
     def probe(backend, cache_dir):
         env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
         env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-        code = _COMPILE_PROBE.format(backend=backend)
+        code = _COMPILE_PROBE.format(backend=backend, fig11=FIG11)
         proc = subprocess.run(
             [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
         )

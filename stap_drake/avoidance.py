@@ -149,11 +149,14 @@ class ClearanceModel:
 
     def _compile(self, arm_ids, obs_ids, scenario):
         """The arrays of :func:`stap_drake.clearance.sphere_clearance`, or None where
-        it does not apply (an obstacle that is not one sphere, an arm shape other
-        than capsule, cylinder or sphere, or an arm without a serial chain)."""
+        it does not apply (``planner.backend: reference``, an obstacle that is not one
+        sphere, an arm shape other than capsule, cylinder or sphere, or an arm without
+        a serial chain)."""
         from stap_drake import clearance
         from stap_drake.task.chain import serial_chain
 
+        if scenario.planner.backend != "compiled":  # the reference: SceneGraph, numpy
+            return None
         plant, inspector = self.plant, self._inspector
         chain = serial_chain(plant, getattr(scenario, "ee_frame", "ee"))
         if chain is None:
