@@ -445,7 +445,9 @@ class AvoidanceRows:
     xdot_obs: np.ndarray  # r k: stacked gain-weighted escape velocities k_o xdot_o
     k_o: float  # largest gain over obstacles
     clearance: float  # smallest signed distance, m
-    priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
+    #: gamma in [0, 1] (robust form); 0 in the literal form; passing form: in [0, 2],
+    #: 1 + urgency where a contact is imminent (see ``core.passing_velocity``).
+    priority: float
 
 
 class Avoidance:
@@ -590,7 +592,7 @@ class Avoidance:
         clearance = min(ds) if ds else np.inf
         B, unit = self._B, self._unit
         p_ee = None
-        J_rows, xdot_rows, k_max, priority = [], [], 0.0, 0.0
+        J_rows, xdot_rows, k_max, priority, urgency = [], [], 0.0, 0.0, 0.0
         for cp, row in zip(points, obstacles_rows, strict=True):
             if cp is None:
                 continue
@@ -623,9 +625,19 @@ class Avoidance:
                 priority,
                 float(np.clip(1.0 - d_eff / (p.priority_fraction * p.d_m_m), 0.0, 1.0)) ** 2,
             )
+            # Urgency: contact within avoidance_urgency_s at the closing speed
+            # (d <= 0: contact now); the escape then takes all the joints.
+            if cp.distance <= 0.0:
+                urgency = 1.0
+            elif closing > 0.0:
+                tau = cp.distance / closing
+                urgency = max(urgency, float(np.clip(1.0 - tau / p.avoidance_urgency_s, 0, 1)))
             k_max = max(k_max, k_o)
         J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
+        # The core reads priority + urgency (in [0, 2]; core.passing_velocity).
+        # An imminent contact has full priority.
+        priority = 1.0 + urgency if urgency > 0.0 else priority
         return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
 
     def compute(
@@ -650,13 +662,13 @@ class Avoidance:
         r = self.rows(q, obstacles_rows, qdot)
         if self._form == "passing":
             N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
-            v, gamma = core.passing_velocity(
+            v, gamma, _ = core.passing_velocity(
                 r.J_obs,
                 r.xdot_obs,
                 self._p.lambda_sq,
                 N,
                 r.priority,
-                self._p.max_avoidance_speed_rad_s,
+                self._p.passing_max_speed_rad_s,
                 weights,
             )
             return AvoidanceTerm(v, r.k_o, r.clearance, gamma)

@@ -75,6 +75,10 @@ AVOID_SUMMED = 2
 #: Passing form: the stacked escape solved inside the task's null space first; the
 #: rest of it (what the null space cannot give) added, with the priority scaled by it.
 AVOID_PASSING = 3
+#: Passing form with priority: the task's inverse inside the escape's null space is
+#: damped by this fraction of the task Jacobian's RMS singular value (weighted), so
+#: that a task nearly out of reach there does not ask for unbounded joint speed.
+ESCAPE_NULL_DAMPING = 0.05
 
 
 def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, row_scale=None):
@@ -101,7 +105,11 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     gains[G_RHO] = params.rho
     gains[G_LIMIT_TAU] = params.limit_shaping_tau_s
     gains[G_FIXED_GAIN] = params.fixed_proportion_gain
-    gains[G_AVOID_SPEED] = params.max_avoidance_speed_rad_s
+    gains[G_AVOID_SPEED] = (
+        params.passing_max_speed_rad_s
+        if avoidance_mode == AVOID_PASSING
+        else params.max_avoidance_speed_rad_s
+    )
     gains[G_PERIOD] = params.period_s
     gains[G_DAMP_MAX] = params.damping_lambda_max_sq
     gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
@@ -174,11 +182,19 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
             the escape does not wind the chain into its joint limits.
 
     Returns:
-        ``(v, priority)``.
+        ``(v, priority, urgency)``.
+
+    ``gamma`` in [0, 2] carries two numbers: ``min(gamma, 1)`` is the distance
+    priority, ``gamma - 1`` (where positive) the urgency ``u`` in [0, 1] of an
+    imminent contact (the avoidance rows set it only where the priority is 1).
+    With priority the task stays in the escape's null space, with weight
+    ``1 - u`` (see :func:`plan_core`).
     """
     s = J_obs.shape[1]
+    urgency = min(max(gamma - 1.0, 0.0), 1.0)
+    gamma = min(gamma, 1.0)
     if not J_obs.shape[0]:
-        return np.zeros(s), 0.0
+        return np.zeros(s), 0.0, 0.0
     JN = J_obs @ N
     v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed)
     # What the null space delivers within the speed bound.
@@ -190,7 +206,33 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
         v = _bounded(
             v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved), max_speed
         )
-    return v, priority
+    return v, priority, urgency
+
+
+def escape_null_task_inverse(J_obs, Js, lambda_sq, task_lambda_sq, weights=None):
+    """The task's inverse inside the escape's null space (passing form, with priority).
+
+    ``T_o = N_o (Js N_o)*`` with ``N_o = I - J_obs* J_obs``: the joint motion
+    that reaches the task as well as it can without moving the close arm
+    points (weighted DLS inverses, as the rest of the core).
+
+    Args:
+        J_obs: M x s stacked Jacobians of the close points (task units/rad).
+        Js: the scaled task Jacobian (N x s).
+        lambda_sq: DLS damping of the escape rows.
+        task_lambda_sq: DLS damping of the task rows (scalar or per row), to which
+            ``ESCAPE_NULL_DAMPING^2 tr(Js W^-1 Js^T) / N`` is added.
+        weights: joint-limit weights (None: unweighted).
+
+    Returns:
+        ``T_o`` (s x N).
+    """
+    n, s = Js.shape
+    N_o = np.eye(s) - laws.dls_inverse(J_obs, lambda_sq, weights) @ J_obs
+    winv = np.ones(s) if weights is None else 1.0 / np.asarray(weights, dtype=float)
+    # Damping relative to the task's scale (the task can be nearly out of reach in N_o).
+    lam = task_lambda_sq + ESCAPE_NULL_DAMPING**2 * float(np.sum(Js * Js * winv)) / n
+    return N_o @ laws.dls_inverse(Js @ N_o, lam, weights)
 
 
 #: Regularisation of the (otherwise undamped) inverse in :func:`joint_centering_velocity`,
@@ -342,9 +384,10 @@ def plan_core(
         )
     J_star = laws.dls_inverse(Js, task_lambda_sq, weights)
 
+    urgency = 0.0
     if flags[F_AVOIDANCE] == AVOID_PASSING:
         N = np.eye(q.shape[0]) - J_star @ Js
-        v, gamma = passing_velocity(
+        v, gamma, urgency = passing_velocity(
             J_obs, xdot_obs, lambda_sq, N, gamma, gains[G_AVOID_SPEED], weights
         )
     else:
@@ -372,8 +415,15 @@ def plan_core(
         null_term = v_null
     # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
     # obstacle about to touch): avoidance takes priority over tracking.
-    task = (1.0 - gamma) * (J_star @ alpha)
-    beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
+    task_inv = (1.0 - gamma) * J_star
+    if flags[F_AVOIDANCE] == AVOID_PASSING and gamma * (1.0 - urgency) > 0.0:
+        # Passing form: with priority the task is not dropped but kept in the
+        # escape's null space, until contact is imminent (docs/AVOIDANCE.md,
+        # "swapped priority").
+        task_inv = task_inv + gamma * (1.0 - urgency) * escape_null_task_inverse(
+            J_obs, Js, lambda_sq, task_lambda_sq, weights
+        )
+    beta = task_inv @ alpha + null_term - task_inv @ (Js @ null_term)
 
     varrho = laws.s_function(
         float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), eta_d, gains[G_EPSILON]

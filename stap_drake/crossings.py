@@ -52,6 +52,10 @@ OBSTACLE_RADIUS_M = 0.010
 APPROACH_M = 0.16  # obstacle starts this far before the crossed point
 START_CLEARANCE_M = 0.06  # ... and at least this far from every link
 RECOVERY_S = 2.0
+#: A run lasts this long beyond the recovery window the start posture predicts: the
+#: arm reshapes while it lets an obstacle pass, and a slow obstacle can then stay
+#: within d_m of it for longer (with 1 s, 3 of 20 tuning crossings had no window).
+END_MARGIN_S = 3.0
 RECOVERY_TOL_M = 0.005
 BASE_MARGIN_M = 0.06  # the obstacle's path keeps this far from the base
 #: Log (and clearance-check) period of campaign runs: 1 mm of obstacle travel at 0.2 m/s.
@@ -154,6 +158,7 @@ def make_crossings(
             raise ScenarioError("--moving-target: only for the planar arm so far")
     links = _link_segments(plant, kin, q0, planar)
     clearance = ClearanceModel(_probe_scenario(model))
+    chain = _chain_points(kin, q0) if planar else None
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(1000 * n):
@@ -184,10 +189,14 @@ def make_crossings(
             t_exit = max(t_exit, _exit_time(clearance, q0, start, speed * d, lead / speed))
         if not ok:
             continue
+        if planar and any(
+            _ray_crossings(chain, st[:2], ve[:2]) % 2 for st, ve in zip(starts, vels, strict=True)
+        ):
+            continue  # the obstacle starts in a pocket of the chain (see _ray_crossings)
         s = Scenario()
         s.model = model
         s.q0_deg = list(q_deg)
-        s.duration_s = float(t_exit + RECOVERY_S + 1.0)
+        s.duration_s = float(t_exit + RECOVERY_S + END_MARGIN_S)
         s.track_attitude = False
         if moving_target:
             phase = float(rng.uniform(-np.pi, np.pi))
@@ -217,6 +226,41 @@ def make_crossings(
     if len(out) < n:
         raise RuntimeError(f"could only generate {len(out)} of {n} crossings")
     return out
+
+
+def _chain_points(kin, q0) -> np.ndarray:
+    """The planar chain at ``q0`` as a polyline (x, y): the base, every joint, the end effector."""
+    from stap_drake.models import PLANAR7_LINK_LENGTHS_M
+
+    names = [f"link{i}" for i in range(1, len(PLANAR7_LINK_LENGTHS_M) + 1)]
+    origins = kin.positions_of_points(q0, names, [[0.0, 0.0, 0.0]] * len(names))
+    tip = kin.positions_of_points(q0, [names[-1]], [[PLANAR7_LINK_LENGTHS_M[-1], 0.0, 0.0]])
+    return np.vstack([np.asarray(origins)[:, :2], np.asarray(tip)[:, :2]])
+
+
+def _ray_crossings(chain, start, velocity) -> int:
+    """How often the obstacle's path ahead of ``start`` (along ``velocity``) cuts the chain.
+
+    With the base and the held end effector on one side of the line, the
+    chain cuts the line an even number of times. Reshaping the chain moves
+    these cuts along the line but cannot carry one past the obstacle (that
+    would be a collision): two cuts can only vanish together, on the same
+    side of the obstacle. So the crossing can be avoided with the end effector
+    held only if the path ahead cuts the chain an even number of times; with
+    an odd number the obstacle starts in a pocket of the chain, and it gets
+    out only through the chain or by carrying the end effector across its
+    path (no method can do that and track).
+    """
+    d = np.asarray(velocity, dtype=float) / np.linalg.norm(velocity)
+    n = 0
+    for a, b in zip(chain[:-1], chain[1:], strict=True):
+        sa, sb = _cross(d, a - start), _cross(d, b - start)
+        if sa == sb or np.sign(sa) == np.sign(sb):
+            continue
+        x = a + (b - a) * (sa / (sa - sb))  # where the segment meets the line
+        if np.dot(x - start, d) > 0.0:
+            n += 1
+    return n
 
 
 def _exit_time(clearance, q0, start, velocity, t_cross, d_clear=0.10):

@@ -28,6 +28,7 @@ from stap_drake.core import (
     AVOID_PASSING,
     AVOID_SUMMED,
     CENTERING_EPS,
+    ESCAPE_NULL_DAMPING,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPING,
@@ -248,8 +249,10 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamm
     """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here."""
     m, s = J_obs.shape
     v = np.zeros(s)
+    urgency = _clip(gamma - 1.0, 0.0, 1.0)
+    gamma = min(gamma, 1.0)
     if m == 0:
-        return v, 0.0
+        return v, 0.0, 0.0
     # N column by column: N e_k = e_k - J* (Js e_k).
     N = np.empty((s, s))
     for k in range(s):
@@ -289,7 +292,40 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamm
         nv = _norm(v)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
-    return v, priority
+    return v, priority, urgency
+
+
+@njit(cache=True)
+def _escape_null_task(J_obs, Js, lambda_sq, task_lambda_sq, winv, r):
+    """Mirror of ``stap_drake.core.escape_null_task_inverse(...) @ r``: ``N_o (Js N_o)* r``."""
+    m, s = J_obs.shape
+    n = Js.shape[0]
+    lam = np.full(m, lambda_sq)
+    # N_o column by column: N_o e_k = e_k - J_obs* (J_obs e_k).
+    N_o = np.empty((s, s))
+    for k in range(s):
+        col = _dls_apply(J_obs, lam, winv, J_obs[:, k].copy())
+        for j in range(s):
+            N_o[j, k] = (1.0 if j == k else 0.0) - col[j]
+    JsN = np.zeros((n, s))
+    for i in range(n):
+        for k in range(s):
+            acc = 0.0
+            for j in range(s):
+                acc += Js[i, j] * N_o[j, k]
+            JsN[i, k] = acc
+    tr = 0.0
+    for i in range(n):
+        for j in range(s):
+            tr += Js[i, j] * Js[i, j] * winv[j]
+    y = _dls_apply(JsN, task_lambda_sq + ESCAPE_NULL_DAMPING**2 * tr / n, winv, r)
+    out = np.zeros(s)
+    for j in range(s):
+        acc = 0.0
+        for k in range(s):
+            acc += N_o[j, k] * y[k]
+        out[j] = acc
+    return out
 
 
 @njit(cache=True)
@@ -344,8 +380,9 @@ def plan_core_into(
     else:
         task_lambda_sq = np.full(n, lambda_sq)
 
+    urgency = 0.0
     if flags[F_AVOIDANCE] == AVOID_PASSING:
-        v, gamma = _passing_velocity(
+        v, gamma, urgency = _passing_velocity(
             J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, gains[G_AVOID_SPEED]
         )
     else:
@@ -373,6 +410,10 @@ def plan_core_into(
             acc += Js[i, j] * null_term[j]
         r[i] -= acc
     beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
+    if flags[F_AVOIDANCE] == AVOID_PASSING and gamma * (1.0 - urgency) > 0.0:
+        beta += (gamma * (1.0 - urgency)) * _escape_null_task(
+            J_obs, Js, lambda_sq, task_lambda_sq, winv, r
+        )
 
     total = _norm(alpha) + _norm(v)
     varrho = total / (eta_d * (total + gains[G_EPSILON]))

@@ -158,6 +158,13 @@ class PlannerParams:
     #: Passing form: the gain acts on the distance the obstacle will have after
     #: this look-ahead at its closing speed (a time-to-contact gain), s.
     avoidance_horizon_s: float = 0.3
+    #: Passing form: a contact closer than this (time at the closing speed) is imminent:
+    #: the escape then also takes the joints the task keeps in its null space, s.
+    avoidance_urgency_s: float = 0.15
+    #: Passing form: bound on ``||v||`` (rad/s). Twice the robust form's: with the task kept
+    #: in the escape's null space the escape has fewer joints to move the close point
+    #: with, and 1.5 rad/s let the fastest tuning obstacles (0.18-0.2 m/s) through.
+    passing_max_speed_rad_s: float = 3.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

@@ -630,6 +630,8 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         "limit_shaping_tau_s",
         "fixed_proportion_gain",
         "damping_sigma_threshold",
+        "avoidance_urgency_s",
+        "passing_max_speed_rad_s",
     ):
         _positive(getattr(p, name), f"planner.{name}")
     for name in (

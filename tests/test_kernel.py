@@ -118,6 +118,8 @@ def inputs(draw):
     gain = draw(st.sampled_from([0.0, 1.0, p.max_avoidance_gain]))  # contact: at the bound
     xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
     gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
+    if avoidance_form == "passing" and points and draw(st.booleans()):
+        gamma = 1.0 + draw(st.sampled_from([0.4, 1.0]))  # passing: priority 1 plus urgency
     if avoidance_form == "literal" or form == "literal":
         gamma = 0.0 if avoidance_form == "literal" else gamma
     args = (e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs)

@@ -1,0 +1,118 @@
+"""The passing form's swapped priority and the crossing family's pocket rule.
+
+Tolerances: the inverses are damped least squares, so "exact" relations hold
+to the damping's share: ``J_obs T_o`` to ``lambda^2 / sigma^2`` of the escape
+rows (lambda^2 = 3 mm^2 against sigma^2 >= 1e3 mm^2 here: < 1e-2), and
+``Js T_o = I`` to ``ESCAPE_NULL_DAMPING^2`` times the ratio of the task's mean
+to its smallest squared singular value in the escape's null space (< 0.05 for
+the generic configurations drawn).
+"""
+
+import numpy as np
+import pytest
+
+from stap_drake import core, laws
+from stap_drake.crossings import (
+    START_Q_DEG,
+    _chain_points,
+    _ray_crossings,
+    make_crossings,
+)
+from stap_drake.hardware import make_controller_plant
+from stap_drake.kinematics import ArmKinematics
+
+
+def _arm(seed):
+    rng = np.random.default_rng(seed)
+    Js = rng.normal(0, 300.0, (2, 7))  # mm per rad
+    J_obs = rng.normal(0, 200.0, (2, 7))
+    return rng, Js, J_obs
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_task_inverse_inside_the_escape_null_space(seed):
+    _, Js, J_obs = _arm(seed)
+    T_o = core.escape_null_task_inverse(J_obs, Js, 3.0, 3.0)
+    # The task motion does not move the close points ...
+    assert np.abs(J_obs @ T_o).max() <= 1e-2 * np.abs(J_obs).max() * np.abs(T_o).max() * 7
+    # ... and still reaches the task (7 joints: 2 escape rows, 2 task rows).
+    assert np.allclose(Js @ T_o, np.eye(2), atol=0.05)
+
+
+def _core_args(seed, gamma):
+    rng, Js, J_obs = _arm(seed)
+    s = 7
+    S = np.full(2, 1.0)  # the Jacobian is already in task units
+    q = rng.uniform(-1, 1, s)
+    args = (
+        rng.normal(0, 5.0, 2),  # e
+        Js,
+        np.zeros(2),
+        S,
+        q,
+        rng.normal(0, 0.1, s),
+        np.zeros(s),
+        np.zeros(s),
+        q.copy(),
+        np.full(s, -3.0),
+        np.full(s, 3.0),
+        np.full(s, 3.0),
+        np.full(s, 20.0),
+        J_obs,
+        rng.normal(0, 5000.0, 2),  # k_o x escape speed near contact, mm/s
+        gamma,
+    )
+    from stap_drake.planner import PlannerParams
+
+    p = PlannerParams(avoidance_form="passing", lambda_sq=3.0)
+    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_PASSING, 2)
+    return args + (gains, flags), p
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_priority_keeps_the_task_until_contact_is_imminent(seed):
+    args, p = _core_args(seed, 1.0)
+    alpha, beta, _, v, *_ = core.plan_core(*args)
+    qdot = args[5]
+    n = p.eta_d * (v - qdot)
+    Js, J_obs, q = args[1], args[13], args[4]
+    W = laws.joint_limit_weights(q, args[9], args[10])
+    J_star = laws.dls_inverse(Js, p.lambda_sq, W)
+    _, prio, urgency = core.passing_velocity(
+        J_obs, args[14], p.lambda_sq, np.eye(7) - J_star @ Js, 1.0, p.passing_max_speed_rad_s, W
+    )
+    assert urgency == 0.0 and prio > 0.3
+    # Priority without urgency: the task's inverse blends from J* to T_o (the task
+    # kept in the escape's null space), it is not scaled down.
+    T_o = core.escape_null_task_inverse(J_obs, Js, p.lambda_sq, p.lambda_sq, W)
+    want = n + ((1 - prio) * J_star + prio * T_o) @ (alpha - Js @ n)
+    assert np.allclose(beta, want, atol=1e-9 * max(1, np.abs(beta).max()))
+    # Urgency 1 (gamma = 2): no T_o; the task keeps only the share 1 - priority.
+    args2, _ = _core_args(seed, 2.0)
+    _, beta2, _, v2, *_ = core.plan_core(*args2)
+    _, prio2, urgency2 = core.passing_velocity(
+        J_obs, args[14], p.lambda_sq, np.eye(7) - J_star @ Js, 2.0, p.passing_max_speed_rad_s, W
+    )
+    assert urgency2 == 1.0 and prio2 == prio
+    n2 = p.eta_d * (v2 - qdot)
+    want2 = n2 + (1 - prio2) * J_star @ (alpha - Js @ n2)
+    assert np.allclose(beta2, want2, atol=1e-9 * max(1, np.abs(beta2).max()))
+
+
+def test_pocket_rule():
+    # A chain from (0, 0) to (2, 0) that dips below the x axis between x = 0.5 and 1.5.
+    chain = np.array([[0, 0.5], [0.5, -0.5], [1.5, -0.5], [2.0, 0.5]])
+    # On the line y = 0 moving +x: from x = -1 the path ahead cuts it twice (avoidable),
+    # from x = 1 (inside the pocket) once.
+    assert _ray_crossings(chain, np.array([-1.0, 0.0]), np.array([1.0, 0.0])) == 2
+    assert _ray_crossings(chain, np.array([1.0, 0.0]), np.array([1.0, 0.0])) == 1
+    assert _ray_crossings(chain, np.array([3.0, 0.0]), np.array([1.0, 0.0])) == 0
+
+
+def test_family_has_no_pocket_starts():
+    kin = ArmKinematics(make_controller_plant())
+    chain = _chain_points(kin, np.radians(START_Q_DEG))
+    for s in make_crossings(30, seed=3, speed_range=(0.03, 0.2)):
+        for o in s.obstacles:
+            start, velocity = np.asarray(o.motion.start), np.asarray(o.motion.velocity)
+            assert _ray_crossings(chain, start[:2], velocity[:2]) % 2 == 0
