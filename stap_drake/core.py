@@ -415,15 +415,17 @@ def plan_core(
         null_term = v_null
     # gamma = 0: the paper's null-space avoidance; gamma -> 1 (robust form,
     # obstacle about to touch): avoidance takes priority over tracking.
-    task_inv = (1.0 - gamma) * J_star
     if flags[F_AVOIDANCE] == AVOID_PASSING and gamma * (1.0 - urgency) > 0.0:
         # Passing form: with priority the task is not dropped but kept in the
         # escape's null space, until contact is imminent (docs/AVOIDANCE.md,
         # "swapped priority").
-        task_inv = task_inv + gamma * (1.0 - urgency) * escape_null_task_inverse(
+        task_inv = (1.0 - gamma) * J_star + gamma * (1.0 - urgency) * escape_null_task_inverse(
             J_obs, Js, lambda_sq, task_lambda_sq, weights
         )
-    beta = task_inv @ alpha + null_term - task_inv @ (Js @ null_term)
+        beta = task_inv @ alpha + null_term - task_inv @ (Js @ null_term)
+    else:
+        task = (1.0 - gamma) * (J_star @ alpha)
+        beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
 
     varrho = laws.s_function(
         float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), eta_d, gains[G_EPSILON]
