@@ -69,7 +69,10 @@ def test_tracking_recovers_in_most_crossings(rows_on):
     # after the obstacle has left, commit 5f0dc05, run alone): 17 of 20 end within
     # 5 mm. The floor is 14: a crossing can flip on a last-bit difference (which
     # way the chain folds; see the fig11 fixture in test_obstacles.py), so three
-    # are allowed to; losing more is a regression.
+    # are allowed to; losing more is a regression. Since issue 11 round 3 the
+    # family rejects obstacles that start in a pocket of the chain and runs 2 s
+    # longer (docs/AVOIDANCE.md, "Campaign"): the seed-0 family changed and still
+    # meets this floor (the count itself was not re-measured).
     final = np.array([r["final_tracking_error_m"] for r in rows_on])
     assert np.sum(final < 5e-3) >= 14, np.round(final * 1e3, 1)
 
@@ -78,8 +81,9 @@ def test_tracking_recovers_in_most_crossings(rows_on):
 #: A small family for CI (not a tuning seed, not a held-out seed of docs/AVOIDANCE.md):
 #: fast obstacles, so that each run is a few seconds of simulated time. Seed 7 was
 #: tried first: its crossing 1 collides (a path that runs along links 2-5 from next
-#: to the base; see docs/AVOIDANCE.md, "What still fails"), so this is a regression
-#: check of a family that passes, and the campaign figures are in the docs.
+#: to the base; see docs/AVOIDANCE.md, "What still failed in round 2"), so this is a
+#: regression check of a family that passes, and the campaign figures are in the
+#: docs. Seed 8 was not a round-3 tuning seed either (those were 400-403).
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
 
 
