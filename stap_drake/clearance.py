@@ -38,21 +38,9 @@ import math
 import numpy as np
 from numba import njit
 
-from stap_drake.task.chain import KIND_PRISMATIC, chain_frames
+from stap_drake.task.chain import KIND_PRISMATIC, chain_frames, compose
 
 GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER = 0, 1, 2
-
-
-@njit(cache=True)
-def _mul(T, X, out):
-    for i in range(3):
-        for j in range(4):
-            acc = T[i, 0] * X[0, j] + T[i, 1] * X[1, j] + T[i, 2] * X[2, j]
-            if j == 3:
-                acc += T[i, 3]
-            out[i, j] = acc
-    out[3, :3] = 0.0
-    out[3, 3] = 1.0
 
 
 @njit(cache=True)
@@ -145,8 +133,8 @@ def sphere_clearance(
         if k < 0:
             X_WB[g] = geo_XMB[g]
         else:
-            _mul(T_M[k], geo_XMB[g], X_WB[g])
-        _mul(X_WB[g], geo_XBG[g], X_WG[g])
+            compose(T_M[k], geo_XMB[g], X_WB[g])
+        compose(X_WB[g], geo_XBG[g], X_WG[g])
     m = centres.shape[0]
     cG = np.empty(3)
     qG = np.empty(3)

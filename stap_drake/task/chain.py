@@ -139,7 +139,7 @@ def serial_chain(plant: MultibodyPlant, ee_frame: str) -> SerialChain | None:
 
 
 @njit(cache=True)
-def _compose(T, X, out):
+def compose(T, X, out):
     """``out = T X`` for homogeneous 4 x 4 transforms (the last row is [0 0 0 1])."""
     for i in range(3):
         for j in range(4):
@@ -191,20 +191,14 @@ def chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6):
             columns d/dq.
     """
     K = A.shape[0]
-    T = np.eye(4)
-    tmp = np.empty((4, 4))
-    Xj = np.empty((4, 4))
+    T_M = np.empty((K, 4, 4))
     aW = np.empty((K, 3))
     oW = np.empty((K, 3))
-    for k in range(K):
-        _compose(T, A[k], tmp)
-        a = axis[k]
-        for i in range(3):
-            aW[k, i] = tmp[i, 0] * a[0] + tmp[i, 1] * a[1] + tmp[i, 2] * a[2]
-            oW[k, i] = tmp[i, 3]
-        _joint_motion(kind[k], a, q[qidx[k]], Xj)
-        _compose(tmp, Xj, T)
-    _compose(T, T_E, X_WE)
+    chain_frames(q, A, axis, kind, qidx, T_M, aW, oW)
+    if K > 0:
+        compose(T_M[K - 1], T_E, X_WE)
+    else:
+        X_WE[:, :] = T_E
     J6[:, :] = 0.0
     px, py, pz = X_WE[0, 3], X_WE[1, 3], X_WE[2, 3]
     for k in range(K):
@@ -240,11 +234,11 @@ def chain_frames(q, A, axis, kind, qidx, T_M, a_W, o_W):
     tmp = np.empty((4, 4))
     Xj = np.empty((4, 4))
     for k in range(K):
-        _compose(T, A[k], tmp)
+        compose(T, A[k], tmp)
         a = axis[k]
         for i in range(3):
             a_W[k, i] = tmp[i, 0] * a[0] + tmp[i, 1] * a[1] + tmp[i, 2] * a[2]
             o_W[k, i] = tmp[i, 3]
         _joint_motion(kind[k], a, q[qidx[k]], Xj)
-        _compose(tmp, Xj, T)
+        compose(tmp, Xj, T)
         T_M[k] = T
