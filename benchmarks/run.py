@@ -42,7 +42,10 @@ import time
 from pathlib import Path
 from unittest import mock
 
-import numpy as np
+# As stap_drake/__init__.py does for the CLI: one BLAS thread, set before numpy loads.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
@@ -524,14 +527,13 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
         )
         wait_and_seed(built, context)
 
-    cpu0 = time.process_time()
     try:
         summary = run_scenario(
             scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
         )
-        # CPU the planner process used per period (setup included): the margin a
-        # 1 ms period leaves, independent of what else the machine runs.
-        cpu_per_period_us = (time.process_time() - cpu0) / (duration_s * 1e3) * 1e6
+        # CPU the planner process used per period in the loop: the margin a 1 ms
+        # period leaves, independent of what else the machine runs.
+        cpu_per_period_us = summary["cpu_time_s"] / (duration_s * 1e3) * 1e6
     finally:
         for d in drivers:
             d.terminate()

@@ -1,5 +1,6 @@
 """Runs one scenario headless and writes summary.json, log.npz, plots.png (+ recording)."""
 
+import gc
 import json
 import time
 from pathlib import Path
@@ -76,7 +77,13 @@ def run_scenario(
     recording = meshcat is not None and (record or replay)
     if recording:
         built.visualizer.StartRecording(set_transforms_while_recording=True)
-    wall0 = time.perf_counter()
+    # Everything built so far lives as long as the run: moving it out of the garbage
+    # collector's generations keeps the periodic full collections short (they
+    # otherwise scan the whole of pydrake's and numba's objects: stalls of tens of
+    # ms, each a burst of missed deadlines in a real-time run).
+    gc.collect()
+    gc.freeze()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     simulator.Initialize()
     T = scenario.duration_s
     steps = max(1, min(100, int(T / 0.1)))
@@ -90,6 +97,7 @@ def run_scenario(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
     if recording:
         built.visualizer.StopRecording()
         built.visualizer.PublishRecording()
@@ -150,6 +158,9 @@ def run_scenario(
 
         summary.update(lcm_metrics(scenario, built, context, series))
     summary["wall_time_s"] = wall
+    # CPU this process spent in the simulation loop (all threads): what a 1 ms
+    # period costs whatever else the machine runs.
+    summary["cpu_time_s"] = cpu
     summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
     summary["law"] = scenario.planner.law
     summary["form"] = scenario.planner.form

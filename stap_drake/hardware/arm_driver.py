@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import gc
 import json
 import math
 import signal
@@ -339,6 +340,9 @@ class ArmDriver:
     def run(self, *, rate_hz: float, duration_s: float | None, should_stop=lambda: False):
         """Runs in real time until ``duration_s`` elapsed or ``should_stop()``."""
         period = 1.0 / rate_hz
+        # As the planner's run (stap_drake.simulate): keep full collections short.
+        gc.collect()
+        gc.freeze()
         start = time.monotonic()
         next_tick = start
         while not should_stop():
