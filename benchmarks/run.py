@@ -560,6 +560,29 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
     return out
 
 
+def bench_lcm_in_process_of_its_own(duration_s: float, faults: bool) -> dict:
+    """:func:`bench_lcm` in a fresh planner process, as a user runs the planner.
+
+    Run inside this process after the other benchmarks, the same measurement
+    missed up to 6.8 % of its deadlines where a fresh process missed 0.015 %
+    (same faults, same machine, minutes apart): the harness's own history
+    (its heap, the profiled runs) is not what a planner process carries.
+    """
+    bench = str(Path(__file__).resolve().parent)
+    code = (
+        f"import json, sys; sys.path.insert(0, {bench!r}); import run; "
+        f"print(json.dumps(run.bench_lcm({float(duration_s)}, {bool(faults)})))"
+    )
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"LCM benchmark process failed: {proc.stderr.strip()[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 _COMPILE_PROBE = """
 import time
 from pathlib import Path
@@ -818,8 +841,8 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     if before.is_file() and "fig8" in res["closed_loop"]:
         res["closed_loop"]["fig8"]["profile_before"] = json.loads(before.read_text())
     res["lcm"] = {
-        "no_faults": bench_lcm(lcm_seconds, faults=False),
-        "status_faults": bench_lcm(lcm_seconds, faults=True),
+        "no_faults": bench_lcm_in_process_of_its_own(lcm_seconds, faults=False),
+        "status_faults": bench_lcm_in_process_of_its_own(lcm_seconds, faults=True),
     }
     joints = (7, 14) if smoke else (7, 14, 28, 56)
     obstacles = (0, 1) if smoke else (0, 1, 2, 4, 8, 16)
