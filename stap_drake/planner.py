@@ -650,8 +650,7 @@ class StapPlanner(LeafSystem):
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         # The rates the period's evaluation found (zero while seeding or holding).
-        held = context.get_discrete_state(self._held).get_value()
-        derivatives.get_mutable_vector().SetFromVector(held[: 2 * self._s])
+        derivatives.SetFromVector(context.get_discrete_state(self._held).get_value()[: 2 * self._s])
 
     def _diagnostics(self, ev: _Eval, w) -> np.ndarray:
         L = self.layout

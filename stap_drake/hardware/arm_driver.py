@@ -36,12 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm, DrakeLcmInterface
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.analysis import Simulator
 
 from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
-from stap_drake.models import add_arm
+from stap_drake.hardware.sim import make_driven_plant
 from stap_drake.scenario import LcmHardware
 
 
@@ -101,15 +99,7 @@ class ArmDriver:
     ):
         self._lcm = lcm
         self._status_channel = status_channel
-        plant = MultibodyPlant(time_step_s)
-        self._instance = add_arm(plant, model)
-        # The arm moves in the horizontal plane: gravity does no work on it.
-        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-        for i in range(plant.num_actuators()):
-            plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
-                PdControllerGains(p=kp, d=kd)
-            )
-        plant.Finalize()
+        plant, self._instance = make_driven_plant(model, time_step_s, kp, kd)
         self._plant = plant
         s = self.num_joints = plant.num_positions()
         self._lo = plant.GetPositionLowerLimits()

@@ -44,6 +44,46 @@ def make_controller_plant(model: str = "planar7") -> MultibodyPlant:
     return plant
 
 
+def make_driven_plant(
+    model: str, time_step_s: float, kp: float, kd: float, *, sampled_output_ports: bool = False
+):
+    """A finalized discrete plant of the arm whose joint actuators are PD servos.
+
+    The arm moves without gravity (the planar arm lies in the horizontal plane;
+    a spatial arm's drivers compensate it), as the real arm's joint drivers
+    present it to the planner. Both simulated arms use it: the in-diagram
+    :class:`SimHardwareInterface` and the ``arm-driver`` process.
+
+    The plant's output ports are computed from its state when evaluated, not
+    sampled at each step (``SetUseSampledOutputPorts(False)``): the drivers' step
+    is the same (the state output is the state either way;
+    see below), and the
+    step no longer stores contact results and reaction forces that nothing
+    reads: about 13 % of the SAP step on planar7 (``benchmarks/``).
+    (``tests/test_sim_plant.py`` checks a commanded motion bit for bit.)
+
+    Args:
+        model: the arm (see :func:`stap_drake.models.add_arm`).
+        time_step_s: the plant's discrete step (s).
+        kp: driver stiffness (N m/rad); kd: driver damping (N m s/rad).
+        sampled_output_ports: Drake's default (True) stores the outputs at each
+            step; kept for the test that shows the choice changes nothing.
+
+    Returns:
+        ``(plant, instance)``.
+    """
+    plant = MultibodyPlant(time_step_s)
+    plant.SetUseSampledOutputPorts(sampled_output_ports)
+    instance = add_arm(plant, model)
+    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    for i in range(plant.num_actuators()):
+        plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
+            PdControllerGains(p=kp, d=kd)
+        )
+    plant.Finalize()
+    return plant, instance
+
+
 def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant, *, lcm=None):
     """Builds the robot side of the diagram for ``scenario.hardware``.
 
@@ -86,17 +126,11 @@ class SimHardwareInterface(Diagram):
     def __init__(self, model: str, config: SimHardware):
         super().__init__()
         builder = DiagramBuilder()
-        plant = builder.AddNamedSystem("plant", MultibodyPlant(config.plant_time_step_s))
-        instance = add_arm(plant, model)
-        plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
         kp, kd = servo_gains(model)
         kp = kp if config.kp is None else config.kp
         kd = kd if config.kd is None else config.kd
-        for i in range(plant.num_actuators()):
-            plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
-                PdControllerGains(p=kp, d=kd)
-            )
-        plant.Finalize()
+        plant, instance = make_driven_plant(model, config.plant_time_step_s, kp, kd)
+        builder.AddNamedSystem("plant", plant)
         s = plant.num_positions(instance)
         mux = builder.AddNamedSystem("desired_state", Multiplexer([s, s]))
         builder.Connect(mux.get_output_port(), plant.get_desired_state_input_port(instance))
