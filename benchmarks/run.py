@@ -486,8 +486,16 @@ def _loopback_multicast(url: str) -> bool:
 LCM_FAULTS = ("--drop", "0.1", "--duplicate", "0.05", "--reorder", "0.05", "--delay-s", "0.005")
 
 
-def bench_lcm(duration_s: float, faults: bool) -> dict:
-    """fig8 over LCM at 1 kHz, real time, against ``arm-driver`` in a second process."""
+#: SCHED_FIFO priority of both loops in the real-time LCM runs (0: normal scheduling).
+LCM_PRIORITY = 50
+
+
+def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> dict:
+    """fig8 over LCM at 1 kHz, real time, against ``arm-driver`` in a second process.
+
+    ``priority``: both loops under SCHED_FIFO at this priority (memory locked), as
+    on a robot PC (:mod:`stap_drake.hardware.realtime`); 0: normal scheduling.
+    """
     import uuid
 
     from stap_drake.hardware.lcm_bus import make_lcm_run_hooks
@@ -501,7 +509,8 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
     cmd_ch, st_ch = f"IIWA_COMMAND_{suffix}", f"IIWA_STATUS_{suffix}"
     text = (
         f"{{duration_s: {duration_s}, hardware: !LcmHardware {{lcm_url: '{url}', "
-        f"command_channel: {cmd_ch}, status_channel: {st_ch}}}}}"
+        f"command_channel: {cmd_ch}, status_channel: {st_ch}, "
+        f"realtime_priority: {priority}}}}}"
     )
     scenario = load_scenario(FIG8, scenario_text=text)
     lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
@@ -517,7 +526,8 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
             subprocess.Popen(
                 [sys.executable, "-m", "stap_drake.hardware.arm_driver", "--lcm-url", url]
                 + ["--command-channel", cmd_ch, "--status-channel", st_ch]
-                + ["--duration", str(duration_s + 30.0), "--q0-deg", *q0, *extra],
+                + ["--duration", str(duration_s + 30.0), "--q0-deg", *q0, *extra]
+                + ["--rt-priority", str(priority)],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
@@ -556,11 +566,26 @@ def bench_lcm(duration_s: float, faults: bool) -> dict:
     )
     out = {k: summary.get(k) for k in keys}
     out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
+    out["realtime_priority"] = priority
+    out["granted"] = _fifo_allowed() if priority else False
     out["planner_process_cpu_per_period_us"] = cpu_per_period_us
     return out
 
 
-def bench_lcm_in_process_of_its_own(duration_s: float, faults: bool) -> dict:
+def _fifo_allowed() -> bool:
+    try:
+        param = os.sched_getparam(0)
+        policy = os.sched_getscheduler(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, policy, param)
+        return True
+    except PermissionError:
+        return False
+
+
+def bench_lcm_in_process_of_its_own(
+    duration_s: float, faults: bool, priority: int = LCM_PRIORITY
+) -> dict:
     """:func:`bench_lcm` in a fresh planner process, as a user runs the planner.
 
     Run inside this process after the other benchmarks, the same measurement
@@ -571,7 +596,7 @@ def bench_lcm_in_process_of_its_own(duration_s: float, faults: bool) -> dict:
     bench = str(Path(__file__).resolve().parent)
     code = (
         f"import json, sys; sys.path.insert(0, {bench!r}); import run; "
-        f"print(json.dumps(run.bench_lcm({float(duration_s)}, {bool(faults)})))"
+        f"print(json.dumps(run.bench_lcm({float(duration_s)}, {bool(faults)}, {int(priority)})))"
     )
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
@@ -732,7 +757,13 @@ def write_markdown(res: dict, path: Path):
             f"missed **{100 * r['missed_deadline_share']:.3f}%** "
             f"({r['missed_deadlines']} of {r['planner_periods']}); lateness p50 / p99 / max "
             f"{1e3 * r['lateness_p50_s']:.2f} / **{1e3 * r['lateness_p99_s']:.2f}** / "
-            f"{1e3 * r['max_lateness_s']:.2f} ms (faults: {r['faults']}); planner process CPU "
+            f"{1e3 * r['max_lateness_s']:.2f} ms (faults: {r['faults']}; "
+            + (
+                f"both loops SCHED_FIFO {r['realtime_priority']}"
+                if r.get("granted")
+                else "normal scheduling"
+            )
+            + "); planner process CPU "
             f"{r.get('planner_process_cpu_per_period_us', float('nan')):.0f} µs per 1 ms period."
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
@@ -843,6 +874,10 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     res["lcm"] = {
         "no_faults": bench_lcm_in_process_of_its_own(lcm_seconds, faults=False),
         "status_faults": bench_lcm_in_process_of_its_own(lcm_seconds, faults=True),
+        # The same as no_faults at normal priority: what the real-time policy buys.
+        "no_faults_normal_priority": bench_lcm_in_process_of_its_own(
+            lcm_seconds, faults=False, priority=0
+        ),
     }
     joints = (7, 14) if smoke else (7, 14, 28, 56)
     obstacles = (0, 1) if smoke else (0, 1, 2, 4, 8, 16)

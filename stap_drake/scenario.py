@@ -152,6 +152,10 @@ class LcmHardware:
     #: The adapter never commands a joint farther than this from its last measured
     #: position (radians); keep it below the driver's own jump refusal threshold.
     max_command_jump_rad: float = 0.1
+    #: 0: the planner process runs at normal priority; 1-99: its loop runs under
+    #: SCHED_FIFO at this priority with memory locked (needs CAP_SYS_NICE; see
+    #: :mod:`stap_drake.hardware.realtime`).
+    realtime_priority: int = 0
 
 
 @dataclass
@@ -680,6 +684,11 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     else:
         _positive(hw.status_timeout_s, "hardware.status_timeout_s")
         _positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
+        from stap_drake.hardware.realtime import check_priority
+
+        problem = check_priority(hw.realtime_priority, "hardware.realtime_priority")
+        if problem:
+            raise ScenarioError(problem)
     validate_perception(
         s.perception, len(s.obstacles), ScenarioError, s.model, spatial=target_size == 6
     )

@@ -10,6 +10,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
+from stap_drake.hardware.realtime import realtime_scheduling
 from stap_drake.metrics import summarize
 from stap_drake.progress import Progress
 from stap_drake.scenario import LcmHardware, Scenario
@@ -83,19 +84,23 @@ def run_scenario(
     # ms, each a burst of missed deadlines in a real-time run).
     gc.collect()
     gc.freeze()
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    simulator.Initialize()
+    priority = (
+        scenario.hardware.realtime_priority if isinstance(scenario.hardware, LcmHardware) else 0
+    )
     T = scenario.duration_s
     steps = max(1, min(100, int(T / 0.1)))
     bar = Progress(T, "simulate", "s") if progress else None
-    try:
-        for k in range(1, steps + 1):
-            simulator.AdvanceTo(T * k / steps)
+    with realtime_scheduling(priority, who="simulate"):
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        simulator.Initialize()
+        try:
+            for k in range(1, steps + 1):
+                simulator.AdvanceTo(T * k / steps)
+                if bar is not None:
+                    bar.update_to(T * k / steps)
+        finally:
             if bar is not None:
-                bar.update_to(T * k / steps)
-    finally:
-        if bar is not None:
-            bar.close()
+                bar.close()
     wall = time.perf_counter() - wall0
     cpu = time.process_time() - cpu0
     if recording:

@@ -443,6 +443,12 @@ ROWS = [
     ("driver_drop_range", driver("--drop", "1.5"), ["--drop", "[0, 1]"]),
     ("driver_rate", driver("--rate-hz", "0"), ["--rate-hz", "> 0"]),
     ("driver_duration", ["arm-driver", "--lcm-url", "memq://", "--duration", "-1"], ["--duration"]),
+    ("driver_rt_priority", driver("--rt-priority", "100"), ["--rt-priority", "1-99", "100"]),
+    (
+        "lcm_realtime_priority",
+        sim("{hardware: !LcmHardware {lcm_url: 'memq://', realtime_priority: -3}}"),
+        ["hardware.realtime_priority", "1-99", "-3"],
+    ),
 ]
 
 #: Rows also run as real processes (the exit status and stderr bytes of the process).

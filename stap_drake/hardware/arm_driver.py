@@ -39,6 +39,7 @@ from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
 from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
+from stap_drake.hardware.realtime import check_priority, realtime_scheduling
 from stap_drake.hardware.sim import make_driven_plant
 from stap_drake.scenario import LcmHardware
 
@@ -383,6 +384,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--time-step", type=float, default=0.001, help="plant time step (s)")
     parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="run the loop under SCHED_FIFO at this priority, memory locked (0: normal "
+        "scheduling; needs CAP_SYS_NICE)",
+    )
+    parser.add_argument(
         "--kp", type=float, default=None, help="servo stiffness (N m/rad; default: the model's)"
     )
     parser.add_argument(
@@ -470,7 +478,7 @@ def _check_args(args) -> str | None:
         return f"--duration: must be > 0, got {args.duration}"
     if args.wrong_joint_count_value is not None and args.wrong_joint_count_value < 0:
         return "--wrong-joint-count-value: must be >= 0"
-    return None
+    return check_priority(args.rt_priority, "--rt-priority")
 
 
 def _default_q0_deg(num_joints: int):
@@ -549,7 +557,10 @@ def run(args) -> int:
         file=sys.stderr,
     )
     try:
-        driver.run(rate_hz=args.rate_hz, duration_s=args.duration, should_stop=lambda: bool(stop))
+        with realtime_scheduling(args.rt_priority, who="arm-driver"):
+            driver.run(
+                rate_hz=args.rate_hz, duration_s=args.duration, should_stop=lambda: bool(stop)
+            )
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
