@@ -78,11 +78,17 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
         assert math.isfinite(run["real_time_factor"]) and run["real_time_factor"] > 0.0
         assert run["ratio_to_arm_alone"] > 0.0
     # The LCM runs ran (or say why not: no loopback multicast on this host).
-    for label in ("no_faults", "status_faults"):
+    for label in ("no_faults", "status_faults", "no_faults_normal_priority"):
         r = res["lcm"][label]
         if "skipped" not in r:
             assert r["planner_periods"] > 0 and 0.0 <= r["missed_deadline_share"] <= 1.0, label
             assert 0.0 <= r["lateness_p50_s"] <= r["lateness_p99_s"], label
+    # The per-period budget: each diagram ran, and the closed loop costs more
+    # CPU than the arm alone (it is the arm plus a planner).
+    budget = res["loop_budget"]["us_per_period"]
+    assert set(budget) == {"arm_alone", "structure_only", "closed_loop"}
+    assert all(v > 0.0 for v in budget.values())
+    assert budget["closed_loop"] > budget["arm_alone"]
     shares = fig8["profile"]["shares"]
     assert all(0.0 <= v <= 1.0 for v in shares.values())
     assert res["scaling"], "no scaling rows"
