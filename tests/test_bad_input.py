@@ -445,6 +445,21 @@ ROWS = [
     ("driver_duration", ["arm-driver", "--lcm-url", "memq://", "--duration", "-1"], ["--duration"]),
     ("driver_rt_priority", driver("--rt-priority", "100"), ["--rt-priority", "1-99", "100"]),
     (
+        "driver_lcm_url_provider",
+        ["arm-driver", "--lcm-url", "bogus://", "--duration", "0.05"],
+        ["--lcm-url", "'bogus://'", "not an LCM URL", "udpm"],
+    ),
+    (
+        "driver_lcm_url_not_multicast",
+        ["arm-driver", "--lcm-url", "udpm://10.0.0.1:7667", "--duration", "0.05"],
+        ["--lcm-url", "10.0.0.1 is not a multicast address"],
+    ),
+    (
+        "lcm_url_bad_host",
+        sim("{hardware: !LcmHardware {lcm_url: 'udpm://notanip:7667'}}"),
+        ["hardware.lcm_url", "'notanip' is not an IPv4 address"],
+    ),
+    (
         "lcm_realtime_priority",
         sim("{hardware: !LcmHardware {lcm_url: 'memq://', realtime_priority: -3}}"),
         ["hardware.realtime_priority", "1-99", "-3"],

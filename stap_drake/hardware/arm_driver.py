@@ -38,7 +38,7 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
-from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
+from stap_drake.hardware.lcm_bus import STATUS_ARRAYS, lcm_url_problem
 from stap_drake.hardware.realtime import check_priority, realtime_scheduling
 from stap_drake.hardware.sim import make_driven_plant
 from stap_drake.scenario import LcmHardware
@@ -478,7 +478,9 @@ def _check_args(args) -> str | None:
         return f"--duration: must be > 0, got {args.duration}"
     if args.wrong_joint_count_value is not None and args.wrong_joint_count_value < 0:
         return "--wrong-joint-count-value: must be >= 0"
-    return check_priority(args.rt_priority, "--rt-priority")
+    return lcm_url_problem(args.lcm_url, "--lcm-url") or check_priority(
+        args.rt_priority, "--rt-priority"
+    )
 
 
 def _default_q0_deg(num_joints: int):
