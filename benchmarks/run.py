@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import cProfile
-import gc
 import importlib.metadata
 import io
 import json
@@ -64,6 +63,7 @@ from stap_drake import models  # noqa: E402
 from stap_drake import scene as scene_module  # noqa: E402
 from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
+from stap_drake.hardware.realtime import freeze_heap  # noqa: E402
 from stap_drake.planner import MODE_PLANNING, OBSTACLE_STRIDE, StapPlanner  # noqa: E402
 from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
 
@@ -1006,8 +1006,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     # As the real-time runs do (stap_drake.simulate, arm-driver): what is built
     # so far leaves the collector's generations, so that a periodic full
     # collection does not land in a timed step.
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     res["step"] = {}
     for k in (0, 1, 4, 16):
         m = n if k < 16 else max(n // 5, 10)

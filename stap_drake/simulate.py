@@ -1,6 +1,5 @@
 """Runs one scenario headless and writes summary.json, log.npz, plots.png (+ recording)."""
 
-import gc
 import json
 import time
 from pathlib import Path
@@ -10,7 +9,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
-from stap_drake.hardware.realtime import realtime_scheduling
+from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.metrics import summarize
 from stap_drake.progress import Progress
 from stap_drake.scenario import LcmHardware, Scenario
@@ -78,12 +77,7 @@ def run_scenario(
     recording = meshcat is not None and (record or replay)
     if recording:
         built.visualizer.StartRecording(set_transforms_while_recording=True)
-    # Everything built so far lives as long as the run: moving it out of the garbage
-    # collector's generations keeps the periodic full collections short (they
-    # otherwise scan the whole of pydrake's and numba's objects: stalls of tens of
-    # ms, each a burst of missed deadlines in a real-time run).
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     priority = (
         scenario.hardware.realtime_priority if isinstance(scenario.hardware, LcmHardware) else 0
     )

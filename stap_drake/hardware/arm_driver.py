@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import gc
 import json
 import math
 import signal
@@ -39,7 +38,7 @@ from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
 from stap_drake.hardware.lcm_bus import STATUS_ARRAYS, lcm_url_problem
-from stap_drake.hardware.realtime import check_priority, realtime_scheduling
+from stap_drake.hardware.realtime import check_priority, freeze_heap, realtime_scheduling
 from stap_drake.hardware.sim import make_driven_plant
 from stap_drake.scenario import LcmHardware
 
@@ -331,9 +330,7 @@ class ArmDriver:
     def run(self, *, rate_hz: float, duration_s: float | None, should_stop=lambda: False):
         """Runs in real time until ``duration_s`` elapsed or ``should_stop()``."""
         period = 1.0 / rate_hz
-        # As the planner's run (stap_drake.simulate): keep full collections short.
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         start = time.monotonic()
         next_tick = start
         while not should_stop():

@@ -25,11 +25,25 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import gc
 import os
 import sys
 
 #: ``mlockall`` flags (``<sys/mman.h>``): the pages mapped now and those mapped later.
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def freeze_heap() -> None:
+    """Moves every object alive now out of the garbage collector's generations.
+
+    Called once before a loop starts: everything built so far (pydrake's and
+    numba's objects, the diagram) lives as long as the run, and a periodic
+    full collection that scans it all stalls the loop for tens of ms, each a
+    burst of missed deadlines. Frozen, a collection scans only what the loop
+    itself allocates.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def check_priority(priority: int, where: str) -> str | None:
