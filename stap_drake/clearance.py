@@ -36,8 +36,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from stap_drake.jit import njit
 from stap_drake.task.chain import KIND_PRISMATIC, chain_frames, compose
 
 GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER = 0, 1, 2

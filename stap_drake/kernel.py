@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from stap_drake.core import (
     AVOID_NONE,
@@ -57,6 +56,7 @@ from stap_drake.core import (
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
+from stap_drake.jit import njit
 from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from stap_drake.core import (
     F_LAW,
@@ -29,6 +28,7 @@ from stap_drake.core import (
     G_PERIOD,
     LAW_FIXED_PROPORTION,
 )
+from stap_drake.jit import njit
 from stap_drake.kernel import plan_core_into
 from stap_drake.task.chain import chain_kinematics
 

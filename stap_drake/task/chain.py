@@ -36,8 +36,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from pydrake.multibody.plant import MultibodyPlant
+
+from stap_drake.jit import njit
 
 KIND_REVOLUTE, KIND_PRISMATIC = 0, 1
 

@@ -1,0 +1,67 @@
+"""The package's numba cache is keyed by all its compiled modules (stap_drake.jit).
+
+numba's own cache keys a function by its defining file only: a caller cached
+before its callee (in another module) changed keeps running the old callee.
+The two processes below show that with plain ``numba.njit(cache=True)``, and
+show that ``stap_drake.jit.njit(cache=True)`` recompiles instead.
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+CALLEE = "from numba import njit\n\n@njit(cache=True)\ndef g(x):\n    return x + {value}\n"
+
+CALLER = textwrap.dedent(
+    """
+    import sys
+    sys.path.insert(0, {folder!r})
+    {imports}
+    from callee import g
+
+    @njit(cache=True{extra})
+    def f(x):
+        return g(x)
+
+    print(f(1.0), sum(f.stats.cache_hits.values()))
+    """
+)
+
+
+def _run(folder, value: int, package_cache: bool) -> tuple[float, int]:
+    """Writes the callee with ``value``, runs the caller in a fresh process."""
+    (folder / "callee.py").write_text(CALLEE.format(value=value))
+    if package_cache:
+        # The digest over the callee's file, as stap_drake.jit keys the package's.
+        imports = (
+            "from stap_drake.jit import njit, sources_digest\n"
+            f"DIGEST = sources_digest([{str(folder / 'callee.py')!r}])"
+        )
+        extra = ", digest=DIGEST"
+    else:
+        imports, extra = "from numba import njit", ""
+    (folder / "caller.py").write_text(
+        CALLER.format(folder=str(folder), imports=imports, extra=extra)
+    )
+    out = subprocess.run(
+        [sys.executable, str(folder / "caller.py")], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    result, hits = out.stdout.split()
+    return float(result), int(hits)
+
+
+@pytest.mark.parametrize("package_cache", [False, True], ids=["numba_cache", "package_cache"])
+def test_a_change_in_another_module_recompiles_the_caller(tmp_path, package_cache):
+    first, _ = _run(tmp_path, 1, package_cache)
+    assert first == 2.0
+    again, hits = _run(tmp_path, 1, package_cache)
+    assert again == 2.0 and hits == 1  # unchanged sources: the cache is used
+    changed, _ = _run(tmp_path, 10, package_cache)
+    if package_cache:
+        assert changed == 11.0  # recompiled with the new callee
+    else:
+        # numba's own cache: the caller's file did not change, the stale code runs.
+        assert changed == 2.0
