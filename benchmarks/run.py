@@ -618,20 +618,6 @@ def bench_closed_loop(path: Path, out: Path, duration_s: float | None, log_perio
     return result
 
 
-def _loopback_multicast(url: str) -> bool:
-    from pydrake.lcm import DrakeLcm
-
-    lcm = DrakeLcm(url)
-    got = []
-    lcm.Subscribe("PROBE", got.append)
-    for _ in range(20):
-        lcm.Publish("PROBE", b"probe")
-        lcm.HandleSubscriptions(50)
-        if got:
-            return True
-    return False
-
-
 #: Status faults of the "with faults" LCM run (arm-driver options): lost, doubled and
 #: reordered messages, a 5 ms delay on every message, a 0.3 s pause and NaN positions.
 LCM_FAULTS = ("--drop", "0.1", "--duplicate", "0.05", "--reorder", "0.05", "--delay-s", "0.005")
@@ -654,7 +640,9 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
 
     port = 21000 + os.getpid() % 2000 * 2 + int(faults)
     url = f"udpm://239.255.76.67:{port}?ttl=0"
-    if not _loopback_multicast(url):
+    from stap_drake.hardware.lcm_bus import loopback_works
+
+    if not loopback_works(url):
         return {"skipped": "LCM multicast does not loop back here (ip route 239.0.0.0/8 dev lo)"}
     suffix = uuid.uuid4().hex[:8]
     cmd_ch, st_ch = f"IIWA_COMMAND_{suffix}", f"IIWA_STATUS_{suffix}"

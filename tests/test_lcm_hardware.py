@@ -31,6 +31,7 @@ from stap_drake.hardware.lcm_bus import (
     HardwareError,
     check_status,
     hardware_counters,
+    loopback_works,
     make_lcm_hardware_interface,
     make_lcm_run_hooks,
     seed_first_status,
@@ -465,14 +466,8 @@ def test_deadline_monitor_counts_late_periods():
 def udpm_url_factory():
     """Checks that loopback multicast works here; skips with the fix otherwise (fails in CI)."""
     url = _unique_url()
-    lcm = DrakeLcm(url)
-    got = []
-    lcm.Subscribe("PROBE", got.append)
-    for _ in range(20):
-        lcm.Publish("PROBE", b"probe")
-        lcm.HandleSubscriptions(50)
-        if got:
-            return _unique_url
+    if loopback_works(url):
+        return _unique_url
     why = (
         f"LCM multicast does not loop back on this host ({url}). Typical fix (root): "
         "`ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo`"

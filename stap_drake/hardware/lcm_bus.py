@@ -533,6 +533,25 @@ def lcm_url_problem(url: str, where: str) -> str | None:
     return None
 
 
+def loopback_works(url: str, *, tries: int = 20) -> bool:
+    """Whether a message published on ``url`` comes back to this process.
+
+    A ``udpm://`` URL needs the host to route multicast to an interface that
+    loops it back (``ip route add 239.0.0.0/8 dev lo`` on a machine without a
+    LAN; docs/HARDWARE.md). Tests and benchmarks ask before they start a second
+    process that would otherwise wait for a status that never comes.
+    """
+    lcm = DrakeLcm(url)
+    got = []
+    lcm.Subscribe("STAP_DRAKE_PROBE", got.append)
+    for _ in range(tries):
+        lcm.Publish("STAP_DRAKE_PROBE", b"probe")
+        lcm.HandleSubscriptions(50)
+        if got:
+            return True
+    return False
+
+
 def check_config(config: LcmHardware) -> None:
     """Raises ValueError naming the ``hardware.*`` field of ``config`` that is wrong."""
     for name in ("bus_period_s", "status_timeout_s", "first_status_timeout_s"):
