@@ -33,6 +33,11 @@
 #   its speed limit and then stall the approach;
 # - joint_centering_speed_rad_s: 0.3 rad/s at a limit, a gradient-projection
 #   term in the task's null space that keeps the joints away from their limits.
+# A third, also off by default:
+# - attitude_branch: limit_aware: where the shortest rotation (angle <= pi)
+#   would drive a joint (the flange's, +-175 deg) into its limit and the long
+#   way round would not, the attitude error turns the flange the long way
+#   (stap_drake/task/spatial.py). Here the short way is free: same run.
 model: iiwa14
 ee_frame: ee
 q0_deg: [5, 35, -5, -110, 5, -40, 10]
@@ -52,3 +57,4 @@ planner:
   task_length_unit_m: 0.001
   integral_anti_windup: true
   joint_centering_speed_rad_s: 0.3
+  attitude_branch: limit_aware

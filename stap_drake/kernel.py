@@ -105,6 +105,10 @@ def _dls_apply(J, lambda_sq, winv, r):
     return out
 
 
+#: The DLS solve for other compiled code (:mod:`stap_drake.period`).
+dls_apply = _dls_apply
+
+
 @njit(cache=True)
 def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
     """Mirror of :func:`stap_drake.core.joint_centering_velocity` (``winv = 1 / weights``)."""

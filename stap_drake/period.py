@@ -29,10 +29,14 @@ from stap_drake.core import (
     LAW_FIXED_PROPORTION,
 )
 from stap_drake.jit import njit
-from stap_drake.kernel import plan_core_into
+from stap_drake.kernel import dls_apply, plan_core_into
 from stap_drake.task.chain import chain_kinematics
+from stap_drake.task.spatial import BRANCH_MARGIN_RAD, BRANCH_PREDICTION_LAMBDA_SQ
 
-TASK_PLANAR, TASK_SPATIAL = 0, 1
+#: Task kinds: planar, spatial (shortest attitude branch), spatial with the
+#: limit-aware attitude branch (:func:`stap_drake.task.spatial.choose_attitude_branch`).
+TASK_PLANAR, TASK_SPATIAL, TASK_SPATIAL_LIMIT_AWARE = 0, 1, 2
+_BRANCH_MIN_ANGLE = 1e-6
 
 #: Results of :func:`period_step`.
 STEP_OK, STEP_INVALID_INPUT, STEP_NOT_FINITE = 0, 1, 2
@@ -113,12 +117,56 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def task_block(task_kind, X_WE, J6, x_r, e_full, J_full):
+def _limit_violation(q, dq, q_lo, q_hi):
+    """:func:`stap_drake.task.spatial.limit_violation` of ``q + dq``."""
+    v = 0.0
+    for j in range(q.shape[0]):
+        x = q[j] + dq[j]
+        v = max(v, x - q_hi[j], q_lo[j] - x)
+    return v
+
+
+@njit(cache=True)
+def choose_attitude_branch(e_full, J_full, q, q_lo, q_hi, latch):
+    """Mirror of :func:`stap_drake.task.spatial.choose_attitude_branch` (in place)."""
+    theta = math.sqrt(e_full[3] ** 2 + e_full[4] ** 2 + e_full[5] ** 2)
+    if theta <= _BRANCH_MIN_ANGLE:
+        latch[0], latch[1], latch[2] = 0.0, 0.0, 0.0
+        return
+    n, s = J_full.shape
+    e_long = e_full.copy()
+    f = -(2.0 * math.pi - theta) / theta
+    for i in range(3, 6):
+        e_long[i] = f * e_full[i]
+    lam = np.full(n, BRANCH_PREDICTION_LAMBDA_SQ)
+    ones = np.ones(s)
+    v_s = _limit_violation(q, dls_apply(J_full, lam, ones, e_full), q_lo, q_hi)
+    v_l = _limit_violation(q, dls_apply(J_full, lam, ones, e_long), q_lo, q_hi)
+    latched = latch[0] != 0.0 or latch[1] != 0.0 or latch[2] != 0.0
+    if latched:
+        k_dot = (e_full[3] * latch[0] + e_full[4] * latch[1] + e_full[5] * latch[2]) / theta
+        if k_dot > 0.0 or v_l > BRANCH_MARGIN_RAD:
+            latch[0], latch[1], latch[2] = 0.0, 0.0, 0.0
+            latched = False
+    elif v_s > BRANCH_MARGIN_RAD and v_l <= 0.0:
+        for i in range(3):
+            latch[i] = -e_full[3 + i] / theta
+        latched = True
+    if latched:
+        for i in range(3, 6):
+            e_full[i] = e_long[i]
+
+
+@njit(cache=True)
+def task_block(task_kind, X_WE, J6, x_r, e_full, J_full, q, q_lo, q_hi, task_state):
     """Full pose error and task-ordered Jacobian rows; returns ``(e_pos, e_att)``.
 
     Planar: ``x = (p_x, p_y, atan2(R_10, R_00))``, error ``x_r - x`` with the
     angle wrapped, rows ``(v_x, v_y, w_z)`` of ``[w; v]``. Spatial: error
-    ``(p_r - p, log(R_r R^T))``, rows ``(v; w)``.
+    ``(p_r - p, log(R_r R^T))``, rows ``(v; w)``; with the limit-aware branch
+    the attitude part may then be the long rotation vector
+    (:func:`choose_attitude_branch`, its latch ``task_state``); ``e_att`` is
+    the short angle either way.
     """
     s = J6.shape[1]
     if task_kind == TASK_PLANAR:
@@ -145,6 +193,8 @@ def task_block(task_kind, X_WE, J6, x_r, e_full, J_full):
             J_full[3 + i, j] = J6[i, j]
     e_pos = math.sqrt(e_full[0] ** 2 + e_full[1] ** 2 + e_full[2] ** 2)
     e_att = math.sqrt(e_full[3] ** 2 + e_full[4] ** 2 + e_full[5] ** 2)
+    if task_kind == TASK_SPATIAL_LIMIT_AWARE:
+        choose_attitude_branch(e_full, J_full, q, q_lo, q_hi, task_state)
     return e_pos, e_att
 
 
@@ -156,6 +206,7 @@ def period_step(
     status,
     zw,
     q_d,
+    task_state,
     A,
     axis,
     kind,
@@ -182,8 +233,9 @@ def period_step(
 ):
     """One planning period (see the module docstring); returns a ``STEP_*`` code.
 
-    Inputs as the planner reads them (``xs = [q; qdot]``, ``zw = [z; w]``); the
-    chain arrays of a :class:`stap_drake.task.chain.SerialChain`; the task's
+    Inputs as the planner reads them (``xs = [q; qdot]``, ``zw = [z; w]``;
+    ``task_state``: the task's discrete state, updated in place, empty for a
+    task without one); the chain arrays of a :class:`stap_drake.task.chain.SerialChain`; the task's
     kind, tracked ``rows`` and scaling ``S``; the avoidance rows of the period
     and their ``k_o``, ``clearance`` (diagnostics only); the core's ``gains``
     and ``flags``. Writes ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot,
@@ -212,7 +264,7 @@ def period_step(
     chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6)
     e_full = np.empty(n_full)
     J_full = np.empty((n_full, s))
-    e_pos, e_att = task_block(task_kind, X_WE, J6, x_r, e_full, J_full)
+    e_pos, e_att = task_block(task_kind, X_WE, J6, x_r, e_full, J_full, q, q_lo, q_hi, task_state)
     n = rows.shape[0]
     e = np.empty(n)
     J = np.empty((n, s))
@@ -308,6 +360,7 @@ def warm_up() -> None:
         np.ones(1),
         f(2 * s),
         f(s),
+        f(0),
         np.tile(np.eye(4), (s, 1, 1)),
         np.tile(np.array([0.0, 0.0, 1.0]), (s, 1)),
         np.zeros(s, dtype=np.int64),

@@ -18,6 +18,10 @@ State, by kind (all of it in the Context):
 - discrete ``diagnostics`` (``DiagnosticsLayout``): what that one evaluation
   found, published through a state output port, so a logger reads it
   without evaluating anything.
+- discrete task state (``TaskSpace.state_size``, only where the task keeps
+  one): the latched axis of the limit-aware attitude branch
+  (``attitude_branch: limit_aware``, :mod:`stap_drake.task.spatial`); zeros
+  after a seed or a hold.
 
 One periodic (unrestricted) update every ``period_s`` evaluates the method's
 maths exactly once. At ``t_k`` it reads the bus sample taken at ``t_(k-1)``,
@@ -67,7 +71,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
 from stap_drake import core, laws
-from stap_drake.task import TaskSpace, make_task
+from stap_drake.task import ATTITUDE_BRANCHES, TaskSpace, make_task
 
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
 
@@ -76,6 +80,8 @@ DAMPINGS = ("constant", "variable")
 
 #: Values of ``PlannerParams.backend``.
 BACKENDS = ("compiled", "reference")
+#: The task state of a task without one (the compiled period's argument).
+_NO_STATE = np.zeros(0)
 
 #: Size of one obstacle's entry on the ``obstacles`` input: p_WO (3), v_WO (3), radius.
 OBSTACLE_STRIDE = 7
@@ -132,6 +138,11 @@ class PlannerParams:
     #: Null-space joint centering (gradient projection, ``core.joint_centering_velocity``):
     #: the centering speed at a joint limit, rad/s; 0 (default) is off.
     joint_centering_speed_rad_s: float = 0.0
+    #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
+    #: ``R_r R^T``, angle <= pi) or ``limit_aware`` (the long way round where the short
+    #: one would drive a joint into its limit; :mod:`stap_drake.task.spatial`). On in
+    #: ``diagrams/iiwa_static.yaml``; no effect on the planar task.
+    attitude_branch: str = "shortest"
     #: Fraction of the model's velocity/acceleration limits the planner may use.
     limit_fraction: float = 0.95
     #: Overrides of the three robust changes (None: follow ``form``).
@@ -299,6 +310,11 @@ class StapPlanner(LeafSystem):
             raise ValueError(f"planner.form: {params.form!r} is not 'robust' or 'literal'")
         if params.damping not in DAMPINGS:
             raise ValueError(f"planner.damping: {params.damping!r} is not one of {DAMPINGS}")
+        if params.attitude_branch not in ATTITUDE_BRANCHES:
+            raise ValueError(
+                f"planner.attitude_branch: {params.attitude_branch!r} is not one of"
+                f" {ATTITUDE_BRANCHES}"
+            )
         self._p = params
         self._switches = params.resolved()
         if task is None:
@@ -307,6 +323,7 @@ class StapPlanner(LeafSystem):
                 ee_frame,
                 track_attitude=track_attitude,
                 task_length_unit_m=params.task_length_unit_m,
+                attitude_branch=params.attitude_branch,
             )
         self.task = task
         self._avoidance = avoidance
@@ -354,6 +371,8 @@ class StapPlanner(LeafSystem):
         # fresh = 1: seeded or resumed, no step to integrate yet.
         self._held = self.DeclareDiscreteState(2 * s + 2)
         self._diag = self.DeclareDiscreteState(self.layout.size)
+        # The task's memory between periods (the limit-aware attitude branch's latch).
+        self._task_state = self.DeclareDiscreteState(task.state_size) if task.state_size else None
 
         self._fast = self._compiled_period(params)
 
@@ -386,6 +405,8 @@ class StapPlanner(LeafSystem):
         if (L.slices["beta"].start, L.slices["fault"], L.size) != (n, n + 4 * s + 6, n + 4 * s + 7):
             raise RuntimeError("DiagnosticsLayout and stap_drake.period disagree")
         kind = period.TASK_PLANAR if self.task.name == "planar" else period.TASK_SPATIAL
+        if getattr(self.task, "limit_aware", False):
+            kind = period.TASK_SPATIAL_LIMIT_AWARE
         period.warm_up()
         self._period_step = period.period_step
         return (
@@ -420,7 +441,7 @@ class StapPlanner(LeafSystem):
             xs.sum() + x_r.sum() + xdot_r.sum()
         )
 
-    def plan(self, q, qdot, x_r, xdot_r, z, w, q_d, obstacles) -> _Eval:
+    def plan(self, q, qdot, x_r, xdot_r, z, w, q_d, obstacles, task_state=None) -> _Eval:
         """The method's maths for one period, on numpy arrays (no Context).
 
         Args:
@@ -429,6 +450,8 @@ class StapPlanner(LeafSystem):
             z, w: the two integrals (z of the switching term, w of u).
             q_d: the planned position (discrete state).
             obstacles: the ``obstacles`` input (flat), or None without avoidance.
+            task_state: the task's discrete state (``task.state_size``), updated in
+                place; None: a fresh one (zeros).
 
         Returns:
             The evaluation every output and event of the planner reads.
@@ -439,7 +462,9 @@ class StapPlanner(LeafSystem):
         ``PlannerParams.backend`` selects.
         """
         # ---- task block: error, Jacobian rows, feed-forward, unit scaling ----
-        tb = self.task.evaluate(q, x_r, xdot_r)
+        if task_state is None and self.task.state_size:
+            task_state = np.zeros(self.task.state_size)
+        tb = self.task.evaluate(q, x_r, xdot_r, task_state)
         e, J, xdot_t, S, e_pos, e_att = tb.e, tb.J, tb.xdot_r, tb.S, tb.e_pos, tb.e_att
         # ---- end of task block ----
 
@@ -519,6 +544,10 @@ class StapPlanner(LeafSystem):
         d[L.slices["mode"]] = mode
         d[L.slices["fault"]] = 0.0 if mode == MODE_PLANNING else 1.0
         state.get_mutable_discrete_state(self._diag).set_value(d)
+        if self._task_state is not None:
+            state.get_mutable_discrete_state(self._task_state).set_value(
+                np.zeros(self.task.state_size)
+            )
 
     def _update(self, context, state):
         """One period: one evaluation of the maths, its rates held, the new commands.
@@ -574,7 +603,10 @@ class StapPlanner(LeafSystem):
         # the last bit; fig11 is sensitive enough to flip on that.
         zw.setflags(write=False)
         z, w = zw[:s], zw[s:]
-        ev = self.plan(xs[:s], xs[s:], x_r, xdot_r, z, w, q_d, obstacles)
+        task_state = None
+        if self._task_state is not None:
+            task_state = context.get_discrete_state(self._task_state).get_value().copy()
+        ev = self.plan(xs[:s], xs[s:], x_r, xdot_r, z, w, q_d, obstacles, task_state)
         h = p.period_s
         held_next = np.empty(2 * s + 2)
         held_next[:s] = ev.zdot
@@ -603,6 +635,8 @@ class StapPlanner(LeafSystem):
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
         state.get_mutable_discrete_state(self._held).set_value(held_next)
         state.get_mutable_discrete_state(self._diag).set_value(self._diagnostics(ev, w))
+        if task_state is not None:
+            state.get_mutable_discrete_state(self._task_state).set_value(task_state)
 
     def _compiled_update(self, context, dv, held) -> int:
         """A planning period in one compiled call (:func:`stap_drake.period.period_step`).
@@ -627,6 +661,9 @@ class StapPlanner(LeafSystem):
             J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
             xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
             k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+        task_state = (
+            dv.get_mutable_value(self._task_state) if self._task_state is not None else _NO_STATE
+        )
         return self._period_step(
             xs,
             x_r,
@@ -634,6 +671,7 @@ class StapPlanner(LeafSystem):
             status,
             zw,
             q_d,
+            task_state,
             *self._fast,
             J_obs,
             xdot_obs,

@@ -664,6 +664,13 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(
             f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing"
         )
+    from stap_drake.task import ATTITUDE_BRANCHES
+
+    if p.attitude_branch not in ATTITUDE_BRANCHES:
+        raise ScenarioError(
+            f"planner.attitude_branch: {p.attitude_branch!r} is not one of"
+            f" {', '.join(ATTITUDE_BRANCHES)}"
+        )
     from stap_drake.planner import BACKENDS
 
     if p.backend not in BACKENDS:

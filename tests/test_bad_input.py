@@ -172,6 +172,11 @@ ROWS = [
     ),
     ("bad_backend", sim("{planner: {backend: cuda}}"), ["planner.backend", "cuda"]),
     (
+        "bad_attitude_branch",
+        sim("{planner: {attitude_branch: longest}}"),
+        ["planner.attitude_branch", "longest", "limit_aware"],
+    ),
+    (
         "target_vector_length",
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
         ["target.motion.position", "expected 3", "got 2"],

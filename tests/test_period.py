@@ -13,7 +13,10 @@ Three layers, each against an independent implementation:
 - one whole planner update, ``backend: compiled`` against ``backend:
   reference`` (Drake kinematics, numpy task block and core, the planner's
   Python update), on random configurations in and past the limits,
-  unreachable targets, attitude errors near 180 deg and random integrals.
+  unreachable targets, attitude errors near 180 deg and random integrals;
+  on iiwa14 also with the limit-aware attitude branch (random latches, joints
+  at their limits, and flange rotations whose short way leaves the limits,
+  near 180 deg too), its latch compared exactly (the same branch taken).
   Tolerance: the reference's numpy core and the compiled one differ by
   rounding amplified by the conditioning of the damped system (see
   tests/test_kernel.py); 1e-6 relative to the size of each compared vector
@@ -145,9 +148,9 @@ def test_rotation_maps_match_the_reference():
         np.testing.assert_allclose(r, rotation.rotation_vector(R), rtol=0, atol=1e-12)
 
 
-def _planner(model, backend, law, form):
+def _planner(model, backend, law, form, branch="shortest"):
     plant = make_controller_plant(model)
-    params = PlannerParams(law=law, form=form, backend=backend)
+    params = PlannerParams(law=law, form=form, backend=backend, attitude_branch=branch)
     planner = StapPlanner(plant, params)
     return plant, planner
 
@@ -155,14 +158,16 @@ def _planner(model, backend, law, form):
 _PAIRS = {}
 
 
-def _pair(model, law, form):
-    key = (model, law, form)
+def _pair(model, law, form, branch="shortest"):
+    key = (model, law, form, branch)
     if key not in _PAIRS:
-        _PAIRS[key] = tuple(_planner(model, b, law, form) for b in ("compiled", "reference"))
+        _PAIRS[key] = tuple(
+            _planner(model, b, law, form, branch) for b in ("compiled", "reference")
+        )
     return _PAIRS[key]
 
 
-def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d):
+def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d, latch=None):
     ctx = planner.CreateDefaultContext()
     planner.GetInputPort("measured_state").FixValue(ctx, np.r_[q, qdot])
     planner.GetInputPort("target_pose").FixValue(ctx, x_r)
@@ -173,9 +178,13 @@ def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d):
     ctx.SetContinuousState(zw)
     ctx.SetDiscreteState(0, q_d)
     ctx.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
+    groups = 4
+    if planner._task_state is not None:
+        ctx.SetDiscreteState(4, latch)
+        groups = 5
     state = ctx.Clone().get_mutable_state()
     planner._update(ctx, state)
-    return [state.get_discrete_state().get_value(i).copy() for i in range(4)]
+    return [state.get_discrete_state().get_value(i).copy() for i in range(groups)]
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -186,20 +195,50 @@ def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d):
     seed=st.integers(0, 2**32 - 1),
     far=st.booleans(),
     near_pi=st.booleans(),
+    branch=st.sampled_from(["shortest", "limit_aware"]),
+    flange=st.booleans(),
 )
-def test_compiled_update_matches_the_reference(model, law, form, seed, far, near_pi):
-    (plant, fast), (_, ref) = _pair(model, law, form)
+def test_compiled_update_matches_the_reference(
+    model, law, form, seed, far, near_pi, branch, flange
+):
+    _check_update(model, law, form, seed, far, near_pi, branch, flange)
+
+
+def _check_update(model, law, form, seed, far, near_pi, branch, flange):
+    """One random update, compiled against reference; ``(latched before, after)`` or None."""
+    (plant, fast), (_, ref) = _pair(model, law, form, branch)
     assert fast._fast is not None and ref._fast is None
     rng = np.random.default_rng(seed)
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     s = plant.num_positions()
     q = rng.uniform(lo - 0.1, hi + 0.1)
+    aware = ref._task_state is not None
+    latch = None
+    if aware:
+        # Some joints exactly at a limit; a latch held or not (any unit axis).
+        at = rng.random(s) < 0.3
+        q[at] = np.where(rng.random(s) < 0.5, lo, hi)[at]
+        k = rng.normal(size=3)
+        latch = k / np.linalg.norm(k) if rng.random() < 0.5 else np.zeros(3)
+        held_axis = rng.random() < 0.5  # a latch as one is held: minus the short axis
     q_d = np.clip(q + rng.normal(scale=0.01, size=s), lo, hi)
     qdot = rng.normal(scale=0.3, size=s)
     zw = rng.normal(scale=0.05, size=2 * s)
     pose = ref.task.pose(rng.uniform(lo, hi))
     n = len(pose)
     x_r = pose + rng.normal(scale=3.0 if far else 0.05, size=n)  # far: unreachable
+    if aware and flange:
+        # Only the flange turns: joint 7 near a limit, its target anywhere in range
+        # (rotations up to and near 180 deg; the short way often past the limit).
+        q[6] = rng.choice([lo[6], hi[6]]) * rng.uniform(0.9, 1.0)
+        q_t = q.copy()
+        q_t[6] = rng.uniform(lo[6], hi[6])
+        x_r = ref.task.pose(q_t)
+    if aware and held_axis:
+        e_s = rotation.rotation_vector(
+            rotation.rotation_matrix(x_r[3:]) @ rotation.rotation_matrix(ref.task.pose(q)[3:]).T
+        )
+        latch = -e_s / max(np.linalg.norm(e_s), 1e-300)
     if near_pi and n == 6:
         # A target attitude ~180 deg from the arm's (the rotation-vector branch near pi).
         R = rotation.rotation_matrix(ref.task.pose(q)[3:])
@@ -208,13 +247,40 @@ def test_compiled_update_matches_the_reference(model, law, form, seed, far, near
         flip = rotation.rotation_matrix((np.pi - rng.uniform(0, 1e-3)) * k)
         x_r[3:] = rotation.rotation_vector(flip @ R)
     xdot_r = rng.normal(scale=0.1, size=n)
-    got = _update_once(fast, q, qdot, x_r, xdot_r, zw, q_d)
-    want = _update_once(ref, q, qdot, x_r, xdot_r, zw, q_d)
-    for name, a, b in zip(("q_d", "qdot_d", "held", "diagnostics"), got, want, strict=True):
+    got = _update_once(fast, q, qdot, x_r, xdot_r, zw, q_d, latch)
+    want = _update_once(ref, q, qdot, x_r, xdot_r, zw, q_d, latch)
+    names = ("q_d", "qdot_d", "held", "diagnostics", "latch")
+    transition = None
+    if aware:
+        transition = (bool(np.any(latch)), bool(np.any(want[4])))
+        np.testing.assert_allclose(got[4], want[4], rtol=0, atol=1e-12)
+    for name, a, b in zip(names, got, want, strict=False):
         scale = max(1.0, float(np.max(np.abs(b))))
         err = float(np.max(np.abs(a - b)))
         assert err <= 1e-6 * scale, f"{name}: compiled - reference = {err:.3g} (scale {scale:.3g})"
     assert np.all(np.isfinite(got[0])) and np.all((got[0] >= lo) & (got[0] <= hi))
+    return transition
+
+
+def test_limit_aware_update_matches_the_reference_through_every_latch_transition():
+    """80 seeded iiwa14 updates with the limit-aware branch (half of them flange rotations),
+    compiled against reference as above; together they switch the latch on, let it go,
+    keep it off and keep it held (so each path of the branch choice is compared)."""
+    seen = set()
+    for seed in range(80):
+        seen.add(
+            _check_update(
+                "iiwa14",
+                "sta_tanh",
+                "robust",
+                seed,
+                False,
+                seed % 4 == 1,
+                "limit_aware",
+                seed % 2 == 0,
+            )
+        )
+    assert seen == {(False, False), (False, True), (True, False), (True, True)}, seen
 
 
 def test_compiled_update_holds_on_invalid_input_as_the_reference_does():
@@ -227,3 +293,41 @@ def test_compiled_update_holds_on_invalid_input_as_the_reference_does():
     for a, b in zip(got, want, strict=True):
         np.testing.assert_array_equal(a, b)
     assert got[2][2 * s] == 2.0  # MODE_HOLDING
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    angle=st.sampled_from(["any", "near_pi", "pi", "tiny"]),
+    latched=st.sampled_from(["no", "random", "held"]),
+)
+def test_attitude_branch_choice_matches_the_reference(seed, angle, latched):
+    """:func:`period.choose_attitude_branch` against the numpy reference on random Jacobians,
+    joints in, at and past their limits, rotations near and at 180 deg and random latches.
+    The same branch is taken (so the results agree to rounding, 1e-12)."""
+    from stap_drake.task import spatial
+
+    rng = np.random.default_rng(seed)
+    s = 7
+    J = rng.normal(size=(6, s))
+    q_hi = rng.uniform(0.5, 3.0, size=s)
+    q_lo = -q_hi
+    q = rng.uniform(1.1 * q_lo, 1.1 * q_hi)
+    at = rng.random(s) < 0.3
+    q[at] = np.where(rng.random(s) < 0.5, q_lo, q_hi)[at]
+    k = rng.normal(size=3)
+    k /= np.linalg.norm(k)
+    theta = {
+        "any": rng.uniform(0, np.pi),
+        "near_pi": np.pi - rng.uniform(0, 1e-3),
+        "pi": np.pi,
+        "tiny": rng.uniform(0, 2e-6),
+    }[angle]
+    e = np.r_[rng.normal(scale=0.1, size=3), theta * k]
+    latch = {"no": np.zeros(3), "random": rng.normal(size=3), "held": -k}[latched]
+    e_ref, l_ref = e.copy(), latch.copy()
+    spatial.choose_attitude_branch(e_ref, J, q, q_lo, q_hi, l_ref)
+    e_got, l_got = e.copy(), latch.copy()
+    period.choose_attitude_branch(e_got, J, q, q_lo, q_hi, l_got)
+    np.testing.assert_allclose(e_got, e_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(l_got, l_ref, rtol=0, atol=1e-12)

@@ -256,3 +256,77 @@ def test_arm_kinematics_goes_through_the_task_space(model, rows):
 def test_pose_error_refuses_mixed_widths():
     with pytest.raises(ValueError, match="3- or 6-vectors"):
         pose_error(np.zeros(3), np.zeros(6))
+
+
+def _flange_case(q7_now_deg, q7_target_deg):
+    """An iiwa configuration and a target that differ only in the flange joint (joint 7)."""
+    q = np.radians([5.0, 35.0, -5.0, -110.0, 5.0, -40.0, q7_now_deg])
+    q_t = q.copy()
+    q_t[6] = np.radians(q7_target_deg)
+    return q, q_t
+
+
+def test_limit_aware_branch_turns_the_flange_the_long_way_and_lets_go_at_pi():
+    """A pure flange rotation, where the branch prediction is exact.
+
+    Joint 7 at +160 deg, its target -100 deg (inside the +-175 deg range): the
+    rotation is +100 deg about the flange axis ``a`` (the short way, into the
+    limit: 160 + 100 = 260 deg) or -260 deg (the long way, to -100 deg).
+    ``shortest`` tracks +100 deg; ``limit_aware`` tracks -260 deg and latches
+    ``-a``; following it the choice holds, and once less than 180 deg is left
+    (joint 7 below +80 deg: the short way now) the latch lets go and the short
+    vector is the same motion continued. The reported attitude
+    error is the short angle throughout. Tolerance 1e-9 rad (rounding of the
+    rotation maps).
+    """
+    plant = make_controller_plant("iiwa14")
+    short = make_task(plant)
+    aware = make_task(plant, attitude_branch="limit_aware")
+    assert short.state_size == 0 and aware.state_size == 3
+    q, q_t = _flange_case(160.0, -100.0)
+    x_r = short.pose(q_t)
+    a = short.pose_and_jacobian(q)[1][3:, 6]  # joint 7's axis in the world frame
+    theta = np.radians(100.0)
+    np.testing.assert_allclose(short.evaluate(q, x_r, np.zeros(6)).e[3:], theta * a, atol=1e-9)
+    latch = np.zeros(3)
+    ev = aware.evaluate(q, x_r, np.zeros(6), latch)
+    np.testing.assert_allclose(ev.e[3:], -(2 * np.pi - theta) * a, atol=1e-9)
+    np.testing.assert_allclose(latch, -a, atol=1e-9)
+    assert ev.e_att == pytest.approx(theta, abs=1e-9)
+    # Along the long way (joint 7 turning down), still long, and still latched.
+    for q7 in (150.0, 120.0, 90.0):
+        q, _ = _flange_case(q7, -100.0)
+        ev = aware.evaluate(q, x_r, np.zeros(6), latch)
+        left = np.radians(q7 + 100.0)
+        np.testing.assert_allclose(ev.e[3:], -left * a, atol=1e-9)
+        assert np.any(latch)
+        assert ev.e_att == pytest.approx(min(left, 2 * np.pi - left), abs=1e-9)
+    # 160 deg left, then 60: the short vector is that motion; the latch has let go.
+    for q7 in (60.0, -40.0):
+        q, _ = _flange_case(q7, -100.0)
+        ev = aware.evaluate(q, x_r, np.zeros(6), latch)
+        np.testing.assert_allclose(ev.e[3:], -np.radians(q7 + 100.0) * a, atol=1e-9)
+        assert not np.any(latch)
+
+
+def test_limit_aware_branch_keeps_the_short_way_where_it_is_free_or_both_are_blocked():
+    plant = make_controller_plant("iiwa14")
+    aware = make_task(plant, attitude_branch="limit_aware")
+    for now, target in ((0.0, 100.0), (-20.0, 150.0), (174.0, 170.0)):
+        # Free: 0 -> 100 and -20 -> 150 (170 deg, still inside); near the limit but
+        # only 4 deg: the short end point stays inside.
+        q, q_t = _flange_case(now, target)
+        latch = np.zeros(3)
+        ev = aware.evaluate(q, aware.pose(q_t), np.zeros(6), latch)
+        assert not np.any(latch), (now, target)
+        assert np.linalg.norm(ev.e[3:]) == pytest.approx(np.radians(abs(target - now)), abs=1e-9)
+
+
+def test_attitude_branch_is_validated():
+    plant = make_controller_plant("iiwa14")
+    with pytest.raises(ValueError, match="attitude_branch"):
+        make_task(plant, attitude_branch="longest")
+    with pytest.raises(ScenarioError, match="planner.attitude_branch"):
+        load_scenario(
+            "diagrams/iiwa_static.yaml", scenario_text="{planner: {attitude_branch: longest}}"
+        )

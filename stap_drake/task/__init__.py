@@ -17,9 +17,10 @@ an arm moves in the xy plane.
 from stap_drake.task.base import TaskEval, TaskSpace, is_planar_arm, make_task, pose_errors
 from stap_drake.task.planar import PlanarTask
 from stap_drake.task.rotation import rotation_matrix, rotation_vector
-from stap_drake.task.spatial import SpatialTask
+from stap_drake.task.spatial import ATTITUDE_BRANCHES, SpatialTask
 
 __all__ = [
+    "ATTITUDE_BRANCHES",
     "PlanarTask",
     "SpatialTask",
     "TaskEval",

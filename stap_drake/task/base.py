@@ -52,6 +52,9 @@ class TaskSpace:
     name = "task"
     target_size = 0
     position_size = 0
+    #: Entries of discrete state the task keeps between periods (the planner holds them
+    #: in its Context and passes them to :meth:`evaluate`); 0: none.
+    state_size = 0
 
     def __init__(
         self,
@@ -150,7 +153,7 @@ class TaskSpace:
         R, p, J = self._kinematics(q)
         return self.pose_from_transform(R, p), J
 
-    def evaluate(self, q, x_r, xdot_r) -> TaskEval:
+    def evaluate(self, q, x_r, xdot_r, state=None) -> TaskEval:
         """The task block of one period: error, Jacobian rows, feed-forward, scaling.
 
         Args:
@@ -159,6 +162,8 @@ class TaskSpace:
             xdot_r: target velocity (``target_size``); for the spatial task
                 ``[v_WT; w_WT]``, the angular velocity (not the rate of the
                 rotation vector).
+            state: the task's discrete state (``state_size``), read and
+                updated in place; None where ``state_size`` is 0.
 
         Returns:
             A :class:`TaskEval`.
@@ -192,6 +197,7 @@ def make_task(
     *,
     track_attitude: bool = True,
     task_length_unit_m: float = 1e-3,
+    attitude_branch: str = "shortest",
 ) -> TaskSpace:
     """The task space of an arm: planar for an xy-plane arm, spatial otherwise.
 
@@ -200,17 +206,22 @@ def make_task(
         ee_frame: name of the end-effector frame.
         track_attitude: whether the attitude rows are tracked.
         task_length_unit_m: see :class:`TaskSpace`.
+        attitude_branch: the spatial task's attitude branch, ``shortest`` or
+            ``limit_aware`` (:mod:`stap_drake.task.spatial`); the planar task's
+            wrapped angle has no other branch, and it is checked but unused there.
 
     Returns:
         A :class:`PlanarTask` or a :class:`SpatialTask`.
     """
     from stap_drake.task.planar import PlanarTask
-    from stap_drake.task.spatial import SpatialTask
+    from stap_drake.task.spatial import ATTITUDE_BRANCHES, SpatialTask
 
-    cls = PlanarTask if is_planar_arm(plant) else SpatialTask
-    return cls(
-        plant, ee_frame, track_attitude=track_attitude, task_length_unit_m=task_length_unit_m
-    )
+    if attitude_branch not in ATTITUDE_BRANCHES:
+        raise ValueError(f"attitude_branch: {attitude_branch!r} is not one of {ATTITUDE_BRANCHES}")
+    kwargs = dict(track_attitude=track_attitude, task_length_unit_m=task_length_unit_m)
+    if is_planar_arm(plant):
+        return PlanarTask(plant, ee_frame, **kwargs)
+    return SpatialTask(plant, ee_frame, attitude_branch=attitude_branch, **kwargs)
 
 
 def pose_errors(target, ee) -> tuple[np.ndarray, np.ndarray]:
