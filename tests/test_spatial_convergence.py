@@ -5,7 +5,7 @@ range about zero) give the targets: their end-effector poses by forward
 kinematics, so every target is reachable. Each run starts from another
 seeded random configuration (same box) and uses the planner parameters of
 ``diagrams/iiwa_static.yaml`` (Table 2, robust form, with the two additions
-below).
+and the attitude branch below).
 
 Criterion, as ``convergence_time_s`` of a 15 s run: a time ``t_c <= 15 s``
 after which the position error stays below 1 mm and the attitude error
@@ -18,52 +18,87 @@ plant kinematics:
 
 - the *kinematic loop* (always on, CI): the planner's commands fed back as
   the measured state one period later (a perfect joint servo, the bus
-  delay kept); 3.7 min for the robust and the literal form together (loaded
-  2-core machine; the literal form, which never stops early, is most of it);
-- the *full diagram* (``STAP_SPATIAL_FAMILY=1``, about 6 min): the default
-  ``SimHardware`` (PD-driven MultibodyPlant) as ``stap-drake simulate`` runs it.
+  delay kept); about 3.2 min for both held-out families, robust and literal
+  form (loaded 2-core machine: ~50 s robust and ~45 s literal per family);
+- the *full diagram* (``STAP_SPATIAL_FAMILY=1``, about 5 min with the two
+  tuning families' kinematic runs): the default ``SimHardware`` (PD-driven
+  MultibodyPlant) as ``stap-drake simulate`` runs it.
 
-Seeds. *Tuning* (looked at while diagnosing and designing the fix):
-targets ``default_rng(10)``, starts ``default_rng(20)``. *Held out* (never run
-before the fix was frozen; what the assertions use): targets
-``default_rng(110)``, starts ``default_rng(120)``.
+Seeds. *Tuning* (looked at while diagnosing and designing the fixes):
+``(10, 20)`` (targets ``default_rng(10)``, starts ``default_rng(20)``) for the
+two additions below, and ``(110, 120)``, held out in that round and looked at
+since, for the attitude branch. *Held out* (chosen before the attitude branch
+was designed, never run until it was frozen; what the assertions use):
+``(210, 220)`` and ``(310, 320)``.
 
-Diagnosis on the tuning seeds (before: 14 of 20, literal 0 of 20). Four of
-the six failures (0, 1, 6, 19) were *integrator windup of z*: joints held at
-their speed limit for the first ~0.7 s while ``z`` kept integrating
-(``z`` = 0.65 on joint 4 of case 19), then ``z`` unwound at only
-``|tanh(rho beta)|`` ~ 0.075/s, opposing the task; the error stalled near
-80 mm for ~10 s (converging at 0.2-0.5/s instead of the sliding rate
-``eta_p / eta_d = 1/s``). Not a singularity, not the joint-limit weights
-(weights off: the same four fail). Fix: ``planner.integral_anti_windup``
-(``core.z_anti_windup``). The other two (2, 8) ended *pinned at joint
-limits* with the position converged and 0.6-0.8 rad of attitude error left.
-Fix for case 2: null-space joint centering
-(``planner.joint_centering_speed_rad_s: 0.3``, ``core.joint_centering_velocity``).
-Case 8 stays a *local minimum*: its target needs joint 7 at -106 deg, it
-starts at +101 deg, and the shortest attitude error turns the flange the
-other way, into joint 7's +175 deg limit, where joints 1-6 are at a wrist
-singularity (smallest singular value 0.001) and cannot supply that
-rotation; a local method cannot take the 206 deg detour.
+Round 1, on ``(10, 20)`` (before: 14 of 20, literal 0 of 20). Four of the six
+failures (0, 1, 6, 19) were *integrator windup of z*: joints held at their
+speed limit for the first ~0.7 s while ``z`` kept integrating (``z`` = 0.65
+on joint 4 of case 19), then ``z`` unwound at only ``|tanh(rho beta)|`` ~
+0.075/s, opposing the task; the error stalled near 80 mm for ~10 s. Not a
+singularity, not the joint-limit weights (weights off: the same four fail).
+Fix: ``planner.integral_anti_windup`` (``core.z_anti_windup``). The other two
+(2, 8) ended *pinned at joint limits* with the position converged and
+0.6-0.8 rad of attitude error left. Fix for case 2: null-space joint
+centering (``planner.joint_centering_speed_rad_s: 0.3``,
+``core.joint_centering_velocity``).
 
-Measured (loaded 2-core machine):
+Round 2, on ``(110, 120)`` (15 of 20 then; 6, 7, 11, 12, 15 failed). Four of
+the five ended with the position converged (< 0.05 mm), 0.24-0.59 rad of
+attitude error and joint 7 (the flange, +-175 deg) at its limit: the error
+is the rotation vector of ``R_r R^T`` the short way (angle <= pi), which
+turns the flange into that limit, while the target, reached the other way
+round, has joint 7 inside its range. Fix: ``planner.attitude_branch:
+limit_aware`` (:mod:`stap_drake.task.spatial` has the derivation): the long
+rotation vector ``-(2 pi - theta) k`` where the DLS prediction of the short
+one's end point leaves the limits by > 0.1 rad and the long one's stays
+inside, latched (a stateless choice slid on its switching surface: 16-140
+switches a run) until the long branch has become the short one (past pi) or
+its end point leaves the limits. Measured on ``(110, 120)``: 6, 7 and 15
+converge (2-6 latch switches a run, at most 3 on/off cycles); 11 and 12 still
+fail. Elsewhere on the tuning seeds: 2 switches (one on/off) in three of the
+other 34 converging runs, none in the rest.
 
-| seeds | loop | robust, before | robust, now | literal |
-|---|---|---|---|---|
-| tuning 10/20 | kinematic | 14/20 | **19/20** (t_c 6.3-10.8 s; case 8 fails) | - |
-| tuning 10/20 | full diagram | 14/20 | **19/20** (t_c 6.4-9.9 s; case 8 fails) | 0/20 (before) |
-| held out 110/120 | kinematic | - | **15/20** (6, 7, 11, 12, 15 fail) | 0/20 |
-| held out 110/120 | full diagram | - | **15/20** (the same five) | - |
+What fails now, on all four families (robust form, limit-aware branch):
 
-**The issue's bar (19 of 20) is met on the tuning seeds only.** On the held-out
-seeds the five failures are of the kind case 8 showed: four end with the
-position converged (< 0.05 mm) and 0.24-0.59 rad of attitude error left, with
-joint 7 (and in 6, 7 also joints 3, 5 or 6) at a limit (6, 7, 11, 15); one (12)
-stays 112 mm / 0.8 rad away. Tried on them after the held-out run, so not
-counted: a stronger centering (1 rad/s) converges none of the five.
-Reaching them needs a non-local move (the flange turned the long way round,
-or the wrist flipped through its singularity), which this local method,
-like the paper's, does not make.
+- *flange, not predicted* (tuning 10/20 case 8, 110/120 case 11; held out
+  310/320 cases 6, 15, 18): the position converged, 0.22-0.63 rad of
+  attitude error left, joint 7 at its limit, but the residual rotation is
+  mostly *not* about the flange axis (``k . a_7`` = -0.26 to -0.5 held out,
+  0.22 on case 8) and the wrist is near a singularity, so the linear
+  prediction of the 6 rad long rotation sends other joints far past their
+  limits (violation 4.7-11.6 rad) and the branch stays short. Reaching them
+  needs the wrist flipped, a non-local move this local method (like the
+  paper's) does not make;
+- *pinned at the base* (tuning 110/120 case 12: 112-127 mm and
+  0.8-1 rad; held out 210/220 case 6: 256 mm, 0.93 rad; 310/320 case 3:
+  0.35 mm, 0.34 rad): joint 1 (and 3) held at its +-170 deg limit (at the
+  end in the two held-out runs). Case 12: joint 1 at -170 deg from 5 s to 13 s with the error near
+  400-550 mm (the straight-line approach asks the base to turn through its
+  limit; the target's joint 1 is at -63 deg, the other way round); it leaves
+  the limit at 13 s and is still closing (127 mm) at 15 s. Not an attitude
+  branch matter.
+
+Measured (loaded 2-core machine; failing cases in brackets; "shortest" is the
+robust form with ``attitude_branch: shortest``, as before round 2; on the
+held-out seeds it was measured after the freeze, as a baseline):
+
+| seeds | role | loop | shortest | limit_aware (now) | t_c now (s) | literal |
+|---|---|---|---|---|---|---|
+| 10/20 | tuning | kinematic | 19/20 [8] | **19/20** [8] | 6.3-10.8 | 1/20 |
+| 10/20 | tuning | full diagram | 19/20 [8] | **19/20** [8] | 6.3-9.9 | 0/20 |
+| 110/120 | tuning | kinematic | 15/20 [6, 7, 11, 12, 15] | **18/20** [11, 12] | 6.3-11.8 | 0/20 |
+| 110/120 | tuning | full diagram | 15/20 (same five) | **18/20** [11, 12] | 6.3-11.8 | - |
+| 210/220 | held out | kinematic | 18/20 [6, 14] | **19/20** [6] | 7.1-10.5 | 0/20 |
+| 210/220 | held out | full diagram | - | **19/20** [6] | 7.1-10.6 | - |
+| 310/320 | held out | kinematic | 15/20 [3,6,15,16,18] | **16/20** [3,6,15,18] | 6.9-10.0 | 0/20 |
+| 310/320 | held out | full diagram | - | **16/20** (same four) | 6.9-10.0 | - |
+
+**The issue's bar (19 of 20) is met on one held-out family (210/220) and not
+on the other (310/320: 16 of 20); 35 of 40 held out together.** The branch
+converts one failure per held-out family (210/220 case 14, 310/320 case 16)
+and breaks none that converged. The literal form (the paper's eqs. 1-14, with
+none of the robust form's additions) converges 0 of 40 held out.
 """
 
 import os
@@ -89,13 +124,15 @@ HORIZON_S = 15.0
 HOLD_S = 2.0
 CHUNK_S = 0.25
 LOG_PERIOD_S = 0.01
-#: (target seed, start seed): looked at while designing the fix.
-TUNING_SEEDS = (10, 20)
-#: (target seed, start seed): never run before the fix was frozen; asserted on.
-HELD_OUT_SEEDS = (110, 120)
+#: (target seed, start seed) pairs looked at while designing the fixes: (10, 20) for
+#: the two additions, (110, 120) (held out then) for the attitude branch.
+TUNING_SEEDS = ((10, 20), (110, 120))
+#: (target seed, start seed) pairs chosen before the attitude branch was designed and
+#: never run until it was frozen; what the assertions use.
+HELD_OUT_SEEDS = ((210, 220), (310, 320))
 
 
-def family(seed_targets: int = TUNING_SEEDS[0], seed_starts: int = TUNING_SEEDS[1]):
+def family(seed_targets: int = 10, seed_starts: int = 20):
     """``[(q_start, target pose)]``: 20 random starts and FK targets, seeded."""
     plant = make_controller_plant("iiwa14")
     task = make_task(plant)
@@ -114,7 +151,7 @@ def _scenario(q0, x_target, form: str):
         # The paper's eqs. 1-14 as printed: none of the robust form's additions.
         text = (
             "{planner: {form: literal, integral_anti_windup: false,"
-            " joint_centering_speed_rad_s: 0}}"
+            " joint_centering_speed_rad_s: 0, attitude_branch: shortest}}"
         )
     else:
         text = f"{{planner: {{form: {form}}}}}"
@@ -209,7 +246,7 @@ def _report(name, times):
 def test_family_is_well_inside_limits_and_varied():
     plant = make_controller_plant("iiwa14")
     hi = plant.GetPositionUpperLimits()
-    for seeds in (TUNING_SEEDS, HELD_OUT_SEEDS):
+    for seeds in TUNING_SEEDS + HELD_OUT_SEEDS:
         cases = family(*seeds)
         assert len(cases) == NUM
         for q0, x in cases:
@@ -218,44 +255,59 @@ def test_family_is_well_inside_limits_and_varied():
         # Targets spread over the workspace (not all near one pose): > 0.3 m apart on average.
         p = np.array([x[:3] for _, x in cases])
         assert np.mean(np.linalg.norm(p - p.mean(axis=0), axis=1)) > 0.3
-    # The held-out family is a different one.
-    assert not np.allclose(family(*TUNING_SEEDS)[0][0], family(*HELD_OUT_SEEDS)[0][0])
+    # The four families are different ones.
+    firsts = [family(*seeds)[0][0] for seeds in TUNING_SEEDS + HELD_OUT_SEEDS]
+    for i in range(len(firsts)):
+        for j in range(i):
+            assert not np.allclose(firsts[i], firsts[j])
 
 
-#: Held-out robust-form count measured when the fix was frozen (kinematic loop; the full
-#: diagram gives the same count): the regression floor. The issue's bar is 19.
-HELD_OUT_MEASURED = 15
+#: Robust-form counts of the held-out families measured when the attitude branch was
+#: frozen (kinematic loop): the regression floors. The issue's bar is 19 of 20.
+HELD_OUT_MEASURED = {(210, 220): 19, (310, 320): 16}
+#: The tuning families' counts (kinematic loop), asserted in the slow test.
+TUNING_MEASURED = {(10, 20): 19, (110, 120): 18}
 
 
 def test_held_out_poses_converge_within_15_s(record_property):
-    """The held-out family (kinematic loop), the literal form beside it.
+    """The two held-out families (kinematic loop), the literal form beside them.
 
-    **The issue's bar (19 of 20) is met on the tuning seeds, not on the held-out
-    ones** (15 of 20, see the module docstring), so this asserts the measured 15 as
-    a regression floor. The literal form's count is recorded (``record_property``,
-    and printed), not asserted: it is the paper's method as printed, whose null-space
-    drift and throttled loop are known (README).
+    **The issue's bar (19 of 20) is met on one held-out family (210/220: 19 of 20)
+    and not on the other (310/320: 16 of 20)**, 35 of 40 together (see the module
+    docstring); this asserts the measured counts as regression floors. The literal
+    form's counts are recorded (``record_property``, and printed), not asserted: it
+    is the paper's method as printed, whose null-space drift and throttled loop are
+    known (README).
     """
-    cases = family(*HELD_OUT_SEEDS)
-    robust = [kinematic_converge_time(q0, x, "robust") for q0, x in cases]
-    literal = [kinematic_converge_time(q0, x, "literal") for q0, x in cases]
-    n_robust = _report("held out, kinematic loop, robust form", robust)
-    n_literal = _report("held out, kinematic loop, literal form", literal)
-    record_property("spatial_family_robust_converged", n_robust)
-    record_property("spatial_family_literal_converged", n_literal)
-    assert n_robust >= HELD_OUT_MEASURED, robust
+    total = 0
+    for seeds in HELD_OUT_SEEDS:
+        cases = family(*seeds)
+        robust = [kinematic_converge_time(q0, x, "robust") for q0, x in cases]
+        literal = [kinematic_converge_time(q0, x, "literal") for q0, x in cases]
+        name = f"held out {seeds[0]}/{seeds[1]}, kinematic loop"
+        n_robust = _report(f"{name}, robust form", robust)
+        n_literal = _report(f"{name}, literal form", literal)
+        record_property(f"spatial_family_{seeds[0]}_robust_converged", n_robust)
+        record_property(f"spatial_family_{seeds[0]}_literal_converged", n_literal)
+        assert n_robust >= HELD_OUT_MEASURED[seeds], (seeds, robust)
+        total += n_robust
+    record_property("spatial_family_held_out_robust_converged", total)
 
 
 @pytest.mark.skipif(
-    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 7 min)"
+    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 5 min)"
 )
-def test_tuning_family_meets_19_of_20_and_full_diagram_held_out():
-    """The tuning family meets the issue's bar (kinematic loop), and the held-out family
-    through the full diagram (PD-driven simulated arm) gives the kinematic loop's count."""
-    tuning = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*TUNING_SEEDS)]
-    assert _report("tuning, kinematic loop, robust form", tuning) >= 19, tuning
-    held = [converge_time(q0, x, "robust") for q0, x in family(*HELD_OUT_SEEDS)]
-    assert _report("held out, full diagram, robust form", held) >= HELD_OUT_MEASURED, held
+def test_tuning_families_and_full_diagram_held_out():
+    """The tuning families' counts (kinematic loop), and a held-out family through the
+    full diagram (PD-driven simulated arm) at least at the kinematic loop's count."""
+    for seeds in TUNING_SEEDS:
+        times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
+        n = _report(f"tuning {seeds[0]}/{seeds[1]}, kinematic loop, robust form", times)
+        assert n >= TUNING_MEASURED[seeds], (seeds, times)
+    seeds = HELD_OUT_SEEDS[0]
+    held = [converge_time(q0, x, "robust") for q0, x in family(*seeds)]
+    name = f"held out {seeds[0]}/{seeds[1]}, full diagram, robust form"
+    assert _report(name, held) >= HELD_OUT_MEASURED[seeds], held
 
 
 def test_iiwa_static_converges():
@@ -263,7 +315,8 @@ def test_iiwa_static_converges():
 
     (Measured with the two additions: 7.0 s, 0.041 mm, 1.4e-4 rad, 0.089 rad of
     null-space drift, the centering moving the redundant joint after arrival;
-    without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad.)
+    without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. The limit-aware attitude
+    branch never switches here: the same 7.04 s and 0.0888 rad with it on.)
     """
     from stap_drake.simulate import run_scenario
 
