@@ -29,8 +29,16 @@ from numba.core import caching
 
 _PACKAGE = Path(__file__).resolve().parent
 
-#: The modules (relative to the package) whose compiled functions call one another.
-COMPILED_MODULES = ("jit.py", "kernel.py", "period.py", "clearance.py", "task/chain.py")
+#: The modules (relative to the package) whose compiled functions call one another, and
+#: ``task/spatial.py``, whose attitude-branch constants ``period.py`` compiles in.
+COMPILED_MODULES = (
+    "jit.py",
+    "kernel.py",
+    "period.py",
+    "clearance.py",
+    "task/chain.py",
+    "task/spatial.py",
+)
 
 
 def sources_digest(paths) -> str:
