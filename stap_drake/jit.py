@@ -12,16 +12,19 @@ was written before the change (an editable install that was pulled, a notebook
 kernel, a developer's tree; a fresh CI clone has no cache and never shows it).
 
 :func:`njit` here is ``numba.njit`` whose ``cache=True`` keys every cached
-function by its own file as numba does **and** by a digest of all the
-package's compiled modules (:data:`COMPILED_MODULES`): any change to any of
-them recompiles everything once (~40 s), and a cache is never used with
-sources it was not built from. ``tests/test_jit.py`` shows numba's plain cache
-going stale across modules and this one not.
+function by its own file as numba does **and** by a digest of the package's
+compiled modules (:data:`COMPILED_MODULES`) and every package module they
+import (:func:`import_closure`: numba also compiles the module-level values
+it reads into the code): any change to any of them recompiles everything once
+(~40 s), and a cache is never used with sources it was not built from.
+``tests/test_jit.py`` shows numba's plain cache going stale across modules and
+this one not.
 """
 
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 import numba
@@ -29,16 +32,9 @@ from numba.core import caching
 
 _PACKAGE = Path(__file__).resolve().parent
 
-#: The modules (relative to the package) whose compiled functions call one another, and
-#: ``task/spatial.py``, whose attitude-branch constants ``period.py`` compiles in.
-COMPILED_MODULES = (
-    "jit.py",
-    "kernel.py",
-    "period.py",
-    "clearance.py",
-    "task/chain.py",
-    "task/spatial.py",
-)
+#: The modules (relative to the package) that define compiled functions; the
+#: cache is keyed by them and by every package module they import.
+COMPILED_MODULES = ("jit.py", "kernel.py", "period.py", "clearance.py", "task/chain.py")
 
 
 def sources_digest(paths) -> str:
@@ -51,8 +47,61 @@ def sources_digest(paths) -> str:
     return h.hexdigest()
 
 
+def _package_file(module: str) -> Path | None:
+    """The file of ``stap_drake.a.b`` in this package (module or package), or None."""
+    parts = module.split(".")
+    if parts[0] != "stap_drake":
+        return None
+    base = _PACKAGE.joinpath(*parts[1:])
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+#: ``from stap_drake.x import a, b`` (names possibly in parentheses over several
+#: lines) or ``import stap_drake.x``, at any indentation.
+_IMPORT = re.compile(
+    r"^[ \t]*(?:from[ \t]+(?P<module>stap_drake[\w.]*)[ \t]+import[ \t]+"
+    r"(?P<names>\([^)]*\)|[^\n#]+)|import[ \t]+(?P<plain>stap_drake[\w.]*))",
+    re.MULTILINE,
+)
+
+
+def import_closure(roots) -> list[Path]:
+    """``roots`` and every package module they import, directly or not (sorted).
+
+    numba compiles a module-level value a compiled function reads (a flag, a
+    gain index, a margin) into the machine code, so the cache must change when
+    any module such a value comes from changes: ``kernel.py`` reads
+    :mod:`stap_drake.core` and :mod:`stap_drake.laws`, ``period.py`` reads
+    :mod:`stap_drake.task.spatial`. Following the imports (``from stap_drake.x
+    import ...``, ``from stap_drake import x``, ``import stap_drake.x``, at any
+    indentation) finds them without a list to keep up to date.
+    """
+    seen: set[Path] = set()
+    todo = [Path(r) for r in roots]
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for match in _IMPORT.finditer(path.read_text()):
+            module, names, plain = match.group("module"), match.group("names"), match.group("plain")
+            modules = [plain] if plain else [module]
+            if names:
+                modules += [
+                    f"{module}.{n.split()[0]}" for n in names.strip("()").split(",") if n.strip()
+                ]
+            for name in modules:
+                found = _package_file(name)
+                if found is not None and found not in seen:
+                    todo.append(found)
+    return sorted(seen)
+
+
 #: The digest every cached function of the package is keyed by.
-PACKAGE_DIGEST = sources_digest(_PACKAGE / name for name in COMPILED_MODULES)
+PACKAGE_DIGEST = sources_digest(import_closure(_PACKAGE / name for name in COMPILED_MODULES))
 
 
 def _stamped_cache_class(digest: str):
