@@ -52,7 +52,7 @@ round, has joint 7 inside its range. Fix: ``planner.attitude_branch:
 limit_aware`` (:mod:`stap_drake.task.spatial` has the derivation): the long
 rotation vector ``-(2 pi - theta) k`` where the DLS prediction of the short
 one's end point leaves the limits by > 0.1 rad and the long one's stays
-inside, latched (a stateless choice slid on its switching surface: 16-140
+inside, latched (a stateless choice slid on its switching surface: 8-142
 switches a run) until the long branch has become the short one (past pi) or
 its end point leaves the limits. Measured on ``(110, 120)``: 6, 7 and 15
 converge (2-6 latch switches a run, at most 3 on/off cycles); 11 and 12 still

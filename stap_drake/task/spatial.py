@@ -38,7 +38,7 @@ the limits by more than ``BRANCH_MARGIN_RAD`` and the long one's stays
 inside them (``v_s > m`` and ``v_l = 0``), and then *latches* the long
 branch's axis ``k_L = -k``: a stateless choice slides on its switching
 surface (following ``e_l`` pushes ``v_l`` up to 0, following ``e_s`` pushes
-it down again; measured: 16 to 140 switches per run). The latch lets go when
+it down again; measured on tuning runs: 8 to 142 switches a run). The latch lets go when
 
 - the long branch has become the short one: following ``e_l`` the short
   angle ``theta`` grows to pi, where the rotation vector's axis flips to
