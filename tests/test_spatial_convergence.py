@@ -93,11 +93,19 @@ held-out seeds it was measured after the freeze, as a baseline):
 | 210/220 | held out | full diagram | - | **19/20** [6] | 7.1-10.6 | - |
 | 310/320 | held out | kinematic | 15/20 [3,6,15,16,18] | **16/20** [3,6,15,18] | 6.9-10.0 | 0/20 |
 | 310/320 | held out | full diagram | - | **16/20** (same four) | 6.9-10.0 | - |
+| 410/420 | held out, late | kinematic | 19/20 [8] | **19/20** [8] | 6.6-14.3 | - |
+| 510/520 | held out, late | kinematic | 18/20 [4, 11] | **18/20** [4, 8] | 6.7-10.4 | - |
 
 **The issue's bar (19 of 20) is met on one held-out family (210/220) and not
 on the other (310/320: 16 of 20); 35 of 40 held out together.** The branch
-converts one failure per held-out family (210/220 case 14, 310/320 case 16)
-and breaks none that converged. The literal form (the paper's eqs. 1-14, with
+converts one failure in each (210/220 case 14, 310/320 case 16) and breaks
+none there. "Held out, late": two more pairs chosen and first run after the
+test was landed (kinematic loop only, not asserted): 19 and 18 of 20, as
+without the branch; on 510/520 it converts case 11 but **breaks case 8**
+(shortest: 8.4 s; limit-aware: 16 latch switches, 8 on/off cycles as the long
+branch's predicted end point crosses the 0.1 rad release band, and it ends
+with joint 7 at its limit and 0.29 rad left). All six never-tuned families
+together: 72 of 80 with the branch, 70 of 80 without. The literal form (the paper's eqs. 1-14, with
 none of the robust form's additions) converges 0 of 40 held out.
 """
 
