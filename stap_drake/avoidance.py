@@ -670,6 +670,7 @@ class Avoidance:
                 r.priority,
                 self._p.passing_max_speed_rad_s,
                 weights,
+                self._p.passing_escape == "trust_region",
             )
             return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
         v = core.avoidance_velocity(

@@ -59,7 +59,8 @@ F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
-NUM_FLAGS = 10
+F_ESCAPE_TRUST_REGION = 10  # passing form: the escape's bounded step is a trust-region step
+NUM_FLAGS = 11
 
 DAMPING_CODES = {"constant": 0, "variable": 1}
 
@@ -79,6 +80,14 @@ AVOID_PASSING = 3
 #: damped by this fraction of the task Jacobian's RMS singular value (weighted), so
 #: that a task nearly out of reach there does not ask for unbounded joint speed.
 ESCAPE_NULL_DAMPING = 0.05
+#: Passing form, trust-region escape: bisection steps on ``log mu`` (each halves the
+#: bracket; 60 leave it below round-off for any bracket the solve builds).
+TRUST_REGION_STEPS = 60
+#: The trust-region bracket's lower end, relative to the DLS damping (or, without damping,
+#: to 1e-9 of the mean squared singular value): ``v(mu_min)`` is the unbounded step.
+TRUST_REGION_MU_MIN = 1e-6
+#: Passing form: the escape's bounded step (``PlannerParams.passing_escape``).
+PASSING_ESCAPES = ("trust_region", "scaled")
 
 
 def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, row_scale=None):
@@ -127,6 +136,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
+    flags[F_ESCAPE_TRUST_REGION] = params.passing_escape == "trust_region"
     return gains, flags
 
 
@@ -162,7 +172,77 @@ def avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed) 
     return v
 
 
-def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=None):
+def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
+    """The bounded escape step that comes closest to ``A v = x`` (Levenberg-Marquardt).
+
+    The unbounded step is the DLS solution ``v_0 = P A*_W x`` (``P = post``, the
+    identity if None); the scaled form bounds it afterwards,
+    ``b(v_0) = v_0 t / |v_0|`` with ``t = max_speed tanh(|v_0| / max_speed)``.
+    For an ill-conditioned ``A`` (two close points: four rows in the task's
+    five-dimensional null space) ``v_0`` lies almost along the weak singular
+    directions, and scaled down it moves the points by a small fraction of ``x``.
+    The trust-region step keeps the norm ``t`` and chooses the direction:
+
+        ``v(mu) = P W^-1 A^T (A W^-1 A^T + (lambda^2 + mu) I)^-1 x``,  ``|v(mu)| = t``,
+
+    the minimiser of ``|A y - x|^2 + (lambda^2 + mu) |y|_W^2`` mapped by ``P``, which
+    for ``P = I``, ``W = I`` is the step of norm ``t`` that minimises
+    ``|A v - x|`` (Levenberg-Marquardt; More 1978). With ``mu`` large it turns into the
+    Jacobian-transpose step ``A^T x / mu``: each row gets a share of its demand that
+    grows with that row's strength, so weak directions no longer take the bound.
+    ``mu`` is found by bisection on ``log mu`` (``TRUST_REGION_STEPS`` steps) between
+    ``mu_min = TRUST_REGION_MU_MIN lambda^2`` (``v(mu_min)`` is ``v_0`` to round-off; if
+    it is within the bound already, it is scaled to ``t``) and a bracket end found by
+    factors of ten from the mean squared singular value of ``A W^-1/2``.
+
+    Args:
+        A: M x s rows (task length units per rad).
+        x: M demands.
+        lambda_sq: the DLS damping ``lambda^2`` of the unbounded step.
+        max_speed: the bound on ``|v|`` (rad/s).
+        weights: joint-limit weights (diagonal of ``W``), or None.
+        post: s x s map applied to the solution (the task's null-space projector), or None.
+
+    Returns:
+        ``v`` (s), ``|v| = max_speed tanh(|v_0| / max_speed)``.
+    """
+    A = np.asarray(A, dtype=float)
+
+    def solve(mu):
+        y = laws.dls_inverse(A, lambda_sq + mu, weights) @ x
+        return y if post is None else post @ y
+
+    v = solve(0.0)
+    n0 = float(np.linalg.norm(v))
+    if n0 <= 1e-12:
+        return v
+    t = max_speed * np.tanh(n0 / max_speed)
+    winv = np.ones(A.shape[1]) if weights is None else 1.0 / np.asarray(weights, dtype=float)
+    scale = float(np.sum(A * A * winv)) / A.shape[0]
+    if not scale > 0.0:
+        return v * (t / n0)
+    lo = TRUST_REGION_MU_MIN * max(lambda_sq, 1e-9 * scale)
+    v = solve(lo)
+    n = float(np.linalg.norm(v))
+    if n <= t:
+        return v * (t / n) if n > 1e-12 else v
+    hi = scale
+    for _ in range(40):
+        if float(np.linalg.norm(solve(hi))) <= t:
+            break
+        hi *= 10.0
+    for _ in range(TRUST_REGION_STEPS):
+        mid = np.sqrt(lo * hi)
+        if float(np.linalg.norm(solve(mid))) > t:
+            lo = mid
+        else:
+            hi = mid
+    return solve(np.sqrt(lo * hi))
+
+
+def passing_velocity(
+    J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=None, trust_region=False
+):
     """Avoidance velocity and priority of the passing form.
 
     ``v_N = N (J_obs N)*_DLS xdot_obs`` is the escape inside the task's null
@@ -171,7 +251,9 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
     measures how
     much task and escape conflict: the priority is ``gamma c`` and, where
     ``c > 0``, ``v = v_N + J_obs*_DLS (xdot_obs - J_obs v_N)``. ``||v||`` is
-    bounded smoothly as in the robust form.
+    bounded smoothly as in the robust form. With ``trust_region`` both bounded
+    steps are :func:`trust_region_step` (the step of the bounded norm that comes
+    closest to the escape) instead of the DLS solution scaled down.
 
     Args:
         J_obs, xdot_obs, lambda_sq: as for :func:`avoidance_velocity`.
@@ -180,6 +262,7 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
         max_speed: smooth bound on ``||v||`` (rad/s).
         weights: joint-limit weights of the DLS inverses (None: unweighted), so
             the escape does not wind the chain into its joint limits.
+        trust_region: trust-region steps (``passing_escape: trust_region``).
 
     Returns:
         ``(v, priority, urgency)``.
@@ -196,16 +279,21 @@ def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=No
     if not J_obs.shape[0]:
         return np.zeros(s), 0.0, 0.0
     JN = J_obs @ N
-    v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed)
+    if trust_region:
+        v = trust_region_step(JN, xdot_obs, lambda_sq, max_speed, weights, post=N)
+    else:
+        v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed)
     # What the null space delivers within the speed bound.
     achieved = J_obs @ v
     denom = float(xdot_obs @ xdot_obs)
     c = min(max(1.0 - float(achieved @ xdot_obs) / denom, 0.0), 1.0) if denom > 0 else 0.0
     priority = gamma * c
     if priority > 0.0:
-        v = _bounded(
-            v + laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved), max_speed
-        )
+        if trust_region:
+            rest = trust_region_step(J_obs, xdot_obs - achieved, lambda_sq, max_speed, weights)
+        else:
+            rest = laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved)
+        v = _bounded(v + rest, max_speed)
     return v, priority, urgency
 
 
@@ -388,7 +476,14 @@ def plan_core(
     if flags[F_AVOIDANCE] == AVOID_PASSING:
         N = np.eye(q.shape[0]) - J_star @ Js
         v, gamma, urgency = passing_velocity(
-            J_obs, xdot_obs, lambda_sq, N, gamma, gains[G_AVOID_SPEED], weights
+            J_obs,
+            xdot_obs,
+            lambda_sq,
+            N,
+            gamma,
+            gains[G_AVOID_SPEED],
+            weights,
+            bool(flags[F_ESCAPE_TRUST_REGION]),
         )
     else:
         v = avoidance_velocity(

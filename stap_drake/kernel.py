@@ -31,6 +31,7 @@ from stap_drake.core import (
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPING,
+    F_ESCAPE_TRUST_REGION,
     F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
     F_JOINT_LIMIT_WEIGHTING,
@@ -55,6 +56,8 @@ from stap_drake.core import (
     G_ROW_SCALE,
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
+    TRUST_REGION_MU_MIN,
+    TRUST_REGION_STEPS,
 )
 from stap_drake.jit import njit
 from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
@@ -249,7 +252,58 @@ def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed)
 
 
 @njit(cache=True)
-def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed):
+def _solve_mapped(A, lam, winv, x, P, out):
+    """``out = P A*(lam) x`` (``lam`` the per-row damping); returns ``|out|``."""
+    s = A.shape[1]
+    y = _dls_apply(A, lam, winv, x)
+    for j in range(s):
+        acc = 0.0
+        for k in range(s):
+            acc += P[j, k] * y[k]
+        out[j] = acc
+    return _norm(out)
+
+
+@njit(cache=True)
+def _trust_region_step(A, x, lambda_sq, winv, max_speed, P):
+    """Mirror of :func:`stap_drake.core.trust_region_step` (``post = P``)."""
+    m, s = A.shape
+    v = np.empty(s)
+    lam = np.full(m, lambda_sq)
+    n0 = _solve_mapped(A, lam, winv, x, P, v)
+    if n0 <= 1e-12:
+        return v
+    t = max_speed * math.tanh(n0 / max_speed)
+    scale = 0.0
+    for i in range(m):
+        for j in range(s):
+            scale += A[i, j] * A[i, j] * winv[j]
+    scale /= m
+    if not scale > 0.0:
+        return v * (t / n0)
+    lo = TRUST_REGION_MU_MIN * max(lambda_sq, 1e-9 * scale)
+    n = _solve_mapped(A, lam + lo, winv, x, P, v)
+    if n <= t:
+        return v * (t / n) if n > 1e-12 else v
+    hi = scale
+    for _ in range(40):
+        if _solve_mapped(A, lam + hi, winv, x, P, v) <= t:
+            break
+        hi *= 10.0
+    for _ in range(TRUST_REGION_STEPS):
+        mid = math.sqrt(lo * hi)
+        if _solve_mapped(A, lam + mid, winv, x, P, v) > t:
+            lo = mid
+        else:
+            hi = mid
+    _solve_mapped(A, lam + math.sqrt(lo * hi), winv, x, P, v)
+    return v
+
+
+@njit(cache=True)
+def _passing_velocity(
+    J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed, trust_region
+):
     """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here."""
     m, s = J_obs.shape
     v = np.zeros(s)
@@ -271,15 +325,18 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamm
                 acc += J_obs[i, j] * N[j, k]
             JN[i, k] = acc
     lam = np.full(m, lambda_sq)
-    y = _dls_apply(JN, lam, winv, xdot_obs)
-    for j in range(s):
-        acc = 0.0
-        for k in range(s):
-            acc += N[j, k] * y[k]
-        v[j] = acc
-    nv = _norm(v)
-    if nv > 1e-12:
-        v *= max_speed * math.tanh(nv / max_speed) / nv
+    if trust_region:
+        v = _trust_region_step(JN, xdot_obs, lambda_sq, winv, max_speed, N)
+    else:
+        y = _dls_apply(JN, lam, winv, xdot_obs)
+        for j in range(s):
+            acc = 0.0
+            for k in range(s):
+                acc += N[j, k] * y[k]
+            v[j] = acc
+        nv = _norm(v)
+        if nv > 1e-12:
+            v *= max_speed * math.tanh(nv / max_speed) / nv
     achieved = np.zeros(m)
     dot, denom = 0.0, 0.0
     for i in range(m):
@@ -292,7 +349,12 @@ def _passing_velocity(J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamm
     c = _clip(1.0 - dot / denom, 0.0, 1.0) if denom > 0.0 else 0.0
     priority = gamma * c
     if priority > 0.0:
-        v += _dls_apply(J_obs, lam, winv, xdot_obs - achieved)
+        if trust_region:
+            v += _trust_region_step(
+                J_obs, xdot_obs - achieved, lambda_sq, winv, max_speed, np.eye(s)
+            )
+        else:
+            v += _dls_apply(J_obs, lam, winv, xdot_obs - achieved)
         nv = _norm(v)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
@@ -387,7 +449,15 @@ def plan_core_into(
     urgency = 0.0
     if flags[F_AVOIDANCE] == AVOID_PASSING:
         v, gamma, urgency = _passing_velocity(
-            J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, gains[G_AVOID_SPEED]
+            J_obs,
+            xdot_obs,
+            lambda_sq,
+            Js,
+            task_lambda_sq,
+            winv,
+            gamma,
+            gains[G_AVOID_SPEED],
+            flags[F_ESCAPE_TRUST_REGION] != 0,
         )
     else:
         v = _avoidance_velocity(

@@ -176,6 +176,11 @@ class PlannerParams:
     #: in the escape's null space the escape has fewer joints to move the close point
     #: with, and 1.5 rad/s let the fastest tuning obstacles (0.18-0.2 m/s) through.
     passing_max_speed_rad_s: float = 3.0
+    #: Passing form: the escape's bounded step. "trust_region" (round 4): the step of norm
+    #: ``tanh``-bounded by ``passing_max_speed_rad_s`` that comes closest to the escape
+    #: (Levenberg-Marquardt, ``core.trust_region_step``); "scaled" (round 3): the DLS
+    #: solution scaled down to that norm (docs/AVOIDANCE.md, round 4).
+    passing_escape: str = "trust_region"
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

@@ -671,6 +671,13 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
             f"planner.attitude_branch: {p.attitude_branch!r} is not one of"
             f" {', '.join(ATTITUDE_BRANCHES)}"
         )
+    from stap_drake.core import PASSING_ESCAPES
+
+    if p.passing_escape not in PASSING_ESCAPES:
+        raise ScenarioError(
+            f"planner.passing_escape: {p.passing_escape!r} is not one of "
+            f"{', '.join(PASSING_ESCAPES)}"
+        )
     from stap_drake.planner import BACKENDS
 
     if p.backend not in BACKENDS:

@@ -116,3 +116,82 @@ def test_family_has_no_pocket_starts():
         for o in s.obstacles:
             start, velocity = np.asarray(o.motion.start), np.asarray(o.motion.velocity)
             assert _ray_crossings(chain, start[:2], velocity[:2]) % 2 == 0
+
+
+# ------------------------------------------------------- trust-region escape (round 4)
+def _two_close_points(seed):
+    """Rows of two close points in the task's null space: four rows, one weak direction
+    (singular values 400, 250, 120 and 2 mm/rad), and a demand near contact (mm/s)."""
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    V, _ = np.linalg.qr(rng.normal(size=(7, 4)))
+    sv = np.array([400.0, 250.0, 120.0, 2.0])
+    return rng, U @ np.diag(sv) @ V.T, rng.normal(0, 3000.0, 4), U, sv, V
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_trust_region_step_is_the_closest_step_within_the_bound(seed):
+    rng, A, x, U, sv, V = _two_close_points(seed)
+    lam, vmax = 0.01, 3.0
+    v = core.trust_region_step(A, x, lam, vmax)
+    v0 = laws.dls_inverse(A, lam) @ x
+    t = vmax * np.tanh(np.linalg.norm(v0) / vmax)
+    # Its norm is the bounded one (bisection to round-off: 1e-12 relative).
+    assert abs(np.linalg.norm(v) - t) <= 1e-12 * t
+    # It is a Levenberg-Marquardt step: V diag(sv / (sv^2 + m)) U^T x, one m > lambda^2
+    # for every singular direction (1e-6: the bisection's and the SVD's round-off).
+    y = V.T @ v
+    assert np.linalg.norm(v - V @ y) <= 1e-9 * t
+    m = sv * (U.T @ x) / y - sv**2
+    assert np.allclose(m, m[0], rtol=1e-6) and m[0] > lam
+    # No step of that norm comes closer to the demand: not round 3's scaled step ...
+    scaled = v0 * (t / np.linalg.norm(v0))
+    best = np.linalg.norm(A @ v - x)
+    assert best < np.linalg.norm(A @ scaled - x)
+    # ... nor random ones (the minimiser on the sphere |v| = t; 1e-9 relative slack).
+    for _ in range(200):
+        w = rng.normal(size=7)
+        assert np.linalg.norm(A @ (w * (t / np.linalg.norm(w))) - x) >= best * (1 - 1e-9)
+    # What it is for: the close points move along the demand 5x faster or more
+    # (measured 9-65x on these draws): the scaled step spends the bound on the weak
+    # direction.
+    along = lambda step: float((A @ step) @ x) / np.linalg.norm(x)  # noqa: E731
+    assert along(v) >= 5.0 * along(scaled), (along(v), along(scaled))
+
+
+def test_trust_region_step_within_the_bound_is_the_dls_step():
+    # A demand far inside the bound: mu ~ 0, the step is the DLS solution up to the
+    # tanh bound's own shrinkage (|v0| tanh(|v0| / vmax) vmax / |v0|, 1e-4 here).
+    _, A, x, *_ = _two_close_points(0)
+    x = x * 1e-5
+    v0 = laws.dls_inverse(A, 0.01) @ x
+    v = core.trust_region_step(A, x, 0.01, 3.0)
+    assert np.linalg.norm(v - v0) <= 2e-4 * np.linalg.norm(v0)
+
+
+def _tuning_crossing(escape):
+    """Tuning crossing seed 400 #1, two obstacles at 0.158 m/s (docs/AVOIDANCE.md,
+    round 4), run until both obstacles have left (no recovery phase)."""
+    import dataclasses
+
+    from stap_drake.crossings import run_crossings
+    from stap_drake.scenario import override_scenario
+
+    s = make_crossings(2, seed=400, speed_range=(0.03, 0.2), obstacles=2)[1]
+    s = override_scenario(
+        s, f"{{planner: {{avoidance_form: passing, passing_escape: {escape}}}}}", where="test"
+    )
+    s = dataclasses.replace(s, duration_s=s.duration_s - 3.0)
+    return run_crossings([s], log_period_s=0.005)[0]
+
+
+def test_two_obstacles_pass_with_the_trust_region_escape():
+    # Measured: 31.9 mm clearance with the trust region; 2 mm is the issue's floor.
+    row = _tuning_crossing("trust_region")
+    assert not row["collided"] and row["min_clearance_m"] >= 2e-3, row["min_clearance_m"]
+
+
+def test_the_same_crossing_collides_with_the_scaled_escape():
+    # The counter-check with the feature off (round 3's escape): -22 mm measured.
+    row = _tuning_crossing("scaled")
+    assert row["collided"], row["min_clearance_m"]
