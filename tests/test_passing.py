@@ -65,6 +65,7 @@ def _core_args(seed, gamma):
     from stap_drake.planner import PlannerParams
 
     p = PlannerParams(avoidance_form="passing", lambda_sq=3.0)
+    assert p.passing_escape == "trust_region"
     gains, flags = core.pack_params(p, p.resolved(), core.AVOID_PASSING, 2)
     return args + (gains, flags), p
 
@@ -79,7 +80,14 @@ def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     W = laws.joint_limit_weights(q, args[9], args[10])
     J_star = laws.dls_inverse(Js, p.lambda_sq, W)
     _, prio, urgency = core.passing_velocity(
-        J_obs, args[14], p.lambda_sq, np.eye(7) - J_star @ Js, 1.0, p.passing_max_speed_rad_s, W
+        J_obs,
+        args[14],
+        p.lambda_sq,
+        np.eye(7) - J_star @ Js,
+        1.0,
+        p.passing_max_speed_rad_s,
+        W,
+        True,  # the trust-region escape, the default (p.passing_escape)
     )
     assert urgency == 0.0 and prio > 0.3
     # Priority without urgency: the task's inverse blends from J* to T_o (the task
@@ -91,7 +99,14 @@ def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     args2, _ = _core_args(seed, 2.0)
     _, beta2, _, v2, *_ = core.plan_core(*args2)
     _, prio2, urgency2 = core.passing_velocity(
-        J_obs, args[14], p.lambda_sq, np.eye(7) - J_star @ Js, 2.0, p.passing_max_speed_rad_s, W
+        J_obs,
+        args[14],
+        p.lambda_sq,
+        np.eye(7) - J_star @ Js,
+        2.0,
+        p.passing_max_speed_rad_s,
+        W,
+        True,
     )
     assert urgency2 == 1.0 and prio2 == prio
     n2 = p.eta_d * (v2 - qdot)
