@@ -740,12 +740,68 @@ def bench_lcm_in_process_of_its_own(
     )
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO
-    )
+    with HostSteal() as steal:
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO
+        )
     if proc.returncode != 0:
         raise RuntimeError(f"LCM benchmark process failed: {proc.stderr.strip()[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out.update(steal.result())
+    return out
+
+
+class HostSteal:
+    """CPU time the hypervisor took from this virtual machine while the block ran.
+
+    Linux counts it in the ``steal`` column of ``/proc/stat`` (all CPUs, in
+    1/100 s): time a virtual CPU was ready to run and the host ran something
+    else. A vCPU stolen for 20 ms stalls whatever runs on it, whatever its
+    priority inside the guest. Sampled every 50 ms by a thread of this (idle)
+    harness process, beside the LCM run in its own process.
+    """
+
+    def __init__(self, period_s: float = 0.05):
+        self._period = period_s
+        self._samples: list[tuple[float, int]] = []
+        self._stop = False
+
+    @staticmethod
+    def _read() -> int | None:
+        try:
+            with open("/proc/stat") as f:
+                fields = f.readline().split()
+            return int(fields[8]) if len(fields) > 8 else None
+        except OSError:
+            return None
+
+    def _run(self):
+        while not self._stop:
+            value = self._read()
+            if value is not None:
+                self._samples.append((time.monotonic(), value))
+            time.sleep(self._period)
+
+    def __enter__(self):
+        import threading
+
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop = True
+        self._thread.join()
+
+    def result(self) -> dict:
+        if len(self._samples) < 2:
+            return {"host_steal": "not available (/proc/stat has no steal column)"}
+        (t0, s0), (t1, s1) = self._samples[0], self._samples[-1]
+        windows = [b[1] - a[1] for a, b in zip(self._samples, self._samples[1:], strict=False)]
+        return {
+            "host_steal_share": (s1 - s0) * 0.01 / max(t1 - t0, 1e-9),
+            "host_steal_max_in_50ms_ms": 10.0 * max(windows),
+        }
 
 
 _COMPILE_PROBE = """
@@ -902,6 +958,12 @@ def write_markdown(res: dict, path: Path):
                 f"both loops SCHED_FIFO {r['realtime_priority']}"
                 if r.get("granted")
                 else "normal scheduling"
+            )
+            + (
+                f"; host steal {100 * r['host_steal_share']:.0f} % of a CPU, up to "
+                f"{r['host_steal_max_in_50ms_ms']:.0f} ms in 50 ms"
+                if "host_steal_share" in r
+                else ""
             )
             + "); planner process CPU "
             f"{r.get('planner_process_cpu_per_period_us', float('nan')):.0f} µs per 1 ms period."
