@@ -252,15 +252,46 @@ def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed)
 
 
 @njit(cache=True)
+def _matvec_into(A, x, out):
+    """``out = A x`` (loops, in the order the kernel has always summed)."""
+    for j in range(A.shape[0]):
+        acc = 0.0
+        for k in range(A.shape[1]):
+            acc += A[j, k] * x[k]
+        out[j] = acc
+    return out
+
+
+@njit(cache=True)
+def _matmul(A, B):
+    """``A B`` (loops, summed in the same order as :func:`_matvec_into`)."""
+    C = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(B.shape[1]):
+            acc = 0.0
+            for j in range(A.shape[1]):
+                acc += A[i, j] * B[j, k]
+            C[i, k] = acc
+    return C
+
+
+@njit(cache=True)
+def _null_projector(J, lam, winv):
+    """``I - J* J`` with ``J*`` the weighted damped inverse (damping ``lam``), by columns:
+    ``N e_k = e_k - J* (J e_k)``."""
+    s = J.shape[1]
+    N = np.empty((s, s))
+    for k in range(s):
+        col = _dls_apply(J, lam, winv, J[:, k].copy())
+        for j in range(s):
+            N[j, k] = (1.0 if j == k else 0.0) - col[j]
+    return N
+
+
+@njit(cache=True)
 def _solve_mapped(A, lam, winv, x, P, out):
     """``out = P A*(lam) x`` (``lam`` the per-row damping); returns ``|out|``."""
-    s = A.shape[1]
-    y = _dls_apply(A, lam, winv, x)
-    for j in range(s):
-        acc = 0.0
-        for k in range(s):
-            acc += P[j, k] * y[k]
-        out[j] = acc
+    _matvec_into(P, _dls_apply(A, lam, winv, x), out)
     return _norm(out)
 
 
@@ -311,29 +342,13 @@ def _passing_velocity(
     gamma = min(gamma, 1.0)
     if m == 0:
         return v, 0.0, 0.0
-    # N column by column: N e_k = e_k - J* (Js e_k).
-    N = np.empty((s, s))
-    for k in range(s):
-        col = _dls_apply(Js, task_lambda_sq, winv, Js[:, k].copy())
-        for j in range(s):
-            N[j, k] = (1.0 if j == k else 0.0) - col[j]
-    JN = np.zeros((m, s))
-    for i in range(m):
-        for k in range(s):
-            acc = 0.0
-            for j in range(s):
-                acc += J_obs[i, j] * N[j, k]
-            JN[i, k] = acc
+    N = _null_projector(Js, task_lambda_sq, winv)
+    JN = _matmul(J_obs, N)
     lam = np.full(m, lambda_sq)
     if trust_region:
         v = _trust_region_step(JN, xdot_obs, lambda_sq, winv, max_speed, N)
     else:
-        y = _dls_apply(JN, lam, winv, xdot_obs)
-        for j in range(s):
-            acc = 0.0
-            for k in range(s):
-                acc += N[j, k] * y[k]
-            v[j] = acc
+        _matvec_into(N, _dls_apply(JN, lam, winv, xdot_obs), v)
         nv = _norm(v)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
@@ -367,31 +382,14 @@ def _escape_null_task(J_obs, Js, lambda_sq, task_lambda_sq, winv, r):
     m, s = J_obs.shape
     n = Js.shape[0]
     lam = np.full(m, lambda_sq)
-    # N_o column by column: N_o e_k = e_k - J_obs* (J_obs e_k).
-    N_o = np.empty((s, s))
-    for k in range(s):
-        col = _dls_apply(J_obs, lam, winv, J_obs[:, k].copy())
-        for j in range(s):
-            N_o[j, k] = (1.0 if j == k else 0.0) - col[j]
-    JsN = np.zeros((n, s))
-    for i in range(n):
-        for k in range(s):
-            acc = 0.0
-            for j in range(s):
-                acc += Js[i, j] * N_o[j, k]
-            JsN[i, k] = acc
+    N_o = _null_projector(J_obs, lam, winv)
+    JsN = _matmul(Js, N_o)
     tr = 0.0
     for i in range(n):
         for j in range(s):
             tr += Js[i, j] * Js[i, j] * winv[j]
     y = _dls_apply(JsN, task_lambda_sq + ESCAPE_NULL_DAMPING**2 * tr / n, winv, r)
-    out = np.zeros(s)
-    for j in range(s):
-        acc = 0.0
-        for k in range(s):
-            acc += N_o[j, k] * y[k]
-        out[j] = acc
-    return out
+    return _matvec_into(N_o, y, np.zeros(s))
 
 
 @njit(cache=True)
