@@ -63,7 +63,7 @@ from stap_drake import models  # noqa: E402
 from stap_drake import scene as scene_module  # noqa: E402
 from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
-from stap_drake.hardware.realtime import freeze_heap  # noqa: E402
+from stap_drake.hardware.realtime import fifo_allowed, freeze_heap  # noqa: E402
 from stap_drake.planner import MODE_PLANNING, OBSTACLE_STRIDE, StapPlanner  # noqa: E402
 from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
 
@@ -386,7 +386,7 @@ def hardware_replay_cost(scenario, log: dict) -> float:
     return (time.perf_counter() - t0) / float(t[-1])
 
 
-class StructureOnlyPlanner:
+def structure_only_planner(s: int, n: int, num_obstacles: int, period_s: float):
     """A LeafSystem shaped like ``StapPlanner`` that does no maths (the framework floor).
 
     Same ports, the same continuous ``[z, w]`` (2s) integrated from held rates, the
@@ -395,40 +395,35 @@ class StructureOnlyPlanner:
     closed loop costs above the arm with this in the planner's slot is what
     the design costs in Drake's framework, before any of the planner's work.
     """
+    from pydrake.systems.framework import LeafSystem
 
-    @staticmethod
-    def make(s: int, n: int, num_obstacles: int, period_s: float):
-        from pydrake.systems.framework import LeafSystem
+    class StructureOnlyPlanner(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self._inputs = [
+                self.DeclareVectorInputPort("measured_state", 2 * s),
+                self.DeclareVectorInputPort("target_pose", n),
+                self.DeclareVectorInputPort("target_velocity", n),
+                self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles),
+                self.DeclareVectorInputPort("status_valid", 1),
+            ]
+            q_d = self.DeclareDiscreteState(s)
+            qdot_d = self.DeclareDiscreteState(s)
+            self._held = self.DeclareDiscreteState(2 * s + 2)
+            self.DeclareContinuousState(2 * s)
+            self.DeclareStateOutputPort("position_command", q_d)
+            self.DeclareStateOutputPort("velocity_command", qdot_d)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
 
-        class _Floor(LeafSystem):
-            def __init__(self):
-                super().__init__()
-                self._inputs = [
-                    self.DeclareVectorInputPort("measured_state", 2 * s),
-                    self.DeclareVectorInputPort("target_pose", n),
-                    self.DeclareVectorInputPort("target_velocity", n),
-                    self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles),
-                    self.DeclareVectorInputPort("status_valid", 1),
-                ]
-                q_d = self.DeclareDiscreteState(s)
-                qdot_d = self.DeclareDiscreteState(s)
-                self._held = self.DeclareDiscreteState(2 * s + 2)
-                self.DeclareContinuousState(2 * s)
-                self.DeclareStateOutputPort("position_command", q_d)
-                self.DeclareStateOutputPort("velocity_command", qdot_d)
-                self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        def _update(self, context, state):
+            for port in self._inputs:
+                port.Eval(context)
+            state.get_mutable_discrete_state().get_mutable_value(self._held)
 
-            def _update(self, context, state):
-                for port in self._inputs:
-                    port.Eval(context)
-                state.get_mutable_discrete_state().get_mutable_value(self._held)
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            derivatives.SetFromVector(context.get_discrete_state(self._held).get_value()[: 2 * s])
 
-            def DoCalcTimeDerivatives(self, context, derivatives):
-                derivatives.SetFromVector(
-                    context.get_discrete_state(self._held).get_value()[: 2 * s]
-                )
-
-        return _Floor()
+    return StructureOnlyPlanner()
 
 
 def _thread_seconds_per_second(simulator, seconds: float) -> float:
@@ -448,7 +443,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
 
     - the simulated arm alone with constant commands (the SAP step);
     - the arm replaying the closed loop's commands (the SAP step with motion);
-    - the arm with :class:`StructureOnlyPlanner` in the planner's slot (the
+    - the arm with :func:`structure_only_planner` in the planner's slot (the
       framework cost of a Python LeafSystem with continuous ``[z, w]``, a
       periodic unrestricted update and state outputs);
     - the closed loop itself (fig8 as ``stap-drake simulate`` builds it).
@@ -489,7 +484,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
         hw = builder.AddSystem(make_hardware_interface(scenario, plant))
         n = len(scenario.target.motion.position)
         fake = builder.AddSystem(
-            StructureOnlyPlanner.make(s, n, len(scenario.obstacles), scenario.planner.period_s)
+            structure_only_planner(s, n, len(scenario.obstacles), scenario.planner.period_s)
         )
         for name, value in (
             ("target_pose", np.asarray(scenario.target.motion.position, dtype=float)),
@@ -707,20 +702,9 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
     out = {k: summary.get(k) for k in keys}
     out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
     out["realtime_priority"] = priority
-    out["granted"] = _fifo_allowed() if priority else False
+    out["granted"] = fifo_allowed() if priority else False
     out["planner_process_cpu_per_period_us"] = cpu_per_period_us
     return out
-
-
-def _fifo_allowed() -> bool:
-    try:
-        param = os.sched_getparam(0)
-        policy = os.sched_getscheduler(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-        os.sched_setscheduler(0, policy, param)
-        return True
-    except PermissionError:
-        return False
 
 
 def bench_lcm_in_process_of_its_own(

@@ -11,13 +11,7 @@ import sys
 
 import pytest
 
-from stap_drake.hardware.realtime import check_priority, realtime_scheduling
-
-
-def _fifo_allowed() -> bool:
-    """Whether this process may take SCHED_FIFO (root or CAP_SYS_NICE), probed in a child."""
-    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
-    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+from stap_drake.hardware.realtime import check_priority, fifo_allowed, realtime_scheduling
 
 
 def test_priority_zero_changes_nothing():
@@ -46,7 +40,7 @@ def test_fifo_inside_and_the_previous_policy_after():
         inside = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     after = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     assert after == before
-    if _fifo_allowed():
+    if fifo_allowed():
         assert granted and inside == (os.SCHED_FIFO, 20)
         assert log.getvalue().startswith("loop: loop under SCHED_FIFO priority 20")
     else:  # an unprivileged machine: the loop runs, and says why it is not real time
@@ -64,5 +58,5 @@ def test_arm_driver_runs_its_loop_under_the_priority():
         timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
-    expected = "SCHED_FIFO priority 10" if _fifo_allowed() else "not granted"
+    expected = "SCHED_FIFO priority 10" if fifo_allowed() else "not granted"
     assert f"arm-driver: loop under {expected}" in proc.stderr or expected in proc.stderr

@@ -69,6 +69,17 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
+def fifo_allowed() -> bool:
+    """Whether this thread may take ``SCHED_FIFO`` (tried at priority 1, then restored)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, policy, param)
+    return True
+
+
 @contextlib.contextmanager
 def realtime_scheduling(priority: int, *, who: str, log=sys.stderr):
     """Runs the body with the calling thread under ``SCHED_FIFO`` at ``priority``.
