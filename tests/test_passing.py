@@ -79,16 +79,21 @@ def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     Js, J_obs, q = args[1], args[13], args[4]
     W = laws.joint_limit_weights(q, args[9], args[10])
     J_star = laws.dls_inverse(Js, p.lambda_sq, W)
-    _, prio, urgency = core.passing_velocity(
-        J_obs,
-        args[14],
-        p.lambda_sq,
-        np.eye(7) - J_star @ Js,
-        1.0,
-        p.passing_max_speed_rad_s,
-        W,
-        True,  # the trust-region escape, the default (p.passing_escape)
-    )
+
+    def priority_and_urgency(gamma):
+        _, prio, urgency = core.passing_velocity(
+            J_obs,
+            args[14],
+            p.lambda_sq,
+            np.eye(7) - J_star @ Js,
+            gamma,
+            p.passing_max_speed_rad_s,
+            W,
+            True,  # the trust-region escape, the default (p.passing_escape)
+        )
+        return prio, urgency
+
+    prio, urgency = priority_and_urgency(1.0)
     assert urgency == 0.0 and prio > 0.3
     # Priority without urgency: the task's inverse blends from J* to T_o (the task
     # kept in the escape's null space), it is not scaled down.
@@ -98,16 +103,7 @@ def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     # Urgency 1 (gamma = 2): no T_o; the task keeps only the share 1 - priority.
     args2, _ = _core_args(seed, 2.0)
     _, beta2, _, v2, *_ = core.plan_core(*args2)
-    _, prio2, urgency2 = core.passing_velocity(
-        J_obs,
-        args[14],
-        p.lambda_sq,
-        np.eye(7) - J_star @ Js,
-        2.0,
-        p.passing_max_speed_rad_s,
-        W,
-        True,
-    )
+    prio2, urgency2 = priority_and_urgency(2.0)
     assert urgency2 == 1.0 and prio2 == prio
     n2 = p.eta_d * (v2 - qdot)
     want2 = n2 + (1 - prio2) * J_star @ (alpha - Js @ n2)
