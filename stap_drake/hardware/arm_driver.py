@@ -99,7 +99,12 @@ class ArmDriver:
     ):
         self._lcm = lcm
         self._status_channel = status_channel
-        plant, self._instance = make_driven_plant(model, time_step_s, kp, kd)
+        # Sampled output ports (Drake's default): the status reports the torque of the
+        # step just taken. Computed ports would solve SAP again at every status, and at
+        # rest with stiff gains that extra solve can fail to converge.
+        plant, self._instance = make_driven_plant(
+            model, time_step_s, kp, kd, sampled_output_ports=True
+        )
         self._plant = plant
         s = self.num_joints = plant.num_positions()
         self._lo = plant.GetPositionLowerLimits()

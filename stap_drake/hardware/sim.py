@@ -52,7 +52,9 @@ def make_driven_plant(
     The arm moves without gravity (the planar arm lies in the horizontal plane;
     a spatial arm's drivers compensate it), as the real arm's joint drivers
     present it to the planner. Both simulated arms use it: the in-diagram
-    :class:`SimHardwareInterface` and the ``arm-driver`` process.
+    :class:`SimHardwareInterface` (computed ports, below) and the ``arm-driver``
+    process (sampled ports: its status reports each step's torque, which a
+    computed port would get by solving SAP a second time).
 
     The plant's output ports are computed from its state when evaluated, not
     sampled at each step (``SetUseSampledOutputPorts(False)``): the drivers' step
