@@ -59,9 +59,12 @@ def _capsule_axis_W(model, gid, shape):
 @pytest.mark.parametrize("model_name", ["iiwa14", "planar7"])
 def test_capsule_clearance_matches_segment_geometry(model_name):
     """SceneGraph's capsule-capsule signed distance = segment distance - both radii, to
-    1e-5 m (measured up to 1.3e-6 m: FCL's GJK/EPA tolerance; far below the mm the
-    avoidance acts on), for tilted capsules placed at random around the arm,
-    separated and penetrating."""
+    1e-4 m, for tilted capsules placed at random around the arm, separated and
+    penetrating. The pair goes through FCL's iterative GJK/EPA, whose stopping point
+    depends on the CPU's floating-point path: measured up to 1.3e-6 m on the
+    development machine and 1.6e-5 m on the CI machine (same seed, same wheel). 0.1 mm
+    is 6x the worst seen and 20x below the 2 mm clearance floor the avoidance keeps;
+    a wrong radius or a wrong segment would be off by centimetres."""
     rng = np.random.default_rng(4)
     base = load_scenario(IIWA_MOVING if model_name == "iiwa14" else FIG8)
     text = (
@@ -101,7 +104,7 @@ def test_capsule_clearance_matches_segment_geometry(model_name):
             - r_o
             for g in arm_ids
         )
-        assert abs(cps[0].distance - exact) < 1e-5, (cps[0].distance, exact)
+        assert abs(cps[0].distance - exact) < 1e-4, (cps[0].distance, exact)
         # Witness points are that far apart along the normal.
         gap = cps[0].p_WA - cps[0].p_WB
         np.testing.assert_allclose(gap, cps[0].distance * cps[0].n_away_W, atol=1e-5)
