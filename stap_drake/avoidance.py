@@ -619,8 +619,9 @@ class Avoidance:
             if e is None:  # the normal points where the arm cannot move
                 e = B.T @ escape_direction(cp, row, self._P)
             speed = max(p.escape_speed_factor * np.linalg.norm(row[3:6]), p.min_escape_speed_m_s)
-            J_rows.append(J_m / unit)
-            xdot_rows.append(k_o * speed * e / unit)
+            R = escape_metric(n_hat, p.passing_normal_weight)
+            J_rows.append(R @ J_m / unit)
+            xdot_rows.append(R @ (k_o * speed * e) / unit)
             priority = max(
                 priority,
                 float(np.clip(1.0 - d_eff / (p.priority_fraction * p.d_m_m), 0.0, 1.0)) ** 2,
@@ -662,6 +663,11 @@ class Avoidance:
         r = self.rows(q, obstacles_rows, qdot)
         if self._form == "passing":
             N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
+            box = None
+            if self._p.passing_speed_bound == "box":
+                plant, arm = self._model.plant, self._model.arm
+                limits = plant.GetVelocitiesFromArray(arm, plant.GetVelocityUpperLimits())
+                box = np.minimum(self._p.passing_max_speed_rad_s, self._p.limit_fraction * limits)
             v, gamma, _ = core.passing_velocity(
                 r.J_obs,
                 r.xdot_obs,
@@ -671,6 +677,7 @@ class Avoidance:
                 self._p.passing_max_speed_rad_s,
                 weights,
                 self._p.passing_escape == "trust_region",
+                box,
             )
             return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
         v = core.avoidance_velocity(
@@ -686,6 +693,35 @@ class Avoidance:
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "passing")
+
+
+def escape_metric(n, weight) -> np.ndarray:
+    """The passing form's metric on one close point's escape rows (round 5).
+
+    The escape is the least-squares step ``min |A v - x|^2`` over the stacked
+    point rows (within the speed bound). That measures an error along the
+    contact normal ``n`` and one across it alike, but they are not alike: along
+    ``n`` the error decides whether the point approaches the obstacle, across it
+    only how fast the obstacle passes. Where a point's rows move it well in one
+    direction only (the task held, a short lever to the base) the closest step to a
+    lateral escape ``x`` can move the point *into* the obstacle (measured: 100-240
+    mm/s towards it at 55 mm on tuning crossing 612 #5, which then collided). The
+    metric ``|R (A v - x)|^2`` with
+
+        ``R = I + (weight - 1) n n^T``
+
+    costs an error along ``n`` ``weight^2`` times one across it; the planner
+    applies ``R`` to the point's rows and demand (``R A``, ``R x``), so the core's
+    solve is unchanged. ``weight = 1`` is rounds 2-4.
+
+    Args:
+        n: unit contact normal (motion-space coordinates, r).
+        weight: ``passing_normal_weight`` (>= 1).
+
+    Returns:
+        ``R`` (r x r, symmetric, eigenvalues ``weight`` along ``n`` and 1 across).
+    """
+    return np.eye(len(n)) + (float(weight) - 1.0) * np.outer(n, n)
 
 
 def passing_direction(n, u, anchors, d, d_m, min_speed=1e-3):

@@ -60,7 +60,8 @@ F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
 F_ESCAPE_TRUST_REGION = 10  # passing form: the escape's bounded step is a trust-region step
-NUM_FLAGS = 11
+F_ESCAPE_BOX = 11  # passing form: the escape is bounded per joint (the speed box), not in norm
+NUM_FLAGS = 12
 
 DAMPING_CODES = {"constant": 0, "variable": 1}
 
@@ -88,6 +89,10 @@ TRUST_REGION_STEPS = 60
 TRUST_REGION_MU_MIN = 1e-6
 #: Passing form: the escape's bounded step (``PlannerParams.passing_escape``).
 PASSING_ESCAPES = ("trust_region", "scaled")
+#: Passing form: what bounds the escape (``PlannerParams.passing_speed_bound``): ``box``
+#: (round 5) every joint's speed, ``max_j |v_j| / c_j`` with ``c_j = min(v_max, the
+#: planner's limit of joint j)``; ``ball`` (rounds 2-4) the Euclidean norm ``|v|``.
+PASSING_SPEED_BOUNDS = ("box", "ball")
 
 
 def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, row_scale=None):
@@ -137,6 +142,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
     flags[F_ESCAPE_TRUST_REGION] = params.passing_escape == "trust_region"
+    flags[F_ESCAPE_BOX] = params.passing_speed_bound == "box"
     return gains, flags
 
 
@@ -172,7 +178,20 @@ def avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed) 
     return v
 
 
-def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
+def bound_norm(v, max_speed, box=None) -> float:
+    """The norm that bounds the passing form's escape (rad/s).
+
+    ``box`` None: the Euclidean ``|v|`` (rounds 2-4). Otherwise the speed box,
+    ``max_speed max_j |v_j| / box_j``: ``bound_norm(v) <= t`` keeps every joint
+    within ``box_j t / max_speed`` (with ``box_j = max_speed`` for all ``j`` it is
+    ``max_j |v_j|``).
+    """
+    if box is None:
+        return float(np.linalg.norm(v))
+    return float(max_speed * np.max(np.abs(v) / box))
+
+
+def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None, box=None):
     """The bounded escape step that comes closest to ``A v = x`` (Levenberg-Marquardt).
 
     The unbounded step is the DLS solution ``v_0 = P A*_W x`` (``P = post``, the
@@ -195,6 +214,13 @@ def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
     it is within the bound already, it is scaled to ``t``) and a bracket end found by
     factors of ten from the mean squared singular value of ``A W^-1/2``.
 
+    With ``box`` the bound is the speed box (:func:`bound_norm`) instead of ``|v|``:
+    ``mu`` is chosen so that ``bound_norm(v(mu)) = t``, the most loaded joint at its
+    share of the box. ``|v(mu)|_box`` is continuous and tends to 0 as ``mu`` grows (it
+    need not be monotone in ``mu`` as ``|v(mu)|`` is), and the bisection keeps
+    ``|v(lo)| > t >= |v(hi)|``, so it ends on a step with the bounded norm (one of
+    them, if several ``mu`` give it).
+
     Args:
         A: M x s rows (task length units per rad).
         x: M demands.
@@ -202,18 +228,22 @@ def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
         max_speed: the bound on ``|v|`` (rad/s).
         weights: joint-limit weights (diagonal of ``W``), or None.
         post: s x s map applied to the solution (the task's null-space projector), or None.
+        box: per-joint speed bounds (s, rad/s) for :func:`bound_norm`, or None (``|v|``).
 
     Returns:
-        ``v`` (s), ``|v| = max_speed tanh(|v_0| / max_speed)``.
+        ``v`` (s), ``|v| = max_speed tanh(|v_0| / max_speed)`` (the norm of ``box``).
     """
     A = np.asarray(A, dtype=float)
+
+    def norm(y):
+        return bound_norm(y, max_speed, box)
 
     def solve(mu):
         y = laws.dls_inverse(A, lambda_sq + mu, weights) @ x
         return y if post is None else post @ y
 
     v = solve(0.0)
-    n0 = float(np.linalg.norm(v))
+    n0 = norm(v)
     if n0 <= 1e-12:
         return v
     t = max_speed * np.tanh(n0 / max_speed)
@@ -223,17 +253,17 @@ def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
         return v * (t / n0)
     lo = TRUST_REGION_MU_MIN * max(lambda_sq, 1e-9 * scale)
     v = solve(lo)
-    n = float(np.linalg.norm(v))
+    n = norm(v)
     if n <= t:
         return v * (t / n) if n > 1e-12 else v
     hi = scale
     for _ in range(40):
-        if float(np.linalg.norm(solve(hi))) <= t:
+        if norm(solve(hi)) <= t:
             break
         hi *= 10.0
     for _ in range(TRUST_REGION_STEPS):
         mid = np.sqrt(lo * hi)
-        if float(np.linalg.norm(solve(mid))) > t:
+        if norm(solve(mid)) > t:
             lo = mid
         else:
             hi = mid
@@ -241,7 +271,7 @@ def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None):
 
 
 def passing_velocity(
-    J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=None, trust_region=False
+    J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights=None, trust_region=False, box=None
 ):
     """Avoidance velocity and priority of the passing form.
 
@@ -263,6 +293,8 @@ def passing_velocity(
         weights: joint-limit weights of the DLS inverses (None: unweighted), so
             the escape does not wind the chain into its joint limits.
         trust_region: trust-region steps (``passing_escape: trust_region``).
+        box: per-joint speed bounds (rad/s) where the escape is bounded per joint
+            (``passing_speed_bound: box``; :func:`bound_norm`), or None (``|v|``).
 
     Returns:
         ``(v, priority, urgency)``.
@@ -280,9 +312,9 @@ def passing_velocity(
         return np.zeros(s), 0.0, 0.0
     JN = J_obs @ N
     if trust_region:
-        v = trust_region_step(JN, xdot_obs, lambda_sq, max_speed, weights, post=N)
+        v = trust_region_step(JN, xdot_obs, lambda_sq, max_speed, weights, post=N, box=box)
     else:
-        v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed)
+        v = _bounded(N @ (laws.dls_inverse(JN, lambda_sq, weights) @ xdot_obs), max_speed, box)
     # What the null space delivers within the speed bound.
     achieved = J_obs @ v
     denom = float(xdot_obs @ xdot_obs)
@@ -290,10 +322,12 @@ def passing_velocity(
     priority = gamma * c
     if priority > 0.0:
         if trust_region:
-            rest = trust_region_step(J_obs, xdot_obs - achieved, lambda_sq, max_speed, weights)
+            rest = trust_region_step(
+                J_obs, xdot_obs - achieved, lambda_sq, max_speed, weights, box=box
+            )
         else:
             rest = laws.dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved)
-        v = _bounded(v + rest, max_speed)
+        v = _bounded(v + rest, max_speed, box)
     return v, priority, urgency
 
 
@@ -407,9 +441,9 @@ def z_anti_windup(sw, x, lo, hi):
     return np.where(sw * (x - mid) > 0.0, sw * slope, sw)
 
 
-def _bounded(v, max_speed):
-    """``v`` with its norm bounded smoothly by ``max_speed`` (tanh)."""
-    nv = np.linalg.norm(v)
+def _bounded(v, max_speed, box=None):
+    """``v`` with its norm (:func:`bound_norm`) bounded smoothly by ``max_speed`` (tanh)."""
+    nv = bound_norm(v, max_speed, box)
     return v * (max_speed * np.tanh(nv / max_speed) / nv) if nv > 1e-12 else v
 
 
@@ -484,6 +518,7 @@ def plan_core(
             gains[G_AVOID_SPEED],
             weights,
             bool(flags[F_ESCAPE_TRUST_REGION]),
+            np.minimum(gains[G_AVOID_SPEED], v_max) if flags[F_ESCAPE_BOX] else None,
         )
     else:
         v = avoidance_velocity(

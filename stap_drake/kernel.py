@@ -31,6 +31,7 @@ from stap_drake.core import (
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPING,
+    F_ESCAPE_BOX,
     F_ESCAPE_TRUST_REGION,
     F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
@@ -289,19 +290,32 @@ def _null_projector(J, lam, winv):
 
 
 @njit(cache=True)
-def _solve_mapped(A, lam, winv, x, P, out):
-    """``out = P A*(lam) x`` (``lam`` the per-row damping); returns ``|out|``."""
-    _matvec_into(P, _dls_apply(A, lam, winv, x), out)
-    return _norm(out)
+def _bound_norm(v, ibox):
+    """Mirror of :func:`stap_drake.core.bound_norm`: ``|v|`` where ``ibox`` is empty, else
+    ``max_j |v_j| ibox_j`` (``ibox_j = max_speed / box_j``)."""
+    if ibox.shape[0] == 0:
+        return _norm(v)
+    out = 0.0
+    for j in range(v.shape[0]):
+        out = max(out, abs(v[j]) * ibox[j])
+    return out
 
 
 @njit(cache=True)
-def _trust_region_step(A, x, lambda_sq, winv, max_speed, P):
-    """Mirror of :func:`stap_drake.core.trust_region_step` (``post = P``)."""
+def _solve_mapped(A, lam, winv, x, P, out, ibox):
+    """``out = P A*(lam) x`` (``lam`` the per-row damping); returns its bound norm."""
+    _matvec_into(P, _dls_apply(A, lam, winv, x), out)
+    return _bound_norm(out, ibox)
+
+
+@njit(cache=True)
+def _trust_region_step(A, x, lambda_sq, winv, max_speed, P, ibox):
+    """Mirror of :func:`stap_drake.core.trust_region_step` (``post = P``; ``ibox`` as for
+    :func:`_bound_norm`)."""
     m, s = A.shape
     v = np.empty(s)
     lam = np.full(m, lambda_sq)
-    n0 = _solve_mapped(A, lam, winv, x, P, v)
+    n0 = _solve_mapped(A, lam, winv, x, P, v, ibox)
     if n0 <= 1e-12:
         return v
     t = max_speed * math.tanh(n0 / max_speed)
@@ -313,29 +327,30 @@ def _trust_region_step(A, x, lambda_sq, winv, max_speed, P):
     if not scale > 0.0:
         return v * (t / n0)
     lo = TRUST_REGION_MU_MIN * max(lambda_sq, 1e-9 * scale)
-    n = _solve_mapped(A, lam + lo, winv, x, P, v)
+    n = _solve_mapped(A, lam + lo, winv, x, P, v, ibox)
     if n <= t:
         return v * (t / n) if n > 1e-12 else v
     hi = scale
     for _ in range(40):
-        if _solve_mapped(A, lam + hi, winv, x, P, v) <= t:
+        if _solve_mapped(A, lam + hi, winv, x, P, v, ibox) <= t:
             break
         hi *= 10.0
     for _ in range(TRUST_REGION_STEPS):
         mid = math.sqrt(lo * hi)
-        if _solve_mapped(A, lam + mid, winv, x, P, v) > t:
+        if _solve_mapped(A, lam + mid, winv, x, P, v, ibox) > t:
             lo = mid
         else:
             hi = mid
-    _solve_mapped(A, lam + math.sqrt(lo * hi), winv, x, P, v)
+    _solve_mapped(A, lam + math.sqrt(lo * hi), winv, x, P, v, ibox)
     return v
 
 
 @njit(cache=True)
 def _passing_velocity(
-    J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed, trust_region
+    J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed, trust_region, ibox
 ):
-    """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here."""
+    """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here
+    (``ibox``: empty for the Euclidean bound, else ``max_speed / box``)."""
     m, s = J_obs.shape
     v = np.zeros(s)
     urgency = _clip(gamma - 1.0, 0.0, 1.0)
@@ -346,10 +361,10 @@ def _passing_velocity(
     JN = _matmul(J_obs, N)
     lam = np.full(m, lambda_sq)
     if trust_region:
-        v = _trust_region_step(JN, xdot_obs, lambda_sq, winv, max_speed, N)
+        v = _trust_region_step(JN, xdot_obs, lambda_sq, winv, max_speed, N, ibox)
     else:
         _matvec_into(N, _dls_apply(JN, lam, winv, xdot_obs), v)
-        nv = _norm(v)
+        nv = _bound_norm(v, ibox)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
     achieved = np.zeros(m)
@@ -366,11 +381,11 @@ def _passing_velocity(
     if priority > 0.0:
         if trust_region:
             v += _trust_region_step(
-                J_obs, xdot_obs - achieved, lambda_sq, winv, max_speed, np.eye(s)
+                J_obs, xdot_obs - achieved, lambda_sq, winv, max_speed, np.eye(s), ibox
             )
         else:
             v += _dls_apply(J_obs, lam, winv, xdot_obs - achieved)
-        nv = _norm(v)
+        nv = _bound_norm(v, ibox)
         if nv > 1e-12:
             v *= max_speed * math.tanh(nv / max_speed) / nv
     return v, priority, urgency
@@ -446,6 +461,12 @@ def plan_core_into(
 
     urgency = 0.0
     if flags[F_AVOIDANCE] == AVOID_PASSING:
+        if flags[F_ESCAPE_BOX]:
+            ibox = np.empty(s)
+            for j in range(s):
+                ibox[j] = gains[G_AVOID_SPEED] / min(gains[G_AVOID_SPEED], v_max[j])
+        else:
+            ibox = np.empty(0)
         v, gamma, urgency = _passing_velocity(
             J_obs,
             xdot_obs,
@@ -456,6 +477,7 @@ def plan_core_into(
             gamma,
             gains[G_AVOID_SPEED],
             flags[F_ESCAPE_TRUST_REGION] != 0,
+            ibox,
         )
     else:
         v = _avoidance_velocity(

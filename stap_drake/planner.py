@@ -181,6 +181,15 @@ class PlannerParams:
     #: (Levenberg-Marquardt, ``core.trust_region_step``); "scaled" (round 3): the DLS
     #: solution scaled down to that norm (docs/AVOIDANCE.md, round 4).
     passing_escape: str = "trust_region"
+    #: Passing form: what bounds the escape. "box" (round 5): every joint's speed,
+    #: ``|v_j| <= min(passing_max_speed_rad_s, the joint's limit)`` (smoothly); "ball"
+    #: (rounds 2-4): the Euclidean norm ``|v|``, which holds seven joints to
+    #: ``3 / sqrt(7)`` rad/s each when they share the escape (docs/AVOIDANCE.md, round 5).
+    passing_speed_bound: str = "box"
+    #: Passing form: in the escape's least squares an error along a close point's contact
+    #: normal costs this factor squared times one across it (1: rounds 2-4). Along the
+    #: normal the error decides a collision, across it only how fast the obstacle passes.
+    passing_normal_weight: float = 3.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

@@ -678,6 +678,17 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
             f"planner.passing_escape: {p.passing_escape!r} is not one of "
             f"{', '.join(PASSING_ESCAPES)}"
         )
+    from stap_drake.core import PASSING_SPEED_BOUNDS
+
+    if p.passing_speed_bound not in PASSING_SPEED_BOUNDS:
+        raise ScenarioError(
+            f"planner.passing_speed_bound: {p.passing_speed_bound!r} is not one of "
+            f"{', '.join(PASSING_SPEED_BOUNDS)}"
+        )
+    if not (math.isfinite(p.passing_normal_weight) and p.passing_normal_weight >= 1.0):
+        raise ScenarioError(
+            f"planner.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
+        )
     from stap_drake.planner import BACKENDS
 
     if p.backend not in BACKENDS:

@@ -177,6 +177,16 @@ ROWS = [
         ["planner.attitude_branch", "longest", "limit_aware"],
     ),
     (
+        "bad_passing_speed_bound",
+        sim("{planner: {passing_speed_bound: sphere}}"),
+        ["planner.passing_speed_bound", "sphere", "box"],
+    ),
+    (
+        "passing_normal_weight_below_one",
+        sim("{planner: {passing_normal_weight: 0.5}}"),
+        ["planner.passing_normal_weight", ">= 1", "0.5"],
+    ),
+    (
         "target_vector_length",
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
         ["target.motion.position", "expected 3", "got 2"],

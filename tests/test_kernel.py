@@ -84,6 +84,8 @@ def inputs(draw):
 
     if avoidance_form == "passing":  # round 4's trust-region escape, or round 3's scaled one
         flags[core.F_ESCAPE_TRUST_REGION] = draw(st.booleans())
+        # ... bounded per joint (round 5's speed box) or in norm (rounds 2-4)
+        flags[core.F_ESCAPE_BOX] = draw(st.booleans())
     q_lo = -rng.uniform(0.5, 3.0, s)
     q_hi = rng.uniform(0.5, 3.0, s)
     v_max = rng.uniform(0.5, 3.0, s)

@@ -64,7 +64,9 @@ def _core_args(seed, gamma):
     )
     from stap_drake.planner import PlannerParams
 
-    p = PlannerParams(avoidance_form="passing", lambda_sq=3.0)
+    # The Euclidean bound (rounds 2-4): this test is about the priority's blend, and with
+    # the speed box the null space delivers more of this escape (priority 0.22, not > 0.3).
+    p = PlannerParams(avoidance_form="passing", lambda_sq=3.0, passing_speed_bound="ball")
     assert p.passing_escape == "trust_region"
     gains, flags = core.pack_params(p, p.resolved(), core.AVOID_PASSING, 2)
     return args + (gains, flags), p
@@ -180,29 +182,99 @@ def test_trust_region_step_within_the_bound_is_the_dls_step():
     assert np.linalg.norm(v - v0) <= 2e-4 * np.linalg.norm(v0)
 
 
-def _tuning_crossing(escape):
-    """Tuning crossing seed 400 #1, two obstacles at 0.158 m/s (docs/AVOIDANCE.md,
-    round 4), run until both obstacles have left (no recovery phase)."""
+#: Round 4's escape bound and metric (before round 5's speed box and normal metric).
+ROUND4 = "passing_speed_bound: ball, passing_normal_weight: 1"
+
+
+def _tuning_crossing(escape, seed=400, index=1, extra=""):
+    """A two-obstacle tuning crossing, 0.03-0.2 m/s (default: seed 400 #1, 0.158 m/s;
+    docs/AVOIDANCE.md, round 4), run until both obstacles have left (no recovery phase)."""
     import dataclasses
 
     from stap_drake.crossings import run_crossings
     from stap_drake.scenario import override_scenario
 
-    s = make_crossings(2, seed=400, speed_range=(0.03, 0.2), obstacles=2)[1]
+    s = make_crossings(index + 1, seed=seed, speed_range=(0.03, 0.2), obstacles=2)[index]
+    extra = f", {extra}" if extra else ""
     s = override_scenario(
-        s, f"{{planner: {{avoidance_form: passing, passing_escape: {escape}}}}}", where="test"
+        s,
+        f"{{planner: {{avoidance_form: passing, passing_escape: {escape}{extra}}}}}",
+        where="test",
     )
     s = dataclasses.replace(s, duration_s=s.duration_s - 3.0)
     return run_crossings([s], log_period_s=0.005)[0]
 
 
 def test_two_obstacles_pass_with_the_trust_region_escape():
-    # Measured: 31.9 mm clearance with the trust region; 2 mm is the issue's floor.
+    # Measured: 31.9 mm clearance with the trust region (round 4); 2 mm is the issue's floor.
     row = _tuning_crossing("trust_region")
     assert not row["collided"] and row["min_clearance_m"] >= 2e-3, row["min_clearance_m"]
 
 
 def test_the_same_crossing_collides_with_the_scaled_escape():
-    # The counter-check with the feature off (round 3's escape): -22 mm measured.
-    row = _tuning_crossing("scaled")
+    # The counter-check with the feature off (round 3's escape, round 4's bound and
+    # metric): -22 mm measured.
+    row = _tuning_crossing("scaled", extra=ROUND4)
+    assert row["collided"], row["min_clearance_m"]
+
+
+# ------------------------------------ speed box and normal metric (round 5)
+@pytest.mark.parametrize("seed", range(5))
+def test_box_bounded_step_keeps_every_joint_in_its_box(seed):
+    rng, A, x, *_ = _two_close_points(seed)
+    vmax = 3.0
+    box = rng.uniform(1.5, vmax, 7)  # per joint: min(vmax, the planner's limit)
+    v = core.trust_region_step(A, x, 0.01, vmax, box=box)
+    v0 = laws.dls_inverse(A, 0.01) @ x
+    t = vmax * np.tanh(core.bound_norm(v0, vmax, box) / vmax)
+    # The most loaded joint is at its share t / vmax of the box (bisection: 1e-9).
+    assert abs(core.bound_norm(v, vmax, box) - t) <= 1e-9 * t
+    assert np.all(np.abs(v) <= box * (t / vmax) * (1 + 1e-9))
+    # Still a Levenberg-Marquardt step (one mu for every singular direction).
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    m = sv * (U.T @ x) / (Vt @ v) - sv**2
+    assert np.allclose(m, m[0], rtol=1e-6)
+    # The planar arm's case, every joint's box vmax: the ball of radius vmax is the box's
+    # inscribed ball, so with seven joints sharing the escape the box step has the larger
+    # speed (measured 1.24-2.09x here) and comes closer to the demand.
+    full = np.full(7, vmax)
+    v = core.trust_region_step(A, x, 0.01, vmax, box=full)
+    ball = core.trust_region_step(A, x, 0.01, vmax)
+    assert np.linalg.norm(v) >= 1.2 * np.linalg.norm(ball), (v, ball)
+    assert np.linalg.norm(A @ v - x) < np.linalg.norm(A @ ball - x)
+
+
+def test_normal_metric_keeps_a_point_from_moving_into_its_obstacle():
+    # One close point whose rows (the task held) move it well along one direction only
+    # (400 mm/rad, 120 degrees from the normal n) and hardly across it (5 mm/rad); the
+    # escape is lateral, 66 degrees from n (as at 612 #5, round 5's diagnosis).
+    from stap_drake.avoidance import escape_metric
+
+    n, lateral = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    e = 0.4 * n + np.sqrt(1 - 0.4**2) * lateral
+    strong, weak = np.array([-0.5, np.sqrt(3) / 2]), np.array([np.sqrt(3) / 2, 0.5])
+    V, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(7, 2)))
+    A = np.column_stack([strong, weak]) @ np.diag([400.0, 5.0]) @ V.T
+    x = 20.0 * 150.0 * e  # k_o at its bound times the escape speed, mm/s
+
+    def normal_speed(weight):
+        R = escape_metric(n, weight)
+        v = core.trust_region_step(R @ A, R @ x, 3.0, 3.0)
+        return float((A @ v) @ n)  # mm/s, > 0: away from the obstacle
+
+    # Euclidean metric (rounds 2-4): the closest step moves the point into the
+    # obstacle (measured -599 mm/s); with the normal weighted 3x it moves away (+486).
+    assert normal_speed(1.0) < -100.0
+    assert normal_speed(3.0) > 100.0
+    R = escape_metric(n, 3.0)
+    assert np.allclose(R @ n, 3.0 * n) and np.allclose(R @ lateral, lateral)
+
+
+def test_two_obstacles_pass_with_the_speed_box_and_normal_metric():
+    # Tuning crossing 614 #10 (two obstacles on adjacent links from opposite sides,
+    # 0.156 m/s; round 5's diagnosis): measured 31.6 mm clearance with round 5's
+    # defaults, -19.5 mm with round 4's bound and metric (the counter-check).
+    row = _tuning_crossing("trust_region", seed=614, index=10)
+    assert not row["collided"] and row["min_clearance_m"] >= 2e-3, row["min_clearance_m"]
+    row = _tuning_crossing("trust_region", seed=614, index=10, extra=ROUND4)
     assert row["collided"], row["min_clearance_m"]
