@@ -34,10 +34,12 @@
 # - joint_centering_speed_rad_s: 0.3 rad/s at a limit, a gradient-projection
 #   term in the task's null space that keeps the joints away from their limits.
 # A third, also off by default:
-# - attitude_branch: limit_aware: where the shortest rotation (angle <= pi)
-#   would drive a joint (the flange's, +-175 deg) into its limit and the long
-#   way round would not, the attitude error turns the flange the long way
-#   (stap_drake/task/spatial.py). Here the short way is free: same run.
+# - attitude_branch: joint_wrap: where the error's least-squares step would
+#   take the joints past their limits while the flange (or the base) is
+#   blocked at one, and the same pose with that joint one turn round is inside
+#   them, the target is moved along that joint's orbit (a spin about its axis)
+#   until the joint has gone round the other way (stap_drake/task/spatial.py).
+#   Here nothing is blocked: the wrap never starts, same run.
 model: iiwa14
 ee_frame: ee
 q0_deg: [5, 35, -5, -110, 5, -40, 10]
@@ -57,4 +59,4 @@ planner:
   task_length_unit_m: 0.001
   integral_anti_windup: true
   joint_centering_speed_rad_s: 0.3
-  attitude_branch: limit_aware
+  attitude_branch: joint_wrap

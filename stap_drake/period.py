@@ -31,11 +31,16 @@ from stap_drake.core import (
 from stap_drake.jit import njit
 from stap_drake.kernel import dls_apply, plan_core_into
 from stap_drake.task.chain import chain_kinematics
-from stap_drake.task.spatial import BRANCH_MARGIN_RAD, BRANCH_PREDICTION_LAMBDA_SQ
+from stap_drake.task.spatial import (
+    BRANCH_MARGIN_RAD,
+    BRANCH_PREDICTION_LAMBDA_SQ,
+    WRAP_NEAR_LIMIT_RAD,
+)
 
 #: Task kinds: planar, spatial (shortest attitude branch), spatial with the
-#: limit-aware attitude branch (:func:`stap_drake.task.spatial.choose_attitude_branch`).
-TASK_PLANAR, TASK_SPATIAL, TASK_SPATIAL_LIMIT_AWARE = 0, 1, 2
+#: limit-aware attitude branch (:func:`stap_drake.task.spatial.choose_attitude_branch`),
+#: spatial with the joint wrap (:func:`stap_drake.task.spatial.joint_wrap`).
+TASK_PLANAR, TASK_SPATIAL, TASK_SPATIAL_LIMIT_AWARE, TASK_SPATIAL_JOINT_WRAP = 0, 1, 2, 3
 _BRANCH_MIN_ANGLE = 1e-6
 
 #: Results of :func:`period_step`.
@@ -158,15 +163,161 @@ def choose_attitude_branch(e_full, J_full, q, q_lo, q_hi, latch):
 
 
 @njit(cache=True)
-def task_block(task_kind, X_WE, J6, x_r, e_full, J_full, q, q_lo, q_hi, task_state):
+def _mat_vec(M, v):
+    """``M v`` for a 3 x 3 ``M`` (no BLAS in the compiled code)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2]
+    return out
+
+
+@njit(cache=True)
+def _mat_mat_into(A, B, out):
+    """``A B`` of 3 x 3 matrices into ``out``."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _cross_into(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def joint_wrap(
+    X_WE,
+    R_r,
+    x_r,
+    xdot,
+    e_full,
+    J_full,
+    q,
+    q_lo,
+    q_hi,
+    state,
+    wrap_idx,
+    wrap_axis,
+    wrap_point,
+    wrap_rate,
+    h,
+):
+    """Mirror of :func:`stap_drake.task.spatial.joint_wrap` (in place; ``xdot`` (6,) the
+    target's twist ``[v; w]``, replaced by the virtual target's)."""
+    s = q.shape[0]
+    code = int(state[0])
+    if code == 0:
+        lam = np.full(6, BRANCH_PREDICTION_LAMBDA_SQ)
+        dq = dls_apply(J_full, lam, np.ones(s), e_full)
+        if _limit_violation(q, dq, q_lo, q_hi) > BRANCH_MARGIN_RAD:
+            for slot in (1, 0):
+                j = wrap_idx[slot]
+                if j < 0:
+                    continue
+                for n in (1, -1):
+                    c = n * (slot + 1)
+                    if c == -int(state[3]):
+                        continue
+                    gap = q[j] - q_lo[j] if n > 0 else q_hi[j] - q[j]
+                    if gap > WRAP_NEAR_LIMIT_RAD:
+                        continue
+                    dq[j] += 2.0 * math.pi * n
+                    ok = _limit_violation(q, dq, q_lo, q_hi) <= 0.0
+                    dq[j] -= 2.0 * math.pi * n
+                    if ok:
+                        code = c
+                        break
+                if code != 0:
+                    break
+        if code == 0:
+            return
+        j = wrap_idx[abs(code) - 1]
+        psi_0 = (1.0 if code > 0 else -1.0) * (-dq[j])
+        state[0], state[1], state[2] = code, min(max(psi_0, 0.0), 2.0 * math.pi), 0.0
+    slot = abs(code) - 1
+    n = 1.0 if code > 0 else -1.0
+    speed, accel = wrap_rate[slot, 0], wrap_rate[slot, 1]
+    d = 2.0 * math.pi - state[1]
+    psi_dot = min(state[2] + accel * h, speed, math.sqrt(2.0 * accel * d))
+    psi = state[1] + psi_dot * h
+    if psi >= 2.0 * math.pi:
+        state[0], state[1], state[2], state[3] = 0.0, 0.0, 0.0, code
+        return
+    state[1], state[2] = psi, psi_dot
+    ax = wrap_axis[slot]
+    c = wrap_point[slot]
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = n * psi * ax[i]
+    Rot = np.empty((3, 3))
+    rotation_matrix_into(r, Rot)
+    p_r = x_r[:3]
+    w_r = xdot[3:6].copy()
+    v_r = xdot[:3].copy()
+    R_v = np.empty((3, 3))
+    p_v = np.empty(3)
+    a_w = np.empty(3)
+    c_w = np.empty(3)
+    tmp = np.empty(3)
+    if slot == 1:  # the last joint: its line fixed in the EE (the target's) frame
+        _mat_mat_into(R_r, Rot, R_v)
+        d_E = c - _mat_vec(Rot, c)
+        p_v[:] = p_r + _mat_vec(R_r, d_E)
+        a_w[:] = _mat_vec(R_r, ax)
+        c_w[:] = p_r + _mat_vec(R_r, c)
+        _cross_into(w_r, p_v - p_r, tmp)
+        v_r += tmp
+    else:  # the first joint: its line fixed in the world
+        _mat_mat_into(Rot, R_r, R_v)
+        p_v[:] = c + _mat_vec(Rot, p_r - c)
+        a_w[:] = ax
+        c_w[:] = c
+        w_r = _mat_vec(Rot, w_r)
+        v_r = _mat_vec(Rot, v_r)
+    w_spin = n * psi_dot * a_w
+    _cross_into(w_spin, p_v - c_w, tmp)
+    for i in range(3):
+        xdot[i] = v_r[i] + tmp[i]
+        xdot[3 + i] = w_r[i] + w_spin[i]
+        e_full[i] = p_v[i] - X_WE[i, 3]
+    E = np.empty((3, 3))  # R_v R^T
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R_v[i, 0] * X_WE[j, 0] + R_v[i, 1] * X_WE[j, 1] + R_v[i, 2] * X_WE[j, 2]
+    rotation_vector_into(E, e_full[3:6])
+
+
+@njit(cache=True)
+def task_block(
+    task_kind,
+    X_WE,
+    J6,
+    x_r,
+    e_full,
+    J_full,
+    q,
+    q_lo,
+    q_hi,
+    task_state,
+    xdot,
+    wrap_idx,
+    wrap_axis,
+    wrap_point,
+    wrap_rate,
+    h,
+):
     """Full pose error and task-ordered Jacobian rows; returns ``(e_pos, e_att)``.
 
     Planar: ``x = (p_x, p_y, atan2(R_10, R_00))``, error ``x_r - x`` with the
     angle wrapped, rows ``(v_x, v_y, w_z)`` of ``[w; v]``. Spatial: error
     ``(p_r - p, log(R_r R^T))``, rows ``(v; w)``; with the limit-aware branch
     the attitude part may then be the long rotation vector
-    (:func:`choose_attitude_branch`, its latch ``task_state``); ``e_att`` is
-    the short angle either way.
+    (:func:`choose_attitude_branch`, its latch ``task_state``), or, with the
+    joint wrap, the error of and twist towards a virtual target
+    (:func:`joint_wrap`; ``xdot``, the target's twist, updated in place);
+    ``e_pos`` and ``e_att`` are the real target's, the short angle either way.
     """
     s = J6.shape[1]
     if task_kind == TASK_PLANAR:
@@ -195,6 +346,24 @@ def task_block(task_kind, X_WE, J6, x_r, e_full, J_full, q, q_lo, q_hi, task_sta
     e_att = math.sqrt(e_full[3] ** 2 + e_full[4] ** 2 + e_full[5] ** 2)
     if task_kind == TASK_SPATIAL_LIMIT_AWARE:
         choose_attitude_branch(e_full, J_full, q, q_lo, q_hi, task_state)
+    elif task_kind == TASK_SPATIAL_JOINT_WRAP:
+        joint_wrap(
+            X_WE,
+            R_r,
+            x_r,
+            xdot,
+            e_full,
+            J_full,
+            q,
+            q_lo,
+            q_hi,
+            task_state,
+            wrap_idx,
+            wrap_axis,
+            wrap_point,
+            wrap_rate,
+            h,
+        )
     return e_pos, e_att
 
 
@@ -219,6 +388,10 @@ def period_step(
     q_hi,
     v_max,
     a_max,
+    wrap_idx,
+    wrap_axis,
+    wrap_point,
+    wrap_rate,
     J_obs,
     xdot_obs,
     gamma,
@@ -264,14 +437,32 @@ def period_step(
     chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6)
     e_full = np.empty(n_full)
     J_full = np.empty((n_full, s))
-    e_pos, e_att = task_block(task_kind, X_WE, J6, x_r, e_full, J_full, q, q_lo, q_hi, task_state)
+    xdot_full = xdot_r.copy()
+    e_pos, e_att = task_block(
+        task_kind,
+        X_WE,
+        J6,
+        x_r,
+        e_full,
+        J_full,
+        q,
+        q_lo,
+        q_hi,
+        task_state,
+        xdot_full,
+        wrap_idx,
+        wrap_axis,
+        wrap_point,
+        wrap_rate,
+        gains[G_PERIOD],
+    )
     n = rows.shape[0]
     e = np.empty(n)
     J = np.empty((n, s))
     xdot_t = np.empty(n)
     for i in range(n):
         e[i] = e_full[rows[i]]
-        xdot_t[i] = xdot_r[rows[i]]
+        xdot_t[i] = xdot_full[rows[i]]
         for j in range(s):
             J[i, j] = J_full[rows[i], j]
 
@@ -373,6 +564,10 @@ def warm_up() -> None:
         np.ones(s),
         np.ones(s),
         np.ones(s),
+        -np.ones(2, dtype=np.int64),
+        f((2, 3)),
+        f((2, 3)),
+        np.ones((2, 2)),
         f((0, s)),
         f(0),
         0.0,

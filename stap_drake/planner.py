@@ -338,6 +338,7 @@ class StapPlanner(LeafSystem):
                 track_attitude=track_attitude,
                 task_length_unit_m=params.task_length_unit_m,
                 attitude_branch=params.attitude_branch,
+                period_s=params.period_s,
             )
         self.task = task
         self._avoidance = avoidance
@@ -421,6 +422,18 @@ class StapPlanner(LeafSystem):
         kind = period.TASK_PLANAR if self.task.name == "planar" else period.TASK_SPATIAL
         if getattr(self.task, "limit_aware", False):
             kind = period.TASK_SPATIAL_LIMIT_AWARE
+        wrap = getattr(self.task, "wrap", None)
+        if getattr(self.task, "joint_wrap", False):
+            kind = period.TASK_SPATIAL_JOINT_WRAP
+        else:
+            wrap = None
+        if wrap is None:  # no wrap joints (unused by the other task kinds)
+            wrap = (
+                -np.ones(2, dtype=np.int64),
+                np.zeros((2, 3)),
+                np.zeros((2, 3)),
+                np.ones((2, 2)),
+            )
         period.warm_up()
         self._period_step = period.period_step
         return (
@@ -436,6 +449,7 @@ class StapPlanner(LeafSystem):
             self._q_hi,
             self._v_max,
             self._a_max,
+            *wrap,
         )
 
     # ---------------------------------------------------------------- maths

@@ -195,7 +195,7 @@ def _update_once(planner, q, qdot, x_r, xdot_r, zw, q_d, latch=None):
     seed=st.integers(0, 2**32 - 1),
     far=st.booleans(),
     near_pi=st.booleans(),
-    branch=st.sampled_from(["shortest", "limit_aware"]),
+    branch=st.sampled_from(["shortest", "limit_aware", "joint_wrap"]),
     flange=st.booleans(),
 )
 def test_compiled_update_matches_the_reference(
@@ -212,8 +212,24 @@ def _check_update(model, law, form, seed, far, near_pi, branch, flange):
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     s = plant.num_positions()
     q = rng.uniform(lo - 0.1, hi + 0.1)
-    aware = ref._task_state is not None
+    aware = ref._task_state is not None and branch == "limit_aware"
+    wrapping = ref._task_state is not None and branch == "joint_wrap"
     latch = None
+    if wrapping:
+        # Some joints at a limit; idle, or part way through a wrap of either wrap joint.
+        at = rng.random(s) < 0.3
+        q[at] = np.where(rng.random(s) < 0.5, lo, hi)[at]
+        code = rng.choice([0, 0, 1, -1, 2, -2])
+        latch = np.array(
+            [
+                code,
+                rng.uniform(0, 2 * np.pi) * (code != 0),
+                rng.uniform(0, 2) * (code != 0),
+                rng.choice([0, 1, -1, 2, -2]),
+            ],
+            dtype=float,
+        )
+        held_axis = False
     if aware:
         # Some joints exactly at a limit; a latch held or not (any unit axis).
         at = rng.random(s) < 0.3
@@ -227,7 +243,7 @@ def _check_update(model, law, form, seed, far, near_pi, branch, flange):
     pose = ref.task.pose(rng.uniform(lo, hi))
     n = len(pose)
     x_r = pose + rng.normal(scale=3.0 if far else 0.05, size=n)  # far: unreachable
-    if aware and flange:
+    if (aware or wrapping) and flange:
         # Only the flange turns: joint 7 near a limit, its target anywhere in range
         # (rotations up to and near 180 deg; the short way often past the limit).
         q[6] = rng.choice([lo[6], hi[6]]) * rng.uniform(0.9, 1.0)
@@ -253,6 +269,9 @@ def _check_update(model, law, form, seed, far, near_pi, branch, flange):
     transition = None
     if aware:
         transition = (bool(np.any(latch)), bool(np.any(want[4])))
+        np.testing.assert_allclose(got[4], want[4], rtol=0, atol=1e-12)
+    if wrapping:
+        transition = (latch[0] != 0, want[4][0] != 0)
         np.testing.assert_allclose(got[4], want[4], rtol=0, atol=1e-12)
     for name, a, b in zip(names, got, want, strict=False):
         scale = max(1.0, float(np.max(np.abs(b))))
@@ -281,6 +300,71 @@ def test_limit_aware_update_matches_the_reference_through_every_latch_transition
             )
         )
     assert seen == {(False, False), (False, True), (True, False), (True, True)}, seen
+
+
+def test_joint_wrap_update_matches_the_reference_through_every_transition():
+    """80 seeded iiwa14 updates with the joint wrap (half of them flange rotations whose
+    short way leaves the limits), compiled against reference as above; together they
+    start a wrap, continue one, finish one and stay idle, and the task state agrees
+    exactly (1e-12)."""
+    seen = set()
+    for seed in range(80):
+        seen.add(
+            _check_update(
+                "iiwa14",
+                "sta_tanh",
+                "robust",
+                seed,
+                False,
+                seed % 4 == 1,
+                "joint_wrap",
+                seed % 2 == 0,
+            )
+        )
+    assert {(False, False), (False, True), (True, True)} <= seen, seen
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), code=st.sampled_from([0, 0, 1, -1, 2, -2]))
+def test_joint_wrap_step_matches_the_reference(seed, code):
+    """:func:`period.joint_wrap` against :func:`stap_drake.task.spatial.joint_wrap` on random
+    Jacobians, poses, twists, wrap lines and states (joints in, at and past their limits;
+    idle or part way, near the end too). The same decisions are taken (so 1e-12)."""
+    from stap_drake.task import spatial
+
+    rng = np.random.default_rng(seed)
+    s = 7
+    J = rng.normal(size=(6, s))
+    q_hi = rng.uniform(0.5, 3.1, size=s)
+    q_hi[[0, 6]] = rng.uniform(2.8, 3.1, size=2)
+    q_lo = -q_hi
+    q = rng.uniform(1.1 * q_lo, 1.1 * q_hi)
+    at = rng.random(s) < 0.3
+    q[at] = np.where(rng.random(s) < 0.5, q_lo, q_hi)[at]
+    R = rotation.rotation_matrix(rng.normal(size=3))
+    R_r = rotation.rotation_matrix(rng.normal(size=3))
+    p, p_r = rng.normal(size=3), rng.normal(size=3)
+    x_r = np.r_[p_r, rotation.rotation_vector(R_r)]
+    R_r = rotation.rotation_matrix(x_r[3:])
+    e = np.r_[p_r - p, rotation.rotation_vector(R_r @ R.T)]
+    xdot = rng.normal(size=6)
+    axis = rng.normal(size=(2, 3))
+    axis /= np.linalg.norm(axis, axis=1)[:, None]
+    wrap = (np.array([0, 6]), axis, rng.normal(size=(2, 3)), rng.uniform(0.5, 3, size=(2, 2)))
+    psi = rng.choice([rng.uniform(0, 2 * np.pi), 2 * np.pi - rng.uniform(0, 1e-5)])
+    state = np.array(
+        [code, psi * (code != 0), rng.uniform(0, 2) * (code != 0), rng.choice([0, 1, -1, 2, -2])],
+        dtype=float,
+    )
+    X_WE = np.eye(4)
+    X_WE[:3, :3], X_WE[:3, 3] = R, p
+    e_ref, x_ref, st_ref = e.copy(), xdot.copy(), state.copy()
+    spatial.joint_wrap(R, p, R_r, p_r, x_ref, e_ref, J, q, q_lo, q_hi, st_ref, wrap, 1e-3)
+    e_got, x_got, st_got = e.copy(), xdot.copy(), state.copy()
+    period.joint_wrap(X_WE, R_r, x_r, x_got, e_got, J, q, q_lo, q_hi, st_got, *wrap, 1e-3)
+    np.testing.assert_allclose(st_got, st_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(e_got, e_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x_got, x_ref, rtol=0, atol=1e-12)
 
 
 def test_compiled_update_holds_on_invalid_input_as_the_reference_does():

@@ -330,3 +330,101 @@ def test_attitude_branch_is_validated():
         load_scenario(
             "diagrams/iiwa_static.yaml", scenario_text="{planner: {attitude_branch: longest}}"
         )
+
+
+def test_joint_wrap_winds_the_flange_the_other_way_as_a_moving_target():
+    """``joint_wrap`` on a pure flange rotation.
+
+    Joint 7 at +170 deg (blocked: 5 deg from its limit), its target at -100 deg: the
+    short way (+90 deg about the flange axis ``a``) ends past the +175 deg limit;
+    360 deg less is inside. The wrap starts (code -2: the last joint, n = -1) and
+    moves the target about ``a`` by ``-psi``: the virtual target is the arm with
+    joint 7 at ``260 deg - psi`` (so the error is ``(90 deg - psi) a``), from
+    ``psi_0`` (the prediction's start, in (0, 90 deg]) to 360 deg, and the
+    feed-forward is the spin
+    ``-psi_dot a``. An arm that follows with joint 7 alone keeps the error at one
+    period's spin; at ``psi = 2 pi`` the state is idle again (last code -2), joint 7
+    at -100 deg. The reported error is the real target's throughout. Tolerance
+    1e-9 (rotation maps' rounding).
+    """
+    from stap_drake.task.spatial import WRAP_SPEED_FRACTION
+
+    plant = make_controller_plant("iiwa14")
+    short = make_task(plant)
+    wrap = make_task(plant, attitude_branch="joint_wrap", period_s=1e-3)
+    assert wrap.state_size == 4 and list(wrap.wrap[0]) == [0, 6]
+    q, q_t = _flange_case(170.0, -100.0)
+    x_r = short.pose(q_t)
+    a = short.pose_and_jacobian(q)[1][3:, 6]
+    state = np.zeros(4)
+    ev = wrap.evaluate(q, x_r, np.zeros(6), state)
+    assert state[0] == -2 and state[3] == 0
+    assert 0.0 < state[1] <= np.radians(90.0)
+    assert ev.e_att == pytest.approx(np.radians(90.0), abs=1e-9)  # the real error
+    psi_dot = state[2]
+    assert psi_dot > 0
+    np.testing.assert_allclose(ev.e[:3], 0.0, atol=1e-9)
+    np.testing.assert_allclose(ev.e[3:], (np.radians(90.0) - state[1]) * a, atol=1e-9)
+    np.testing.assert_allclose(ev.xdot_r[3:], -psi_dot * a, atol=1e-9)
+    # Follow it with the flange alone: the error stays one period's spin.
+    speed = WRAP_SPEED_FRACTION * plant.GetVelocityUpperLimits()[6]
+    steps = 0
+    while state[0] != 0:
+        psi_prev = state[1]
+        q[6] = np.radians(260.0) - psi_prev
+        ev = wrap.evaluate(q, x_r, np.zeros(6), state)
+        steps += 1
+        assert ev.e_att == pytest.approx(short.evaluate(q, x_r, np.zeros(6)).e_att, abs=1e-9)
+        if state[0] != 0:
+            assert state[2] <= speed + 1e-12
+            np.testing.assert_allclose(ev.e[3:], -(state[1] - psi_prev) * a, atol=1e-9)
+    assert state[3] == -2 and np.degrees(q[6]) == pytest.approx(-100.0, abs=0.2)
+    # At most 270 deg at 75 % of 135 deg/s, with the ramps: about 3 s.
+    assert 2.0 < steps * 1e-3 < 3.5
+    ev = wrap.evaluate(q, x_r, np.zeros(6), state)
+    assert state[0] == 0 and ev.e_att < np.radians(0.2)
+
+
+def test_joint_wrap_stays_idle_where_the_short_way_is_free_and_never_undoes_a_wrap():
+    plant = make_controller_plant("iiwa14")
+    wrap = make_task(plant, attitude_branch="joint_wrap")
+    # Free (0 -> 100, -20 -> 150 and 174 -> 170 deg); and 150 -> -100 deg, whose short
+    # way (+110 deg) leaves the limit, but joint 7 is 25 deg from it: not blocked yet.
+    for now, target in ((0.0, 100.0), (-20.0, 150.0), (174.0, 170.0), (150.0, -100.0)):
+        q, q_t = _flange_case(now, target)
+        state = np.zeros(4)
+        wrap.evaluate(q, wrap.pose(q_t), np.zeros(6), state)
+        assert not np.any(state), (now, target)
+    # The wrap that would turn joint 7 back (+2 after a -2) is not offered again.
+    q, q_t = _flange_case(-170.0, 100.0)
+    state = np.array([0.0, 0.0, 0.0, -2.0])
+    wrap.evaluate(q, wrap.pose(q_t), np.zeros(6), state)
+    assert list(state) == [0.0, 0.0, 0.0, -2.0]
+    state[3] = 0.0
+    wrap.evaluate(q, wrap.pose(q_t), np.zeros(6), state)
+    assert state[0] == 2.0
+    # Position only (track_attitude: false): no wrap, no state.
+    assert make_task(plant, attitude_branch="joint_wrap", track_attitude=False).state_size == 0
+
+
+def test_joint_wrap_turns_the_base_about_the_world_axis():
+    """The first joint's orbit: the target turned about the base axis (world z on the
+    iiwa). Joint 1 at +160 deg, its target at -150 deg (the rest unchanged): the short
+    way ends at 210 deg, past +170; wrap code -1. The virtual target is the arm's pose
+    with joint 1 at ``210 deg - psi`` (1e-9 m and rad), its twist the spin about z."""
+    plant = make_controller_plant("iiwa14")
+    wrap = make_task(plant, attitude_branch="joint_wrap")
+    q = np.radians([160.0, 30.0, 0.0, -60.0, 0.0, 30.0, 0.0])
+    q_t = q.copy()
+    q_t[0] = np.radians(-150.0)
+    state = np.zeros(4)
+    ev = wrap.evaluate(q, wrap.pose(q_t), np.zeros(6), state)
+    assert state[0] == -1 and 0.0 < state[1] < np.radians(50.0)
+    q_v = q.copy()
+    q_v[0] = np.radians(210.0) - state[1]
+    p_v, p = wrap.ee_position(q_v), wrap.ee_position(q)
+    np.testing.assert_allclose(ev.e[:3], p_v - p, atol=1e-9)
+    np.testing.assert_allclose(ev.e[3:], [0.0, 0.0, q_v[0] - q[0]], atol=1e-9)
+    w_spin = np.array([0.0, 0.0, -state[2]])
+    np.testing.assert_allclose(ev.xdot_r[3:], w_spin, atol=1e-9)
+    np.testing.assert_allclose(ev.xdot_r[:3], np.cross(w_spin, p_v), atol=1e-9)

@@ -198,6 +198,7 @@ def make_task(
     track_attitude: bool = True,
     task_length_unit_m: float = 1e-3,
     attitude_branch: str = "shortest",
+    period_s: float = 1e-3,
 ) -> TaskSpace:
     """The task space of an arm: planar for an xy-plane arm, spatial otherwise.
 
@@ -206,9 +207,10 @@ def make_task(
         ee_frame: name of the end-effector frame.
         track_attitude: whether the attitude rows are tracked.
         task_length_unit_m: see :class:`TaskSpace`.
-        attitude_branch: the spatial task's attitude branch, ``shortest`` or
-            ``limit_aware`` (:mod:`stap_drake.task.spatial`); the planar task's
+        attitude_branch: the spatial task's attitude branch, ``shortest``,
+            ``limit_aware`` or ``joint_wrap`` (:mod:`stap_drake.task.spatial`); the planar task's
             wrapped angle has no other branch, and it is checked but unused there.
+        period_s: the planner period, s (the ``joint_wrap`` spin is integrated at it).
 
     Returns:
         A :class:`PlanarTask` or a :class:`SpatialTask`.
@@ -221,7 +223,9 @@ def make_task(
     kwargs = dict(track_attitude=track_attitude, task_length_unit_m=task_length_unit_m)
     if is_planar_arm(plant):
         return PlanarTask(plant, ee_frame, **kwargs)
-    return SpatialTask(plant, ee_frame, attitude_branch=attitude_branch, **kwargs)
+    return SpatialTask(
+        plant, ee_frame, attitude_branch=attitude_branch, period_s=period_s, **kwargs
+    )
 
 
 def pose_errors(target, ee) -> tuple[np.ndarray, np.ndarray]:
