@@ -4,9 +4,10 @@
 does in a planning period, after the Context has been read and before it is
 written: the input check, the kinematics (:mod:`stap_drake.task.chain`), the
 task block (pose error, Jacobian rows, feed-forward, scaling; planar or
-spatial), the numeric core (:func:`stap_drake.kernel.plan_core_into`), the
-command step and the diagnostics. The planner's Python is then a handful of
-Context reads and writes around one compiled call, which is what lets a
+spatial, with the spatial task's attitude branch or joint wrap), the numeric
+core (:func:`stap_drake.kernel.plan_core_into`), the command step and the
+diagnostics. The planner's Python is then a handful of Context reads and
+writes around one compiled call, which is what lets a
 period cost a fraction of Drake's differential-IK step (``benchmarks/``).
 
 The readable reference of every piece stays in numpy (``backend: reference``:

@@ -20,7 +20,8 @@ State, by kind (all of it in the Context):
   without evaluating anything.
 - discrete task state (``TaskSpace.state_size``, only where the task keeps
   one): the latched axis of the limit-aware attitude branch
-  (``attitude_branch: limit_aware``, :mod:`stap_drake.task.spatial`); zeros
+  (``attitude_branch: limit_aware``) or the joint wrap's progress
+  (``attitude_branch: joint_wrap``), :mod:`stap_drake.task.spatial`; zeros
   after a seed or a hold.
 
 One periodic (unrestricted) update every ``period_s`` evaluates the method's
@@ -139,8 +140,11 @@ class PlannerParams:
     #: the centering speed at a joint limit, rad/s; 0 (default) is off.
     joint_centering_speed_rad_s: float = 0.0
     #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
-    #: ``R_r R^T``, angle <= pi) or ``limit_aware`` (the long way round where the short
-    #: one would drive a joint into its limit; :mod:`stap_drake.task.spatial`). On in
+    #: ``R_r R^T``, angle <= pi), ``limit_aware`` (the long way round where the short
+    #: one would drive a joint into its limit) or ``joint_wrap`` (the short one, and
+    #: where the flange or base joint is blocked at a limit that the same pose one turn
+    #: round is clear of, the target moved along that joint's orbit until it has gone
+    #: round); :mod:`stap_drake.task.spatial`. ``joint_wrap`` is on in
     #: ``diagrams/iiwa_static.yaml``; no effect on the planar task.
     attitude_branch: str = "shortest"
     #: Fraction of the model's velocity/acceleration limits the planner may use.

@@ -16,7 +16,10 @@ Three layers, each against an independent implementation:
   unreachable targets, attitude errors near 180 deg and random integrals;
   on iiwa14 also with the limit-aware attitude branch (random latches, joints
   at their limits, and flange rotations whose short way leaves the limits,
-  near 180 deg too), its latch compared exactly (the same branch taken).
+  near 180 deg too), its latch compared exactly (the same branch taken), and
+  with the joint wrap (idle or part way through a wrap of either wrap joint),
+  its state compared exactly; the wrap step alone also on random Jacobians,
+  poses, twists and wrap lines.
   Tolerance: the reference's numpy core and the compiled one differ by
   rounding amplified by the conditioning of the damped system (see
   tests/test_kernel.py); 1e-6 relative to the size of each compared vector

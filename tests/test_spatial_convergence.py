@@ -5,7 +5,7 @@ range about zero) give the targets: their end-effector poses by forward
 kinematics, so every target is reachable. Each run starts from another
 seeded random configuration (same box) and uses the planner parameters of
 ``diagrams/iiwa_static.yaml`` (Table 2, robust form, with the two additions
-and the attitude branch below).
+and the joint wrap below).
 
 Criterion, as ``convergence_time_s`` of a 15 s run: a time ``t_c <= 15 s``
 after which the position error stays below 1 mm and the attitude error
@@ -18,18 +18,20 @@ plant kinematics:
 
 - the *kinematic loop* (always on, CI): the planner's commands fed back as
   the measured state one period later (a perfect joint servo, the bus
-  delay kept); about 3.2 min for both held-out families, robust and literal
-  form (loaded 2-core machine: ~50 s robust and ~45 s literal per family);
-- the *full diagram* (``STAP_SPATIAL_FAMILY=1``, about 5 min with the two
-  tuning families' kinematic runs): the default ``SimHardware`` (PD-driven
-  MultibodyPlant) as ``stap-drake simulate`` runs it.
+  delay kept); about 3.5 min for the two CI held-out families, robust and
+  literal form (loaded 2-core machine: ~55 s robust and ~45 s literal per
+  family);
+- the *full diagram* (``STAP_SPATIAL_FAMILY=1``, about 10 min with the other
+  held-out and the six looked-at families' kinematic runs): the default
+  ``SimHardware`` (PD-driven MultibodyPlant) as ``stap-drake simulate`` runs it.
 
-Seeds. *Tuning* (looked at while diagnosing and designing the fixes):
+Seeds. *Looked at* (diagnosed, tuned on, or run after a change, rounds 1-3):
 ``(10, 20)`` (targets ``default_rng(10)``, starts ``default_rng(20)``) for the
-two additions below, and ``(110, 120)``, held out in that round and looked at
-since, for the attitude branch. *Held out* (chosen before the attitude branch
-was designed, never run until it was frozen; what the assertions use):
-``(210, 220)`` and ``(310, 320)``.
+two additions below, ``(110, 120)`` for the attitude branch, and ``(210,
+220)``, ``(310, 320)``, ``(410, 420)``, ``(510, 520)`` (held out in round 2)
+for the joint wrap. *Held out* (chosen before the joint wrap was frozen and
+never run until then; what the assertions use): ``(610, 620)``, ``(710,
+720)`` (CI), ``(810, 820)``, ``(910, 920)`` (the opt-in test).
 
 Round 1, on ``(10, 20)`` (before: 14 of 20, literal 0 of 20). Four of the six
 failures (0, 1, 6, 19) were *integrator windup of z*: joints held at their
@@ -43,70 +45,83 @@ Fix: ``planner.integral_anti_windup`` (``core.z_anti_windup``). The other two
 centering (``planner.joint_centering_speed_rad_s: 0.3``,
 ``core.joint_centering_velocity``).
 
-Round 2, on ``(110, 120)`` (15 of 20 then; 6, 7, 11, 12, 15 failed). Four of
-the five ended with the position converged (< 0.05 mm), 0.24-0.59 rad of
-attitude error and joint 7 (the flange, +-175 deg) at its limit: the error
-is the rotation vector of ``R_r R^T`` the short way (angle <= pi), which
-turns the flange into that limit, while the target, reached the other way
-round, has joint 7 inside its range. Fix: ``planner.attitude_branch:
-limit_aware`` (:mod:`stap_drake.task.spatial` has the derivation): the long
-rotation vector ``-(2 pi - theta) k`` where the DLS prediction of the short
-one's end point leaves the limits by > 0.1 rad and the long one's stays
-inside, latched (a stateless choice slid on its switching surface: 8-142
-switches a run) until the long branch has become the short one (past pi) or
-its end point leaves the limits. Measured on ``(110, 120)``: 6, 7 and 15
-converge (2-6 latch switches a run, at most 3 on/off cycles); 11 and 12 still
-fail. Elsewhere on the tuning seeds: 2 switches (one on/off) in three of the
-other 34 converging runs, none in the rest.
+Round 2, on ``(110, 120)``: ``attitude_branch: limit_aware``, the long rotation
+vector ``-(2 pi - theta) k`` where the DLS prediction of the short one's end
+point leaves the limits and the long one's does not, latched
+(:mod:`stap_drake.task.spatial`). It converts the failures whose residual
+rotation is about the flange axis, but (measured on all six looked-at pairs)
+not the others, and on 510/520 case 8 its latch cycles 8 times and breaks a
+run the short way converges.
 
-What fails now, on all four families (robust form, limit-aware branch):
+Round 3, on the six looked-at pairs: ``attitude_branch: joint_wrap``. In most
+failures left (310/320 cases 6, 15; 510/520 case 8; 110/120 case 11) the
+position converges and joint 7 (the flange, +-175 deg) ends at its limit with
+0.2-0.6 rad of attitude error about an axis that is *not* the flange's
+(``k . a_7`` = -0.63 on 510/520 case 8). That end state is a constrained
+minimum of the error with the flange held: the gradient over the other six
+joints, ``J_1..6^T e``, vanishes with ``e != 0``, so their Jacobian has lost
+rank (smallest singular value 0 there) and the residual lies in the lost
+direction; no rotation vector about ``k``, short or long, leads out. Unbounded
+damped Newton from those end states converges (residual 1e-16) with joint 7
+past its limit (-200.8 deg on 510/520 case 8) and every other joint inside,
+so the same pose with joint 7 one turn round (+159.2 deg) is reachable. The
+joint wrap detects this from the one-step DLS prediction (short end point out
+of the limits by > 0.1 rad, the flange or base joint within 0.2 rad of the
+limit it crosses, the end point with that joint wrapped by 2 pi inside) and
+moves the target along that joint's orbit (a spin about its axis at 75 % of
+its speed limit) until it has gone round; the derivation is in
+:mod:`stap_drake.task.spatial`. Measured there: 310/320 case 6 converges at
+10.5 s (was 0.22 rad left), 110/120 case 12 (joint 1 blocked at -170 deg) at
+12.4 s. A first version that started the wrap wherever the prediction
+allowed it (not only for a blocked joint) fixed these too but failed six runs
+that limit_aware converges, with wraps started far from the target (108 of
+120); the 0.2 rad gate, added on the looked-at pairs and then frozen, brings
+four of those six back (112 of 120).
 
-- *flange, not predicted* (tuning 10/20 case 8, 110/120 case 11; held out
-  310/320 cases 6, 15, 18): the position converged, 0.22-0.63 rad of
-  attitude error left, joint 7 at its limit, but the residual rotation is
-  mostly *not* about the flange axis (``k . a_7`` = -0.26 to -0.5 held out,
-  0.22 on case 8) and the wrist is near a singularity, so the linear
-  prediction of the 6 rad long rotation sends other joints far past their
-  limits (violation 4.7-11.6 rad) and the branch stays short. Reaching them
-  needs the wrist flipped, a non-local move this local method (like the
-  paper's) does not make;
-- *pinned at the base* (tuning 110/120 case 12: 112-127 mm and
-  0.8-1 rad; held out 210/220 case 6: 256 mm, 0.93 rad; 310/320 case 3:
-  0.35 mm, 0.34 rad): joint 1 (and 3) held at its +-170 deg limit (at the
-  end in the two held-out runs). Case 12: joint 1 at -170 deg from 5 s to 13 s with the error near
-  400-550 mm (the straight-line approach asks the base to turn through its
-  limit; the target's joint 1 is at -63 deg, the other way round); it leaves
-  the limit at 13 s and is still closing (127 mm) at 15 s. Not an attitude
-  branch matter.
+What fails now (robust form, ``joint_wrap``; none of these starts a wrap):
 
-Measured (loaded 2-core machine; failing cases in brackets; "shortest" is the
-robust form with ``attitude_branch: shortest``, as before round 2; on the
-held-out seeds it was measured after the freeze, as a baseline):
+- *more than one joint blocked*, so that no single wrap clears the
+  prediction: 310/320 cases 3 and 18, 210/220 case 6, 410/420 case 8, 510/520
+  cases 4 and 7, 110/120 case 7; held out 710/720 case 16, 810/820 case 18,
+  910/920 cases 6, 7 and 18 (joints 5 and 7, 3 and 5, 1 and 3 at their limits,
+  0.1-1.8 rad left). Wrapping a middle joint, or a wrist flip, is a non-local
+  move this local method (like the paper's) does not make;
+- *slow*: held out 610/620 cases 7 and 9, 710/720 case 6: nothing at a limit
+  at 15 s, the position converged and 0.02-0.04 rad of attitude error still
+  closing (two of them with joints 1 and 7 within 4 deg of their limits,
+  where the joint-limit weights slow them);
+- *pinned far from the target*: 710/720 case 11 (joints 4 and 6 at their
+  limits, 937 mm), 10/20 case 8 (joints 1 and 7 near theirs).
 
-| seeds | role | loop | shortest | limit_aware (now) | t_c now (s) | literal |
+Measured (loaded 2-core machine; kinematic loop unless said; failing cases in
+brackets; ``shortest`` and ``limit_aware`` are the robust form with those
+branches, as before rounds 2 and 3):
+
+| seeds | role | shortest | limit_aware | joint_wrap | t_c now (s) | literal |
 |---|---|---|---|---|---|---|
-| 10/20 | tuning | kinematic | 19/20 [8] | **19/20** [8] | 6.3-10.8 | 1/20 |
-| 10/20 | tuning | full diagram | 19/20 [8] | **19/20** [8] | 6.3-9.9 | 0/20 |
-| 110/120 | tuning | kinematic | 15/20 [6, 7, 11, 12, 15] | **18/20** [11, 12] | 6.3-11.8 | 0/20 |
-| 110/120 | tuning | full diagram | 15/20 (same five) | **18/20** [11, 12] | 6.3-11.8 | - |
-| 210/220 | held out | kinematic | 18/20 [6, 14] | **19/20** [6] | 7.1-10.5 | 0/20 |
-| 210/220 | held out | full diagram | - | **19/20** [6] | 7.1-10.6 | - |
-| 310/320 | held out | kinematic | 15/20 [3,6,15,16,18] | **16/20** [3,6,15,18] | 6.9-10.0 | 0/20 |
-| 310/320 | held out | full diagram | - | **16/20** (same four) | 6.9-10.0 | - |
-| 410/420 | held out, late | kinematic | 19/20 [8] | **19/20** [8] | 6.6-14.3 | - |
-| 510/520 | held out, late | kinematic | 18/20 [4, 11] | **18/20** [4, 8] | 6.7-10.4 | - |
+| 10/20 | looked at | 19/20 [8] | 19/20 [8] | 19/20 [8] | 6.2-10.8 | 1/20 |
+| 110/120 | looked at | 15/20 | 18/20 [11, 12] | 19/20 [7] | 6.3-12.4 | 0/20 |
+| 210/220 | looked at | 18/20 [6, 14] | 19/20 [6] | 19/20 [6] | 7.1-10.2 | 0/20 |
+| 310/320 | looked at | 15/20 | 16/20 [3, 6, 15, 18] | 18/20 [3, 18] | 6.8-10.5 | 0/20 |
+| 410/420 | looked at | 19/20 [8] | 19/20 [8] | 19/20 [8] | 6.6-14.3 | - |
+| 510/520 | looked at | 18/20 [4, 11] | 18/20 [4, 8] | 18/20 [4, 7] | 6.7-11.4 | - |
+| 610/620 | held out | 18/20 [7, 9] | 16/20 [1, 7, 9, 17] | 18/20 [7, 9] | 6.9-12.3 | 0/20 |
+| 710/720 | held out | 16/20 [6, 11, 16, 17] | 16/20 (same) | 17/20 [6, 11, 16] | 6.8-11.3 | 0/20 |
+| 810/820 | held out | 16/20 [7, 8, 17, 18] | 19/20 [17] | 19/20 [18] | 6.9-11.0 | 0/20 |
+| 910/920 | held out | 16/20 [2, 6, 7, 18] | 17/20 [2, 7, 18] | 17/20 [6, 7, 18] | 5.5-11.1 | 0/20 |
 
-**The issue's bar (19 of 20) is met on one held-out family (210/220) and not
-on the other (310/320: 16 of 20); 35 of 40 held out together.** The branch
-converts one failure in each (210/220 case 14, 310/320 case 16) and breaks
-none there. "Held out, late": two more pairs chosen and first run after the
-test was landed (kinematic loop only, not asserted): 19 and 18 of 20, as
-without the branch; on 510/520 it converts case 11 but **breaks case 8**
-(shortest: 8.4 s; limit-aware: 16 latch switches, 8 on/off cycles as the long
-branch's predicted end point crosses the 0.1 rad release band, and it ends
-with joint 7 at its limit and 0.29 rad left). All six never-tuned families
-together: 72 of 80 with the branch, 70 of 80 without. The literal form (the paper's eqs. 1-14, with
-none of the robust form's additions) converges 0 of 40 held out.
+Full diagram (PD-driven arm), spot checks of wrap runs: 310/320 cases 6 and
+15, 110/120 case 12 converge at 10.5, 8.39 and 12.55 s (kinematic loop 10.5,
+8.39, 12.36 s).
+
+**The issue's bar (19 of 20) is met on one of the four held-out families
+(810/820) and not on the other three (18, 17, 17 of 20): 71 of 80 held out
+together** (limit_aware 68, shortest 66, literal 0). On the held-out pairs
+the joint wrap's failures are a subset of the short branch's on every pair
+(it converts 710/720 case 17, 810/820 cases 7, 8, 17 and 910/920 case 2 and
+breaks none of them); against limit_aware it converts five runs and breaks
+two (810/820 case 18, 910/920 case 6). The literal form (the paper's eqs.
+1-14, with none of the robust form's additions) converges 0 of 80 held out.
 """
 
 import os
@@ -132,12 +147,14 @@ HORIZON_S = 15.0
 HOLD_S = 2.0
 CHUNK_S = 0.25
 LOG_PERIOD_S = 0.01
-#: (target seed, start seed) pairs looked at while designing the fixes: (10, 20) for
-#: the two additions, (110, 120) (held out then) for the attitude branch.
-TUNING_SEEDS = ((10, 20), (110, 120))
-#: (target seed, start seed) pairs chosen before the attitude branch was designed and
-#: never run until it was frozen; what the assertions use.
-HELD_OUT_SEEDS = ((210, 220), (310, 320))
+#: (target seed, start seed) pairs looked at while designing the fixes (rounds 1-3):
+#: diagnosed, tuned on, or run after a change was landed.
+TUNING_SEEDS = ((10, 20), (110, 120), (210, 220), (310, 320), (410, 420), (510, 520))
+#: (target seed, start seed) pairs chosen before the joint wrap (round 3) was frozen and
+#: never run until then; what the assertions use: these two in CI, ...
+HELD_OUT_SEEDS = ((610, 620), (710, 720))
+#: ... and these two as well in the opt-in test.
+HELD_OUT_EXTRA = ((810, 820), (910, 920))
 
 
 def family(seed_targets: int = 10, seed_starts: int = 20):
@@ -254,7 +271,8 @@ def _report(name, times):
 def test_family_is_well_inside_limits_and_varied():
     plant = make_controller_plant("iiwa14")
     hi = plant.GetPositionUpperLimits()
-    for seeds in TUNING_SEEDS + HELD_OUT_SEEDS:
+    every = TUNING_SEEDS + HELD_OUT_SEEDS + HELD_OUT_EXTRA
+    for seeds in every:
         cases = family(*seeds)
         assert len(cases) == NUM
         for q0, x in cases:
@@ -263,29 +281,36 @@ def test_family_is_well_inside_limits_and_varied():
         # Targets spread over the workspace (not all near one pose): > 0.3 m apart on average.
         p = np.array([x[:3] for _, x in cases])
         assert np.mean(np.linalg.norm(p - p.mean(axis=0), axis=1)) > 0.3
-    # The four families are different ones.
-    firsts = [family(*seeds)[0][0] for seeds in TUNING_SEEDS + HELD_OUT_SEEDS]
+    # The ten families are different ones.
+    firsts = [family(*seeds)[0][0] for seeds in every]
     for i in range(len(firsts)):
         for j in range(i):
             assert not np.allclose(firsts[i], firsts[j])
 
 
-#: Robust-form counts of the held-out families measured when the attitude branch was
-#: frozen (kinematic loop): the regression floors. The issue's bar is 19 of 20.
-HELD_OUT_MEASURED = {(210, 220): 19, (310, 320): 16}
-#: The tuning families' counts (kinematic loop), asserted in the slow test.
-TUNING_MEASURED = {(10, 20): 19, (110, 120): 18}
+#: Robust-form counts of the held-out families measured once the joint wrap was frozen
+#: (kinematic loop, their first run): the regression floors. The issue's bar is 19 of 20.
+HELD_OUT_MEASURED = {(610, 620): 18, (710, 720): 17, (810, 820): 19, (910, 920): 17}
+#: The looked-at families' counts (kinematic loop), asserted in the opt-in test.
+TUNING_MEASURED = {
+    (10, 20): 19,
+    (110, 120): 19,
+    (210, 220): 19,
+    (310, 320): 18,
+    (410, 420): 19,
+    (510, 520): 18,
+}
 
 
 def test_held_out_poses_converge_within_15_s(record_property):
-    """The two held-out families (kinematic loop), the literal form beside them.
+    """Two of the four held-out families (kinematic loop), the literal form beside them.
 
-    **The issue's bar (19 of 20) is met on one held-out family (210/220: 19 of 20)
-    and not on the other (310/320: 16 of 20)**, 35 of 40 together (see the module
-    docstring); this asserts the measured counts as regression floors. The literal
-    form's counts are recorded (``record_property``, and printed), not asserted: it
-    is the paper's method as printed, whose null-space drift and throttled loop are
-    known (README).
+    **The issue's bar (19 of 20) is not met here: 18 of 20 (610/620) and 17 of 20
+    (710/720)**; of the four held-out families only 810/820 reaches it (71 of 80
+    together, see the module docstring). This asserts the measured counts as
+    regression floors. The literal form's counts are recorded (``record_property``,
+    and printed), not asserted: it is the paper's method as printed, whose
+    null-space drift and throttled loop are known (README).
     """
     total = 0
     for seeds in HELD_OUT_SEEDS:
@@ -303,11 +328,16 @@ def test_held_out_poses_converge_within_15_s(record_property):
 
 
 @pytest.mark.skipif(
-    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 5 min)"
+    not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 10 min)"
 )
 def test_tuning_families_and_full_diagram_held_out():
-    """The tuning families' counts (kinematic loop), and a held-out family through the
-    full diagram (PD-driven simulated arm) at least at the kinematic loop's count."""
+    """The other two held-out families and the looked-at ones (kinematic loop), and a
+    held-out family through the full diagram (PD-driven simulated arm) at least at the
+    kinematic loop's count."""
+    for seeds in HELD_OUT_EXTRA:
+        times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
+        n = _report(f"held out {seeds[0]}/{seeds[1]}, kinematic loop, robust form", times)
+        assert n >= HELD_OUT_MEASURED[seeds], (seeds, times)
     for seeds in TUNING_SEEDS:
         times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
         n = _report(f"tuning {seeds[0]}/{seeds[1]}, kinematic loop, robust form", times)
@@ -323,8 +353,8 @@ def test_iiwa_static_converges():
 
     (Measured with the two additions: 7.0 s, 0.041 mm, 1.4e-4 rad, 0.089 rad of
     null-space drift, the centering moving the redundant joint after arrival;
-    without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. The limit-aware attitude
-    branch never switches here: the same 7.04 s and 0.0888 rad with it on.)
+    without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. Neither the limit-aware
+    attitude branch nor the joint wrap starts here: the same 7.04 s and 0.0888 rad.)
     """
     from stap_drake.simulate import run_scenario
 
