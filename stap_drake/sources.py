@@ -13,8 +13,14 @@ angular velocity in the world frame (consistent with the attitude error of
 import dataclasses
 
 import numpy as np
+from pydrake.polynomial import Polynomial
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    Multiplexer,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
 from stap_drake.planner import OBSTACLE_STRIDE
@@ -96,6 +102,15 @@ class AttitudeFn:
         return rotation_vector(R), s_dot * delta
 
 
+def waypoint_spline(motion: Waypoints) -> PiecewisePolynomial:
+    """The C2 cubic spline of a ``!Waypoints`` motion on absolute times
+    (``start_time_s + times_s``), at rest at both ends."""
+    times = float(motion.start_time_s) + np.asarray(motion.times_s, dtype=float)
+    points = np.asarray(motion.points, dtype=float).T
+    zero = np.zeros(points.shape[0])
+    return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(times, points, zero, zero)
+
+
 class MotionFn:
     """Position and velocity of one scripted motion as functions of time.
 
@@ -111,12 +126,7 @@ class MotionFn:
             self._att = AttitudeFn(motion)
             return
         if isinstance(motion, Waypoints):
-            times = np.asarray(motion.times_s, dtype=float)
-            points = np.asarray(motion.points, dtype=float).T
-            zero = np.zeros(points.shape[0])
-            self._pp = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
-                times, points, zero, zero
-            )
+            self._pp = waypoint_spline(motion)
             self._dpp = self._pp.derivative(1)
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -127,17 +137,21 @@ class MotionFn:
         if isinstance(m, Static):
             p = np.asarray(m.position, dtype=float)
             return p.copy(), np.zeros_like(p)
-        tau = max(0.0, t - m.start_time_s)
         if isinstance(m, ConstantVelocity):
+            # Right-continuous, as Drake's trajectories are: moving from the start on.
             v = np.asarray(m.velocity, dtype=float)
-            moving = t > m.start_time_s
-            return np.asarray(m.start, dtype=float) + v * tau, v if moving else 0.0 * v
+            if t < m.start_time_s:
+                return np.asarray(m.start, dtype=float), 0.0 * v
+            return np.asarray(m.start, dtype=float) + v * (t - m.start_time_s), v
         if isinstance(m, Waypoints):
-            tc = np.clip(tau, self._pp.start_time(), self._pp.end_time())
+            # Held at rest outside the spline's times (its end velocities are zero).
+            pp = self._pp
+            tc = min(max(t, pp.start_time()), pp.end_time())
             v = self._dpp.value(tc).ravel()
-            if tau <= self._pp.start_time() or tau >= self._pp.end_time():
+            if t < pp.start_time() or t >= pp.end_time():
                 v = np.zeros_like(v)
-            return self._pp.value(tc).ravel(), v
+            return pp.value(tc).ravel(), v
+        tau = max(0.0, t - m.start_time_s)
         if isinstance(m, Circle):
             return _circle(m, tau)
         raise TypeError(f"unknown motion {type(m).__name__}")
@@ -232,57 +246,147 @@ class ScriptedSource(LeafSystem):
         output.SetFromVector(np.concatenate(rows) if rows else np.zeros(0))
 
 
-class StaticSource(Diagram):
-    """:class:`ScriptedSource` for a scene where nothing moves, from Drake primitives.
+#: End of the open-ended linear segment of a ``!ConstantVelocity`` trajectory, s after
+#: its start (the motion goes on for ever; a simulation never gets that far).
+_OPEN_END_S = 1.0e9
+
+
+def primitive_trajectory(motion) -> PiecewisePolynomial | None:
+    """``motion`` as a Drake trajectory whose value and first derivative are the
+    scripted position and velocity, or None where it is not polynomial in time.
+
+    ``!Static`` is a constant; ``!ConstantVelocity`` a straight line from its
+    start time on; ``!Waypoints`` :func:`waypoint_spline` and then a hold. Fed
+    to a ``TrajectorySource`` (``zero_derivatives_beyond_limits``: at rest
+    before the start) it gives :class:`MotionFn`'s numbers bit for bit: the
+    same polynomials, evaluated on the same breaks.
+    A circle and a moving spatial pose (the attitude moves on SO(3)) are not
+    polynomials: None.
+
+    Args:
+        motion: a motion of :mod:`stap_drake.scenario`.
+    """
+    if isinstance(motion, Static):
+        return PiecewisePolynomial(np.asarray(MotionFn(motion)(0.0)[0], dtype=float))
+    if motion_size(motion) != 3:
+        return None
+    if isinstance(motion, ConstantVelocity):
+        p0 = np.asarray(motion.start, dtype=float)
+        v = np.asarray(motion.velocity, dtype=float)
+        t0 = float(motion.start_time_s)
+        segment = np.array([[Polynomial([p0[i], v[i]])] for i in range(3)])
+        return PiecewisePolynomial([segment], [t0, t0 + _OPEN_END_S])
+    if isinstance(motion, Waypoints):
+        spline = waypoint_spline(motion)
+        # At rest after the last point, from its time on (the script's v = 0 there).
+        end = spline.end_time()
+        hold = PiecewisePolynomial.ZeroOrderHold(
+            [end, end + _OPEN_END_S], np.repeat(spline.value(end), 2, axis=1)
+        )
+        spline.ConcatenateInTime(hold)
+        return spline
+    return None
+
+
+class PrimitiveSource(Diagram):
+    """:class:`ScriptedSource` built from Drake primitives wherever they can do it.
 
     .. pydrake_system::
 
-        name: StaticSource
+        name: PrimitiveSource
         output_ports:
         - target_pose
         - target_velocity
         - obstacles
 
-    Three ``ConstantVectorSource`` systems with the values the scripted source
-    gives at every time (zero velocities): no Python runs per period.
+    A motion that is polynomial in time (see :func:`primitive_trajectory`)
+    becomes a ``ConstantVectorSource`` (``!Static``) or a ``TrajectorySource``
+    giving position and velocity; each obstacle's row ``[p, v, radius]`` is
+    put together by a ``Multiplexer``. Only a circle or a moving spatial pose
+    keeps a :class:`ScriptedSource` for its own signal. So a scene of static,
+    constant-velocity and waypoint motions (fig8, fig11, iiwa_static, the
+    crossing campaigns) runs no Python per period in its source. Values are
+    the script's, bit for bit.
 
     Args:
-        target: a ``TargetSpec`` whose motion is ``Static``.
-        obstacles: ``ObstacleSpec`` whose motions are all ``Static``.
+        target: a ``TargetSpec``.
+        obstacles: a list of ``ObstacleSpec``.
     """
 
     def __init__(self, target, obstacles):
         super().__init__()
-        if not is_static(target, obstacles):
-            raise ValueError("StaticSource: every motion must be !Static")
         builder = DiagramBuilder()
-        pose, velocity = MotionFn(target.motion)(0.0)
-        rows = [
-            np.r_[np.asarray(o.motion.position, dtype=float), np.zeros(3), o.shape.radius_m]
-            for o in obstacles
-        ]
-        values = {
-            "target_pose": pose,
-            "target_velocity": velocity,
-            "obstacles": np.concatenate(rows) if rows else np.zeros(0),
-        }
-        for name, value in values.items():
-            constant = builder.AddNamedSystem(name, ConstantVectorSource(value))
-            builder.ExportOutput(constant.get_output_port(), name)
+        self._python_parts = 0
+        n = motion_size(target.motion)
+        traj = primitive_trajectory(target.motion)
+        if isinstance(target.motion, Static):
+            pose, velocity = MotionFn(target.motion)(0.0)
+            for name, value in (("target_pose", pose), ("target_velocity", velocity)):
+                constant = builder.AddNamedSystem(name, ConstantVectorSource(value))
+                builder.ExportOutput(constant.get_output_port(), name)
+        elif traj is not None:
+            split = self._trajectory(builder, "target", traj, [n, n])
+            builder.ExportOutput(split.get_output_port(0), "target_pose")
+            builder.ExportOutput(split.get_output_port(1), "target_velocity")
+        else:
+            script = builder.AddNamedSystem("target", ScriptedSource(target, []))
+            self._python_parts += 1
+            for name in ("target_pose", "target_velocity"):
+                builder.ExportOutput(script.GetOutputPort(name), name)
+        if not obstacles:
+            empty = builder.AddNamedSystem("obstacles", ConstantVectorSource(np.zeros(0)))
+            builder.ExportOutput(empty.get_output_port(), "obstacles")
+        else:
+            rows = builder.AddNamedSystem(
+                "obstacles", Multiplexer([OBSTACLE_STRIDE] * len(obstacles))
+            )
+            for i, o in enumerate(obstacles):
+                builder.Connect(self._row(builder, o), rows.get_input_port(i))
+            builder.ExportOutput(rows.get_output_port(0), "obstacles")
         builder.BuildInto(self)
-        self.set_name("StaticSource")
+        self.set_name("PrimitiveSource")
+
+    @property
+    def python_parts(self) -> int:
+        """How many of its signals still run Python per period (0: none)."""
+        return self._python_parts
+
+    @staticmethod
+    def _trajectory(builder, name, traj, sizes):
+        source = builder.AddNamedSystem(name, TrajectorySource(traj, output_derivative_order=1))
+        split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(sizes))
+        builder.Connect(source.get_output_port(), split.get_input_port())
+        return split
+
+    def _row(self, builder, o):
+        """The output port giving obstacle ``o``'s row ``[p (3), v (3), radius]``."""
+        radius = float(o.shape.radius_m)
+        if isinstance(o.motion, Static):
+            row = np.r_[np.asarray(o.motion.position, dtype=float), np.zeros(3), radius]
+            return builder.AddNamedSystem(o.name, ConstantVectorSource(row)).get_output_port()
+        traj = primitive_trajectory(o.motion)
+        if traj is None:
+            self._python_parts += 1
+            script = builder.AddNamedSystem(o.name, ScriptedSource(_AT_REST, [o]))
+            return script.GetOutputPort("obstacles")
+        source = builder.AddNamedSystem(o.name, TrajectorySource(traj, output_derivative_order=1))
+        r = builder.AddNamedSystem(f"{o.name}_radius", ConstantVectorSource([radius]))
+        row = builder.AddNamedSystem(f"{o.name}_row", Multiplexer([6, 1]))
+        builder.Connect(source.get_output_port(), row.get_input_port(0))
+        builder.Connect(r.get_output_port(), row.get_input_port(1))
+        return row.get_output_port(0)
 
 
-def is_static(target, obstacles) -> bool:
-    """True when the target and every obstacle hold still (``!Static`` motions)."""
-    return isinstance(target.motion, Static) and all(
-        isinstance(o.motion, Static) for o in obstacles
-    )
+@dataclasses.dataclass
+class _Target:
+    motion: object
+
+
+#: A target that holds still, for a :class:`ScriptedSource` that only gives obstacles.
+_AT_REST = _Target(Static([0.0, 0.0, 0.0]))
 
 
 def make_scripted_source(target, obstacles):
-    """The scripted source of a scene: :class:`StaticSource` where nothing moves,
-    else :class:`ScriptedSource` (same ports, same values)."""
-    if is_static(target, obstacles):
-        return StaticSource(target, obstacles)
-    return ScriptedSource(target, obstacles)
+    """The scripted source of a scene: a :class:`PrimitiveSource` (same ports, the
+    script's values, Python only for the signals Drake's primitives cannot give)."""
+    return PrimitiveSource(target, obstacles)

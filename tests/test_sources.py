@@ -1,4 +1,8 @@
-"""Scripted sources: the all-static scene runs on Drake primitives with the same values."""
+"""Scripted sources: Drake primitives give the script's values, with no Python per period.
+
+The primitives evaluate the script's own polynomials on the same breaks, so the
+values agree bit for bit; only a circle or a moving spatial pose keeps Python.
+"""
 
 from pathlib import Path
 
@@ -8,7 +12,7 @@ import pytest
 import stap_drake.diagram as diagram_module
 from stap_drake.scenario import load_scenario
 from stap_drake.simulate import run_scenario
-from stap_drake.sources import ScriptedSource, StaticSource, make_scripted_source
+from stap_drake.sources import PrimitiveSource, ScriptedSource, make_scripted_source
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 
@@ -27,20 +31,99 @@ def _outputs(system, t):
     ]
 
 
-@pytest.mark.parametrize("name", ["fig8", "iiwa_static"])
-def test_static_source_gives_the_scripted_values(name):
-    sc = load_scenario(DIAGRAMS / f"{name}.yaml", scenario_text=STATIC_WITH_OBSTACLE)
+MOVING_OBSTACLES = """
+obstacles:
+  - name: line
+    motion: !ConstantVelocity {start: [0.3, -0.2, 0.0], velocity: [-0.05, 0.1, 0.0],
+                               start_time_s: 1.5}
+    shape: {radius_m: 0.02}
+  - name: path
+    motion: !Waypoints {times_s: [0.0, 2.0, 5.0], points: [[0.4, 0.0, 0.0], [0.2, 0.3, 0.1],
+                        [0.1, 0.1, 0.0]], start_time_s: 0.7}
+    shape: {radius_m: 0.01}
+  - name: still
+    motion: !Static {position: [0.3, 0.2, 0.0]}
+    shape: {radius_m: 0.03}
+"""
+
+CIRCLING_OBSTACLE = """
+obstacles:
+  - name: circling
+    motion: !Circle {center: [0.3, 0.1, 0.0], radius_m: 0.05, period_s: 4.0}
+    shape: {radius_m: 0.02}
+"""
+
+#: Times across every break of the scripts above (start, waypoints, end), exactly on
+#: them and just either side, before the start and long after the end.
+TIMES = sorted(
+    {0.0, 0.7, 1.5, 2.7, 5.7, 30.0, -1.0}
+    | {t + d for t in (0.7, 1.5, 2.7, 5.7) for d in (-1e-9, 1e-9)}
+    | set(np.linspace(0.0, 8.0, 161))
+)
+
+
+@pytest.mark.parametrize(
+    "name, text, python_parts",
+    [
+        ("fig8", STATIC_WITH_OBSTACLE, 0),
+        ("iiwa_static", STATIC_WITH_OBSTACLE, 0),
+        ("fig8", MOVING_OBSTACLES, 0),
+        ("fig11", None, 1),  # its target circles
+        ("fig8", CIRCLING_OBSTACLE, 1),
+        ("iiwa_moving", None, 1),  # a spatial target whose attitude moves on SO(3)
+    ],
+)
+def test_primitive_source_gives_the_scripted_values(name, text, python_parts):
+    sc = load_scenario(DIAGRAMS / f"{name}.yaml", scenario_text=text)
     fast = make_scripted_source(sc.target, sc.obstacles)
-    assert isinstance(fast, StaticSource)
+    assert isinstance(fast, PrimitiveSource)
+    assert fast.python_parts == python_parts
     ref = ScriptedSource(sc.target, sc.obstacles)
-    for t in (0.0, 1.7, 30.0):
+    breaks = {o.motion.start_time_s + t for o in sc.obstacles for t in _times(o.motion)}
+    for t in sorted(set(TIMES) | breaks):
         for a, b in zip(_outputs(fast, t), _outputs(ref, t), strict=True):
-            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(a, b, err_msg=f"t = {t}")
 
 
-def test_a_moving_scene_keeps_the_scripted_source():
-    sc = load_scenario(DIAGRAMS / "fig11.yaml")
-    assert isinstance(make_scripted_source(sc.target, sc.obstacles), ScriptedSource)
+def _times(motion):
+    """The break times of a motion relative to its start (none for a static one)."""
+    return getattr(motion, "times_s", [0.0]) if hasattr(motion, "start_time_s") else []
+
+
+def test_constant_velocity_moves_from_its_start_on():
+    """Right-continuous, as Drake's trajectories are: at rest before the start time,
+    moving at the start itself."""
+    sc = load_scenario(DIAGRAMS / "fig8.yaml", scenario_text=MOVING_OBSTACLES)
+    source = make_scripted_source(sc.target, sc.obstacles)
+    rows = _outputs(source, np.nextafter(1.5, 0.0))[2]
+    np.testing.assert_array_equal(rows[:7], [0.3, -0.2, 0.0, 0.0, 0.0, 0.0, 0.02])
+    rows = _outputs(source, 1.5)[2]
+    np.testing.assert_array_equal(rows[:7], [0.3, -0.2, 0.0, -0.05, 0.1, 0.0, 0.02])
+    rows = _outputs(source, 2.5)[2]
+    np.testing.assert_allclose(rows[:7], [0.25, -0.1, 0.0, -0.05, 0.1, 0.0, 0.02], atol=1e-12)
+
+
+def test_fig11_diagram_sees_the_scripted_motions():
+    """In the closed loop, the obstacle rows and the target the planner was given
+    (logged at every period) are the script's at the logged times, bit for bit.
+    Closed-loop joint trajectories are not compared across runs in one process: fig11
+    starts with obstacle 1 3.6 mm from link 5, where last-bit differences left by
+    earlier runs in the process grow to 4e-4 rad within 34 ms, whichever source is
+    used (see the fig11 fixture in tests/test_obstacles.py)."""
+    sc = load_scenario(DIAGRAMS / "fig11.yaml", scenario_text="{duration_s: 1.0}")
+    sc.obstacles[1].motion.start_time_s = 0.5  # obstacle 2 starts moving inside the run
+    log = run_scenario(sc, None, progress=False)["log"]
+    ref = ScriptedSource(sc.target, sc.obstacles)
+    ctx = ref.CreateDefaultContext()
+    moved = 0.0
+    for k, t in enumerate(log["t"]):
+        ctx.SetTime(t)
+        np.testing.assert_array_equal(log["obstacles"][k], ref.GetOutputPort("obstacles").Eval(ctx))
+        np.testing.assert_array_equal(
+            log["target_pose"][k], ref.GetOutputPort("target_pose").Eval(ctx)
+        )
+        moved = max(moved, float(np.abs(log["obstacles"][k] - log["obstacles"][0]).max()))
+    assert moved > 0.01  # the obstacles did move during the run
 
 
 def test_fig8_runs_the_same_with_either_source(monkeypatch):
