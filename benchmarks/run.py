@@ -698,6 +698,7 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
         "stale_time_s",
         "rejected_messages",
         "status_age_p99_s",
+        "late_episodes",
     )
     out = {k: summary.get(k) for k in keys}
     out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
@@ -732,6 +733,8 @@ def bench_lcm_in_process_of_its_own(
         raise RuntimeError(f"LCM benchmark process failed: {proc.stderr.strip()[-2000:]}")
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     out.update(steal.result())
+    episodes = out.pop("late_episodes", [])
+    out.update(steal.around_late_episodes(episodes))
     return out
 
 
@@ -785,6 +788,41 @@ class HostSteal:
         return {
             "host_steal_share": (s1 - s0) * 0.01 / max(t1 - t0, 1e-9),
             "host_steal_max_in_50ms_ms": 10.0 * max(windows),
+        }
+
+    def around_late_episodes(self, episodes) -> dict:
+        """Steal in the sampling windows where the run fell late, against all windows.
+
+        ``episodes``: rows ``(wall_start_s, sim_time_s, ticks, max_lateness_s)`` of
+        ``DeadlineMonitor.late_episodes`` (monotonic clock, as the samples). An
+        episode is charged the larger steal of the window it started in and the
+        one before (a stall at the end of a window shows as lateness in the next).
+        """
+        if len(self._samples) < 3 or not len(episodes):
+            return {}
+        times = np.array([t for t, _ in self._samples])
+        steal_ms = 10.0 * np.diff([v for _, v in self._samples])
+        charged, ticks = [], []
+        for wall, _, n, _ in episodes:
+            k = int(np.searchsorted(times, wall)) - 1
+            if 0 <= k < steal_ms.size:
+                charged.append(max(steal_ms[k], steal_ms[k - 1] if k else 0.0))
+                ticks.append(n)
+        if not charged:
+            return {}
+        charged, ticks = np.array(charged), np.array(ticks)
+        heavy = float(np.percentile(steal_ms, 90))
+        # The same charge for any instant: the share of time charged as heavy.
+        pair = np.maximum(steal_ms, np.r_[0.0, steal_ms[:-1]])
+        return {
+            "late_episodes": int(len(episodes)),
+            "late_episode_window_steal_median_ms": float(np.median(charged)),
+            "all_windows_steal_median_ms": float(np.median(steal_ms)),
+            "steal_heavy_window_ms": heavy,
+            "missed_ticks_in_steal_heavy_windows_share": float(
+                ticks[charged >= heavy].sum() / max(ticks.sum(), 1)
+            ),
+            "time_in_steal_heavy_windows_share": float(np.mean(pair >= heavy)),
         }
 
 
@@ -951,6 +989,18 @@ def write_markdown(res: dict, path: Path):
             )
             + "); planner process CPU "
             f"{r.get('planner_process_cpu_per_period_us', float('nan')):.0f} µs per 1 ms period."
+            + (
+                f" {r['late_episodes']} late episodes; "
+                f"{100 * r['missed_ticks_in_steal_heavy_windows_share']:.0f} % of the missed "
+                f"periods fell in the {100 * r['time_in_steal_heavy_windows_share']:.0f} % of "
+                f"the time charged with the heaviest host steal (>= "
+                f"{r['steal_heavy_window_ms']:.0f} ms in 50 ms, the top 10 % of windows); "
+                f"median steal where an episode started "
+                f"{r['late_episode_window_steal_median_ms']:.0f} ms per 50 ms, over all windows "
+                f"{r['all_windows_steal_median_ms']:.0f} ms."
+                if "late_episode_window_steal_median_ms" in r
+                else ""
+            )
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
     for k, r in res["step"].items():

@@ -430,14 +430,20 @@ def test_summarize_status_age():
 
 
 class _Slow(LeafSystem):
-    """Takes ``work_s`` of wall time every ``period_s`` of simulated time."""
+    """Takes ``work_s`` of wall time every ``period_s`` of simulated time (only at
+    simulated times in ``window``, if given)."""
 
-    def __init__(self, period_s, work_s):
+    def __init__(self, period_s, work_s, window=None):
         super().__init__()
         self._work = work_s
+        self._window = window
         self.DeclarePeriodicPublishEvent(period_s, 0.0, self._spin)
 
     def _spin(self, context):
+        if self._window is not None and not (
+            self._window[0] <= context.get_time() < self._window[1]
+        ):
+            return
         end = time.perf_counter() + self._work
         while time.perf_counter() < end:
             pass
@@ -459,6 +465,34 @@ def test_deadline_monitor_counts_late_periods():
     # histogram's 20 ms range), and the percentiles are ordered.
     assert out["missed_deadline_share"] > 0.5
     assert 0.01 < out["lateness_p50_s"] <= out["lateness_p99_s"] <= out["max_lateness_s"]
+    # Every tick after the first is late: one episode holding all the missed ticks.
+    (episode,) = out["late_episodes"]
+    assert episode[2] == out["missed_deadlines"]
+    assert episode[3] == out["max_lateness_s"]
+
+
+def test_deadline_monitor_records_when_late_episodes_start():
+    """A stall of 30 ms at 0.1 s of simulated time is one late episode, at that time,
+    and on the monotonic clock of the process (what benchmarks/ lines up against the
+    host-steal samples); on-time ticks before and after open none."""
+    builder = DiagramBuilder()
+    monitor = builder.AddSystem(DeadlineMonitor(0.002, realtime_rate=1.0))
+    builder.AddSystem(_Slow(0.002, 0.030, window=(0.1, 0.101)))
+    simulator = Simulator(builder.Build())
+    simulator.set_target_realtime_rate(1.0)
+    before = time.perf_counter()
+    simulator.AdvanceTo(0.3)
+    ctx = monitor.GetMyContextFromRoot(simulator.get_context())
+    episodes = monitor.late_episodes(ctx)
+    # On a loaded machine another stall may add an episode; the one we caused is there.
+    ours = [e for e in episodes if 0.1 <= e[1] <= 0.11]
+    assert len(ours) == 1, episodes
+    wall, t, ticks, worst = ours[0]
+    assert before + 0.1 <= wall <= time.perf_counter()
+    # A 30 ms stall makes the next ticks late until the clock has caught up (late by
+    # more than one 2 ms period: about 14 ticks).
+    assert 5 <= ticks <= 16 and 0.02 < worst < 0.04
+    assert monitor.summary(ctx)["missed_deadlines"] >= ticks
 
 
 # ------------------------------------------------------------------ two processes over udpm

@@ -801,8 +801,11 @@ class DeadlineMonitor(LeafSystem):
     #: Width and range of the lateness histogram, s.
     LATENESS_BIN_S = 10e-6
     LATENESS_MAX_S = 0.02
+    #: Late episodes (runs of consecutive late ticks) recorded with their times.
+    EPISODES = 512
 
-    # [ticks, missed, max_lateness_s, wall0, t0, histogram...]
+    # [ticks, missed, max_lateness_s, wall0, t0, episodes, open, histogram..., episodes
+    # as (wall_start_s, sim_time_s, ticks, max_lateness_s)...]
     def __init__(self, period_s: float, *, realtime_rate: float = 1.0):
         super().__init__()
         self.set_name("deadline_monitor")
@@ -811,7 +814,8 @@ class DeadlineMonitor(LeafSystem):
         self._period = period_s
         self._rate = realtime_rate
         self._bins = int(round(self.LATENESS_MAX_S / self.LATENESS_BIN_S)) + 1
-        self._stats = self.DeclareDiscreteState(5 + self._bins)
+        self._ep0 = 7 + self._bins
+        self._stats = self.DeclareDiscreteState(self._ep0 + 4 * self.EPISODES)
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=period_s, offset_sec=0.0, update=self._tick
         )
@@ -829,26 +833,54 @@ class DeadlineMonitor(LeafSystem):
             x[2] = max(x[2], lateness)
             if lateness > self._period:
                 x[1] += 1
+                self._record_late(x, wall, context.get_time(), lateness)
+            else:
+                x[6] = 0.0
             k = min(max(int(lateness / self.LATENESS_BIN_S), 0), self._bins - 1)
-            x[5 + k] += 1
+            x[7 + k] += 1
         x[0] += 1
+
+    def _record_late(self, x, wall, t, lateness):
+        """A late tick opens an episode or extends the open one."""
+        n = int(x[5])
+        if x[6] == 0.0:
+            if n >= self.EPISODES:
+                return
+            e = self._ep0 + 4 * n
+            x[e : e + 4] = (wall, t, 0.0, 0.0)
+            x[5], x[6] = n + 1, 1.0
+            n += 1
+        e = self._ep0 + 4 * (n - 1)
+        x[e + 2] += 1
+        x[e + 3] = max(x[e + 3], lateness)
+
+    def late_episodes(self, context) -> np.ndarray:
+        """Runs of consecutive late ticks so far, one row each (the first
+        ``EPISODES``): ``wall_start_s`` (``time.perf_counter``, the monotonic
+        clock, comparable across processes), ``sim_time_s``, ``ticks`` and
+        ``max_lateness_s``."""
+        x = context.get_discrete_state(self._stats).value()
+        n = int(x[5])
+        return np.array(x[self._ep0 : self._ep0 + 4 * n]).reshape(n, 4)
 
     def summary(self, context) -> dict:
         """``{"planner_periods", "missed_deadlines", "missed_deadline_share",
-        "max_lateness_s", "lateness_p50_s", "lateness_p99_s", "lateness_p999_s"}`` so far.
+        "max_lateness_s", "lateness_p50_s", "lateness_p99_s", "lateness_p999_s",
+        "late_episodes"}`` so far.
 
         Percentiles are upper edges of histogram bins (10 us resolution; early
         ticks count as on time); the first tick, which sets the clocks, is not
-        counted in them.
+        counted in them. ``late_episodes``: :meth:`late_episodes` as lists.
         """
         x = context.get_discrete_state(self._stats).value()
-        hist = x[5:]
+        hist = x[7 : self._ep0]
         n = hist.sum()
         out = {
             "planner_periods": int(x[0]),
             "missed_deadlines": int(x[1]),
             "missed_deadline_share": float(x[1] / max(x[0] - 1, 1)),
             "max_lateness_s": float(x[2]),
+            "late_episodes": self.late_episodes(context).tolist(),
         }
         cum = np.cumsum(hist)
         for name, q in (
