@@ -202,9 +202,12 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
     err, _ = pose_errors(tgt, ee)
     k = 3 if tgt.shape[1] == 6 else 2  # position entries: spatial or planar
     moving = np.r_[False, np.linalg.norm(np.diff(tgt[:, :k], axis=0), axis=1) > 1e-9]
-    start = np.flatnonzero(err < 1e-3)
-    if not len(start):
-        start = np.flatnonzero(err < 1e-2)
+    # From the end effector's first arrival within 10 mm of the target (the initial
+    # approach is not tracking) to the end, while the target moves: what the
+    # obstacles cost the task counts. (Until 2026-12-13 the window opened at the first
+    # arrival within 1 mm, which in fig11 came only after the obstacles had gone and
+    # hid a drag of 0.25 m.)
+    start = np.flatnonzero(err < 1e-2)
     window = moving.copy()
     if len(start):
         window[: start[0]] = False
