@@ -998,8 +998,15 @@ def write_markdown(res: dict, path: Path):
                 f"median steal where an episode started "
                 f"{r['late_episode_window_steal_median_ms']:.0f} ms per 50 ms, over all windows "
                 f"{r['all_windows_steal_median_ms']:.0f} ms."
-                if "late_episode_window_steal_median_ms" in r
-                else ""
+                if "late_episode_window_steal_median_ms" in r and r["steal_heavy_window_ms"] > 0
+                else (
+                    f" {r['late_episodes']} late episodes; too little steal for a top 10 % of "
+                    f"windows; median steal where an episode started "
+                    f"{r['late_episode_window_steal_median_ms']:.0f} ms per 50 ms, over all "
+                    f"windows {r['all_windows_steal_median_ms']:.0f} ms."
+                    if "late_episode_window_steal_median_ms" in r
+                    else ""
+                )
             )
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
