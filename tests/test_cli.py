@@ -124,9 +124,12 @@ def test_cli_unknown_argument_is_a_usage_error(tmp_path):
     assert "--bogus" in proc.stderr
 
 
-def _short_run(out, *extra):
+def _short_run(out, *extra, duration_s=0.5):
     return cli_args(
-        REPO / "diagrams" / "fig8.yaml", out, scenario_text="{duration_s: 0.5}", extra=extra
+        REPO / "diagrams" / "fig8.yaml",
+        out,
+        scenario_text=f"{{duration_s: {duration_s}}}",
+        extra=extra,
     )
 
 
@@ -234,12 +237,17 @@ def test_meshcat_no_wait_exits_when_the_run_ends(tmp_path):
 
 def test_progress_on_a_terminal_is_a_bar_with_an_eta(tmp_path):
     # stderr is a pseudo-terminal that reports no window size (as some CI runners do).
+    # 2.5 s of fig8: tqdm redraws at most every 0.1 s, and 0.5 s simulated at 4-5x real
+    # time on a quiet machine left room for no redraw between 0 % and 100 %.
     import pty
 
     leader, follower = pty.openpty()
     try:
         proc = subprocess.Popen(
-            _short_run(tmp_path / "out"), stdout=subprocess.DEVNULL, stderr=follower, env=cli_env()
+            _short_run(tmp_path / "out", duration_s=2.5),
+            stdout=subprocess.DEVNULL,
+            stderr=follower,
+            env=cli_env(),
         )
         os.close(follower)
         data = b""
@@ -259,4 +267,4 @@ def test_progress_on_a_terminal_is_a_bar_with_an_eta(tmp_path):
     bars = [r for r in redraws if r.startswith("simulate:")]
     assert len(bars) >= 3  # redrawn in place
     assert "<" in bars[1]  # [elapsed<remaining]: the ETA
-    assert "100%" in bars[-1] and "0.5/0.5 s" in bars[-1]
+    assert "100%" in bars[-1] and "2.5/2.5 s" in bars[-1]
