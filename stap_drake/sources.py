@@ -252,10 +252,11 @@ _OPEN_END_S = 1.0e9
 
 
 def primitive_trajectory(motion) -> PiecewisePolynomial | None:
-    """``motion`` as a Drake trajectory whose value and first derivative are the
-    scripted position and velocity, or None where it is not polynomial in time.
+    """A moving ``motion`` as a Drake trajectory whose value and first derivative are
+    the scripted position and velocity, or None where it is not polynomial in time.
 
-    ``!Static`` is a constant; ``!ConstantVelocity`` a straight line from its
+    (``!Static`` needs no trajectory: :class:`PrimitiveSource` gives it as
+    constants.) ``!ConstantVelocity`` is a straight line from its
     start time on; ``!Waypoints`` :func:`waypoint_spline` and then a hold. Fed
     to a ``TrajectorySource`` (``zero_derivatives_beyond_limits``: at rest
     before the start) it gives :class:`MotionFn`'s numbers bit for bit: the
@@ -266,8 +267,6 @@ def primitive_trajectory(motion) -> PiecewisePolynomial | None:
     Args:
         motion: a motion of :mod:`stap_drake.scenario`.
     """
-    if isinstance(motion, Static):
-        return PiecewisePolynomial(np.asarray(MotionFn(motion)(0.0)[0], dtype=float))
     if motion_size(motion) != 3:
         return None
     if isinstance(motion, ConstantVelocity):
@@ -318,7 +317,7 @@ class PrimitiveSource(Diagram):
         builder = DiagramBuilder()
         self._python_parts = 0
         n = motion_size(target.motion)
-        traj = primitive_trajectory(target.motion)
+        traj = None if isinstance(target.motion, Static) else primitive_trajectory(target.motion)
         if isinstance(target.motion, Static):
             pose, velocity = MotionFn(target.motion)(0.0)
             for name, value in (("target_pose", pose), ("target_velocity", velocity)):
@@ -341,7 +340,7 @@ class PrimitiveSource(Diagram):
                 "obstacles", Multiplexer([OBSTACLE_STRIDE] * len(obstacles))
             )
             for i, o in enumerate(obstacles):
-                builder.Connect(self._row(builder, o), rows.get_input_port(i))
+                builder.Connect(self._row(builder, target, o), rows.get_input_port(i))
             builder.ExportOutput(rows.get_output_port(0), "obstacles")
         builder.BuildInto(self)
         self.set_name("PrimitiveSource")
@@ -358,8 +357,10 @@ class PrimitiveSource(Diagram):
         builder.Connect(source.get_output_port(), split.get_input_port())
         return split
 
-    def _row(self, builder, o):
-        """The output port giving obstacle ``o``'s row ``[p (3), v (3), radius]``."""
+    def _row(self, builder, target, o):
+        """The output port giving obstacle ``o``'s row ``[p (3), v (3), radius]``
+        (``target``: only for a :class:`ScriptedSource` of ``o``, whose target ports
+        nothing reads)."""
         radius = float(o.shape.radius_m)
         if isinstance(o.motion, Static):
             row = np.r_[np.asarray(o.motion.position, dtype=float), np.zeros(3), radius]
@@ -367,7 +368,7 @@ class PrimitiveSource(Diagram):
         traj = primitive_trajectory(o.motion)
         if traj is None:
             self._python_parts += 1
-            script = builder.AddNamedSystem(o.name, ScriptedSource(_AT_REST, [o]))
+            script = builder.AddNamedSystem(o.name, ScriptedSource(target, [o]))
             return script.GetOutputPort("obstacles")
         source = builder.AddNamedSystem(o.name, TrajectorySource(traj, output_derivative_order=1))
         r = builder.AddNamedSystem(f"{o.name}_radius", ConstantVectorSource([radius]))
@@ -375,15 +376,6 @@ class PrimitiveSource(Diagram):
         builder.Connect(source.get_output_port(), row.get_input_port(0))
         builder.Connect(r.get_output_port(), row.get_input_port(1))
         return row.get_output_port(0)
-
-
-@dataclasses.dataclass
-class _Target:
-    motion: object
-
-
-#: A target that holds still, for a :class:`ScriptedSource` that only gives obstacles.
-_AT_REST = _Target(Static([0.0, 0.0, 0.0]))
 
 
 def make_scripted_source(target, obstacles):

@@ -284,24 +284,23 @@ def _check_update(model, law, form, seed, far, near_pi, branch, flange):
     return transition
 
 
+def _branch_transitions(branch: str) -> set:
+    """The transitions seen over 80 seeded iiwa14 updates with ``branch`` (a quarter
+    of them with targets near a half turn, half of them flange rotations), each
+    compiled against reference by :func:`_check_update`."""
+    return {
+        _check_update(
+            "iiwa14", "sta_tanh", "robust", seed, False, seed % 4 == 1, branch, seed % 2 == 0
+        )
+        for seed in range(80)
+    }
+
+
 def test_limit_aware_update_matches_the_reference_through_every_latch_transition():
     """80 seeded iiwa14 updates with the limit-aware branch (half of them flange rotations),
     compiled against reference as above; together they switch the latch on, let it go,
     keep it off and keep it held (so each path of the branch choice is compared)."""
-    seen = set()
-    for seed in range(80):
-        seen.add(
-            _check_update(
-                "iiwa14",
-                "sta_tanh",
-                "robust",
-                seed,
-                False,
-                seed % 4 == 1,
-                "limit_aware",
-                seed % 2 == 0,
-            )
-        )
+    seen = _branch_transitions("limit_aware")
     assert seen == {(False, False), (False, True), (True, False), (True, True)}, seen
 
 
@@ -310,20 +309,7 @@ def test_joint_wrap_update_matches_the_reference_through_every_transition():
     short way leaves the limits), compiled against reference as above; together they
     start a wrap, continue one, finish one and stay idle, and the task state agrees
     exactly (1e-12)."""
-    seen = set()
-    for seed in range(80):
-        seen.add(
-            _check_update(
-                "iiwa14",
-                "sta_tanh",
-                "robust",
-                seed,
-                False,
-                seed % 4 == 1,
-                "joint_wrap",
-                seed % 2 == 0,
-            )
-        )
+    seen = _branch_transitions("joint_wrap")
     assert {(False, False), (False, True), (True, True)} <= seen, seen
 
 
