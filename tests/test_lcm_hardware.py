@@ -684,29 +684,33 @@ def test_stale_status_goes_invalid_then_recovers(udpm_url_factory, fault, reason
         assert reason in r["counters"]["last_reject_reason"]
 
 
-def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
-    """fig8 with the real planner, paced in real time, against a driver that pauses."""
-    import inspect
+def _scenario_against_a_driver(url_factory, yaml_name, duration_s, *driver_args):
+    """Runs ``diagrams/<yaml_name>`` for ``duration_s`` in real time on ``!LcmHardware``
+    against a real ``arm-driver`` process started with ``driver_args``.
 
+    The driver starts only in the run's ``before_start`` hook, so that its clock (and
+    any pause window it is given) starts with the simulation rather than while the
+    diagram is built.
+
+    Returns:
+        ``(scenario, summary, report)``: the loaded scenario, ``run_scenario``'s
+        summary and the driver's exit report.
+    """
     from stap_drake.scenario import load_scenario
     from stap_drake.simulate import run_scenario
 
-    if "before_start" not in inspect.signature(run_scenario).parameters:
-        pytest.skip("run_scenario has no before_start hook yet")
-    config = _channels(LcmHardware(lcm_url=udpm_url_factory(), status_timeout_s=0.2))
+    config = _channels(LcmHardware(lcm_url=url_factory(), status_timeout_s=0.2))
     text = (
-        "{duration_s: 3.0, hardware: !LcmHardware {"
+        f"{{duration_s: {duration_s}, hardware: !LcmHardware {{"
         f"lcm_url: '{config.lcm_url}', command_channel: {config.command_channel}, "
         f"status_channel: {config.status_channel}, status_timeout_s: 0.2}}}}"
     )
-    scenario = load_scenario(os.path.join(REPO, "diagrams", "fig8.yaml"), scenario_text=text)
+    scenario = load_scenario(os.path.join(REPO, "diagrams", yaml_name), scenario_text=text)
     lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
     drivers = []
 
     def before_start(built, context):
-        # Start the driver only now, so that its clock (and the pause window)
-        # starts with the simulation rather than while the diagram is built.
-        drivers.append(_Driver(config, "--pause", "1.0", "0.6"))
+        drivers.append(_Driver(config, *driver_args))
         wait_and_seed(built, context)
 
     try:
@@ -717,6 +721,14 @@ def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
     finally:
         for driver in drivers:
             driver.kill()
+    return scenario, summary, report
+
+
+def test_end_to_end_planner_holds_while_the_driver_pauses(udpm_url_factory):
+    """fig8 with the real planner, paced in real time, against a driver that pauses."""
+    scenario, summary, report = _scenario_against_a_driver(
+        udpm_url_factory, "fig8.yaml", 3.0, "--pause", "1.0", "0.6"
+    )
     log = summary["log"]
     age, q, q_d = log["status_age_s"], log["q"], log["q_d"]
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(q_d))
@@ -749,32 +761,12 @@ def test_end_to_end_iiwa_static_against_an_iiwa14_driver_process(udpm_url_factor
     driver refuses nothing the planner sent.
     """
     from stap_drake.scenario import load_scenario
-    from stap_drake.simulate import run_scenario
 
-    config = _channels(LcmHardware(lcm_url=udpm_url_factory(), status_timeout_s=0.2))
-    text = (
-        "{duration_s: 6.0, hardware: !LcmHardware {"
-        f"lcm_url: '{config.lcm_url}', command_channel: {config.command_channel}, "
-        f"status_channel: {config.status_channel}, status_timeout_s: 0.2}}}}"
-    )
     path = os.path.join(REPO, "diagrams", "iiwa_static.yaml")
-    scenario = load_scenario(path, scenario_text=text)
-    lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
-    q0 = [str(v) for v in scenario.q0_deg]
-    drivers = []
-
-    def before_start(built, context):
-        drivers.append(_Driver(config, "--model", "iiwa14", "--q0-deg", *q0))
-        wait_and_seed(built, context)
-
-    try:
-        summary = run_scenario(
-            scenario, None, realtime=1.0, lcm=lcm, before_start=before_start, progress=False
-        )
-        report = drivers[0].stop()
-    finally:
-        for driver in drivers:
-            driver.kill()
+    q0 = [str(v) for v in load_scenario(path).q0_deg]
+    scenario, summary, report = _scenario_against_a_driver(
+        udpm_url_factory, "iiwa_static.yaml", 6.0, "--model", "iiwa14", "--q0-deg", *q0
+    )
     log = summary["log"]
     plant = make_controller_plant("iiwa14")
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
