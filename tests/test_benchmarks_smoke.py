@@ -96,3 +96,49 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
         assert row["joints"] >= 7 and row["obstacles"] >= 0
         _check_timing(row, f"scaling[{row['joints']}, {row['obstacles']}]")
     assert all(math.isfinite(x) for x in _numbers(res))
+
+
+def _perf_sample(*frames_root_first):
+    """One sample of ``perf script`` text: a header line, then frames leaf first."""
+    lines = ["python 1234 100.0: 2500000 cpu-clock:"]
+    lines += [f"\t    7f00 {f}+0x10 (/lib/libdrake.so)" for f in reversed(frames_root_first)]
+    return "\n".join(lines) + "\n\n"
+
+
+def test_perf_loop_charges_each_sample_to_its_simulator_step():
+    """``benchmarks/perf_loop.py`` attributes a sample to the outermost loop step on its
+    stack, a part to the frames below it, and leaves out samples outside AdvanceTo.
+    Exact shares (sample counts, no timing), so any misattribution fails."""
+    spec = importlib.util.spec_from_file_location("stap_perf_loop", RUN.parent / "perf_loop.py")
+    perf_loop = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(perf_loop)
+    loop = "drake::systems::Simulator<double>::AdvanceTo"
+    sap = "drake::systems::Simulator<double>::HandleDiscreteUpdate"
+    text = (
+        _perf_sample("main", loop, sap, "SapSolver<double>::SolveWithGuess")
+        + _perf_sample("main", loop, sap, "SapModel<double>::SapModel")
+        + _perf_sample("main", loop, sap, "CalcStepDiscrete")
+        + _perf_sample(
+            "main",
+            loop,
+            "drake::systems::Simulator<double>::IntegrateContinuousState",
+            "Diagram<double>::DoCalcTimeDerivatives",
+            "_PyEval_EvalFrameDefault",
+        )
+        + _perf_sample(
+            "main", loop, "Simulator<double>::HandleUnrestrictedUpdate", "_PyEval_EvalFrameDefault"
+        )
+        + _perf_sample("main", loop, "EventCollection::Clear")
+        + _perf_sample("main", "import_module")  # outside the loop: not counted
+    )
+    res = perf_loop.split(text)
+    assert (res["samples"], res["samples_in_loop"]) == (7, 6)
+    steps = res["steps"]
+    sap_step = steps["discrete updates: the plant's SAP step (and the bus ZOH)"]
+    assert sap_step["share"] == pytest.approx(3 / 6)
+    assert list(sap_step["parts"].values()) == pytest.approx([1 / 6, 1 / 6, 1 / 6])
+    integ = steps["continuous-state integration of [z, w] (explicit Euler)"]
+    assert integ["share"] == pytest.approx(1 / 6)
+    assert integ["parts"]["the planner's DoCalcTimeDerivatives (Python)"] == pytest.approx(1 / 6)
+    assert steps["other (event bookkeeping)"]["share"] == pytest.approx(1 / 6)
+    assert sum(s["share"] for s in steps.values()) == pytest.approx(1.0)
