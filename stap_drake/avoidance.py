@@ -462,7 +462,7 @@ class Avoidance:
                 f"planner.avoidance_form: {p.avoidance_form!r} is not one of {AVOIDANCE_FORMS}"
             )
         self._form = p.avoidance_form
-        self._robust = p.avoidance_form in ("robust", "passing")
+        self._robust = p.avoidance_form in ("robust", "passing", "damper")
         self._s = self._model.plant.num_positions(self._model.arm)
         self._unit = p.task_length_unit_m
         # Queries reach out far enough for the clearance diagnostic.
@@ -498,6 +498,8 @@ class Avoidance:
         """How the numeric core combines the rows (``stap_drake.core.AVOID_*``)."""
         if self._form == "passing":
             return core.AVOID_PASSING
+        if self._form == "damper":
+            return core.AVOID_DAMPER
         return core.AVOID_STACKED if self._robust else core.AVOID_SUMMED
 
     def rows(self, q, obstacles_rows, qdot=None) -> AvoidanceRows:
@@ -512,8 +514,8 @@ class Avoidance:
         Returns:
             The :class:`AvoidanceRows`.
         """
-        if self._form == "passing":
-            return self._passing_rows(q, obstacles_rows, qdot)
+        if self._form in ("passing", "damper"):
+            return self._passing_rows(q, obstacles_rows, qdot, self._form == "damper")
         if self.compiled_rows:
             rows_ = self._compiled_rows(q, obstacles_rows)
             if rows_ is not None:
@@ -576,7 +578,7 @@ class Avoidance:
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
         return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
 
-    def _passing_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
+    def _passing_rows(self, q, obstacles_rows, qdot, dampers=False) -> AvoidanceRows:
         """Rows of the ``passing`` form (docs/AVOIDANCE.md): let the obstacle pass.
 
         Per close point: the gain of the robust form on the distance the
@@ -584,6 +586,15 @@ class Avoidance:
         (a time-to-contact gain), the direction of :func:`passing_direction`,
         and the priority of the robust form on that distance (the core scales
         it by how much of the escape the task's null space cannot give).
+
+        With ``dampers`` (the ``damper`` form, round 6) every point closer than
+        ``damper_influence_m`` also gets a velocity damper (Faverjon & Tournassoud):
+        the row ``a = n^T J_o`` and the bound ``b = n^T xdot_obs - xi (d - d_s) /
+        (d_i - d_s)`` of ``a qdot >= b``, the separation rate ``d' = n^T (J_o qdot -
+        xdot_obs)`` at least ``-xi (d - d_s) / (d_i - d_s)``. The rows are then the
+        escape rows (``r`` per point; zero for a point that has a damper and no
+        escape, and with ``damper_nominal: none``), followed by one damper row per
+        point; the priority is 0 (the QP decides what the task gives up).
         """
         p = self._p
         qdot = np.zeros(self._s) if qdot is None else np.asarray(qdot, dtype=float)
@@ -593,6 +604,7 @@ class Avoidance:
         B, unit = self._B, self._unit
         p_ee = None
         J_rows, xdot_rows, k_max, priority, urgency = [], [], 0.0, 0.0, 0.0
+        a_rows, b_rows = [], []
         for cp, row in zip(points, obstacles_rows, strict=True):
             if cp is None:
                 continue
@@ -603,7 +615,24 @@ class Avoidance:
             u = B.T @ row[3:6] - J_m @ qdot
             closing = max(0.0, float(u @ n_hat))
             d_eff = cp.distance - closing * p.avoidance_horizon_s
-            if d_eff >= p.d_m_m:
+            has_damper = dampers and cp.distance < p.damper_influence_m
+            escape = d_eff < p.d_m_m and not (dampers and p.damper_nominal == "none")
+            if dampers and (has_damper or escape):
+                # One damper row per point that has rows; 0 >= -1 (never binds) without one.
+                a_rows.append(n_hat @ J_m / unit if has_damper else np.zeros(self._s))
+                b_rows.append(
+                    (
+                        float(n_hat @ (B.T @ row[3:6]))
+                        - p.damper_speed_m_s * damper_ratio(cp.distance, p)
+                    )
+                    / unit
+                    if has_damper
+                    else -1.0
+                )
+            if not escape:
+                if has_damper:  # a damper without an escape: zero escape rows
+                    J_rows.append(np.zeros((B.shape[1], self._s)))
+                    xdot_rows.append(np.zeros(B.shape[1]))
                 continue
             k_lit = (p.d_m_m / d_eff) ** 2 - 1.0 if d_eff > 0 else np.inf
             k_o = p.max_avoidance_gain * np.tanh(k_lit / p.max_avoidance_gain)
@@ -634,6 +663,10 @@ class Avoidance:
                 tau = cp.distance / closing
                 urgency = max(urgency, float(np.clip(1.0 - tau / p.avoidance_urgency_s, 0, 1)))
             k_max = max(k_max, k_o)
+        if dampers:
+            J_obs = np.vstack(J_rows + a_rows) if a_rows else np.zeros((0, self._s))
+            xdot_obs = np.concatenate(xdot_rows + [np.array(b_rows)]) if b_rows else np.zeros(0)
+            return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), 0.0)
         J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
         # The core reads priority + urgency (in [0, 2]; core.passing_velocity).
@@ -661,7 +694,11 @@ class Avoidance:
             The :class:`AvoidanceTerm` (its priority as the planner applies it).
         """
         r = self.rows(q, obstacles_rows, qdot)
-        if self._form == "passing":
+        if self._form == "damper":  # the escape part (the QP needs the task: core.plan_core)
+            k = r.J_obs.shape[0] // (self.block_rows + 1)
+            m = r.J_obs.shape[0] - k
+            r = AvoidanceRows(r.J_obs[:m], r.xdot_obs[:m], r.k_o, r.clearance, 0.0)
+        if self._form in ("passing", "damper"):
             N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
             box = None
             if self._p.passing_speed_bound == "box":
@@ -692,7 +729,14 @@ class Avoidance:
 
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
-AVOIDANCE_FORMS = ("robust", "literal", "passing")
+AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
+
+
+def damper_ratio(d, p) -> float:
+    """The velocity damper's share ``(d - d_s) / (d_i - d_s)`` of ``damper_speed_m_s``
+    at the distance ``d`` (m): the separation rate the damper allows is at least
+    ``-xi`` times it (negative inside ``d_s``: the point must move away)."""
+    return (d - p.damper_safety_m) / (p.damper_influence_m - p.damper_safety_m)
 
 
 def escape_metric(n, weight) -> np.ndarray:

@@ -46,7 +46,10 @@ G_DAMP_MAX = 11  # variable damping: largest unit-free lambda^2
 G_DAMP_SIGMA = 12  # variable damping: unit-free singular value where it starts
 G_ROW_SCALE = 13  # variable damping: 6 slots, task units per unit-free unit, per task row
 G_CENTERING_SPEED = 19  # joint centering in the null space: speed at a limit (rad/s), 0 = off
-NUM_GAINS = 20
+G_DAMPER_HORIZON = (
+    20  # damper form: the QP's box is what a_max reaches from qdot in this (s), 0 = off
+)
+NUM_GAINS = 21
 
 # Indices into ``flags``.
 F_LAW = 0  # LAW_CODES
@@ -77,6 +80,21 @@ AVOID_SUMMED = 2
 #: Passing form: the stacked escape solved inside the task's null space first; the
 #: rest of it (what the null space cannot give) added, with the priority scaled by it.
 AVOID_PASSING = 3
+#: Damper form (round 6): the passing form's escape in the task's null space as the
+#: nominal motion, then a QP with one velocity damper per close point (hard, relaxed by a
+#: penalised slack only where infeasible) and the joint speed box: docs/AVOIDANCE.md,
+#: "Round 6". ``J_obs`` holds ``r k`` escape rows, then ``k`` damper rows.
+AVOID_DAMPER = 4
+#: Damper form: in the QP's cost ``|Js d|^2 + mu |d|_W^2`` over the correction ``d`` of the
+#: nominal joint velocity, ``mu`` is this times the task Jacobian's mean squared singular
+#: value (weighted): moving the end effector costs 1 / DAMPER_NULL_WEIGHT (400) times what
+#: the same joint speed costs in the task's null space.
+DAMPER_NULL_WEIGHT = 0.05**2
+#: Damper form: the slack ``sigma`` of an infeasible damper (task units/s) costs
+#: ``DAMPER_SLACK_WEIGHT / 2 sigma^2``, against ``|Js d|^2 / 2`` for the task (same units).
+DAMPER_SLACK_WEIGHT = 1e6
+#: Damper form: iteration limit of the active-set QP (it ends within 2 s + 2 k + a few).
+DAMPER_QP_MAX_ITER = 60
 #: Passing form with priority: the task's inverse inside the escape's null space is
 #: damped by this fraction of the task Jacobian's RMS singular value (weighted), so
 #: that a task nearly out of reach there does not ask for unbounded joint speed.
@@ -121,13 +139,14 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     gains[G_FIXED_GAIN] = params.fixed_proportion_gain
     gains[G_AVOID_SPEED] = (
         params.passing_max_speed_rad_s
-        if avoidance_mode == AVOID_PASSING
+        if avoidance_mode in (AVOID_PASSING, AVOID_DAMPER)
         else params.max_avoidance_speed_rad_s
     )
     gains[G_PERIOD] = params.period_s
     gains[G_DAMP_MAX] = params.damping_lambda_max_sq
     gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
     gains[G_CENTERING_SPEED] = params.joint_centering_speed_rad_s
+    gains[G_DAMPER_HORIZON] = params.damper_accel_horizon_s
     if row_scale is not None:
         gains[G_ROW_SCALE : G_ROW_SCALE + len(row_scale)] = row_scale
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)
@@ -331,6 +350,77 @@ def passing_velocity(
     return v, priority, urgency
 
 
+def damper_box(qdot, v_max, a_max, horizon):
+    """The damper QP's joint velocity box: the speed limits and, with ``horizon > 0`` (s),
+    what the acceleration limits reach from ``qdot`` in it (``lo <= hi`` always).
+
+    A reference outside what the arm can reach soon is not followed soon: the dampers
+    would then hold for the reference and not for the arm (docs/AVOIDANCE.md, round 6).
+    """
+    lo, hi = -np.asarray(v_max, dtype=float), np.asarray(v_max, dtype=float)
+    if horizon > 0.0:
+        lo = np.maximum(lo, qdot - a_max * horizon)
+        hi = np.minimum(hi, qdot + a_max * horizon)
+        lo = np.minimum(lo, hi)
+    return lo, hi
+
+
+def damper_qp(Js, weights, q_nom, D, b, box, hi=None):
+    """The damper form's QP: the correction ``d`` of the nominal joint velocity ``q_nom``.
+
+    Solves, over ``d`` (s) and the slacks ``sigma`` (k),
+
+        ``min 1/2 |Js d|^2 + mu/2 |d|_W^2 + DAMPER_SLACK_WEIGHT/2 |sigma|^2``
+        ``s.t. D (q_nom + d) + sigma >= b,  sigma >= 0,  lo <= q_nom + d <= hi``
+
+    with ``mu = DAMPER_NULL_WEIGHT max(tr(Js W^-1 Js^T) / N, 1)`` (the floor keeps a
+    zero task Jacobian's problem strictly convex): the velocity dampers
+    ``D_i qdot >= b_i`` (one per close point, :meth:`stap_drake.avoidance.Avoidance.rows`)
+    are met exactly where they can be (``sigma = 0``; the penalty only makes the
+    problem feasible when they and the box cannot all hold), and what they change
+    is taken from the task's null space first. Strictly convex; solved by
+    :func:`stap_drake.qp.solve_reference` from a feasible start (``q_nom`` clipped to
+    the box, each slack what its damper lacks there).
+
+    Args:
+        Js: task Jacobian in gain units (N x s).
+        weights: joint-limit weights (diagonal of ``W``), or None.
+        q_nom: the nominal joint velocity (s, rad/s).
+        D: k x s damper rows (task units per rad).
+        b: k damper bounds (task units/s).
+        box: per-joint speed bound (s, rad/s, > 0): ``lo = -box``, ``hi = box``; or, with
+            ``hi`` given, the lower bound ``lo`` (:func:`damper_box`).
+        hi: the upper bound (s, ``>= lo``), or None.
+
+    Returns:
+        ``(d, sigma, status)``.
+    """
+    from stap_drake import qp
+
+    n, s = Js.shape
+    k = D.shape[0]
+    lo_q, hi_q = (-np.asarray(box), np.asarray(box)) if hi is None else (np.asarray(box), hi)
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=float)
+    mu = DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / w)) / n, 1.0)
+    H = np.zeros((s + k, s + k))
+    H[:s, :s] = Js.T @ Js + mu * np.diag(w)
+    H[s:, s:] = DAMPER_SLACK_WEIGHT * np.eye(k)
+    A = np.zeros((2 * k + 2 * s, s + k))
+    lo = np.zeros(2 * k + 2 * s)
+    A[:k, :s], A[:k, s:] = D, np.eye(k)
+    lo[:k] = b - D @ q_nom
+    A[k : 2 * k, s:] = np.eye(k)
+    A[2 * k : 2 * k + s, :s] = np.eye(s)
+    lo[2 * k : 2 * k + s] = lo_q - q_nom
+    A[2 * k + s :, :s] = -np.eye(s)
+    lo[2 * k + s :] = q_nom - hi_q
+    x0 = np.zeros(s + k)
+    x0[:s] = np.clip(q_nom, lo_q, hi_q) - q_nom
+    x0[s:] = np.maximum(0.0, b - D @ (q_nom + x0[:s]))
+    x, _, status, _ = qp.solve_reference(H, np.zeros(s + k), A, lo, x0, DAMPER_QP_MAX_ITER)
+    return x[:s], x[s:], status
+
+
 def escape_null_task_inverse(J_obs, Js, lambda_sq, task_lambda_sq, weights=None):
     """The task's inverse inside the escape's null space (passing form, with priority).
 
@@ -507,7 +597,14 @@ def plan_core(
     J_star = laws.dls_inverse(Js, task_lambda_sq, weights)
 
     urgency = 0.0
-    if flags[F_AVOIDANCE] == AVOID_PASSING:
+    damper = flags[F_AVOIDANCE] == AVOID_DAMPER
+    D = b_damper = None
+    if damper:
+        # r k escape rows, then k damper rows; the escape without priority.
+        k = J_obs.shape[0] // (flags[F_AVOID_BLOCK_ROWS] + 1)
+        D, b_damper = J_obs[J_obs.shape[0] - k :], xdot_obs[J_obs.shape[0] - k :]
+        J_obs, xdot_obs, gamma = J_obs[: J_obs.shape[0] - k], xdot_obs[: J_obs.shape[0] - k], 0.0
+    if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
         N = np.eye(q.shape[0]) - J_star @ Js
         v, gamma, urgency = passing_velocity(
             J_obs,
@@ -556,6 +653,11 @@ def plan_core(
     else:
         task = (1.0 - gamma) * (J_star @ alpha)
         beta = task + null_term - (1.0 - gamma) * (J_star @ (Js @ null_term))
+    if damper and D.shape[0]:
+        # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
+        lo, hi = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
+        d, _, _ = damper_qp(Js, weights, qdot + beta / eta_d, D, b_damper, lo, hi)
+        beta = beta + eta_d * d
 
     varrho = laws.s_function(
         float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), eta_d, gains[G_EPSILON]

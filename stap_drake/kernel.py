@@ -23,10 +23,14 @@ import math
 import numpy as np
 
 from stap_drake.core import (
+    AVOID_DAMPER,
     AVOID_NONE,
     AVOID_PASSING,
     AVOID_SUMMED,
     CENTERING_EPS,
+    DAMPER_NULL_WEIGHT,
+    DAMPER_QP_MAX_ITER,
+    DAMPER_SLACK_WEIGHT,
     ESCAPE_NULL_DAMPING,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
@@ -44,6 +48,7 @@ from stap_drake.core import (
     G_CENTERING_SPEED,
     G_DAMP_MAX,
     G_DAMP_SIGMA,
+    G_DAMPER_HORIZON,
     G_EPSILON,
     G_ETA_D,
     G_ETA_P,
@@ -62,6 +67,7 @@ from stap_drake.core import (
 )
 from stap_drake.jit import njit
 from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
+from stap_drake.qp import solve as qp_solve
 
 
 @njit(cache=True)
@@ -408,6 +414,52 @@ def _escape_null_task(J_obs, Js, lambda_sq, task_lambda_sq, winv, r):
 
 
 @njit(cache=True)
+def _damper_qp(Js, winv, q_nom, D, b, lo_q, hi_q):
+    """Mirror of :func:`stap_drake.core.damper_qp` (bounds ``lo_q <= q_nom + d <= hi_q``):
+    returns ``(d, sigma, status)``."""
+    n, s = Js.shape
+    k = D.shape[0]
+    tr = 0.0
+    for i in range(n):
+        for j in range(s):
+            tr += Js[i, j] * Js[i, j] * winv[j]
+    mu = DAMPER_NULL_WEIGHT * max(tr / n, 1.0)
+    H = np.zeros((s + k, s + k))
+    for a in range(s):
+        for c in range(s):
+            acc = 0.0
+            for i in range(n):
+                acc += Js[i, a] * Js[i, c]
+            H[a, c] = acc
+        H[a, a] += mu / winv[a]
+    for i in range(k):
+        H[s + i, s + i] = DAMPER_SLACK_WEIGHT
+    m = 2 * k + 2 * s
+    A = np.zeros((m, s + k))
+    lo = np.empty(m)
+    x0 = np.zeros(s + k)
+    for j in range(s):
+        x0[j] = _clip(q_nom[j], lo_q[j], hi_q[j]) - q_nom[j]
+        A[2 * k + j, j] = 1.0
+        lo[2 * k + j] = lo_q[j] - q_nom[j]
+        A[2 * k + s + j, j] = -1.0
+        lo[2 * k + s + j] = q_nom[j] - hi_q[j]
+    for i in range(k):
+        dq, dx = 0.0, 0.0
+        for j in range(s):
+            A[i, j] = D[i, j]
+            dq += D[i, j] * q_nom[j]
+            dx += D[i, j] * (q_nom[j] + x0[j])
+        A[i, s + i] = 1.0
+        lo[i] = b[i] - dq
+        A[k + i, s + i] = 1.0
+        lo[k + i] = 0.0
+        x0[s + i] = max(0.0, b[i] - dx)
+    x, status, _ = qp_solve(H, np.zeros(s + k), A, lo, x0, DAMPER_QP_MAX_ITER, np.empty(m))
+    return x[:s].copy(), x[s:].copy(), status
+
+
+@njit(cache=True)
 def plan_core_into(
     e,
     J,
@@ -460,7 +512,13 @@ def plan_core_into(
         task_lambda_sq = np.full(n, lambda_sq)
 
     urgency = 0.0
-    if flags[F_AVOIDANCE] == AVOID_PASSING:
+    damper = flags[F_AVOIDANCE] == AVOID_DAMPER
+    # Damper form: r k escape rows, then k damper rows (core.plan_core).
+    k_d = J_obs.shape[0] // (flags[F_AVOID_BLOCK_ROWS] + 1) if damper else 0
+    m_e = J_obs.shape[0] - k_d
+    if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
+        if damper:
+            gamma = 0.0
         if flags[F_ESCAPE_BOX]:
             ibox = np.empty(s)
             for j in range(s):
@@ -468,8 +526,8 @@ def plan_core_into(
         else:
             ibox = np.empty(0)
         v, gamma, urgency = _passing_velocity(
-            J_obs,
-            xdot_obs,
+            J_obs[:m_e].copy(),
+            xdot_obs[:m_e].copy(),
             lambda_sq,
             Js,
             task_lambda_sq,
@@ -508,6 +566,20 @@ def plan_core_into(
         beta += (gamma * (1.0 - urgency)) * _escape_null_task(
             J_obs, Js, lambda_sq, task_lambda_sq, winv, r
         )
+    if damper and k_d > 0:
+        # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
+        # core.damper_box
+        lo_q, hi_q = -v_max.copy(), v_max.copy()
+        horizon = gains[G_DAMPER_HORIZON]
+        if horizon > 0.0:
+            for j in range(s):
+                lo_q[j] = max(lo_q[j], qdot[j] - a_max[j] * horizon)
+                hi_q[j] = min(hi_q[j], qdot[j] + a_max[j] * horizon)
+                lo_q[j] = min(lo_q[j], hi_q[j])
+        d, _, _ = _damper_qp(
+            Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
+        )
+        beta += eta_d * d
 
     total = _norm(alpha) + _norm(v)
     varrho = total / (eta_d * (total + gains[G_EPSILON]))

@@ -194,6 +194,21 @@ class PlannerParams:
     #: normal costs this factor squared times one across it (1: rounds 2-4). Along the
     #: normal the error decides a collision, across it only how fast the obstacle passes.
     passing_normal_weight: float = 3.0
+    #: Damper form (round 6; docs/AVOIDANCE.md): a close point closer than this gets a
+    #: velocity damper in the QP, m.
+    damper_influence_m: float = 0.15
+    #: Damper form: the distance the damper holds the point at (its separation rate may
+    #: not be negative there; inside it the point must move away), m.
+    damper_safety_m: float = 0.01
+    #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
+    #: (falling linearly to 0 at ``damper_safety_m``), m/s.
+    damper_speed_m_s: float = 0.1
+    #: Damper form: the nominal null-space motion the QP corrects: "passing" (the passing
+    #: form's escape in the task's null space, without its priority) or "none".
+    damper_nominal: str = "passing"
+    #: Damper form: the QP's box is also what the acceleration limits reach from the
+    #: measured joint velocity in this time (0: the speed limits only), s.
+    damper_accel_horizon_s: float = 0.05
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

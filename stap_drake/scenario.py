@@ -660,9 +660,9 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(f"planner.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
     if p.characteristic_length_m < 0:
         raise ScenarioError("planner.characteristic_length_m: must be >= 0 (0: the arm's reach)")
-    if p.avoidance_form not in ("robust", "literal", "passing"):
+    if p.avoidance_form not in ("robust", "literal", "passing", "damper"):
         raise ScenarioError(
-            f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing"
+            f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing/damper"
         )
     from stap_drake.task import ATTITUDE_BRANCHES
 
@@ -688,6 +688,28 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     if not (math.isfinite(p.passing_normal_weight) and p.passing_normal_weight >= 1.0):
         raise ScenarioError(
             f"planner.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
+        )
+    if p.damper_nominal not in ("passing", "none"):
+        raise ScenarioError(
+            f"planner.damper_nominal: {p.damper_nominal!r} is not one of passing, none"
+        )
+    if not (
+        math.isfinite(p.damper_safety_m)
+        and math.isfinite(p.damper_influence_m)
+        and 0.0 <= p.damper_safety_m < p.damper_influence_m
+    ):
+        raise ScenarioError(
+            "planner.damper_safety_m: must be >= 0 and below planner.damper_influence_m, got "
+            f"{p.damper_safety_m} and {p.damper_influence_m}"
+        )
+    if not (math.isfinite(p.damper_accel_horizon_s) and p.damper_accel_horizon_s >= 0.0):
+        raise ScenarioError(
+            "planner.damper_accel_horizon_s: must be finite and >= 0, got "
+            f"{p.damper_accel_horizon_s}"
+        )
+    if not (math.isfinite(p.damper_speed_m_s) and p.damper_speed_m_s >= 0.0):
+        raise ScenarioError(
+            f"planner.damper_speed_m_s: must be finite and >= 0, got {p.damper_speed_m_s}"
         )
     from stap_drake.planner import BACKENDS
 

@@ -47,6 +47,7 @@ def _params(
         "robust": core.AVOID_STACKED,
         "literal": core.AVOID_SUMMED,
         "passing": core.AVOID_PASSING,
+        "damper": core.AVOID_DAMPER,
     }[avoidance_form]
     # Task units per unit-free unit: a 0.45 m reach in mm on length rows, 1 on angles.
     row_scale = np.where(np.arange(n) % 3 == 2, 1.0, 450.0)
@@ -62,7 +63,7 @@ def inputs(draw):
     s = draw(st.integers(2, 9))
     law = draw(st.sampled_from(laws.LAWS))
     form = draw(st.sampled_from(["robust", "literal"]))
-    avoidance_form = draw(st.sampled_from(["robust", "literal", "passing"]))
+    avoidance_form = draw(st.sampled_from(["robust", "literal", "passing", "damper"]))
     weighting = draw(st.booleans())
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
     damping = draw(st.sampled_from(["constant", "variable"]))
@@ -82,7 +83,10 @@ def inputs(draw):
         anti_windup,
     )
 
-    if avoidance_form == "passing":  # round 4's trust-region escape, or round 3's scaled one
+    if avoidance_form in (
+        "passing",
+        "damper",
+    ):  # round 4's trust-region escape, or round 3's scaled one
         flags[core.F_ESCAPE_TRUST_REGION] = draw(st.booleans())
         # ... bounded per joint (round 5's speed box) or in norm (rounds 2-4)
         flags[core.F_ESCAPE_BOX] = draw(st.booleans())
@@ -121,6 +125,9 @@ def inputs(draw):
         J_obs[1] = 0.0  # a point on the base: singular rows
     gain = draw(st.sampled_from([0.0, 1.0, p.max_avoidance_gain]))  # contact: at the bound
     xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
+    if avoidance_form == "damper":  # round 6: r k escape rows, then k dampers a qdot >= b
+        J_obs = np.vstack([J_obs, rng.normal(0, 300.0, (points, s))])
+        xdot_obs = np.concatenate([xdot_obs, rng.normal(0, 200.0, points)])
     gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
     if avoidance_form == "passing" and points and draw(st.booleans()):
         gamma = 1.0 + draw(st.sampled_from([0.4, 1.0]))  # passing: priority 1 plus urgency
@@ -156,12 +163,27 @@ def _tolerance(args, lambda_sq):
         )
     if J_obs.shape[0]:
         cond = max(cond, (np.linalg.norm(J_obs, 2) ** 2 + lambda_sq) / lambda_sq)
+    if flags[core.F_AVOIDANCE] == core.AVOID_DAMPER and J_obs.shape[0]:
+        # The damper QP's KKT systems: the Hessian's joint block (core.damper_qp) and
+        # the constraint rows, the slacks' penalty against the smallest curvature.
+        mu = core.DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / weights)) / Js.shape[0], 1.0)
+        H = Js.T @ Js + mu * np.diag(weights)
+        k = J_obs.shape[0] // (flags[core.F_AVOID_BLOCK_ROWS] + 1)
+        D, h_min = J_obs[J_obs.shape[0] - k :], np.linalg.eigvalsh(H)[0]
+        # The QP takes q_nom (from the task solve, with its rounding) through its own
+        # KKT solves: the task solve's rounding is amplified by the QP's conditioning
+        # (hypothesis found rank-deficient tasks above the larger of the two alone).
+        cond = cond * max(
+            np.linalg.cond(H),
+            core.DAMPER_SLACK_WEIGHT / h_min,
+            np.linalg.norm(D, 2) ** 2 / h_min if k else 0.0,
+        )
     return max(1e3 * EPS * cond, 1e-9)
 
 
-def _close(a, b, rtol, what):
+def _close(a, b, rtol, what, floor=1.0):
     a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
-    scale = max(1.0, float(np.max(np.abs(b), initial=0.0)))
+    scale = max(floor, float(np.max(np.abs(b), initial=0.0)))
     err = float(np.max(np.abs(a - b), initial=0.0))
     assert err <= rtol * scale, f"{what}: kernel - reference = {err:.3g} > {rtol:.3g} * {scale:.3g}"
 
@@ -173,8 +195,14 @@ def test_kernel_agrees_with_reference(case):
     ref = dict(zip(FIELDS, core.plan_core(*args), strict=True))
     got = dict(zip(FIELDS, kernel.plan_core(*args), strict=True))
     tol = _tolerance(args, p.lambda_sq)
+    # Damper form: beta = eta_d (q_nom + d - qdot) is formed from q_nom = qdot + beta_0 /
+    # eta_d, and where the QP puts a joint on its box (q_nom + d = v_max) its beta
+    # carries the rounding of eta_d |qdot|, eta_d v_max: the scale of that comparison.
+    floor = 1.0
+    if args[-1][core.F_AVOIDANCE] == core.AVOID_DAMPER:
+        floor = max(1.0, args[-2][core.G_ETA_D] * max(np.abs(args[5]).max(), args[11].max()))
     for name in ("alpha", "v", "beta", "varrho", "qdot_cmd"):
-        _close(got[name], ref[name], tol, name)
+        _close(got[name], ref[name], tol, name, floor if name == "beta" else 1.0)
     # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
     beta = ref["beta"]
     clear = np.abs(beta) > 1e4 * tol * max(1.0, float(np.max(np.abs(beta))))

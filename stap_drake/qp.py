@@ -1,0 +1,205 @@
+"""A small dense quadratic program solver: primal active set (the ``damper`` avoidance form).
+
+Solves the strictly convex QP
+
+    ``min_x 1/2 x^T H x + g^T x   subject to   A x >= b``
+
+from a feasible start ``x0`` (Nocedal & Wright, *Numerical Optimization*,
+2nd ed., algorithm 16.3). ``H`` must be symmetric positive definite: the
+problems here have 7-9 variables and 2 s + 2 k constraints (the joint speed
+box and, per close point, one velocity damper and its slack's sign), so every
+iteration solves the equality-constrained subproblem on the working set ``W``
+through its KKT system by Gaussian elimination with partial pivoting:
+
+    ``[H  -A_W^T] [p  ]   [-(H x + g)]``
+    ``[A_W   0  ] [lam] = [    0     ]``
+
+- ``p = 0`` (to round-off, or right after a full step, which lands on the
+  minimiser on ``W``: with multipliers of 1e8 the computed ``p`` is round-off
+  of 1e-8, not zero): ``x`` minimises on ``W``; if every multiplier ``lam >= 0`` it is
+  the QP's solution (the KKT conditions hold), else the constraint with the
+  most negative multiplier leaves ``W``;
+- ``p != 0``: the longest step ``alpha <= 1`` along ``p`` that stays feasible;
+  a constraint that blocks it joins ``W``. A blocking row has ``A_i p < 0``
+  while ``A_W p = 0``, so it is independent of ``W``'s rows: the KKT matrix
+  stays nonsingular.
+
+Every iterate is feasible, so a problem cut off at ``max_iter`` (degenerate
+cycling; never seen on the planner's problems) still returns a feasible
+point, with status 1. :func:`solve_reference` is the numpy reference,
+:func:`solve` the same algorithm compiled with numba (identical arithmetic
+order is not promised: they agree to round-off, tests/test_qp.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stap_drake.jit import njit
+
+#: Status codes of :func:`solve`.
+QP_OPTIMAL, QP_MAX_ITER = 0, 1
+#: A step with ``|p|_inf <= QP_STEP_TOL (1 + |x|_inf)`` counts as zero; a multiplier
+#: above ``-QP_MULT_TOL (1 + |lam|_inf)`` as non-negative.
+QP_STEP_TOL = 1e-11
+QP_MULT_TOL = 1e-10
+
+
+def solve_reference(H, g, A, b, x0, max_iter=100):
+    """The QP's solution from the feasible start ``x0`` (numpy reference).
+
+    Args:
+        H: n x n symmetric positive definite.
+        g: n linear cost.
+        A: m x n constraint rows (``A x >= b``).
+        b: m bounds.
+        x0: a feasible point (``A x0 >= b`` up to round-off).
+        max_iter: iteration limit.
+
+    Returns:
+        ``(x, lam, status, iterations)``: the solution, the multipliers of every
+        constraint (0 outside the working set), ``QP_OPTIMAL`` or ``QP_MAX_ITER``.
+    """
+    H, g, A, b = (np.asarray(a, dtype=float) for a in (H, g, A, b))
+    n, m = H.shape[0], A.shape[0]
+    x = np.array(x0, dtype=float)
+    work: list[int] = []
+    lam_all = np.zeros(m)
+    at_min = False  # x minimises on the working set (a full step was just taken)
+    for it in range(max_iter):
+        k = len(work)
+        K = np.zeros((n + k, n + k))
+        K[:n, :n] = H
+        if k:
+            Aw = A[work]
+            K[:n, n:] = -Aw.T
+            K[n:, :n] = Aw
+        rhs = np.zeros(n + k)
+        rhs[:n] = -(H @ x + g)
+        sol = np.linalg.solve(K, rhs)
+        p, lam = sol[:n], sol[n:]
+        if at_min or np.max(np.abs(p)) <= QP_STEP_TOL * (1.0 + np.max(np.abs(x))):
+            at_min = False
+            if k == 0 or lam.min() >= -QP_MULT_TOL * (1.0 + np.max(np.abs(lam))):
+                lam_all[:] = 0.0
+                lam_all[work] = lam
+                return x, lam_all, QP_OPTIMAL, it + 1
+            del work[int(np.argmin(lam))]
+            continue
+        alpha, block = 1.0, -1
+        Ap = A @ p
+        for i in range(m):
+            if i in work or Ap[i] >= -1e-14 * (1.0 + np.abs(A[i]).max()):
+                continue
+            t = max((b[i] - A[i] @ x) / Ap[i], 0.0)
+            if t < alpha:
+                alpha, block = t, i
+        x = x + alpha * p
+        if block >= 0:
+            work.append(block)
+        else:
+            at_min = True
+    lam_all[:] = 0.0
+    return x, lam_all, QP_MAX_ITER, max_iter
+
+
+@njit(cache=True)
+def _gauss_solve(K, rhs):
+    """``K^-1 rhs`` by Gaussian elimination with partial pivoting (``K`` is overwritten)."""
+    n = K.shape[0]
+    x = rhs.copy()
+    for c in range(n):
+        piv, big = c, abs(K[c, c])
+        for r in range(c + 1, n):
+            if abs(K[r, c]) > big:
+                piv, big = r, abs(K[r, c])
+        if piv != c:
+            for j in range(n):
+                K[c, j], K[piv, j] = K[piv, j], K[c, j]
+            x[c], x[piv] = x[piv], x[c]
+        d = K[c, c]
+        for r in range(c + 1, n):
+            f = K[r, c] / d
+            if f != 0.0:
+                for j in range(c, n):
+                    K[r, j] -= f * K[c, j]
+                x[r] -= f * x[c]
+    for c in range(n - 1, -1, -1):
+        acc = x[c]
+        for j in range(c + 1, n):
+            acc -= K[c, j] * x[j]
+        x[c] = acc / K[c, c]
+    return x
+
+
+@njit(cache=True)
+def solve(H, g, A, b, x0, max_iter, lam_out):
+    """Compiled :func:`solve_reference`: returns ``(x, status, iterations)`` and writes
+    the multipliers into ``lam_out`` (m)."""
+    n, m = H.shape[0], A.shape[0]
+    x = x0.copy()
+    work = np.empty(m, dtype=np.int64)
+    in_work = np.zeros(m, dtype=np.bool_)
+    k = 0
+    at_min = False
+    for i in range(m):
+        lam_out[i] = 0.0
+    for it in range(max_iter):
+        K = np.zeros((n + k, n + k))
+        rhs = np.zeros(n + k)
+        for i in range(n):
+            acc = g[i]
+            for j in range(n):
+                K[i, j] = H[i, j]
+                acc += H[i, j] * x[j]
+            rhs[i] = -acc
+        for w in range(k):
+            row = work[w]
+            for j in range(n):
+                K[j, n + w] = -A[row, j]
+                K[n + w, j] = A[row, j]
+        sol = _gauss_solve(K, rhs)
+        pmax, xmax = 0.0, 0.0
+        for j in range(n):
+            pmax = max(pmax, abs(sol[j]))
+            xmax = max(xmax, abs(x[j]))
+        if at_min or pmax <= QP_STEP_TOL * (1.0 + xmax):
+            at_min = False
+            worst, lmax = -1, 0.0
+            for w in range(k):
+                lmax = max(lmax, abs(sol[n + w]))
+            for w in range(k):
+                if worst < 0 or sol[n + w] < sol[n + worst]:
+                    worst = w
+            if k == 0 or sol[n + worst] >= -QP_MULT_TOL * (1.0 + lmax):
+                for w in range(k):
+                    lam_out[work[w]] = sol[n + w]
+                return x, 0, it + 1
+            in_work[work[worst]] = False
+            for w in range(worst, k - 1):
+                work[w] = work[w + 1]
+            k -= 1
+            continue
+        alpha, block = 1.0, -1
+        for i in range(m):
+            if in_work[i]:
+                continue
+            ap, ax, amax = 0.0, 0.0, 0.0
+            for j in range(n):
+                ap += A[i, j] * sol[j]
+                ax += A[i, j] * x[j]
+                amax = max(amax, abs(A[i, j]))
+            if ap >= -1e-14 * (1.0 + amax):
+                continue
+            t = max((b[i] - ax) / ap, 0.0)
+            if t < alpha:
+                alpha, block = t, i
+        for j in range(n):
+            x[j] += alpha * sol[j]
+        if block >= 0:
+            work[k] = block
+            in_work[block] = True
+            k += 1
+        else:
+            at_min = True
+    return x, 1, max_iter
