@@ -187,6 +187,26 @@ ROWS = [
         ["planner.passing_normal_weight", ">= 1", "0.5"],
     ),
     (
+        "bad_damper_nominal",
+        sim("{planner: {avoidance_form: damper, damper_nominal: robust}}"),
+        ["planner.damper_nominal", "robust", "passing"],
+    ),
+    (
+        "damper_safety_beyond_influence",
+        sim("{planner: {damper_safety_m: 0.2, damper_influence_m: 0.1}}"),
+        ["planner.damper_safety_m", "damper_influence_m", "0.2"],
+    ),
+    (
+        "negative_damper_speed",
+        sim("{planner: {damper_speed_m_s: -0.1}}"),
+        ["planner.damper_speed_m_s", ">= 0", "-0.1"],
+    ),
+    (
+        "negative_damper_accel_horizon",
+        sim("{planner: {damper_accel_horizon_s: -1}}"),
+        ["planner.damper_accel_horizon_s", ">= 0", "-1"],
+    ),
+    (
         "target_vector_length",
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
         ["target.motion.position", "expected 3", "got 2"],
