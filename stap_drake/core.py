@@ -66,7 +66,8 @@ F_ESCAPE_TRUST_REGION = 10  # passing form: the escape's bounded step is a trust
 F_ESCAPE_BOX = 11  # passing form: the escape is bounded per joint (the speed box), not in norm
 NUM_FLAGS = 12
 
-DAMPING_CODES = {"constant": 0, "variable": 1}
+DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
+DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
 
 LAW_CODES = {"sta_tanh": 0, "sta_sign": 1, "fixed_proportion": 2}
 LAW_STA_TANH, LAW_STA_SIGN, LAW_FIXED_PROPORTION = 0, 1, 2
@@ -491,6 +492,43 @@ def joint_centering_velocity(Js, weights, q, q_lo, q_hi, speed):
     return v_c - laws.dls_inverse(Js, CENTERING_EPS, weights) @ (Js @ v_c)
 
 
+#: ``damping: error_scaled``: the smallest fraction of ``lambda^2`` kept (at zero error a
+#: singular arm's damped system stays invertible: never a NaN).
+ERROR_DAMPING_FLOOR = 1e-3
+
+
+def error_scaled_damping(lambda_sq, norm_alpha, epsilon):
+    """``damping: error_scaled``: ``lambda^2 min(1, max(|alpha| / epsilon, f))``.
+
+    ``f = ERROR_DAMPING_FLOOR`` keeps the damped system invertible at zero error.
+
+    With a constant ``lambda^2`` the damped inverse moves the error along a task
+    direction of (weighted) singular value ``sigma`` at ``sigma^2 / (sigma^2 +
+    lambda^2)`` of the undamped rate, however small the error. Measured on iiwa14
+    (tuning seeds): the last 0.02-0.05 rad of attitude error lies along the weakest
+    direction of ``Js W^-1/2`` (``sigma`` 0.02-0.05, with joints near a limit weighted
+    up), where Table 2's ``lambda^2 = 0.01`` leaves 5-19 % of the rate, and the error
+    is still closing at 15 s. The damping is there to bound the joint speed that a
+    weak direction asks for, ``|alpha| sigma / (sigma^2 + lambda^2) <= |alpha| /
+    (2 lambda)``; that speed shrinks with the error, so the damping may too. Scaled
+    by the error, as in Levenberg-Marquardt (Sugihara 2011: damping proportional to
+    the error), the bound is ``sqrt(|alpha| epsilon) / (2 lambda)``: unchanged for
+    ``|alpha| >= epsilon`` (the S-function's error scale, where the approach runs at
+    full speed), and tending to 0 with the error, while the rate along every
+    direction tends to the undamped one. Limit shaping still bounds the speed the
+    arm is given.
+
+    Args:
+        lambda_sq: the constant damping ``lambda^2``.
+        norm_alpha: ``|alpha|`` (gain units).
+        epsilon: the S-function's ``epsilon``.
+
+    Returns:
+        The damping of this period.
+    """
+    return lambda_sq * min(1.0, max(norm_alpha / epsilon, ERROR_DAMPING_FLOOR))
+
+
 def z_anti_windup(sw, x, lo, hi):
     """The rate of ``z`` with conditional integration against the limit shaping.
 
@@ -556,6 +594,7 @@ def plan_core(
     gamma,
     gains,
     flags,
+    v_ref=None,
 ):
     """One period of the method after the Drake calls (numpy reference).
 
@@ -572,6 +611,10 @@ def plan_core(
         J_obs, xdot_obs, gamma: avoidance rows (see :func:`avoidance_velocity`)
             and the priority ``gamma`` in [0, 1].
         gains, flags: from :func:`pack_params`.
+        v_ref: a joint velocity the task asks of the null space (s; rad/s), added to
+            the null-space velocity and counted with ``v`` in the S-function (a
+            null-space demand, as avoidance is); None or zeros: none. The spatial
+            task's ``joint_flip`` path (:mod:`stap_drake.task.spatial`).
 
     Returns:
         ``(alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd)``: the task error
@@ -589,7 +632,11 @@ def plan_core(
         else None
     )
     task_lambda_sq = lambda_sq
-    if flags[F_DAMPING]:
+    if flags[F_DAMPING] == DAMPING_ERROR_SCALED:
+        task_lambda_sq = error_scaled_damping(
+            lambda_sq, float(np.linalg.norm(alpha)), gains[G_EPSILON]
+        )
+    elif flags[F_DAMPING] == DAMPING_VARIABLE:
         row_scale = gains[G_ROW_SCALE : G_ROW_SCALE + Js.shape[0]]
         task_lambda_sq = laws.variable_damping(
             Js, weights, row_scale, gains[G_DAMP_MAX], gains[G_DAMP_SIGMA]
@@ -627,9 +674,11 @@ def plan_core(
             gains[G_AVOID_SPEED],
         )
     # The null-space velocity: avoidance, plus the secondary objective (if on).
-    v_null = v
+    v_null = v if v_ref is None else v + v_ref
     if gains[G_CENTERING_SPEED] > 0.0:
-        v_null = v + joint_centering_velocity(Js, weights, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
+        v_null = v_null + joint_centering_velocity(
+            Js, weights, q, q_lo, q_hi, gains[G_CENTERING_SPEED]
+        )
     if flags[F_NULL_SPACE_DAMPING]:
         # v is a joint velocity: compare it with qdot on the same eta_d scale
         # as the task term. beta = 0 gives N qdot = N v exactly only for
@@ -659,8 +708,9 @@ def plan_core(
         d, _, _ = damper_qp(Js, weights, qdot + beta / eta_d, D, b_damper, lo, hi)
         beta = beta + eta_d * d
 
+    v_demand = v if v_ref is None else v + v_ref
     varrho = laws.s_function(
-        float(np.linalg.norm(alpha)), float(np.linalg.norm(v)), eta_d, gains[G_EPSILON]
+        float(np.linalg.norm(alpha)), float(np.linalg.norm(v_demand)), eta_d, gains[G_EPSILON]
     )
     law = flags[F_LAW]
     if law == LAW_FIXED_PROPORTION:

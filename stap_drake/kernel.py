@@ -31,6 +31,9 @@ from stap_drake.core import (
     DAMPER_NULL_WEIGHT,
     DAMPER_QP_MAX_ITER,
     DAMPER_SLACK_WEIGHT,
+    DAMPING_ERROR_SCALED,
+    DAMPING_VARIABLE,
+    ERROR_DAMPING_FLOOR,
     ESCAPE_NULL_DAMPING,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
@@ -479,9 +482,11 @@ def plan_core_into(
     gamma,
     gains,
     flags,
+    v_ref,
     out,
 ):
-    """:func:`plan_core` writing its results into ``out`` (length ``N + 6 s + 1``).
+    """:func:`plan_core` writing its results into ``out`` (length ``N + 6 s + 1``);
+    ``v_ref`` (s) as :func:`stap_drake.core.plan_core`'s (zeros: none).
 
     Layout of ``out``: ``alpha`` (N), then ``beta``, ``u``, ``v``, ``zdot``,
     ``wdot``, ``qdot_cmd`` (s each), then ``varrho``. Returning seven arrays
@@ -504,7 +509,10 @@ def plan_core_into(
         winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, qdot, flags[F_JOINT_LIMIT_RELAXATION])
     else:
         winv = np.ones(s)
-    if flags[F_DAMPING]:
+    if flags[F_DAMPING] == DAMPING_ERROR_SCALED:
+        ratio = max(_norm(alpha) / gains[G_EPSILON], ERROR_DAMPING_FLOOR)
+        task_lambda_sq = np.full(n, lambda_sq * min(1.0, ratio))
+    elif flags[F_DAMPING] == DAMPING_VARIABLE:
         task_lambda_sq = _variable_damping(
             Js, winv, gains[G_ROW_SCALE : G_ROW_SCALE + n], gains[G_DAMP_MAX], gains[G_DAMP_SIGMA]
         )
@@ -547,7 +555,7 @@ def plan_core_into(
             gains[G_AVOID_SPEED],
         )
     # The null-space velocity: avoidance, plus the secondary objective (if on).
-    v_null = v.copy()
+    v_null = v + v_ref
     if gains[G_CENTERING_SPEED] > 0.0:
         v_null += _joint_centering_velocity(Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
     if flags[F_NULL_SPACE_DAMPING]:
@@ -581,7 +589,7 @@ def plan_core_into(
         )
         beta += eta_d * d
 
-    total = _norm(alpha) + _norm(v)
+    total = _norm(alpha) + _norm(v + v_ref)
     varrho = total / (eta_d * (total + gains[G_EPSILON]))
     law = flags[F_LAW]
     u = np.zeros(s)
@@ -684,10 +692,12 @@ def plan_core(
     gamma,
     gains,
     flags,
+    v_ref=None,
 ):
     """Compiled :func:`stap_drake.core.plan_core` (same arguments and results)."""
     n, s = J.shape
     out = np.empty(n + 6 * s + 1)
+    v_ref = np.zeros(s) if v_ref is None else np.asarray(v_ref, dtype=float)
     plan_core_into(
         e,
         J,
@@ -707,6 +717,7 @@ def plan_core(
         gamma,
         gains,
         flags,
+        v_ref,
         out,
     )
     return split_output(out, n, s)
@@ -726,6 +737,10 @@ class PlanCore:
         n, s = args[1].shape
         if self._out.size != n + 6 * s + 1:
             self._out = np.empty(n + 6 * s + 1)
+        if len(args) == 18:  # no v_ref
+            args = (*args, np.zeros(s))
+        elif args[18] is None:
+            args = (*args[:18], np.zeros(s))
         plan_core_into(*args, self._out)
         return split_output(self._out.copy(), n, s)
 
@@ -768,5 +783,6 @@ def warm_up() -> None:
             0.0,
             gains,
             flags,
+            np.zeros(s),
             np.empty(n + 6 * s + 1),
         )

@@ -35,7 +35,12 @@ from stap_drake.task.chain import chain_kinematics
 from stap_drake.task.spatial import (
     BRANCH_MARGIN_RAD,
     BRANCH_PREDICTION_LAMBDA_SQ,
+    FLIP_CODE_0,
+    FLIP_PATH_GAIN,
+    FLIP_REST_SPEED_RAD_S,
+    WRAP_ACCEL_FRACTION,
     WRAP_NEAR_LIMIT_RAD,
+    WRAP_SPEED_FRACTION,
 )
 
 #: Task kinds: planar, spatial (shortest attitude branch), spatial with the
@@ -188,6 +193,138 @@ def _cross_into(a, b, out):
 
 
 @njit(cache=True)
+def _task_kinematics(q, A, axis, kind, qidx, T_E, R, p, J):
+    """``(R, p, J)`` of ``q`` into ``R`` (3, 3), ``p`` (3,), ``J`` (6, s), rows ``[v; w]``."""
+    s = q.shape[0]
+    X = np.empty((4, 4))
+    J6 = np.empty((6, s))
+    chain_kinematics(q, A, axis, kind, qidx, T_E, X, J6)
+    for i in range(3):
+        p[i] = X[i, 3]
+        for j in range(3):
+            R[i, j] = X[i, j]
+    for j in range(s):
+        for i in range(3):
+            J[i, j] = J6[3 + i, j]
+            J[3 + i, j] = J6[i, j]
+
+
+@njit(cache=True)
+def _flip_configuration(q, triple, q_mid):
+    """Mirror of :func:`stap_drake.task.spatial.flip_configuration`."""
+    f = q.copy()
+    for j in (triple[0], triple[2]):
+        f[j] = q[j] - math.pi if q[j] > q_mid[j] else q[j] + math.pi
+    f[triple[1]] = -q[triple[1]]
+    return f
+
+
+@njit(cache=True)
+def _triple_margin(q, q_lo, q_hi, triple):
+    m = math.inf
+    for j in triple:
+        m = min(m, q[j] - q_lo[j], q_hi[j] - q[j])
+    return m
+
+
+@njit(cache=True)
+def _start_flip(
+    q, e_full, q_lo, q_hi, state, triples, v_lim, a_lim, q_mid, A, axis, kind, qidx, T_E
+):
+    """Mirror of :func:`stap_drake.task.spatial.start_flip`."""
+    s = q.shape[0]
+    best, best_margin = 0, 0.0
+    R = np.empty((3, 3))
+    p = np.empty(3)
+    J_f = np.empty((6, s))
+    lam = np.full(6, BRANCH_PREDICTION_LAMBDA_SQ)
+    ones = np.ones(s)
+    for k in range(triples.shape[0]):
+        code = FLIP_CODE_0 + k
+        if code == int(state[3]):
+            continue
+        t = triples[k]
+        if _triple_margin(q, q_lo, q_hi, t) > WRAP_NEAR_LIMIT_RAD:
+            continue
+        q_f = _flip_configuration(q, t, q_mid)
+        margin = math.inf
+        for j in range(s):
+            margin = min(margin, q_f[j] - q_lo[j], q_hi[j] - q_f[j])
+        if margin <= best_margin:
+            continue
+        _task_kinematics(q_f, A, axis, kind, qidx, T_E, R, p, J_f)
+        if _limit_violation(q_f, dls_apply(J_f, lam, ones, e_full), q_lo, q_hi) > 0.0:
+            continue
+        best, best_margin = code, margin
+    if best:
+        t = triples[best - FLIP_CODE_0]
+        q_f = _flip_configuration(q, t, q_mid)
+        speed, accel = math.inf, math.inf
+        for j in t:
+            d = abs(q_f[j] - q[j])
+            if d > 0.0:
+                speed = min(speed, WRAP_SPEED_FRACTION * v_lim[j] / d)
+                accel = min(accel, WRAP_ACCEL_FRACTION * a_lim[j] / d)
+        state[4], state[5] = speed, accel
+        for j in range(s):
+            state[6 + j] = q[j]
+    return best
+
+
+@njit(cache=True)
+def _flip_target(
+    X_WE, R_r, x_r, xdot, e_full, state, triples, q_mid, A, axis, kind, qidx, T_E, h, q, v_ref
+):
+    """Mirror of :func:`stap_drake.task.spatial.flip_target` (in place)."""
+    code = int(state[0])
+    speed, accel = state[4], state[5]
+    psi_dot = min(state[2] + accel * h, speed, math.sqrt(2.0 * accel * max(1.0 - state[1], 0.0)))
+    psi = state[1] + psi_dot * h
+    if psi >= 1.0:
+        state[0], state[1], state[2], state[3] = 0.0, 0.0, 0.0, code
+        return
+    state[1], state[2] = psi, psi_dot
+    s = q_mid.shape[0]
+    q_0 = state[6 : 6 + s].copy()
+    dq = _flip_configuration(q_0, triples[code - FLIP_CODE_0], q_mid) - q_0
+    R_0 = np.empty((3, 3))
+    p_0 = np.empty(3)
+    J_0 = np.empty((6, s))
+    _task_kinematics(q_0, A, axis, kind, qidx, T_E, R_0, p_0, J_0)
+    R_s = np.empty((3, 3))
+    p_s = np.empty(3)
+    J_s = np.empty((6, s))
+    q_s = q_0 + psi * dq
+    _task_kinematics(q_s, A, axis, kind, qidx, T_E, R_s, p_s, J_s)
+    for j in range(s):
+        v_ref[j] = psi_dot * dq[j] + FLIP_PATH_GAIN * (q_s[j] - q[j])
+    R_D = np.empty((3, 3))  # R_s R_0^T
+    for i in range(3):
+        for j in range(3):
+            R_D[i, j] = R_s[i, 0] * R_0[j, 0] + R_s[i, 1] * R_0[j, 1] + R_s[i, 2] * R_0[j, 2]
+    p_v = p_s + _mat_vec(R_D, x_r[:3] - p_0)
+    R_v = np.empty((3, 3))
+    _mat_mat_into(R_D, R_r, R_v)
+    twist = np.zeros(6)
+    for i in range(6):
+        for j in range(s):
+            twist[i] += J_s[i, j] * (psi_dot * dq[j])
+    w_r = _mat_vec(R_D, xdot[3:6].copy())
+    v_r = _mat_vec(R_D, xdot[:3].copy())
+    tmp = np.empty(3)
+    _cross_into(twist[3:6], p_v - p_s, tmp)
+    for i in range(3):
+        xdot[i] = twist[i] + tmp[i] + v_r[i]
+        xdot[3 + i] = twist[3 + i] + w_r[i]
+        e_full[i] = p_v[i] - X_WE[i, 3]
+    E = np.empty((3, 3))  # R_v R^T
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R_v[i, 0] * X_WE[j, 0] + R_v[i, 1] * X_WE[j, 1] + R_v[i, 2] * X_WE[j, 2]
+    rotation_vector_into(E, e_full[3:6])
+
+
+@njit(cache=True)
 def joint_wrap(
     X_WE,
     R_r,
@@ -204,9 +341,23 @@ def joint_wrap(
     wrap_point,
     wrap_rate,
     h,
+    flip_triples,
+    flip_v,
+    flip_a,
+    q_mid,
+    A,
+    axis,
+    kind,
+    qidx,
+    T_E,
+    qdot,
+    v_ref,
 ):
     """Mirror of :func:`stap_drake.task.spatial.joint_wrap` (in place; ``xdot`` (6,) the
-    target's twist ``[v; w]``, replaced by the virtual target's)."""
+    target's twist ``[v; w]``, replaced by the virtual target's). ``flip_triples``
+    (K, 3) (K = 0: ``joint_wrap`` alone), ``flip_v``, ``flip_a``, ``q_mid`` and the
+    chain's arrays ``A .. T_E`` are the ``joint_flip`` flip's (see
+    :func:`stap_drake.task.spatial.start_flip`)."""
     s = q.shape[0]
     code = int(state[0])
     if code == 0:
@@ -232,11 +383,55 @@ def joint_wrap(
                         break
                 if code != 0:
                     break
+            rest = True
+            for j in range(s):
+                if abs(qdot[j]) >= FLIP_REST_SPEED_RAD_S:
+                    rest = False
+            if code == 0 and flip_triples.shape[0] > 0 and rest:
+                code = _start_flip(
+                    q,
+                    e_full,
+                    q_lo,
+                    q_hi,
+                    state,
+                    flip_triples,
+                    flip_v,
+                    flip_a,
+                    q_mid,
+                    A,
+                    axis,
+                    kind,
+                    qidx,
+                    T_E,
+                )
+                if code != 0:
+                    state[0], state[1], state[2] = code, 0.0, 0.0
         if code == 0:
             return
-        j = wrap_idx[abs(code) - 1]
-        psi_0 = (1.0 if code > 0 else -1.0) * (-dq[j])
-        state[0], state[1], state[2] = code, min(max(psi_0, 0.0), 2.0 * math.pi), 0.0
+        if code < FLIP_CODE_0:
+            j = wrap_idx[abs(code) - 1]
+            psi_0 = (1.0 if code > 0 else -1.0) * (-dq[j])
+            state[0], state[1], state[2] = code, min(max(psi_0, 0.0), 2.0 * math.pi), 0.0
+    if code >= FLIP_CODE_0:
+        _flip_target(
+            X_WE,
+            R_r,
+            x_r,
+            xdot,
+            e_full,
+            state,
+            flip_triples,
+            q_mid,
+            A,
+            axis,
+            kind,
+            qidx,
+            T_E,
+            h,
+            q,
+            v_ref,
+        )
+        return
     slot = abs(code) - 1
     n = 1.0 if code > 0 else -1.0
     speed, accel = wrap_rate[slot, 0], wrap_rate[slot, 1]
@@ -308,6 +503,17 @@ def task_block(
     wrap_point,
     wrap_rate,
     h,
+    flip_triples,
+    flip_v,
+    flip_a,
+    q_mid,
+    A,
+    axis,
+    kind,
+    qidx,
+    T_E,
+    qdot,
+    v_ref,
 ):
     """Full pose error and task-ordered Jacobian rows; returns ``(e_pos, e_att)``.
 
@@ -364,6 +570,17 @@ def task_block(
             wrap_point,
             wrap_rate,
             h,
+            flip_triples,
+            flip_v,
+            flip_a,
+            q_mid,
+            A,
+            axis,
+            kind,
+            qidx,
+            T_E,
+            qdot,
+            v_ref,
         )
     return e_pos, e_att
 
@@ -393,6 +610,10 @@ def period_step(
     wrap_axis,
     wrap_point,
     wrap_rate,
+    flip_triples,
+    flip_v,
+    flip_a,
+    q_mid,
     J_obs,
     xdot_obs,
     gamma,
@@ -439,6 +660,7 @@ def period_step(
     e_full = np.empty(n_full)
     J_full = np.empty((n_full, s))
     xdot_full = xdot_r.copy()
+    v_ref = np.zeros(s)
     e_pos, e_att = task_block(
         task_kind,
         X_WE,
@@ -456,6 +678,17 @@ def period_step(
         wrap_point,
         wrap_rate,
         gains[G_PERIOD],
+        flip_triples,
+        flip_v,
+        flip_a,
+        q_mid,
+        A,
+        axis,
+        kind,
+        qidx,
+        T_E,
+        xs[s:],
+        v_ref,
     )
     n = rows.shape[0]
     e = np.empty(n)
@@ -487,6 +720,7 @@ def period_step(
         gamma,
         gains,
         flags,
+        v_ref,
         out,
     )
     beta = out[n : n + s]
@@ -569,6 +803,10 @@ def warm_up() -> None:
         f((2, 3)),
         f((2, 3)),
         np.ones((2, 2)),
+        np.zeros((0, 3), dtype=np.int64),
+        np.ones(s),
+        np.ones(s),
+        f(s),
         f((0, s)),
         f(0),
         0.0,

@@ -21,7 +21,7 @@ State, by kind (all of it in the Context):
 - discrete task state (``TaskSpace.state_size``, only where the task keeps
   one): the latched axis of the limit-aware attitude branch
   (``attitude_branch: limit_aware``) or the joint wrap's progress
-  (``attitude_branch: joint_wrap``), :mod:`stap_drake.task.spatial`; zeros
+  (``attitude_branch: joint_wrap``, ``joint_flip``), :mod:`stap_drake.task.spatial`; zeros
   after a seed or a hold.
 
 One periodic (unrestricted) update every ``period_s`` evaluates the method's
@@ -77,7 +77,7 @@ from stap_drake.task import ATTITUDE_BRANCHES, TaskSpace, make_task
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
 
 #: The damping of the DLS inverse (``PlannerParams.damping``).
-DAMPINGS = ("constant", "variable")
+DAMPINGS = ("constant", "variable", "error_scaled")
 
 #: Values of ``PlannerParams.backend``.
 BACKENDS = ("compiled", "reference")
@@ -108,9 +108,12 @@ class PlannerParams:
     #: squared: mm^2 on the position rows and rad^2 on the attitude row alike, so its
     #: effect depends on the length unit (Table 2's 0.01 barely damps the mm rows).
     lambda_sq: float = 0.01
-    #: ``constant`` (default, the paper's ``J W^-1 J^T + lambda^2 I``) or ``variable``:
+    #: ``constant`` (default, the paper's ``J W^-1 J^T + lambda^2 I``), ``variable``:
     #: unit-free per-row damping that is zero away from singularities and rises to
-    #: ``damping_lambda_max_sq`` at one (``laws.variable_damping``; Nakamura/Chiaverini).
+    #: ``damping_lambda_max_sq`` at one (``laws.variable_damping``; Nakamura/Chiaverini),
+    #: or ``error_scaled``: ``lambda^2 min(1, |alpha| / epsilon)``, the constant damping
+    #: while the error is large and vanishing with it (``core.error_scaled_damping``;
+    #: on in ``diagrams/iiwa_static.yaml``).
     damping: str = "constant"
     #: ``variable`` damping: the largest unit-free ``lambda^2`` (at a singularity).
     damping_lambda_max_sq: float = 0.01
@@ -141,11 +144,13 @@ class PlannerParams:
     joint_centering_speed_rad_s: float = 0.0
     #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
     #: ``R_r R^T``, angle <= pi), ``limit_aware`` (the long way round where the short
-    #: one would drive a joint into its limit) or ``joint_wrap`` (the short one, and
+    #: one would drive a joint into its limit), ``joint_wrap`` (the short one, and
     #: where the flange or base joint is blocked at a limit that the same pose one turn
     #: round is clear of, the target moved along that joint's orbit until it has gone
-    #: round); :mod:`stap_drake.task.spatial`. ``joint_wrap`` is on in
-    #: ``diagrams/iiwa_static.yaml``; no effect on the planar task.
+    #: round), or ``joint_flip`` (the joint wrap, and where two joints are blocked and no
+    #: single wrap helps, a flip of a spherical triple, ``(q_a -+ pi, -q_b, q_c -+ pi)``,
+    #: the same pose, tracked as a moving target); :mod:`stap_drake.task.spatial`.
+    #: ``joint_flip`` is on in ``diagrams/iiwa_static.yaml``; no effect on the planar task.
     attitude_branch: str = "shortest"
     #: Fraction of the model's velocity/acceleration limits the planner may use.
     limit_fraction: float = 0.95
@@ -453,6 +458,9 @@ class StapPlanner(LeafSystem):
                 np.zeros((2, 3)),
                 np.ones((2, 2)),
             )
+        flip = getattr(self.task, "flip", None)
+        if flip is None:  # no flip triples (joint_flip off)
+            flip = (np.zeros((0, 3), dtype=np.int64), np.ones(s), np.ones(s), np.zeros(s))
         period.warm_up()
         self._period_step = period.period_step
         return (
@@ -469,6 +477,7 @@ class StapPlanner(LeafSystem):
             self._v_max,
             self._a_max,
             *wrap,
+            *flip,
         )
 
     # ---------------------------------------------------------------- maths
@@ -511,7 +520,7 @@ class StapPlanner(LeafSystem):
         # ---- task block: error, Jacobian rows, feed-forward, unit scaling ----
         if task_state is None and self.task.state_size:
             task_state = np.zeros(self.task.state_size)
-        tb = self.task.evaluate(q, x_r, xdot_r, task_state)
+        tb = self.task.evaluate(q, x_r, xdot_r, task_state, qdot)
         e, J, xdot_t, S, e_pos, e_att = tb.e, tb.J, tb.xdot_r, tb.S, tb.e_pos, tb.e_att
         # ---- end of task block ----
 
@@ -540,6 +549,7 @@ class StapPlanner(LeafSystem):
             gamma,
             self._gains,
             self._flags,
+            tb.v_ref,
         )
         alpha_full = np.zeros(self.task.target_size)
         alpha_full[: len(alpha)] = alpha

@@ -66,7 +66,7 @@ def inputs(draw):
     avoidance_form = draw(st.sampled_from(["robust", "literal", "passing", "damper"]))
     weighting = draw(st.booleans())
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
-    damping = draw(st.sampled_from(["constant", "variable"]))
+    damping = draw(st.sampled_from(["constant", "variable", "error_scaled"]))
     relaxation = draw(st.booleans())
     centering = draw(st.sampled_from([0.0, 0.3, 2.0]))
     anti_windup = draw(st.booleans())
@@ -134,20 +134,28 @@ def inputs(draw):
     if avoidance_form == "literal" or form == "literal":
         gamma = 0.0 if avoidance_form == "literal" else gamma
     args = (e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs)
-    return args + (float(gamma), gains, flags), p
+    args += (float(gamma), gains, flags)
+    if draw(st.booleans()):  # a null-space velocity from the task (joint_flip's path)
+        args += (rng.normal(0, draw(st.sampled_from([1e-3, 1.0])), s),)
+    return args, p
 
 
 def _tolerance(args, lambda_sq):
     """``1e3 eps cond(A)`` of the damped systems the core solves (task and avoidance)."""
-    J, S, q, qdot, q_lo, q_hi, J_obs = (args[i] for i in (1, 3, 4, 5, 9, 10, 13))
-    gains, flags = args[-2], args[-1]
+    e, J, xdot_t, S, q, qdot, q_lo, q_hi, J_obs = (args[i] for i in (0, 1, 2, 3, 4, 5, 9, 10, 13))
+    gains, flags = args[16], args[17]
     Js = S[:, None] * J
     weights = np.ones(q.size)
     if flags[core.F_JOINT_LIMIT_WEIGHTING]:
         relax = qdot if flags[core.F_JOINT_LIMIT_RELAXATION] else None
         weights = laws.joint_limit_weights(q, q_lo, q_hi, relax)
     lam = np.full(Js.shape[0], lambda_sq)
-    if flags[core.F_DAMPING]:
+    if flags[core.F_DAMPING] == core.DAMPING_ERROR_SCALED:
+        alpha = gains[core.G_ETA_P] * S * e + gains[core.G_ETA_D] * S * (xdot_t - J @ qdot)
+        lam[:] = core.error_scaled_damping(
+            lambda_sq, float(np.linalg.norm(alpha)), gains[core.G_EPSILON]
+        )
+    elif flags[core.F_DAMPING] == core.DAMPING_VARIABLE:
         row_scale = gains[core.G_ROW_SCALE : core.G_ROW_SCALE + Js.shape[0]]
         lam = laws.variable_damping(
             Js, weights, row_scale, gains[core.G_DAMP_MAX], gains[core.G_DAMP_SIGMA]
@@ -199,8 +207,8 @@ def test_kernel_agrees_with_reference(case):
     # eta_d, and where the QP puts a joint on its box (q_nom + d = v_max) its beta
     # carries the rounding of eta_d |qdot|, eta_d v_max: the scale of that comparison.
     floor = 1.0
-    if args[-1][core.F_AVOIDANCE] == core.AVOID_DAMPER:
-        floor = max(1.0, args[-2][core.G_ETA_D] * max(np.abs(args[5]).max(), args[11].max()))
+    if args[17][core.F_AVOIDANCE] == core.AVOID_DAMPER:
+        floor = max(1.0, args[16][core.G_ETA_D] * max(np.abs(args[5]).max(), args[11].max()))
     for name in ("alpha", "v", "beta", "varrho", "qdot_cmd"):
         _close(got[name], ref[name], tol, name, floor if name == "beta" else 1.0)
     # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
@@ -219,7 +227,7 @@ def test_kernel_agrees_with_reference(case):
 def test_kernel_planned_acceleration_inside_limits(case):
     """With limit shaping the planned acceleration ``wdot / eta_d`` stays in ``[-a_max, a_max]``."""
     args, p = case
-    gains, flags = args[-2], args[-1]
+    gains, flags = args[16], args[17]
     if not flags[core.F_LIMIT_SHAPING] or flags[core.F_LAW] == core.LAW_FIXED_PROPORTION:
         return
     wdot = kernel.plan_core(*args)[6]

@@ -106,3 +106,39 @@ def test_off_reproduces_the_core_to_the_bit():
     again = core.plan_core(*args, *core.pack_params(p, p.resolved(), core.AVOID_NONE, 3))
     for a, b in zip(ref, again, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_error_scaled_damping_is_the_constant_one_for_large_errors_and_vanishes_with_it():
+    """``lambda^2 min(1, max(|alpha| / epsilon, f))``: Table 2's damping at and above the
+    S-function's scale, proportional below it, floored at ``f lambda^2`` (never 0)."""
+    lam, eps = 0.01, 3.0
+    assert core.error_scaled_damping(lam, 3.0, eps) == lam
+    assert core.error_scaled_damping(lam, 300.0, eps) == lam
+    assert core.error_scaled_damping(lam, 0.3, eps) == pytest.approx(lam / 10, rel=1e-15)
+    assert core.error_scaled_damping(lam, 0.0, eps) == lam * core.ERROR_DAMPING_FLOOR
+    assert PlannerParams().damping == "constant"
+
+
+def test_error_scaled_damping_closes_the_weak_direction_at_the_undamped_rate():
+    """On iiwa14 with joints 1 and 7 near their limits (the slow runs' state), the last
+    hundredths of a radian along the weakest weighted direction: constant damping moves
+    them at sigma^2 / (sigma^2 + lambda^2) < 0.2 of the undamped rate, error-scaled
+    damping at > 0.95 of it; for a large error the two are the same inverse."""
+    q = np.radians([165.8, 18.7, -63.7, 64.4, -61.5, 19.7, 170.6])
+    plant, Js = _iiwa_rows(q)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    w = laws.joint_limit_weights(q, lo, hi)
+    U, sv, _ = np.linalg.svd(Js / np.sqrt(w)[None, :])
+    weak = U[:, -1]
+    p = PlannerParams()
+    for size, low_rate in ((0.03, True), (100.0, False)):
+        alpha = p.eta_p * size * weak
+        norm = float(np.linalg.norm(alpha))
+        rates = []
+        for lam in (p.lambda_sq, core.error_scaled_damping(p.lambda_sq, norm, p.epsilon)):
+            step = Js @ laws.dls_inverse(Js, lam, w) @ alpha
+            rates.append(float(step @ alpha) / float(alpha @ alpha))
+        if low_rate:
+            assert rates[0] < 0.2 and rates[1] > 0.95, rates
+        else:
+            assert rates[0] == rates[1]

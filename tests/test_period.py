@@ -313,6 +313,22 @@ def test_joint_wrap_update_matches_the_reference_through_every_transition():
     assert {(False, False), (False, True), (True, True)} <= seen, seen
 
 
+#: The flip arguments of period.joint_wrap without flip triples (joint_wrap alone): triples,
+#: v_lim, a_lim, q_mid, a one-joint chain (unused), qdot; v_ref follows.
+_NO_FLIP = (
+    np.zeros((0, 3), dtype=np.int64),
+    np.ones(7),
+    np.ones(7),
+    np.zeros(7),
+    np.tile(np.eye(4), (1, 1, 1)),
+    np.array([[0.0, 0.0, 1.0]]),
+    np.zeros(1, dtype=np.int64),
+    np.zeros(1, dtype=np.int64),
+    np.eye(4),
+    np.zeros(7),
+)
+
+
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), code=st.sampled_from([0, 0, 1, -1, 2, -2]))
 def test_joint_wrap_step_matches_the_reference(seed, code):
@@ -350,7 +366,9 @@ def test_joint_wrap_step_matches_the_reference(seed, code):
     e_ref, x_ref, st_ref = e.copy(), xdot.copy(), state.copy()
     spatial.joint_wrap(R, p, R_r, p_r, x_ref, e_ref, J, q, q_lo, q_hi, st_ref, wrap, 1e-3)
     e_got, x_got, st_got = e.copy(), xdot.copy(), state.copy()
-    period.joint_wrap(X_WE, R_r, x_r, x_got, e_got, J, q, q_lo, q_hi, st_got, *wrap, 1e-3)
+    period.joint_wrap(
+        X_WE, R_r, x_r, x_got, e_got, J, q, q_lo, q_hi, st_got, *wrap, 1e-3, *_NO_FLIP, np.zeros(s)
+    )
     np.testing.assert_allclose(st_got, st_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(e_got, e_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(x_got, x_ref, rtol=0, atol=1e-12)
@@ -404,3 +422,158 @@ def test_attitude_branch_choice_matches_the_reference(seed, angle, latched):
     period.choose_attitude_branch(e_got, J, q, q_lo, q_hi, l_got)
     np.testing.assert_allclose(e_got, e_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(l_got, l_ref, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ joint_flip
+
+
+def _iiwa_flip():
+    """iiwa14's spatial task with ``joint_flip``, its chain and its limits."""
+    from stap_drake.task import make_task
+
+    plant = make_controller_plant("iiwa14")
+    task = make_task(plant, attitude_branch="joint_flip")
+    return plant, task, serial_chain(plant, "ee")
+
+
+def test_flip_triples_are_the_spherical_triples_and_keep_the_pose():
+    """iiwa14: shoulder 1-2-3, elbow 3-4-5, wrist 5-6-7 (and the flip leaves the pose, to
+    1e-12); planar7 (parallel axes) has none."""
+    from stap_drake.task import spatial
+
+    plant, task, _ = _iiwa_flip()
+    np.testing.assert_array_equal(task.flip[0], [[0, 1, 2], [2, 3, 4], [4, 5, 6]])
+    rng = np.random.default_rng(3)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    mid = 0.5 * (lo + hi)
+    for _ in range(20):
+        q = rng.uniform(lo, hi)
+        for t in task.flip[0]:
+            f = spatial.flip_configuration(q, t, mid)
+            assert np.all(np.abs(np.abs(f - q)[[t[0], t[2]]] - np.pi) < 1e-15)
+            R, p, _ = task._path_kinematics(q)
+            R_f, p_f, _ = task._path_kinematics(f)
+            assert np.max(np.abs(R - R_f)) < 1e-12 and np.max(np.abs(p - p_f)) < 1e-12
+    assert len(spatial.flip_triples(make_controller_plant("planar7"), "ee")) == 0
+
+
+def _pinned_wrist(task, plant):
+    """A pinned state: joints 5 and 7 near their lower limits, the target the pose of the
+    wrist-flipped configuration with joint 5 turned a further -0.5 rad (from here: past
+    its limit, which no wrap of joint 7 or 1 clears; after the flip: inside)."""
+    from stap_drake.task import spatial
+
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    q = np.array([0.4, 0.6, -0.3, 0.9, lo[4] + 0.02, 0.5, lo[6] + 0.05])
+    q_t = spatial.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
+    q_t[4] -= 0.5
+    return q, task.pose(q_t), lo, hi
+
+
+def _flip_step(task, chain, q, x_r, xdot_r, state, qdot):
+    """One joint_flip step, reference and compiled: ``(e, xdot, state, v_ref)`` of each."""
+    from stap_drake.task import spatial
+
+    lo, hi = task._q_lo, task._q_hi
+    R, p, J = task._path_kinematics(q)
+    R_r = rotation.rotation_matrix(x_r[3:])
+    e = np.r_[x_r[:3] - p, rotation.rotation_vector(R_r @ R.T)]
+    out = []
+    for compiled in (False, True):
+        e_i, x_i, st_i, v_i = e.copy(), np.array(xdot_r, float), state.copy(), np.zeros(7)
+        if compiled:
+            X_WE = np.eye(4)
+            X_WE[:3, :3], X_WE[:3, 3] = R, p
+            args = (X_WE, R_r, np.asarray(x_r, float), x_i, e_i, J, q, lo, hi, st_i)
+            args += (*task.wrap, 1e-3, *task.flip, chain.A, chain.axis, chain.kind)
+            period.joint_wrap(*args, chain.qidx, chain.T_E, qdot, v_i)
+        else:
+            spatial.joint_wrap(
+                R, p, R_r, x_r[:3], x_i, e_i, J, q, lo, hi, st_i, task.wrap, 1e-3,
+                task.flip, task._path_kinematics, qdot, v_i,
+            )  # fmt: skip
+        out.append((e_i, x_i, st_i, v_i))
+    return out
+
+
+def test_joint_flip_starts_on_a_pinned_arm_at_rest_only():
+    """The wrist flip (code 5) starts from the pinned state at rest; not while the arm
+    moves (0.1 rad/s), and ``joint_wrap`` alone starts nothing there (no single wrap
+    clears the prediction). Compiled and reference agree (1e-12)."""
+    from stap_drake.task import spatial
+
+    plant, task, chain = _iiwa_flip()
+    q, x_r, lo, hi = _pinned_wrist(task, plant)
+    state = np.zeros(task.state_size)
+    (e_r, x_ref, st_ref, v_r), (e_c, x_c, st_c, v_c) = _flip_step(
+        task, chain, q, x_r, np.zeros(6), state, np.zeros(7)
+    )
+    assert st_ref[0] == spatial.FLIP_CODE_0 + 2, st_ref
+    np.testing.assert_array_equal(st_ref[6:], q)
+    for a, b in ((e_c, e_r), (x_c, x_ref), (st_c, st_ref), (v_c, v_r)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    moving = _flip_step(task, chain, q, x_r, np.zeros(6), state, np.full(7, 0.1))
+    assert moving[0][2][0] == 0 and moving[1][2][0] == 0
+    wrap_state = np.zeros(spatial.WRAP_STATE_SIZE)
+    R, p, J = task._path_kinematics(q)
+    R_r = rotation.rotation_matrix(x_r[3:])
+    e = np.r_[x_r[:3] - p, rotation.rotation_vector(R_r @ R.T)]
+    spatial.joint_wrap(
+        R, p, R_r, x_r[:3], np.zeros(6), e, J, q, lo, hi, wrap_state, task.wrap, 1e-3
+    )
+    assert wrap_state[0] == 0
+
+
+def test_joint_flip_runs_to_the_end_as_the_reference_does():
+    """A whole flip (3.4 s of 1 ms periods, the arm following the path's joints), compiled
+    and reference step by step (1e-12): the virtual target starts and ends at the real
+    one, its twist is the derivative of its pose (finite differences, 1e-6), ``v_ref``
+    is the path's velocity plus the pull, and the finished flip is not offered again."""
+    from stap_drake.task import spatial
+
+    plant, task, chain = _iiwa_flip()
+    q, x_r, lo, hi = _pinned_wrist(task, plant)
+    xdot_r = np.zeros(6)
+    state = np.zeros(task.state_size)
+    (e0, *_), _ = _flip_step(task, chain, q, x_r, xdot_r, np.zeros(task.state_size), np.zeros(7))
+    R, p, _ = task._path_kinematics(q)
+    e_real = np.r_[x_r[:3] - p, rotation.rotation_vector(rotation.rotation_matrix(x_r[3:]) @ R.T)]
+    np.testing.assert_allclose(
+        e0, e_real, rtol=0, atol=1e-4
+    )  # psi ~ 1e-5 after one step: the real target
+    q_f = spatial.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
+    q_arm, prev, steps = q.copy(), None, 0
+    while True:
+        (e_r, x_ref, st_ref, v_r), (e_c, x_c, st_c, v_c) = _flip_step(
+            task, chain, q_arm, x_r, xdot_r, state, np.zeros(7)
+        )
+        for a, b in ((e_c, e_r), (x_c, x_ref), (st_c, st_ref), (v_c, v_r)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        if st_ref[0] == 0:
+            break
+        state = st_ref
+        q_s = q + state[1] * (q_f - q)
+        pull = spatial.FLIP_PATH_GAIN * (q_s - q_arm)
+        np.testing.assert_allclose(v_r, state[2] * (q_f - q) + pull, atol=1e-12)
+        # The virtual target's pose from the error at the arm's pose; its twist against
+        # the finite difference of that pose over the period.
+        R_a, p_a, _ = task._path_kinematics(q_arm)
+        p_v = p_a + e_r[:3]
+        R_v = rotation.rotation_matrix(e_r[3:]) @ R_a
+        if prev is not None and steps % 97 == 0:
+            v_fd = (p_v - prev[0]) / 1e-3
+            w_fd = rotation.rotation_vector(R_v @ prev[1].T) / 1e-3
+            np.testing.assert_allclose(x_ref[:3], v_fd, atol=1e-3 * max(1.0, np.abs(v_fd).max()))
+            np.testing.assert_allclose(x_ref[3:], w_fd, atol=1e-3 * max(1.0, np.abs(w_fd).max()))
+        prev = (p_v, R_v)
+        q_arm = q_s  # the arm on the path
+        steps += 1
+        assert steps < 20000
+    assert st_ref[3] == spatial.FLIP_CODE_0 + 2 and 1000 < steps < 10000
+    # The last virtual target is the real one (psi within a braking step of 1).
+    np.testing.assert_allclose(prev[0], x_r[:3], atol=1e-4)
+    R_last = rotation.rotation_vector(prev[1] @ rotation.rotation_matrix(x_r[3:]).T)
+    assert np.linalg.norm(R_last) < 1e-4
+    again = _flip_step(task, chain, q, x_r, xdot_r, st_ref, np.zeros(7))
+    assert again[0][2][0] != spatial.FLIP_CODE_0 + 2
+    np.testing.assert_allclose(again[1][2], again[0][2], rtol=0, atol=1e-12)

@@ -21,6 +21,8 @@ class TaskEval:
             on position rows, 1 on attitude rows.
         e_pos: norm of the position error, m.
         e_att: norm of the attitude error, rad.
+        v_ref: a joint velocity (s,) the task asks of the null space (rad/s; the
+            spatial task's ``joint_flip`` path), or None.
     """
 
     e: np.ndarray
@@ -29,6 +31,7 @@ class TaskEval:
     S: np.ndarray
     e_pos: float
     e_att: float
+    v_ref: np.ndarray | None = None
 
 
 class TaskSpace:
@@ -153,7 +156,7 @@ class TaskSpace:
         R, p, J = self._kinematics(q)
         return self.pose_from_transform(R, p), J
 
-    def evaluate(self, q, x_r, xdot_r, state=None) -> TaskEval:
+    def evaluate(self, q, x_r, xdot_r, state=None, qdot=None) -> TaskEval:
         """The task block of one period: error, Jacobian rows, feed-forward, scaling.
 
         Args:
@@ -164,6 +167,8 @@ class TaskSpace:
                 rotation vector).
             state: the task's discrete state (``state_size``), read and
                 updated in place; None where ``state_size`` is 0.
+            qdot: measured joint velocities (the spatial task's ``joint_flip`` starts
+                only on an arm at rest), or None.
 
         Returns:
             A :class:`TaskEval`.
@@ -208,8 +213,9 @@ def make_task(
         track_attitude: whether the attitude rows are tracked.
         task_length_unit_m: see :class:`TaskSpace`.
         attitude_branch: the spatial task's attitude branch, ``shortest``,
-            ``limit_aware`` or ``joint_wrap`` (:mod:`stap_drake.task.spatial`); the planar task's
-            wrapped angle has no other branch, and it is checked but unused there.
+            ``limit_aware``, ``joint_wrap`` or ``joint_flip``
+            (:mod:`stap_drake.task.spatial`); the planar task's wrapped angle has no
+            other branch, and it is checked but unused there.
         period_s: the planner period, s (the ``joint_wrap`` spin is integrated at it).
 
     Returns:

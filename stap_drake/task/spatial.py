@@ -94,6 +94,35 @@ wrap is never undone (the reverse wrap of the same joint is not offered
 again). The reported errors stay those of the real target. Task state
 ``[code, psi, psi_dot, last_code]``: ``code = n (slot + 1)``, slot 0 the first
 joint, 1 the last, 0 idle.
+
+Joint flip (``attitude_branch: joint_flip``: the joint wrap, and where no single
+wrap clears the prediction, a flip). Diagnosed on the ten looked-at seed pairs of
+``tests/test_spatial_convergence.py``: most failures left by the wrap end with *two*
+joints at their limits (5 and 7, 3 and 5, 1 and 3), the position converged and
+0.1-1.8 rad of attitude error left, the arm at rest. Those pairs are the outer joints
+of the iiwa's three spherical triples (shoulder 1-2-3, elbow 3-4-5, wrist 5-6-7: the
+outer axes meet the middle one in a point and are parallel where it is at zero), and
+a triple has a second configuration of the same pose, the *flip*
+``(q_a -+ pi, -q_b, q_c -+ pi)`` (:func:`flip_configuration`; each outer joint turns
+towards the middle of its range): measured, from the pinned end states of 11 such
+failures, the flip with the most margin converged in 10 (2.4-7.9 s). It is a move
+between two branches of the inverse kinematics through the triple's singularity
+(``q_b = 0``), which no local step makes. ``joint_flip`` makes it as the wrap does,
+as tracking: where the prediction ``q_b`` leaves the limits by more than
+``BRANCH_MARGIN_RAD``, no wrap clears it, the arm is at rest (every joint slower
+than ``FLIP_REST_SPEED_RAD_S``: a constrained minimum, not the approach, during
+which the prediction fails in passing) and a triple has a blocked joint, a flip
+``q_f`` inside the limits and the same prediction from ``q_f`` inside them
+(:func:`start_flip`), the joints are taken along ``q(s) = q_0 + s (q_f - q_0)``,
+``s`` on the wrap's trapezoid from 0 to 1 (at most ``WRAP_SPEED_FRACTION`` and
+``WRAP_ACCEL_FRACTION`` of each turning joint's limits): the target is moved by what
+that path does to the end effector, ``X_v = X(q(s)) X(q_0)^-1 X_r`` (the real target at
+both ends), with that motion's twist as feed-forward, and the path's joint velocity
+with a pull towards it goes to the null space (``v_ref``, :func:`flip_target`): the
+task alone would leave the joints near their limits, which the weights hold, where
+they are. The triples are found on the model (:func:`flip_triples`: the flip checked
+to keep the pose); the task state adds the flip's rate and ``q_0``:
+``[code, psi, psi_dot, last_code, speed, accel, q_0]``, flip codes ``FLIP_CODE_0 + k``.
 """
 
 import numpy as np
@@ -102,7 +131,7 @@ from stap_drake.task.base import TaskEval, TaskSpace
 from stap_drake.task.rotation import rotation_matrix, rotation_vector
 
 #: Values of ``attitude_branch`` (see the module docstring).
-ATTITUDE_BRANCHES = ("shortest", "limit_aware", "joint_wrap")
+ATTITUDE_BRANCHES = ("shortest", "limit_aware", "joint_wrap", "joint_flip")
 #: Damping ``lambda_p^2`` of the branch prediction's least-squares step, in SI units
 #: squared (m^2 on the position rows, rad^2 on the attitude rows: for an arm of about
 #: 1 m reach both are about unit-free). Bounds the predicted step near a singularity
@@ -126,6 +155,178 @@ WRAP_ACCEL_FRACTION = 0.5
 WRAP_NEAR_LIMIT_RAD = 0.2
 #: Entries of the ``joint_wrap`` task state: ``[code, psi, psi_dot, last_code]``.
 WRAP_STATE_SIZE = 4
+#: ``joint_flip``: the task state is the wrap's, then ``[speed, accel]`` of the flip's
+#: progress (1/s, 1/s^2) and the configuration ``q_0`` (s) where the flip started.
+FLIP_STATE_EXTRA = 2
+#: ``joint_flip``: the first flip code (flip triple k has code ``FLIP_CODE_0 + k``; the
+#: wrap codes are +-1, +-2).
+FLIP_CODE_0 = 3
+#: Seeded configurations on which :func:`flip_triples` checks a flip's invariance, and
+#: the tolerance of the check (m and rad; the flip is exact, so round-off).
+FLIP_CHECK_SAMPLES = 5
+#: ``joint_flip`` starts only on an arm at rest: every joint slower than this (rad/s).
+#: The flip answers a constrained minimum, where the arm has stopped with the error
+#: left; while the arm still moves (measured: 0.4-2.2 rad/s where the prediction
+#: fails in passing during the approach) the prediction is a linear step taken far
+#: from where the arm will stop.
+FLIP_REST_SPEED_RAD_S = 0.05
+#: ``joint_flip``: gain of the path's feedback in the null space, 1/s (Table 2's
+#: ``eta_p / eta_d``, the task's own ratio of position to velocity gain).
+FLIP_PATH_GAIN = 1.0
+FLIP_CHECK_TOL = 1e-9
+
+
+def flip_configuration(q, triple, q_mid):
+    """``q`` with the spherical triple ``(a, b, c)`` flipped: ``q_a -+ pi, -q_b, q_c -+ pi``.
+
+    Each outer joint turns by pi towards the middle of its range ``q_mid`` (``-pi``
+    above it, ``+pi`` below), the middle joint changes sign.
+    """
+    f = np.array(q, dtype=float)
+    a, b, c = (int(i) for i in triple)
+    for j in (a, c):
+        f[j] = q[j] - np.pi if q[j] > q_mid[j] else q[j] + np.pi
+    f[b] = -q[b]
+    return f
+
+
+def flip_triples(plant, ee_frame: str) -> np.ndarray:
+    """The arm's spherical triples: three successive revolute joints ``(a, b, c)``
+    whose flip (:func:`flip_configuration`) leaves the end-effector pose unchanged.
+
+    For three revolute joints whose axes meet in one point, the outer two parallel
+    where the middle one is at zero and the middle one perpendicular to them (the
+    iiwa's shoulder 1-2-3, elbow 3-4-5 and wrist 5-6-7),
+    ``R_a(q_a + pi) R_b(-q_b) R_c(q_c + pi) = R_a(q_a) R_b(q_b) R_c(q_c)``
+    (``R_a(pi) R_b(-q_b) R_a(pi) = R_b(q_b)``, a half turn about an axis that is
+    perpendicular to ``b``'s reverses it), and the joints after the triple see the
+    same frame: the flip is a different configuration of the same pose. Rather than
+    reading the geometry off the model, each candidate is checked on
+    ``FLIP_CHECK_SAMPLES`` seeded configurations (pose equal to ``FLIP_CHECK_TOL``).
+
+    Returns:
+        ``(K, 3)`` int64, the triples' indices in q (K = 0: none, or no serial chain).
+    """
+    from stap_drake.task.chain import KIND_REVOLUTE, chain_kinematics, serial_chain
+
+    chain = serial_chain(plant, ee_frame)
+    none = np.zeros((0, 3), dtype=np.int64)
+    if chain is None:
+        return none
+    s = plant.num_positions()
+    q_mid = np.zeros(s)
+    rng = np.random.default_rng(0)
+    X, Xf, J6 = np.empty((4, 4)), np.empty((4, 4)), np.empty((6, s))
+    found = []
+    for k in range(len(chain.kind) - 2):
+        if np.any(chain.kind[k : k + 3] != KIND_REVOLUTE):
+            continue
+        triple = chain.qidx[k : k + 3]
+        ok = True
+        for _ in range(FLIP_CHECK_SAMPLES):
+            q = rng.uniform(-np.pi, np.pi, s)
+            qf = flip_configuration(q, triple, q_mid)
+            chain_kinematics(q, chain.A, chain.axis, chain.kind, chain.qidx, chain.T_E, X, J6)
+            chain_kinematics(qf, chain.A, chain.axis, chain.kind, chain.qidx, chain.T_E, Xf, J6)
+            if np.max(np.abs(X - Xf)) > FLIP_CHECK_TOL:
+                ok = False
+                break
+        if ok:
+            found.append(triple)
+    return np.array(found, dtype=np.int64).reshape(-1, 3)
+
+
+def at_rest(qdot) -> bool:
+    """``joint_flip``: the arm has stopped, every joint slower than ``FLIP_REST_SPEED_RAD_S``
+    (None: no velocity given, taken as at rest)."""
+    return qdot is None or float(np.max(np.abs(qdot))) < FLIP_REST_SPEED_RAD_S
+
+
+def _limit_margin(q, q_lo, q_hi) -> float:
+    """The smallest distance of ``q`` from its limits, rad (negative: outside)."""
+    return float(np.min(np.minimum(q - q_lo, q_hi - q)))
+
+
+def _prediction(J, e):
+    """The branch prediction's damped least-squares step ``J^T (J J^T + lambda_p^2 I)^-1 e``."""
+    return J.T @ np.linalg.solve(J @ J.T + BRANCH_PREDICTION_LAMBDA_SQ * np.eye(len(e)), e)
+
+
+def start_flip(q, e_full, q_lo, q_hi, state, flip, kin) -> int:
+    """``joint_flip``: the flip to start (its code, 0: none), its rate into ``state``.
+
+    Called where the prediction ``q_b`` leaves the limits by more than
+    ``BRANCH_MARGIN_RAD`` and no single wrap clears it. A triple qualifies when one
+    of its joints is blocked (within ``WRAP_NEAR_LIMIT_RAD`` of a limit), its flip
+    ``q_f`` of ``q`` is inside the limits, and the same prediction taken from ``q_f``
+    (the same pose, so the same error) stays inside them; of those, the one whose
+    ``q_f`` is farthest from the limits. A finished flip is not offered again at once
+    (it would undo itself).
+    """
+    triples, v_lim, a_lim, q_mid = flip
+    best, best_margin = 0, 0.0
+    for k in range(triples.shape[0]):
+        code = FLIP_CODE_0 + k
+        if code == int(state[3]):
+            continue
+        t = triples[k]
+        if _limit_margin(q[t], q_lo[t], q_hi[t]) > WRAP_NEAR_LIMIT_RAD:
+            continue
+        q_f = flip_configuration(q, t, q_mid)
+        margin = _limit_margin(q_f, q_lo, q_hi)
+        if margin <= best_margin:
+            continue
+        J_f = kin(q_f)[2]
+        if limit_violation(q_f + _prediction(J_f, e_full), q_lo, q_hi) > 0.0:
+            continue
+        best, best_margin = code, margin
+    if best:
+        t = triples[best - FLIP_CODE_0]
+        dq = np.abs(flip_configuration(q, t, q_mid) - q)[t]
+        moving = dq > 0.0
+        state[4] = np.min(WRAP_SPEED_FRACTION * v_lim[t][moving] / dq[moving])
+        state[5] = np.min(WRAP_ACCEL_FRACTION * a_lim[t][moving] / dq[moving])
+        state[6:] = q
+    return best
+
+
+def flip_target(R, p, R_r, p_r, xdot_r, e_full, state, flip, kin, h, q, v_ref) -> None:
+    """``joint_flip``: one period of a running flip (module docstring), in place.
+
+    The joint path ``q(s) = q_0 + s (q_f - q_0)`` (``q_f`` the flip of ``q_0``) moves the
+    end effector by ``D(s) = X(q(s)) X(q_0)^-1``, and ``D(0) = D(1) = I``; the virtual
+    target is ``X_v = D(s) X_r``, ``s`` on the wrap's trapezoid from 0 to 1 (speed and
+    acceleration in ``state[4:6]``), its twist ``J(q(s)) s_dot (q_f - q_0)`` plus the
+    target's own, carried along. The task alone leaves the motion along its null space
+    to the weights (which hold the joints near a limit, the ones the flip turns): the
+    path's own velocity and a pull towards it, ``v_ref = s_dot (q_f - q_0) + k (q(s) -
+    q)`` (``k = FLIP_PATH_GAIN``), go to the null space (``v_ref``, written), so that
+    ``J* J qdot + (I - J* J) qdot`` follows the path.
+    """
+    triples, _, _, q_mid = flip
+    code = int(state[0])
+    speed, accel = state[4], state[5]
+    psi_dot = min(state[2] + accel * h, speed, np.sqrt(2.0 * accel * max(1.0 - state[1], 0.0)))
+    psi = state[1] + psi_dot * h
+    if psi >= 1.0:
+        state[:4] = 0.0, 0.0, 0.0, code
+        return
+    state[1], state[2] = psi, psi_dot
+    q_0 = state[6:]
+    dq = flip_configuration(q_0, triples[code - FLIP_CODE_0], q_mid) - q_0
+    R_0, p_0, _ = kin(q_0)
+    q_s = q_0 + psi * dq
+    R_s, p_s, J_s = kin(q_s)
+    v_ref[:] = psi_dot * dq + FLIP_PATH_GAIN * (q_s - q)
+    R_D = R_s @ R_0.T
+    p_v = p_s + R_D @ (p_r - p_0)
+    R_v = R_D @ R_r
+    twist = J_s @ (psi_dot * dq)  # [v; w] of the path's end effector
+    w_v = twist[3:] + R_D @ xdot_r[3:]
+    v_v = twist[:3] + np.cross(twist[3:], p_v - p_s) + R_D @ xdot_r[:3]
+    xdot_r[:3], xdot_r[3:] = v_v, w_v
+    e_full[:3] = p_v - p
+    e_full[3:] = rotation_vector(R_v @ R.T)
 
 
 def wrap_joints(plant, ee_frame: str):
@@ -163,7 +364,25 @@ def wrap_joints(plant, ee_frame: str):
     return idx, axis, point, rate
 
 
-def joint_wrap(R, p, R_r, p_r, xdot_r, e_full, J, q, q_lo, q_hi, state, wrap, h) -> None:
+def joint_wrap(
+    R,
+    p,
+    R_r,
+    p_r,
+    xdot_r,
+    e_full,
+    J,
+    q,
+    q_lo,
+    q_hi,
+    state,
+    wrap,
+    h,
+    flip=None,
+    kin=None,
+    qdot=None,
+    v_ref=None,
+) -> None:
     """The ``joint_wrap`` step of one period (module docstring), in place.
 
     Args:
@@ -174,9 +393,17 @@ def joint_wrap(R, p, R_r, p_r, xdot_r, e_full, J, q, q_lo, q_hi, state, wrap, h)
             virtual target's.
         J: task-ordered Jacobian rows ``[v; w]`` (6, s).
         q, q_lo, q_hi: measured joints and their limits (s,).
-        state: ``[code, psi, psi_dot, last_code]``, updated.
+        state: ``[code, psi, psi_dot, last_code]`` (and, with ``flip``, the flip's
+            rate and ``q_0``), updated.
         wrap: :func:`wrap_joints` of the arm.
         h: the planner period, s.
+        flip: ``attitude_branch: joint_flip``: ``(triples, v_lim, a_lim, q_mid)``
+            (:func:`flip_triples`, the model's speed and acceleration limits, the
+            middle of the ranges); None: ``joint_wrap`` alone.
+        kin: ``q -> (R, p, J)`` (J task-ordered ``[v; w]``), for ``flip``.
+        qdot: measured joint velocities (s,), for ``flip`` (None: taken as at rest).
+        v_ref: (s,) output for ``flip``, the null-space velocity of a running flip
+            (left as it is otherwise: zeros from the caller).
     """
     idx, axis, point, rate = wrap
     code = int(state[0])
@@ -204,13 +431,21 @@ def joint_wrap(R, p, R_r, p_r, xdot_r, e_full, J, q, q_lo, q_hi, state, wrap, h)
                         break
                 if code:
                     break
+            if code == 0 and flip is not None and at_rest(qdot):
+                code = start_flip(q, e_full, q_lo, q_hi, state, flip, kin)
+                if code:
+                    state[0], state[1], state[2] = code, 0.0, 0.0
         if code == 0:
             return
-        # Start where the arm is: joint j at q_j = q_b,j + n psi_0 (the prediction's end
-        # point is psi = 0 of the orbit).
-        j = int(idx[abs(code) - 1])
-        psi_0 = (1.0 if code > 0 else -1.0) * (q[j] - q_b[j])
-        state[0], state[1], state[2] = code, min(max(psi_0, 0.0), 2.0 * np.pi), 0.0
+        if code < FLIP_CODE_0:
+            # Start where the arm is: joint j at q_j = q_b,j + n psi_0 (the prediction's
+            # end point is psi = 0 of the orbit).
+            j = int(idx[abs(code) - 1])
+            psi_0 = (1.0 if code > 0 else -1.0) * (q[j] - q_b[j])
+            state[0], state[1], state[2] = code, min(max(psi_0, 0.0), 2.0 * np.pi), 0.0
+    if code >= FLIP_CODE_0:
+        flip_target(R, p, R_r, p_r, xdot_r, e_full, state, flip, kin, h, q, v_ref)
+        return
     slot, n = abs(code) - 1, (1.0 if code > 0 else -1.0)
     speed, accel = rate[slot]
     # Trapezoidal profile of psi from 0 to 2 pi (braking curve psi_dot^2 = 2 a d).
@@ -218,7 +453,7 @@ def joint_wrap(R, p, R_r, p_r, xdot_r, e_full, J, q, q_lo, q_hi, state, wrap, h)
     psi_dot = min(state[2] + accel * h, speed, np.sqrt(2.0 * accel * d))
     psi = state[1] + psi_dot * h
     if psi >= 2.0 * np.pi:
-        state[:] = 0.0, 0.0, 0.0, code
+        state[:4] = 0.0, 0.0, 0.0, code
         return
     state[1], state[2] = psi, psi_dot
     Rot = rotation_matrix(n * psi * axis[slot])
@@ -290,14 +525,27 @@ class SpatialTask(TaskSpace):
             )
         #: ``limit_aware`` and ``joint_wrap`` only act where the attitude rows are tracked.
         self.limit_aware = attitude_branch == "limit_aware" and self.track_attitude
-        self.joint_wrap = attitude_branch == "joint_wrap" and self.track_attitude
+        self.joint_wrap = attitude_branch in ("joint_wrap", "joint_flip") and self.track_attitude
+        self.joint_flip = attitude_branch == "joint_flip" and self.track_attitude
         self.attitude_branch = attitude_branch
         self.period_s = float(period_s)
+        s = self.plant.num_positions()
         self.state_size = 3 if self.limit_aware else (WRAP_STATE_SIZE if self.joint_wrap else 0)
+        if self.joint_flip:
+            self.state_size += FLIP_STATE_EXTRA + s
         #: :func:`wrap_joints` of the arm (no wrap joint where ``joint_wrap`` is off).
         self.wrap = wrap_joints(self.plant, self.frame_name) if self.joint_wrap else None
         self._q_lo = self.plant.GetPositionLowerLimits()
         self._q_hi = self.plant.GetPositionUpperLimits()
+        #: ``joint_flip``: ``(triples, v_lim, a_lim, q_mid)`` (see :func:`joint_wrap`).
+        self.flip = None
+        if self.joint_flip:
+            self.flip = (
+                flip_triples(self.plant, self.frame_name),
+                self.plant.GetVelocityUpperLimits(),
+                self.plant.GetAccelerationUpperLimits(),
+                0.5 * (self._q_lo + self._q_hi),
+            )
 
     def _rows_of(self):
         return (3, 4, 5, 0, 1, 2)
@@ -324,7 +572,7 @@ class SpatialTask(TaskSpace):
             self._last_r, self._R_r = r, rotation_matrix(r)
         return self._R_r
 
-    def evaluate(self, q, x_r, xdot_r, state=None) -> TaskEval:
+    def evaluate(self, q, x_r, xdot_r, state=None, qdot=None) -> TaskEval:
         # As the base class, without the round trip of R through a rotation vector.
         R, p, J = self._kinematics(q)
         e_full = np.empty(6)
@@ -335,6 +583,7 @@ class SpatialTask(TaskSpace):
         e_pos = float(np.linalg.norm(e_full[:3]))
         e_att = float(np.linalg.norm(e_full[3:]))
         xdot = np.array(xdot_r, dtype=float)
+        v_ref = np.zeros(len(q)) if self.joint_flip else None
         if self.limit_aware:
             choose_attitude_branch(e_full, J, q, self._q_lo, self._q_hi, state)
         elif self.joint_wrap:
@@ -352,9 +601,18 @@ class SpatialTask(TaskSpace):
                 state,
                 self.wrap,
                 self.period_s,
+                self.flip,
+                self._path_kinematics if self.joint_flip else None,
+                qdot,
+                v_ref,
             )
         rows = self.rows
-        return TaskEval(e_full[rows], J[rows], xdot[rows], self.S, e_pos, e_att)
+        return TaskEval(e_full[rows], J[rows], xdot[rows], self.S, e_pos, e_att, v_ref)
+
+    def _path_kinematics(self, q):
+        """``(R, p, J)`` of ``q`` (copies: the flip asks for two configurations)."""
+        R, p, J = self._kinematics(q)
+        return np.array(R), np.array(p), np.array(J)
 
 
 def spatial_errors(target, ee):
