@@ -39,7 +39,14 @@
 #   blocked at one, and the same pose with that joint one turn round is inside
 #   them, the target is moved along that joint's orbit (a spin about its axis)
 #   until the joint has gone round the other way (stap_drake/task/spatial.py).
-#   Here nothing is blocked: the wrap never starts, same run.
+#   joint_flip is that, and where two joints are blocked and no wrap helps, the
+#   flip of a spherical triple (shoulder 1-2-3, elbow 3-4-5, wrist 5-6-7: the same
+#   pose with the outer joints half a turn round and the middle one negated),
+#   tracked as a moving target once the arm has stopped;
+# - damping: error_scaled: Table 2's lambda^2 while |alpha| >= epsilon, scaled
+#   down with the error below it, so the last hundredths of a radian along a
+#   weak direction close at the undamped rate (stap_drake/core.py).
+#   Here nothing is blocked: neither the wrap nor a flip starts.
 model: iiwa14
 ee_frame: ee
 q0_deg: [5, 35, -5, -110, 5, -40, 10]
@@ -59,4 +66,5 @@ planner:
   task_length_unit_m: 0.001
   integral_anti_windup: true
   joint_centering_speed_rad_s: 0.3
-  attitude_branch: joint_wrap
+  attitude_branch: joint_flip
+  damping: error_scaled

@@ -4,8 +4,8 @@
 range about zero) give the targets: their end-effector poses by forward
 kinematics, so every target is reachable. Each run starts from another
 seeded random configuration (same box) and uses the planner parameters of
-``diagrams/iiwa_static.yaml`` (Table 2, robust form, with the two additions
-and the joint wrap below).
+``diagrams/iiwa_static.yaml`` (Table 2, robust form, with the two additions,
+the joint flip and the error-scaled damping below).
 
 Criterion, as ``convergence_time_s`` of a 15 s run: a time ``t_c <= 15 s``
 after which the position error stays below 1 mm and the attitude error
@@ -25,13 +25,15 @@ plant kinematics:
   held-out and the six looked-at families' kinematic runs): the default
   ``SimHardware`` (PD-driven MultibodyPlant) as ``stap-drake simulate`` runs it.
 
-Seeds. *Looked at* (diagnosed, tuned on, or run after a change, rounds 1-3):
+Seeds. *Looked at* (diagnosed, tuned on, or run after a change, rounds 1-4):
 ``(10, 20)`` (targets ``default_rng(10)``, starts ``default_rng(20)``) for the
-two additions below, ``(110, 120)`` for the attitude branch, and ``(210,
+two additions below, ``(110, 120)`` for the attitude branch, ``(210,
 220)``, ``(310, 320)``, ``(410, 420)``, ``(510, 520)`` (held out in round 2)
-for the joint wrap. *Held out* (chosen before the joint wrap was frozen and
-never run until then; what the assertions use): ``(610, 620)``, ``(710,
-720)`` (CI), ``(810, 820)``, ``(910, 920)`` (the opt-in test).
+for the joint wrap, and ``(610, 620)`` .. ``(910, 920)`` (held out in round 3)
+for the joint flip and the error-scaled damping (round 4). *Held out* (chosen
+before round 4 was frozen and never run until then; what the assertions use):
+``(1010, 1020)``, ``(1210, 1220)`` (CI), ``(1310, 1320)``, ``(1410, 1420)``
+(the opt-in test).
 
 Round 1, on ``(10, 20)`` (before: 14 of 20, literal 0 of 20). Four of the six
 failures (0, 1, 6, 19) were *integrator windup of z*: joints held at their
@@ -78,50 +80,75 @@ that limit_aware converges, with wraps started far from the target (108 of
 120); the 0.2 rad gate, added on the looked-at pairs and then frozen, brings
 four of those six back (112 of 120).
 
-What fails now (robust form, ``joint_wrap``; none of these starts a wrap):
+Round 3 left (robust form, ``joint_wrap``; none of these starts a wrap): *more
+than one joint blocked* (310/320 cases 3 and 18, 210/220 case 6, 410/420 case 8,
+510/520 cases 4 and 7, 110/120 case 7, 710/720 case 16, 810/820 case 18, 910/920
+cases 6, 7 and 18: joints 5 and 7, 3 and 5, 1 and 3 at their limits, 0.1-1.8 rad
+left, the arm at rest); *slow* (610/620 cases 7 and 9, 710/720 case 6: the position
+converged, 0.02-0.04 rad still closing at 15 s); *pinned far from the target*
+(710/720 case 11, 937 mm; 10/20 case 8).
 
-- *more than one joint blocked*, so that no single wrap clears the
-  prediction: 310/320 cases 3 and 18, 210/220 case 6, 410/420 case 8, 510/520
-  cases 4 and 7, 110/120 case 7; held out 710/720 case 16, 810/820 case 18,
-  910/920 cases 6, 7 and 18 (joints 5 and 7, 3 and 5, 1 and 3 at their limits,
-  0.1-1.8 rad left). Wrapping a middle joint, or a wrist flip, is a non-local
-  move this local method (like the paper's) does not make;
-- *slow*: held out 610/620 cases 7 and 9, 710/720 case 6: nothing at a limit
-  at 15 s, the position converged and 0.02-0.04 rad of attitude error still
-  closing (two of them with joints 1 and 7 within 4 deg of their limits,
-  where the joint-limit weights slow them);
-- *pinned far from the target*: 710/720 case 11 (joints 4 and 6 at their
-  limits, 937 mm), 10/20 case 8 (joints 1 and 7 near theirs).
+Round 4, on the ten looked-at pairs (610/620 .. 910/920 were the held-out pairs of
+round 3 and are looked at now). *Blocked pairs*: 5-7, 3-5 and 1-3 are the outer
+joints of the iiwa's spherical triples (wrist, elbow, shoulder), and a triple has a
+second configuration of the same pose, ``(q_a -+ pi, -q_b, q_c -+ pi)``. From the
+pinned end states of 11 failures, restarting at the flip with the most margin
+converged in 10 (2.4-7.9 s). ``attitude_branch: joint_flip`` makes that move as a
+tracking problem (:mod:`stap_drake.task.spatial`). Two things were needed on the
+looked-at pairs. (a) A first version started wherever the wrap's test failed; it
+started flips during the approach (joints at 0.4-2.2 rad/s, the prediction failing
+in passing) and lost five runs that converge without it (186 of 200). The flip now
+starts only on an arm at rest (every joint < 0.05 rad/s; the pinned states sit at
+< 0.01 rad/s). (b) The arm did not follow the flip: the task alone leaves the
+null-space motion to the joint-limit weights, which hold the joints near a limit,
+exactly the ones the flip turns (810/820 case 18: joint 5 went 163 -> 154 deg where the
+path asks for -17 deg). The path's joint velocity and a pull towards it now go to the
+null space (``v_ref``), so ``J* J qdot + (I - J* J) qdot`` follows it (189 of 200).
+*Slow runs*: the attitude error left lies along the weakest direction of ``Js
+W^-1/2`` (singular value 0.02-0.05 with joints 1 and 7 weighted up near their
+limits; 710/720 case 6: 0.029), where ``lambda^2 = 0.01`` leaves 5-19 % of the
+undamped rate. ``damping: error_scaled`` (``lambda^2 min(1, |alpha| / epsilon)``;
+:func:`stap_drake.core.error_scaled_damping`) keeps Table 2's damping for large errors
+and lets it vanish with the error (191 of 200 with both).
+
+What fails now (robust form, ``joint_flip`` and ``error_scaled``): pinned with no
+flip that clears the prediction (510/520 case 4: joint 6 at its limit, which the wrist
+flip negates; 710/720 case 16: joint 2 at its limit; 10/20 case 8; 210/220 case 6 and
+710/720 case 11, far from the target); 610/620 case 9 (joints 3 and 7 within 2 deg of
+their limits, 0.013 rad left, below the wrap's 0.1 rad margin); a flip started late or
+not followed (510/520 case 7, started at 9.6 s; 310/320 case 7, an elbow flip through
+the stretched elbow, where the carried error may be out of reach: the one looked-at
+run the joint wrap converges and the flip loses). On the held-out pairs:
+1210/1220 case 0 and 1310/1320 case 13 (both also fail with ``joint_wrap``).
 
 Measured (loaded 2-core machine; kinematic loop unless said; failing cases in
 brackets; ``shortest`` and ``limit_aware`` are the robust form with those
-branches, as before rounds 2 and 3):
+branches, as before rounds 2 and 3; ``joint_wrap`` as before round 4, with constant
+damping; ``joint_flip`` with ``damping: error_scaled``, the default of
+``diagrams/iiwa_static.yaml`` now; ``tuning*``: held out in round 3):
 
-| seeds | role | shortest | limit_aware | joint_wrap | t_c now (s) | literal |
-|---|---|---|---|---|---|---|
-| 10/20 | looked at | 19/20 [8] | 19/20 [8] | 19/20 [8] | 6.2-10.8 | 1/20 |
-| 110/120 | looked at | 15/20 | 18/20 [11, 12] | 19/20 [7] | 6.3-12.4 | 0/20 |
-| 210/220 | looked at | 18/20 [6, 14] | 19/20 [6] | 19/20 [6] | 7.1-10.2 | 0/20 |
-| 310/320 | looked at | 15/20 | 16/20 [3, 6, 15, 18] | 18/20 [3, 18] | 6.8-10.5 | 0/20 |
-| 410/420 | looked at | 19/20 [8] | 19/20 [8] | 19/20 [8] | 6.6-14.3 | - |
-| 510/520 | looked at | 18/20 [4, 11] | 18/20 [4, 8] | 18/20 [4, 7] | 6.7-11.4 | - |
-| 610/620 | held out | 18/20 [7, 9] | 16/20 [1, 7, 9, 17] | 18/20 [7, 9] | 6.9-12.3 | 0/20 |
-| 710/720 | held out | 16/20 [6, 11, 16, 17] | 16/20 (same) | 17/20 [6, 11, 16] | 6.8-11.3 | 0/20 |
-| 810/820 | held out | 16/20 [7, 8, 17, 18] | 19/20 [17] | 19/20 [18] | 6.9-11.0 | 0/20 |
-| 910/920 | held out | 16/20 [2, 6, 7, 18] | 17/20 [2, 7, 18] | 17/20 [6, 7, 18] | 5.5-11.1 | 0/20 |
+| seeds | role | shortest | limit_aware | joint_wrap | joint_flip | t_c now (s) | literal |
+|---|---|---|---|---|---|---|---|
+| 10/20 | tuning | 19/20 | 19/20 | 19/20 [8] | 19/20 [8] | 6.2-12.0 | 1/20 |
+| 110/120 | tuning | 15/20 | 18/20 | 19/20 [7] | 20/20 | 6.2-13.5 | 0/20 |
+| 210/220 | tuning | 18/20 | 19/20 | 19/20 [6] | 19/20 [6] | 7.0-10.2 | 0/20 |
+| 310/320 | tuning | 15/20 | 16/20 | 18/20 [3,18] | 18/20 [3,7] | 6.6-10.0 | 0/20 |
+| 410/420 | tuning | 19/20 | 19/20 | 19/20 [8] | 20/20 | 6.6-14.4 | - |
+| 510/520 | tuning | 18/20 | 18/20 | 18/20 [4,7] | 18/20 [4,7] | 6.7-10.9 | - |
+| 610/620 | tuning* | 18/20 | 16/20 | 18/20 [7,9] | 19/20 [9] | 6.6-11.8 | 0/20 |
+| 710/720 | tuning* | 16/20 | 16/20 | 17/20 [6,11,16] | 18/20 [11,16] | 6.8-11.2 | 0/20 |
+| 810/820 | tuning* | 16/20 | 19/20 | 19/20 [18] | 20/20 | 6.9-10.8 | 0/20 |
+| 910/920 | tuning* | 16/20 | 17/20 | 17/20 [6,7,18] | 20/20 | 5.6-12.5 | 0/20 |
+| 1010/1020 | held out | - | - | 19/20 [17] | 20/20 | 5.8-10.0 | 0/20 |
+| 1210/1220 | held out | - | - | 18/20 [0,5] | 19/20 [0] | 6.8-11.4 | 0/20 |
+| 1310/1320 | held out | - | - | 16/20 [0,3,9,13] | 19/20 [13] | 6.5-10.1 | 0/20 |
+| 1410/1420 | held out | - | - | 18/20 [0,5] | 20/20 | 6.6-13.3 | 0/20 |
 
-Full diagram (PD-driven arm), spot checks of wrap runs: 310/320 cases 6 and
-15, 110/120 case 12 converge at 10.5, 8.39 and 12.55 s (kinematic loop 10.5,
-8.39, 12.36 s).
-
-**The issue's bar (19 of 20) is met on one of the four held-out families
-(810/820) and not on the other three (18, 17, 17 of 20): 71 of 80 held out
-together** (limit_aware 68, shortest 66, literal 0). On the held-out pairs
-the joint wrap's failures are a subset of the short branch's on every pair
-(it converts 710/720 case 17, 810/820 cases 7, 8, 17 and 910/920 case 2 and
-breaks none of them); against limit_aware it converts five runs and breaks
-two (810/820 case 18, 910/920 case 6). The literal form (the paper's eqs.
-1-14, with none of the robust form's additions) converges 0 of 80 held out.
+**Held out (round 4): 20, 19, 19 and 20 of 20 (78 of 80) with ``joint_flip``; the
+issue's bar (19 of 20) is met on all four fresh pairs.** ``joint_wrap`` on the same
+pairs: 19, 18, 16, 18 (71 of 80); the literal form (the paper's eqs. 1-14, with none
+of the robust form's additions) 0 of 80. The joint flip's failures are a subset of
+the joint wrap's on every held-out pair.
 """
 
 import os
@@ -147,14 +174,27 @@ HORIZON_S = 15.0
 HOLD_S = 2.0
 CHUNK_S = 0.25
 LOG_PERIOD_S = 0.01
-#: (target seed, start seed) pairs looked at while designing the fixes (rounds 1-3):
-#: diagnosed, tuned on, or run after a change was landed.
-TUNING_SEEDS = ((10, 20), (110, 120), (210, 220), (310, 320), (410, 420), (510, 520))
-#: (target seed, start seed) pairs chosen before the joint wrap (round 3) was frozen and
-#: never run until then; what the assertions use: these two in CI, ...
-HELD_OUT_SEEDS = ((610, 620), (710, 720))
+#: (target seed, start seed) pairs looked at while designing the fixes (rounds 1-4):
+#: diagnosed, tuned on, or run after a change was landed (610/620 .. 910/920 were held
+#: out in round 3).
+TUNING_SEEDS = (
+    (10, 20),
+    (110, 120),
+    (210, 220),
+    (310, 320),
+    (410, 420),
+    (510, 520),
+    (610, 620),
+    (710, 720),
+    (810, 820),
+    (910, 920),
+)
+#: (target seed, start seed) pairs chosen before round 4 (joint flip, error-scaled
+#: damping) was frozen and never run until then; what the assertions use: these two in
+#: CI, ...
+HELD_OUT_SEEDS = ((1010, 1020), (1210, 1220))
 #: ... and these two as well in the opt-in test.
-HELD_OUT_EXTRA = ((810, 820), (910, 920))
+HELD_OUT_EXTRA = ((1310, 1320), (1410, 1420))
 
 
 def family(seed_targets: int = 10, seed_starts: int = 20):
@@ -176,8 +216,14 @@ def _scenario(q0, x_target, form: str):
         # The paper's eqs. 1-14 as printed: none of the robust form's additions.
         text = (
             "{planner: {form: literal, integral_anti_windup: false,"
-            " joint_centering_speed_rad_s: 0, attitude_branch: shortest}}"
+            " joint_centering_speed_rad_s: 0, attitude_branch: shortest, damping: constant}}"
         )
+    elif form == "joint_wrap":
+        # The robust form as before round 4: the joint wrap, constant damping.
+        text = "{planner: {attitude_branch: joint_wrap, damping: constant}}"
+    elif form == "constant_damping":
+        # Round 4's joint flip without its error-scaled damping.
+        text = "{planner: {damping: constant}}"
     else:
         text = f"{{planner: {{form: {form}}}}}"
     return override_scenario(base, text)
@@ -288,29 +334,36 @@ def test_family_is_well_inside_limits_and_varied():
             assert not np.allclose(firsts[i], firsts[j])
 
 
-#: Robust-form counts of the held-out families measured once the joint wrap was frozen
-#: (kinematic loop, their first run): the regression floors. The issue's bar is 19 of 20.
-HELD_OUT_MEASURED = {(610, 620): 18, (710, 720): 17, (810, 820): 19, (910, 920): 17}
+#: Robust-form counts (``diagrams/iiwa_static.yaml``: joint flip, error-scaled damping)
+#: of the held-out families measured once round 4 was frozen (kinematic loop, their
+#: first run): the regression floors. The issue's bar is 19 of 20.
+HELD_OUT_MEASURED = {(1010, 1020): 20, (1210, 1220): 19, (1310, 1320): 19, (1410, 1420): 20}
+#: The same families with ``joint_wrap`` and constant damping (round 3), first run.
+HELD_OUT_JOINT_WRAP = {(1010, 1020): 19, (1210, 1220): 18, (1310, 1320): 16, (1410, 1420): 18}
 #: The looked-at families' counts (kinematic loop), asserted in the opt-in test.
 TUNING_MEASURED = {
     (10, 20): 19,
-    (110, 120): 19,
+    (110, 120): 20,
     (210, 220): 19,
     (310, 320): 18,
-    (410, 420): 19,
+    (410, 420): 20,
     (510, 520): 18,
+    (610, 620): 19,
+    (710, 720): 18,
+    (810, 820): 20,
+    (910, 920): 20,
 }
 
 
 def test_held_out_poses_converge_within_15_s(record_property):
     """Two of the four held-out families (kinematic loop), the literal form beside them.
 
-    **The issue's bar (19 of 20) is not met here: 18 of 20 (610/620) and 17 of 20
-    (710/720)**; of the four held-out families only 810/820 reaches it (71 of 80
-    together, see the module docstring). This asserts the measured counts as
-    regression floors. The literal form's counts are recorded (``record_property``,
-    and printed), not asserted: it is the paper's method as printed, whose
-    null-space drift and throttled loop are known (README).
+    The issue's bar (19 of 20) is met on both: 20 of 20 (1010/1020) and 19 of 20
+    (1210/1220) on their first run, and on the other two held-out families (78 of 80
+    together; ``joint_wrap`` 71, see the module docstring); asserted as
+    ``max(19, measured)``. The literal form's counts are recorded
+    (``record_property``, and printed), not asserted: it is the paper's method as
+    printed, whose null-space drift and throttled loop are known (README).
     """
     total = 0
     for seeds in HELD_OUT_SEEDS:
@@ -322,7 +375,7 @@ def test_held_out_poses_converge_within_15_s(record_property):
         n_literal = _report(f"{name}, literal form", literal)
         record_property(f"spatial_family_{seeds[0]}_robust_converged", n_robust)
         record_property(f"spatial_family_{seeds[0]}_literal_converged", n_literal)
-        assert n_robust >= HELD_OUT_MEASURED[seeds], (seeds, robust)
+        assert n_robust >= max(19, HELD_OUT_MEASURED[seeds]), (seeds, robust)
         total += n_robust
     record_property("spatial_family_held_out_robust_converged", total)
 
@@ -331,13 +384,17 @@ def test_held_out_poses_converge_within_15_s(record_property):
     not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 10 min)"
 )
 def test_tuning_families_and_full_diagram_held_out():
-    """The other two held-out families and the looked-at ones (kinematic loop), and a
-    held-out family through the full diagram (PD-driven simulated arm) at least at the
-    kinematic loop's count."""
+    """The other two held-out families (also with ``joint_wrap``, round 3's form) and the
+    looked-at ones (kinematic loop), and a held-out family through the full diagram
+    (PD-driven simulated arm) at least at the kinematic loop's count."""
     for seeds in HELD_OUT_EXTRA:
         times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
         n = _report(f"held out {seeds[0]}/{seeds[1]}, kinematic loop, robust form", times)
-        assert n >= HELD_OUT_MEASURED[seeds], (seeds, times)
+        assert n >= max(19, HELD_OUT_MEASURED[seeds]), (seeds, times)
+    for seeds in HELD_OUT_SEEDS + HELD_OUT_EXTRA:
+        times = [kinematic_converge_time(q0, x, "joint_wrap") for q0, x in family(*seeds)]
+        n = _report(f"held out {seeds[0]}/{seeds[1]}, kinematic loop, joint_wrap", times)
+        assert n >= HELD_OUT_JOINT_WRAP[seeds], (seeds, times)
     for seeds in TUNING_SEEDS:
         times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
         n = _report(f"tuning {seeds[0]}/{seeds[1]}, kinematic loop, robust form", times)
@@ -348,13 +405,36 @@ def test_tuning_families_and_full_diagram_held_out():
     assert _report(name, held) >= HELD_OUT_MEASURED[seeds], held
 
 
+def test_joint_flip_converts_a_run_pinned_with_two_wrist_joints_at_their_limits():
+    """Looked-at 910/920 case 6: with ``joint_wrap`` the position converges and the arm
+    stops with joints 5 and 7 at their lower limits and 0.55 rad of attitude error (no
+    single wrap clears the prediction); the joint flip turns the wrist over (5-6-7)
+    and the run converges within 15 s."""
+    q0, x = family(910, 920)[6]
+    assert kinematic_converge_time(q0, x, "joint_wrap") is None
+    t_c = kinematic_converge_time(q0, x, "robust")
+    assert t_c is not None and t_c <= HORIZON_S
+
+
+def test_error_scaled_damping_converts_a_slow_run():
+    """Looked-at 710/720 case 6: with the joint flip and constant damping the attitude
+    error is still closing at 15 s (0.02 rad, along the weakest weighted direction);
+    with ``damping: error_scaled`` it converges within 15 s."""
+    q0, x = family(710, 720)[6]
+    assert kinematic_converge_time(q0, x, "constant_damping") is None
+    t_c = kinematic_converge_time(q0, x, "robust")
+    assert t_c is not None and t_c <= HORIZON_S
+
+
 def test_iiwa_static_converges():
     """diagrams/iiwa_static.yaml: converged, final error < 1 mm and < 0.01 rad, drift < 0.1 rad.
 
     (Measured with the two additions: 7.0 s, 0.041 mm, 1.4e-4 rad, 0.089 rad of
     null-space drift, the centering moving the redundant joint after arrival;
     without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. Neither the limit-aware
-    attitude branch nor the joint wrap starts here: the same 7.04 s and 0.0888 rad.)
+    attitude branch nor the joint wrap starts here: the same 7.04 s and 0.0888 rad.
+    Round 4, joint flip (no flip starts) and error-scaled damping: 7.05 s, 0.036 mm,
+    1.3e-4 rad, 0.097 rad of drift.)
     """
     from stap_drake.simulate import run_scenario
 
