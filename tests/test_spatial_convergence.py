@@ -144,6 +144,12 @@ damping; ``joint_flip`` with ``damping: error_scaled``, the default of
 | 1310/1320 | held out | - | - | 16/20 [0,3,9,13] | 19/20 [13] | 6.5-10.1 | 0/20 |
 | 1410/1420 | held out | - | - | 18/20 [0,5] | 20/20 | 6.6-13.3 | 0/20 |
 
+Full diagram (PD-driven arm, round 4): held out 1010/1020 20 of 20 (each t_c within
+0.15 s of the kinematic loop's); flip runs 910/920 cases 6, 7, 18 and 810/820 case 18
+converge at 9.74, 11.97, 12.46 and 8.54 s (kinematic loop 9.77, 11.91, 12.51, 8.54 s).
+Round 3's spot checks of wrap runs: 310/320 cases 6 and 15, 110/120 case 12 at 10.5,
+8.39 and 12.55 s.
+
 **Held out (round 4): 20, 19, 19 and 20 of 20 (78 of 80) with ``joint_flip``; the
 issue's bar (19 of 20) is met on all four fresh pairs.** ``joint_wrap`` on the same
 pairs: 19, 18, 16, 18 (71 of 80); the literal form (the paper's eqs. 1-14, with none
