@@ -33,8 +33,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 
 #: The simulator loop's steps, in the order a sample is tested (outermost first).
-#: Each is (label, frame substring, sub-parts as (label, frame substring)); a step's
-#: samples in none of its parts are its "rest" (for the planner's update: Drake's
+#: Each is (label, frame substring, sub-parts as (label, frame substring)); a sample
+#: counts in the first part it matches (SAP builds its model inside its solve), and a
+#: step's samples in none of its parts are its "rest" (for the planner's update: Drake's
 #: side of it, the copy of the diagram state and the cache notifications).
 STEPS = (
     (
@@ -45,7 +46,7 @@ STEPS = (
                 "SAP builds its model (SapModel, a LeafSystem and a Context, every step)",
                 "SapModel<double>::SapModel",
             ),
-            ("SAP solves", "SapSolver<double>::SolveWithGuess"),
+            ("the rest of SAP's solve (its iterations)", "SapSolver<double>::SolveWithGuess"),
         ),
     ),
     (
@@ -113,12 +114,12 @@ def split(perf_script: str) -> dict:
         for label, frame, parts in STEPS:
             if any(frame in f for f in stack):
                 steps[label] += 1
-                hit = False
-                for sub_label, sub_frame in parts:
+                for sub_label, sub_frame in parts:  # the first part that matches
                     if any(sub_frame in f for f in stack):
                         subs[(label, sub_label)] += 1
-                        hit = True
-                rests[label] += not hit
+                        break
+                else:
+                    rests[label] += 1
                 break
         else:
             steps["other (event bookkeeping)"] += 1

@@ -107,7 +107,8 @@ def _perf_sample(*frames_root_first):
 
 def test_perf_loop_charges_each_sample_to_its_simulator_step():
     """``benchmarks/perf_loop.py`` attributes a sample to the outermost loop step on its
-    stack, a part to the frames below it, and leaves out samples outside AdvanceTo.
+    stack, a part to the first of its parts on the stack (SAP builds its model inside its
+    solve: counted once, as the model), and leaves out samples outside AdvanceTo.
     Exact shares (sample counts, no timing), so any misattribution fails."""
     spec = importlib.util.spec_from_file_location("stap_perf_loop", RUN.parent / "perf_loop.py")
     perf_loop = importlib.util.module_from_spec(spec)
@@ -116,7 +117,9 @@ def test_perf_loop_charges_each_sample_to_its_simulator_step():
     sap = "drake::systems::Simulator<double>::HandleDiscreteUpdate"
     text = (
         _perf_sample("main", loop, sap, "SapSolver<double>::SolveWithGuess")
-        + _perf_sample("main", loop, sap, "SapModel<double>::SapModel")
+        + _perf_sample(
+            "main", loop, sap, "SapSolver<double>::SolveWithGuess", "SapModel<double>::SapModel"
+        )
         + _perf_sample("main", loop, sap, "CalcStepDiscrete")
         + _perf_sample(
             "main",
