@@ -191,12 +191,17 @@ def test_meshcat_keeps_serving_the_replay_after_the_run_until_ctrl_c(tmp_path):
     import signal
     import urllib.request
 
+    # Ctrl-C's default in the child, whatever this process inherited: a shell that
+    # starts the test run in the background without job control (`.ci/run &`,
+    # nohup) ignores SIGINT, Python then installs no KeyboardInterrupt handler,
+    # and the server would never see the signal (the test timed out that way).
     proc = subprocess.Popen(
         _short_run(tmp_path / "out", "--meshcat", "--port", "0", "--realtime", "0"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=cli_env(),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         lines = _read_until(proc.stderr, "the run has ended", 120)
