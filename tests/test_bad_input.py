@@ -177,6 +177,11 @@ ROWS = [
         ["planner.attitude_branch", "longest", "limit_aware"],
     ),
     (
+        "bad_damping",
+        sim("{planner: {damping: bogus}}"),
+        ["planner.damping", "bogus", "error_scaled"],
+    ),
+    (
         "bad_passing_speed_bound",
         sim("{planner: {passing_speed_bound: sphere}}"),
         ["planner.passing_speed_bound", "sphere", "box"],
