@@ -33,6 +33,7 @@ since a null-space push alone cannot stop an obstacle that crosses the
 end-effector's path.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -357,6 +358,58 @@ class ClearanceModel:
                 winner[i], key[i] = pair, k
         return self._witnesses(winner, obstacles_rows)
 
+    def link_points(self, q_arm, obstacles_rows, max_distance) -> list:
+        """Per obstacle, the closest point of every arm body within ``max_distance``.
+
+        Round 7's per-link dampers (``damper_pairs: links``): one damper per link and
+        obstacle, so the damper set does not change when the closest point moves from
+        one link to the next. Compiled in closed form where :meth:`closest_points` is
+        (:func:`stap_drake.clearance.sphere_link_clearance`), else from SceneGraph's
+        pairwise query (every arm-obstacle pair within ``max_distance``).
+
+        Returns:
+            Per obstacle a list of ``(distance, n_away_W, J_W)`` (m, unit normal from
+            the obstacle towards the arm, 3 x s Jacobian of the arm witness), one per
+            arm body, bodies in model order.
+        """
+        out: list = [[] for _ in range(self.num_obstacles)]
+        if not self.reachable(obstacles_rows, max_distance).any():
+            return out
+        c = self._compiled
+        if c is not None:
+            from stap_drake.clearance import sphere_link_clearance
+
+            rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+            m, s, G = self.num_obstacles, len(self._arm_q), len(self._geo_bodies)
+            d, n, J = np.empty((m, G)), np.empty((m, G, 3)), np.empty((m, G, 3, s))
+            sphere_link_clearance(
+                np.ascontiguousarray(q_arm, dtype=float), *c["chain"], *c["geometry"],
+                np.ascontiguousarray(rows[:, :3] + c["offsets"]), c["radii"],
+                float(max_distance), d, n, J,
+            )  # fmt: skip
+            for i in range(m):
+                best: dict = {}
+                for g in np.flatnonzero(np.isfinite(d[i])):
+                    body = self._geo_bodies[g]
+                    if body not in best or d[i, g] < best[body][0]:
+                        best[body] = (float(d[i, g]), n[i, g], J[i, g])
+                out[i] = [best[b] for b in sorted(best, key=int)]
+            return out
+        self.set_configuration(q_arm, obstacles_rows)
+        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        winner: dict = {}
+        for pair in pairs:
+            arm_a = self._id_info[pair.id_A][0]
+            i = self._id_info[pair.id_B if arm_a else pair.id_A][1]
+            body = self._geometry_body[pair.id_A if arm_a else pair.id_B][0].index()
+            if (i, body) not in winner or pair.distance < winner[i, body].distance:
+                winner[i, body] = pair
+        for (i, _), pair in sorted(winner.items(), key=lambda kv: (kv[0][0], int(kv[0][1]))):
+            cp = self._witnesses([pair if j == i else None for j in range(self.num_obstacles)],
+                                 obstacles_rows)[i]  # fmt: skip
+            out[i].append((cp.distance, cp.n_away_W, self.point_jacobian(cp)))
+        return out
+
     def _witnesses(self, winner, obstacles_rows) -> list:
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         best: list[ClosestPoint | None] = [None] * self.num_obstacles
@@ -446,7 +499,8 @@ class AvoidanceRows:
     k_o: float  # largest gain over obstacles
     clearance: float  # smallest signed distance, m
     #: gamma in [0, 1] (robust form); 0 in the literal form; passing form: in [0, 2],
-    #: 1 + urgency where a contact is imminent (see ``core.passing_velocity``).
+    #: 1 + urgency where a contact is imminent (see ``core.passing_velocity``); damper
+    #: form: the number ``K`` of damper rows at the end of ``J_obs`` (``core.AVOID_DAMPER``).
     priority: float
 
 
@@ -621,11 +675,7 @@ class Avoidance:
                 # One damper row per point that has rows; 0 >= -1 (never binds) without one.
                 a_rows.append(n_hat @ J_m / unit if has_damper else np.zeros(self._s))
                 b_rows.append(
-                    (
-                        float(n_hat @ (B.T @ row[3:6]))
-                        - p.damper_speed_m_s * damper_ratio(cp.distance, p)
-                    )
-                    / unit
+                    (float(n_hat @ (B.T @ row[3:6])) - damper_allowance(cp.distance, p)) / unit
                     if has_damper
                     else -1.0
                 )
@@ -664,15 +714,36 @@ class Avoidance:
                 urgency = max(urgency, float(np.clip(1.0 - tau / p.avoidance_urgency_s, 0, 1)))
             k_max = max(k_max, k_o)
         if dampers:
-            J_obs = np.vstack(J_rows + a_rows) if a_rows else np.zeros((0, self._s))
-            xdot_obs = np.concatenate(xdot_rows + [np.array(b_rows)]) if b_rows else np.zeros(0)
-            return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), 0.0)
+            if p.damper_pairs == "links":  # round 7: a damper per link and obstacle
+                a_rows, b_rows = self._link_dampers(q, obstacles_rows)
+            J_obs = np.vstack(J_rows + a_rows) if a_rows or J_rows else np.zeros((0, self._s))
+            xdot_obs = np.concatenate(xdot_rows + [np.array(b_rows)])
+            # The core reads the number of damper rows from the priority slot.
+            return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), len(a_rows))
         J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
         # The core reads priority + urgency (in [0, 2]; core.passing_velocity).
         # An imminent contact has full priority.
         priority = 1.0 + urgency if urgency > 0.0 else priority
         return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
+
+    def _link_dampers(self, q, obstacles_rows):
+        """Round 7's damper rows: ``(a_rows, b_rows)``, one per arm body within
+        ``damper_influence_m`` of an obstacle (:meth:`ClearanceModel.link_points`), with
+        the row and bound of :meth:`_passing_rows`' dampers."""
+        p, B, unit = self._p, self._B, self._unit
+        a_rows, b_rows = [], []
+        links = self._model.link_points(q, obstacles_rows, p.damper_influence_m)
+        for pairs, row in zip(links, obstacles_rows, strict=True):
+            for d, n_W, J_W in pairs:
+                if d >= p.damper_influence_m:
+                    continue
+                n = B.T @ n_W
+                n_hat = n / max(np.linalg.norm(n), 1e-12)
+                a_rows.append(n_hat @ (B.T @ J_W) / unit)
+                b = float(n_hat @ (B.T @ row[3:6])) - damper_allowance(d, p)
+                b_rows.append(b / unit)
+        return a_rows, b_rows
 
     def compute(
         self, q, obstacles_rows, qdot=None, null_projector=None, weights=None
@@ -695,8 +766,7 @@ class Avoidance:
         """
         r = self.rows(q, obstacles_rows, qdot)
         if self._form == "damper":  # the escape part (the QP needs the task: core.plan_core)
-            k = r.J_obs.shape[0] // (self.block_rows + 1)
-            m = r.J_obs.shape[0] - k
+            m = r.J_obs.shape[0] - core.damper_rows(r.priority, r.J_obs.shape[0])
             r = AvoidanceRows(r.J_obs[:m], r.xdot_obs[:m], r.k_o, r.clearance, 0.0)
         if self._form in ("passing", "damper"):
             N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
@@ -730,6 +800,31 @@ class Avoidance:
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
+
+
+#: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
+#: the allowance is linear in the distance (the braking curve's slope is unbounded there).
+DAMPER_BRAKE_TAU_S = 0.05
+
+
+def damper_allowance(d, p) -> float:
+    """The approach speed (m/s) a damper allows at the distance ``d`` (m): the bound is
+    ``d' >= -damper_allowance(d)``; negative inside ``damper_safety_m`` (move away).
+
+    ``damper_profile: linear`` (round 6, Faverjon-Tournassoud): ``xi (d - d_s) / (d_i -
+    d_s)``. ``braking`` (round 7): ``min(sqrt(2 a_b x), x / tau)`` with ``x = d - d_s``,
+    ``a_b = damper_brake_m_s2``, ``tau = DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``):
+    the speed from which a constant deceleration ``a_b`` stops the approach at ``d_s``.
+    An obstacle passing at a safe distance is not pushed against while it is still far
+    (the linear profile makes every link within ``d_i`` run ahead of an obstacle faster
+    than ``xi``); near contact the demand is what the arm's acceleration can meet.
+    """
+    x = d - p.damper_safety_m
+    if p.damper_profile == "braking":
+        if x <= 0.0:
+            return x / DAMPER_BRAKE_TAU_S
+        return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
+    return p.damper_speed_m_s * damper_ratio(d, p)
 
 
 def damper_ratio(d, p) -> float:

@@ -86,6 +86,63 @@ def _sphere_vs(kind, r, h, cG, r_o, qG, nG):
 
 
 @njit(cache=True)
+def _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG):
+    """The chain's joint axes and origins and every arm geometry's body and shape pose
+    in the world: ``(a_W, o_W, X_WB, X_WG)``."""
+    K = A.shape[0]
+    T_M = np.empty((K, 4, 4))
+    a_W = np.empty((K, 3))
+    o_W = np.empty((K, 3))
+    chain_frames(q, A, axis, kind, qidx, T_M, a_W, o_W)
+    G = geo_k.shape[0]
+    X_WB = np.empty((G, 4, 4))
+    X_WG = np.empty((G, 4, 4))
+    for g in range(G):
+        k = geo_k[g]
+        if k < 0:
+            X_WB[g] = geo_XMB[g]
+        else:
+            compose(T_M[k], geo_XMB[g], X_WB[g])
+        compose(X_WB[g], geo_XBG[g], X_WG[g])
+    return a_W, o_W, X_WB, X_WG
+
+
+@njit(cache=True)
+def _sphere_vs_world(X, centre, radius, kind, r, h, qW, nW):
+    """:func:`_sphere_vs` for a shape at the world pose ``X``: writes the arm witness
+    ``qW`` and the normal ``nW`` in the world and returns the signed distance."""
+    cG = np.empty(3)
+    qG = np.empty(3)
+    nG = np.empty(3)
+    d0, d1, d2 = centre[0] - X[0, 3], centre[1] - X[1, 3], centre[2] - X[2, 3]
+    for j in range(3):
+        cG[j] = X[0, j] * d0 + X[1, j] * d1 + X[2, j] * d2
+    d = _sphere_vs(kind, r, h, cG, radius, qG, nG)
+    for j in range(3):
+        qW[j] = X[j, 0] * qG[0] + X[j, 1] * qG[1] + X[j, 2] * qG[2] + X[j, 3]
+        nW[j] = X[j, 0] * nG[0] + X[j, 1] * nG[1] + X[j, 2] * nG[2]
+    return d
+
+
+@njit(cache=True)
+def _point_jacobian(last, p, qidx, kind, a_W, o_W, out):
+    """Adds to ``out`` (3 x s) the Jacobian of the world point ``p`` on the body after
+    the chain's joints ``0..last``: ``a x (p - o)`` (revolute) or ``a`` (prismatic)."""
+    for k in range(last + 1):
+        c = qidx[k]
+        ax, ay, az = a_W[k, 0], a_W[k, 1], a_W[k, 2]
+        if kind[k] == KIND_PRISMATIC:
+            out[0, c] += ax
+            out[1, c] += ay
+            out[2, c] += az
+        else:
+            rx, ry, rz = p[0] - o_W[k, 0], p[1] - o_W[k, 1], p[2] - o_W[k, 2]
+            out[0, c] += ay * rz - az * ry
+            out[1, c] += az * rx - ax * rz
+            out[2, c] += ax * ry - ay * rx
+
+
+@njit(cache=True)
 def sphere_clearance(
     q,
     A,
@@ -119,44 +176,25 @@ def sphere_clearance(
     3 x s Jacobian of the arm witness, ``out_xB`` the x axis of its body in
     the world and ``out_pBA`` the witness in the body's frame.
     """
-    K = A.shape[0]
     s = q.shape[0]
-    T_M = np.empty((K, 4, 4))
-    a_W = np.empty((K, 3))
-    o_W = np.empty((K, 3))
-    chain_frames(q, A, axis, kind, qidx, T_M, a_W, o_W)
+    a_W, o_W, X_WB, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
     G = geo_k.shape[0]
-    X_WB = np.empty((G, 4, 4))
-    X_WG = np.empty((G, 4, 4))
-    for g in range(G):
-        k = geo_k[g]
-        if k < 0:
-            X_WB[g] = geo_XMB[g]
-        else:
-            compose(T_M[k], geo_XMB[g], X_WB[g])
-        compose(X_WB[g], geo_XBG[g], X_WG[g])
     m = centres.shape[0]
-    cG = np.empty(3)
-    qG = np.empty(3)
-    nG = np.empty(3)
+    qW = np.empty(3)
+    nW = np.empty(3)
     for i in range(m):
         best = np.inf
         best_g = -1
         bq = np.empty(3)
         bn = np.empty(3)
         for g in range(G):
-            X = X_WG[g]
-            for j in range(3):
-                dj0 = centres[i, 0] - X[0, 3]
-                dj1 = centres[i, 1] - X[1, 3]
-                dj2 = centres[i, 2] - X[2, 3]
-                cG[j] = X[0, j] * dj0 + X[1, j] * dj1 + X[2, j] * dj2
-            d = _sphere_vs(geo_kind[g], geo_r[g], geo_h[g], cG, radii[i], qG, nG)
+            d = _sphere_vs_world(
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW
+            )
             if d <= max_distance and d < best:
                 best, best_g = d, g
-                for j in range(3):
-                    bq[j] = X[j, 0] * qG[0] + X[j, 1] * qG[1] + X[j, 2] * qG[2] + X[j, 3]
-                    bn[j] = X[j, 0] * nG[0] + X[j, 1] * nG[1] + X[j, 2] * nG[2]
+                bq[:] = qW
+                bn[:] = nW
         out_d[i] = best
         out_g[i] = best_g
         out_J[i] = 0.0
@@ -174,19 +212,34 @@ def sphere_clearance(
                 + XB[1, j] * (bq[1] - XB[1, 3])
                 + XB[2, j] * (bq[2] - XB[2, 3])
             )
-        for k in range(geo_k[best_g] + 1):
-            c = qidx[k]
-            ax, ay, az = a_W[k, 0], a_W[k, 1], a_W[k, 2]
-            if kind[k] == KIND_PRISMATIC:
-                out_J[i, 0, c] += ax
-                out_J[i, 1, c] += ay
-                out_J[i, 2, c] += az
-            else:
-                rx, ry, rz = bq[0] - o_W[k, 0], bq[1] - o_W[k, 1], bq[2] - o_W[k, 2]
-                out_J[i, 0, c] += ay * rz - az * ry
-                out_J[i, 1, c] += az * rx - ax * rz
-                out_J[i, 2, c] += ax * ry - ay * rx
+        _point_jacobian(geo_k[best_g], bq, qidx, kind, a_W, o_W, out_J[i])
     return s
+
+
+@njit(cache=True)
+def sphere_link_clearance(
+    q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind, geo_r, geo_h, centres,
+    radii, max_distance, out_d, out_n, out_J,
+):  # fmt: skip
+    """Per obstacle and arm geometry (round 7's per-link dampers): ``out_d[i, g]`` the
+    signed distance (inf beyond ``max_distance``), ``out_n[i, g]`` the normal (obstacle
+    -> arm, world) and ``out_J[i, g]`` the 3 x s Jacobian of the arm witness (zero beyond
+    ``max_distance``). Arguments as for :func:`sphere_clearance`."""
+    a_W, o_W, _, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
+    G = geo_k.shape[0]
+    qW = np.empty(3)
+    for i in range(centres.shape[0]):
+        for g in range(G):
+            out_J[i, g] = 0.0
+            d = _sphere_vs_world(
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, out_n[i, g]
+            )
+            if d > max_distance:
+                out_d[i, g] = np.inf
+                continue
+            out_d[i, g] = d
+            _point_jacobian(geo_k[g], qW, qidx, kind, a_W, o_W, out_J[i, g])
+    return G
 
 
 @njit(cache=True)

@@ -64,7 +64,8 @@ F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
 F_ESCAPE_TRUST_REGION = 10  # passing form: the escape's bounded step is a trust-region step
 F_ESCAPE_BOX = 11  # passing form: the escape is bounded per joint (the speed box), not in norm
-NUM_FLAGS = 12
+F_DAMPER_FILTER = 12  # damper form: the dampers also filter the planned acceleration (round 7)
+NUM_FLAGS = 13
 
 DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
 DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
@@ -84,7 +85,9 @@ AVOID_PASSING = 3
 #: Damper form (round 6): the passing form's escape in the task's null space as the
 #: nominal motion, then a QP with one velocity damper per close point (hard, relaxed by a
 #: penalised slack only where infeasible) and the joint speed box: docs/AVOIDANCE.md,
-#: "Round 6". ``J_obs`` holds ``r k`` escape rows, then ``k`` damper rows.
+#: "Round 6". ``J_obs`` holds ``r k`` escape rows, then ``K`` damper rows, and the
+#: ``gamma`` argument carries ``K`` (the form has no priority; round 7's per-link
+#: dampers make ``K`` differ from ``k``).
 AVOID_DAMPER = 4
 #: Damper form: in the QP's cost ``|Js d|^2 + mu |d|_W^2`` over the correction ``d`` of the
 #: nominal joint velocity, ``mu`` is this times the task Jacobian's mean squared singular
@@ -94,6 +97,10 @@ DAMPER_NULL_WEIGHT = 0.05**2
 #: Damper form: the slack ``sigma`` of an infeasible damper (task units/s) costs
 #: ``DAMPER_SLACK_WEIGHT / 2 sigma^2``, against ``|Js d|^2 / 2`` for the task (same units).
 DAMPER_SLACK_WEIGHT = 1e6
+#: Damper filter (round 7): ``z`` integrates ``1 - tanh(|d a| / (this a_max))`` of its
+#: rate where the filter's acceleration correction ``d a`` opposes it (continuous in
+#: ``d a``: a correction of 10 % of ``a_max`` stops it three quarters).
+DAMPER_FILTER_HOLD = 0.1
 #: Damper form: iteration limit of the active-set QP (it ends within 2 s + 2 k + a few).
 DAMPER_QP_MAX_ITER = 60
 #: Passing form with priority: the task's inverse inside the escape's null space is
@@ -163,6 +170,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
     flags[F_ESCAPE_TRUST_REGION] = params.passing_escape == "trust_region"
     flags[F_ESCAPE_BOX] = params.passing_speed_bound == "box"
+    flags[F_DAMPER_FILTER] = bool(params.damper_filter)
     return gains, flags
 
 
@@ -647,8 +655,8 @@ def plan_core(
     damper = flags[F_AVOIDANCE] == AVOID_DAMPER
     D = b_damper = None
     if damper:
-        # r k escape rows, then k damper rows; the escape without priority.
-        k = J_obs.shape[0] // (flags[F_AVOID_BLOCK_ROWS] + 1)
+        # r k escape rows, then K = gamma damper rows; the escape without priority.
+        k = damper_rows(gamma, J_obs.shape[0])
         D, b_damper = J_obs[J_obs.shape[0] - k :], xdot_obs[J_obs.shape[0] - k :]
         J_obs, xdot_obs, gamma = J_obs[: J_obs.shape[0] - k], xdot_obs[: J_obs.shape[0] - k], 0.0
     if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
@@ -729,6 +737,64 @@ def plan_core(
             wdot = eta_d * laws.soft_saturate(u / eta_d, a_lo, a_hi)
             if flags[F_INTEGRAL_ANTI_WINDUP]:
                 zdot = z_anti_windup(sw, u / eta_d, a_lo, a_hi)
+            if damper and flags[F_DAMPER_FILTER] and D.shape[0]:
+                # qdot+ = qdot_cmd + dT c a with a = wdot / eta_d the shaped acceleration
+                c = varrho * eta_d if flags[F_S_FUNCTION_ON_OUTPUT] else 1.0
+                a, zdot = damper_filter(
+                    Js, weights, qdot_cmd, wdot / eta_d, zdot, c, a_lo, a_hi, v_max, a_max,
+                    D, b_damper, gains[G_PERIOD],
+                )  # fmt: skip
+                wdot = eta_d * a
         else:
             wdot = u
     return alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd
+
+
+def damper_rows(gamma, rows) -> int:
+    """The damper form's number of damper rows ``K``, carried in ``gamma`` (at most ``rows``)."""
+    return int(min(max(round(gamma), 0), rows))
+
+
+def damper_filter(Js, weights, qdot_cmd, a, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period):
+    """Round 7: the dampers held by the planned velocity of the next period.
+
+    The planner's next planned velocity is ``qdot+ = qdot_cmd + dT c a``, with ``a``
+    the shaped acceleration of the period, in the limit-shaping band ``[a_lo, a_hi]``
+    (``c = 1``; with ``s_function_on_output`` ``c`` is the S-function times ``eta_d``).
+    The filter solves :func:`damper_qp` on ``qdot+``:
+
+        ``min |Js d|^2 + mu |d|_W^2 + rho |sigma|^2``
+        ``s.t. D (x_nom + d) + sigma >= b,  lo <= x_nom + d <= hi``
+
+    with ``x_nom = qdot+`` and ``[lo, hi] = qdot_cmd + dT c [a_lo, a_hi]`` intersected
+    with ``[-v_max, v_max]`` (so the joint position, speed and acceleration limits hold
+    as without it), and returns the acceleration that plans ``x_nom + d``. Where the
+    correction opposes the super-twisting law's push (``zdot d < 0``), ``z`` integrates
+    less, down to nothing for a correction large against ``DAMPER_FILTER_HOLD a_max``
+    (conditional integration, made continuous: what the filter holds back is not wound
+    up).
+    ``d = 0`` wherever the dampers already hold at ``qdot+``.
+
+    Args:
+        Js, weights: as for :func:`damper_qp`.
+        qdot_cmd: the planned velocity of this period (s, rad/s).
+        a: the law's shaped acceleration (s, rad/s^2, inside ``[a_lo, a_hi]``).
+        zdot: the law's ``zdot`` (s).
+        c: the scale above (the filter is skipped for ``c <= 0``).
+        a_lo, a_hi: the limit-shaping band (s, rad/s^2).
+        v_max, a_max: joint speed and acceleration limits (s; rad/s, rad/s^2).
+        D, b: the damper rows and bounds (K x s, K).
+        period: ``dT`` (s).
+
+    Returns:
+        ``(a, zdot)`` filtered.
+    """
+    if c <= 0.0 or D.shape[0] == 0:
+        return a, zdot
+    h = period * c
+    lo = np.maximum(qdot_cmd + h * a_lo, -v_max)
+    hi = np.minimum(qdot_cmd + h * a_hi, v_max)
+    lo = np.minimum(lo, hi)
+    d, _, _ = damper_qp(Js, weights, qdot_cmd + h * a, D, b, lo, hi)
+    hold = 1.0 - np.tanh(np.abs(d / h) / (DAMPER_FILTER_HOLD * a_max))
+    return np.clip(a + d / h, a_lo, a_hi), np.where(zdot * d < 0.0, hold * zdot, zdot)

@@ -28,6 +28,7 @@ from stap_drake.core import (
     AVOID_PASSING,
     AVOID_SUMMED,
     CENTERING_EPS,
+    DAMPER_FILTER_HOLD,
     DAMPER_NULL_WEIGHT,
     DAMPER_QP_MAX_ITER,
     DAMPER_SLACK_WEIGHT,
@@ -37,6 +38,7 @@ from stap_drake.core import (
     ESCAPE_NULL_DAMPING,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
+    F_DAMPER_FILTER,
     F_DAMPING,
     F_ESCAPE_BOX,
     F_ESCAPE_TRUST_REGION,
@@ -522,7 +524,7 @@ def plan_core_into(
     urgency = 0.0
     damper = flags[F_AVOIDANCE] == AVOID_DAMPER
     # Damper form: r k escape rows, then k damper rows (core.plan_core).
-    k_d = J_obs.shape[0] // (flags[F_AVOID_BLOCK_ROWS] + 1) if damper else 0
+    k_d = min(max(int(round(gamma)), 0), J_obs.shape[0]) if damper else 0  # core.damper_rows
     m_e = J_obs.shape[0] - k_d
     if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
         if damper:
@@ -607,6 +609,8 @@ def plan_core_into(
     s_on_output = flags[F_S_FUNCTION_ON_OUTPUT]
     shaping = flags[F_LIMIT_SHAPING]
     anti_windup = flags[F_INTEGRAL_ANTI_WINDUP]
+    band_lo = np.empty(s)
+    band_hi = np.empty(s)
     for j in range(s):
         if law == LAW_STA_TANH:
             sw = math.tanh(rho * beta[j])
@@ -640,9 +644,31 @@ def plan_core_into(
         y = mid + half * t
         y = _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
         wdot[j] = eta_d * y
+        band_lo[j] = lo
+        band_hi[j] = hi
         # z_anti_windup (core): integrate only what gets through the saturation.
         if anti_windup and sw * (x - mid) > 0.0:
             zdot[j] = sw * (1.0 - t * t)
+    if shaping and damper and flags[F_DAMPER_FILTER] and k_d > 0:
+        # core.damper_filter: the dampers held by the next planned velocity.
+        c = varrho * eta_d if s_on_output else 1.0
+        if c > 0.0:
+            h = period * c
+            lo_x = np.empty(s)
+            hi_x = np.empty(s)
+            x_nom = np.empty(s)
+            for j in range(s):
+                lo_x[j] = max(qdot_cmd[j] + h * band_lo[j], -v_max[j])
+                hi_x[j] = min(qdot_cmd[j] + h * band_hi[j], v_max[j])
+                lo_x[j] = min(lo_x[j], hi_x[j])
+                x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
+            d, _, _ = _damper_qp(
+                Js, winv, x_nom, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_x, hi_x
+            )
+            for j in range(s):
+                wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, band_lo[j], band_hi[j])
+                if zdot[j] * d[j] < 0.0:
+                    zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
 
 

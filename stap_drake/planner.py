@@ -214,6 +214,22 @@ class PlannerParams:
     #: Damper form: the QP's box is also what the acceleration limits reach from the
     #: measured joint velocity in this time (0: the speed limits only), s.
     damper_accel_horizon_s: float = 0.05
+    #: Damper form, round 7 (docs/AVOIDANCE.md): the dampers also hold for the planned
+    #: velocity of the next period, ``D (qdot_d + a dT) >= b``: the planned acceleration
+    #: ``a`` is corrected by the same QP inside the limit-shaping band (a safety filter on
+    #: what the arm is commanded, not only on the reference the super-twisting law follows).
+    damper_filter: bool = False
+    #: Damper form: which arm points get a damper: "closest" (round 6: the closest point
+    #: of each obstacle) or "links" (round 7: the closest point of every link within
+    #: ``damper_influence_m`` of each obstacle, so a damper does not jump between links).
+    damper_pairs: str = "closest"
+    #: Damper form: the approach speed a damper allows against the distance: "linear"
+    #: (round 6: ``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``)
+    #: or "braking" (round 7: what the deceleration ``damper_brake_m_s2`` stops in
+    #: the distance left to ``damper_safety_m``; ``avoidance.damper_allowance``).
+    damper_profile: str = "linear"
+    #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
+    damper_brake_m_s2: float = 1.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

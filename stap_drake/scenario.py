@@ -689,6 +689,18 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(
             f"planner.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
         )
+    if p.damper_pairs not in ("closest", "links"):
+        raise ScenarioError(
+            f"planner.damper_pairs: {p.damper_pairs!r} is not one of closest, links"
+        )
+    if p.damper_profile not in ("linear", "braking"):
+        raise ScenarioError(
+            f"planner.damper_profile: {p.damper_profile!r} is not one of linear, braking"
+        )
+    if not (math.isfinite(p.damper_brake_m_s2) and p.damper_brake_m_s2 > 0.0):
+        raise ScenarioError(
+            f"planner.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
+        )
     if p.damper_nominal not in ("passing", "none"):
         raise ScenarioError(
             f"planner.damper_nominal: {p.damper_nominal!r} is not one of passing, none"

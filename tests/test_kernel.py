@@ -125,10 +125,15 @@ def inputs(draw):
         J_obs[1] = 0.0  # a point on the base: singular rows
     gain = draw(st.sampled_from([0.0, 1.0, p.max_avoidance_gain]))  # contact: at the bound
     xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
-    if avoidance_form == "damper":  # round 6: r k escape rows, then k dampers a qdot >= b
-        J_obs = np.vstack([J_obs, rng.normal(0, 300.0, (points, s))])
-        xdot_obs = np.concatenate([xdot_obs, rng.normal(0, 200.0, points)])
     gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
+    if avoidance_form == "damper":  # r k escape rows, then K dampers a qdot >= b
+        # K = k (round 6: one per close point) or any other count (round 7: one per
+        # link and obstacle); the core reads K from the priority slot.
+        dampers = draw(st.sampled_from([points, max(points - 1, 0), min(points + 1, 8)]))
+        J_obs = np.vstack([J_obs, rng.normal(0, 300.0, (dampers, s))])
+        xdot_obs = np.concatenate([xdot_obs, rng.normal(0, 200.0, dampers)])
+        gamma = float(dampers)
+        flags[core.F_DAMPER_FILTER] = draw(st.booleans())  # round 7's acceleration filter
     if avoidance_form == "passing" and points and draw(st.booleans()):
         gamma = 1.0 + draw(st.sampled_from([0.4, 1.0]))  # passing: priority 1 plus urgency
     if avoidance_form == "literal" or form == "literal":
@@ -176,7 +181,7 @@ def _tolerance(args, lambda_sq):
         # the constraint rows, the slacks' penalty against the smallest curvature.
         mu = core.DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / weights)) / Js.shape[0], 1.0)
         H = Js.T @ Js + mu * np.diag(weights)
-        k = J_obs.shape[0] // (flags[core.F_AVOID_BLOCK_ROWS] + 1)
+        k = core.damper_rows(args[15], J_obs.shape[0])
         D, h_min = J_obs[J_obs.shape[0] - k :], np.linalg.eigvalsh(H)[0]
         # The QP takes q_nom (from the task solve, with its rounding) through its own
         # KKT solves: the task solve's rounding is amplified by the QP's conditioning
@@ -214,10 +219,17 @@ def test_kernel_agrees_with_reference(case):
     # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
     beta = ref["beta"]
     clear = np.abs(beta) > 1e4 * tol * max(1.0, float(np.max(np.abs(beta))))
+    # Round 7's filter holds z back by 1 - tanh(|da| / (DAMPER_FILTER_HOLD a_max)) of the
+    # acceleration correction da: wdot's rounding reaches zdot divided by that scale.
+    z_scale = 1.0
+    if args[17][core.F_AVOIDANCE] == core.AVOID_DAMPER and args[17][core.F_DAMPER_FILTER]:
+        a_scale = args[16][core.G_ETA_D] * core.DAMPER_FILTER_HOLD * args[12].min()
+        z_scale = max(1.0, float(np.max(np.abs(ref["wdot"]), initial=0.0)) / a_scale)
     for name in ("u", "zdot", "wdot"):
         if ref[name].shape == beta.shape:
             # sqrt(|beta|) turns a relative error tol into ~tol / 2 (clear joints only)
-            _close(got[name][clear], ref[name][clear], 1e2 * tol, name)
+            rtol = 1e2 * tol * (z_scale if name == "zdot" else 1.0)
+            _close(got[name][clear], ref[name][clear], rtol, name)
     for name in FIELDS:
         assert np.all(np.isfinite(got[name])), f"kernel {name} not finite"
 

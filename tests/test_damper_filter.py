@@ -1,0 +1,164 @@
+"""Round 7 of the damper form (issue 11): the dampers held by the planned velocity.
+
+- ``core.damper_filter``: the next planned velocity meets every feasible damper
+  (to the slack penalty's 1e-6 of the multipliers: asserted 1e-6 of the bound's
+  scale), stays in the limit-shaping band (so joint limits hold as before), leaves
+  the acceleration alone where the dampers hold, and ``z`` stops winding up where
+  the correction opposes the law.
+- ``avoidance.damper_allowance``: the braking profile is continuous, stops an
+  approach at ``a_b`` and pushes out inside ``d_s``.
+- ``ClearanceModel.link_points``: the compiled per-link query equals SceneGraph's.
+- A tuning crossing (614 #3, two obstacles at 0.198 m/s) that round 6 collides on
+  is cleared by round 7, and collides with round 7's filter switched off.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from stap_drake import core
+from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
+from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.planner import PlannerParams
+from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, Static, override_scenario
+
+
+def _problem(rng, s=7):
+    Js = rng.normal(0, 300.0, (2, s))  # mm/rad: the planar arm's position rows
+    D = rng.normal(0, 200.0, (2, s))  # two damper rows, mm/rad
+    qdot = rng.uniform(-1.0, 1.0, s)
+    a = rng.uniform(-5.0, 5.0, s)
+    a_lo, a_hi = np.full(s, -19.0), np.full(s, 19.0)
+    return Js, D, qdot, a, a_lo, a_hi
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_filter_meets_the_dampers_at_the_next_planned_velocity(seed):
+    rng = np.random.default_rng(seed)
+    Js, D, qdot, a, a_lo, a_hi = _problem(rng)
+    h = 1e-3
+    x_nom = qdot + h * a
+    # Bounds the next velocity misses by up to 3 mm/s (reachable in one period: the
+    # band gives each joint 19 mrad/s, ~4 mm/s of a point at 200 mm/rad).
+    b = D @ x_nom + rng.uniform(0.5, 3.0, 2)
+    v_max = np.full(7, 3.0)
+    a_f, zdot = core.damper_filter(
+        Js, None, qdot, a, np.ones(7), 1.0, a_lo, a_hi, v_max, np.full(7, 19.0), D, b, h
+    )
+    x = qdot + h * a_f
+    scale = float(np.max(np.abs(b)))
+    assert np.all(D @ x >= b - 1e-6 * scale), (D @ x - b, scale)
+    assert np.all(a_f >= a_lo) and np.all(a_f <= a_hi)
+    # Without the filter they are missed (the check can fail).
+    assert np.all(D @ x_nom < b)
+    # z is held back where the correction opposes the law's push (zdot = +1 here).
+    # (1 - tanh(|da| / (DAMPER_FILTER_HOLD a_max)) of its rate; unchanged where the
+    # correction goes the law's way.)
+    da = a_f - a
+    hold = 1.0 - np.tanh(np.abs(da) / (core.DAMPER_FILTER_HOLD * 19.0))
+    np.testing.assert_allclose(zdot[da < 0], hold[da < 0], rtol=1e-9)
+    assert np.all(zdot[da >= 0] == 1.0)
+    assert np.any(np.abs(da) > 1.0)  # a material correction in every case
+
+
+def test_filter_leaves_a_planned_velocity_that_meets_the_dampers():
+    rng = np.random.default_rng(1)
+    Js, D, qdot, a, a_lo, a_hi = _problem(rng)
+    b = D @ (qdot + 1e-3 * a) - 5.0  # both hold with 5 mm/s to spare
+    a_f, zdot = core.damper_filter(
+        Js, None, qdot, a, np.ones(7), 1.0, a_lo, a_hi, np.full(7, 3.0), np.full(7, 19.0), D, b,
+        1e-3,
+    )  # fmt: skip
+    np.testing.assert_allclose(a_f, a, atol=1e-9)
+    np.testing.assert_array_equal(zdot, np.ones(7))
+
+
+def test_braking_allowance():
+    p = dataclasses.replace(
+        PlannerParams(), damper_profile="braking", damper_brake_m_s2=1.0, damper_safety_m=0.01
+    )
+    # Far: the speed a 1 m/s^2 deceleration stops in the distance left to d_s.
+    assert damper_allowance(0.01 + 0.02, p) == pytest.approx(np.sqrt(2 * 1.0 * 0.02), 1e-12)
+    # Near d_s: linear (x / 0.05 s), continuous where the two meet (x = 2 a_b tau^2 = 5 mm).
+    assert damper_allowance(0.01 + 0.001, p) == pytest.approx(0.001 / 0.05, 1e-12)
+    kink = 0.01 + 2 * 1.0 * 0.05**2
+    assert damper_allowance(kink - 1e-9, p) == pytest.approx(damper_allowance(kink + 1e-9, p), 1e-6)
+    # Inside d_s the point must move away; monotone in d.
+    assert damper_allowance(0.005, p) < 0.0
+    d = np.linspace(-0.02, 0.2, 500)
+    assert np.all(np.diff([damper_allowance(x, p) for x in d]) > 0.0)
+    # The linear profile of round 6 is unchanged.
+    lin = dataclasses.replace(p, damper_profile="linear")
+    assert damper_allowance(lin.damper_influence_m, lin) == pytest.approx(lin.damper_speed_m_s)
+
+
+@pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
+def test_link_points_compiled_equals_scenegraph(arm):
+    """Per-link closest points in closed form against SceneGraph's pairwise query.
+
+    Tolerance as tests/test_clearance.py: 1e-12 m on distances, 1e-9 on normals and
+    Jacobians (the same closed forms in double precision). Every link within reach is
+    listed, and the closest of them is :meth:`ClearanceModel.closest_points`' point.
+    """
+    rng = np.random.default_rng(5)
+    sc = Scenario()
+    sc.model = arm
+    sc.obstacles = [ObstacleSpec(f"o{i}", Sphere(0.01), Static([0.0, 0.0, 0.0])) for i in range(2)]
+    fast = ClearanceModel(sc)
+    slow = ClearanceModel(dataclasses.replace(sc, planner=PlannerParams(backend="reference")))
+    assert fast._compiled is not None and slow._compiled is None
+    lo = fast.plant.GetPositionLowerLimits()[fast._arm_q]
+    hi = fast.plant.GetPositionUpperLimits()[fast._arm_q]
+    pairs = 0
+    for trial in range(40):
+        q = rng.uniform(lo, hi)
+        ctx = fast.plant.CreateDefaultContext()
+        fast.plant.SetPositions(ctx, fast.arm, q)
+        bodies = [fast.plant.get_body(i) for i in fast.plant.GetBodyIndices(fast.arm)]
+        rows = []
+        for _ in range(2):
+            p = (
+                bodies[rng.integers(len(bodies))]
+                .EvalPoseInWorld(ctx)
+                .multiply(rng.normal(0, 0.06, 3))
+            )
+            rows.append(np.r_[p, np.zeros(3), 0.01])
+        rows = obstacle_rows(np.concatenate(rows))
+        a = fast.link_points(q, rows, 0.15)
+        b = slow.link_points(q, rows, 0.15)
+        closest = fast.closest_points(q, rows, 0.15)
+        for i in range(2):
+            assert len(a[i]) == len(b[i]), (trial, i)
+            for (da, na, Ja), (db, nb, Jb) in zip(a[i], b[i], strict=True):
+                assert abs(da - db) <= 1e-12
+                np.testing.assert_allclose(Ja, Jb, atol=1e-9)
+                if da > 1e-6:  # a normal is defined off contact
+                    np.testing.assert_allclose(na, nb, atol=1e-9)
+                pairs += 1
+            if closest[i] is not None:
+                assert min(d for d, _, _ in a[i]) == pytest.approx(closest[i].distance, abs=1e-12)
+    assert pairs > 100
+
+
+#: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; round 4's held-out seed, looked at
+#: since): round 6's damper form collides (-20.6 mm).
+HARD_SEED, HARD_INDEX = 614, 3
+ROUND7 = "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking}}"
+
+
+def _hard(override):
+    s = make_crossings(HARD_INDEX + 1, HARD_SEED, speed_range=(0.03, 0.2), obstacles=2)[HARD_INDEX]
+    s = override_scenario(s, override, where="test")
+    s = dataclasses.replace(s, duration_s=s.duration_s - 3.0)  # no recovery phase needed
+    return run_crossings([s], log_period_s=0.005)[0]
+
+
+def test_round7_clears_a_crossing_that_collides_without_its_filter():
+    # Measured at the frozen commit: round 7 9.3 mm; without the filter (same braking
+    # dampers on the reference only) it collides.
+    r7 = _hard(ROUND7)
+    assert not r7["collided"] and r7["min_clearance_m"] >= 2e-3, r7["min_clearance_m"]
+    assert r7["finite"]
+    off = _hard(ROUND7.replace("damper_filter: true", "damper_filter: false"))
+    assert off["collided"], off["min_clearance_m"]
