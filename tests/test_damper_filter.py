@@ -9,7 +9,8 @@
   approach at ``a_b`` and pushes out inside ``d_s``.
 - ``ClearanceModel.link_points``: the compiled per-link query equals SceneGraph's.
 - A tuning crossing (614 #3, two obstacles at 0.198 m/s) that round 6 collides on
-  is cleared by round 7, and collides with round 7's filter switched off.
+  is cleared by round 7 as frozen; without its filter the same dampers (on the
+  reference only) let the arm inside the safety distance.
 """
 
 import dataclasses
@@ -144,7 +145,11 @@ def test_link_points_compiled_equals_scenegraph(arm):
 #: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; round 4's held-out seed, looked at
 #: since): round 6's damper form collides (-20.6 mm).
 HARD_SEED, HARD_INDEX = 614, 3
-ROUND7 = "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking}}"
+#: Round 7 as frozen (docs/AVOIDANCE.md, "Round 7").
+ROUND7 = (
+    "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
+    "damper_nominal: none, damper_safety_m: 0.015}}"
+)
 
 
 def _hard(override):
@@ -154,11 +159,21 @@ def _hard(override):
     return run_crossings([s], log_period_s=0.005)[0]
 
 
-def test_round7_clears_a_crossing_that_collides_without_its_filter():
-    # Measured at the frozen commit: round 7 9.3 mm; without the filter (same braking
-    # dampers on the reference only) it collides.
+def test_round7_clears_a_crossing_that_round6_collides_on():
+    # Measured at the frozen commit: round 7 14.9 mm; round 6 (linear dampers on the
+    # reference, the passing escape as nominal) -20.6 mm.
     r7 = _hard(ROUND7)
     assert not r7["collided"] and r7["min_clearance_m"] >= 2e-3, r7["min_clearance_m"]
     assert r7["finite"]
-    off = _hard(ROUND7.replace("damper_filter: true", "damper_filter: false"))
-    assert off["collided"], off["min_clearance_m"]
+    round6 = _hard("{planner: {avoidance_form: damper}}")
+    assert round6["collided"], round6["min_clearance_m"]
+
+
+def test_the_filter_holds_the_safety_distance_the_reference_alone_does_not():
+    # The filter holds the plan at d_s = 15 mm; the arm (which lags the plan by ~3 mrad,
+    # ~1 mm at a link) and the 5 ms log samples lose at most 1.5 mm of it (measured
+    # 14.9 mm). The same dampers on the reference only: 12.7 mm.
+    on = _hard(ROUND7)["min_clearance_m"]
+    off = _hard(ROUND7.replace("damper_filter: true", "damper_filter: false"))["min_clearance_m"]
+    assert on >= 0.015 - 1.5e-3, on
+    assert off < 0.015 - 1.5e-3, off
