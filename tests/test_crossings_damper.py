@@ -1,7 +1,8 @@
 """The damper avoidance form (issue 11, round 6) on seeded crossings.
 
 Safety property with its counter-checks: a CI-sized campaign through
-``stap-drake crossings`` with ``avoidance_form: damper`` has no collision
+``stap-drake crossings`` with ``avoidance_form: damper`` (round 6, and round 7 as
+frozen) has no collision
 (SceneGraph signed distance >= 0 at every 5 ms sample), and the same crossings
 collide with avoidance off; one tuning crossing that the passing form (round 5)
 collides on is cleared by the damper form, the same check failing with the
@@ -21,15 +22,20 @@ from stap_drake.scenario import override_scenario
 #: seed of docs/AVOIDANCE.md, not a held-out one.
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
 DAMPER = "{planner: {avoidance_form: damper}}"
+#: Round 7 as frozen (docs/AVOIDANCE.md; tests/test_damper_filter.py).
+ROUND7 = (
+    "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
+    "damper_nominal: none, damper_safety_m: 0.015}}"
+)
 
 
-@pytest.fixture(scope="module")
-def damper_campaign(tmp_path_factory):
+@pytest.fixture(scope="module", params=[DAMPER, ROUND7], ids=["round6", "round7"])
+def damper_campaign(request, tmp_path_factory):
     from stap_drake import cli
 
     out = tmp_path_factory.mktemp("crossings_damper")
     argv = ["crossings", "--n", str(CI_N), "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
-    argv += ["--override", DAMPER, "--jobs", "2", "--out", str(out)]
+    argv += ["--override", request.param, "--jobs", "2", "--out", str(out)]
     assert cli.main(argv) == 0
     return json.loads((out / "crossings.json").read_text())
 
