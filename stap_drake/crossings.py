@@ -157,6 +157,7 @@ def make_crossings(
         if moving_target:
             raise ScenarioError("--moving-target: only for the planar arm so far")
     links = _link_segments(plant, kin, q0, planar)
+    fixed = [] if planar else _fixed_points(plant, kin, q0)
     clearance = ClearanceModel(_probe_scenario(model))
     chain = _chain_points(kin, q0) if planar else None
     rng = np.random.default_rng(seed)
@@ -166,7 +167,7 @@ def make_crossings(
             break
         lines = []
         for _ in range(obstacles):
-            line = _draw_line(rng, kin, links, ee, ee3, planar, q0)
+            line = _draw_line(rng, kin, links, ee, ee3, planar, q0, fixed)
             if line is None:
                 break
             lines.append(line)
@@ -289,14 +290,44 @@ def _link_segments(plant, kin, q0, planar: bool):
 
     if planar:
         return [(f"link{i}", PLANAR7_LINK_LENGTHS_M[i - 1], None, None) for i in range(2, 7)]
+    segs = _chain_segments(plant, kin, q0)
+    # Without the base, the wrist and what lies on the first joint's axis (the
+    # first joint only spins it: nothing moves it out of a line that comes along it).
+    segs = [seg for seg in segs[1:-1] if not _on_first_axis(plant, kin, q0, seg)]
+    return segs if segs else _chain_segments(plant, kin, q0)
+
+
+def _chain_segments(plant, kin, q0):
+    """Segments longer than 5 cm between consecutive body origins of the spatial chain."""
     names = [plant.get_body(i).name() for i in plant.GetBodyIndices(kin_instance(plant))]
     origins = kin.positions_of_points(q0, names, [np.zeros(3)] * len(names))
-    segs = [
+    return [
         (None, None, a, b)
         for a, b in zip(origins[:-1], origins[1:], strict=True)
         if np.linalg.norm(b - a) > 0.05
     ]
-    return segs[1:-1] if len(segs) > 3 else segs
+
+
+def _first_axis(plant, kin, q0):
+    """The first joint's axis at ``q0``: ``(point, unit direction)`` (world)."""
+    from stap_drake.task.chain import serial_chain
+
+    chain = serial_chain(plant, "ee")
+    axis = np.asarray(chain.axis[0], dtype=float)
+    X = np.asarray(chain.A[0], dtype=float)  # the first joint's frame on its parent
+    return X[:3, 3], X[:3, :3] @ axis / np.linalg.norm(axis)
+
+
+def _on_first_axis(plant, kin, q0, seg, tol=1e-3):
+    """Does the segment lie on the first joint's axis (within ``tol``, m)?"""
+    o, u = _first_axis(plant, kin, q0)
+    return all(_line_distance(u, o, x) < tol for x in (seg[2], seg[3]))
+
+
+def _fixed_points(plant, kin, q0, n=20):
+    """Points of the spatial chain that no joint moves off the first joint's axis."""
+    segs = [seg for seg in _chain_segments(plant, kin, q0) if _on_first_axis(plant, kin, q0, seg)]
+    return [a + f * (b - a) for _, _, a, b in segs for f in np.linspace(0.0, 1.0, n)]
 
 
 def kin_instance(plant):
@@ -304,7 +335,7 @@ def kin_instance(plant):
     return plant.GetFrameByName("ee").model_instance()
 
 
-def _draw_line(rng, kin, links, ee, ee3, planar, q0):
+def _draw_line(rng, kin, links, ee, ee3, planar, q0, fixed=()):
     """One obstacle line ``(point, unit direction)`` through a link, or None (rejected)."""
     if planar:
         link = int(rng.integers(2, 7))
@@ -327,6 +358,9 @@ def _draw_line(rng, kin, links, ee, ee3, planar, q0):
     d = rng.normal(size=3)
     d /= np.linalg.norm(d)
     if np.linalg.norm(p - ee3) < 0.08 or _line_distance(d, p, np.zeros(3)) < BASE_MARGIN_M:
+        return None
+    # ... and of the links the first joint only spins (the iiwa14's link 1 on its axis).
+    if any(_line_distance(d, p, x) < BASE_MARGIN_M for x in fixed):
         return None
     if _line_distance(d, p, ee3) < 0.06:
         return None

@@ -125,3 +125,25 @@ def test_the_same_campaign_collides_without_avoidance():
     family = [dataclasses.replace(s, duration_s=s.duration_s - 3.0) for s in family]
     rows = run_crossings(family, avoidance=False, log_period_s=0.005)
     assert sum(r["collided"] for r in rows) == CI_N, [r["min_clearance_m"] for r in rows]
+
+
+def test_spatial_lines_keep_clear_of_what_the_first_joint_only_spins():
+    """iiwa14: no obstacle line within BASE_MARGIN_M of the base and link 1 on joint 1's
+    axis (z from 0 to joint 2, 0.36 m): joint 1 only spins them, so nothing moves it out of a line
+    that comes along it (round 7's held-out seed 2110 #1 went through it at the axis,
+    -84.8 mm, with the arm never moving). The segment is found from the model."""
+    from stap_drake import crossings as C
+    from stap_drake.kinematics import ArmKinematics
+
+    plant = make_controller_plant("iiwa14")
+    kin = ArmKinematics(plant)
+    q0 = np.radians(C.START_Q_DEG_IIWA14)
+    fixed = C._fixed_points(plant, kin, q0)
+    heights = sorted(float(p[2]) for p in fixed)
+    assert max(abs(p[0]) + abs(p[1]) for p in fixed) < 1e-9
+    assert heights[0] == pytest.approx(0.0, abs=1e-9) and heights[-1] == pytest.approx(0.36)
+    for s in C.make_crossings(10, 2110, speed_range=(0.03, 0.2), model="iiwa14"):
+        m = s.obstacles[0].motion
+        u = np.asarray(m.velocity) / np.linalg.norm(m.velocity)
+        gap = min(C._line_distance(u, np.asarray(m.start), p) for p in fixed)
+        assert gap >= C.BASE_MARGIN_M, gap
