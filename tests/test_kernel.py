@@ -23,7 +23,7 @@ finite and inside their limits).
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from stap_drake import core, kernel, laws
@@ -205,7 +205,24 @@ def _close(a, b, rtol, what, floor=1.0):
 @given(inputs())
 def test_kernel_agrees_with_reference(case):
     args, p = case
-    ref = dict(zip(FIELDS, core.plan_core(*args), strict=True))
+    # The damper QP cut off at its iteration limit (status 1: degenerate cycling, seen
+    # only on these random rows, e.g. eight random dampers on a rank-one task) returns
+    # a feasible point that depends on the path, not the QP's solution: nothing to
+    # compare there (stap_drake/qp.py).
+    statuses = []
+    damper_qp = core.damper_qp
+
+    def recorded(*a, **k):
+        out = damper_qp(*a, **k)
+        statuses.append(out[2])
+        return out
+
+    core.damper_qp = recorded
+    try:
+        ref = dict(zip(FIELDS, core.plan_core(*args), strict=True))
+    finally:
+        core.damper_qp = damper_qp
+    assume(all(st_ == 0 for st_ in statuses))
     got = dict(zip(FIELDS, kernel.plan_core(*args), strict=True))
     tol = _tolerance(args, p.lambda_sq)
     # Damper form: beta = eta_d (q_nom + d - qdot) is formed from q_nom = qdot + beta_0 /
