@@ -97,6 +97,12 @@ DAMPER_NULL_WEIGHT = 0.05**2
 #: Damper form: the slack ``sigma`` of an infeasible damper (task units/s) costs
 #: ``DAMPER_SLACK_WEIGHT / 2 sigma^2``, against ``|Js d|^2 / 2`` for the task (same units).
 DAMPER_SLACK_WEIGHT = 1e6
+#: Damper QP: the least width of a joint's velocity box (rad/s); equal bounds would both
+#: be active at once and make the KKT system singular.
+DAMPER_BOX_MIN_WIDTH = 1e-9
+#: Damper filter: the least width of a joint's box in the filter's QP (rad/s, 1 rad/s^2
+#: over a 1 ms period); the filtered acceleration is clipped into the band afterwards.
+DAMPER_FILTER_MIN_WIDTH = 1e-3
 #: Damper filter (round 7): ``z`` integrates ``1 - tanh(|d a| / (this a_max))`` of its
 #: rate where the filter's acceleration correction ``d a`` opposes it (continuous in
 #: ``d a``: a correction of 10 % of ``a_max`` stops it three quarters).
@@ -370,7 +376,7 @@ def damper_box(qdot, v_max, a_max, horizon):
     if horizon > 0.0:
         lo = np.maximum(lo, qdot - a_max * horizon)
         hi = np.minimum(hi, qdot + a_max * horizon)
-        lo = np.minimum(lo, hi)
+        lo = np.minimum(lo, hi - DAMPER_BOX_MIN_WIDTH)
     return lo, hi
 
 
@@ -794,7 +800,11 @@ def damper_filter(Js, weights, qdot_cmd, a, zdot, c, a_lo, a_hi, v_max, a_max, D
     h = period * c
     lo = np.maximum(qdot_cmd + h * a_lo, -v_max)
     hi = np.minimum(qdot_cmd + h * a_hi, v_max)
-    lo = np.minimum(lo, hi)
+    # A joint's two bounds must not (nearly) meet: at a joint limit the band is 1e-3
+    # a_max wide, and a box of 1e-6 rad/s made the QP's KKT system singular
+    # (tests/test_kernel.py). The QP gets at least DAMPER_FILTER_MIN_WIDTH; the result
+    # is clipped into the band below.
+    lo = np.minimum(lo, hi - DAMPER_FILTER_MIN_WIDTH)
     d, _, _ = damper_qp(Js, weights, qdot_cmd + h * a, D, b, lo, hi)
     hold = 1.0 - np.tanh(np.abs(d / h) / (DAMPER_FILTER_HOLD * a_max))
     return np.clip(a + d / h, a_lo, a_hi), np.where(zdot * d < 0.0, hold * zdot, zdot)

@@ -28,7 +28,9 @@ from stap_drake.core import (
     AVOID_PASSING,
     AVOID_SUMMED,
     CENTERING_EPS,
+    DAMPER_BOX_MIN_WIDTH,
     DAMPER_FILTER_HOLD,
+    DAMPER_FILTER_MIN_WIDTH,
     DAMPER_NULL_WEIGHT,
     DAMPER_QP_MAX_ITER,
     DAMPER_SLACK_WEIGHT,
@@ -585,7 +587,7 @@ def plan_core_into(
             for j in range(s):
                 lo_q[j] = max(lo_q[j], qdot[j] - a_max[j] * horizon)
                 hi_q[j] = min(hi_q[j], qdot[j] + a_max[j] * horizon)
-                lo_q[j] = min(lo_q[j], hi_q[j])
+                lo_q[j] = min(lo_q[j], hi_q[j] - DAMPER_BOX_MIN_WIDTH)
         d, _, _ = _damper_qp(
             Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
         )
@@ -660,7 +662,7 @@ def plan_core_into(
             for j in range(s):
                 lo_x[j] = max(qdot_cmd[j] + h * band_lo[j], -v_max[j])
                 hi_x[j] = min(qdot_cmd[j] + h * band_hi[j], v_max[j])
-                lo_x[j] = min(lo_x[j], hi_x[j])
+                lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
                 x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
             d, _, _ = _damper_qp(
                 Js, winv, x_nom, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_x, hi_x
