@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stap_drake.metrics import CONTACT_WINDOW_S, contact_context
 from stap_drake.scenario import (
     Circle,
     ConstantVelocity,
@@ -405,6 +406,7 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
             rec_time = float(t[above[-1] + ip + 1] - t_pass)
     speeds = [float(np.linalg.norm(o.motion.velocity)) for o in scenario.obstacles]
     steps = result["sim_time_s"] / scenario.planner.period_s
+    contact = contact_context(t, d, log["q"], log["qdot_d"], *_planner_limits(scenario))
     return {
         "speed_m_s": max(speeds),
         "collided": bool(result["collided"]),
@@ -420,7 +422,26 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
         "accel_total_variation": float(result["accel_total_variation"]),
         "step_time_s": float(result["wall_time_s"] / max(steps, 1.0)),
         "finite": bool(np.isfinite(log["q_d"]).all() and np.isfinite(log["qdot_d"]).all()),
+        # Before a first contact: joint speed share of its limit, position margin.
+        "contact": contact,
     }
+
+
+def _planner_limits(scenario: Scenario):
+    """``(q_lo, q_hi, v_max)`` as the planner respects them (its ``limit_fraction``)."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from stap_drake.models import add_arm
+
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, scenario.model)
+    plant.Finalize()
+    frac = scenario.planner.limit_fraction
+    return (
+        plant.GetPositionLowerLimits(),
+        plant.GetPositionUpperLimits(),
+        frac * plant.GetVelocityUpperLimits(),
+    )
 
 
 def family_scenarios(family: CrossingFamily) -> list[Scenario]:
@@ -535,6 +556,31 @@ def markdown(summaries: dict, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def collision_lines(rows_by_law: dict) -> str:
+    """Markdown list of the crossings that collided, with what the joints did before.
+
+    A planned joint speed at its limit before the contact says the arm could not move
+    faster there; a share well below 1, that the avoidance did not ask it to.
+    """
+    lines = []
+    for law, rows in rows_by_law.items():
+        for r in rows:
+            c = r.get("contact") or {}
+            if not r["collided"] or c.get("t_contact_s") is None:
+                continue
+            sat = ", ".join(str(j) for j in c["saturated_joints"]) or "none"
+            lines.append(
+                f"- {law} #{r['index']}, {r['speed_m_s']:.3f} m/s: "
+                f"{1e3 * r['min_clearance_m']:.1f} mm, first contact at {c['t_contact_s']:.2f} s; "
+                f"in the {CONTACT_WINDOW_S:g} s before, the fastest planned joint at "
+                f"{c['speed_share']:.2f} of its speed limit (above 0.95: {sat}), "
+                f"the closest joint {c['limit_margin_rad']:.3f} rad from a position limit"
+            )
+    if not lines:
+        return ""
+    return "\nCollisions:\n\n" + "\n".join(lines) + "\n"
+
+
 def plot_campaign(rows_by_law: dict, path, title: str = "") -> None:
     """Clearance, recovery time and maximum error against obstacle speed, per law."""
     import matplotlib
@@ -617,6 +663,7 @@ def campaign(
             + "; ".join(f"{f['law']} #{f['index']}: {f['error']}" for f in failures[:5])
             + "\n"
         )
+    table += collision_lines(rows_by_law)
     (out / "crossings.md").write_text(table)
     plot_campaign(rows_by_law, out / "crossings.png", title=title)
     return doc, table

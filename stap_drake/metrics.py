@@ -97,3 +97,46 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
         "null_space_drift_rad": drift,
         "sim_time_s": float(t[-1] - t[0]),
     }
+
+
+#: The window before a first contact that :func:`contact_context` looks at, s.
+CONTACT_WINDOW_S = 0.3
+
+
+def contact_context(t, clearance, q, qdot_d, q_lo, q_hi, v_max, window_s=CONTACT_WINDOW_S):
+    """What the joints were doing before the first contact: are the limits the cause?
+
+    In the ``window_s`` before the first sample with ``clearance < 0``, the largest
+    planned joint speed as a share of its limit, ``max_t,i |qdot_d,i| / v_max,i``
+    (1: a joint ran at its speed limit, the arm could not move faster; well below 1:
+    it could, and the avoidance did not ask it to), and the smallest distance of a
+    measured joint to its position limits (0: a joint was at a limit).
+
+    Args:
+        t: sample times (T, s).
+        clearance: true clearance (T, m).
+        q, qdot_d: measured positions and planned velocities (T x s; rad, rad/s).
+        q_lo, q_hi, v_max: the limits the planner respects (s each).
+        window_s: the window's length, s.
+
+    Returns:
+        ``{"t_contact_s", "speed_share", "saturated_joints", "limit_margin_rad"}``
+        (``saturated_joints``: the joints, from 1, above 0.95 of their speed limit in
+        the window), or all None without a contact.
+    """
+    t = np.asarray(t, dtype=float)
+    hit = np.flatnonzero(np.asarray(clearance) < 0.0)
+    if not len(hit):
+        keys = ("t_contact_s", "speed_share", "saturated_joints", "limit_margin_rad")
+        return dict.fromkeys(keys)
+    i1 = int(hit[0])
+    i0 = int(np.searchsorted(t, t[i1] - window_s))
+    share = np.abs(np.asarray(qdot_d)[i0 : i1 + 1]) / np.asarray(v_max, dtype=float)
+    qw = np.asarray(q)[i0 : i1 + 1]
+    margin = np.minimum(qw - np.asarray(q_lo), np.asarray(q_hi) - qw)
+    return {
+        "t_contact_s": float(t[i1]),
+        "speed_share": float(share.max()),
+        "saturated_joints": [int(j) + 1 for j in np.flatnonzero(share.max(axis=0) > 0.95)],
+        "limit_margin_rad": float(margin.min()),
+    }

@@ -10,7 +10,7 @@ shows the collision check can fail. Commands stay finite and within limits.
 import numpy as np
 import pytest
 
-from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.crossings import collision_lines, make_crossings, run_crossings
 from stap_drake.hardware import make_controller_plant
 
 N = 20
@@ -125,6 +125,38 @@ def test_the_same_campaign_collides_without_avoidance():
     family = [dataclasses.replace(s, duration_s=s.duration_s - 3.0) for s in family]
     rows = run_crossings(family, avoidance=False, log_period_s=0.005)
     assert sum(r["collided"] for r in rows) == CI_N, [r["min_clearance_m"] for r in rows]
+    # The contact diagnosis tells these collisions from speed-limited ones: with
+    # avoidance off nothing asks the arm to move (the target is static), so no planned
+    # joint speed comes near its limit before the contact.
+    for r in rows:
+        c = r["contact"]
+        assert c["t_contact_s"] is not None and c["speed_share"] < 0.5, c
+        assert c["saturated_joints"] == [] and c["limit_margin_rad"] > 0.0, c
+    text = collision_lines({"sta_tanh": [{"index": i, **r} for i, r in enumerate(rows)]})
+    assert text.count("\n- sta_tanh #") == CI_N, text
+
+
+def test_contact_context_finds_the_saturated_joint():
+    """Exact figures on a made-up log: joint 2 runs at its limit in the window before
+    the first contact (t = 1.0 s), joint 1 touches its position limit earlier."""
+    from stap_drake.metrics import contact_context
+
+    t = np.linspace(0.0, 2.0, 201)  # 10 ms samples
+    d = np.where(t < 1.0, 0.02, -0.001)
+    q = np.zeros((201, 2))
+    q[:50, 0] = 1.0  # at q_hi until 0.49 s: outside the 0.3 s window
+    q[70:, 1] = 0.5
+    qd = np.zeros((201, 2))
+    qd[80:101, 1] = -2.0  # 0.8-1.0 s, in the window
+    qd[101:, 0] = 3.0  # after the contact: not counted
+    c = contact_context(t, d, q, qd, [-1.0, -1.0], [1.0, 1.0], [2.0, 4.0])
+    assert c["t_contact_s"] == pytest.approx(1.0)
+    assert c["speed_share"] == pytest.approx(0.5)  # 2 of joint 2's 4 rad/s
+    assert c["saturated_joints"] == []
+    assert c["limit_margin_rad"] == pytest.approx(0.5)  # joint 2 at 0.5 of 1
+    c = contact_context(t, d, q, qd, [-1.0, -1.0], [1.0, 1.0], [2.0, 2.05])
+    assert c["saturated_joints"] == [2] and c["speed_share"] == pytest.approx(2.0 / 2.05)
+    assert contact_context(t, np.abs(d), q, qd, [-1, -1], [1, 1], [2, 2])["t_contact_s"] is None
 
 
 def test_spatial_lines_keep_clear_of_what_the_first_joint_only_spins():
