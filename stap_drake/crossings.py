@@ -519,6 +519,9 @@ def summarize_rows(rows: list[dict]) -> dict:
         "worst_clearance_m": float(min(r["min_clearance_m"] for r in ok)),
         "recovered": int(sum(r["recovered"] for r in ok)),
         "recovered_share": float(np.mean([r["recovered"] for r in ok])),
+        # Runs that ended before a full RECOVERY_S window after the pass (counted as not
+        # recovered: nothing says they were).
+        "no_window": int(sum(r["error_after_recovery_m"] is None for r in ok)),
         "median_recovery_time_s": float(np.median(rec)) if rec else None,
         "median_max_error_m": med("max_tracking_error_m"),
         "max_max_error_m": float(max(r["max_tracking_error_m"] for r in ok)),
@@ -547,7 +550,8 @@ def markdown(summaries: dict, title: str) -> str:
             continue
         lines.append(
             f"| {law} | {s['runs']} | {s['collisions']} | {f(s['worst_clearance_m'], 1e3)} "
-            f"| {s['recovered']}/{s['runs']} ({100 * s['recovered_share']:.0f} %) "
+            f"| {s['recovered']}/{s['runs']} ({100 * s['recovered_share']:.0f} %"
+            f"{f'; {nw} without a window' if (nw := s.get('no_window')) else ''}) "
             f"| {f(s['median_recovery_time_s'], 1, '{:.2f}')} "
             f"| {f(s['median_max_error_m'], 1e3)} | {f(s['max_max_error_m'], 1e3)} "
             f"| {f(s['median_accel_total_variation'], 1, '{:.4g}')} "

@@ -179,3 +179,25 @@ def test_spatial_lines_keep_clear_of_what_the_first_joint_only_spins():
         u = np.asarray(m.velocity) / np.linalg.norm(m.velocity)
         gap = min(C._line_distance(u, np.asarray(m.start), p) for p in fixed)
         assert gap >= C.BASE_MARGIN_M, gap
+
+
+def test_the_table_says_which_runs_had_no_recovery_window():
+    """A run that ended before a full RECOVERY_S window after the pass is not counted as
+    recovered, and the table says how many there were (held-out iiwa14 seed 2120: 2 of
+    the 5 not back within 5 mm had no window)."""
+    from stap_drake.crossings import markdown, summarize_rows
+
+    base = {
+        "collided": False, "min_clearance_m": 0.015, "max_tracking_error_m": 0.01,
+        "recovery_time_s": 0.0, "accel_total_variation": 1.0, "max_joint_accel_rad_s2": 1.0,
+        "step_time_s": 1e-3, "finite": True,
+    }  # fmt: skip
+    rows = [
+        {**base, "recovered": True, "error_after_recovery_m": 0.001},
+        {**base, "recovered": False, "error_after_recovery_m": 0.02},
+        {**base, "recovered": False, "error_after_recovery_m": None, "recovery_time_s": None},
+    ]
+    s = summarize_rows(rows)
+    assert (s["recovered"], s["no_window"]) == (1, 1)
+    assert "| 1/3 (33 %; 1 without a window) |" in markdown({"sta_tanh": s}, "t")
+    assert "without a window" not in markdown({"sta_tanh": summarize_rows(rows[:2])}, "t")
