@@ -65,6 +65,7 @@ Two forms are selectable (``PlannerParams.form``):
 """
 
 import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -430,6 +431,9 @@ class StapPlanner(LeafSystem):
         self._task_state = self.DeclareDiscreteState(task.state_size) if task.state_size else None
 
         self._fast = self._compiled_period(params)
+        #: Periods that ended in a numeric error and held instead (see ``_update``).
+        self.numeric_errors = 0
+        self._numeric_error_reported = False
 
         self.DeclareStateOutputPort("position_command", self._q_d)
         self.DeclareStateOutputPort("velocity_command", self._qdot_d)
@@ -623,6 +627,25 @@ class StapPlanner(LeafSystem):
             )
 
     def _update(self, context, state):
+        """One period (:meth:`_plan_period`). A numeric error in the maths (a division by
+        zero or a singular solve in the compiled kernel or the numpy core) does not end
+        the run: the planner holds at the ``q_d`` it had (from the Context, which the
+        update does not change), at rest, as for a non-finite result, and plans again at
+        the next period (``MODE_HOLDING`` resumes). It is reported once on stderr."""
+        try:
+            self._plan_period(context, state)
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:
+            if not self._numeric_error_reported:
+                self._numeric_error_reported = True
+                print(
+                    f"stap_drake planner: numeric error at t = {context.get_time():.3f} s "
+                    f"({type(exc).__name__}: {exc}); holding, then planning again",
+                    file=sys.stderr,
+                )
+            self.numeric_errors += 1
+            self._start(state, MODE_HOLDING, context.get_discrete_state(self._q_d).get_value())
+
+    def _plan_period(self, context, state):
         """One period: one evaluation of the maths, its rates held, the new commands.
 
         The bus sample the planner reads at ``t_k`` was taken at ``t_(k-1)``,
