@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from stap_drake.jit import njit
-from stap_drake.task.chain import KIND_PRISMATIC, chain_frames, compose
+from stap_drake.task.chain import add_point_jacobian, chain_frames, compose
 
 GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER = 0, 1, 2
 
@@ -127,19 +127,8 @@ def _sphere_vs_world(X, centre, radius, kind, r, h, qW, nW):
 @njit(cache=True)
 def _point_jacobian(last, p, qidx, kind, a_W, o_W, out):
     """Adds to ``out`` (3 x s) the Jacobian of the world point ``p`` on the body after
-    the chain's joints ``0..last``: ``a x (p - o)`` (revolute) or ``a`` (prismatic)."""
-    for k in range(last + 1):
-        c = qidx[k]
-        ax, ay, az = a_W[k, 0], a_W[k, 1], a_W[k, 2]
-        if kind[k] == KIND_PRISMATIC:
-            out[0, c] += ax
-            out[1, c] += ay
-            out[2, c] += az
-        else:
-            rx, ry, rz = p[0] - o_W[k, 0], p[1] - o_W[k, 1], p[2] - o_W[k, 2]
-            out[0, c] += ay * rz - az * ry
-            out[1, c] += az * rx - ax * rz
-            out[2, c] += ax * ry - ay * rx
+    the chain's joints ``0..last`` (:func:`stap_drake.task.chain.add_point_jacobian`)."""
+    add_point_jacobian(last, p, qidx, kind, a_W, o_W, out, 0)
 
 
 @njit(cache=True)

@@ -201,22 +201,33 @@ def chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6):
     else:
         X_WE[:, :] = T_E
     J6[:, :] = 0.0
-    px, py, pz = X_WE[0, 3], X_WE[1, 3], X_WE[2, 3]
     for k in range(K):
+        if kind[k] != KIND_PRISMATIC:
+            c = qidx[k]
+            J6[0, c] += aW[k, 0]
+            J6[1, c] += aW[k, 1]
+            J6[2, c] += aW[k, 2]
+    add_point_jacobian(K - 1, X_WE[:3, 3], qidx, kind, aW, oW, J6, 3)
+
+
+@njit(cache=True)
+def add_point_jacobian(last, p, qidx, kind, a_W, o_W, out, row):
+    """Adds to ``out[row : row + 3]`` (columns d/dq) the translational Jacobian of the
+    world point ``p`` on the body after the chain's joints ``0..last``: ``a x (p - o)``
+    for a revolute joint, ``a`` for a prismatic one (``a_W``, ``o_W``: the joints' world
+    axes and origins, :func:`chain_frames`)."""
+    for k in range(last + 1):
         c = qidx[k]
-        ax, ay, az = aW[k, 0], aW[k, 1], aW[k, 2]
+        ax, ay, az = a_W[k, 0], a_W[k, 1], a_W[k, 2]
         if kind[k] == KIND_PRISMATIC:
-            J6[3, c] += ax
-            J6[4, c] += ay
-            J6[5, c] += az
+            out[row, c] += ax
+            out[row + 1, c] += ay
+            out[row + 2, c] += az
         else:
-            rx, ry, rz = px - oW[k, 0], py - oW[k, 1], pz - oW[k, 2]
-            J6[0, c] += ax
-            J6[1, c] += ay
-            J6[2, c] += az
-            J6[3, c] += ay * rz - az * ry
-            J6[4, c] += az * rx - ax * rz
-            J6[5, c] += ax * ry - ay * rx
+            rx, ry, rz = p[0] - o_W[k, 0], p[1] - o_W[k, 1], p[2] - o_W[k, 2]
+            out[row, c] += ay * rz - az * ry
+            out[row + 1, c] += az * rx - ax * rz
+            out[row + 2, c] += ax * ry - ay * rx
 
 
 @njit(cache=True)
