@@ -490,8 +490,12 @@ def test_deadline_monitor_records_when_late_episodes_start():
     wall, t, ticks, worst = ours[0]
     assert before + 0.1 <= wall <= time.perf_counter()
     # A 30 ms stall makes the next ticks late until the clock has caught up (late by
-    # more than one 2 ms period: about 14 ticks).
-    assert 5 <= ticks <= 16 and 0.02 < worst < 0.04
+    # more than one 2 ms period: about 14 ticks). The catch-up runs on the wall clock, so
+    # CPU stolen by the host during it adds ticks (19 measured with the host stealing
+    # 44-95 % of a CPU) and can add to the worst lateness: the bounds leave 25 ticks and
+    # 40 ms of that; a stall that was not caught (no episode) or not ours (an episode
+    # elsewhere, or one under 5 ticks) still fails.
+    assert 5 <= ticks <= 40 and 0.02 < worst < 0.08
     assert monitor.summary(ctx)["missed_deadlines"] >= ticks
 
 
