@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stap_drake.metrics import CONTACT_WINDOW_S, contact_context
+from stap_drake.metrics import CONTACT_SATURATION, CONTACT_WINDOW_S, contact_context
 from stap_drake.scenario import (
     Circle,
     ConstantVelocity,
@@ -429,18 +429,13 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
 
 def _planner_limits(scenario: Scenario):
     """``(q_lo, q_hi, v_max)`` as the planner respects them (its ``limit_fraction``)."""
-    from pydrake.multibody.plant import MultibodyPlant
+    from stap_drake.hardware import make_controller_plant
 
-    from stap_drake.models import add_arm
-
-    plant = MultibodyPlant(0.0)
-    add_arm(plant, scenario.model)
-    plant.Finalize()
-    frac = scenario.planner.limit_fraction
+    plant = make_controller_plant(scenario.model)
     return (
         plant.GetPositionLowerLimits(),
         plant.GetPositionUpperLimits(),
-        frac * plant.GetVelocityUpperLimits(),
+        scenario.planner.limit_fraction * plant.GetVelocityUpperLimits(),
     )
 
 
@@ -573,11 +568,12 @@ def collision_lines(rows_by_law: dict) -> str:
             if not r["collided"] or c.get("t_contact_s") is None:
                 continue
             sat = ", ".join(str(j) for j in c["saturated_joints"]) or "none"
+            above = f"above {CONTACT_SATURATION:g}"
             lines.append(
                 f"- {law} #{r['index']}, {r['speed_m_s']:.3f} m/s: "
                 f"{1e3 * r['min_clearance_m']:.1f} mm, first contact at {c['t_contact_s']:.2f} s; "
                 f"in the {CONTACT_WINDOW_S:g} s before, the fastest planned joint at "
-                f"{c['speed_share']:.2f} of its speed limit (above 0.95: {sat}), "
+                f"{c['speed_share']:.2f} of its speed limit ({above}: {sat}), "
                 f"the closest joint {c['limit_margin_rad']:.3f} rad from a position limit"
             )
     if not lines:

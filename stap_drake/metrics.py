@@ -101,6 +101,8 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
 
 #: The window before a first contact that :func:`contact_context` looks at, s.
 CONTACT_WINDOW_S = 0.3
+#: :func:`contact_context`: a joint above this share of its speed limit counts as at it.
+CONTACT_SATURATION = 0.95
 
 
 def contact_context(t, clearance, q, qdot_d, q_lo, q_hi, v_max, window_s=CONTACT_WINDOW_S):
@@ -121,7 +123,8 @@ def contact_context(t, clearance, q, qdot_d, q_lo, q_hi, v_max, window_s=CONTACT
 
     Returns:
         ``{"t_contact_s", "speed_share", "saturated_joints", "limit_margin_rad"}``
-        (``saturated_joints``: the joints, from 1, above 0.95 of their speed limit in
+        (``saturated_joints``: the joints, from 1, above ``CONTACT_SATURATION`` of their
+        speed limit in
         the window), or all None without a contact.
     """
     t = np.asarray(t, dtype=float)
@@ -134,9 +137,10 @@ def contact_context(t, clearance, q, qdot_d, q_lo, q_hi, v_max, window_s=CONTACT
     share = np.abs(np.asarray(qdot_d)[i0 : i1 + 1]) / np.asarray(v_max, dtype=float)
     qw = np.asarray(q)[i0 : i1 + 1]
     margin = np.minimum(qw - np.asarray(q_lo), np.asarray(q_hi) - qw)
+    saturated = np.flatnonzero(share.max(axis=0) > CONTACT_SATURATION)
     return {
         "t_contact_s": float(t[i1]),
         "speed_share": float(share.max()),
-        "saturated_joints": [int(j) + 1 for j in np.flatnonzero(share.max(axis=0) > 0.95)],
+        "saturated_joints": [int(j) + 1 for j in saturated],
         "limit_margin_rad": float(margin.min()),
     }

@@ -433,7 +433,6 @@ class StapPlanner(LeafSystem):
         self._fast = self._compiled_period(params)
         #: Periods that ended in a numeric error and held instead (see ``_update``).
         self.numeric_errors = 0
-        self._numeric_error_reported = False
 
         self.DeclareStateOutputPort("position_command", self._q_d)
         self.DeclareStateOutputPort("velocity_command", self._qdot_d)
@@ -635,8 +634,7 @@ class StapPlanner(LeafSystem):
         try:
             self._plan_period(context, state)
         except (ArithmeticError, np.linalg.LinAlgError) as exc:
-            if not self._numeric_error_reported:
-                self._numeric_error_reported = True
+            if self.numeric_errors == 0:  # the first one
                 print(
                     f"stap_drake planner: numeric error at t = {context.get_time():.3f} s "
                     f"({type(exc).__name__}: {exc}); holding, then planning again",
