@@ -147,6 +147,7 @@ class ClearanceModel:
         # The configuration of the last query, when the compiled query left the
         # scratch context unwritten (frame_origin_in_world writes it on demand).
         self._pending = None
+        self._segments = None  # arm_segments' shapes, listed on first use
 
     def _compile(self, arm_ids, obs_ids, scenario):
         """The arrays of :func:`stap_drake.clearance.sphere_clearance`, or None where
@@ -455,6 +456,42 @@ class ClearanceModel:
         ds = [p.distance for p in pts if p is not None]
         return min(ds) if ds else np.inf
 
+    def arm_segments(self, q_arm, obstacles_rows) -> list:
+        """The arm's collision shapes as swept spheres (round 8's sweep dampers).
+
+        Every capsule, cylinder (as the capsule through its end circles' centres) and
+        sphere (a capsule of length 0) of a moving arm body.
+
+        Returns:
+            One ``(p_W (2 x 3), J_W (2 x 3 x s), radius)`` per shape: the world
+            positions of the axis' two ends, their translational Jacobians w.r.t. the
+            arm joints and the radius (m).
+        """
+        if self._segments is None:
+            self._segments = []
+            for gid in self._arm_ids:
+                body, X_BG = self._geometry_body[gid]
+                shape = self._inspector.GetShape(gid)
+                if isinstance(shape, Capsule | Cylinder):
+                    half, radius = 0.5 * shape.length(), shape.radius()
+                elif isinstance(shape, Sphere):
+                    half, radius = 0.0, shape.radius()
+                else:
+                    continue
+                ends = np.column_stack([X_BG @ [0.0, 0.0, -half], X_BG @ [0.0, 0.0, half]])
+                self._segments.append((body, ends, radius))
+            self._segments.sort(key=lambda e: int(e[0].index()))
+        self.set_configuration(q_arm, obstacles_rows)
+        out = []
+        world = self.plant.world_frame()
+        for body, ends, radius in self._segments:
+            p = self.plant.CalcPointsPositions(self._plant_context, body.body_frame(), ends, world)
+            Jv = self.plant.CalcJacobianTranslationalVelocity(
+                self._plant_context, JacobianWrtVariable.kV, body.body_frame(), ends, world, world
+            )[:, self._arm_v]
+            out.append((p.T, Jv.reshape(2, 3, -1), radius))
+        return out
+
     def frame_origin_in_world(self, frame) -> np.ndarray:
         """World position of ``frame``'s origin at the configuration of the last query."""
         if self._pending is not None:
@@ -533,6 +570,8 @@ class Avoidance:
             np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
         )
         self._p_base = self._model.frame_origin_in_world(root.body_frame())
+        # The joint speed limits the planner keeps to (the sweep dampers' reach test).
+        self._v_max = p.limit_fraction * plant.GetVelocityUpperLimits()[self._model._arm_v]
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.clearance`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
@@ -716,6 +755,9 @@ class Avoidance:
         if dampers:
             if p.damper_pairs == "links":  # round 7: a damper per link and obstacle
                 a_rows, b_rows = self._link_dampers(q, obstacles_rows)
+            if p.damper_sweep_horizon_s > 0.0:  # round 8: clear the paths ahead
+                a_sweep, b_sweep = self._sweep_dampers(q, obstacles_rows)
+                a_rows, b_rows = a_rows + a_sweep, b_rows + b_sweep
             J_obs = np.vstack(J_rows + a_rows) if a_rows or J_rows else np.zeros((0, self._s))
             xdot_obs = np.concatenate(xdot_rows + [np.array(b_rows)])
             # The core reads the number of damper rows from the priority slot.
@@ -743,6 +785,80 @@ class Avoidance:
                 a_rows.append(n_hat @ (B.T @ J_W) / unit)
                 b = float(n_hat @ (B.T @ row[3:6])) - damper_allowance(d, p)
                 b_rows.append(b / unit)
+        return a_rows, b_rows
+
+    def _sweep_dampers(self, q, obstacles_rows):
+        """Round 8's sweep dampers: ``(a_rows, b_rows)`` that clear each obstacle's path
+        ahead of it before it gets there (docs/AVOIDANCE.md, "Round 8").
+
+        Per obstacle moving at ``v`` from ``c``: the path ahead is the ray
+        ``c + v t``, ``0 < t <= damper_sweep_horizon_s``, and an arm shape is in its way
+        where its axis comes within ``R = r_o + r_link + d_s`` of the ray's line
+        (``d_s = damper_safety_m``). It leaves the path on the side of the line
+        where the chain's anchors (its welded root and the end effector) are: with
+        ``L = I - v^ v^T``, ``s = normalize(L(p_0 - c)/|L(p_0 - c)| + L(p_E - c)/|L(p_E -
+        c)|)`` (as :func:`passing_direction`; no rows where the anchors lie on both
+        sides, ``|a| < 0.2``). For the planar arm this side is forced: the obstacle
+        cannot carry a cut of the chain past itself, so every cut ahead of it must
+        vanish, and a loop of the chain across its path can only be drawn back towards
+        the anchors. In 3-D it is the side that untangles the chain from the path
+        without winding it round (the straight chain from root to end effector passes
+        there). The shape's axis end with the lower side coordinate ``y = s . (p - c) -
+        r_link`` (its surface) gets the row
+
+            s^T J_p qdot >= (R' - y) / max(t_a - SWEEP_LEAD_S, SWEEP_MIN_S),
+
+        ``R' = r_o + d_s``, ``t_a`` the time the obstacle needs to reach the shape
+        along its path: the shape is clear of the path when the obstacle arrives.
+        A shape the obstacle is already at (less than ``R`` ahead along the path) has
+        no row: crossing the path there would mean crossing the obstacle, and its
+        contact dampers hold it. The rows are scaled by ``SWEEP_ROW_WEIGHT``: where
+        they cannot be met, their slack costs ``SWEEP_ROW_WEIGHT^2`` of a contact
+        damper's. A point that moves less than ``SWEEP_MIN_LEVER_M`` per radian along
+        ``s`` (on a joint axis near the root) gets none.
+        """
+        p, B, unit = self._p, self._B, self._unit
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        a_rows, b_rows = [], []
+        segments = None
+        for row in rows:
+            c, v, r_o = row[:3], self._P @ row[3:6], row[6]
+            speed = float(np.linalg.norm(v))
+            if speed < SWEEP_MIN_SPEED_M_S:
+                continue
+            vh = v / speed
+            reach = speed * p.damper_sweep_horizon_s
+            if segments is None:
+                segments = self._model.arm_segments(q, obstacles_rows)
+                p_ee = self._model.frame_origin_in_world(self._ee_frame)
+            L = self._P - np.outer(vh, vh)
+            a = np.zeros(3)
+            for anchor in (self._p_base, p_ee):
+                w = L @ (anchor - c)
+                a += w / max(np.linalg.norm(w), 1e-9)
+            if np.linalg.norm(a) < 0.2:
+                continue  # the anchors on both sides: no side is free for the task
+            side = a / np.linalg.norm(a)
+            d_s = p.damper_safety_m
+            for ends, J, r_l in segments:
+                # The axis' points within R of the line, and where they are along it.
+                R = r_o + r_l + d_s
+                t_in = _segment_in_tube(ends, c, vh, L, R)
+                if t_in is None:
+                    continue
+                x_in = ends[0] + np.outer(t_in, ends[1] - ends[0])
+                sigma = (x_in - c) @ vh
+                if sigma.min() < R or sigma.min() > reach:
+                    continue  # at the obstacle (its contact dampers hold it) or beyond
+                y = (ends - c) @ side - r_l  # the shape's side coordinates (surface)
+                k = int(np.argmin(y))
+                grad = side @ J[k]
+                if y[k] >= r_o + d_s or np.linalg.norm(grad) < SWEEP_MIN_LEVER_M:
+                    continue
+                t_go = max(float(sigma.min()) / speed - SWEEP_LEAD_S, SWEEP_MIN_S)
+                rate = (r_o + d_s - y[k]) / t_go
+                a_rows.append(SWEEP_ROW_WEIGHT * (B.T @ side) @ (B.T @ J[k]) / unit)
+                b_rows.append(SWEEP_ROW_WEIGHT * rate / unit)
         return a_rows, b_rows
 
     def compute(
@@ -800,6 +916,34 @@ class Avoidance:
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
+
+
+#: Sweep dampers (round 8, ``Avoidance._sweep_dampers``): the time before the
+#: obstacle's arrival by which a shape is to be clear of its path (s), the shortest
+#: time a row plans with (s), the weight of the rows against the contact dampers, and
+#: the slowest obstacle that gets them (m/s).
+SWEEP_LEAD_S = 0.1
+SWEEP_MIN_S = 0.05
+SWEEP_ROW_WEIGHT = 0.3
+SWEEP_MIN_SPEED_M_S = 1e-3
+SWEEP_MIN_LEVER_M = 1e-3
+
+
+def _segment_in_tube(ends, c, vh, L, R):
+    """The parameters ``[t0, t1]`` (within [0, 1]) of the segment ``ends[0] -> ends[1]``
+    whose points are within ``R`` of the line ``c + v^ t`` (``L = I - v^ v^T``, possibly
+    also projected onto the arm's directions); None if none are."""
+    p0 = L @ (ends[0] - c)
+    dp = L @ (ends[1] - ends[0])
+    A, Bq, C = float(dp @ dp), float(p0 @ dp), float(p0 @ p0) - R * R
+    if A < 1e-18:
+        return np.array([0.0, 1.0]) if C < 0.0 else None
+    disc = Bq * Bq - A * C
+    if disc < 0.0:
+        return None
+    root = math.sqrt(disc)
+    t0, t1 = max((-Bq - root) / A, 0.0), min((-Bq + root) / A, 1.0)
+    return np.array([t0, t1]) if t0 <= t1 else None
 
 
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``

@@ -231,6 +231,9 @@ class PlannerParams:
     damper_profile: str = "linear"
     #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
     damper_brake_m_s2: float = 1.0
+    #: Damper form (round 8): sweep dampers clear each obstacle's path this far ahead
+    #: of it (``avoidance.Avoidance._sweep_dampers``), s; 0: none.
+    damper_sweep_horizon_s: float = 0.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

@@ -701,6 +701,11 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(
             f"planner.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
         )
+    if not (math.isfinite(p.damper_sweep_horizon_s) and p.damper_sweep_horizon_s >= 0.0):
+        raise ScenarioError(
+            "planner.damper_sweep_horizon_s: must be finite and >= 0, got "
+            f"{p.damper_sweep_horizon_s}"
+        )
     if p.damper_nominal not in ("passing", "none"):
         raise ScenarioError(
             f"planner.damper_nominal: {p.damper_nominal!r} is not one of passing, none"
