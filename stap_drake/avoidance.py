@@ -808,8 +808,9 @@ class Avoidance:
 
             s^T J_p qdot >= (R' - y) / max(t_a - SWEEP_LEAD_S, SWEEP_MIN_S),
 
-        ``R' = r_o + d_s``, ``t_a`` the time the obstacle needs to reach the shape
-        along its path: the shape is clear of the path when the obstacle arrives.
+        ``R' = r_o + d_s``, ``t_a`` the time the obstacle's centre needs to reach the
+        nearest point of the shape's axis inside the tube, along its path: the shape
+        is clear of the path ``SWEEP_LEAD_S`` before then.
         A shape the obstacle is already at (less than ``R`` ahead along the path) has
         no row: crossing the path there would mean crossing the obstacle, and its
         contact dampers hold it. The rows are scaled by ``SWEEP_ROW_WEIGHT``: where
@@ -819,45 +820,17 @@ class Avoidance:
         """
         p, B, unit = self._p, self._B, self._unit
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        moving = [row for row in rows if np.linalg.norm(self._P @ row[3:6]) >= SWEEP_MIN_SPEED_M_S]
+        if not moving:
+            return [], []
+        segments = self._model.arm_segments(q, obstacles_rows)
+        anchors = (self._p_base, self._model.frame_origin_in_world(self._ee_frame))
         a_rows, b_rows = [], []
-        segments = None
-        for row in rows:
-            c, v, r_o = row[:3], self._P @ row[3:6], row[6]
-            speed = float(np.linalg.norm(v))
-            if speed < SWEEP_MIN_SPEED_M_S:
-                continue
-            vh = v / speed
-            reach = speed * p.damper_sweep_horizon_s
-            if segments is None:
-                segments = self._model.arm_segments(q, obstacles_rows)
-                p_ee = self._model.frame_origin_in_world(self._ee_frame)
-            L = self._P - np.outer(vh, vh)
-            a = np.zeros(3)
-            for anchor in (self._p_base, p_ee):
-                w = L @ (anchor - c)
-                a += w / max(np.linalg.norm(w), 1e-9)
-            if np.linalg.norm(a) < 0.2:
-                continue  # the anchors on both sides: no side is free for the task
-            side = a / np.linalg.norm(a)
-            d_s = p.damper_safety_m
-            for ends, J, r_l in segments:
-                # The axis' points within R of the line, and where they are along it.
-                R = r_o + r_l + d_s
-                t_in = _segment_in_tube(ends, c, vh, L, R)
-                if t_in is None:
-                    continue
-                x_in = ends[0] + np.outer(t_in, ends[1] - ends[0])
-                sigma = (x_in - c) @ vh
-                if sigma.min() < R or sigma.min() > reach:
-                    continue  # at the obstacle (its contact dampers hold it) or beyond
-                y = (ends - c) @ side - r_l  # the shape's side coordinates (surface)
-                k = int(np.argmin(y))
-                grad = side @ J[k]
-                if y[k] >= r_o + d_s or np.linalg.norm(grad) < SWEEP_MIN_LEVER_M:
-                    continue
-                t_go = max(float(sigma.min()) / speed - SWEEP_LEAD_S, SWEEP_MIN_S)
-                rate = (r_o + d_s - y[k]) / t_go
-                a_rows.append(SWEEP_ROW_WEIGHT * (B.T @ side) @ (B.T @ J[k]) / unit)
+        for row in moving:
+            for _, side, J_p, rate in sweep_rows(
+                segments, row, anchors, self._P, p.damper_safety_m, p.damper_sweep_horizon_s
+            ):
+                a_rows.append(SWEEP_ROW_WEIGHT * (B.T @ side) @ (B.T @ J_p) / unit)
                 b_rows.append(SWEEP_ROW_WEIGHT * rate / unit)
         return a_rows, b_rows
 
@@ -927,6 +900,52 @@ SWEEP_MIN_S = 0.05
 SWEEP_ROW_WEIGHT = 0.3
 SWEEP_MIN_SPEED_M_S = 1e-3
 SWEEP_MIN_LEVER_M = 1e-3
+
+
+def sweep_rows(segments, row, anchors, P, d_s, horizon) -> list:
+    """The sweep dampers of one obstacle (``Avoidance._sweep_dampers``, unweighted, m).
+
+    Args:
+        segments: the arm's shapes, ``(p_W (2 x 3), J_W (2 x 3 x s), radius)`` each
+            (:meth:`ClearanceModel.arm_segments`).
+        row: the obstacle, ``[p_WO (3), v_WO (3), radius]``.
+        anchors: the chain's root and end effector positions (world).
+        P: projector onto the directions the arm moves its points in.
+        d_s: the safety distance (m); horizon: how far ahead (s).
+
+    Returns:
+        ``(shape index, s, J_p, rate)`` per row ``s^T J_p qdot >= rate`` (m/s).
+    """
+    c, v, r_o = row[:3], P @ row[3:6], row[6]
+    speed = float(np.linalg.norm(v))
+    if speed < SWEEP_MIN_SPEED_M_S:
+        return []
+    vh = v / speed
+    L = P - np.outer(vh, vh)
+    a = np.zeros(3)
+    for anchor in anchors:
+        w = L @ (anchor - c)
+        a += w / max(np.linalg.norm(w), 1e-9)
+    if np.linalg.norm(a) < 0.2:
+        return []  # the anchors on both sides: no side is free for the task
+    side = a / np.linalg.norm(a)
+    out = []
+    for i, (ends, J, r_l) in enumerate(segments):
+        # The axis' points within R of the line, and where they are along it.
+        R = r_o + r_l + d_s
+        t_in = _segment_in_tube(ends, c, vh, L, R)
+        if t_in is None:
+            continue
+        sigma = (ends[0] + np.outer(t_in, ends[1] - ends[0]) - c) @ vh
+        if sigma.min() < R or sigma.min() > speed * horizon:
+            continue  # at the obstacle (its contact dampers hold it) or beyond
+        y = (ends - c) @ side - r_l  # the shape's side coordinates (surface)
+        k = int(np.argmin(y))
+        if y[k] >= r_o + d_s or np.linalg.norm(side @ J[k]) < SWEEP_MIN_LEVER_M:
+            continue
+        t_go = max(float(sigma.min()) / speed - SWEEP_LEAD_S, SWEEP_MIN_S)
+        out.append((i, side, J[k], (r_o + d_s - y[k]) / t_go))
+    return out
 
 
 def _segment_in_tube(ends, c, vh, L, R):

@@ -202,6 +202,11 @@ ROWS = [
         ["planner.damper_safety_m", "damper_influence_m", "0.2"],
     ),
     (
+        "negative_damper_sweep_horizon",
+        sim("{planner: {damper_sweep_horizon_s: -1.0}}"),
+        ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],
+    ),
+    (
         "negative_damper_speed",
         sim("{planner: {damper_speed_m_s: -0.1}}"),
         ["planner.damper_speed_m_s", ">= 0", "-0.1"],

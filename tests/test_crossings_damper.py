@@ -2,7 +2,7 @@
 
 Safety property with its counter-checks: a CI-sized campaign through
 ``stap-drake crossings`` with ``avoidance_form: damper`` (round 6, and round 7 as
-frozen) has no collision
+frozen, and round 8: round 7 with the sweep dampers) has no collision
 (SceneGraph signed distance >= 0 at every 5 ms sample), and the same crossings
 collide with avoidance off; one tuning crossing that the passing form (round 5)
 collides on is cleared by the damper form, the same check failing with the
@@ -27,9 +27,11 @@ ROUND7 = (
     "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
     "damper_nominal: none, damper_safety_m: 0.015}}"
 )
+#: Round 8 as frozen (docs/AVOIDANCE.md; tests/test_sweep_dampers.py).
+ROUND8 = ROUND7[:-2] + ", damper_sweep_horizon_s: 1.0}}"
 
 
-@pytest.fixture(scope="module", params=[DAMPER, ROUND7], ids=["round6", "round7"])
+@pytest.fixture(scope="module", params=[DAMPER, ROUND7, ROUND8], ids=["round6", "round7", "round8"])
 def damper_campaign(request, tmp_path_factory):
     from stap_drake import cli
 
