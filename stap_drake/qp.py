@@ -26,7 +26,11 @@ through its KKT system by Gaussian elimination with partial pivoting:
 
 Every iterate is feasible, so a problem cut off at ``max_iter`` (degenerate
 cycling; never seen on the planner's problems) still returns a feasible
-point, with status 1. :func:`solve_reference` is the numpy reference,
+point, with status 1, and so does one whose KKT matrix turns out singular to
+working precision (a pivot below ``QP_PIVOT_TOL`` times the matrix's largest
+entry: a row that joined the working set dependent on it by round-off; seen once,
+in a round-8 trial, as a ``ZeroDivisionError`` that ended the simulation), with
+status 2. :func:`solve_reference` is the numpy reference,
 :func:`solve` the same algorithm compiled with numba (identical arithmetic
 order is not promised: they agree to round-off, tests/test_qp.py).
 """
@@ -38,7 +42,9 @@ import numpy as np
 from stap_drake.jit import njit
 
 #: Status codes of :func:`solve`.
-QP_OPTIMAL, QP_MAX_ITER = 0, 1
+QP_OPTIMAL, QP_MAX_ITER, QP_SINGULAR = 0, 1, 2
+#: A KKT pivot at most this times the KKT matrix's largest entry counts as zero.
+QP_PIVOT_TOL = 1e-14
 #: A step with ``|p|_inf <= QP_STEP_TOL (1 + |x|_inf)`` counts as zero; a multiplier
 #: above ``-QP_MULT_TOL (1 + |lam|_inf)`` as non-negative.
 QP_STEP_TOL = 1e-11
@@ -58,7 +64,8 @@ def solve_reference(H, g, A, b, x0, max_iter=100):
 
     Returns:
         ``(x, lam, status, iterations)``: the solution, the multipliers of every
-        constraint (0 outside the working set), ``QP_OPTIMAL`` or ``QP_MAX_ITER``.
+        constraint (0 outside the working set), ``QP_OPTIMAL``, ``QP_MAX_ITER`` or
+        ``QP_SINGULAR`` (then the last feasible iterate and zero multipliers).
     """
     H, g, A, b = (np.asarray(a, dtype=float) for a in (H, g, A, b))
     n, m = H.shape[0], A.shape[0]
@@ -76,7 +83,10 @@ def solve_reference(H, g, A, b, x0, max_iter=100):
             K[n:, :n] = Aw
         rhs = np.zeros(n + k)
         rhs[:n] = -(H @ x + g)
-        sol = np.linalg.solve(K, rhs)
+        sol = _kkt_solve(K, rhs)
+        if sol is None:
+            lam_all[:] = 0.0
+            return x, lam_all, QP_SINGULAR, it + 1
         p, lam = sol[:n], sol[n:]
         if at_min or np.max(np.abs(p)) <= QP_STEP_TOL * (1.0 + np.max(np.abs(x))):
             at_min = False
@@ -103,16 +113,34 @@ def solve_reference(H, g, A, b, x0, max_iter=100):
     return x, lam_all, QP_MAX_ITER, max_iter
 
 
+def _kkt_solve(K, rhs):
+    """The reference's KKT solve (LAPACK): the solution, or None where ``K`` is
+    singular (LAPACK's exact test, or a result that is not finite)."""
+    try:
+        sol = np.linalg.solve(K, rhs)
+    except np.linalg.LinAlgError:
+        return None
+    return sol if np.all(np.isfinite(sol)) else None
+
+
 @njit(cache=True)
-def _gauss_solve(K, rhs):
-    """``K^-1 rhs`` by Gaussian elimination with partial pivoting (``K`` is overwritten)."""
+def _gauss_solve_into(K, x):
+    """``x <- K^-1 x`` by Gaussian elimination with partial pivoting (``K`` is
+    overwritten); False (``x`` unusable) if a pivot is at most ``QP_PIVOT_TOL``
+    times ``K``'s largest entry."""
     n = K.shape[0]
-    x = rhs.copy()
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(K[i, j]))
+    tiny = QP_PIVOT_TOL * scale
     for c in range(n):
         piv, big = c, abs(K[c, c])
         for r in range(c + 1, n):
             if abs(K[r, c]) > big:
                 piv, big = r, abs(K[r, c])
+        if not big > tiny:  # also NaN
+            return False
         if piv != c:
             for j in range(n):
                 K[c, j], K[piv, j] = K[piv, j], K[c, j]
@@ -129,7 +157,7 @@ def _gauss_solve(K, rhs):
         for j in range(c + 1, n):
             acc -= K[c, j] * x[j]
         x[c] = acc / K[c, c]
-    return x
+    return True
 
 
 @njit(cache=True)
@@ -158,7 +186,9 @@ def solve(H, g, A, b, x0, max_iter, lam_out):
             for j in range(n):
                 K[j, n + w] = -A[row, j]
                 K[n + w, j] = A[row, j]
-        sol = _gauss_solve(K, rhs)
+        sol = rhs
+        if not _gauss_solve_into(K, sol):
+            return x, 2, it + 1
         pmax, xmax = 0.0, 0.0
         for j in range(n):
             pmax = max(pmax, abs(sol[j]))

@@ -167,3 +167,28 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
     assert ok and np.abs(d - ref).max() <= 1e-4 * (1.0 + np.abs(ref).max())
     dk, sk, _ = kernel._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
     assert np.abs(dk - d).max() <= 1e-9 * (1.0 + np.abs(d).max())
+
+
+def test_a_singular_kkt_matrix_returns_the_feasible_iterate():
+    """A KKT system singular to working precision (here ``H`` = 0, so the first one is)
+    ends the solve with ``QP_SINGULAR`` and the last feasible iterate, compiled and
+    reference, instead of a ZeroDivisionError (compiled) or LinAlgError (numpy)."""
+    n = 3
+    H, g = np.zeros((n, n)), np.ones(n)
+    A, b = np.eye(n), -np.ones(n)
+    x0 = np.array([0.5, -0.25, 0.0])
+    x, lam, status, it = qp.solve_reference(H, g, A, b, x0)
+    assert status == qp.QP_SINGULAR and it == 1 and np.array_equal(x, x0)
+    assert np.all(lam == 0.0)
+    lam_c = np.full(n, np.nan)
+    xc, status_c, it_c = qp.solve(H, g, A, b, x0, 100, lam_c)
+    assert status_c == qp.QP_SINGULAR and it_c == 1 and np.array_equal(xc, x0)
+    assert np.all(lam_c == 0.0)
+    # A pivot of 1e-15 of the largest entry counts as zero; one of 1e-13 does not.
+    for eps, ok in ((1e-15, False), (1e-13, True)):
+        K = np.array([[1.0, 0.0], [0.0, eps]])
+        rhs = np.array([1.0, eps])
+        assert qp._gauss_solve_into(K.copy(), rhs.copy()) is ok
+    rhs = np.array([2.0, 3e-13])
+    assert qp._gauss_solve_into(np.array([[1.0, 0.0], [0.0, 1e-13]]), rhs)
+    assert rhs == pytest.approx([2.0, 3.0], rel=1e-12)
