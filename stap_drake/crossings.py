@@ -609,9 +609,11 @@ def plot_campaign(rows_by_law: dict, path, title: str = "") -> None:
     )
     axes[2].set(xlabel="obstacle speed (m/s)", ylabel="max tracking error (mm)", title="max error")
     axes[2].set_yscale("log")
-    axes[0].legend()
+    # Below the axes: inside, it can hide the points that matter (a collision).
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=max(1, len(labels)), frameon=False)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
