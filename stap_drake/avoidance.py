@@ -887,6 +887,15 @@ class Avoidance:
         return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
 
 
+#: Earlier rounds of the damper form as overrides of its defaults (round 8; docs/
+#: AVOIDANCE.md): round 6 (linear dampers on the reference, the passing escape as the
+#: nominal motion, d_s 10 mm) and round 7 (round 8 without the sweep dampers).
+ROUND6 = (
+    "{planner: {avoidance_form: damper, damper_filter: false, damper_profile: linear, "
+    "damper_nominal: passing, damper_safety_m: 0.01, damper_sweep_horizon_s: 0.0}}"
+)
+ROUND7 = "{planner: {avoidance_form: damper, damper_sweep_horizon_s: 0.0}}"
+
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
 

@@ -200,18 +200,20 @@ class PlannerParams:
     #: normal costs this factor squared times one across it (1: rounds 2-4). Along the
     #: normal the error decides a collision, across it only how fast the obstacle passes.
     passing_normal_weight: float = 3.0
-    #: Damper form (round 6; docs/AVOIDANCE.md): a close point closer than this gets a
+    #: Damper form (round 6; docs/AVOIDANCE.md). Its defaults are round 8 as frozen
+    #: (docs/AVOIDANCE.md, "Round 8"); round 6 and round 7 are overrides of them
+    #: (``avoidance.ROUND6``, ``avoidance.ROUND7``). A close point closer than this gets a
     #: velocity damper in the QP, m.
     damper_influence_m: float = 0.15
     #: Damper form: the distance the damper holds the point at (its separation rate may
-    #: not be negative there; inside it the point must move away), m.
-    damper_safety_m: float = 0.01
+    #: not be negative there; inside it the point must move away), m (round 6: 0.01).
+    damper_safety_m: float = 0.015
     #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
     #: (falling linearly to 0 at ``damper_safety_m``), m/s.
     damper_speed_m_s: float = 0.1
     #: Damper form: the nominal null-space motion the QP corrects: "passing" (the passing
-    #: form's escape in the task's null space, without its priority) or "none".
-    damper_nominal: str = "passing"
+    #: form's escape in the task's null space, without its priority; round 6) or "none".
+    damper_nominal: str = "none"
     #: Damper form: the QP's box is also what the acceleration limits reach from the
     #: measured joint velocity in this time (0: the speed limits only), s.
     damper_accel_horizon_s: float = 0.05
@@ -219,7 +221,8 @@ class PlannerParams:
     #: velocity of the next period, ``D (qdot_d + a dT) >= b``: the planned acceleration
     #: ``a`` is corrected by the same QP inside the limit-shaping band (a safety filter on
     #: what the arm is commanded, not only on the reference the super-twisting law follows).
-    damper_filter: bool = False
+    #: False: round 6.
+    damper_filter: bool = True
     #: Damper form: which arm points get a damper: "closest" (round 6: the closest point
     #: of each obstacle) or "links" (round 7: the closest point of every link within
     #: ``damper_influence_m`` of each obstacle, so a damper does not jump between links).
@@ -228,12 +231,12 @@ class PlannerParams:
     #: (round 6: ``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``)
     #: or "braking" (round 7: what the deceleration ``damper_brake_m_s2`` stops in
     #: the distance left to ``damper_safety_m``; ``avoidance.damper_allowance``).
-    damper_profile: str = "linear"
+    damper_profile: str = "braking"
     #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
     damper_brake_m_s2: float = 1.0
     #: Damper form (round 8): sweep dampers clear each obstacle's path this far ahead
-    #: of it (``avoidance.Avoidance._sweep_dampers``), s; 0: none.
-    damper_sweep_horizon_s: float = 0.0
+    #: of it (``avoidance.Avoidance._sweep_dampers``), s; 0: none (rounds 6 and 7).
+    damper_sweep_horizon_s: float = 1.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"

@@ -14,6 +14,7 @@ import json
 
 import pytest
 
+from stap_drake import avoidance
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.hardware import make_controller_plant
 from stap_drake.scenario import override_scenario
@@ -21,14 +22,10 @@ from stap_drake.scenario import override_scenario
 #: The CI family of tests/test_crossings.py (seed 8, two fast crossings): not a tuning
 #: seed of docs/AVOIDANCE.md, not a held-out one.
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
-DAMPER = "{planner: {avoidance_form: damper}}"
-#: Round 7 as frozen (docs/AVOIDANCE.md; tests/test_damper_filter.py).
-ROUND7 = (
-    "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
-    "damper_nominal: none, damper_safety_m: 0.015}}"
-)
-#: Round 8 as frozen (docs/AVOIDANCE.md; tests/test_sweep_dampers.py).
-ROUND8 = ROUND7[:-2] + ", damper_sweep_horizon_s: 1.0}}"
+#: Rounds 6 and 7 as frozen, overrides of the damper form's defaults (round 8;
+#: docs/AVOIDANCE.md; tests/test_damper_filter.py, tests/test_sweep_dampers.py).
+DAMPER, ROUND7 = avoidance.ROUND6, avoidance.ROUND7
+ROUND8 = "{planner: {avoidance_form: damper}}"
 
 
 @pytest.fixture(scope="module", params=[DAMPER, ROUND7, ROUND8], ids=["round6", "round7", "round8"])
@@ -64,16 +61,16 @@ def test_the_damper_campaign_collides_without_avoidance():
 HARD_SEED, HARD_INDEX = 702, 16
 
 
-def _hard(form):
+def _hard(override):
     s = make_crossings(HARD_INDEX + 1, HARD_SEED, speed_range=(0.03, 0.2))[HARD_INDEX]
-    s = override_scenario(s, f"{{planner: {{avoidance_form: {form}}}}}", where="test")
+    s = override_scenario(s, override, where="test")
     s = dataclasses.replace(s, duration_s=s.duration_s - 3.0)  # no recovery phase needed
     return run_crossings([s], log_period_s=0.005)[0]
 
 
 def test_damper_clears_a_crossing_the_passing_form_collides_on():
     # Measured at the frozen commit: damper 34.0 mm; passing (round 5) -21.6 mm.
-    damper = _hard("damper")
+    damper = _hard(DAMPER)  # round 6
     assert not damper["collided"] and damper["min_clearance_m"] >= 2e-3, damper["min_clearance_m"]
-    passing = _hard("passing")
+    passing = _hard("{planner: {avoidance_form: passing}}")
     assert passing["collided"], passing["min_clearance_m"]

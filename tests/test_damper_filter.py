@@ -18,7 +18,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from stap_drake import core
+from stap_drake import avoidance, core
 from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.planner import PlannerParams
@@ -145,11 +145,9 @@ def test_link_points_compiled_equals_scenegraph(arm):
 #: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; round 4's held-out seed, looked at
 #: since): round 6's damper form collides (-20.6 mm).
 HARD_SEED, HARD_INDEX = 614, 3
-#: Round 7 as frozen (docs/AVOIDANCE.md, "Round 7").
-ROUND7 = (
-    "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
-    "damper_nominal: none, damper_safety_m: 0.015}}"
-)
+#: Round 7 and round 6 as frozen (docs/AVOIDANCE.md), overrides of the damper form's
+#: defaults (round 8).
+ROUND7, ROUND6 = avoidance.ROUND7, avoidance.ROUND6
 
 
 def _hard(override):
@@ -165,7 +163,7 @@ def test_round7_clears_a_crossing_that_round6_collides_on():
     r7 = _hard(ROUND7)
     assert not r7["collided"] and r7["min_clearance_m"] >= 2e-3, r7["min_clearance_m"]
     assert r7["finite"]
-    round6 = _hard("{planner: {avoidance_form: damper}}")
+    round6 = _hard(ROUND6)
     assert round6["collided"], round6["min_clearance_m"]
 
 
@@ -174,6 +172,7 @@ def test_the_filter_holds_the_safety_distance_the_reference_alone_does_not():
     # ~1 mm at a link) and the 5 ms log samples lose at most 1.5 mm of it (measured
     # 14.9 mm). The same dampers on the reference only: 12.7 mm.
     on = _hard(ROUND7)["min_clearance_m"]
-    off = _hard(ROUND7.replace("damper_filter: true", "damper_filter: false"))["min_clearance_m"]
+    off = _hard(ROUND7.replace("damper_sweep", "damper_filter: false, damper_sweep"))
+    off = off["min_clearance_m"]
     assert on >= 0.015 - 1.5e-3, on
     assert off < 0.015 - 1.5e-3, off

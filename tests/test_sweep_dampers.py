@@ -18,6 +18,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from stap_drake import avoidance
 from stap_drake.avoidance import (
     SWEEP_LEAD_S,
     SWEEP_MIN_S,
@@ -28,12 +29,9 @@ from stap_drake.avoidance import (
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, override_scenario
 
-ROUND7 = (
-    "{planner: {avoidance_form: damper, damper_filter: true, damper_profile: braking, "
-    "damper_nominal: none, damper_safety_m: 0.015}}"
-)
-#: Round 8 as frozen (docs/AVOIDANCE.md, "Round 8").
-ROUND8 = ROUND7[:-2] + ", damper_sweep_horizon_s: 1.0}}"
+#: Round 7 (round 8 without the sweep dampers) and round 8 (the damper form's defaults).
+ROUND7 = avoidance.ROUND7
+ROUND8 = "{planner: {avoidance_form: damper}}"
 
 PLANE = np.diag([1.0, 1.0, 0.0])
 X = np.array([1.0, 0.0, 0.0])
