@@ -26,16 +26,20 @@ through its KKT system by Gaussian elimination with partial pivoting:
 
 Every iterate is feasible, so a problem cut off at ``max_iter`` (degenerate
 cycling; never seen on the planner's problems) still returns a feasible
-point, with status 1, and so does one whose KKT matrix turns out singular to
-working precision (a pivot below ``QP_PIVOT_TOL`` times the matrix's largest
-entry: a row that joined the working set dependent on it by round-off; seen once,
+point, with status 1, and so does one whose KKT matrix is singular (a zero or
+non-finite pivot: a row that joined the working set dependent on it; seen once,
 in a round-8 trial, as a ``ZeroDivisionError`` that ended the simulation), with
-status 2. :func:`solve_reference` is the numpy reference,
-:func:`solve` the same algorithm compiled with numba (identical arithmetic
-order is not promised: they agree to round-off, tests/test_qp.py).
+status 2. Only an exact zero counts: these KKT systems mix the slacks' 1e6
+curvature with unit rows, so a small pivot relative to the matrix is normal
+(a relative test of 1e-14 stopped valid solves; tests/test_kernel.py found it).
+:func:`solve_reference` is the numpy reference, :func:`solve` the same
+algorithm compiled with numba (identical arithmetic order is not promised:
+they agree to round-off, tests/test_qp.py).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -43,8 +47,6 @@ from stap_drake.jit import njit
 
 #: Status codes of :func:`solve`.
 QP_OPTIMAL, QP_MAX_ITER, QP_SINGULAR = 0, 1, 2
-#: A KKT pivot at most this times the KKT matrix's largest entry counts as zero.
-QP_PIVOT_TOL = 1e-14
 #: A step with ``|p|_inf <= QP_STEP_TOL (1 + |x|_inf)`` counts as zero; a multiplier
 #: above ``-QP_MULT_TOL (1 + |lam|_inf)`` as non-negative.
 QP_STEP_TOL = 1e-11
@@ -126,20 +128,14 @@ def _kkt_solve(K, rhs):
 @njit(cache=True)
 def _gauss_solve_into(K, x):
     """``x <- K^-1 x`` by Gaussian elimination with partial pivoting (``K`` is
-    overwritten); False (``x`` unusable) if a pivot is at most ``QP_PIVOT_TOL``
-    times ``K``'s largest entry."""
+    overwritten); False (``x`` unusable) if a pivot is zero or not finite."""
     n = K.shape[0]
-    scale = 0.0
-    for i in range(n):
-        for j in range(n):
-            scale = max(scale, abs(K[i, j]))
-    tiny = QP_PIVOT_TOL * scale
     for c in range(n):
         piv, big = c, abs(K[c, c])
         for r in range(c + 1, n):
             if abs(K[r, c]) > big:
                 piv, big = r, abs(K[r, c])
-        if not big > tiny:  # also NaN
+        if not (big > 0.0 and big < math.inf):  # zero, inf or NaN
             return False
         if piv != c:
             for j in range(n):

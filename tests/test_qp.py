@@ -170,7 +170,7 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
 
 
 def test_a_singular_kkt_matrix_returns_the_feasible_iterate():
-    """A KKT system singular to working precision (here ``H`` = 0, so the first one is)
+    """A singular KKT system (here ``H`` = 0, so the first one is)
     ends the solve with ``QP_SINGULAR`` and the last feasible iterate, compiled and
     reference, instead of a ZeroDivisionError (compiled) or LinAlgError (numpy)."""
     n = 3
@@ -184,11 +184,10 @@ def test_a_singular_kkt_matrix_returns_the_feasible_iterate():
     xc, status_c, it_c = qp.solve(H, g, A, b, x0, 100, lam_c)
     assert status_c == qp.QP_SINGULAR and it_c == 1 and np.array_equal(xc, x0)
     assert np.all(lam_c == 0.0)
-    # A pivot of 1e-15 of the largest entry counts as zero; one of 1e-13 does not.
-    for eps, ok in ((1e-15, False), (1e-13, True)):
-        K = np.array([[1.0, 0.0], [0.0, eps]])
-        rhs = np.array([1.0, eps])
-        assert qp._gauss_solve_into(K.copy(), rhs.copy()) is ok
-    rhs = np.array([2.0, 3e-13])
-    assert qp._gauss_solve_into(np.array([[1.0, 0.0], [0.0, 1e-13]]), rhs)
+    # Only an exact zero pivot counts (a tiny one is a valid, badly scaled system).
+    for eps, ok in ((0.0, False), (np.nan, False), (1e-300, True)):
+        K = np.array([[1e6, 0.0], [0.0, eps]])
+        assert qp._gauss_solve_into(K, np.array([1.0, 1.0])) is ok
+    rhs = np.array([2e6, 3e-13])
+    assert qp._gauss_solve_into(np.array([[1e6, 0.0], [0.0, 1e-13]]), rhs)
     assert rhs == pytest.approx([2.0, 3.0], rel=1e-12)
