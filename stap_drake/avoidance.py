@@ -469,7 +469,9 @@ class ClearanceModel:
         """
         if self._segments is None:
             self._segments = []
-            for gid in self._arm_ids:
+            # In model order (bodies, then geometry ids): the QP sees its rows in a fixed
+            # order whatever the set's iteration order.
+            for gid in sorted(self._arm_ids, key=lambda g: g.get_value()):
                 body, X_BG = self._geometry_body[gid]
                 shape = self._inspector.GetShape(gid)
                 if isinstance(shape, Capsule | Cylinder):
