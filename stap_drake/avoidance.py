@@ -572,8 +572,6 @@ class Avoidance:
             np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
         )
         self._p_base = self._model.frame_origin_in_world(root.body_frame())
-        # The joint speed limits the planner keeps to (the sweep dampers' reach test).
-        self._v_max = p.limit_fraction * plant.GetVelocityUpperLimits()[self._model._arm_v]
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.clearance`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
@@ -933,10 +931,7 @@ def sweep_rows(segments, row, anchors, P, d_s, horizon) -> list:
         return []
     vh = v / speed
     L = P - np.outer(vh, vh)
-    a = np.zeros(3)
-    for anchor in anchors:
-        w = L @ (anchor - c)
-        a += w / max(np.linalg.norm(w), 1e-9)
+    a = anchors_side(L, [anchor - c for anchor in anchors])
     if np.linalg.norm(a) < 0.2:
         return []  # the anchors on both sides: no side is free for the task
     side = a / np.linalg.norm(a)
@@ -1037,6 +1032,19 @@ def escape_metric(n, weight) -> np.ndarray:
     return np.eye(len(n)) + (float(weight) - 1.0) * np.outer(n, n)
 
 
+def anchors_side(L, anchors) -> np.ndarray:
+    """``sum_i L x_i / |L x_i|`` over the anchors' offsets ``x_i`` from the obstacle
+    (``L``: the projector across its path): points to the side of the path where the
+    chain's root and end effector are; short (below 0.2 for two anchors) where they
+    lie on both sides. An anchor on the path adds nothing."""
+    a = np.zeros(L.shape[0])
+    for x in anchors:
+        lx = L @ x
+        if np.linalg.norm(lx) > 1e-9:
+            a += lx / np.linalg.norm(lx)
+    return a
+
+
 def passing_direction(n, u, anchors, d, d_m, min_speed=1e-3):
     """Escape direction that lets the obstacle pass (``passing`` form), or None.
 
@@ -1067,12 +1075,7 @@ def passing_direction(n, u, anchors, d, d_m, min_speed=1e-3):
         return n
     uh = u / su
     L = np.eye(len(u)) - np.outer(uh, uh)
-    a = np.zeros(len(u))
-    for x in anchors:
-        lx = L @ x
-        if np.linalg.norm(lx) > 1e-9:
-            a += lx / np.linalg.norm(lx)
-    side = L @ a
+    side = L @ anchors_side(L, anchors)
     if np.linalg.norm(side) < 0.2:
         # Anchors on both sides of the path: the normal's side across it.
         side = L @ n if np.linalg.norm(L @ n) > 0.1 else n
