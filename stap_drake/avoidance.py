@@ -713,8 +713,9 @@ class Avoidance:
             if dampers and (has_damper or escape):
                 # One damper row per point that has rows; 0 >= -1 (never binds) without one.
                 a_rows.append(n_hat @ J_m / unit if has_damper else np.zeros(self._s))
+                d_s = contact_safety(float(np.linalg.norm(row[3:6])), p)
                 b_rows.append(
-                    (float(n_hat @ (B.T @ row[3:6])) - damper_allowance(cp.distance, p)) / unit
+                    (float(n_hat @ (B.T @ row[3:6])) - damper_allowance(cp.distance, p, d_s)) / unit
                     if has_damper
                     else -1.0
                 )
@@ -783,7 +784,8 @@ class Avoidance:
                 n = B.T @ n_W
                 n_hat = n / max(np.linalg.norm(n), 1e-12)
                 a_rows.append(n_hat @ (B.T @ J_W) / unit)
-                b = float(n_hat @ (B.T @ row[3:6])) - damper_allowance(d, p)
+                d_s = contact_safety(float(np.linalg.norm(row[3:6])), p)
+                b = float(n_hat @ (B.T @ row[3:6])) - damper_allowance(d, p, d_s)
                 b_rows.append(b / unit)
         return a_rows, b_rows
 
@@ -887,14 +889,19 @@ class Avoidance:
         return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
 
 
-#: Earlier rounds of the damper form as overrides of its defaults (round 8; docs/
+#: Earlier rounds of the damper form as overrides of its defaults (round 9; docs/
 #: AVOIDANCE.md): round 6 (linear dampers on the reference, the passing escape as the
-#: nominal motion, d_s 10 mm) and round 7 (round 8 without the sweep dampers).
+#: nominal motion, d_s 10 mm), round 7 (round 8 without the sweep dampers) and round 8
+#: (a fixed 15 mm safety distance).
 ROUND6 = (
     "{planner: {avoidance_form: damper, damper_filter: false, damper_profile: linear, "
-    "damper_nominal: passing, damper_safety_m: 0.01, damper_sweep_horizon_s: 0.0}}"
+    "damper_nominal: passing, damper_safety_m: 0.01, damper_safety_min_m: 0.01, "
+    "damper_sweep_horizon_s: 0.0}}"
 )
-ROUND7 = "{planner: {avoidance_form: damper, damper_sweep_horizon_s: 0.0}}"
+ROUND7 = (
+    "{planner: {avoidance_form: damper, damper_safety_min_m: 0.015, damper_sweep_horizon_s: 0.0}}"
+)
+ROUND8 = "{planner: {avoidance_form: damper, damper_safety_min_m: 0.015}}"
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
@@ -976,19 +983,35 @@ def _segment_in_tube(ends, c, vh, L, R):
 DAMPER_BRAKE_TAU_S = 0.05
 
 
-def damper_allowance(d, p) -> float:
+def contact_safety(speed, p) -> float:
+    """A contact damper's safety distance (m) against an obstacle moving at ``speed``
+    (m/s): ``min(damper_safety_m, damper_safety_min_m + damper_safety_time_s * speed)``.
+
+    The margin is the distance the obstacle covers in ``tau = damper_safety_time_s``
+    (the arm's reaction: its joints get to the damper's speed under their acceleration
+    limits, and the dampers act on the planned velocity a period late), on top of
+    ``d_0``, and never above round 8's fixed ``damper_safety_m``. A slow obstacle is held
+    closer, so the postures it traps (fig11: an obstacle in the crook of two links, held
+    at ``d_s`` from both) are narrower.
+    """
+    return min(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * speed)
+
+
+def damper_allowance(d, p, d_s=None) -> float:
     """The approach speed (m/s) a damper allows at the distance ``d`` (m): the bound is
-    ``d' >= -damper_allowance(d)``; negative inside ``damper_safety_m`` (move away).
+    ``d' >= -damper_allowance(d)``; negative inside the safety distance ``d_s``
+    (``damper_safety_m`` if not given; move away).
 
     ``damper_profile: linear`` (round 6, Faverjon-Tournassoud): ``xi (d - d_s) / (d_i -
-    d_s)``. ``braking`` (round 7): ``min(sqrt(2 a_b x), x / tau)`` with ``x = d - d_s``,
-    ``a_b = damper_brake_m_s2``, ``tau = DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``):
-    the speed from which a constant deceleration ``a_b`` stops the approach at ``d_s``.
-    An obstacle passing at a safe distance is not pushed against while it is still far
-    (the linear profile makes every link within ``d_i`` run ahead of an obstacle faster
-    than ``xi``); near contact the demand is what the arm's acceleration can meet.
+    d_s)`` with ``d_s = damper_safety_m``. ``braking`` (round 7): ``min(sqrt(2 a_b x),
+    x / tau)`` with ``x = d - d_s``, ``a_b = damper_brake_m_s2``, ``tau =
+    DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``): the speed from which a constant
+    deceleration ``a_b`` stops the approach at ``d_s``. An obstacle passing at a safe
+    distance is not pushed against while it is still far (the linear profile makes every
+    link within ``d_i`` run ahead of an obstacle faster than ``xi``); near contact the
+    demand is what the arm's acceleration can meet.
     """
-    x = d - p.damper_safety_m
+    x = d - (p.damper_safety_m if d_s is None else d_s)
     if p.damper_profile == "braking":
         if x <= 0.0:
             return x / DAMPER_BRAKE_TAU_S

@@ -200,13 +200,15 @@ class PlannerParams:
     #: normal costs this factor squared times one across it (1: rounds 2-4). Along the
     #: normal the error decides a collision, across it only how fast the obstacle passes.
     passing_normal_weight: float = 3.0
-    #: Damper form (round 6; docs/AVOIDANCE.md). Its defaults are round 8 as frozen
-    #: (docs/AVOIDANCE.md, "Round 8"); round 6 and round 7 are overrides of them
-    #: (``avoidance.ROUND6``, ``avoidance.ROUND7``). A close point closer than this gets a
+    #: Damper form (round 6; docs/AVOIDANCE.md). Its defaults are round 9 as frozen
+    #: (docs/AVOIDANCE.md, "Round 9"); rounds 6-8 are overrides of them
+    #: (``avoidance.ROUND6``, ``ROUND7``, ``ROUND8``). A close point closer than this gets a
     #: velocity damper in the QP, m.
     damper_influence_m: float = 0.15
     #: Damper form: the distance the damper holds the point at (its separation rate may
     #: not be negative there; inside it the point must move away), m (round 6: 0.01).
+    #: Since round 9 the largest such distance (``damper_safety_min_m``) and the sweep
+    #: dampers' margin.
     damper_safety_m: float = 0.015
     #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
     #: (falling linearly to 0 at ``damper_safety_m``), m/s.
@@ -234,6 +236,13 @@ class PlannerParams:
     damper_profile: str = "braking"
     #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
     damper_brake_m_s2: float = 1.0
+    #: Damper form (round 9; docs/AVOIDANCE.md): a contact damper's safety distance is
+    #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``
+    #: (``avoidance.contact_safety``): the margin is what the obstacle covers in ``tau``;
+    #: this is ``d_0``, m. Equal to ``damper_safety_m``: a fixed margin (round 8).
+    damper_safety_min_m: float = 0.001
+    #: Damper form (round 9): ``tau`` of ``damper_safety_min_m``, s.
+    damper_safety_time_s: float = 0.1
     #: Damper form (round 8): sweep dampers clear each obstacle's path this far ahead
     #: of it (``avoidance.Avoidance._sweep_dampers``), s; 0: none (rounds 6 and 7).
     damper_sweep_horizon_s: float = 1.0

@@ -719,6 +719,17 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
             "planner.damper_safety_m: must be >= 0 and below planner.damper_influence_m, got "
             f"{p.damper_safety_m} and {p.damper_influence_m}"
         )
+    if not (
+        math.isfinite(p.damper_safety_min_m) and 0.0 <= p.damper_safety_min_m <= p.damper_safety_m
+    ):
+        raise ScenarioError(
+            "planner.damper_safety_min_m: must be >= 0 and at most planner.damper_safety_m, "
+            f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
+        )
+    if not (math.isfinite(p.damper_safety_time_s) and p.damper_safety_time_s >= 0.0):
+        raise ScenarioError(
+            f"planner.damper_safety_time_s: must be finite and >= 0, got {p.damper_safety_time_s}"
+        )
     if not (math.isfinite(p.damper_accel_horizon_s) and p.damper_accel_horizon_s >= 0.0):
         raise ScenarioError(
             "planner.damper_accel_horizon_s: must be finite and >= 0, got "
