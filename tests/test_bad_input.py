@@ -202,6 +202,16 @@ ROWS = [
         ["planner.damper_safety_m", "damper_influence_m", "0.2"],
     ),
     (
+        "damper_safety_min_above_max",
+        sim("{planner: {damper_safety_min_m: 0.02}}"),
+        ["planner.damper_safety_min_m", "damper_safety_m", "0.02", "0.015"],
+    ),
+    (
+        "negative_damper_safety_time",
+        sim("{planner: {damper_safety_time_s: -0.1}}"),
+        ["planner.damper_safety_time_s", ">= 0", "-0.1"],
+    ),
+    (
         "negative_damper_sweep_horizon",
         sim("{planner: {damper_sweep_horizon_s: -1.0}}"),
         ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],

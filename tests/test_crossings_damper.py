@@ -2,7 +2,8 @@
 
 Safety property with its counter-checks: a CI-sized campaign through
 ``stap-drake crossings`` with ``avoidance_form: damper`` (round 6, and round 7 as
-frozen, and round 8: round 7 with the sweep dampers) has no collision
+frozen, round 8: round 7 with the sweep dampers, and round 9: round 8 with a safety
+distance that grows with the obstacle's speed) has no collision
 (SceneGraph signed distance >= 0 at every 5 ms sample), and the same crossings
 collide with avoidance off; one tuning crossing that the passing form (round 5)
 collides on is cleared by the damper form, the same check failing with the
@@ -22,13 +23,18 @@ from stap_drake.scenario import override_scenario
 #: The CI family of tests/test_crossings.py (seed 8, two fast crossings): not a tuning
 #: seed of docs/AVOIDANCE.md, not a held-out one.
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
-#: Rounds 6 and 7 as frozen, overrides of the damper form's defaults (round 8;
-#: docs/AVOIDANCE.md; tests/test_damper_filter.py, tests/test_sweep_dampers.py).
-DAMPER, ROUND7 = avoidance.ROUND6, avoidance.ROUND7
-ROUND8 = "{planner: {avoidance_form: damper}}"
+#: Rounds 6-8 as frozen, overrides of the damper form's defaults (round 9;
+#: docs/AVOIDANCE.md; tests/test_damper_filter.py, tests/test_sweep_dampers.py,
+#: tests/test_contact_safety.py).
+DAMPER, ROUND7, ROUND8 = avoidance.ROUND6, avoidance.ROUND7, avoidance.ROUND8
+ROUND9 = "{planner: {avoidance_form: damper}}"
 
 
-@pytest.fixture(scope="module", params=[DAMPER, ROUND7, ROUND8], ids=["round6", "round7", "round8"])
+@pytest.fixture(
+    scope="module",
+    params=[DAMPER, ROUND7, ROUND8, ROUND9],
+    ids=["round6", "round7", "round8", "round9"],
+)
 def damper_campaign(request, tmp_path_factory):
     from stap_drake import cli
 

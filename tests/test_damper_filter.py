@@ -146,7 +146,7 @@ def test_link_points_compiled_equals_scenegraph(arm):
 #: since): round 6's damper form collides (-20.6 mm).
 HARD_SEED, HARD_INDEX = 614, 3
 #: Round 7 and round 6 as frozen (docs/AVOIDANCE.md), overrides of the damper form's
-#: defaults (round 8).
+#: defaults (round 9).
 ROUND7, ROUND6 = avoidance.ROUND7, avoidance.ROUND6
 
 

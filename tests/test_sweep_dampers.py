@@ -29,9 +29,9 @@ from stap_drake.avoidance import (
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, override_scenario
 
-#: Round 7 (round 8 without the sweep dampers) and round 8 (the damper form's defaults).
-ROUND7 = avoidance.ROUND7
-ROUND8 = "{planner: {avoidance_form: damper}}"
+#: Round 7 (round 8 without the sweep dampers) and round 8 as frozen (overrides of the
+#: damper form's defaults, round 9: round 8 with a speed-dependent contact margin).
+ROUND7, ROUND8 = avoidance.ROUND7, avoidance.ROUND8
 
 PLANE = np.diag([1.0, 1.0, 0.0])
 X = np.array([1.0, 0.0, 0.0])
