@@ -15,6 +15,11 @@
 #   link 3 at 13 s without avoidance, and back out to (60, 260) mm at 21 s.
 # So without avoidance both obstacles hit the arm (try the override
 # '{planner: {avoidance: false}}'); with it they pass.
+#
+# Avoidance: the damper form (docs/AVOIDANCE.md, round 9), which keeps tracking while
+# the obstacles pass (issue 11: collision-free, tracking RMS at most 5 mm). The robust
+# form of the paper's eq. 3, which this scenario shipped with before, is one override
+# away: '{planner: {avoidance_form: robust}}' (collision-free, but dragged 0.1 m off).
 model: planar7
 q0_deg: [-45, 12, 8, 25, 13, 25, 35]
 duration_s: 25.0
@@ -53,6 +58,6 @@ planner:
   task_length_unit_m: 0.001
   period_s: 0.001
   avoidance: true
-  avoidance_form: robust
+  avoidance_form: damper
   d_m_m: 0.08
 hardware: !SimHardware {}

@@ -1,5 +1,5 @@
 # Paper Fig. 11-12 seen through a camera (issue 12): the same object, obstacles
-# and planner as diagrams/fig11.yaml (read its header for the motions), but the
+# and planner gains as diagrams/fig11.yaml (read its header for the motions), but the
 # planner no longer gets the scripted truth. A fixed camera 1 m above the arm's
 # plane renders the scene (Drake RgbdSensor, RenderEngineVtk, 320 x 240 px,
 # about 3.3 mm per pixel on the plane, 30 frames/s, 6 levels of pixel noise);
@@ -9,6 +9,11 @@
 # Tracking error and clearance in summary.json are still measured against the
 # truth; the estimate errors, detection rate and latency are added.
 # Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
+#
+# One difference from fig11.yaml: the avoidance stays on the robust form. The damper
+# form (fig11.yaml's since round 9, docs/AVOIDANCE.md) reads the obstacles' velocities,
+# and from the filter's estimates it leaves the moving object by up to 16.6 mm at
+# 5.5-7 s (10 s run) where the robust form stays within 5 mm; not yet looked into.
 model: planar7
 q0_deg: [-45, 12, 8, 25, 13, 25, 35]
 duration_s: 25.0

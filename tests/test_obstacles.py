@@ -175,26 +175,37 @@ def fig11_runs():
     import subprocess
     import sys
 
+    from stap_drake.avoidance import ROUND8
+
     out = {}
-    for name, text in (("on", ""), ("off", "{planner: {avoidance: false}}")):
-        proc = subprocess.run(
-            [sys.executable, "-c", _FIG11_RUN, text],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).resolve().parent.parent,
-        )
-        out[name] = json.loads(proc.stdout.strip().splitlines()[-1])
+    runs = (
+        ("on", ""),
+        ("off", "{planner: {avoidance: false}}"),
+        ("round8", ROUND8),  # a fixed 15 mm safety distance (docs/AVOIDANCE.md)
+        ("robust", "{planner: {avoidance_form: robust}}"),  # what fig11 shipped with
+    )
+    cwd = Path(__file__).resolve().parent.parent
+    for pair in (runs[:2], runs[2:]):  # two at a time (CI has two cores)
+        procs = [
+            (name, subprocess.Popen([sys.executable, "-c", _FIG11_RUN, text], cwd=cwd,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+            for name, text in pair
+        ]  # fmt: skip
+        for name, proc in procs:
+            stdout, stderr = proc.communicate()
+            assert proc.returncode == 0, (name, stderr[-2000:])
+            out[name] = json.loads(stdout.strip().splitlines()[-1])
     return out
 
 
-def test_fig11_is_collision_free_and_tracks(fig11_runs):
-    r = fig11_runs["on"]
+@pytest.mark.parametrize("form", ["on", "robust"])
+def test_fig11_is_collision_free_and_tracks(fig11_runs, form):
+    r = fig11_runs[form]
     assert r["collided"] is False and r["min_clearance_m"] > 0.0
-    # The obstacles drag the end effector off the moving object while they pass
-    # (measured 0.11-0.25 m depending on the rounding branch, README "Obstacles"),
-    # and it is back on it once they have gone: 5 mm at the end, 0.3 m at worst.
-    assert r["tracking_max_error_m"] < 0.3
+    # The obstacles push the end effector off the moving object while they pass (the
+    # damper form: 15 mm at most; robust: 0.11-0.25 m depending on the rounding branch,
+    # README "Obstacles"), and it is back on it once they have gone: 5 mm at the end.
+    assert r["tracking_max_error_m"] < (0.03 if form == "on" else 0.3)
     assert r["final_position_error_m"] < 5e-3
     plant = make_controller_plant()
     assert r["max_joint_accel_rad_s2"] <= plant.GetAccelerationUpperLimits()[0]
@@ -202,10 +213,22 @@ def test_fig11_is_collision_free_and_tracks(fig11_runs):
     assert r["max_planned_joint_speed_rad_s"] < 0.95 * plant.GetVelocityUpperLimits()[0]
 
 
+def test_fig11_tracking_rms_is_within_5_mm(fig11_runs):
+    """Issue 11's fig11 goal (the RMS in the window from the first arrival within 10 mm,
+    README "Obstacles"): measured 4.48 mm with the damper form as shipped (round 9).
+    The same check fails with round 8's fixed 15 mm safety distance (10.25 mm: obstacle
+    2 is held 15 mm from links 3 and 4 in their crook, a posture from which the end
+    effector cannot follow) and with the robust form (37.9 mm)."""
+    assert fig11_runs["on"]["tracking_rms_error_m"] <= 5e-3
+    assert fig11_runs["round8"]["tracking_rms_error_m"] > 5e-3
+    assert fig11_runs["robust"]["tracking_rms_error_m"] > 5e-3
+    assert fig11_runs["round8"]["collided"] is False
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 11 goal not met: the robust avoidance drags the end effector "
-    "0.11-0.25 m off the moving object while the obstacles pass (paper Fig. 12: mm)",
+    reason="paper Fig. 12 (mm-level error throughout) not met: the damper form is "
+    "pushed up to 15 mm off the moving object while obstacle 2 passes links 3 and 4",
 )
 def test_fig11_tracks_within_5_mm_while_the_obstacles_pass(fig11_runs):
     # Strict: once avoidance keeps the task while dodging, this passes and the
