@@ -499,6 +499,11 @@ def _positive(value, where):
         raise ScenarioError(f"{where}: must be > 0, got {value}")
 
 
+def _nonnegative(value, where):
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ScenarioError(f"{where}: must be finite and >= 0, got {value}")
+
+
 def _check_motion(m, dim: int, where: str):
     def vec(v, name):
         if len(v) != dim:
@@ -701,11 +706,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         raise ScenarioError(
             f"planner.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
         )
-    if not (math.isfinite(p.damper_sweep_horizon_s) and p.damper_sweep_horizon_s >= 0.0):
-        raise ScenarioError(
-            "planner.damper_sweep_horizon_s: must be finite and >= 0, got "
-            f"{p.damper_sweep_horizon_s}"
-        )
+    _nonnegative(p.damper_sweep_horizon_s, "planner.damper_sweep_horizon_s")
     if p.damper_nominal not in ("passing", "none"):
         raise ScenarioError(
             f"planner.damper_nominal: {p.damper_nominal!r} is not one of passing, none"
@@ -726,19 +727,9 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
             "planner.damper_safety_min_m: must be >= 0 and at most planner.damper_safety_m, "
             f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
         )
-    if not (math.isfinite(p.damper_safety_time_s) and p.damper_safety_time_s >= 0.0):
-        raise ScenarioError(
-            f"planner.damper_safety_time_s: must be finite and >= 0, got {p.damper_safety_time_s}"
-        )
-    if not (math.isfinite(p.damper_accel_horizon_s) and p.damper_accel_horizon_s >= 0.0):
-        raise ScenarioError(
-            "planner.damper_accel_horizon_s: must be finite and >= 0, got "
-            f"{p.damper_accel_horizon_s}"
-        )
-    if not (math.isfinite(p.damper_speed_m_s) and p.damper_speed_m_s >= 0.0):
-        raise ScenarioError(
-            f"planner.damper_speed_m_s: must be finite and >= 0, got {p.damper_speed_m_s}"
-        )
+    _nonnegative(p.damper_safety_time_s, "planner.damper_safety_time_s")
+    _nonnegative(p.damper_accel_horizon_s, "planner.damper_accel_horizon_s")
+    _nonnegative(p.damper_speed_m_s, "planner.damper_speed_m_s")
     from stap_drake.planner import BACKENDS
 
     if p.backend not in BACKENDS:
