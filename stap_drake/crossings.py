@@ -68,6 +68,12 @@ TARGET_CIRCLE_M = 0.02
 TARGET_PERIOD_S = 6.0
 
 
+#: The avoidance every campaign crossing runs before ``CrossingFamily.override``: the
+#: damper form (docs/AVOIDANCE.md, round 9), the one that meets issue 11's goals on
+#: held-out seeds. The global default form (``robust``) is one override away.
+CAMPAIGN_AVOIDANCE = "{planner: {avoidance_form: damper}}"
+
+
 @dataclasses.dataclass(frozen=True)
 class CrossingFamily:
     """What defines a family; :func:`make_crossings` turns it into scenarios."""
@@ -78,7 +84,8 @@ class CrossingFamily:
     obstacles: int = 1
     moving_target: bool = False
     model: str = "planar7"
-    #: YAML overrides applied to every crossing (e.g. '{planner: {avoidance_form: robust}}').
+    #: YAML overrides applied to every crossing after :data:`CAMPAIGN_AVOIDANCE` (e.g.
+    #: '{planner: {avoidance_form: robust}}').
     override: str | None = None
 
 
@@ -440,7 +447,10 @@ def _planner_limits(scenario: Scenario):
 
 
 def family_scenarios(family: CrossingFamily) -> list[Scenario]:
-    """The family's scenarios, with ``family.override`` applied to each."""
+    """The family's scenarios with :data:`CAMPAIGN_AVOIDANCE`, then ``family.override``,
+    applied to each (:func:`make_crossings` alone keeps the global defaults)."""
+    from stap_drake.scenario import override_scenario
+
     scenarios = make_crossings(
         family.n,
         family.seed,
@@ -449,9 +459,8 @@ def family_scenarios(family: CrossingFamily) -> list[Scenario]:
         moving_target=family.moving_target,
         model=family.model,
     )
+    scenarios = [override_scenario(s, CAMPAIGN_AVOIDANCE, where="crossings") for s in scenarios]
     if family.override:
-        from stap_drake.scenario import override_scenario
-
         scenarios = [override_scenario(s, family.override, where="--override") for s in scenarios]
     return scenarios
 
@@ -647,7 +656,7 @@ def campaign(
         f"{family.n} crossings, seed {family.seed}, {family.obstacles} obstacle(s), "
         f"{family.speed_range[0]:g}-{family.speed_range[1]:g} m/s"
         f"{', moving target' if family.moving_target else ''}, {family.model}"
-        f"{f', {family.override}' if family.override else ''}"
+        f", {CAMPAIGN_AVOIDANCE}{f' then {family.override}' if family.override else ''}"
     )
     doc = {
         "title": title,
@@ -731,7 +740,8 @@ def add_subcommand(subparsers) -> None:
     c.add_argument(
         "--override",
         default=None,
-        help="YAML overrides for every crossing, e.g. '{planner: {avoidance_form: robust}}'",
+        help="YAML overrides for every crossing, after the campaign's damper form, e.g. "
+        "'{planner: {avoidance_form: robust}}'",
     )
     c.add_argument("--out", required=True, help="output folder (runs are cached in OUT/runs/)")
     c.add_argument("--jobs", type=int, default=None, help="local worker processes (default: cores)")

@@ -201,3 +201,21 @@ def test_the_table_says_which_runs_had_no_recovery_window():
     assert (s["recovered"], s["no_window"]) == (1, 1)
     assert "| 1/3 (33 %; 1 without a window) |" in markdown({"sta_tanh": s}, "t")
     assert "without a window" not in markdown({"sta_tanh": summarize_rows(rows[:2])}, "t")
+
+
+def test_the_campaign_runs_the_damper_form_unless_overridden():
+    """``stap-drake crossings`` measures the avoidance that meets issue 11's goals (the
+    damper form, docs/AVOIDANCE.md "Round 9") by default; an override picks another
+    form; ``make_crossings`` alone keeps the global default (``robust``)."""
+    from stap_drake.crossings import CrossingFamily, family_scenarios
+
+    assert make_crossings(1, 0)[0].planner.avoidance_form == "robust"
+    (s,) = family_scenarios(CrossingFamily(n=1, seed=0))
+    assert s.planner.avoidance_form == "damper"
+    assert s.planner.damper_safety_min_m == 0.001  # round 9's defaults
+    (s,) = family_scenarios(
+        CrossingFamily(n=1, seed=0, override="{planner: {avoidance_form: robust}}")
+    )
+    assert s.planner.avoidance_form == "robust"
+    (s,) = family_scenarios(CrossingFamily(n=1, seed=0, override="{planner: {k_a: 10.0}}"))
+    assert (s.planner.avoidance_form, s.planner.k_a) == ("damper", 10.0)
