@@ -713,11 +713,8 @@ class Avoidance:
             if dampers and (has_damper or escape):
                 # One damper row per point that has rows; 0 >= -1 (never binds) without one.
                 a_rows.append(n_hat @ J_m / unit if has_damper else np.zeros(self._s))
-                d_s = contact_safety(float(np.linalg.norm(row[3:6])), p)
                 b_rows.append(
-                    (float(n_hat @ (B.T @ row[3:6])) - damper_allowance(cp.distance, p, d_s)) / unit
-                    if has_damper
-                    else -1.0
+                    damper_bound(cp.distance, n_hat, row[3:6], B, p) / unit if has_damper else -1.0
                 )
             if not escape:
                 if has_damper:  # a damper without an escape: zero escape rows
@@ -784,9 +781,7 @@ class Avoidance:
                 n = B.T @ n_W
                 n_hat = n / max(np.linalg.norm(n), 1e-12)
                 a_rows.append(n_hat @ (B.T @ J_W) / unit)
-                d_s = contact_safety(float(np.linalg.norm(row[3:6])), p)
-                b = float(n_hat @ (B.T @ row[3:6])) - damper_allowance(d, p, d_s)
-                b_rows.append(b / unit)
+                b_rows.append(damper_bound(d, n_hat, row[3:6], B, p) / unit)
         return a_rows, b_rows
 
     def _sweep_dampers(self, q, obstacles_rows):
@@ -995,6 +990,15 @@ def contact_safety(speed, p) -> float:
     at ``d_s`` from both) are narrower.
     """
     return min(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * speed)
+
+
+def damper_bound(d, n_hat, v_W, B, p) -> float:
+    """A contact damper's bound ``n^ . v_o - damper_allowance(d, d_s(|v_o|))`` (m/s): its
+    row ``n^ . (J qdot) >= bound`` keeps the separation rate of a point ``d`` from an
+    obstacle moving at ``v_W`` (world) at least ``-allowance`` (``n^`` in the arm's
+    directions ``B``, pointing away from the obstacle)."""
+    d_s = contact_safety(float(np.linalg.norm(v_W)), p)
+    return float(n_hat @ (B.T @ v_W)) - damper_allowance(d, p, d_s)
 
 
 def damper_allowance(d, p, d_s=None) -> float:

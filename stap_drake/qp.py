@@ -182,9 +182,9 @@ def solve(H, g, A, b, x0, max_iter, lam_out):
             for j in range(n):
                 K[j, n + w] = -A[row, j]
                 K[n + w, j] = A[row, j]
+        if not _gauss_solve_into(K, rhs):
+            return x, QP_SINGULAR, it + 1
         sol = rhs
-        if not _gauss_solve_into(K, sol):
-            return x, 2, it + 1
         pmax, xmax = 0.0, 0.0
         for j in range(n):
             pmax = max(pmax, abs(sol[j]))
@@ -200,7 +200,7 @@ def solve(H, g, A, b, x0, max_iter, lam_out):
             if k == 0 or sol[n + worst] >= -QP_MULT_TOL * (1.0 + lmax):
                 for w in range(k):
                     lam_out[work[w]] = sol[n + w]
-                return x, 0, it + 1
+                return x, QP_OPTIMAL, it + 1
             in_work[work[worst]] = False
             for w in range(worst, k - 1):
                 work[w] = work[w + 1]
@@ -228,4 +228,4 @@ def solve(H, g, A, b, x0, max_iter, lam_out):
             k += 1
         else:
             at_min = True
-    return x, 1, max_iter
+    return x, QP_MAX_ITER, max_iter
