@@ -219,3 +219,24 @@ def test_the_campaign_runs_the_damper_form_unless_overridden():
     assert s.planner.avoidance_form == "robust"
     (s,) = family_scenarios(CrossingFamily(n=1, seed=0, override="{planner: {k_a: 10.0}}"))
     assert (s.planner.avoidance_form, s.planner.k_a) == ("damper", 10.0)
+
+
+def test_campaign_runs_on_a_dask_cluster(tmp_path):
+    """``--dask-scheduler ADDR``: the campaign's runs go to the cluster (an in-process
+    LocalCluster here) and land in the same outputs and run cache as on the pool. One
+    crossing with ``drake_diffik`` keeps it short; the executor is what is tested."""
+    import json
+
+    distributed = pytest.importorskip("distributed")
+    from stap_drake import cli
+
+    with distributed.LocalCluster(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None
+    ) as cluster:
+        argv = ["crossings", "--n", "1", "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
+        argv += ["--laws", "drake_diffik", "--dask-scheduler", cluster.scheduler_address]
+        assert cli.main([*argv, "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "crossings.json").read_text())
+    assert doc["failures"] == [] and len(doc["rows"]["drake_diffik"]) == 1
+    assert len(list((tmp_path / "runs").glob("*.json"))) == 1
+    assert (tmp_path / "crossings.md").is_file() and (tmp_path / "crossings.png").is_file()
