@@ -73,6 +73,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
 from stap_drake import core, laws
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task import ATTITUDE_BRANCHES, TaskSpace, make_task
 
 MODE_UNSEEDED, MODE_PLANNING, MODE_HOLDING = 0.0, 1.0, 2.0
@@ -84,9 +85,6 @@ DAMPINGS = ("constant", "variable", "error_scaled")
 BACKENDS = ("compiled", "reference")
 #: The task state of a task without one (the compiled period's argument).
 _NO_STATE = np.zeros(0)
-
-#: Size of one obstacle's entry on the ``obstacles`` input: p_WO (3), v_WO (3), radius.
-OBSTACLE_STRIDE = 7
 
 
 @dataclass

@@ -20,12 +20,9 @@ import yaml
 from pydrake.common import pretty_class_name
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 
+from stap_drake.errors import ScenarioError
 from stap_drake.perception.config import Camera, Scripted, validate_perception
 from stap_drake.planner import DAMPINGS, PlannerParams
-
-
-class ScenarioError(ValueError):
-    """A scenario is malformed; the message names the field."""
 
 
 # ------------------------------------------------------------------ motions

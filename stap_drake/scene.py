@@ -18,7 +18,7 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
-from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Capsule, Cylinder, Scenario
 
 OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])

@@ -23,7 +23,7 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Circle, ConstantVelocity, Static, Waypoints
 from stap_drake.task.rotation import rotation_matrix, rotation_vector
 

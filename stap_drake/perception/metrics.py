@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.ports import OBSTACLE_STRIDE
 
 
 def perception_metrics(scenario, series: dict, counts: dict) -> dict:

@@ -19,7 +19,7 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
-from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Cylinder
 from stap_drake.sources import motion_size
 from stap_drake.task.rotation import rotation_matrix

@@ -24,7 +24,7 @@ from stap_drake.perception.scene import (
     object_top_z,
 )
 from stap_drake.perception.tracker import detections_size
-from stap_drake.planner import OBSTACLE_STRIDE
+from stap_drake.ports import OBSTACLE_STRIDE
 
 ROOT = "/stap/camera"
 

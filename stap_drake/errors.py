@@ -1,0 +1,10 @@
+"""The one error type that bad user input raises, below every seam.
+
+Each seam validates its own configuration and raises :class:`ScenarioError`
+with the field's dotted path in the message; the CLI prints that one line and
+exits with status 2.
+"""
+
+
+class ScenarioError(ValueError):
+    """A scenario (or a seam's part of it) is malformed; the message names the field."""
