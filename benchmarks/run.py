@@ -64,7 +64,8 @@ from stap_drake import scene as scene_module  # noqa: E402
 from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
 from stap_drake.hardware.realtime import fifo_allowed, freeze_heap  # noqa: E402
-from stap_drake.planner import MODE_PLANNING, OBSTACLE_STRIDE, StapPlanner  # noqa: E402
+from stap_drake.planner import MODE_PLANNING, StapPlanner  # noqa: E402
+from stap_drake.ports import OBSTACLE_STRIDE  # noqa: E402
 from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
 
 FIG8 = REPO / "diagrams" / "fig8.yaml"
@@ -538,7 +539,7 @@ def _profile_shares(stats: pstats.Stats, total_s: float, hardware_s: float) -> d
     source_fns = ("_calc_pose", "_calc_velocity", "_calc_obstacles")
     planner = source = 0.0
     for (filename, _, name), (_, _, _, cum, _) in stats.stats.items():
-        if filename.endswith("planner.py") and name in planner_fns:
+        if filename.endswith("planner/system.py") and name in planner_fns:
             planner += cum
         elif filename.endswith("sources.py") and name in source_fns:
             source += cum

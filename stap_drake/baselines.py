@@ -66,10 +66,10 @@ from stap_drake.models import add_arm
 from stap_drake.planner import (
     MODE_HOLDING,
     MODE_PLANNING,
-    OBSTACLE_STRIDE,
     DiagnosticsLayout,
     PlannerParams,
 )
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Cylinder
 from stap_drake.task import TaskSpace, make_task, rotation_matrix
 

@@ -22,7 +22,7 @@ from pydrake.common.yaml import yaml_load, yaml_load_typed
 
 from stap_drake.errors import ScenarioError
 from stap_drake.perception.config import Camera, Scripted, validate_perception
-from stap_drake.planner import DAMPINGS, PlannerParams
+from stap_drake.planner.config import DAMPINGS, PlannerParams
 
 
 # ------------------------------------------------------------------ motions
@@ -727,7 +727,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     _nonnegative(p.damper_safety_time_s, "planner.damper_safety_time_s")
     _nonnegative(p.damper_accel_horizon_s, "planner.damper_accel_horizon_s")
     _nonnegative(p.damper_speed_m_s, "planner.damper_speed_m_s")
-    from stap_drake.planner import BACKENDS
+    from stap_drake.planner.config import BACKENDS
 
     if p.backend not in BACKENDS:
         raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")

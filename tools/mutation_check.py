@@ -121,7 +121,7 @@ MUTANTS = {
         ["tests/test_laws.py", "-k", "variable"],
     ),
     "planner_hold_keeps_the_velocity": (
-        "stap_drake/planner.py",
+        "stap_drake/planner/system.py",
         "            state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(self._s))\n"
         "            if mode != MODE_UNSEEDED:",
         "            if mode != MODE_UNSEEDED:",

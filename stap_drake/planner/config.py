@@ -1,0 +1,253 @@
+"""The planner seam's configuration: :class:`PlannerParams`, its choice lists and
+:func:`check_planner`, the one validation of its fields.
+
+Below the planner system (a seam config): :mod:`stap_drake.scenario` composes it and
+:class:`~stap_drake.planner.StapPlanner` checks its parameters with the same function,
+so each choice list is defined once and each check is written once.
+"""
+
+from dataclasses import dataclass
+
+from stap_drake.errors import ScenarioError
+from stap_drake.laws import ALL_LAWS
+from stap_drake.task import ATTITUDE_BRANCHES
+
+#: Values of ``PlannerParams.form``.
+FORMS = ("robust", "literal")
+#: The damping of the DLS inverse (``PlannerParams.damping``).
+DAMPINGS = ("constant", "variable", "error_scaled")
+#: Values of ``PlannerParams.backend``.
+BACKENDS = ("compiled", "reference")
+
+#: Fields that must be > 0.
+_POSITIVE = (
+    "k_a",
+    "rho",
+    "eta_d",
+    "period_s",
+    "task_length_unit_m",
+    "limit_shaping_tau_s",
+    "fixed_proportion_gain",
+    "damping_sigma_threshold",
+)
+#: Fields that must be >= 0.
+_NONNEGATIVE = (
+    "k_r",
+    "eta_p",
+    "lambda_sq",
+    "epsilon",
+    "damping_lambda_max_sq",
+    "joint_centering_speed_rad_s",
+)
+
+
+@dataclass
+class PlannerParams:
+    """Planner parameters.
+
+    Gains act on task coordinates whose lengths are expressed in
+    ``task_length_unit_m`` (default millimetres: the paper's Table 2 behaves
+    as published only in mm; see README). Angles are in rad, time in s.
+    """
+
+    law: str = "sta_tanh"
+    form: str = "robust"
+    k_a: float = 25.0
+    k_r: float = 1.0
+    rho: float = 15.0
+    eta_p: float = 0.05
+    eta_d: float = 0.05
+    #: The paper's constant damping ``lambda^2`` (``damping: constant``), in task units
+    #: squared: mm^2 on the position rows and rad^2 on the attitude row alike, so its
+    #: effect depends on the length unit (Table 2's 0.01 barely damps the mm rows).
+    lambda_sq: float = 0.01
+    #: ``constant`` (default, the paper's ``J W^-1 J^T + lambda^2 I``), ``variable``:
+    #: unit-free per-row damping that is zero away from singularities and rises to
+    #: ``damping_lambda_max_sq`` at one (``laws.variable_damping``; Nakamura/Chiaverini),
+    #: or ``error_scaled``: ``lambda^2 min(1, |alpha| / epsilon)``, the constant damping
+    #: while the error is large and vanishing with it (``core.error_scaled_damping``;
+    #: on in ``diagrams/iiwa_static.yaml``).
+    damping: str = "constant"
+    #: ``variable`` damping: the largest unit-free ``lambda^2`` (at a singularity).
+    damping_lambda_max_sq: float = 0.01
+    #: ``variable`` damping: the unit-free smallest singular value below which it starts.
+    damping_sigma_threshold: float = 0.1
+    #: ``variable`` damping: the length that makes position rows unit-free, m; 0 takes the
+    #: arm's reach (distance of the end effector from the world origin at q = 0).
+    characteristic_length_m: float = 0.0
+    epsilon: float = 3.0
+    #: Gain K of the fixed-proportion baseline ``qdot_d = K beta`` (1/s). 17.5 makes it
+    #: converge in about 12 s on fig8, as the paper set its baselines (measured with
+    #: ``stap-drake sweep diagrams/fig10.yaml --param fixed_proportion_gain=...``:
+    #: K = 16, 17, 18 give 12.6, 12.2, 11.9 s; see docs/REPRODUCTION.md).
+    fixed_proportion_gain: float = 17.5
+    task_length_unit_m: float = 0.001
+    period_s: float = 0.001
+    joint_limit_weighting: bool = True
+    #: Chan & Dubey's relaxation: a joint moving away from its nearer limit gets weight 1.
+    joint_limit_relaxation: bool = False
+    #: Time constant with which limit shaping steers a joint off a limit, s.
+    limit_shaping_tau_s: float = 0.05
+    #: Conditional integration of ``z`` against limit shaping (``core.z_anti_windup``):
+    #: ``z`` stops winding up while a joint is held at a speed or position limit.
+    #: Off by default (the planar figures' numbers); on in the iiwa scenarios.
+    integral_anti_windup: bool = False
+    #: Null-space joint centering (gradient projection, ``core.joint_centering_velocity``):
+    #: the centering speed at a joint limit, rad/s; 0 (default) is off.
+    joint_centering_speed_rad_s: float = 0.0
+    #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
+    #: ``R_r R^T``, angle <= pi), ``limit_aware`` (the long way round where the short
+    #: one would drive a joint into its limit), ``joint_wrap`` (the short one, and
+    #: where the flange or base joint is blocked at a limit that the same pose one turn
+    #: round is clear of, the target moved along that joint's orbit until it has gone
+    #: round), or ``joint_flip`` (the joint wrap, and where two joints are blocked and no
+    #: single wrap helps, a flip of a spherical triple, ``(q_a -+ pi, -q_b, q_c -+ pi)``,
+    #: the same pose, tracked as a moving target); :mod:`stap_drake.task.spatial`.
+    #: ``joint_flip`` is on in ``diagrams/iiwa_static.yaml``; no effect on the planar task.
+    attitude_branch: str = "shortest"
+    #: Fraction of the model's velocity/acceleration limits the planner may use.
+    limit_fraction: float = 0.95
+    #: Overrides of the three robust changes (None: follow ``form``).
+    null_space_damping: bool | None = None
+    s_function_on_output: bool | None = None
+    limit_shaping: bool | None = None
+    # Obstacle avoidance (eq. 3); see stap_drake.avoidance.
+    avoidance: bool = True
+    avoidance_form: str = "robust"
+    #: Critical distance of eq. 3, m. Here ``d`` is the surface-to-surface distance
+    #: between the obstacle and the arm's collision geometry (a SceneGraph query), not
+    #: the paper's distance to the obstacle's centre: the paper's ``d_m`` is this plus
+    #: the obstacle's radius.
+    d_m_m: float = 0.08
+    #: ||xdot_o|| = max(speed_factor * ||xdot_obs||, min_escape_speed), m/s.
+    escape_speed_factor: float = 1.5
+    min_escape_speed_m_s: float = 0.05
+    #: Robust form: bound on ||v|| (rad/s) and on k_o.
+    max_avoidance_speed_rad_s: float = 1.5
+    max_avoidance_gain: float = 20.0
+    #: Robust form: avoidance priority gamma rises from 0 at
+    #: ``priority_fraction * d_m`` to 1 at contact.
+    priority_fraction: float = 0.5
+    #: Passing form: the gain acts on the distance the obstacle will have after
+    #: this look-ahead at its closing speed (a time-to-contact gain), s.
+    avoidance_horizon_s: float = 0.3
+    #: Passing form: a contact closer than this (time at the closing speed) is imminent:
+    #: the escape then also takes the joints the task keeps in its null space, s.
+    avoidance_urgency_s: float = 0.15
+    #: Passing form: bound on ``||v||`` (rad/s). Twice the robust form's: with the task kept
+    #: in the escape's null space the escape has fewer joints to move the close point
+    #: with, and 1.5 rad/s let the fastest tuning obstacles (0.18-0.2 m/s) through.
+    passing_max_speed_rad_s: float = 3.0
+    #: Passing form: the escape's bounded step. "trust_region": the step of norm
+    #: ``tanh``-bounded by ``passing_max_speed_rad_s`` that comes closest to the escape
+    #: (Levenberg-Marquardt, ``core.trust_region_step``); "scaled": the DLS solution
+    #: scaled down to that norm, which loses the escape's direction (docs/AVOIDANCE.md).
+    passing_escape: str = "trust_region"
+    #: Passing form: what bounds the escape. "box": every joint's speed,
+    #: ``|v_j| <= min(passing_max_speed_rad_s, the joint's limit)`` (smoothly); "ball":
+    #: the Euclidean norm ``|v|``, which holds seven joints to ``3 / sqrt(7)`` rad/s
+    #: each when they share the escape (docs/AVOIDANCE.md).
+    passing_speed_bound: str = "box"
+    #: Passing form: in the escape's least squares an error along a close point's contact
+    #: normal costs this factor squared times one across it (1: isotropic). Along the
+    #: normal the error decides a collision, across it only how fast the obstacle passes.
+    passing_normal_weight: float = 3.0
+    #: Damper form (docs/AVOIDANCE.md); the presets in :mod:`stap_drake.avoidance` are
+    #: overrides of these defaults. A close point closer than this gets a velocity damper
+    #: in the QP, m.
+    damper_influence_m: float = 0.15
+    #: Damper form: the distance the damper holds the point at (its separation rate may
+    #: not be negative there; inside it the point must move away), m: the largest such
+    #: distance (see ``damper_safety_min_m``) and the sweep dampers' margin.
+    damper_safety_m: float = 0.015
+    #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
+    #: (falling linearly to 0 at ``damper_safety_m``), m/s.
+    damper_speed_m_s: float = 0.1
+    #: Damper form: the nominal null-space motion the QP corrects: "passing" (the passing
+    #: form's escape in the task's null space, without its priority) or "none".
+    damper_nominal: str = "none"
+    #: Damper form: the QP's box is also what the acceleration limits reach from the
+    #: measured joint velocity in this time (0: the speed limits only), s.
+    damper_accel_horizon_s: float = 0.05
+    #: Damper form (docs/AVOIDANCE.md): the dampers also hold for the planned velocity of
+    #: the next period, ``D (qdot_d + a dT) >= b``: the planned acceleration ``a`` is
+    #: corrected by the same QP inside the limit-shaping band (a safety filter on what the
+    #: arm is commanded, not only on the reference the super-twisting law follows).
+    #: False: the dampers act on the reference only.
+    damper_filter: bool = True
+    #: Damper form: which arm points get a damper: "closest" (the closest point of each
+    #: obstacle) or "links" (the closest point of every link within ``damper_influence_m``
+    #: of each obstacle, so a damper does not jump between links).
+    damper_pairs: str = "closest"
+    #: Damper form: the approach speed a damper allows against the distance: "linear"
+    #: (``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``) or
+    #: "braking" (what the deceleration ``damper_brake_m_s2`` stops in the distance left
+    #: to ``damper_safety_m``; ``avoidance.damper_allowance``).
+    damper_profile: str = "braking"
+    #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
+    damper_brake_m_s2: float = 1.0
+    #: Damper form (docs/AVOIDANCE.md): a contact damper's safety distance is
+    #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``
+    #: (``avoidance.contact_safety``): the margin is what the obstacle covers in ``tau``;
+    #: this is ``d_0``, m. Equal to ``damper_safety_m``: a fixed margin.
+    damper_safety_min_m: float = 0.001
+    #: Damper form: ``tau`` of ``damper_safety_min_m``, s.
+    damper_safety_time_s: float = 0.1
+    #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
+    #: (``avoidance.Avoidance._sweep_dampers``), s; 0: none (contact dampers only).
+    damper_sweep_horizon_s: float = 1.0
+    #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
+    #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
+    backend: str = "compiled"
+
+    def resolved(self) -> dict:
+        """The three robust switches after applying ``form``."""
+        robust = self.form == "robust"
+
+        def pick(v, default):
+            return default if v is None else bool(v)
+
+        return dict(
+            null_space_damping=pick(self.null_space_damping, robust),
+            s_function_on_output=pick(self.s_function_on_output, not robust),
+            limit_shaping=pick(self.limit_shaping, robust),
+        )
+
+
+def check_planner(params: PlannerParams, where: str = "planner", laws=ALL_LAWS) -> None:
+    """Raises :class:`~stap_drake.errors.ScenarioError` unless the planner's own fields
+    (gains, period, damping, law, form, attitude branch, backend) are valid.
+
+    The avoidance fields of :class:`PlannerParams` are the avoidance seam's to check.
+
+    Args:
+        params: the parameters.
+        where: the dotted path of ``params`` in the scenario, for the messages.
+        laws: the laws accepted: every law a scenario may name (the baselines'
+            included), or :data:`stap_drake.laws.LAWS` for the planner system itself.
+    """
+    p = params
+    for name in _POSITIVE:
+        value = getattr(p, name)
+        if not value > 0:
+            raise ScenarioError(f"{where}.{name}: must be > 0, got {value}")
+    for name in _NONNEGATIVE:
+        if getattr(p, name) < 0:
+            raise ScenarioError(f"{where}.{name}: must be >= 0")
+    if not 0 < p.limit_fraction <= 1:
+        raise ScenarioError(f"{where}.limit_fraction: must be in (0, 1]")
+    if p.law not in laws:
+        raise ScenarioError(f"{where}.law: {p.law!r} is not one of {', '.join(laws)}")
+    if p.form not in FORMS:
+        raise ScenarioError(f"{where}.form: {p.form!r} is not 'robust' or 'literal'")
+    if p.damping not in DAMPINGS:
+        raise ScenarioError(f"{where}.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
+    if p.characteristic_length_m < 0:
+        raise ScenarioError(f"{where}.characteristic_length_m: must be >= 0 (0: the arm's reach)")
+    if p.attitude_branch not in ATTITUDE_BRANCHES:
+        raise ScenarioError(
+            f"{where}.attitude_branch: {p.attitude_branch!r} is not one of"
+            f" {', '.join(ATTITUDE_BRANCHES)}"
+        )
+    if p.backend not in BACKENDS:
+        raise ScenarioError(f"{where}.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
