@@ -395,7 +395,7 @@ class StapPlanner(LeafSystem):
             state.get_mutable_discrete_state(self._task_state).set_value(task_state)
 
     def _compiled_update(self, context, dv, held) -> int:
-        """A planning period in one compiled call (:func:`stap_drake.period.period_step`).
+        """A planning period in one compiled call (:func:`stap_drake.planner.period.period_step`).
 
         Returns its ``STEP_*`` code: 0 when the new state is written; otherwise
         nothing is written and ``_update`` handles the invalid input or the
