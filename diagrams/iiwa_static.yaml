@@ -38,7 +38,7 @@
 #   take the joints past their limits while the flange (or the base) is
 #   blocked at one, and the same pose with that joint one turn round is inside
 #   them, the target is moved along that joint's orbit (a spin about its axis)
-#   until the joint has gone round the other way (stap_drake/task/spatial.py).
+#   until the joint has gone round the other way (stap_drake/task/wrap.py).
 #   joint_flip is that, and where two joints are blocked and no wrap helps, the
 #   flip of a spherical triple (shoulder 1-2-3, elbow 3-4-5, wrist 5-6-7: the same
 #   pose with the outer joints half a turn round and the middle one negated),

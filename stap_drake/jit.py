@@ -2,10 +2,10 @@
 
 numba keys a cached function by the source of the file that defines it, and
 nothing else. The compiled functions here call each other across modules:
-:func:`stap_drake.period.period_step` calls the kernel (:mod:`stap_drake.kernel`)
+:func:`stap_drake.planner.period.period_step` calls the kernel (:mod:`stap_drake.kernel`)
 and the serial chain (:mod:`stap_drake.task.chain`), and numba compiles the
 callees into the caller. A change to ``kernel.py`` alone therefore left the
-cached ``period_step`` running the old kernel (measured in issue 11: an escape
+cached ``period_step`` running the old kernel (measured: an escape
 change had no effect until ``period.py`` itself changed). The planner then
 disagrees with its own numpy reference, silently, on any checkout whose cache
 was written before the change (an editable install that was pulled, a notebook
@@ -34,7 +34,16 @@ _PACKAGE = Path(__file__).resolve().parent
 
 #: The modules (relative to the package) that define compiled functions; the
 #: cache is keyed by them and by every package module they import.
-COMPILED_MODULES = ("jit.py", "kernel.py", "period.py", "clearance.py", "task/chain.py")
+COMPILED_MODULES = (
+    "jit.py",
+    "kernel.py",
+    "planner/period.py",
+    "clearance.py",
+    "task/chain.py",
+    "task/rotation.py",
+    "task/branches.py",
+    "task/wrap.py",
+)
 
 
 def sources_digest(paths) -> str:

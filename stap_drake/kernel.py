@@ -122,7 +122,7 @@ def _dls_apply(J, lambda_sq, winv, r):
     return out
 
 
-#: The DLS solve for other compiled code (:mod:`stap_drake.period`).
+#: The DLS solve for other compiled code (:mod:`stap_drake.planner.period`, :mod:`stap_drake.task.branches`).
 dls_apply = _dls_apply
 
 

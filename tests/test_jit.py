@@ -69,7 +69,7 @@ def test_a_change_in_another_module_recompiles_the_caller(tmp_path, package_cach
 
 def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in():
     """kernel.py compiles core's flag indices and laws' margins into its code, and
-    period.py the attitude-branch constants of task/spatial.py: those files key the
+    planner/period.py the attitude-branch constants of task/branches.py: those files key the
     cache too (found by following the imports, not by a list)."""
     from stap_drake import jit
 
@@ -77,6 +77,6 @@ def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in()
         str(p.relative_to(jit._PACKAGE))
         for p in jit.import_closure(jit._PACKAGE / n for n in jit.COMPILED_MODULES)
     }
-    assert {"kernel.py", "period.py", "core.py", "laws.py", "task/spatial.py"} <= files
+    assert {"kernel.py", "planner/period.py", "core.py", "laws.py", "task/branches.py"} <= files
     # Modules nothing compiled imports stay out (a CLI change recompiles nothing).
-    assert not {"cli.py", "simulate.py", "planner.py"} & files
+    assert not {"cli.py", "simulate.py", "planner/system.py"} & files

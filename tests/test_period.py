@@ -1,4 +1,4 @@
-"""The compiled period (stap_drake.period, stap_drake.task.chain) against Drake and the reference.
+"""The compiled period (stap_drake.planner.period, stap_drake.task) against Drake and the reference.
 
 Three layers, each against an independent implementation:
 
@@ -7,8 +7,8 @@ Three layers, each against an independent implementation:
   chain and a chain with prismatic and weld joints. Tolerance 1e-12 (m, rad):
   both compose the same transforms in double precision; the observed
   differences are ~4e-16;
-- the rotation maps against :mod:`stap_drake.task.rotation`, near 0 and at
-  and near 180 deg. Tolerance 1e-12 rad (same algorithm, the same branch
+- the rotation maps against the numpy oracle (``tests/spatial_oracle.py``), near 0
+  and at and near 180 deg. Tolerance 1e-12 rad (same algorithm, the same branch
   taken: observed 0);
 - one whole planner update, ``backend: compiled`` against ``backend:
   reference`` (Drake kinematics, numpy task block and core, the planner's
@@ -18,8 +18,8 @@ Three layers, each against an independent implementation:
   at their limits, and flange rotations whose short way leaves the limits,
   near 180 deg too), its latch compared exactly (the same branch taken), and
   with the joint wrap (idle or part way through a wrap of either wrap joint),
-  its state compared exactly; the wrap step alone also on random Jacobians,
-  poses, twists and wrap lines.
+  its state compared exactly; the wrap step and the branch choice alone also
+  against the numpy oracle on random Jacobians, poses, twists and wrap lines.
   Tolerance: the reference's numpy core and the compiled one differ by
   rounding amplified by the conditioning of the damped system (see
   tests/test_kernel.py); 1e-6 relative to the size of each compared vector
@@ -29,17 +29,25 @@ Three layers, each against an independent implementation:
 
 import numpy as np
 import pytest
+import spatial_oracle as oracle
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from stap_drake import period
 from stap_drake.hardware import make_controller_plant
 from stap_drake.planner import MODE_PLANNING, PlannerParams, StapPlanner
 from stap_drake.task import rotation
+from stap_drake.task.branches import (
+    FLIP_CODE_0,
+    FLIP_PATH_GAIN,
+    WRAP_STATE_SIZE,
+    choose_attitude_branch,
+)
 from stap_drake.task.chain import chain_kinematics, serial_chain
+from stap_drake.task.spatial import flip_triples
+from stap_drake.task.wrap import joint_wrap
 
 _INERTIAL = (
     '<inertial><mass value="1"/>'
@@ -145,10 +153,10 @@ def test_rotation_maps_match_the_reference():
     R = np.empty((3, 3))
     r = np.empty(3)
     for case in _rotation_cases():
-        period.rotation_matrix_into(case, R)
-        np.testing.assert_allclose(R, rotation.rotation_matrix(case), rtol=0, atol=1e-12)
-        period.rotation_vector_into(R, r)
-        np.testing.assert_allclose(r, rotation.rotation_vector(R), rtol=0, atol=1e-12)
+        rotation.rotation_matrix_into(case, R)
+        np.testing.assert_allclose(R, oracle.rotation_matrix(case), rtol=0, atol=1e-12)
+        rotation.rotation_vector_into(R, r)
+        np.testing.assert_allclose(r, oracle.rotation_vector(R), rtol=0, atol=1e-12)
 
 
 def _planner(model, backend, law, form, branch="shortest"):
@@ -313,7 +321,7 @@ def test_joint_wrap_update_matches_the_reference_through_every_transition():
     assert {(False, False), (False, True), (True, True)} <= seen, seen
 
 
-#: The flip arguments of period.joint_wrap without flip triples (joint_wrap alone): triples,
+#: The flip arguments of joint_wrap without flip triples (joint_wrap alone): triples,
 #: v_lim, a_lim, q_mid, a one-joint chain (unused), qdot; v_ref follows.
 _NO_FLIP = (
     np.zeros((0, 3), dtype=np.int64),
@@ -332,11 +340,9 @@ _NO_FLIP = (
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), code=st.sampled_from([0, 0, 1, -1, 2, -2]))
 def test_joint_wrap_step_matches_the_reference(seed, code):
-    """:func:`period.joint_wrap` against :func:`stap_drake.task.spatial.joint_wrap` on random
+    """:func:`stap_drake.task.wrap.joint_wrap` against the numpy oracle on random
     Jacobians, poses, twists, wrap lines and states (joints in, at and past their limits;
     idle or part way, near the end too). The same decisions are taken (so 1e-12)."""
-    from stap_drake.task import spatial
-
     rng = np.random.default_rng(seed)
     s = 7
     J = rng.normal(size=(6, s))
@@ -364,9 +370,9 @@ def test_joint_wrap_step_matches_the_reference(seed, code):
     X_WE = np.eye(4)
     X_WE[:3, :3], X_WE[:3, 3] = R, p
     e_ref, x_ref, st_ref = e.copy(), xdot.copy(), state.copy()
-    spatial.joint_wrap(R, p, R_r, p_r, x_ref, e_ref, J, q, q_lo, q_hi, st_ref, wrap, 1e-3)
+    oracle.joint_wrap(R, p, R_r, p_r, x_ref, e_ref, J, q, q_lo, q_hi, st_ref, wrap, 1e-3)
     e_got, x_got, st_got = e.copy(), xdot.copy(), state.copy()
-    period.joint_wrap(
+    joint_wrap(
         X_WE, R_r, x_r, x_got, e_got, J, q, q_lo, q_hi, st_got, *wrap, 1e-3, *_NO_FLIP, np.zeros(s)
     )
     np.testing.assert_allclose(st_got, st_ref, rtol=0, atol=1e-12)
@@ -393,11 +399,10 @@ def test_compiled_update_holds_on_invalid_input_as_the_reference_does():
     latched=st.sampled_from(["no", "random", "held"]),
 )
 def test_attitude_branch_choice_matches_the_reference(seed, angle, latched):
-    """:func:`period.choose_attitude_branch` against the numpy reference on random Jacobians,
+    """:func:`stap_drake.task.branches.choose_attitude_branch` against the numpy oracle on
+    random Jacobians,
     joints in, at and past their limits, rotations near and at 180 deg and random latches.
     The same branch is taken (so the results agree to rounding, 1e-12)."""
-    from stap_drake.task import spatial
-
     rng = np.random.default_rng(seed)
     s = 7
     J = rng.normal(size=(6, s))
@@ -417,9 +422,9 @@ def test_attitude_branch_choice_matches_the_reference(seed, angle, latched):
     e = np.r_[rng.normal(scale=0.1, size=3), theta * k]
     latch = {"no": np.zeros(3), "random": rng.normal(size=3), "held": -k}[latched]
     e_ref, l_ref = e.copy(), latch.copy()
-    spatial.choose_attitude_branch(e_ref, J, q, q_lo, q_hi, l_ref)
+    oracle.choose_attitude_branch(e_ref, J, q, q_lo, q_hi, l_ref)
     e_got, l_got = e.copy(), latch.copy()
-    period.choose_attitude_branch(e_got, J, q, q_lo, q_hi, l_got)
+    choose_attitude_branch(e_got, J, q, q_lo, q_hi, l_got)
     np.testing.assert_allclose(e_got, e_ref, rtol=0, atol=1e-12)
     np.testing.assert_allclose(l_got, l_ref, rtol=0, atol=1e-12)
 
@@ -439,8 +444,6 @@ def _iiwa_flip():
 def test_flip_triples_are_the_spherical_triples_and_keep_the_pose():
     """iiwa14: shoulder 1-2-3, elbow 3-4-5, wrist 5-6-7 (and the flip leaves the pose, to
     1e-12); planar7 (parallel axes) has none."""
-    from stap_drake.task import spatial
-
     plant, task, _ = _iiwa_flip()
     np.testing.assert_array_equal(task.flip[0], [[0, 1, 2], [2, 3, 4], [4, 5, 6]])
     rng = np.random.default_rng(3)
@@ -449,31 +452,27 @@ def test_flip_triples_are_the_spherical_triples_and_keep_the_pose():
     for _ in range(20):
         q = rng.uniform(lo, hi)
         for t in task.flip[0]:
-            f = spatial.flip_configuration(q, t, mid)
+            f = oracle.flip_configuration(q, t, mid)
             assert np.all(np.abs(np.abs(f - q)[[t[0], t[2]]] - np.pi) < 1e-15)
             R, p, _ = task._path_kinematics(q)
             R_f, p_f, _ = task._path_kinematics(f)
             assert np.max(np.abs(R - R_f)) < 1e-12 and np.max(np.abs(p - p_f)) < 1e-12
-    assert len(spatial.flip_triples(make_controller_plant("planar7"), "ee")) == 0
+    assert len(flip_triples(make_controller_plant("planar7"), "ee")) == 0
 
 
 def _pinned_wrist(task, plant):
     """A pinned state: joints 5 and 7 near their lower limits, the target the pose of the
     wrist-flipped configuration with joint 5 turned a further -0.5 rad (from here: past
     its limit, which no wrap of joint 7 or 1 clears; after the flip: inside)."""
-    from stap_drake.task import spatial
-
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     q = np.array([0.4, 0.6, -0.3, 0.9, lo[4] + 0.02, 0.5, lo[6] + 0.05])
-    q_t = spatial.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
+    q_t = oracle.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
     q_t[4] -= 0.5
     return q, task.pose(q_t), lo, hi
 
 
 def _flip_step(task, chain, q, x_r, xdot_r, state, qdot):
     """One joint_flip step, reference and compiled: ``(e, xdot, state, v_ref)`` of each."""
-    from stap_drake.task import spatial
-
     lo, hi = task._q_lo, task._q_hi
     R, p, J = task._path_kinematics(q)
     R_r = rotation.rotation_matrix(x_r[3:])
@@ -486,9 +485,9 @@ def _flip_step(task, chain, q, x_r, xdot_r, state, qdot):
             X_WE[:3, :3], X_WE[:3, 3] = R, p
             args = (X_WE, R_r, np.asarray(x_r, float), x_i, e_i, J, q, lo, hi, st_i)
             args += (*task.wrap, 1e-3, *task.flip, chain.A, chain.axis, chain.kind)
-            period.joint_wrap(*args, chain.qidx, chain.T_E, qdot, v_i)
+            joint_wrap(*args, chain.qidx, chain.T_E, qdot, v_i)
         else:
-            spatial.joint_wrap(
+            oracle.joint_wrap(
                 R, p, R_r, x_r[:3], x_i, e_i, J, q, lo, hi, st_i, task.wrap, 1e-3,
                 task.flip, task._path_kinematics, qdot, v_i,
             )  # fmt: skip
@@ -500,27 +499,23 @@ def test_joint_flip_starts_on_a_pinned_arm_at_rest_only():
     """The wrist flip (code 5) starts from the pinned state at rest; not while the arm
     moves (0.1 rad/s), and ``joint_wrap`` alone starts nothing there (no single wrap
     clears the prediction). Compiled and reference agree (1e-12)."""
-    from stap_drake.task import spatial
-
     plant, task, chain = _iiwa_flip()
     q, x_r, lo, hi = _pinned_wrist(task, plant)
     state = np.zeros(task.state_size)
     (e_r, x_ref, st_ref, v_r), (e_c, x_c, st_c, v_c) = _flip_step(
         task, chain, q, x_r, np.zeros(6), state, np.zeros(7)
     )
-    assert st_ref[0] == spatial.FLIP_CODE_0 + 2, st_ref
+    assert st_ref[0] == FLIP_CODE_0 + 2, st_ref
     np.testing.assert_array_equal(st_ref[6:], q)
     for a, b in ((e_c, e_r), (x_c, x_ref), (st_c, st_ref), (v_c, v_r)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
     moving = _flip_step(task, chain, q, x_r, np.zeros(6), state, np.full(7, 0.1))
     assert moving[0][2][0] == 0 and moving[1][2][0] == 0
-    wrap_state = np.zeros(spatial.WRAP_STATE_SIZE)
+    wrap_state = np.zeros(WRAP_STATE_SIZE)
     R, p, J = task._path_kinematics(q)
     R_r = rotation.rotation_matrix(x_r[3:])
     e = np.r_[x_r[:3] - p, rotation.rotation_vector(R_r @ R.T)]
-    spatial.joint_wrap(
-        R, p, R_r, x_r[:3], np.zeros(6), e, J, q, lo, hi, wrap_state, task.wrap, 1e-3
-    )
+    oracle.joint_wrap(R, p, R_r, x_r[:3], np.zeros(6), e, J, q, lo, hi, wrap_state, task.wrap, 1e-3)
     assert wrap_state[0] == 0
 
 
@@ -529,8 +524,6 @@ def test_joint_flip_runs_to_the_end_as_the_reference_does():
     and reference step by step (1e-12): the virtual target starts and ends at the real
     one, its twist is the derivative of its pose (finite differences, 1e-6), ``v_ref``
     is the path's velocity plus the pull, and the finished flip is not offered again."""
-    from stap_drake.task import spatial
-
     plant, task, chain = _iiwa_flip()
     q, x_r, lo, hi = _pinned_wrist(task, plant)
     xdot_r = np.zeros(6)
@@ -541,7 +534,7 @@ def test_joint_flip_runs_to_the_end_as_the_reference_does():
     np.testing.assert_allclose(
         e0, e_real, rtol=0, atol=1e-4
     )  # psi ~ 1e-5 after one step: the real target
-    q_f = spatial.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
+    q_f = oracle.flip_configuration(q, (4, 5, 6), 0.5 * (lo + hi))
     q_arm, prev, steps = q.copy(), None, 0
     while True:
         (e_r, x_ref, st_ref, v_r), (e_c, x_c, st_c, v_c) = _flip_step(
@@ -553,7 +546,7 @@ def test_joint_flip_runs_to_the_end_as_the_reference_does():
             break
         state = st_ref
         q_s = q + state[1] * (q_f - q)
-        pull = spatial.FLIP_PATH_GAIN * (q_s - q_arm)
+        pull = FLIP_PATH_GAIN * (q_s - q_arm)
         np.testing.assert_allclose(v_r, state[2] * (q_f - q) + pull, atol=1e-12)
         # The virtual target's pose from the error at the arm's pose; its twist against
         # the finite difference of that pose over the period.
@@ -569,11 +562,11 @@ def test_joint_flip_runs_to_the_end_as_the_reference_does():
         q_arm = q_s  # the arm on the path
         steps += 1
         assert steps < 20000
-    assert st_ref[3] == spatial.FLIP_CODE_0 + 2 and 1000 < steps < 10000
+    assert st_ref[3] == FLIP_CODE_0 + 2 and 1000 < steps < 10000
     # The last virtual target is the real one (psi within a braking step of 1).
     np.testing.assert_allclose(prev[0], x_r[:3], atol=1e-4)
     R_last = rotation.rotation_vector(prev[1] @ rotation.rotation_matrix(x_r[3:]).T)
     assert np.linalg.norm(R_last) < 1e-4
     again = _flip_step(task, chain, q, x_r, xdot_r, st_ref, np.zeros(7))
-    assert again[0][2][0] != spatial.FLIP_CODE_0 + 2
+    assert again[0][2][0] != FLIP_CODE_0 + 2
     np.testing.assert_allclose(again[1][2], again[0][2], rtol=0, atol=1e-12)

@@ -347,7 +347,7 @@ def test_joint_wrap_winds_the_flange_the_other_way_as_a_moving_target():
     at -100 deg. The reported error is the real target's throughout. Tolerance
     1e-9 (rotation maps' rounding).
     """
-    from stap_drake.task.spatial import WRAP_SPEED_FRACTION
+    from stap_drake.task.branches import WRAP_SPEED_FRACTION
 
     plant = make_controller_plant("iiwa14")
     short = make_task(plant)
