@@ -14,10 +14,12 @@ Jacobian rows and the feed-forward. Two implementations:
 an arm moves in the xy plane.
 """
 
-from stap_drake.task.base import TaskEval, TaskSpace, is_planar_arm, make_task, pose_errors
+from stap_drake.task.base import TaskEval, TaskSpace
+from stap_drake.task.branches import ATTITUDE_BRANCHES
+from stap_drake.task.factory import is_planar_arm, make_task, pose_errors
 from stap_drake.task.planar import PlanarTask
 from stap_drake.task.rotation import rotation_matrix, rotation_vector
-from stap_drake.task.spatial import ATTITUDE_BRANCHES, SpatialTask
+from stap_drake.task.spatial import SpatialTask
 
 __all__ = [
     "ATTITUDE_BRANCHES",
