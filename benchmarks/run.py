@@ -337,7 +337,7 @@ def bench_diffik(n: int, warmup: int) -> dict:
 def hardware_step_cost(scenario, seconds: float) -> float:
     """Wall seconds per simulated second of the simulated arm alone (fixed commands)."""
     plant = make_controller_plant(scenario.model)
-    hw = make_hardware_interface(scenario, plant)
+    hw = make_hardware_interface(scenario.hardware, scenario.model, plant)
     ctx = hw.CreateDefaultContext()
     q0 = initial_positions(scenario)
     hw.set_initial_positions(ctx, q0)
@@ -370,7 +370,7 @@ def hardware_replay_cost(scenario, log: dict) -> float:
         np.r_[t, t[-1] + 1.0], np.c_[commands, commands[:, -1]]
     )
     builder = DiagramBuilder()
-    hw = builder.AddSystem(make_hardware_interface(scenario, plant))
+    hw = builder.AddSystem(make_hardware_interface(scenario.hardware, scenario.model, plant))
     source = builder.AddSystem(TrajectorySource(traj))
     demux = builder.AddSystem(Demultiplexer([s, s]))
     builder.Connect(source.get_output_port(), demux.get_input_port())
@@ -472,7 +472,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
         return sim
 
     def arm_alone():
-        hw = make_hardware_interface(scenario, plant)
+        hw = make_hardware_interface(scenario.hardware, scenario.model, plant)
         ctx = hw.CreateDefaultContext()
         hw.set_initial_positions(ctx, q0)
         hw.GetInputPort("arm.position").FixValue(ctx, q0)
@@ -481,7 +481,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
 
     def floor():
         builder = DiagramBuilder()
-        hw = builder.AddSystem(make_hardware_interface(scenario, plant))
+        hw = builder.AddSystem(make_hardware_interface(scenario.hardware, scenario.model, plant))
         n = len(scenario.target.motion.position)
         fake = builder.AddSystem(
             structure_only_planner(s, n, len(scenario.obstacles), scenario.planner.period_s)

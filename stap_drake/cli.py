@@ -84,12 +84,12 @@ def cmd_simulate(args) -> int:
                 args.realtime = 1.0  # live mode: watch it at the speed it happens
     lcm = None
     before_start = None
-    from stap_drake.scenario import LcmHardware
+    from stap_drake.hardware.config import LcmHardware
 
     if isinstance(scenario.hardware, LcmHardware):
         from stap_drake.hardware.lcm_run import prepare_lcm_run
 
-        lcm, before_start = prepare_lcm_run(scenario)
+        lcm, before_start = prepare_lcm_run(scenario.hardware)
         if not args.realtime:
             # The bus watchdog counts in the diagram's clock: a run faster than
             # the wall clock would see every status as stale.

@@ -68,7 +68,8 @@ def build_diagram(
     period = params.period_s if log_period_s is None else log_period_s
 
     hardware = builder.AddNamedSystem(
-        "hardware_interface", make_hardware_interface(scenario, controller_plant, lcm=lcm)
+        "hardware_interface",
+        make_hardware_interface(scenario.hardware, scenario.model, controller_plant, lcm=lcm),
     )
     source = builder.AddNamedSystem(
         system_name(scenario), make_perception(scenario, controller_plant)

@@ -21,6 +21,7 @@ from pydrake.common import pretty_class_name
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 
 from stap_drake.errors import ScenarioError
+from stap_drake.hardware.config import LcmHardware, SimHardware, check_hardware
 from stap_drake.perception.config import Camera, Scripted, validate_perception
 from stap_drake.planner import DAMPINGS, PlannerParams
 
@@ -120,39 +121,6 @@ class ObstacleSpec:
     shape: Sphere | Cylinder | Capsule = field(default_factory=Sphere)
     #: Motion of the obstacle centre ``(x, y, z)``.
     motion: Motion = field(default_factory=Static)
-
-
-# ------------------------------------------------------------------ hardware
-@dataclass
-class SimHardware:
-    """The arm simulated by a discrete MultibodyPlant with joint PD drivers."""
-
-    plant_time_step_s: float = 0.001
-    bus_period_s: float = 0.001
-    #: Joint driver gains (N m/rad, N m s/rad), as a position/velocity servo;
-    #: None: the model's (``stap_drake.models.servo_gains``: 400 / 8 for planar7,
-    #: 20000 / 400 for iiwa14).
-    kp: float | None = None
-    kd: float | None = None
-
-
-@dataclass
-class LcmHardware:
-    """A real (or separately simulated) arm over LCM (``lcmt_iiwa_*`` messages)."""
-
-    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
-    command_channel: str = "IIWA_COMMAND"
-    status_channel: str = "IIWA_STATUS"
-    bus_period_s: float = 0.005
-    status_timeout_s: float = 0.1
-    first_status_timeout_s: float = 10.0
-    #: The adapter never commands a joint farther than this from its last measured
-    #: position (radians); keep it below the driver's own jump refusal threshold.
-    max_command_jump_rad: float = 0.1
-    #: 0: the planner process runs at normal priority; 1-99: its loop runs under
-    #: SCHED_FIFO at this priority with memory locked (needs CAP_SYS_NICE; see
-    #: :mod:`stap_drake.hardware.realtime`).
-    realtime_priority: int = 0
 
 
 @dataclass
@@ -572,23 +540,6 @@ def _check_shapes(obstacles) -> None:
                 raise ScenarioError(f"{where}: must be a non-zero direction")
 
 
-def _check_hardware(hw) -> None:
-    """Hardware values that would otherwise fail only when the diagram is built."""
-    if isinstance(hw, SimHardware):
-        # Drake aborts the process on negative servo gains (set_controller_gains).
-        if hw.kp is not None and not hw.kp > 0:
-            raise ScenarioError(f"hardware.kp: must be > 0, got {hw.kp}")
-        if hw.kd is not None and not hw.kd >= 0:
-            raise ScenarioError(f"hardware.kd: must be >= 0, got {hw.kd}")
-    elif isinstance(hw, LcmHardware):
-        from stap_drake.hardware.lcm_bus import check_config
-
-        try:
-            check_config(hw)
-        except ValueError as e:
-            raise ScenarioError(_first_line(e)) from None
-
-
 def validate(s: Scenario, num_joints: int | None = None, target_size: int | None = None) -> None:
     """Checks values that the YAML schema cannot; raises ScenarioError.
 
@@ -623,7 +574,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     if plant is not None:
         check_start_deg(s.q0_deg, plant, s.model)
     _positive(s.duration_s, "duration_s")
-    _check_hardware(s.hardware)
+    check_hardware(s.hardware)
     _check_shapes(s.obstacles)
     p = s.planner
     for name in (
@@ -740,18 +691,6 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         names.add(o.name)
         _positive(o.shape.radius_m, f"{where}.shape.radius_m")
         _check_motion(o.motion, 3, f"{where}.motion")
-    hw = s.hardware
-    _positive(hw.bus_period_s, "hardware.bus_period_s")
-    if isinstance(hw, SimHardware):
-        _positive(hw.plant_time_step_s, "hardware.plant_time_step_s")
-    else:
-        _positive(hw.status_timeout_s, "hardware.status_timeout_s")
-        _positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
-        from stap_drake.hardware.realtime import check_priority
-
-        problem = check_priority(hw.realtime_priority, "hardware.realtime_priority")
-        if problem:
-            raise ScenarioError(problem)
     validate_perception(
         s.perception, len(s.obstacles), ScenarioError, s.model, spatial=target_size == 6
     )

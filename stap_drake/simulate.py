@@ -9,10 +9,11 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
+from stap_drake.hardware.config import LcmHardware
 from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.metrics import summarize
 from stap_drake.progress import Progress
-from stap_drake.scenario import LcmHardware, Scenario
+from stap_drake.scenario import Scenario
 
 
 def run_scenario(
@@ -155,7 +156,7 @@ def run_scenario(
     if isinstance(scenario.hardware, LcmHardware):
         from stap_drake.hardware.lcm_run import lcm_metrics
 
-        summary.update(lcm_metrics(scenario, built, context, series))
+        summary.update(lcm_metrics(scenario.hardware, built, context, series))
     summary["wall_time_s"] = wall
     # CPU this process spent in the simulation loop (all threads): what a 1 ms
     # period costs whatever else the machine runs.

@@ -24,6 +24,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from stap_drake.hardware import PORT_NAMES_IN, PORT_NAMES_OUT, make_controller_plant
+from stap_drake.hardware.config import LcmHardware, SimHardware
 from stap_drake.hardware.lcm_bus import (
     NO_STATUS_AGE_S,
     STATUS_ARRAYS,
@@ -39,7 +40,6 @@ from stap_drake.hardware.lcm_bus import (
     wait_for_first_status,
 )
 from stap_drake.models import add_arm, planar_chain_urdf
-from stap_drake.scenario import LcmHardware, SimHardware
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _ports = itertools.count()

@@ -1,4 +1,4 @@
-"""Real-time scheduling of the 1 kHz loops (issue 9): granted, refused, restored.
+"""Real-time scheduling of the 1 kHz loops: granted, refused, restored.
 
 What the priority buys (deadlines kept with the machine loaded) is measured in
 ``benchmarks/run.py``, never asserted in a timed test.
@@ -11,7 +11,8 @@ import sys
 
 import pytest
 
-from stap_drake.hardware.realtime import check_priority, fifo_allowed, realtime_scheduling
+from stap_drake.hardware.config import check_priority
+from stap_drake.hardware.realtime import fifo_allowed, realtime_scheduling
 
 
 def test_priority_zero_changes_nothing():

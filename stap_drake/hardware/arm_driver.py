@@ -37,10 +37,10 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
-from stap_drake.hardware.lcm_bus import STATUS_ARRAYS, lcm_url_problem
-from stap_drake.hardware.realtime import check_priority, freeze_heap, realtime_scheduling
-from stap_drake.hardware.sim import make_driven_plant
-from stap_drake.scenario import LcmHardware
+from stap_drake.hardware.config import LcmHardware, check_priority, lcm_url_problem
+from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
+from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
+from stap_drake.hardware.sim import make_controller_plant, make_driven_plant
 
 
 @dataclass
@@ -514,7 +514,6 @@ def run(args) -> int:
         print(f"arm-driver: error: --lcm-url {args.lcm_url!r}: {e}", file=sys.stderr)
         return 2
     try:
-        from stap_drake.hardware import make_controller_plant
         from stap_drake.models import servo_gains
         from stap_drake.scenario import check_start_deg
 

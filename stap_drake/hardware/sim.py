@@ -23,8 +23,8 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
+from stap_drake.hardware.config import LcmHardware, SimHardware
 from stap_drake.models import add_arm, servo_gains
-from stap_drake.scenario import LcmHardware, Scenario, SimHardware
 
 PORT_NAMES_IN = ("arm.position", "arm.velocity")
 PORT_NAMES_OUT = (
@@ -86,11 +86,19 @@ def make_driven_plant(
     return plant, instance
 
 
-def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant, *, lcm=None):
-    """Builds the robot side of the diagram for ``scenario.hardware``.
+def make_hardware_interface(
+    config: SimHardware | LcmHardware,
+    model: str,
+    controller_plant: MultibodyPlant,
+    *,
+    lcm=None,
+):
+    """Builds the robot side of the diagram for one hardware config.
 
     Args:
-        scenario: the scenario (not modified).
+        config: the scenario's ``hardware`` (not modified).
+        model: the arm model (see :func:`stap_drake.models.add_arm`), simulated
+            by the ``SimHardware`` backend.
         controller_plant: plant of the arm alone (joint count and limits).
         lcm: an existing ``DrakeLcm`` for the LCM backend, or None.
 
@@ -98,14 +106,13 @@ def make_hardware_interface(scenario: Scenario, controller_plant: MultibodyPlant
         A ``Diagram`` named ``hardware_interface`` with the ports listed in
         this module's docstring.
     """
-    hw = scenario.hardware
-    if isinstance(hw, SimHardware):
-        return SimHardwareInterface(scenario.model, hw)
-    if isinstance(hw, LcmHardware):
+    if isinstance(config, SimHardware):
+        return SimHardwareInterface(model, config)
+    if isinstance(config, LcmHardware):
         from stap_drake.hardware.lcm_bus import make_lcm_hardware_interface
 
-        return make_lcm_hardware_interface(hw, controller_plant, lcm=lcm)
-    raise TypeError(f"hardware: unknown backend {type(hw).__name__}")
+        return make_lcm_hardware_interface(config, controller_plant, lcm=lcm)
+    raise TypeError(f"hardware: unknown backend {type(config).__name__}")
 
 
 class SimHardwareInterface(Diagram):
