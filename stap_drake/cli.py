@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from stap_drake.hardware.lcm_bus import HardwareError
+from stap_drake.hardware.lcm.status import HardwareError
 from stap_drake.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2

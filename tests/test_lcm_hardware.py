@@ -25,7 +25,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from stap_drake.hardware import PORT_NAMES_IN, PORT_NAMES_OUT, make_controller_plant
 from stap_drake.hardware.config import LcmHardware, SimHardware
-from stap_drake.hardware.lcm_bus import (
+from stap_drake.hardware.lcm.status import (
     NO_STATUS_AGE_S,
     STATUS_ARRAYS,
     DeadlineMonitor,

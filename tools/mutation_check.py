@@ -41,13 +41,13 @@ MUTANTS = {
         ["tests/test_limit_safety.py", "-k", "not real_planner"],
     ),
     "check_status_accepts_an_equal_time_stamp": (
-        "stap_drake/hardware/lcm_bus.py",
+        "stap_drake/hardware/lcm/status.py",
         "msg.utime <= last_utime",
         "msg.utime < last_utime",
         ["tests/test_lcm_hardware.py", "-k", LCM_FAST],
     ),
     "status_gate_resyncs_on_the_first_message": (
-        "stap_drake/hardware/lcm_bus.py",
+        "stap_drake/hardware/lcm/status.py",
         "if w[self._RESYNC_UTIME] >= 0 and msg.utime > w[self._RESYNC_UTIME]:",
         "if True:",
         ["tests/test_lcm_hardware.py", "-k", LCM_FAST],

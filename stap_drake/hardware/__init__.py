@@ -3,7 +3,7 @@
 - :mod:`stap_drake.hardware.sim`: the factory (:func:`make_hardware_interface`),
   the controller plant, and the simulated backend (a discrete MultibodyPlant
   with PD joint drivers);
-- :mod:`stap_drake.hardware.lcm_bus`: the LCM backend, an adapter onto a
+- :mod:`stap_drake.hardware.lcm`: the LCM backend, an adapter onto a
   real arm's ``lcmt_iiwa_*`` bus (status gate, command guard, deadline
   monitor);
 - :mod:`stap_drake.hardware.arm_driver`: ``stap-drake arm-driver``, a second

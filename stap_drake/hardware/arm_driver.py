@@ -38,7 +38,7 @@ from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
 from stap_drake.hardware.config import LcmHardware, check_priority, lcm_url_problem
-from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
+from stap_drake.hardware.lcm.status import STATUS_ARRAYS
 from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.hardware.sim import make_controller_plant, make_driven_plant
 
