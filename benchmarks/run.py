@@ -631,12 +631,12 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
     """
     import uuid
 
-    from stap_drake.hardware.lcm.status import make_lcm_run_hooks
+    from stap_drake.hardware.lcm.factory import make_lcm_run_hooks
     from stap_drake.simulate import run_scenario
 
     port = 21000 + os.getpid() % 2000 * 2 + int(faults)
     url = f"udpm://239.255.76.67:{port}?ttl=0"
-    from stap_drake.hardware.lcm.status import loopback_works
+    from stap_drake.hardware.lcm.factory import loopback_works
 
     if not loopback_works(url):
         return {"skipped": "LCM multicast does not loop back here (ip route 239.0.0.0/8 dev lo)"}

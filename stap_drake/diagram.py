@@ -198,7 +198,7 @@ def build_diagram(
 
     deadline_monitor = None
     if realtime_rate:
-        from stap_drake.hardware.lcm.status import DeadlineMonitor
+        from stap_drake.hardware.lcm.deadline import DeadlineMonitor
 
         deadline_monitor = builder.AddSystem(
             DeadlineMonitor(params.period_s, realtime_rate=realtime_rate)

@@ -25,18 +25,20 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from stap_drake.hardware import PORT_NAMES_IN, PORT_NAMES_OUT, make_controller_plant
 from stap_drake.hardware.config import LcmHardware, SimHardware
-from stap_drake.hardware.lcm.status import (
-    NO_STATUS_AGE_S,
-    STATUS_ARRAYS,
-    DeadlineMonitor,
-    HardwareError,
-    check_status,
+from stap_drake.hardware.lcm.deadline import DeadlineMonitor
+from stap_drake.hardware.lcm.factory import (
     hardware_counters,
     loopback_works,
     make_lcm_hardware_interface,
     make_lcm_run_hooks,
     seed_first_status,
     summarize_status_age,
+)
+from stap_drake.hardware.lcm.status import (
+    NO_STATUS_AGE_S,
+    STATUS_ARRAYS,
+    HardwareError,
+    check_status,
     wait_for_first_status,
 )
 from stap_drake.models import add_arm, planar_chain_urdf

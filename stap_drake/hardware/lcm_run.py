@@ -9,7 +9,7 @@ def prepare_lcm_run(config: LcmHardware):
     Args:
         config: the scenario's ``hardware``.
     """
-    from stap_drake.hardware.lcm.status import make_lcm_run_hooks
+    from stap_drake.hardware.lcm.factory import make_lcm_run_hooks
 
     assert isinstance(config, LcmHardware)
     return make_lcm_run_hooks(config)
@@ -24,7 +24,7 @@ def lcm_metrics(config: LcmHardware, built, context, series) -> dict:
         context: the root context after the run.
         series: the logged series (``t``, ``status_age_s``).
     """
-    from stap_drake.hardware.lcm.status import hardware_counters, summarize_status_age
+    from stap_drake.hardware.lcm.factory import hardware_counters, summarize_status_age
 
     counters = hardware_counters(built.hardware, context)
     out = summarize_status_age(

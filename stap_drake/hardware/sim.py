@@ -109,7 +109,7 @@ def make_hardware_interface(
     if isinstance(config, SimHardware):
         return SimHardwareInterface(model, config)
     if isinstance(config, LcmHardware):
-        from stap_drake.hardware.lcm.status import make_lcm_hardware_interface
+        from stap_drake.hardware.lcm.factory import make_lcm_hardware_interface
 
         return make_lcm_hardware_interface(config, controller_plant, lcm=lcm)
     raise TypeError(f"hardware: unknown backend {type(config).__name__}")
