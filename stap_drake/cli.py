@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)
     try:
-        from stap_drake.hardware import arm_driver
+        from stap_drake.hardware.arm_driver import process as arm_driver
 
         d = sub.add_parser("arm-driver", help="play the robot on an LCM bus")
         arm_driver.add_arguments(d)
