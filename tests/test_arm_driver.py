@@ -15,7 +15,7 @@ from pydrake.lcm import DrakeLcm
 
 from stap_drake.hardware import make_controller_plant
 from stap_drake.hardware.arm_driver import process as arm_driver
-from stap_drake.hardware.arm_driver.process import ArmDriver, Faults
+from stap_drake.hardware.arm_driver.arm import ArmDriver, Faults
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Q0 = np.radians([-1.0, 5, 8, 10, 10, 20, 20])
