@@ -1,5 +1,7 @@
 """The hardware seam: one factory, simulated arm or real arm, same ports.
 
+- :mod:`stap_drake.hardware.config`: the two backends' configurations
+  (``SimHardware``, ``LcmHardware``) and their one check;
 - :mod:`stap_drake.hardware.sim`: the factory (:func:`make_hardware_interface`),
   the controller plant, and the simulated backend (a discrete MultibodyPlant
   with PD joint drivers);
@@ -8,7 +10,8 @@
   monitor);
 - :mod:`stap_drake.hardware.arm_driver`: ``stap-drake arm-driver``, a second
   process that plays the arm on LCM (with fault injection);
-- :mod:`stap_drake.hardware.lcm_run`: the CLI's glue for LCM runs.
+- :mod:`stap_drake.hardware.lcm_run`: the CLI's glue for LCM runs;
+- :mod:`stap_drake.hardware.realtime`: real-time scheduling of the loops.
 """
 
 from stap_drake.hardware.sim import (
