@@ -338,7 +338,7 @@ def bench_diffik(n: int, warmup: int) -> dict:
 def hardware_step_cost(scenario, seconds: float) -> float:
     """Wall seconds per simulated second of the simulated arm alone (fixed commands)."""
     plant = make_controller_plant(scenario.model)
-    hw = make_hardware_interface(scenario, plant)
+    hw = make_hardware_interface(scenario.hardware, scenario.model, plant)
     ctx = hw.CreateDefaultContext()
     q0 = initial_positions(scenario)
     hw.set_initial_positions(ctx, q0)
@@ -371,7 +371,7 @@ def hardware_replay_cost(scenario, log: dict) -> float:
         np.r_[t, t[-1] + 1.0], np.c_[commands, commands[:, -1]]
     )
     builder = DiagramBuilder()
-    hw = builder.AddSystem(make_hardware_interface(scenario, plant))
+    hw = builder.AddSystem(make_hardware_interface(scenario.hardware, scenario.model, plant))
     source = builder.AddSystem(TrajectorySource(traj))
     demux = builder.AddSystem(Demultiplexer([s, s]))
     builder.Connect(source.get_output_port(), demux.get_input_port())
@@ -473,7 +473,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
         return sim
 
     def arm_alone():
-        hw = make_hardware_interface(scenario, plant)
+        hw = make_hardware_interface(scenario.hardware, scenario.model, plant)
         ctx = hw.CreateDefaultContext()
         hw.set_initial_positions(ctx, q0)
         hw.GetInputPort("arm.position").FixValue(ctx, q0)
@@ -482,7 +482,7 @@ def bench_loop_budget(path: Path, seconds: float) -> dict:
 
     def floor():
         builder = DiagramBuilder()
-        hw = builder.AddSystem(make_hardware_interface(scenario, plant))
+        hw = builder.AddSystem(make_hardware_interface(scenario.hardware, scenario.model, plant))
         n = len(scenario.target.motion.position)
         fake = builder.AddSystem(
             structure_only_planner(s, n, len(scenario.obstacles), scenario.planner.period_s)
@@ -632,12 +632,12 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
     """
     import uuid
 
-    from stap_drake.hardware.lcm_bus import make_lcm_run_hooks
+    from stap_drake.hardware.lcm.factory import make_lcm_run_hooks
     from stap_drake.simulate import run_scenario
 
     port = 21000 + os.getpid() % 2000 * 2 + int(faults)
     url = f"udpm://239.255.76.67:{port}?ttl=0"
-    from stap_drake.hardware.lcm_bus import loopback_works
+    from stap_drake.hardware.lcm.factory import loopback_works
 
     if not loopback_works(url):
         return {"skipped": "LCM multicast does not loop back here (ip route 239.0.0.0/8 dev lo)"}

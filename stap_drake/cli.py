@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from stap_drake.hardware.lcm_bus import HardwareError
+from stap_drake.hardware.lcm.status import HardwareError
 from stap_drake.scenario import ScenarioError, load_scenario
 
 EXIT_BAD_INPUT = 2
@@ -84,12 +84,12 @@ def cmd_simulate(args) -> int:
                 args.realtime = 1.0  # live mode: watch it at the speed it happens
     lcm = None
     before_start = None
-    from stap_drake.scenario import LcmHardware
+    from stap_drake.hardware.config import LcmHardware
 
     if isinstance(scenario.hardware, LcmHardware):
         from stap_drake.hardware.lcm_run import prepare_lcm_run
 
-        lcm, before_start = prepare_lcm_run(scenario)
+        lcm, before_start = prepare_lcm_run(scenario.hardware)
         if not args.realtime:
             # The bus watchdog counts in the diagram's clock: a run faster than
             # the wall clock would see every status as stale.
@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)
     try:
-        from stap_drake.hardware import arm_driver
+        from stap_drake.hardware.arm_driver import process as arm_driver
 
         d = sub.add_parser("arm-driver", help="play the robot on an LCM bus")
         arm_driver.add_arguments(d)

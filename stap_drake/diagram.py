@@ -68,7 +68,8 @@ def build_diagram(
     period = params.period_s if log_period_s is None else log_period_s
 
     hardware = builder.AddNamedSystem(
-        "hardware_interface", make_hardware_interface(scenario, controller_plant, lcm=lcm)
+        "hardware_interface",
+        make_hardware_interface(scenario.hardware, scenario.model, controller_plant, lcm=lcm),
     )
     source = builder.AddNamedSystem(
         system_name(scenario), make_perception(scenario, controller_plant)
@@ -197,7 +198,7 @@ def build_diagram(
 
     deadline_monitor = None
     if realtime_rate:
-        from stap_drake.hardware.lcm_bus import DeadlineMonitor
+        from stap_drake.hardware.lcm.deadline import DeadlineMonitor
 
         deadline_monitor = builder.AddSystem(
             DeadlineMonitor(params.period_s, realtime_rate=realtime_rate)
