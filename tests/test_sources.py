@@ -12,7 +12,7 @@ import pytest
 import stap_drake.diagram as diagram_module
 from stap_drake.scenario import load_scenario
 from stap_drake.simulate import run_scenario
-from stap_drake.sources import PrimitiveSource, ScriptedSource, make_scripted_source
+from stap_drake.sources.scripted import PrimitiveSource, ScriptedSource, make_scripted_source
 
 DIAGRAMS = Path(__file__).resolve().parents[1] / "diagrams"
 

@@ -13,7 +13,7 @@ from stap_drake.scenario import (
     Waypoints,
     load_scenario,
 )
-from stap_drake.sources import MotionFn
+from stap_drake.sources.scripted import MotionFn
 from stap_drake.task import (
     PlanarTask,
     SpatialTask,

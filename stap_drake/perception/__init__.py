@@ -31,7 +31,7 @@ def make_perception(scenario, controller_plant):
     """
     p = scenario.perception
     if isinstance(p, Scripted):
-        from stap_drake.sources import make_scripted_source
+        from stap_drake.sources.scripted import make_scripted_source
 
         return make_scripted_source(scenario.target, scenario.obstacles)
     if isinstance(p, Camera):

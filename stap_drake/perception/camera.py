@@ -37,7 +37,7 @@ from stap_drake.perception.config import DEPTH_RANGE_M, camera_view
 from stap_drake.perception.detector import Detector, Pinhole, camera_pose
 from stap_drake.perception.scene import PerceptionScene, PerceptionScenePositions, is_spatial
 from stap_drake.perception.tracker import VisionTracker
-from stap_drake.sources import ScriptedSource
+from stap_drake.sources.scripted import ScriptedSource
 
 RENDERER = "vtk"
 #: Near and far clipping planes of the colour and depth cameras (m).
