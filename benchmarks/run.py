@@ -65,7 +65,8 @@ from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
 from stap_drake.hardware.realtime import fifo_allowed, freeze_heap  # noqa: E402
 from stap_drake.planner import MODE_PLANNING, OBSTACLE_STRIDE, StapPlanner  # noqa: E402
-from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
+from stap_drake.scenario import load_scenario  # noqa: E402
+from stap_drake.sources.config import ObstacleSpec, Sphere, Static  # noqa: E402
 
 FIG8 = REPO / "diagrams" / "fig8.yaml"
 FIG11 = REPO / "diagrams" / "fig11.yaml"

@@ -70,7 +70,7 @@ from stap_drake.planner import (
     DiagnosticsLayout,
     PlannerParams,
 )
-from stap_drake.scenario import Cylinder
+from stap_drake.sources.config import Cylinder
 from stap_drake.task import TaskSpace, make_task, rotation_matrix
 
 #: Laws that are separate systems (not a choice inside StapPlanner).

@@ -34,12 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from stap_drake.metrics import CONTACT_SATURATION, CONTACT_WINDOW_S, contact_context
-from stap_drake.scenario import (
+from stap_drake.scenario import Scenario, ScenarioError
+from stap_drake.sources.config import (
     Circle,
     ConstantVelocity,
     ObstacleSpec,
-    Scenario,
-    ScenarioError,
     Sphere,
     Static,
     TargetSpec,

@@ -8,3 +8,9 @@ exits with status 2.
 
 class ScenarioError(ValueError):
     """A scenario (or a seam's part of it) is malformed; the message names the field."""
+
+
+def check_positive(value, where: str) -> None:
+    """Raises ScenarioError naming ``where`` unless ``value > 0``."""
+    if not value > 0:
+        raise ScenarioError(f"{where}: must be > 0, got {value}")

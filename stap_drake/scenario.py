@@ -20,106 +20,18 @@ import yaml
 from pydrake.common import pretty_class_name
 from pydrake.common.yaml import yaml_load, yaml_load_typed
 
-from stap_drake.errors import ScenarioError
+from stap_drake.errors import ScenarioError, check_positive
 from stap_drake.perception.config import Camera, Scripted, validate_perception
 from stap_drake.planner import DAMPINGS, PlannerParams
-
-
-# ------------------------------------------------------------------ motions
-@dataclass
-class Static:
-    """Stays at ``position``."""
-
-    position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
-@dataclass
-class ConstantVelocity:
-    """``p(t) = start + velocity * (t - start_time_s)`` after ``start_time_s``."""
-
-    start: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    velocity: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    start_time_s: float = 0.0
-
-
-@dataclass
-class Waypoints:
-    """C2 cubic spline through ``points`` at ``times_s`` (relative to ``start_time_s``),
-    at rest at both ends, held before the first and after the last time."""
-
-    times_s: list[float] = field(default_factory=lambda: [0.0, 1.0])
-    points: list[list[float]] = field(default_factory=lambda: [[0.0] * 3, [0.0] * 3])
-    start_time_s: float = 0.0
-
-
-@dataclass
-class Circle:
-    """Circle in the xy plane about ``center``; the other coordinates stay at ``center``.
-
-    For a 3-D point (an obstacle) or a spatial pose, ``normal`` tilts the
-    circle's plane (it stays perpendicular to ``normal``); a spatial target
-    holds the attitude ``center[3:]``. The speed ramps up smoothly over
-    ``ramp_s`` so the velocity is continuous.
-    """
-
-    center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    radius_m: float = 0.05
-    period_s: float = 10.0
-    phase_rad: float = 0.0
-    start_time_s: float = 0.0
-    ramp_s: float = 1.0
-    normal: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
-
-
-Motion = Static | ConstantVelocity | Waypoints | Circle
-
-
-# ------------------------------------------------------------------ objects
-@dataclass
-class TargetSpec:
-    """The tracked object's pose.
-
-    Planar arm: ``(x, y, phi)`` (m, m, rad). Spatial arm:
-    ``[x, y, z, rx, ry, rz]``: position in m, then the rotation vector
-    ``theta k`` in rad (the paper's equivalent angle-axis about the base). A
-    moving spatial target's ``velocity`` (ConstantVelocity) is
-    ``[v (m/s), w (rad/s)]`` with ``w`` the angular velocity in the world frame.
-    """
-
-    motion: Motion = field(default_factory=lambda: Static([0.249, 0.279, 1.605]))
-
-
-@dataclass
-class Sphere:
-    radius_m: float = 0.02
-
-
-@dataclass
-class Cylinder:
-    """Vertical cylinder (axis along world z): a disc for the planar arm."""
-
-    radius_m: float = 0.02
-    length_m: float = 0.1
-
-
-@dataclass
-class Capsule:
-    """A capsule: a cylinder of ``length_m`` between the centres of two hemispherical caps
-    of ``radius_m`` (overall length ``length_m + 2 radius_m``), centred on the obstacle's
-    position, its axis along the fixed world direction ``axis`` (the obstacle translates
-    with its motion, it never rotates)."""
-
-    radius_m: float = 0.02
-    length_m: float = 0.1
-    axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
-
-
-@dataclass
-class ObstacleSpec:
-    name: str = "obstacle"
-    shape: Sphere | Cylinder | Capsule = field(default_factory=Sphere)
-    #: Motion of the obstacle centre ``(x, y, z)``.
-    motion: Motion = field(default_factory=Static)
+from stap_drake.sources.config import (
+    Capsule,
+    ObstacleSpec,
+    TargetSpec,
+    check_motion,
+    check_obstacles,
+    check_shapes,
+    motion_size,
+)
 
 
 # ------------------------------------------------------------------ hardware
@@ -464,17 +376,6 @@ def override_scenario(base: Scenario, text: str, where: str = "--scenario-text")
     return scenario
 
 
-def _motion_size(m) -> int:
-    """Number of coordinates a motion moves (the length of its first vector)."""
-    if isinstance(m, Static):
-        return len(m.position)
-    if isinstance(m, ConstantVelocity):
-        return len(m.start)
-    if isinstance(m, Waypoints):
-        return len(m.points[0]) if m.points else 0
-    return len(m.center)
-
-
 def _check_finite(value, where: str):
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return
@@ -491,43 +392,9 @@ def _check_finite(value, where: str):
             _check_finite(getattr(value, f.name), f"{where}.{f.name}" if where else f.name)
 
 
-def _positive(value, where):
-    if not value > 0:
-        raise ScenarioError(f"{where}: must be > 0, got {value}")
-
-
 def _nonnegative(value, where):
     if not (math.isfinite(value) and value >= 0.0):
         raise ScenarioError(f"{where}: must be finite and >= 0, got {value}")
-
-
-def _check_motion(m, dim: int, where: str):
-    def vec(v, name):
-        if len(v) != dim:
-            raise ScenarioError(f"{where}.{name}: expected {dim} numbers, got {len(v)}")
-
-    if isinstance(m, Static):
-        vec(m.position, "position")
-    elif isinstance(m, ConstantVelocity):
-        vec(m.start, "start")
-        vec(m.velocity, "velocity")
-    elif isinstance(m, Waypoints):
-        if len(m.times_s) != len(m.points) or len(m.times_s) < 2:
-            raise ScenarioError(f"{where}: times_s and points need the same length (>= 2)")
-        if any(b <= a for a, b in zip(m.times_s, m.times_s[1:], strict=False)):
-            raise ScenarioError(f"{where}.times_s: must be strictly increasing")
-        for i, p in enumerate(m.points):
-            vec(p, f"points[{i}]")
-    elif isinstance(m, Circle):
-        vec(m.center, "center")
-        if len(m.normal) != 3 or not any(m.normal):
-            raise ScenarioError(f"{where}.normal: expected 3 numbers, not all zero")
-        if dim == 3 and where.startswith("target") and list(m.normal[:2]) != [0.0, 0.0]:
-            raise ScenarioError(f"{where}.normal: a planar target's circle lies in the xy plane")
-        _positive(m.radius_m, f"{where}.radius_m")
-        _positive(m.period_s, f"{where}.period_s")
-        if m.ramp_s < 0:
-            raise ScenarioError(f"{where}.ramp_s: must be >= 0")
 
 
 def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
@@ -557,19 +424,6 @@ def check_start_deg(q0_deg, plant, model: str, where: str = "q0_deg") -> None:
                 f"[{math.degrees(lower[i]):.4g}, {math.degrees(upper[i]):.4g}] of model "
                 f"{model!r} (joint {names[i]!r})"
             )
-
-
-def _check_shapes(obstacles) -> None:
-    """Obstacle sizes Drake would otherwise abort on when the scene is built."""
-    for i, o in enumerate(obstacles):
-        if isinstance(o.shape, Cylinder | Capsule):
-            _positive(o.shape.length_m, f"obstacles[{i}].shape.length_m")
-        if isinstance(o.shape, Capsule):
-            where = f"obstacles[{i}].shape.axis"
-            if len(o.shape.axis) != 3:
-                raise ScenarioError(f"{where}: expected 3 numbers, got {len(o.shape.axis)}")
-            if not math.hypot(*o.shape.axis) > 1e-9:
-                raise ScenarioError(f"{where}: must be a non-zero direction")
 
 
 def _check_hardware(hw) -> None:
@@ -602,7 +456,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     plant = None
     if num_joints is not None and target_size is None:
         # The model is not loaded: take the target's own size if it is a task's.
-        n = _motion_size(s.target.motion)
+        n = motion_size(s.target.motion)
         target_size = n if n in (3, 6) else 3
     if num_joints is None:
         from stap_drake.hardware import make_controller_plant
@@ -622,9 +476,9 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         )
     if plant is not None:
         check_start_deg(s.q0_deg, plant, s.model)
-    _positive(s.duration_s, "duration_s")
+    check_positive(s.duration_s, "duration_s")
     _check_hardware(s.hardware)
-    _check_shapes(s.obstacles)
+    check_shapes(s.obstacles)
     p = s.planner
     for name in (
         "k_a",
@@ -639,7 +493,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
         "avoidance_urgency_s",
         "passing_max_speed_rad_s",
     ):
-        _positive(getattr(p, name), f"planner.{name}")
+        check_positive(getattr(p, name), f"planner.{name}")
     for name in (
         "k_r",
         "eta_p",
@@ -731,22 +585,15 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
 
     if p.backend not in BACKENDS:
         raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
-    _check_motion(s.target.motion, target_size, "target.motion")
-    names = set()
-    for i, o in enumerate(s.obstacles):
-        where = f"obstacles[{i}]"
-        if o.name in names:
-            raise ScenarioError(f"{where}.name: {o.name!r} is used twice")
-        names.add(o.name)
-        _positive(o.shape.radius_m, f"{where}.shape.radius_m")
-        _check_motion(o.motion, 3, f"{where}.motion")
+    check_motion(s.target.motion, target_size, "target.motion")
+    check_obstacles(s.obstacles)
     hw = s.hardware
-    _positive(hw.bus_period_s, "hardware.bus_period_s")
+    check_positive(hw.bus_period_s, "hardware.bus_period_s")
     if isinstance(hw, SimHardware):
-        _positive(hw.plant_time_step_s, "hardware.plant_time_step_s")
+        check_positive(hw.plant_time_step_s, "hardware.plant_time_step_s")
     else:
-        _positive(hw.status_timeout_s, "hardware.status_timeout_s")
-        _positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
+        check_positive(hw.status_timeout_s, "hardware.status_timeout_s")
+        check_positive(hw.first_status_timeout_s, "hardware.first_status_timeout_s")
         from stap_drake.hardware.realtime import check_priority
 
         problem = check_priority(hw.realtime_priority, "hardware.realtime_priority")
@@ -764,4 +611,4 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
                 )
     if s.visualization.trail_points < 0:
         raise ScenarioError("visualization.trail_points: must be >= 0")
-    _positive(s.visualization.frames_per_second, "visualization.frames_per_second")
+    check_positive(s.visualization.frames_per_second, "visualization.frames_per_second")

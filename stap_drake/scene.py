@@ -19,7 +19,8 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.scenario import Capsule, Cylinder, Scenario
+from stap_drake.scenario import Scenario
+from stap_drake.sources.config import Capsule, Cylinder
 
 OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
 

@@ -44,7 +44,8 @@ def test_laws_tuple():
 @pytest.mark.parametrize("law", ["drake_diffik", "drake_diks"])
 @pytest.mark.parametrize("num_obstacles", [0, 2])
 def test_ports_match_planner(num_obstacles, law):
-    from stap_drake.scenario import ObstacleSpec, Scenario, Sphere
+    from stap_drake.scenario import Scenario
+    from stap_drake.sources.config import ObstacleSpec, Sphere
 
     plant = make_controller_plant()
     params = PlannerParams(law=law)

@@ -21,8 +21,9 @@ from pydrake.geometry import Capsule as DrakeCapsule
 from pydrake.geometry import GeometrySet, Role
 
 from stap_drake.avoidance import ClearanceModel
-from stap_drake.scenario import Capsule, load_scenario, override_scenario
+from stap_drake.scenario import load_scenario, override_scenario
 from stap_drake.simulate import run_scenario
+from stap_drake.sources.config import Capsule
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IIWA_MOVING = os.path.join(REPO, "diagrams", "iiwa_moving.yaml")

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from stap_drake.avoidance import ClearanceModel, obstacle_rows
-from stap_drake.scenario import Cylinder, ObstacleSpec, Scenario, Sphere, Static
+from stap_drake.scenario import Scenario
+from stap_drake.sources.config import Cylinder, ObstacleSpec, Sphere, Static
 
 SHAPES = [Sphere(0.01), Sphere(0.05), Cylinder(0.02, 0.1), Cylinder(0.005, 0.3)]
 

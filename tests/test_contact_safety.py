@@ -17,7 +17,8 @@ import pytest
 
 from stap_drake import avoidance
 from stap_drake.avoidance import Avoidance, contact_safety, damper_allowance, obstacle_rows
-from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, override_scenario
+from stap_drake.scenario import Scenario, override_scenario
+from stap_drake.sources.config import ObstacleSpec, Sphere
 
 
 def _params(override=None):

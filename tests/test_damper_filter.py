@@ -22,7 +22,8 @@ from stap_drake import avoidance, core
 from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.planner import PlannerParams
-from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, Static, override_scenario
+from stap_drake.scenario import Scenario, override_scenario
+from stap_drake.sources.config import ObstacleSpec, Sphere, Static
 
 
 def _problem(rng, s=7):

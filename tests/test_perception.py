@@ -30,18 +30,16 @@ from stap_drake.perception.filters import (
     GaussianSmoother,
     gaussian_lag_s,
 )
-from stap_drake.scenario import (
+from stap_drake.scenario import Scenario, load_scenario, override_scenario
+from stap_drake.simulate import run_scenario
+from stap_drake.sources.config import (
     ConstantVelocity,
     ObstacleSpec,
-    Scenario,
     Sphere,
     Static,
     TargetSpec,
     Waypoints,
-    load_scenario,
-    override_scenario,
 )
-from stap_drake.simulate import run_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 FIG11_VISION = str(REPO / "diagrams" / "fig11_vision.yaml")

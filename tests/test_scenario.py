@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from stap_drake.scenario import Circle, ScenarioError, Static, load_scenario
+from stap_drake.scenario import ScenarioError, load_scenario
+from stap_drake.sources.config import Circle, Static
 
 REPO = Path(__file__).resolve().parent.parent
 FIG8 = REPO / "diagrams" / "fig8.yaml"

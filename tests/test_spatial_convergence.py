@@ -169,7 +169,8 @@ from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import make_controller_plant
 from stap_drake.metrics import ATTITUDE_TOL_RAD, POSITION_TOL_M
 from stap_drake.planner import StapPlanner
-from stap_drake.scenario import Static, TargetSpec, load_scenario, override_scenario
+from stap_drake.scenario import load_scenario, override_scenario
+from stap_drake.sources.config import Static, TargetSpec
 from stap_drake.task import make_task
 
 IIWA_STATIC = os.path.join(os.path.dirname(__file__), "..", "diagrams", "iiwa_static.yaml")

@@ -27,7 +27,8 @@ from stap_drake.avoidance import (
     sweep_rows,
 )
 from stap_drake.crossings import make_crossings, run_crossings
-from stap_drake.scenario import ObstacleSpec, Scenario, Sphere, override_scenario
+from stap_drake.scenario import Scenario, override_scenario
+from stap_drake.sources.config import ObstacleSpec, Sphere
 
 #: Round 7 (round 8 without the sweep dampers) and round 8 as frozen (overrides of the
 #: damper form's defaults, round 9: round 8 with a speed-dependent contact margin).

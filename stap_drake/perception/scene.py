@@ -20,8 +20,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.scenario import Cylinder
-from stap_drake.sources.scripted import motion_size
+from stap_drake.sources.config import Cylinder, motion_size
 from stap_drake.task.rotation import rotation_matrix
 
 #: Colours (RGB, 0..1) the detector segments by hue; the arm is blue-violet

@@ -1,6 +1,6 @@
 """Scripted sources: where the target and the obstacles are, and how fast they move.
 
-Each motion of :mod:`stap_drake.scenario` becomes a function ``t -> (p, v)``
+Each motion of :mod:`stap_drake.sources.config` becomes a function ``t -> (p, v)``
 whose velocity is the exact time derivative of its position.
 
 A spatial pose ``[x, y, z, rx, ry, rz]`` (position, then rotation vector)
@@ -24,19 +24,8 @@ from pydrake.systems.primitives import (
 from pydrake.trajectories import PiecewisePolynomial
 
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.scenario import Circle, ConstantVelocity, Static, Waypoints
+from stap_drake.sources.config import Circle, ConstantVelocity, Static, Waypoints, motion_size
 from stap_drake.task.rotation import rotation_matrix, rotation_vector
-
-
-def motion_size(motion) -> int:
-    """Number of coordinates a motion moves (3 planar/obstacle, 6 spatial pose)."""
-    if isinstance(motion, Static):
-        return len(motion.position)
-    if isinstance(motion, ConstantVelocity):
-        return len(motion.start)
-    if isinstance(motion, Waypoints):
-        return len(motion.points[0])
-    return len(motion.center)
 
 
 def _position_part(motion):
@@ -265,7 +254,7 @@ def primitive_trajectory(motion) -> PiecewisePolynomial | None:
     polynomials: None.
 
     Args:
-        motion: a motion of :mod:`stap_drake.scenario`.
+        motion: a motion of :mod:`stap_drake.sources.config`.
     """
     if motion_size(motion) != 3:
         return None
