@@ -11,7 +11,8 @@ import sys
 
 import pytest
 
-from stap_drake.hardware.realtime import check_priority, fifo_allowed, realtime_scheduling
+from stap_drake.hardware.config import check_priority
+from stap_drake.hardware.realtime import fifo_allowed, realtime_scheduling
 
 
 def test_priority_zero_changes_nothing():

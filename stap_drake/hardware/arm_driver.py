@@ -37,8 +37,9 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.lcm import DrakeLcm, DrakeLcmInterface
 from pydrake.systems.analysis import Simulator
 
-from stap_drake.hardware.lcm_bus import STATUS_ARRAYS, lcm_url_problem
-from stap_drake.hardware.realtime import check_priority, freeze_heap, realtime_scheduling
+from stap_drake.hardware.config import check_priority, lcm_url_problem
+from stap_drake.hardware.lcm_bus import STATUS_ARRAYS
+from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.hardware.sim import make_driven_plant
 from stap_drake.scenario import LcmHardware
 
@@ -516,7 +517,7 @@ def run(args) -> int:
     try:
         from stap_drake.hardware import make_controller_plant
         from stap_drake.models import servo_gains
-        from stap_drake.scenario import check_start_deg
+        from stap_drake.scenario.preflight import check_start_deg
 
         plant = make_controller_plant(args.model)
         s = plant.num_positions()

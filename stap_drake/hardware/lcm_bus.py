@@ -59,6 +59,8 @@ from pydrake.systems.lcm import (
 )
 from pydrake.systems.primitives import Multiplexer
 
+from stap_drake.hardware.config import check_config
+
 if TYPE_CHECKING:
     from stap_drake.scenario import LcmHardware
 
@@ -493,46 +495,6 @@ class CommandGate(LeafSystem):
 
 
 # ------------------------------------------------------------------ factory
-#: LCM providers (the part of a URL before ``://``) that liblcm implements.
-LCM_PROVIDERS = ("udpm", "memq", "file", "tcpq", "mpudpm")
-
-
-def lcm_url_problem(url: str, where: str) -> str | None:
-    """What is wrong with an LCM URL, in one line, or None.
-
-    liblcm accepts any string and then only prints an error on its own stderr
-    (an unknown provider, a bad multicast address) and delivers nothing, so
-    the URL is checked here first: a known provider, and for ``udpm`` a
-    multicast IPv4 address and a port.
-
-    Args:
-        url: e.g. ``udpm://239.255.76.67:7667?ttl=0`` or ``memq://``.
-        where: the option or field name the message starts with.
-    """
-    import ipaddress
-
-    provider, sep, rest = url.partition("://")
-    if not sep or provider not in LCM_PROVIDERS:
-        return (
-            f"{where}: {url!r} is not an LCM URL; expected PROVIDER://..., PROVIDER one of "
-            f"{', '.join(LCM_PROVIDERS)} (e.g. udpm://239.255.76.67:7667?ttl=0 or memq://)"
-        )
-    if provider in ("udpm", "mpudpm"):
-        address = rest.split("?", 1)[0]
-        if not address:  # liblcm's default group and port
-            return None
-        host, _, port = address.partition(":")
-        try:
-            ip = ipaddress.IPv4Address(host)
-        except ValueError:
-            return f"{where}: {url!r}: {host!r} is not an IPv4 address"
-        if not ip.is_multicast:
-            return f"{where}: {url!r}: {host} is not a multicast address (224.0.0.0/4)"
-        if port and not (port.isdigit() and 0 < int(port) < 65536):
-            return f"{where}: {url!r}: port {port!r} is not in 1-65535"
-    return None
-
-
 def loopback_works(url: str, *, tries: int = 20) -> bool:
     """Whether a message published on ``url`` comes back to this process.
 
@@ -550,30 +512,6 @@ def loopback_works(url: str, *, tries: int = 20) -> bool:
         if got:
             return True
     return False
-
-
-def check_config(config: LcmHardware) -> None:
-    """Raises ValueError naming the ``hardware.*`` field of ``config`` that is wrong."""
-    for name in ("bus_period_s", "status_timeout_s", "first_status_timeout_s"):
-        value = getattr(config, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"hardware.{name}: must be a finite number > 0, got {value}")
-    jump = config.max_command_jump_rad
-    if not (math.isfinite(jump) and jump > 0):
-        raise ValueError(f"hardware.max_command_jump_rad: must be a finite number > 0, got {jump}")
-    if config.status_timeout_s < config.bus_period_s:
-        raise ValueError(
-            f"hardware.status_timeout_s: {config.status_timeout_s} is shorter than "
-            f"hardware.bus_period_s {config.bus_period_s}; the status would always be stale"
-        )
-    for name in ("lcm_url", "command_channel", "status_channel"):
-        if not getattr(config, name):
-            raise ValueError(f"hardware.{name}: must not be empty")
-    if config.command_channel == config.status_channel:
-        raise ValueError("hardware.command_channel: must differ from hardware.status_channel")
-    problem = lcm_url_problem(config.lcm_url, "hardware.lcm_url")
-    if problem:
-        raise ValueError(problem)
 
 
 def make_lcm_hardware_interface(

@@ -29,6 +29,8 @@ import gc
 import os
 import sys
 
+from stap_drake.hardware.config import check_priority
+
 #: ``mlockall`` flags (``<sys/mman.h>``): the pages mapped now and those mapped later.
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -44,25 +46,6 @@ def freeze_heap() -> None:
     """
     gc.collect()
     gc.freeze()
-
-
-def check_priority(priority: int, where: str) -> str | None:
-    """The problem with a requested priority, in one line, or None.
-
-    Args:
-        priority: 0 (normal scheduling) or a ``SCHED_FIFO`` priority.
-        where: the option or field name the message starts with.
-    """
-    if isinstance(priority, bool) or not isinstance(priority, int):
-        return f"{where}: must be an integer, got {priority!r}"
-    lo = os.sched_get_priority_min(os.SCHED_FIFO)
-    hi = os.sched_get_priority_max(os.SCHED_FIFO)
-    if priority != 0 and not lo <= priority <= hi:
-        return (
-            f"{where}: must be 0 (normal scheduling) or a SCHED_FIFO priority "
-            f"{lo}-{hi}, got {priority}"
-        )
-    return None
 
 
 def _libc():

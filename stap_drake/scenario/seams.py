@@ -1,0 +1,197 @@
+"""The parts of the planner, avoidance and hardware seams' configuration held here.
+
+Each block below belongs to one seam's ``config`` module
+(:mod:`stap_drake.planner.config`, :mod:`stap_drake.avoidance.config`,
+:mod:`stap_drake.hardware.config`) and is replaced by that module's import
+once it holds the block; the scenario then imports nothing above layer 3.
+"""
+
+import math
+from dataclasses import dataclass
+
+from stap_drake.errors import ScenarioError, check_positive
+from stap_drake.scenario.yaml_check import first_line
+
+
+def _nonnegative(value, where):
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ScenarioError(f"{where}: must be finite and >= 0, got {value}")
+
+
+# ------------------------------------------------- planner seam: the planner fields
+def check_planner_fields(p) -> None:
+    """Raises ScenarioError naming the first wrong ``planner.*`` field of the planner itself.
+
+    Args:
+        p: the scenario's ``PlannerParams``.
+    """
+    for name in (
+        "k_a",
+        "rho",
+        "eta_d",
+        "period_s",
+        "task_length_unit_m",
+        "limit_shaping_tau_s",
+        "fixed_proportion_gain",
+        "damping_sigma_threshold",
+    ):
+        check_positive(getattr(p, name), f"planner.{name}")
+    for name in (
+        "k_r",
+        "eta_p",
+        "lambda_sq",
+        "epsilon",
+        "damping_lambda_max_sq",
+        "joint_centering_speed_rad_s",
+    ):
+        if getattr(p, name) < 0:
+            raise ScenarioError(f"planner.{name}: must be >= 0")
+    if not 0 < p.limit_fraction <= 1:
+        raise ScenarioError("planner.limit_fraction: must be in (0, 1]")
+    from stap_drake.laws import ALL_LAWS
+
+    if p.law not in ALL_LAWS:
+        raise ScenarioError(f"planner.law: {p.law!r} is not one of {', '.join(ALL_LAWS)}")
+    if p.form not in ("robust", "literal"):
+        raise ScenarioError(f"planner.form: {p.form!r} is not 'robust' or 'literal'")
+    from stap_drake.planner import BACKENDS, DAMPINGS
+
+    if p.damping not in DAMPINGS:
+        raise ScenarioError(f"planner.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
+    if p.characteristic_length_m < 0:
+        raise ScenarioError("planner.characteristic_length_m: must be >= 0 (0: the arm's reach)")
+    from stap_drake.task import ATTITUDE_BRANCHES
+
+    if p.attitude_branch not in ATTITUDE_BRANCHES:
+        raise ScenarioError(
+            f"planner.attitude_branch: {p.attitude_branch!r} is not one of"
+            f" {', '.join(ATTITUDE_BRANCHES)}"
+        )
+    if p.backend not in BACKENDS:
+        raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
+
+
+# ------------------------------------------------- avoidance seam: the avoidance fields
+def check_avoidance_fields(p) -> None:
+    """Raises ScenarioError naming the first wrong avoidance field of ``planner.*``.
+
+    Args:
+        p: the scenario's ``PlannerParams``.
+    """
+    for name in ("d_m_m", "avoidance_urgency_s", "passing_max_speed_rad_s"):
+        check_positive(getattr(p, name), f"planner.{name}")
+    if p.avoidance_form not in ("robust", "literal", "passing", "damper"):
+        raise ScenarioError(
+            f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing/damper"
+        )
+    from stap_drake.core import PASSING_ESCAPES, PASSING_SPEED_BOUNDS
+
+    if p.passing_escape not in PASSING_ESCAPES:
+        raise ScenarioError(
+            f"planner.passing_escape: {p.passing_escape!r} is not one of "
+            f"{', '.join(PASSING_ESCAPES)}"
+        )
+    if p.passing_speed_bound not in PASSING_SPEED_BOUNDS:
+        raise ScenarioError(
+            f"planner.passing_speed_bound: {p.passing_speed_bound!r} is not one of "
+            f"{', '.join(PASSING_SPEED_BOUNDS)}"
+        )
+    if not (math.isfinite(p.passing_normal_weight) and p.passing_normal_weight >= 1.0):
+        raise ScenarioError(
+            f"planner.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
+        )
+    if p.damper_pairs not in ("closest", "links"):
+        raise ScenarioError(
+            f"planner.damper_pairs: {p.damper_pairs!r} is not one of closest, links"
+        )
+    if p.damper_profile not in ("linear", "braking"):
+        raise ScenarioError(
+            f"planner.damper_profile: {p.damper_profile!r} is not one of linear, braking"
+        )
+    if not (math.isfinite(p.damper_brake_m_s2) and p.damper_brake_m_s2 > 0.0):
+        raise ScenarioError(
+            f"planner.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
+        )
+    _nonnegative(p.damper_sweep_horizon_s, "planner.damper_sweep_horizon_s")
+    if p.damper_nominal not in ("passing", "none"):
+        raise ScenarioError(
+            f"planner.damper_nominal: {p.damper_nominal!r} is not one of passing, none"
+        )
+    if not (
+        math.isfinite(p.damper_safety_m)
+        and math.isfinite(p.damper_influence_m)
+        and 0.0 <= p.damper_safety_m < p.damper_influence_m
+    ):
+        raise ScenarioError(
+            "planner.damper_safety_m: must be >= 0 and below planner.damper_influence_m, got "
+            f"{p.damper_safety_m} and {p.damper_influence_m}"
+        )
+    if not (
+        math.isfinite(p.damper_safety_min_m) and 0.0 <= p.damper_safety_min_m <= p.damper_safety_m
+    ):
+        raise ScenarioError(
+            "planner.damper_safety_min_m: must be >= 0 and at most planner.damper_safety_m, "
+            f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
+        )
+    _nonnegative(p.damper_safety_time_s, "planner.damper_safety_time_s")
+    _nonnegative(p.damper_accel_horizon_s, "planner.damper_accel_horizon_s")
+    _nonnegative(p.damper_speed_m_s, "planner.damper_speed_m_s")
+
+
+# ------------------------------------------------- hardware seam: the backends and their checks
+@dataclass
+class SimHardware:
+    """The arm simulated by a discrete MultibodyPlant with joint PD drivers."""
+
+    plant_time_step_s: float = 0.001
+    bus_period_s: float = 0.001
+    #: Joint driver gains (N m/rad, N m s/rad), as a position/velocity servo;
+    #: None: the model's (``stap_drake.models.servo_gains``: 400 / 8 for planar7,
+    #: 20000 / 400 for iiwa14).
+    kp: float | None = None
+    kd: float | None = None
+
+
+@dataclass
+class LcmHardware:
+    """A real (or separately simulated) arm over LCM (``lcmt_iiwa_*`` messages)."""
+
+    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
+    command_channel: str = "IIWA_COMMAND"
+    status_channel: str = "IIWA_STATUS"
+    bus_period_s: float = 0.005
+    status_timeout_s: float = 0.1
+    first_status_timeout_s: float = 10.0
+    #: The adapter never commands a joint farther than this from its last measured
+    #: position (radians); keep it below the driver's own jump refusal threshold.
+    max_command_jump_rad: float = 0.1
+    #: 0: the planner process runs at normal priority; 1-99: its loop runs under
+    #: SCHED_FIFO at this priority with memory locked (needs CAP_SYS_NICE; see
+    #: :mod:`stap_drake.hardware.realtime`).
+    realtime_priority: int = 0
+
+
+def check_hardware(hw) -> None:
+    """Hardware values that would otherwise fail only when the diagram is built.
+
+    Raises ScenarioError naming the ``hardware.*`` field.
+    """
+    if isinstance(hw, SimHardware):
+        # Drake aborts the process on negative servo gains (set_controller_gains).
+        if hw.kp is not None and not hw.kp > 0:
+            raise ScenarioError(f"hardware.kp: must be > 0, got {hw.kp}")
+        if hw.kd is not None and not hw.kd >= 0:
+            raise ScenarioError(f"hardware.kd: must be >= 0, got {hw.kd}")
+        check_positive(hw.bus_period_s, "hardware.bus_period_s")
+        check_positive(hw.plant_time_step_s, "hardware.plant_time_step_s")
+    elif isinstance(hw, LcmHardware):
+        # Imported here: the hardware package's systems import this module's classes.
+        from stap_drake.hardware.config import check_config, check_priority
+
+        try:
+            check_config(hw)  # the bus period and timeouts, the URL, the channels
+        except ValueError as e:
+            raise ScenarioError(first_line(e)) from None
+        problem = check_priority(hw.realtime_priority, "hardware.realtime_priority")
+        if problem:
+            raise ScenarioError(problem)
