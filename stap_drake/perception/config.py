@@ -20,6 +20,17 @@ SPATIAL_VIEW = ([1.6, -0.8, 0.9], [0.4, 0.0, 0.45], [0.0, 0.0, 1.0])
 #: Range of the depth camera (m): its clipping planes.
 DEPTH_RANGE_M = (0.05, 10.0)
 
+#: Colours (RGB, 0..1) the detector segments by hue; the arm is blue-violet
+#: (hue 222-313 degrees) and the background pale blue (low saturation).
+OBJECT_RGB = (0.95, 0.82, 0.10)  # hue ~51 deg
+MARKER_RGB = (0.10, 0.70, 0.15)  # hue ~125 deg
+OBSTACLE_COLOURS = (
+    (0.90, 0.10, 0.10),  # red, hue 0
+    (0.10, 0.80, 0.85),  # cyan, hue ~184
+    (1.00, 0.50, 0.00),  # orange, hue 30
+    (0.10, 0.90, 0.60),  # spring green, hue ~158
+)
+
 
 @dataclass
 class Scripted:
@@ -115,7 +126,6 @@ def validate_perception(
     """
     if isinstance(p, Scripted):
         return
-    from stap_drake.perception.scene import OBSTACLE_COLOURS
 
     def where(name):
         return f"perception.{name}"

@@ -33,12 +33,8 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
-from stap_drake.perception.scene import (
-    MARKER_RGB,
-    OBJECT_RGB,
-    OBSTACLE_COLOURS,
-    object_top_z,
-)
+from stap_drake.perception.config import MARKER_RGB, OBJECT_RGB, OBSTACLE_COLOURS
+from stap_drake.perception.scene import object_top_z
 
 #: Hue band (degrees either side), and the least saturation and value, of a class.
 HUE_BAND_DEG = 10.0

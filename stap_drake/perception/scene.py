@@ -19,20 +19,11 @@ from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
+from stap_drake.perception.config import MARKER_RGB, OBJECT_RGB, OBSTACLE_COLOURS
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.sources.config import Cylinder, motion_size
 from stap_drake.task.rotation import rotation_matrix
 
-#: Colours (RGB, 0..1) the detector segments by hue; the arm is blue-violet
-#: (hue 222-313 degrees) and the background pale blue (low saturation).
-OBJECT_RGB = (0.95, 0.82, 0.10)  # hue ~51 deg
-MARKER_RGB = (0.10, 0.70, 0.15)  # hue ~125 deg
-OBSTACLE_COLOURS = (
-    (0.90, 0.10, 0.10),  # red, hue 0
-    (0.10, 0.80, 0.85),  # cyan, hue ~184
-    (1.00, 0.50, 0.00),  # orange, hue 30
-    (0.10, 0.90, 0.60),  # spring green, hue ~158
-)
 #: Thickness of the object disc and of its marker bar (m).
 OBJECT_THICKNESS_M = 0.004
 MARKER_THICKNESS_M = 0.001

@@ -14,12 +14,11 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
 from stap_drake.perception.camera import frustum_corners
+from stap_drake.perception.config import MARKER_RGB, OBJECT_RGB
 from stap_drake.perception.scene import (
     MARKER_LENGTH_FRAC,
     MARKER_OFFSET_FRAC,
-    MARKER_RGB,
     MARKER_WIDTH_FRAC,
-    OBJECT_RGB,
     OBJECT_THICKNESS_M,
     object_top_z,
 )
