@@ -66,7 +66,8 @@ from stap_drake.hardware import make_controller_plant, make_hardware_interface  
 from stap_drake.hardware.realtime import fifo_allowed, freeze_heap  # noqa: E402
 from stap_drake.planner import MODE_PLANNING, StapPlanner  # noqa: E402
 from stap_drake.ports import OBSTACLE_STRIDE  # noqa: E402
-from stap_drake.scenario import ObstacleSpec, Sphere, Static, load_scenario  # noqa: E402
+from stap_drake.scenario import load_scenario  # noqa: E402
+from stap_drake.sources.config import ObstacleSpec, Sphere, Static  # noqa: E402
 
 FIG8 = REPO / "diagrams" / "fig8.yaml"
 FIG11 = REPO / "diagrams" / "fig11.yaml"
