@@ -27,9 +27,9 @@ from stap_drake.hardware.config import LcmHardware, SimHardware, check_hardware
 from stap_drake.perception.config import Camera, Scripted, validate_perception
 
 # The planner seam's struct: from stap_drake.planner.config once that module holds it.
-from stap_drake.planner import PlannerParams
+from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.scenario.preflight import preflight
-from stap_drake.scenario.seams import check_avoidance_fields, check_planner_fields
+from stap_drake.scenario.seams import check_avoidance_fields
 from stap_drake.scenario.yaml_check import check_document, first_line, parse
 from stap_drake.sources.config import (
     Capsule,
@@ -153,7 +153,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     check_positive(s.duration_s, "duration_s")
     check_hardware(s.hardware)
     check_shapes(s.obstacles)
-    check_planner_fields(s.planner)
+    check_planner(s.planner)
     check_avoidance_fields(s.planner)
     check_obstacles(s.obstacles)
     validate_perception(

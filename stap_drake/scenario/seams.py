@@ -16,59 +16,6 @@ def _nonnegative(value, where):
         raise ScenarioError(f"{where}: must be finite and >= 0, got {value}")
 
 
-# ------------------------------------------------- planner seam: the planner fields
-def check_planner_fields(p) -> None:
-    """Raises ScenarioError naming the first wrong ``planner.*`` field of the planner itself.
-
-    Args:
-        p: the scenario's ``PlannerParams``.
-    """
-    for name in (
-        "k_a",
-        "rho",
-        "eta_d",
-        "period_s",
-        "task_length_unit_m",
-        "limit_shaping_tau_s",
-        "fixed_proportion_gain",
-        "damping_sigma_threshold",
-    ):
-        check_positive(getattr(p, name), f"planner.{name}")
-    for name in (
-        "k_r",
-        "eta_p",
-        "lambda_sq",
-        "epsilon",
-        "damping_lambda_max_sq",
-        "joint_centering_speed_rad_s",
-    ):
-        if getattr(p, name) < 0:
-            raise ScenarioError(f"planner.{name}: must be >= 0")
-    if not 0 < p.limit_fraction <= 1:
-        raise ScenarioError("planner.limit_fraction: must be in (0, 1]")
-    from stap_drake.laws import ALL_LAWS
-
-    if p.law not in ALL_LAWS:
-        raise ScenarioError(f"planner.law: {p.law!r} is not one of {', '.join(ALL_LAWS)}")
-    if p.form not in ("robust", "literal"):
-        raise ScenarioError(f"planner.form: {p.form!r} is not 'robust' or 'literal'")
-    from stap_drake.planner import BACKENDS, DAMPINGS
-
-    if p.damping not in DAMPINGS:
-        raise ScenarioError(f"planner.damping: {p.damping!r} is not one of {', '.join(DAMPINGS)}")
-    if p.characteristic_length_m < 0:
-        raise ScenarioError("planner.characteristic_length_m: must be >= 0 (0: the arm's reach)")
-    from stap_drake.task import ATTITUDE_BRANCHES
-
-    if p.attitude_branch not in ATTITUDE_BRANCHES:
-        raise ScenarioError(
-            f"planner.attitude_branch: {p.attitude_branch!r} is not one of"
-            f" {', '.join(ATTITUDE_BRANCHES)}"
-        )
-    if p.backend not in BACKENDS:
-        raise ScenarioError(f"planner.backend: {p.backend!r} is not one of {', '.join(BACKENDS)}")
-
-
 # ------------------------------------------------- avoidance seam: the avoidance fields
 def check_avoidance_fields(p) -> None:
     """Raises ScenarioError naming the first wrong avoidance field of ``planner.*``.

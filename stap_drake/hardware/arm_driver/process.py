@@ -194,7 +194,7 @@ def run(args) -> int:
         return 2
     try:
         from stap_drake.models import servo_gains
-        from stap_drake.scenario import check_start_deg
+        from stap_drake.scenario.preflight import check_start_deg
 
         plant = make_controller_plant(args.model)
         s = plant.num_positions()
