@@ -10,6 +10,9 @@ import inside a function (a "lazy" import is still a dependency).
 
 import ast
 import itertools
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -224,3 +227,60 @@ if __name__ == "__main__":  # a report of what the tests above would flag
     for name, path in MODULES.items():
         if (n := len(path.read_text().splitlines())) > MAX_LINES:
             print(f"too long: {name} {n} lines")
+
+
+# ------------------------------------------------- what an import runs, not only what it names
+def _known_layer(name: str) -> int:
+    """The layer of ``name``; a module in no layer counts as the highest (its own test fails)."""
+    try:
+        return _layer(name)
+    except AssertionError:
+        return len(LAYERS)
+
+
+#: The modules below the seams' systems: importing one of them must not run a module
+#: of a higher layer. Python runs a package's ``__init__`` before any of its
+#: submodules, so a seam package that imports its systems eagerly would pull them
+#: under the scenario although no ``import`` line says so.
+BELOW_THE_SYSTEMS = sorted(m for m in MODULES if _known_layer(m) in (3, 4) and m.count(".") <= 2)
+
+
+def _loaded(module: str, path: Path) -> set[str]:
+    """The package's modules that importing ``module`` runs, read in a fresh interpreter."""
+    code = (
+        f"import sys, {module}\n"
+        "print('\\n'.join(m for m in sys.modules if m.split('.')[0] == 'stap_drake'))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    return set(out.stdout.split())
+
+
+def _runs_above(module: str, path: Path = PACKAGE.parent) -> list[str]:
+    """What importing ``module`` runs from a higher layer (its packages' own
+    ``__init__`` aside: Python must run those)."""
+    parts = module.split(".")
+    parents = {".".join(parts[:i]) for i in range(1, len(parts))}
+    return sorted(
+        m
+        for m in _loaded(module, path) - parents
+        if m in MODULES and _known_layer(m) > _layer(module)
+    )
+
+
+@pytest.mark.parametrize("module", BELOW_THE_SYSTEMS)
+def test_importing_a_config_runs_no_system(module):
+    assert _runs_above(module) == []
+
+
+def test_import_runner_sees_an_eager_package_init(tmp_path):
+    pkg = tmp_path / "stap_drake"
+    (pkg / "planner").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "planner" / "__init__.py").write_text("from stap_drake.planner import system\n")
+    (pkg / "planner" / "config.py").write_text("X = 1\n")
+    (pkg / "planner" / "system.py").write_text("Y = 2\n")
+    loaded = _loaded("stap_drake.planner.config", tmp_path)
+    assert {"stap_drake.planner.config", "stap_drake.planner.system"} <= loaded
