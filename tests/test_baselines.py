@@ -53,7 +53,14 @@ def test_ports_match_planner(num_obstacles, law):
     scenario.obstacles = [
         ObstacleSpec(name=f"o{i}", shape=Sphere(0.01)) for i in range(num_obstacles)
     ]
-    dik = make_baseline_planner(law, plant, params, scenario=scenario, num_obstacles=num_obstacles)
+    dik = make_baseline_planner(
+        law,
+        plant,
+        params,
+        model=scenario.model,
+        obstacles=scenario.obstacles,
+        num_obstacles=num_obstacles,
+    )
     stap = StapPlanner(plant, PlannerParams(), num_obstacles=num_obstacles)
     assert _ports(dik) == _ports(stap)
     assert dik.layout.size == stap.layout.size
