@@ -14,14 +14,10 @@
 - :mod:`stap_drake.hardware.realtime`: real-time scheduling of the loops.
 """
 
-from stap_drake.hardware.sim import (
-    PORT_NAMES_IN,
-    PORT_NAMES_OUT,
-    SimHardwareInterface,
-    make_controller_plant,
-    make_hardware_interface,
-)
+from importlib import import_module
 
+# The factory's names (from :mod:`~stap_drake.hardware.sim`), resolved on first use, so
+# that importing ``stap_drake.hardware.config`` (which runs this file first) builds no system.
 __all__ = [
     "PORT_NAMES_IN",
     "PORT_NAMES_OUT",
@@ -29,3 +25,9 @@ __all__ = [
     "make_controller_plant",
     "make_hardware_interface",
 ]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        return getattr(import_module("stap_drake.hardware.sim"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
