@@ -14,8 +14,6 @@
 - :mod:`stap_drake.hardware.realtime`: real-time scheduling of the loops.
 """
 
-from importlib import import_module
-
 # The factory's names (from :mod:`~stap_drake.hardware.sim`), resolved on first use, so
 # that importing ``stap_drake.hardware.config`` (which runs this file first) builds no system.
 __all__ = [
@@ -28,6 +26,9 @@ __all__ = [
 
 
 def __getattr__(name: str):
+    # Resolved on first use, so that importing hardware.config runs no system.
     if name in __all__:
-        return getattr(import_module("stap_drake.hardware.sim"), name)
+        from stap_drake.hardware import sim
+
+        return getattr(sim, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -65,15 +65,6 @@ Two forms are selectable (``PlannerParams.form``):
        :func:`laws.acceleration_bounds`), so the commands never need clipping.
 """
 
-from stap_drake.planner.config import PlannerParams
-from stap_drake.planner.diagnostics import (
-    MODE_HOLDING,
-    MODE_PLANNING,
-    MODE_UNSEEDED,
-    DiagnosticsLayout,
-)
-from stap_drake.planner.system import StapPlanner
-
 __all__ = [
     "MODE_HOLDING",
     "MODE_PLANNING",
@@ -82,3 +73,25 @@ __all__ = [
     "PlannerParams",
     "StapPlanner",
 ]
+_WHERE = {
+    "MODE_HOLDING": "diagnostics",
+    "MODE_PLANNING": "diagnostics",
+    "MODE_UNSEEDED": "diagnostics",
+    "DiagnosticsLayout": "diagnostics",
+    "PlannerParams": "config",
+    "StapPlanner": "system",
+}
+
+
+def __getattr__(name: str):
+    # Resolved on first use, so that importing planner.config (the scenario does)
+    # runs neither the system nor the compiled period.
+    if name == "StapPlanner":
+        from stap_drake.planner import system
+
+        return system.StapPlanner
+    if name in _WHERE:
+        from stap_drake.planner import config, diagnostics
+
+        return getattr(config if _WHERE[name] == "config" else diagnostics, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
