@@ -98,7 +98,7 @@ class ClearanceModel:
     def __init__(self, scenario: Scenario):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-        self.arm, self._bodies = populate_scene(plant, scenario)
+        self.arm, self._bodies = populate_scene(plant, scenario.model, scenario.obstacles)
         plant.Finalize()
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()

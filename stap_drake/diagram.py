@@ -162,7 +162,7 @@ def build_diagram(
                 target_in_world=[0.25 * reach, 0.0, 0.4 * reach],
             )
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        scene = SceneModel(scenario, scene_graph)
+        scene = SceneModel(scenario.model, scenario.obstacles, scene_graph)
         positions = builder.AddNamedSystem("scene_positions", ScenePositions(scene, s))
         to_pose = builder.AddNamedSystem(
             "scene_poses", MultibodyPositionToGeometryPose(scene.plant)

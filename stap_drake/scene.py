@@ -19,7 +19,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from stap_drake.models import add_arm
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.scenario import Scenario
 from stap_drake.sources.config import Capsule, Cylinder
 
 OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
@@ -45,15 +44,20 @@ def obstacle_geometry(spec):
     return DrakeSphere(spec.radius_m), RigidTransform()
 
 
-def populate_scene(plant: MultibodyPlant, scenario: Scenario):
+def populate_scene(plant: MultibodyPlant, model: str, obstacles):
     """Adds the arm (welded) and one free body per obstacle to ``plant``.
+
+    Args:
+        plant: the plant to add to (not yet finalized).
+        model: the arm's model (see :func:`stap_drake.models.add_arm`).
+        obstacles: the ``ObstacleSpec`` list (names and shapes).
 
     Returns:
         ``(arm_instance, obstacle_bodies)``.
     """
-    arm = add_arm(plant, scenario.model)
+    arm = add_arm(plant, model)
     bodies = []
-    for o in scenario.obstacles:
+    for o in obstacles:
         instance = plant.AddModelInstance(f"obstacle_{o.name}")
         body = plant.AddRigidBody(
             o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
@@ -74,14 +78,15 @@ class SceneModel:
     (clearance queries).
 
     Args:
-        scenario: supplies the model and the obstacle shapes.
+        model: the arm's model.
+        obstacles: the ``ObstacleSpec`` list (their shapes).
         scene_graph: the SceneGraph to register geometry with.
     """
 
-    def __init__(self, scenario: Scenario, scene_graph: SceneGraph):
+    def __init__(self, model: str, obstacles, scene_graph: SceneGraph):
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        self.arm, self.obstacle_bodies = populate_scene(plant, scenario)
+        self.arm, self.obstacle_bodies = populate_scene(plant, model, obstacles)
         plant.Finalize()
         self.plant = plant
         self.scene_graph = scene_graph
