@@ -72,7 +72,16 @@ def build_diagram(
         make_hardware_interface(scenario.hardware, scenario.model, controller_plant, lcm=lcm),
     )
     source = builder.AddNamedSystem(
-        system_name(scenario), make_perception(scenario, controller_plant)
+        system_name(scenario.perception),
+        make_perception(
+            scenario.perception,
+            scenario.target,
+            scenario.obstacles,
+            controller_plant,
+            model=scenario.model,
+            ee_frame=scenario.ee_frame,
+            track_attitude=scenario.track_attitude,
+        ),
     )
     if source.HasInputPort("arm_positions"):  # a camera sees the arm, too
         builder.Connect(
@@ -194,7 +203,15 @@ def build_diagram(
         if source.HasOutputPort("detections"):  # draw what the camera sees
             from stap_drake.perception.view import add_camera_view
 
-            add_camera_view(builder, source, meshcat, scenario, vis_period)
+            add_camera_view(
+                builder,
+                source,
+                meshcat,
+                scenario.perception,
+                scenario.target,
+                scenario.obstacles,
+                vis_period,
+            )
 
     deadline_monitor = None
     if realtime_rate:

@@ -148,7 +148,15 @@ def run_scenario(
 
         series["perception_status"] = logs["perception_status"].data().T
         counts = built.source.frame_counts(context)
-        summary.update(perception_metrics(scenario, series, counts))
+        summary.update(
+            perception_metrics(
+                scenario.perception,
+                series,
+                counts,
+                track_attitude=scenario.track_attitude,
+                num_obstacles=len(scenario.obstacles),
+            )
+        )
     if built.deadline_monitor is not None:
         summary.update(
             built.deadline_monitor.summary(built.deadline_monitor.GetMyContextFromRoot(context))

@@ -45,9 +45,22 @@ REPO = Path(__file__).resolve().parent.parent
 FIG11_VISION = str(REPO / "diagrams" / "fig11_vision.yaml")
 
 
+def _camera(s, controller_plant):
+    """The camera perception of scenario ``s``, handed its parts as the diagram hands them."""
+    return CameraPerception(
+        s.perception,
+        s.target,
+        s.obstacles,
+        controller_plant,
+        model=s.model,
+        ee_frame=s.ee_frame,
+        track_attitude=s.track_attitude,
+    )
+
+
 def _render(scenario, q, times):
     """Truth and detections of the camera's frames at ``times`` (arm fixed at ``q``)."""
-    perception = CameraPerception(scenario, make_controller_plant(scenario.model))
+    perception = _camera(scenario, make_controller_plant(scenario.model))
     ctx = perception.CreateDefaultContext()
     perception.GetInputPort("arm_positions").FixValue(ctx, q)
     det = perception.tracker._detector
@@ -203,7 +216,7 @@ def _leaving_scenario(**camera):
 
 def _run_perception(s, seconds, q):
     builder = DiagramBuilder()
-    perception = builder.AddSystem(CameraPerception(s, make_controller_plant()))
+    perception = builder.AddSystem(_camera(s, make_controller_plant()))
     logs = {
         name: LogVectorOutput(perception.GetOutputPort(name), builder, 0.01)
         for name in ("target_pose", "target_velocity", "obstacles", "perception_status")
@@ -408,7 +421,7 @@ def _render_spatial(q, times, attitude, **camera):
 
     s = _spatial_scenario(**camera)
     s.target.motion.center[3:] = list(attitude)
-    cp = CameraPerception(s, make_controller_plant(s.model))
+    cp = _camera(s, make_controller_plant(s.model))
     ctx = cp.CreateDefaultContext()
     cp.GetInputPort("arm_positions").FixValue(ctx, q)
     det = cp.tracker._detector
@@ -453,7 +466,7 @@ def test_spatial_camera_defaults_to_the_spatial_view_and_keeps_a_given_one():
 
     s = load_scenario(IIWA_STATIC)
     s = override_scenario(s, "{perception: !Camera {}}")
-    cp = CameraPerception(s, make_controller_plant(s.model))
+    cp = _camera(s, make_controller_plant(s.model))
     np.testing.assert_allclose(cp.pinhole.X_WC.translation(), SPATIAL_VIEW[0])
     given = Camera(position_m=[0.0, -1.5, 0.5], look_at_m=[0.4, 0.0, 0.4], up_hint=[0, 0, 1])
     np.testing.assert_allclose(make_pinhole(given, spatial=True).X_WC.translation(), [0, -1.5, 0.5])

@@ -133,7 +133,7 @@ def test_fig8_runs_the_same_with_either_source(monkeypatch):
     monkeypatch.setattr(
         diagram_module,
         "make_perception",
-        lambda scenario, plant: ScriptedSource(scenario.target, scenario.obstacles),
+        lambda perception, target, obstacles, plant, **_: ScriptedSource(target, obstacles),
     )
     ref = run_scenario(sc, None, progress=False)["log"]
     for key in ("q", "q_d", "qdot_d"):

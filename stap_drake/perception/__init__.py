@@ -13,31 +13,46 @@ from stap_drake.perception.config import Camera, Scripted
 __all__ = ["Camera", "Scripted", "make_perception", "system_name", "truth_port"]
 
 
-def system_name(scenario) -> str:
-    """Name of the source subsystem in the run's diagram."""
-    return "perception" if isinstance(scenario.perception, Camera) else "scripted_source"
+def system_name(perception) -> str:
+    """Name of the source subsystem in the run's diagram for a ``perception`` config."""
+    return "perception" if isinstance(perception, Camera) else "scripted_source"
 
 
-def make_perception(scenario, controller_plant):
-    """Builds the source side of the diagram for ``scenario.perception``.
+def make_perception(
+    perception, target, obstacles, controller_plant, *, model: str, ee_frame: str, track_attitude
+):
+    """Builds the source side of the diagram for a ``perception`` config.
 
     Args:
-        scenario: the scenario (not modified).
+        perception: a ``Scripted`` or ``Camera`` (not modified).
+        target, obstacles: the ``TargetSpec`` and ``ObstacleSpec`` list the
+            scripts follow (the truth a camera sees).
         controller_plant: plant of the arm alone.
+        model: the arm's model (a camera renders the arm, too).
+        ee_frame: the end-effector frame (a camera's tracker starts at its pose).
+        track_attitude: whether the planar target's attitude is tracked.
 
     Returns:
         A system with output ports ``target_pose``, ``target_velocity`` and
         ``obstacles``; a camera also has the input ``arm_positions``.
     """
-    p = scenario.perception
+    p = perception
     if isinstance(p, Scripted):
         from stap_drake.sources.scripted import make_scripted_source
 
-        return make_scripted_source(scenario.target, scenario.obstacles)
+        return make_scripted_source(target, obstacles)
     if isinstance(p, Camera):
         from stap_drake.perception.camera import CameraPerception
 
-        return CameraPerception(scenario, controller_plant)
+        return CameraPerception(
+            p,
+            target,
+            obstacles,
+            controller_plant,
+            model=model,
+            ee_frame=ee_frame,
+            track_attitude=track_attitude,
+        )
     raise TypeError(f"perception: unknown source {type(p).__name__}")
 
 

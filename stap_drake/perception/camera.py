@@ -75,20 +75,34 @@ class CameraPerception(Diagram):
         - camera.color_image
 
     Args:
-        scenario: supplies the camera (``scenario.perception``), the target and
-            obstacle scripts and ``track_attitude``.
+        camera: the ``Camera`` config.
+        target, obstacles: the ``TargetSpec`` and ``ObstacleSpec`` list (the
+            scripted truth the camera sees).
         controller_plant: the arm alone.
+        model: the arm's model (rendered, too).
+        ee_frame: the end-effector frame.
+        track_attitude: whether the planar target's attitude is tracked.
     """
 
-    def __init__(self, scenario, controller_plant):
+    def __init__(
+        self,
+        camera,
+        target,
+        obstacles,
+        controller_plant,
+        *,
+        model: str,
+        ee_frame: str,
+        track_attitude: bool,
+    ):
         super().__init__()
-        cam = scenario.perception
+        cam = camera
         s = controller_plant.num_positions()
         builder = DiagramBuilder()
-        truth = builder.AddNamedSystem("truth", ScriptedSource(scenario.target, scenario.obstacles))
+        truth = builder.AddNamedSystem("truth", ScriptedSource(target, obstacles))
         scene_graph = builder.AddNamedSystem("camera_scene_graph", SceneGraph())
         scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
-        scene = PerceptionScene(scenario, scene_graph)
+        scene = PerceptionScene(cam, model, target, obstacles, scene_graph)
         positions = builder.AddNamedSystem("scene_positions", PerceptionScenePositions(scene, s))
         to_pose = builder.AddNamedSystem(
             "scene_poses", MultibodyPositionToGeometryPose(scene.plant)
@@ -100,7 +114,7 @@ class CameraPerception(Diagram):
             to_pose.get_output_port(),
             scene_graph.get_source_pose_port(scene.plant.get_source_id()),
         )
-        spatial = is_spatial(scenario)
+        spatial = is_spatial(target)
         self.pinhole = make_pinhole(cam, spatial=spatial)
         core = RenderCameraCore(
             RENDERER, camera_info(cam), ClippingRange(NEAR_M, FAR_M), RigidTransform()
@@ -118,12 +132,21 @@ class CameraPerception(Diagram):
         detector = Detector(
             cam,
             self.pinhole,
-            [o.shape.radius_m for o in scenario.obstacles],
-            track_attitude=scenario.track_attitude,
+            [o.shape.radius_m for o in obstacles],
+            track_attitude=track_attitude,
             spatial=spatial,
         )
         tracker = builder.AddNamedSystem(
-            "tracker", VisionTracker(scenario, detector, controller_plant)
+            "tracker",
+            VisionTracker(
+                cam,
+                target,
+                obstacles,
+                detector,
+                controller_plant,
+                ee_frame=ee_frame,
+                track_attitude=track_attitude,
+            ),
         )
         builder.Connect(sensor.color_image_output_port(), tracker.GetInputPort("color_image"))
         if spatial:
@@ -148,7 +171,7 @@ class CameraPerception(Diagram):
         self.tracker = tracker
         self.camera = sensor
         self.scene = scene
-        self.num_obstacles = len(scenario.obstacles)
+        self.num_obstacles = len(obstacles)
 
     def frame_counts(self, root_context) -> dict:
         """Frames and detections so far (see :meth:`VisionTracker.frame_counts`)."""

@@ -5,22 +5,26 @@ import numpy as np
 from stap_drake.ports import OBSTACLE_STRIDE
 
 
-def perception_metrics(scenario, series: dict, counts: dict) -> dict:
-    """Summary entries of a camera run (empty for ``!Scripted``).
+def perception_metrics(
+    camera, series: dict, counts: dict, *, track_attitude: bool, num_obstacles: int
+) -> dict:
+    """Summary entries of a camera run.
 
     Args:
-        scenario: the scenario (``scenario.perception`` is a ``Camera``).
+        camera: the run's ``Camera`` config.
         series: the logged series: ``target_pose`` and ``obstacles`` are the
             truth, ``target_estimate``, ``obstacles_estimate`` and
             ``perception_status`` what the planner was given.
         counts: the tracker's frame and detection counts.
+        track_attitude: whether the planar target's attitude was tracked.
+        num_obstacles: obstacles in the run.
 
     Returns:
         Flat summary entries, lengths in mm as their names say.
     """
     from stap_drake.kinematics import wrap_angle
 
-    cam = scenario.perception
+    cam = camera
     t = series["t"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     truth, est = series["target_pose"], series["target_estimate"]
@@ -48,13 +52,13 @@ def perception_metrics(scenario, series: dict, counts: dict) -> dict:
     }
     if k == 3:
         out["perception_attitude"] = "scripted"  # the depth camera measures positions only
-    elif scenario.track_attitude:
+    elif track_attitude:
         out["attitude_detection_rate"] = counts["attitude_detected"] / frames
         out["estimate_attitude_error_max_rad"] = float(
             np.max(np.abs(wrap_angle(est[:, 2] - truth[:, 2])))
         )
-    if scenario.obstacles:
-        n = len(scenario.obstacles)
+    if num_obstacles:
+        n = num_obstacles
         tr = series["obstacles"].reshape(len(t), n, OBSTACLE_STRIDE)
         es = series["obstacles_estimate"].reshape(len(t), n, OBSTACLE_STRIDE)
         e = np.linalg.norm(es[:, :, :3] - tr[:, :, :3], axis=2)

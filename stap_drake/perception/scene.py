@@ -39,9 +39,9 @@ def object_top_z(camera) -> float:
     return -float(camera.object_depth_m)
 
 
-def is_spatial(scenario) -> bool:
-    """Whether the scenario's target is a spatial pose (6 numbers) rather than planar (3)."""
-    return motion_size(scenario.target.motion) == 6
+def is_spatial(target) -> bool:
+    """Whether a ``TargetSpec`` is a spatial pose (6 numbers) rather than planar (3)."""
+    return motion_size(target.motion) == 6
 
 
 def object_offset(camera) -> np.ndarray:
@@ -59,18 +59,20 @@ class PerceptionScene:
     """Plant of the arm, the object and the obstacles, registered with ``scene_graph``.
 
     Args:
-        scenario: supplies the model, the target's size, the obstacle shapes and
-            the camera (object size).
+        camera: the ``Camera`` config (the object's size).
+        model: the arm's model.
+        target: the ``TargetSpec`` (planar or spatial object).
+        obstacles: the ``ObstacleSpec`` list (their shapes).
         scene_graph: the perception SceneGraph.
     """
 
-    def __init__(self, scenario, scene_graph: SceneGraph):
-        cam = scenario.perception
+    def __init__(self, camera, model: str, target, obstacles, scene_graph: SceneGraph):
+        cam = camera
         self._cam = cam
-        self.spatial = is_spatial(scenario)
+        self.spatial = is_spatial(target)
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        self.arm = add_arm(plant, scenario.model)
+        self.arm = add_arm(plant, model)
         instance = plant.AddModelInstance("seen_object")
         r = float(cam.object_radius_m)
         self.object_body = plant.AddRigidBody(
@@ -87,7 +89,7 @@ class PerceptionScene:
         else:
             self._register_disc(plant, r)
         self.obstacle_bodies = []
-        for i, o in enumerate(scenario.obstacles):
+        for i, o in enumerate(obstacles):
             inst = plant.AddModelInstance(f"seen_obstacle_{o.name}")
             body = plant.AddRigidBody(
                 o.name, inst, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)

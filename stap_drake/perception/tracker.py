@@ -107,26 +107,40 @@ class VisionTracker(LeafSystem):
         - detections
 
     Args:
-        scenario: supplies the camera, the obstacles and ``track_attitude``.
+        camera: the ``Camera`` config.
+        target: the ``TargetSpec`` (its scripted attitude, for the spatial task).
+        obstacles: the ``ObstacleSpec`` list (their radii).
         detector: a :class:`Detector` for this camera.
         controller_plant: the arm alone (end-effector pose before the object is seen).
+        ee_frame: the end-effector frame.
+        track_attitude: whether the planar target's attitude is tracked.
     """
 
-    def __init__(self, scenario, detector: Detector, controller_plant):
+    def __init__(
+        self,
+        camera,
+        target,
+        obstacles,
+        detector: Detector,
+        controller_plant,
+        *,
+        ee_frame: str,
+        track_attitude: bool,
+    ):
         super().__init__()
-        cam = scenario.perception
+        cam = camera
         self._cam = cam
         self._detector = detector
         self._spatial = detector.spatial
         self._k = detector.position_size  # measured position coordinates
         pose_size = 6 if self._spatial else 3  # target_pose and target_velocity
-        self._track_attitude = scenario.track_attitude and not self._spatial
-        self._script = MotionFn(scenario.target.motion)
-        self._radii = np.array([o.shape.radius_m for o in scenario.obstacles], dtype=float)
-        self._n = len(scenario.obstacles)
+        self._track_attitude = track_attitude and not self._spatial
+        self._script = MotionFn(target.motion)
+        self._radii = np.array([o.shape.radius_m for o in obstacles], dtype=float)
+        self._n = len(obstacles)
         self._frame_period = 1.0 / cam.frame_rate_hz
         self._latency = float(cam.latency_s)
-        self._task = make_task(controller_plant, scenario.ee_frame)
+        self._task = make_task(controller_plant, ee_frame)
         self._image = self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(ImageRgba8U())
         )

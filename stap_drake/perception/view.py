@@ -41,16 +41,17 @@ class CameraView(LeafSystem):
 
     Args:
         meshcat: where to draw.
-        scenario: supplies the camera and the obstacles.
+        camera: the ``Camera`` config.
+        obstacles: the ``ObstacleSpec`` list (their radii).
         period_s: drawing period.
     """
 
-    def __init__(self, meshcat: Meshcat, scenario, *, period_s: float):
+    def __init__(self, meshcat: Meshcat, camera, obstacles, *, period_s: float):
         super().__init__()
-        cam = scenario.perception
+        cam = camera
         self._meshcat = meshcat
-        self._n = len(scenario.obstacles)
-        self._radii = [float(o.shape.radius_m) for o in scenario.obstacles]
+        self._n = len(obstacles)
+        self._radii = [float(o.shape.radius_m) for o in obstacles]
         self._z_top = object_top_z(cam)
         self._det = self.DeclareVectorInputPort("detections", detections_size(self._n))
         self._obs = self.DeclareVectorInputPort("obstacles_estimate", OBSTACLE_STRIDE * self._n)
@@ -119,7 +120,7 @@ class CameraView(LeafSystem):
 
 
 def add_camera_view(
-    builder, source, meshcat: Meshcat, scenario, period_s: float
+    builder, source, meshcat: Meshcat, camera, target, obstacles, period_s: float
 ) -> CameraView | None:
     """Adds a :class:`CameraView` fed by a camera ``source``; returns it.
 
@@ -127,9 +128,11 @@ def add_camera_view(
     """
     from stap_drake.perception.scene import is_spatial
 
-    if is_spatial(scenario):
+    if is_spatial(target):
         return None
-    view = builder.AddNamedSystem("camera_view", CameraView(meshcat, scenario, period_s=period_s))
+    view = builder.AddNamedSystem(
+        "camera_view", CameraView(meshcat, camera, obstacles, period_s=period_s)
+    )
     builder.Connect(source.GetOutputPort("detections"), view.GetInputPort("detections"))
     builder.Connect(source.GetOutputPort("obstacles"), view.GetInputPort("obstacles_estimate"))
     builder.Connect(
