@@ -72,7 +72,16 @@ def build_diagram(
         make_hardware_interface(scenario.hardware, scenario.model, controller_plant, lcm=lcm),
     )
     source = builder.AddNamedSystem(
-        system_name(scenario), make_perception(scenario, controller_plant)
+        system_name(scenario.perception),
+        make_perception(
+            scenario.perception,
+            scenario.target,
+            scenario.obstacles,
+            controller_plant,
+            model=scenario.model,
+            ee_frame=scenario.ee_frame,
+            track_attitude=scenario.track_attitude,
+        ),
     )
     if source.HasInputPort("arm_positions"):  # a camera sees the arm, too
         builder.Connect(
@@ -163,7 +172,7 @@ def build_diagram(
                 target_in_world=[0.25 * reach, 0.0, 0.4 * reach],
             )
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        scene = SceneModel(scenario, scene_graph)
+        scene = SceneModel(scenario.model, scenario.obstacles, scene_graph)
         positions = builder.AddNamedSystem("scene_positions", ScenePositions(scene, s))
         to_pose = builder.AddNamedSystem(
             "scene_poses", MultibodyPositionToGeometryPose(scene.plant)
@@ -195,7 +204,15 @@ def build_diagram(
         if source.HasOutputPort("detections"):  # draw what the camera sees
             from stap_drake.perception.view import add_camera_view
 
-            add_camera_view(builder, source, meshcat, scenario, vis_period)
+            add_camera_view(
+                builder,
+                source,
+                meshcat,
+                scenario.perception,
+                scenario.target,
+                scenario.obstacles,
+                vis_period,
+            )
 
     deadline_monitor = None
     if realtime_rate:
