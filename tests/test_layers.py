@@ -39,8 +39,10 @@ LAYERS = (
     ),
     # composes the seams' configurations; imports nothing above them
     ("stap_drake.scenario",),
-    # the seams' systems
+    # the seams' systems, and the scene they share (the arm and the obstacles as
+    # Drake bodies: the avoidance's clearance queries and the Meshcat scene use it)
     (
+        "stap_drake.scene",
         "stap_drake.planner",
         "stap_drake.avoidance",
         "stap_drake.sources",
@@ -48,9 +50,8 @@ LAYERS = (
         "stap_drake.hardware",
         "stap_drake.baselines",
     ),
-    # one run: the diagram, its scene, its summary and figures
+    # one run: the diagram, its drawing, its summary and figures
     (
-        "stap_drake.scene",
         "stap_drake.visualization",
         "stap_drake.diagram",
         "stap_drake.metrics",
