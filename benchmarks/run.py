@@ -280,7 +280,8 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
 
 def bench_breakdown(n: int, warmup: int) -> dict:
     """Cost of the pieces of one step (7 joints, no obstacles)."""
-    from stap_drake import core, kernel
+    from stap_drake import core
+    from stap_drake.numerics import core as kernel
 
     case = PlannerCase(7, 0)
     p = case.planner

@@ -52,7 +52,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from stap_drake import core, laws
+from stap_drake import core
+from stap_drake.numerics import laws
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Scenario
 from stap_drake.scene import populate_scene

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from stap_drake.jit import njit
+from stap_drake.numerics.jit import njit
 from stap_drake.task.chain import add_point_jacobian, chain_frames, compose
 
 GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER = 0, 1, 2

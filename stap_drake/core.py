@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stap_drake import laws
+from stap_drake.numerics import laws
 
 # Indices into ``gains``.
 G_ETA_P = 0
@@ -410,7 +410,7 @@ def damper_qp(Js, weights, q_nom, D, b, box, hi=None):
     Returns:
         ``(d, sigma, status)``.
     """
-    from stap_drake import qp
+    from stap_drake.numerics import qp
 
     n, s = Js.shape
     k = D.shape[0]

@@ -126,7 +126,7 @@ def parse_param(base: Scenario, spec: str) -> tuple[str, list]:
 
 def parse_laws(text: str) -> list[str]:
     """Parses ``--laws a,b,c``; raises ScenarioError on an unknown or repeated law."""
-    from stap_drake.laws import ALL_LAWS
+    from stap_drake.numerics.laws import ALL_LAWS
 
     laws = [w.strip() for w in text.split(",") if w.strip()]
     if not laws:

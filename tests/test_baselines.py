@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 from stap_drake.baselines import BASELINE_LAWS, DrakeDiffIkPlanner, make_baseline_planner
 from stap_drake.diagram import build_diagram
 from stap_drake.hardware import make_controller_plant
-from stap_drake.laws import ALL_LAWS, LAWS
+from stap_drake.numerics.laws import ALL_LAWS, LAWS
 from stap_drake.planner import PlannerParams, StapPlanner
 from stap_drake.scenario import load_scenario
 from stap_drake.simulate import run_scenario

@@ -1,9 +1,9 @@
-"""The package's numba cache is keyed by all its compiled modules (stap_drake.jit).
+"""The package's numba cache is keyed by all its compiled modules (stap_drake.numerics.jit).
 
 numba's own cache keys a function by its defining file only: a caller cached
 before its callee (in another module) changed keeps running the old callee.
 The two processes below show that with plain ``numba.njit(cache=True)``, and
-show that ``stap_drake.jit.njit(cache=True)`` recompiles instead.
+show that ``stap_drake.numerics.jit.njit(cache=True)`` recompiles instead.
 """
 
 import subprocess
@@ -34,9 +34,9 @@ def _run(folder, value: int, package_cache: bool) -> tuple[float, int]:
     """Writes the callee with ``value``, runs the caller in a fresh process."""
     (folder / "callee.py").write_text(CALLEE.format(value=value))
     if package_cache:
-        # The digest over the callee's file, as stap_drake.jit keys the package's.
+        # The digest over the callee's file, as stap_drake.numerics.jit keys the package's.
         imports = (
-            "from stap_drake.jit import njit, sources_digest\n"
+            "from stap_drake.numerics.jit import njit, sources_digest\n"
             f"DIGEST = sources_digest([{str(folder / 'callee.py')!r}])"
         )
         extra = ", digest=DIGEST"
@@ -68,15 +68,23 @@ def test_a_change_in_another_module_recompiles_the_caller(tmp_path, package_cach
 
 
 def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in():
-    """kernel.py compiles core's flag indices and laws' margins into its code, and
+    """The period's core compiles core's flag indices and laws' margins into its code, and
     planner/period.py the attitude-branch constants of task/branches.py: those files key the
     cache too (found by following the imports, not by a list)."""
-    from stap_drake import jit
+    from stap_drake.numerics import jit
 
     files = {
         str(p.relative_to(jit._PACKAGE))
         for p in jit.import_closure(jit._PACKAGE / n for n in jit.COMPILED_MODULES)
     }
-    assert {"kernel.py", "planner/period.py", "core.py", "laws.py", "task/branches.py"} <= files
+    assert {
+        "numerics/core.py",
+        "numerics/escape.py",
+        "planner/period.py",
+        "core.py",
+        "numerics/laws.py",
+        "task/branches.py",
+    } <= files
+    assert {"numerics/core.py", "numerics/qp.py", "task/chain.py"} <= set(jit.COMPILED_MODULES)
     # Modules nothing compiled imports stay out (a CLI change recompiles nothing).
     assert not {"cli.py", "simulate.py", "planner/system.py"} & files

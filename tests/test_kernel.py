@@ -26,7 +26,9 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from stap_drake import core, kernel, laws
+from stap_drake import core
+from stap_drake.numerics import core as kernel
+from stap_drake.numerics import laws
 from stap_drake.planner import PlannerParams
 
 EPS = np.finfo(float).eps

@@ -6,9 +6,9 @@ Every tolerance says why it is what it is. Random matrices are seeded.
 import numpy as np
 import pytest
 
-from stap_drake import laws
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
+from stap_drake.numerics import laws
 
 RNG_SEED = 20240611
 

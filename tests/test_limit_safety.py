@@ -21,8 +21,8 @@ from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
-from stap_drake import laws
 from stap_drake.hardware import make_controller_plant
+from stap_drake.numerics import laws
 from stap_drake.planner import PlannerParams, StapPlanner
 
 

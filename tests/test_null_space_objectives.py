@@ -10,8 +10,9 @@ stay as they were).
 import numpy as np
 import pytest
 
-from stap_drake import core, laws
+from stap_drake import core
 from stap_drake.hardware import make_controller_plant
+from stap_drake.numerics import laws
 from stap_drake.planner import PlannerParams
 from stap_drake.task import make_task
 

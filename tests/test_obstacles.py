@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stap_drake import laws
 from stap_drake.avoidance import Avoidance, ClearanceModel, obstacle_rows
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
 from stap_drake.models import LINK_RADIUS_M, PLANAR7_LINK_LENGTHS_M
+from stap_drake.numerics import laws
 from stap_drake.scenario import Scenario
 from stap_drake.simulate import run_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere, Static

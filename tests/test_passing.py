@@ -11,7 +11,7 @@ the generic configurations drawn).
 import numpy as np
 import pytest
 
-from stap_drake import core, laws
+from stap_drake import core
 from stap_drake.crossings import (
     START_Q_DEG,
     _chain_points,
@@ -20,6 +20,7 @@ from stap_drake.crossings import (
 )
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
+from stap_drake.numerics import laws
 
 
 def _arm(seed):

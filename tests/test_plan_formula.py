@@ -177,7 +177,7 @@ def test_literal_form_and_fixed_proportion_commands(plant, state, backend):
 def test_core_avoidance_priority_and_push_match_the_formulas(plant, state, backend):
     """The core with avoidance rows: v = J_o* xdot_o (bounded), and the priority gamma
     blends beta = (1 - gamma) J* alpha + n - (1 - gamma) J* Js n, n = eta_d (v - qdot)."""
-    from stap_drake import kernel
+    from stap_drake.numerics import core as kernel
 
     fn = core.plan_core if backend == "reference" else kernel.plan_core
     p = PlannerParams()

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from stap_drake import laws
 from stap_drake.diagram import build_diagram
 from stap_drake.hardware import PORT_NAMES_IN, PORT_NAMES_OUT, make_controller_plant
 from stap_drake.kinematics import ArmKinematics, pose_error
+from stap_drake.numerics import laws
 from stap_drake.planner import PlannerParams, StapPlanner
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Scenario

@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from stap_drake import core, kernel, qp
+from stap_drake import core
+from stap_drake.numerics import escape, qp
 
 
 def _random_qp(rng):
@@ -136,7 +137,7 @@ def test_damper_qp_meets_feasible_dampers_exactly(seed):
     assert np.all(np.abs(qd) <= box + 1e-12)
     assert np.abs(d - ref).max() <= 1e-4 * (1.0 + np.abs(ref).max())
     # The compiled mirror.
-    dk, sk, status_k = kernel._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
+    dk, sk, status_k = escape._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
     assert status_k == qp.QP_OPTIMAL
     assert np.abs(dk - d).max() <= 1e-9 * (1.0 + np.abs(d).max())
 
@@ -165,7 +166,7 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
     assert np.all(D @ (q_nom + d) + sigma >= b - 1e-6)
     ok, ref = _drake_damper(Js, weights, q_nom, D, b, box, slack=True)
     assert ok and np.abs(d - ref).max() <= 1e-4 * (1.0 + np.abs(ref).max())
-    dk, sk, _ = kernel._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
+    dk, sk, _ = escape._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
     assert np.abs(dk - d).max() <= 1e-9 * (1.0 + np.abs(d).max())
 
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from stap_drake import stability as st
+from stap_drake.numerics import stability as st
 
 
 def test_f_max_matches_paper():

@@ -61,8 +61,8 @@ from pydrake.planning import (
 )
 from pydrake.systems.framework import BasicVector, BusValue, Diagram, DiagramBuilder, LeafSystem
 
-from stap_drake.laws import ALL_LAWS, LAWS
 from stap_drake.models import add_arm
+from stap_drake.numerics.laws import ALL_LAWS, LAWS
 from stap_drake.planner import (
     MODE_HOLDING,
     MODE_PLANNING,

@@ -9,7 +9,7 @@ so each choice list is defined once and each check is written once.
 from dataclasses import dataclass
 
 from stap_drake.errors import ScenarioError
-from stap_drake.laws import ALL_LAWS
+from stap_drake.numerics.laws import ALL_LAWS
 from stap_drake.task import ATTITUDE_BRANCHES
 
 #: Values of ``PlannerParams.form``.
@@ -196,7 +196,7 @@ class PlannerParams:
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
     #: (``avoidance.Avoidance._sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
-    #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
+    #: Numeric core: "compiled" (numba, :mod:`stap_drake.numerics.core`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
     backend: str = "compiled"
 
@@ -224,7 +224,7 @@ def check_planner(params: PlannerParams, where: str = "planner", laws=ALL_LAWS) 
         params: the parameters.
         where: the dotted path of ``params`` in the scenario, for the messages.
         laws: the laws accepted: every law a scenario may name (the baselines'
-            included), or :data:`stap_drake.laws.LAWS` for the planner system itself.
+            included), or :data:`stap_drake.numerics.laws.LAWS` for the planner system itself.
     """
     p = params
     for name in _POSITIVE:

@@ -5,7 +5,7 @@ does in a planning period, after the Context has been read and before it is
 written: the input check, the kinematics (:mod:`stap_drake.task.chain`), the
 task block (pose error, Jacobian rows, feed-forward, scaling; planar or
 spatial, with the spatial task's attitude branch or joint wrap), the numeric
-core (:func:`stap_drake.kernel.plan_core_into`), the command step and the
+core (:func:`stap_drake.numerics.core.plan_core_into`), the command step and the
 diagnostics. The planner's Python is then a handful of Context reads and
 writes around one compiled call, which is what lets a
 period cost a fraction of Drake's differential-IK step (``benchmarks/``).
@@ -32,8 +32,8 @@ from stap_drake.core import (
     G_PERIOD,
     LAW_FIXED_PROPORTION,
 )
-from stap_drake.jit import njit
-from stap_drake.kernel import plan_core_into
+from stap_drake.numerics.core import plan_core_into
+from stap_drake.numerics.jit import njit
 from stap_drake.task.branches import choose_attitude_branch
 from stap_drake.task.chain import chain_kinematics
 from stap_drake.task.rotation import rotation_matrix_into, rotation_vector_into

@@ -8,7 +8,8 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
-from stap_drake import core, laws
+from stap_drake import core
+from stap_drake.numerics import laws
 from stap_drake.planner.compiled import period_arguments
 from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.planner.diagnostics import (
@@ -28,7 +29,7 @@ _NO_STATE = np.zeros(0)
 def _core_function(backend: str):
     """The numeric core for ``backend`` (the compiled one imports numba on first use)."""
     if backend == "compiled":
-        from stap_drake import kernel
+        from stap_drake.numerics import core as kernel
 
         kernel.warm_up()
         return kernel.PlanCore()
@@ -202,7 +203,7 @@ class StapPlanner(LeafSystem):
 
         The Drake calls (kinematics, clearance queries) run here; the maths
         after them is one call of the numeric core, :func:`stap_drake.core.plan_core`
-        (numpy reference) or :func:`stap_drake.kernel.plan_core` (compiled), as
+        (numpy reference) or :func:`stap_drake.numerics.core.plan_core` (compiled), as
         ``PlannerParams.backend`` selects.
         """
         # ---- task block: error, Jacobian rows, feed-forward, unit scaling ----

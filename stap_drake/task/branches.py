@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from stap_drake.jit import njit
-from stap_drake.kernel import dls_apply
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.linalg import dls_apply
 from stap_drake.task.chain import chain_kinematics
 from stap_drake.task.rotation import cross_into, mat_mat_into, mat_vec, rotation_vector_into
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
-from stap_drake.jit import njit
+from stap_drake.numerics.jit import njit
 
 KIND_REVOLUTE, KIND_PRISMATIC = 0, 1
 

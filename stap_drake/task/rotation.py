@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from stap_drake.jit import njit
+from stap_drake.numerics.jit import njit
 
 
 def wrap_angle(a):

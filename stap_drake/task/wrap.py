@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from stap_drake.jit import njit
-from stap_drake.kernel import dls_apply
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.linalg import dls_apply
 from stap_drake.task.branches import (
     BRANCH_MARGIN_RAD,
     BRANCH_PREDICTION_LAMBDA_SQ,

@@ -2,20 +2,21 @@
 
 numba keys a cached function by the source of the file that defines it, and
 nothing else. The compiled functions here call each other across modules:
-:func:`stap_drake.planner.period.period_step` calls the kernel (:mod:`stap_drake.kernel`)
-and the serial chain (:mod:`stap_drake.task.chain`), and numba compiles the
-callees into the caller. A change to ``kernel.py`` alone therefore left the
-cached ``period_step`` running the old kernel (measured: an escape
-change had no effect until ``period.py`` itself changed). The planner then
-disagrees with its own numpy reference, silently, on any checkout whose cache
-was written before the change (an editable install that was pulled, a notebook
+:func:`stap_drake.planner.period.period_step` calls the period's core
+(:mod:`stap_drake.numerics.core`) and the serial chain
+(:mod:`stap_drake.task.chain`), and numba compiles the callees into the
+caller. A change to a callee's file alone would leave the cached caller
+running the old callee (seen once: an escape change had no effect until the
+caller's file itself changed), silently, on any checkout whose cache was
+written before the change (an editable install that was pulled, a notebook
 kernel, a developer's tree; a fresh CI clone has no cache and never shows it).
 
 :func:`njit` here is ``numba.njit`` whose ``cache=True`` keys every cached
 function by its own file as numba does **and** by a digest of the package's
-compiled modules (:data:`COMPILED_MODULES`) and every package module they
-import (:func:`import_closure`: numba also compiles the module-level values
-it reads into the code): any change to any of them recompiles everything once
+compiled modules (:data:`COMPILED_MODULES`: every module of the package that
+uses ``@njit``) and every package module they import
+(:func:`import_closure`: numba also compiles the module-level values it reads
+into the code): any change to any of them recompiles everything once
 (~40 s), and a cache is never used with sources it was not built from.
 ``tests/test_jit.py`` shows numba's plain cache going stale across modules and
 this one not.
@@ -30,20 +31,27 @@ from pathlib import Path
 import numba
 from numba.core import caching
 
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def compiled_modules(package: Path = _PACKAGE) -> tuple[str, ...]:
+    """The modules of ``package`` (paths relative to it, sorted) that compile with ``@njit``.
+
+    Found by reading the sources, not kept as a list: a module that moves or
+    starts to compile keys the cache without anyone remembering to add it.
+    """
+    return tuple(
+        sorted(
+            str(path.relative_to(package))
+            for path in package.rglob("*.py")
+            if re.search(r"^[ \t]*@njit\b", path.read_text(), re.MULTILINE)
+        )
+    )
+
 
 #: The modules (relative to the package) that define compiled functions; the
 #: cache is keyed by them and by every package module they import.
-COMPILED_MODULES = (
-    "jit.py",
-    "kernel.py",
-    "planner/period.py",
-    "clearance.py",
-    "task/chain.py",
-    "task/rotation.py",
-    "task/branches.py",
-    "task/wrap.py",
-)
+COMPILED_MODULES = compiled_modules()
 
 
 def sources_digest(paths) -> str:
@@ -82,9 +90,10 @@ def import_closure(roots) -> list[Path]:
 
     numba compiles a module-level value a compiled function reads (a flag, a
     gain index, a margin) into the machine code, so the cache must change when
-    any module such a value comes from changes: ``kernel.py`` reads
-    :mod:`stap_drake.core` and :mod:`stap_drake.laws`, ``period.py`` reads
-    :mod:`stap_drake.task.spatial`. Following the imports (``from stap_drake.x
+    any module such a value comes from changes: the period's core reads the
+    flag and gain indices of :mod:`stap_drake.core` and the margins of
+    :mod:`stap_drake.numerics.laws`, ``planner/period.py`` reads
+    :mod:`stap_drake.task.branches`. Following the imports (``from stap_drake.x
     import ...``, ``from stap_drake import x``, ``import stap_drake.x``, at any
     indentation) finds them without a list to keep up to date.
     """

@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from stap_drake.jit import njit
+from stap_drake.numerics.jit import njit
 
 #: Status codes of :func:`solve`.
 QP_OPTIMAL, QP_MAX_ITER, QP_SINGULAR = 0, 1, 2

@@ -26,18 +26,12 @@ from stap_drake.core import (
     AVOID_DAMPER,
     AVOID_NONE,
     AVOID_PASSING,
-    AVOID_SUMMED,
-    CENTERING_EPS,
     DAMPER_BOX_MIN_WIDTH,
     DAMPER_FILTER_HOLD,
     DAMPER_FILTER_MIN_WIDTH,
-    DAMPER_NULL_WEIGHT,
-    DAMPER_QP_MAX_ITER,
-    DAMPER_SLACK_WEIGHT,
     DAMPING_ERROR_SCALED,
     DAMPING_VARIABLE,
     ERROR_DAMPING_FLOOR,
-    ESCAPE_NULL_DAMPING,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPER_FILTER,
@@ -69,402 +63,24 @@ from stap_drake.core import (
     G_ROW_SCALE,
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
-    TRUST_REGION_MU_MIN,
-    TRUST_REGION_STEPS,
 )
-from stap_drake.jit import njit
-from stap_drake.laws import BRAKE_FRACTION, LIMIT_MARGIN
-from stap_drake.qp import solve as qp_solve
-
-
-@njit(cache=True)
-def _dls_apply(J, lambda_sq, winv, r):
-    """``J* r`` for the weighted DLS inverse of ``J`` (N x s), ``winv = 1 / weights`` (s).
-
-    ``lambda_sq``: the damping of each row (N), as :func:`stap_drake.laws.dls_inverse`.
-    """
-    n, s = J.shape
-    A = np.empty((n, n))
-    for i in range(n):
-        for k in range(i + 1):
-            acc = 0.0
-            for j in range(s):
-                acc += J[i, j] * winv[j] * J[k, j]
-            A[i, k] = acc
-        A[i, i] += lambda_sq[i]
-    # Cholesky A = L L^T (lower triangle, in place), then L L^T y = r.
-    for i in range(n):
-        for k in range(i + 1):
-            acc = A[i, k]
-            for j in range(k):
-                acc -= A[i, j] * A[k, j]
-            if i == k:
-                A[i, i] = math.sqrt(acc)
-            else:
-                A[i, k] = acc / A[k, k]
-    y = np.empty(n)
-    for i in range(n):
-        acc = r[i]
-        for j in range(i):
-            acc -= A[i, j] * y[j]
-        y[i] = acc / A[i, i]
-    for i in range(n - 1, -1, -1):
-        acc = y[i]
-        for j in range(i + 1, n):
-            acc -= A[j, i] * y[j]
-        y[i] = acc / A[i, i]
-    out = np.zeros(s)
-    for j in range(s):
-        acc = 0.0
-        for i in range(n):
-            acc += J[i, j] * y[i]
-        out[j] = winv[j] * acc
-    return out
-
-
-#: The DLS solve for other compiled code
-#: (:mod:`stap_drake.planner.period`, :mod:`stap_drake.task.branches`).
-dls_apply = _dls_apply
-
-
-@njit(cache=True)
-def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
-    """Mirror of :func:`stap_drake.core.joint_centering_velocity` (``winv = 1 / weights``)."""
-    n, s = Js.shape
-    v_c = np.empty(s)
-    for j in range(s):
-        v_c[j] = -speed * (2.0 * q[j] - (q_hi[j] + q_lo[j])) / (q_hi[j] - q_lo[j])
-    r = np.empty(n)
-    for i in range(n):
-        acc = 0.0
-        for j in range(s):
-            acc += Js[i, j] * v_c[j]
-        r[i] = acc
-    return v_c - _dls_apply(Js, np.full(n, CENTERING_EPS), winv, r)
-
-
-@njit(cache=True)
-def _joint_limit_weights(q, lo, hi, qdot, relax):
-    """Mirror of :func:`stap_drake.laws.joint_limit_weights` (``qdot`` used if ``relax``)."""
-    s = q.shape[0]
-    out = np.empty(s)
-    for i in range(s):
-        span = hi[i] - lo[i]
-        d_hi = max(hi[i] - q[i], 1e-6 * span)
-        d_lo = max(q[i] - lo[i], 1e-6 * span)
-        grad = span * span * (d_lo - d_hi) / (4.0 * d_hi * d_hi * d_lo * d_lo)
-        penalty = min(abs(grad), 1e6)
-        if relax and grad * qdot[i] < 0.0:
-            penalty = 0.0
-        out[i] = 1.0 + penalty
-    return out
-
-
-@njit(cache=True)
-def _smallest_eigenvalue(A):
-    """Smallest eigenvalue of a small symmetric matrix (cyclic Jacobi rotations, in place)."""
-    n = A.shape[0]
-    for _sweep in range(50):
-        off = 0.0
-        diag = 0.0
-        for i in range(n):
-            diag += A[i, i] * A[i, i]
-            for k in range(i + 1, n):
-                off += A[i, k] * A[i, k]
-        if off <= 1e-32 * diag or off == 0.0:
-            break
-        for p in range(n - 1):
-            for r in range(p + 1, n):
-                apr = A[p, r]
-                if apr == 0.0:
-                    continue
-                theta = (A[r, r] - A[p, p]) / (2.0 * apr)
-                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                sn = t * c
-                for k in range(n):
-                    akp, akr = A[k, p], A[k, r]
-                    A[k, p] = c * akp - sn * akr
-                    A[k, r] = sn * akp + c * akr
-                for k in range(n):
-                    apk, ark = A[p, k], A[r, k]
-                    A[p, k] = c * apk - sn * ark
-                    A[r, k] = sn * apk + c * ark
-    smallest = A[0, 0]
-    for i in range(1, n):
-        smallest = min(smallest, A[i, i])
-    return smallest
-
-
-@njit(cache=True)
-def _variable_damping(Js, winv, row_scale, lambda_max_sq, sigma_threshold):
-    """Mirror of :func:`stap_drake.laws.variable_damping` (per-row lambda^2, N)."""
-    n, s = Js.shape
-    A = np.empty((n, n))
-    for i in range(n):
-        for k in range(n):
-            acc = 0.0
-            for j in range(s):
-                acc += Js[i, j] * winv[j] * Js[k, j]
-            A[i, k] = acc / (row_scale[i] * row_scale[k])
-    sigma_sq = max(_smallest_eigenvalue(A), 0.0)
-    ratio = sigma_sq / (sigma_threshold * sigma_threshold)
-    lam = lambda_max_sq * (1.0 - ratio) if ratio < 1.0 else 0.0
-    out = np.empty(n)
-    for i in range(n):
-        out[i] = lam * row_scale[i] * row_scale[i]
-    return out
-
-
-@njit(cache=True)
-def _upper_acceleration(d, v, v_max, a_max, tau, period):
-    """Mirror of :func:`stap_drake.laws._upper_acceleration` (one joint)."""
-    ad = BRAKE_FRACTION * a_max * period
-    v_brake = math.sqrt(ad * ad + 2.0 * BRAKE_FRACTION * a_max * d) - ad
-    gap = min(v_max - LIMIT_MARGIN, v_brake) - v
-    a = gap / max(tau, period) if gap >= 0.0 else gap / period
-    return min(a, a_max)
-
-
-@njit(cache=True)
-def _norm(x):
-    """Euclidean norm by a loop (numba's ``np.dot`` needs SciPy's BLAS)."""
-    acc = 0.0
-    for i in range(x.shape[0]):
-        acc += x[i] * x[i]
-    return math.sqrt(acc)
-
-
-@njit(cache=True)
-def _clip(x, lo, hi):
-    return min(max(x, lo), hi)
-
-
-@njit(cache=True)
-def _avoidance_velocity(J_obs, xdot_obs, lambda_sq, mode, block_rows, max_speed):
-    """Mirror of :func:`stap_drake.core.avoidance_velocity`."""
-    m, s = J_obs.shape
-    v = np.zeros(s)
-    if mode == AVOID_NONE:
-        return v
-    ones = np.ones(s)
-    lam = np.full(m, lambda_sq)
-    if mode == AVOID_SUMMED:
-        for r in range(0, m, block_rows):
-            v += _dls_apply(
-                J_obs[r : r + block_rows],
-                lam[r : r + block_rows],
-                ones,
-                xdot_obs[r : r + block_rows],
-            )
-        return v
-    if m:
-        v = _dls_apply(J_obs, lam, ones, xdot_obs)
-    nv = _norm(v)
-    if nv > 1e-12:
-        v *= max_speed * math.tanh(nv / max_speed) / nv
-    return v
-
-
-@njit(cache=True)
-def _matvec_into(A, x, out):
-    """``out = A x`` (loops, in the order the kernel has always summed)."""
-    for j in range(A.shape[0]):
-        acc = 0.0
-        for k in range(A.shape[1]):
-            acc += A[j, k] * x[k]
-        out[j] = acc
-    return out
-
-
-@njit(cache=True)
-def _matmul(A, B):
-    """``A B`` (loops, summed in the same order as :func:`_matvec_into`)."""
-    C = np.zeros((A.shape[0], B.shape[1]))
-    for i in range(A.shape[0]):
-        for k in range(B.shape[1]):
-            acc = 0.0
-            for j in range(A.shape[1]):
-                acc += A[i, j] * B[j, k]
-            C[i, k] = acc
-    return C
-
-
-@njit(cache=True)
-def _null_projector(J, lam, winv):
-    """``I - J* J`` with ``J*`` the weighted damped inverse (damping ``lam``), by columns:
-    ``N e_k = e_k - J* (J e_k)``."""
-    s = J.shape[1]
-    N = np.empty((s, s))
-    for k in range(s):
-        col = _dls_apply(J, lam, winv, J[:, k].copy())
-        for j in range(s):
-            N[j, k] = (1.0 if j == k else 0.0) - col[j]
-    return N
-
-
-@njit(cache=True)
-def _bound_norm(v, ibox):
-    """Mirror of :func:`stap_drake.core.bound_norm`: ``|v|`` where ``ibox`` is empty, else
-    ``max_j |v_j| ibox_j`` (``ibox_j = max_speed / box_j``)."""
-    if ibox.shape[0] == 0:
-        return _norm(v)
-    out = 0.0
-    for j in range(v.shape[0]):
-        out = max(out, abs(v[j]) * ibox[j])
-    return out
-
-
-@njit(cache=True)
-def _solve_mapped(A, lam, winv, x, P, out, ibox):
-    """``out = P A*(lam) x`` (``lam`` the per-row damping); returns its bound norm."""
-    _matvec_into(P, _dls_apply(A, lam, winv, x), out)
-    return _bound_norm(out, ibox)
-
-
-@njit(cache=True)
-def _trust_region_step(A, x, lambda_sq, winv, max_speed, P, ibox):
-    """Mirror of :func:`stap_drake.core.trust_region_step` (``post = P``; ``ibox`` as for
-    :func:`_bound_norm`)."""
-    m, s = A.shape
-    v = np.empty(s)
-    lam = np.full(m, lambda_sq)
-    n0 = _solve_mapped(A, lam, winv, x, P, v, ibox)
-    if n0 <= 1e-12:
-        return v
-    t = max_speed * math.tanh(n0 / max_speed)
-    scale = 0.0
-    for i in range(m):
-        for j in range(s):
-            scale += A[i, j] * A[i, j] * winv[j]
-    scale /= m
-    if not scale > 0.0:
-        return v * (t / n0)
-    lo = TRUST_REGION_MU_MIN * max(lambda_sq, 1e-9 * scale)
-    n = _solve_mapped(A, lam + lo, winv, x, P, v, ibox)
-    if n <= t:
-        return v * (t / n) if n > 1e-12 else v
-    hi = scale
-    for _ in range(40):
-        if _solve_mapped(A, lam + hi, winv, x, P, v, ibox) <= t:
-            break
-        hi *= 10.0
-    for _ in range(TRUST_REGION_STEPS):
-        mid = math.sqrt(lo * hi)
-        if _solve_mapped(A, lam + mid, winv, x, P, v, ibox) > t:
-            lo = mid
-        else:
-            hi = mid
-    _solve_mapped(A, lam + math.sqrt(lo * hi), winv, x, P, v, ibox)
-    return v
-
-
-@njit(cache=True)
-def _passing_velocity(
-    J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, winv, gamma, max_speed, trust_region, ibox
-):
-    """Mirror of :func:`stap_drake.core.passing_velocity`, with ``N = I - J* Js`` built here
-    (``ibox``: empty for the Euclidean bound, else ``max_speed / box``)."""
-    m, s = J_obs.shape
-    v = np.zeros(s)
-    urgency = _clip(gamma - 1.0, 0.0, 1.0)
-    gamma = min(gamma, 1.0)
-    if m == 0:
-        return v, 0.0, 0.0
-    N = _null_projector(Js, task_lambda_sq, winv)
-    JN = _matmul(J_obs, N)
-    lam = np.full(m, lambda_sq)
-    if trust_region:
-        v = _trust_region_step(JN, xdot_obs, lambda_sq, winv, max_speed, N, ibox)
-    else:
-        _matvec_into(N, _dls_apply(JN, lam, winv, xdot_obs), v)
-        nv = _bound_norm(v, ibox)
-        if nv > 1e-12:
-            v *= max_speed * math.tanh(nv / max_speed) / nv
-    achieved = np.zeros(m)
-    dot, denom = 0.0, 0.0
-    for i in range(m):
-        acc = 0.0
-        for j in range(s):
-            acc += J_obs[i, j] * v[j]
-        achieved[i] = acc
-        dot += acc * xdot_obs[i]
-        denom += xdot_obs[i] * xdot_obs[i]
-    c = _clip(1.0 - dot / denom, 0.0, 1.0) if denom > 0.0 else 0.0
-    priority = gamma * c
-    if priority > 0.0:
-        if trust_region:
-            v += _trust_region_step(
-                J_obs, xdot_obs - achieved, lambda_sq, winv, max_speed, np.eye(s), ibox
-            )
-        else:
-            v += _dls_apply(J_obs, lam, winv, xdot_obs - achieved)
-        nv = _bound_norm(v, ibox)
-        if nv > 1e-12:
-            v *= max_speed * math.tanh(nv / max_speed) / nv
-    return v, priority, urgency
-
-
-@njit(cache=True)
-def _escape_null_task(J_obs, Js, lambda_sq, task_lambda_sq, winv, r):
-    """Mirror of ``stap_drake.core.escape_null_task_inverse(...) @ r``: ``N_o (Js N_o)* r``."""
-    m, s = J_obs.shape
-    n = Js.shape[0]
-    lam = np.full(m, lambda_sq)
-    N_o = _null_projector(J_obs, lam, winv)
-    JsN = _matmul(Js, N_o)
-    tr = 0.0
-    for i in range(n):
-        for j in range(s):
-            tr += Js[i, j] * Js[i, j] * winv[j]
-    y = _dls_apply(JsN, task_lambda_sq + ESCAPE_NULL_DAMPING**2 * tr / n, winv, r)
-    return _matvec_into(N_o, y, np.zeros(s))
-
-
-@njit(cache=True)
-def _damper_qp(Js, winv, q_nom, D, b, lo_q, hi_q):
-    """Mirror of :func:`stap_drake.core.damper_qp` (bounds ``lo_q <= q_nom + d <= hi_q``):
-    returns ``(d, sigma, status)``."""
-    n, s = Js.shape
-    k = D.shape[0]
-    tr = 0.0
-    for i in range(n):
-        for j in range(s):
-            tr += Js[i, j] * Js[i, j] * winv[j]
-    mu = DAMPER_NULL_WEIGHT * max(tr / n, 1.0)
-    H = np.zeros((s + k, s + k))
-    for a in range(s):
-        for c in range(s):
-            acc = 0.0
-            for i in range(n):
-                acc += Js[i, a] * Js[i, c]
-            H[a, c] = acc
-        H[a, a] += mu / winv[a]
-    for i in range(k):
-        H[s + i, s + i] = DAMPER_SLACK_WEIGHT
-    m = 2 * k + 2 * s
-    A = np.zeros((m, s + k))
-    lo = np.empty(m)
-    x0 = np.zeros(s + k)
-    for j in range(s):
-        x0[j] = _clip(q_nom[j], lo_q[j], hi_q[j]) - q_nom[j]
-        A[2 * k + j, j] = 1.0
-        lo[2 * k + j] = lo_q[j] - q_nom[j]
-        A[2 * k + s + j, j] = -1.0
-        lo[2 * k + s + j] = q_nom[j] - hi_q[j]
-    for i in range(k):
-        dq, dx = 0.0, 0.0
-        for j in range(s):
-            A[i, j] = D[i, j]
-            dq += D[i, j] * q_nom[j]
-            dx += D[i, j] * (q_nom[j] + x0[j])
-        A[i, s + i] = 1.0
-        lo[i] = b[i] - dq
-        A[k + i, s + i] = 1.0
-        lo[k + i] = 0.0
-        x0[s + i] = max(0.0, b[i] - dx)
-    x, status, _ = qp_solve(H, np.zeros(s + k), A, lo, x0, DAMPER_QP_MAX_ITER, np.empty(m))
-    return x[:s].copy(), x[s:].copy(), status
+from stap_drake.numerics.escape import (
+    _avoidance_velocity,
+    _damper_qp,
+    _escape_null_task,
+    _passing_velocity,
+)
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.laws import LIMIT_MARGIN
+from stap_drake.numerics.linalg import (
+    _clip,
+    _dls_apply,
+    _joint_centering_velocity,
+    _joint_limit_weights,
+    _norm,
+    _variable_damping,
+)
+from stap_drake.numerics.shaping import _upper_acceleration
 
 
 @njit(cache=True)
@@ -780,7 +396,7 @@ def warm_up() -> None:
     A real-time loop must not pay the one-time cost (seconds to compile, a
     fraction of a second to load the cache) inside its first deadline.
     """
-    from stap_drake.core import AVOID_NONE, NUM_FLAGS, NUM_GAINS
+    from stap_drake.core import NUM_FLAGS, NUM_GAINS
 
     s, n = 2, 2
     gains = np.ones(NUM_GAINS)
