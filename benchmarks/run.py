@@ -280,8 +280,7 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
 
 def bench_breakdown(n: int, warmup: int) -> dict:
     """Cost of the pieces of one step (7 joints, no obstacles)."""
-    from stap_drake import core
-    from stap_drake.numerics import core as kernel
+    from stap_drake.numerics.backend import plan_core, plan_core_function
 
     case = PlannerCase(7, 0)
     p = case.planner
@@ -292,6 +291,7 @@ def bench_breakdown(n: int, warmup: int) -> dict:
     args = (tb.e, tb.J, tb.xdot_r, tb.S, case.q, case.qdot, *np.split(case.zw, 2))
     args += (case.q, p._q_lo, p._q_hi, p._v_max, p._a_max, np.zeros((0, s)), np.zeros(0), 0.0)
     args += (p._gains, p._flags)
+    reference = plan_core_function("reference")
     from stap_drake.task.chain import chain_kinematics, serial_chain
 
     chain = serial_chain(p.task.plant, p.task.frame_name)
@@ -317,8 +317,8 @@ def bench_breakdown(n: int, warmup: int) -> dict:
         ),
         "kinematics (Drake pose + Jacobian)": lambda: task.pose_and_jacobian(case.q),
         "pose error": lambda: task.full_error(case.x_r, x),
-        "numeric core, compiled kernel": lambda: kernel.plan_core(*args),
-        "numeric core, numpy reference": lambda: core.plan_core(*args),
+        "numeric core, compiled kernel": lambda: plan_core(*args),
+        "numeric core, uncompiled (backend: reference)": lambda: reference(*args),
         "framework: read inputs and state": lambda: (
             p._measured.Eval(case.context),
             p.integrals(case.context),

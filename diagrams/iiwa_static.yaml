@@ -27,7 +27,7 @@
 #
 # Two additions to the robust form, both off by default (the planar figures)
 # and on for the spatial arm (tests/test_spatial_convergence.py has the
-# diagnosis; stap_drake/core.py the derivations):
+# diagnosis; stap_drake/numerics/core.py the derivations):
 # - integral_anti_windup: z (the super-twisting integral) integrates only what
 #   limit shaping lets through, so it does not wind up while a joint is held at
 #   its speed limit and then stall the approach;
@@ -45,7 +45,7 @@
 #   tracked as a moving target once the arm has stopped;
 # - damping: error_scaled: Table 2's lambda^2 while |alpha| >= epsilon, scaled
 #   down with the error below it, so the last hundredths of a radian along a
-#   weak direction close at the undamped rate (stap_drake/core.py).
+#   weak direction close at the undamped rate (stap_drake/numerics/core.py).
 #   Here nothing is blocked: neither the wrap nor a flip starts.
 model: iiwa14
 ee_frame: ee

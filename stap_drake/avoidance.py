@@ -52,8 +52,9 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from stap_drake import core
 from stap_drake.numerics import laws
+from stap_drake.numerics.escape import _avoidance_velocity, _passing_velocity, damper_rows
+from stap_drake.numerics.params import AVOID_DAMPER, AVOID_PASSING, AVOID_STACKED, AVOID_SUMMED
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Scenario
 from stap_drake.scene import populate_scene
@@ -532,15 +533,15 @@ class AvoidanceTerm:
 
 @dataclass
 class AvoidanceRows:
-    """The avoidance data the numeric core takes (see ``stap_drake.core.avoidance_velocity``)."""
+    """The avoidance data the numeric core takes (``numerics.escape._avoidance_velocity``)."""
 
     J_obs: np.ndarray  # (r k) x s: stacked Jacobians of the k close points, task units/rad
     xdot_obs: np.ndarray  # r k: stacked gain-weighted escape velocities k_o xdot_o
     k_o: float  # largest gain over obstacles
     clearance: float  # smallest signed distance, m
     #: gamma in [0, 1] (robust form); 0 in the literal form; passing form: in [0, 2],
-    #: 1 + urgency where a contact is imminent (see ``core.passing_velocity``); damper
-    #: form: the number ``K`` of damper rows at the end of ``J_obs`` (``core.AVOID_DAMPER``).
+    #: 1 + urgency where a contact is imminent (see ``escape._passing_velocity``); damper
+    #: form: the number ``K`` of damper rows at the end of ``J_obs`` (``params.AVOID_DAMPER``).
     priority: float
 
 
@@ -589,12 +590,12 @@ class Avoidance:
 
     @property
     def core_mode(self) -> int:
-        """How the numeric core combines the rows (``stap_drake.core.AVOID_*``)."""
+        """How the numeric core combines the rows (``stap_drake.numerics.params.AVOID_*``)."""
         if self._form == "passing":
-            return core.AVOID_PASSING
+            return AVOID_PASSING
         if self._form == "damper":
-            return core.AVOID_DAMPER
-        return core.AVOID_STACKED if self._robust else core.AVOID_SUMMED
+            return AVOID_DAMPER
+        return AVOID_STACKED if self._robust else AVOID_SUMMED
 
     def rows(self, q, obstacles_rows, qdot=None) -> AvoidanceRows:
         """The clearance queries of eq. 3: the close points' rows for the numeric core.
@@ -763,7 +764,7 @@ class Avoidance:
             return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), len(a_rows))
         J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, self._s))
         xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
-        # The core reads priority + urgency (in [0, 2]; core.passing_velocity).
+        # The core reads priority + urgency (in [0, 2]; escape._passing_velocity).
         # An imminent contact has full priority.
         priority = 1.0 + urgency if urgency > 0.0 else priority
         return AvoidanceRows(J_obs, xdot_obs, float(k_max), float(clearance), float(priority))
@@ -832,49 +833,51 @@ class Avoidance:
                 b_rows.append(SWEEP_ROW_WEIGHT * rate / unit)
         return a_rows, b_rows
 
-    def compute(
-        self, q, obstacles_rows, qdot=None, null_projector=None, weights=None
-    ) -> AvoidanceTerm:
-        """The joint-space push ``v`` (numpy reference of the core's avoidance solve).
+    def compute(self, q, obstacles_rows, qdot=None, task=None, weights=None) -> AvoidanceTerm:
+        """The joint-space push ``v`` (the core's avoidance solve, outside the period).
 
         Robust form: all close points at once (stacked DLS), so one obstacle's
         push cannot drive another link into its own obstacle, as summed pushes
         can; ``||v||`` bounded smoothly. Literal form: eq. 3 per obstacle, summed.
         Passing form: the escape solved for inside the task's null space
-        (``null_projector``, identity if None), the rest only with priority.
+        (``task``; none: the identity), the rest only with priority.
 
         Args:
             q, obstacles_rows, qdot: as for :meth:`rows`.
-            null_projector: the task's ``I - J* J`` (passing form).
+            task: ``(Js, lambda_sq)``, the task Jacobian (gain units) and its damping
+                per row, whose null space the passing escape is solved in; or None.
             weights: joint-limit weights (passing form; None: unweighted).
 
         Returns:
             The :class:`AvoidanceTerm` (its priority as the planner applies it).
         """
         r = self.rows(q, obstacles_rows, qdot)
-        if self._form == "damper":  # the escape part (the QP needs the task: core.plan_core)
-            m = r.J_obs.shape[0] - core.damper_rows(r.priority, r.J_obs.shape[0])
+        if self._form == "damper":  # the escape part (the QP needs the task: numerics.core)
+            m = r.J_obs.shape[0] - damper_rows(float(r.priority), r.J_obs.shape[0])
             r = AvoidanceRows(r.J_obs[:m], r.xdot_obs[:m], r.k_o, r.clearance, 0.0)
         if self._form in ("passing", "damper"):
-            N = np.eye(self._s) if null_projector is None else np.asarray(null_projector)
-            box = None
+            Js, task_lambda_sq = (np.zeros((0, self._s)), np.zeros(0)) if task is None else task
+            ibox = np.empty(0)
             if self._p.passing_speed_bound == "box":
                 plant, arm = self._model.plant, self._model.arm
                 limits = plant.GetVelocitiesFromArray(arm, plant.GetVelocityUpperLimits())
                 box = np.minimum(self._p.passing_max_speed_rad_s, self._p.limit_fraction * limits)
-            v, gamma, _ = core.passing_velocity(
-                r.J_obs,
-                r.xdot_obs,
+                ibox = self._p.passing_max_speed_rad_s / box
+            winv = np.ones(self._s) if weights is None else 1.0 / np.asarray(weights, float)
+            v, gamma, _ = _passing_velocity(
+                np.asarray(r.J_obs, float),
+                np.asarray(r.xdot_obs, float),
                 self._p.lambda_sq,
-                N,
-                r.priority,
+                np.asarray(Js, float),
+                np.asarray(task_lambda_sq, float),
+                winv,
+                float(r.priority),
                 self._p.passing_max_speed_rad_s,
-                weights,
                 self._p.passing_escape == "trust_region",
-                box,
+                ibox,
             )
             return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
-        v = core.avoidance_velocity(
+        v = _avoidance_velocity(
             r.J_obs,
             r.xdot_obs,
             self._p.lambda_sq,

@@ -1,6 +1,6 @@
 """Round 7 of the damper form (issue 11): the dampers held by the planned velocity.
 
-- ``core.damper_filter``: the next planned velocity meets every feasible damper
+- ``numerics.core.damper_filter``: the next planned velocity meets every feasible damper
   (to the slack penalty's 1e-6 of the multipliers: asserted 1e-6 of the bound's
   scale), stays in the limit-shaping band (so joint limits hold as before), leaves
   the acceleration alone where the dampers hold, and ``z`` stops winding up where
@@ -15,12 +15,14 @@
 
 import dataclasses
 
+import compiled
 import numpy as np
 import pytest
 
-from stap_drake import avoidance, core
+from stap_drake import avoidance
 from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
 from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.numerics.params import DAMPER_FILTER_HOLD
 from stap_drake.planner import PlannerParams
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere, Static
@@ -45,7 +47,7 @@ def test_filter_meets_the_dampers_at_the_next_planned_velocity(seed):
     # band gives each joint 19 mrad/s, ~4 mm/s of a point at 200 mm/rad).
     b = D @ x_nom + rng.uniform(0.5, 3.0, 2)
     v_max = np.full(7, 3.0)
-    a_f, zdot = core.damper_filter(
+    a_f, zdot = compiled.damper_filter(
         Js, None, qdot, a, np.ones(7), 1.0, a_lo, a_hi, v_max, np.full(7, 19.0), D, b, h
     )
     x = qdot + h * a_f
@@ -58,7 +60,7 @@ def test_filter_meets_the_dampers_at_the_next_planned_velocity(seed):
     # (1 - tanh(|da| / (DAMPER_FILTER_HOLD a_max)) of its rate; unchanged where the
     # correction goes the law's way.)
     da = a_f - a
-    hold = 1.0 - np.tanh(np.abs(da) / (core.DAMPER_FILTER_HOLD * 19.0))
+    hold = 1.0 - np.tanh(np.abs(da) / (DAMPER_FILTER_HOLD * 19.0))
     np.testing.assert_allclose(zdot[da < 0], hold[da < 0], rtol=1e-9)
     assert np.all(zdot[da >= 0] == 1.0)
     assert np.any(np.abs(da) > 1.0)  # a material correction in every case
@@ -68,7 +70,7 @@ def test_filter_leaves_a_planned_velocity_that_meets_the_dampers():
     rng = np.random.default_rng(1)
     Js, D, qdot, a, a_lo, a_hi = _problem(rng)
     b = D @ (qdot + 1e-3 * a) - 5.0  # both hold with 5 mm/s to spare
-    a_f, zdot = core.damper_filter(
+    a_f, zdot = compiled.damper_filter(
         Js, None, qdot, a, np.ones(7), 1.0, a_lo, a_hi, np.full(7, 3.0), np.full(7, 19.0), D, b,
         1e-3,
     )  # fmt: skip

@@ -68,7 +68,7 @@ def test_a_change_in_another_module_recompiles_the_caller(tmp_path, package_cach
 
 
 def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in():
-    """The period's core compiles core's flag indices and laws' margins into its code, and
+    """The period's core compiles params' flag indices and laws' margins into its code, and
     planner/period.py the attitude-branch constants of task/branches.py: those files key the
     cache too (found by following the imports, not by a list)."""
     from stap_drake.numerics import jit
@@ -81,7 +81,7 @@ def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in()
         "numerics/core.py",
         "numerics/escape.py",
         "planner/period.py",
-        "core.py",
+        "numerics/params.py",
         "numerics/laws.py",
         "task/branches.py",
     } <= files

@@ -1,4 +1,5 @@
-"""The compiled numeric core (stap_drake.kernel) agrees with the numpy reference (stap_drake.core).
+"""The compiled numeric core against the oracle (tests/oracle.py), and the reference backend
+against the compiled one.
 
 Property-based (hypothesis): random task sizes N in {2, 3, 6}, joints s in
 2..9, configurations anywhere in (and past) the joint range, Jacobians that
@@ -6,33 +7,45 @@ are generic, rank deficient or zero (singular arms), errors up to 10 m
 (unreachable targets), and avoidance rows of up to 8 close points with gains
 up to their bound and full priority (obstacles in contact).
 
-Tolerance. The two compute the same formulas in a different order (the
-kernel solves the damped N x N system by Cholesky instead of inverting it),
-so they differ by rounding amplified by the conditioning of that system,
+Tolerance against the oracle. The two compute the same formulas in a different
+order (the kernel solves the damped N x N system by Cholesky, the oracle inverts
+it), so they differ by rounding amplified by the conditioning of that system,
 ``cond(A) <= (||J||^2 + lambda^2) / lambda^2``. Each comparison allows
-``1e3 * eps * cond(A)`` relative to the size of the reference value
-(``eps`` = 2.2e-16; ``cond(A)`` of the actual damped matrix, so variable
-damping that vanishes away from singularities is covered), floored at
-1e-9; on fig8's inputs the observed
-differences are ~1e-15 relative. Downstream of ``beta`` the law takes
-``sqrt(|beta|)`` and ``sign(beta)``, which amplify rounding without bound
-where ``beta`` crosses zero: those joints are compared only where
-``|beta|`` is well clear of the tolerance (the others are still checked
-finite and inside their limits).
+``1e3 * eps * cond(A)`` relative to the size of the oracle's value (``eps`` =
+2.2e-16; ``cond(A)`` of the actual damped matrix, so variable damping that
+vanishes away from singularities is covered), floored at 1e-9; on fig8's inputs
+the observed differences are ~1e-15 relative. Downstream of ``beta`` the law
+takes ``sqrt(|beta|)`` and ``sign(beta)``, which amplify rounding without bound
+where ``beta`` crosses zero: those joints are compared only where ``|beta|`` is
+well clear of the tolerance (the others are still checked finite and inside
+their limits). The oracle has no damper QP and no trust-region escape (the QP is
+checked against daqp in tests/test_qp.py, the trust-region step by its defining
+properties in tests/test_passing.py); those forms are covered by the reference
+backend's comparison.
+
+Reference backend: ``backend: reference`` runs the same code uncompiled
+(:func:`stap_drake.numerics.jit.uncompiled`). numba compiles without fast-math
+(no reassociation, no fused multiply-add) and calls the same libm for ``tanh``,
+``sqrt``, so the IEEE operations are the same, in the same order: the two are
+required to agree bit for bit.
 """
 
+import types
+from pathlib import Path
+
 import numpy as np
+import oracle
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from stap_drake import core
-from stap_drake.numerics import core as kernel
-from stap_drake.numerics import laws
+from stap_drake.numerics import escape, laws, params
+from stap_drake.numerics.backend import plan_core, plan_core_function
 from stap_drake.planner import PlannerParams
 
 EPS = np.finfo(float).eps
 FIELDS = ("alpha", "beta", "u", "v", "varrho", "zdot", "wdot", "qdot_cmd")
+ROW_SCALE = {n: np.where(np.arange(n) % 3 == 2, 1.0, 450.0) for n in (2, 3, 6)}
 
 
 def _params(
@@ -46,14 +59,13 @@ def _params(
     p.lambda_sq = lambda_sq
     p.damping = damping
     mode = {
-        "robust": core.AVOID_STACKED,
-        "literal": core.AVOID_SUMMED,
-        "passing": core.AVOID_PASSING,
-        "damper": core.AVOID_DAMPER,
+        "robust": params.AVOID_STACKED,
+        "literal": params.AVOID_SUMMED,
+        "passing": params.AVOID_PASSING,
+        "damper": params.AVOID_DAMPER,
     }[avoidance_form]
     # Task units per unit-free unit: a 0.45 m reach in mm on length rows, 1 on angles.
-    row_scale = np.where(np.arange(n) % 3 == 2, 1.0, 450.0)
-    return p, core.pack_params(p, p.resolved(), mode, 2, row_scale=row_scale)
+    return p, params.pack_params(p, p.resolved(), mode, 2, row_scale=ROW_SCALE[n])
 
 
 @st.composite
@@ -85,13 +97,10 @@ def inputs(draw):
         anti_windup,
     )
 
-    if avoidance_form in (
-        "passing",
-        "damper",
-    ):  # round 4's trust-region escape, or round 3's scaled one
-        flags[core.F_ESCAPE_TRUST_REGION] = draw(st.booleans())
-        # ... bounded per joint (round 5's speed box) or in norm (rounds 2-4)
-        flags[core.F_ESCAPE_BOX] = draw(st.booleans())
+    if avoidance_form in ("passing", "damper"):  # trust-region or scaled escape
+        flags[params.F_ESCAPE_TRUST_REGION] = draw(st.booleans())
+        # ... bounded per joint (the speed box) or in norm
+        flags[params.F_ESCAPE_BOX] = draw(st.booleans())
     q_lo = -rng.uniform(0.5, 3.0, s)
     q_hi = rng.uniform(0.5, 3.0, s)
     v_max = rng.uniform(0.5, 3.0, s)
@@ -129,13 +138,13 @@ def inputs(draw):
     xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
     gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
     if avoidance_form == "damper":  # r k escape rows, then K dampers a qdot >= b
-        # K = k (round 6: one per close point) or any other count (round 7: one per
-        # link and obstacle); the core reads K from the priority slot.
+        # K = k (one per close point) or any other count (one per link and
+        # obstacle); the core reads K from the priority slot.
         dampers = draw(st.sampled_from([points, max(points - 1, 0), min(points + 1, 8)]))
         J_obs = np.vstack([J_obs, rng.normal(0, 300.0, (dampers, s))])
         xdot_obs = np.concatenate([xdot_obs, rng.normal(0, 200.0, dampers)])
         gamma = float(dampers)
-        flags[core.F_DAMPER_FILTER] = draw(st.booleans())  # round 7's acceleration filter
+        flags[params.F_DAMPER_FILTER] = draw(st.booleans())  # the acceleration filter
     if avoidance_form == "passing" and points and draw(st.booleans()):
         gamma = 1.0 + draw(st.sampled_from([0.4, 1.0]))  # passing: priority 1 plus urgency
     if avoidance_form == "literal" or form == "literal":
@@ -144,7 +153,15 @@ def inputs(draw):
     args += (float(gamma), gains, flags)
     if draw(st.booleans()):  # a null-space velocity from the task (joint_flip's path)
         args += (rng.normal(0, draw(st.sampled_from([1e-3, 1.0])), s),)
-    return args, p
+    return args, p, avoidance_form
+
+
+def _oracle(args, p, avoidance_form, model=oracle):
+    """The oracle's period for the kernel's arguments (its options from ``p``)."""
+    flags = args[17]
+    o = model.options(p, p.resolved(), avoidance_form, 2, ROW_SCALE[args[0].size])
+    o["box"] = bool(flags[params.F_ESCAPE_BOX])
+    return model.plan_core(*args[:16], o, *args[18:])
 
 
 def _tolerance(args, lambda_sq):
@@ -153,46 +170,31 @@ def _tolerance(args, lambda_sq):
     gains, flags = args[16], args[17]
     Js = S[:, None] * J
     weights = np.ones(q.size)
-    if flags[core.F_JOINT_LIMIT_WEIGHTING]:
-        relax = qdot if flags[core.F_JOINT_LIMIT_RELAXATION] else None
-        weights = laws.joint_limit_weights(q, q_lo, q_hi, relax)
+    if flags[params.F_JOINT_LIMIT_WEIGHTING]:
+        relax = qdot if flags[params.F_JOINT_LIMIT_RELAXATION] else None
+        weights = oracle.joint_limit_weights(q, q_lo, q_hi, relax)
     lam = np.full(Js.shape[0], lambda_sq)
-    if flags[core.F_DAMPING] == core.DAMPING_ERROR_SCALED:
-        alpha = gains[core.G_ETA_P] * S * e + gains[core.G_ETA_D] * S * (xdot_t - J @ qdot)
-        lam[:] = core.error_scaled_damping(
-            lambda_sq, float(np.linalg.norm(alpha)), gains[core.G_EPSILON]
+    if flags[params.F_DAMPING] == params.DAMPING_ERROR_SCALED:
+        alpha = gains[params.G_ETA_P] * S * e + gains[params.G_ETA_D] * S * (xdot_t - J @ qdot)
+        lam[:] = oracle.error_scaled_damping(
+            lambda_sq, float(np.linalg.norm(alpha)), gains[params.G_EPSILON]
         )
-    elif flags[core.F_DAMPING] == core.DAMPING_VARIABLE:
-        row_scale = gains[core.G_ROW_SCALE : core.G_ROW_SCALE + Js.shape[0]]
-        lam = laws.variable_damping(
-            Js, weights, row_scale, gains[core.G_DAMP_MAX], gains[core.G_DAMP_SIGMA]
+    elif flags[params.F_DAMPING] == params.DAMPING_VARIABLE:
+        row_scale = gains[params.G_ROW_SCALE : params.G_ROW_SCALE + Js.shape[0]]
+        lam = oracle.variable_damping(
+            Js, weights, row_scale, gains[params.G_DAMP_MAX], gains[params.G_DAMP_SIGMA]
         )
     cond = np.linalg.cond(Js @ (Js.T / weights[:, None]) + np.diag(lam))
-    if gains[core.G_CENTERING_SPEED] > 0.0:
-        # The centering projector's nearly undamped system (core.CENTERING_EPS).
+    if gains[params.G_CENTERING_SPEED] > 0.0:
+        # The centering projector's nearly undamped system (params.CENTERING_EPS).
         cond = max(
             cond,
             np.linalg.cond(
-                Js @ (Js.T / weights[:, None]) + core.CENTERING_EPS * np.eye(Js.shape[0])
+                Js @ (Js.T / weights[:, None]) + params.CENTERING_EPS * np.eye(Js.shape[0])
             ),
         )
     if J_obs.shape[0]:
         cond = max(cond, (np.linalg.norm(J_obs, 2) ** 2 + lambda_sq) / lambda_sq)
-    if flags[core.F_AVOIDANCE] == core.AVOID_DAMPER and J_obs.shape[0]:
-        # The damper QP's KKT systems: the Hessian's joint block (core.damper_qp) and
-        # the constraint rows, the slacks' penalty against the smallest curvature.
-        mu = core.DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / weights)) / Js.shape[0], 1.0)
-        H = Js.T @ Js + mu * np.diag(weights)
-        k = core.damper_rows(args[15], J_obs.shape[0])
-        D, h_min = J_obs[J_obs.shape[0] - k :], np.linalg.eigvalsh(H)[0]
-        # The QP takes q_nom (from the task solve, with its rounding) through its own
-        # KKT solves: the task solve's rounding is amplified by the QP's conditioning
-        # (hypothesis found rank-deficient tasks above the larger of the two alone).
-        cond = cond * max(
-            np.linalg.cond(H),
-            core.DAMPER_SLACK_WEIGHT / h_min,
-            np.linalg.norm(D, 2) ** 2 / h_min if k else 0.0,
-        )
     return max(1e3 * EPS * cond, 1e-9)
 
 
@@ -200,70 +202,137 @@ def _close(a, b, rtol, what, floor=1.0):
     a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
     scale = max(floor, float(np.max(np.abs(b), initial=0.0)))
     err = float(np.max(np.abs(a - b), initial=0.0))
-    assert err <= rtol * scale, f"{what}: kernel - reference = {err:.3g} > {rtol:.3g} * {scale:.3g}"
+    assert err <= rtol * scale, f"{what}: kernel - oracle = {err:.3g} > {rtol:.3g} * {scale:.3g}"
+
+
+def _compare(got, ref, tol):
+    """The kernel's results ``got`` against the oracle's ``ref`` (dicts by FIELDS)."""
+    for name in ("alpha", "v", "beta", "varrho", "qdot_cmd"):
+        _close(got[name], ref[name], tol, name)
+    # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
+    beta = ref["beta"]
+    clear = np.abs(beta) > 1e4 * tol * max(1.0, float(np.max(np.abs(beta))))
+    for name in ("u", "zdot", "wdot"):
+        # sqrt(|beta|) turns a relative error tol into ~tol / 2 (clear joints only)
+        _close(got[name][clear], ref[name][clear], 1e2 * tol, name)
+
+
+def _oracle_case(case):
+    args, p, avoidance_form = case
+    flags = args[17]
+    assume(avoidance_form != "damper")
+    assume(not (avoidance_form == "passing" and flags[params.F_ESCAPE_TRUST_REGION]))
+    return args, p, avoidance_form
 
 
 @settings(max_examples=3000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(inputs())
-def test_kernel_agrees_with_reference(case):
-    args, p = case
-    # The damper QP cut off at its iteration limit (status 1: degenerate cycling, seen
-    # only on these random rows, e.g. eight random dampers on a rank-one task) returns
-    # a feasible point that depends on the path, not the QP's solution: nothing to
-    # compare there (stap_drake/qp.py).
-    statuses = []
-    damper_qp = core.damper_qp
-
-    def recorded(*a, **k):
-        out = damper_qp(*a, **k)
-        statuses.append(out[2])
-        return out
-
-    core.damper_qp = recorded
-    try:
-        ref = dict(zip(FIELDS, core.plan_core(*args), strict=True))
-    finally:
-        core.damper_qp = damper_qp
-    assume(all(st_ == 0 for st_ in statuses))
-    got = dict(zip(FIELDS, kernel.plan_core(*args), strict=True))
-    tol = _tolerance(args, p.lambda_sq)
-    # Damper form: beta = eta_d (q_nom + d - qdot) is formed from q_nom = qdot + beta_0 /
-    # eta_d, and where the QP puts a joint on its box (q_nom + d = v_max) its beta
-    # carries the rounding of eta_d |qdot|, eta_d v_max: the scale of that comparison.
-    floor = 1.0
-    if args[17][core.F_AVOIDANCE] == core.AVOID_DAMPER:
-        floor = max(1.0, args[16][core.G_ETA_D] * max(np.abs(args[5]).max(), args[11].max()))
-    for name in ("alpha", "v", "beta", "varrho", "qdot_cmd"):
-        _close(got[name], ref[name], tol, name, floor if name == "beta" else 1.0)
-    # sqrt/sign/tanh of beta: compare where beta is clear of its own tolerance.
-    beta = ref["beta"]
-    clear = np.abs(beta) > 1e4 * tol * max(1.0, float(np.max(np.abs(beta))))
-    # Round 7's filter holds z back by 1 - tanh(|da| / (DAMPER_FILTER_HOLD a_max)) of the
-    # acceleration correction da: wdot's rounding reaches zdot divided by that scale.
-    z_scale = 1.0
-    if args[17][core.F_AVOIDANCE] == core.AVOID_DAMPER and args[17][core.F_DAMPER_FILTER]:
-        a_scale = args[16][core.G_ETA_D] * core.DAMPER_FILTER_HOLD * args[12].min()
-        z_scale = max(1.0, float(np.max(np.abs(ref["wdot"]), initial=0.0)) / a_scale)
-    for name in ("u", "zdot", "wdot"):
-        if ref[name].shape == beta.shape:
-            # sqrt(|beta|) turns a relative error tol into ~tol / 2 (clear joints only)
-            rtol = 1e2 * tol * (z_scale if name == "zdot" else 1.0)
-            _close(got[name][clear], ref[name][clear], rtol, name)
+def test_kernel_agrees_with_oracle(case):
+    args, p, avoidance_form = _oracle_case(case)
+    ref = dict(zip(FIELDS, _oracle(args, p, avoidance_form), strict=True))
+    got = dict(zip(FIELDS, plan_core(*args), strict=True))
+    _compare(got, ref, _tolerance(args, p.lambda_sq))
     for name in FIELDS:
         assert np.all(np.isfinite(got[name])), f"kernel {name} not finite"
+
+
+def _mutant(old, new):
+    """A copy of the oracle with one formula changed (``old`` -> ``new`` in its source)."""
+    src = Path(oracle.__file__).read_text()
+    assert src.count(old) == 1, old
+    mod = types.ModuleType("oracle_mutant")
+    exec(compile(src.replace(old, new), "oracle_mutant", "exec"), mod.__dict__)
+    return mod
+
+
+#: Wrong signs and a dropped term, each in a copy of the oracle.
+MUTANTS = {
+    "null-space damping sign": ('o["eta_d"] * (v_null - qdot)', 'o["eta_d"] * (v_null + qdot)'),
+    "DLS damping sign": ("J @ Winv @ J.T + np.diag(lam)", "J @ Winv @ J.T - np.diag(lam)"),
+    "eq. 7 feed-forward sign": ("(xdot_t - J @ qdot)", "(xdot_t + J @ qdot)"),
+    "eq. 3 bound dropped": (
+        "return bounded(dls_inverse(J_obs, lambda_sq) @ xdot_obs, max_speed)",
+        "return dls_inverse(J_obs, lambda_sq) @ xdot_obs",
+    ),
+}
+
+
+@pytest.mark.parametrize("mutant", MUTANTS)
+def test_a_perturbed_oracle_is_caught(mutant):
+    """Mutation check of the comparison itself: the kernel agrees with the oracle on this
+    period, and no longer with a copy of the oracle whose formula is perturbed."""
+    rng = np.random.default_rng(3)
+    s, n = 7, 3
+    p = PlannerParams(joint_limit_weighting=False)
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_STACKED, 2, ROW_SCALE[n])
+    lim = np.full(s, 2.0)
+    J_obs = rng.normal(0, 300.0, (2, s))
+    args = (rng.normal(0, 0.1, n), rng.normal(0, 0.3, (n, s)), rng.normal(0, 0.1, n))
+    args += (np.array([1e3, 1e3, 1.0]), np.zeros(s), rng.uniform(-1, 1, s), np.zeros(s))
+    args += (np.ones(s), np.zeros(s), -lim, lim, lim, np.full(s, 10.0), J_obs)
+    args += (rng.normal(0, 500.0, 2), 0.0, gains, flags)
+    got = dict(zip(FIELDS, plan_core(*args), strict=True))
+    tol = _tolerance(args, p.lambda_sq)
+    _compare(got, dict(zip(FIELDS, _oracle(args, p, "robust"), strict=True)), tol)
+    wrong = _oracle(args, p, "robust", _mutant(*MUTANTS[mutant]))
+    with pytest.raises(AssertionError, match="kernel - oracle"):
+        _compare(got, dict(zip(FIELDS, wrong, strict=True)), tol)
+
+
+_REFERENCE = plan_core_function("reference")
+
+
+def _same(a, b):
+    return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(inputs())
+def test_reference_backend_is_the_compiled_code_bit_for_bit(case):
+    """Every form (damper QP, filter and trust-region escape included): identical results."""
+    args, _, _ = case
+    got = plan_core(*args)
+    ref = _REFERENCE(*args)
+    for name, a, b in zip(FIELDS, got, ref, strict=True):
+        assert _same(a, b), f"{name}: compiled {a} != uncompiled {b}"
+
+
+def test_uncompiled_clone_runs_python_all_the_way_down():
+    """The clone's globals hold clones, never a numba dispatcher (a breakpoint in any callee
+    is reached)."""
+    from numba.core.dispatcher import Dispatcher
+
+    from stap_drake.numerics import core
+    from stap_drake.numerics.jit import uncompiled
+
+    clone = uncompiled(core.plan_core_into)
+    assert not isinstance(clone, Dispatcher) and clone is uncompiled(core.plan_core_into)
+    seen, todo = set(), [clone]
+    while todo:
+        fn = todo.pop()
+        if id(fn) in seen:
+            continue
+        seen.add(id(fn))
+        for name in fn.__code__.co_names:
+            value = fn.__globals__.get(name)
+            assert not isinstance(value, Dispatcher), name
+            if callable(value) and hasattr(value, "__wrapped_dispatcher__"):
+                todo.append(value)
+    assert len(seen) > 10  # the core, the escape, the DLS, the QP, the shaping...
+    assert uncompiled(np.sum) is np.sum
 
 
 @settings(max_examples=1000, deadline=None)
 @given(inputs())
 def test_kernel_planned_acceleration_inside_limits(case):
     """With limit shaping the planned acceleration ``wdot / eta_d`` stays in ``[-a_max, a_max]``."""
-    args, p = case
+    args, p, _ = case
     gains, flags = args[16], args[17]
-    if not flags[core.F_LIMIT_SHAPING] or flags[core.F_LAW] == core.LAW_FIXED_PROPORTION:
+    if not flags[params.F_LIMIT_SHAPING] or flags[params.F_LAW] == params.LAW_FIXED_PROPORTION:
         return
-    wdot = kernel.plan_core(*args)[6]
+    wdot = plan_core(*args)[6]
     a_max = args[12]
-    accel = wdot / gains[core.G_ETA_D]
+    accel = wdot / gains[params.G_ETA_D]
     assert np.all(np.isfinite(accel))
     # wdot = eta_d * a and back: allow the two roundings of that round trip (4 ulp).
     assert np.all(np.abs(accel) <= a_max * (1.0 + 4.0 * EPS)), (accel, a_max)
@@ -274,20 +343,21 @@ def test_without_limit_shaping_the_planned_acceleration_leaves_the_limits():
     rng = np.random.default_rng(0)
     s, n = 7, 3
     p = PlannerParams(limit_shaping=False)
-    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_NONE, 2)
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_NONE, 2)
     J = rng.normal(0, 0.3, (n, s))
     a_max = np.full(s, 10.0)
     lim = np.full(s, 2.0)
     args = (np.array([5.0, 5.0, 1.0]), J, np.zeros(n), np.array([1e3, 1e3, 1.0]))
     args += (np.zeros(s), np.zeros(s), np.zeros(s), np.zeros(s), np.zeros(s))
     args += (-lim, lim, lim, a_max, np.zeros((0, s)), np.zeros(0), 0.0, gains, flags)
-    for backend in (core.plan_core, kernel.plan_core):
-        accel = backend(*args)[6] / p.eta_d
-        assert np.max(np.abs(accel)) > a_max[0]
+    accel = plan_core(*args)[6] / p.eta_d
+    assert np.max(np.abs(accel)) > a_max[0]
+    assert np.max(np.abs(_oracle(args, p, "robust")[6] / p.eta_d)) > a_max[0]
 
 
-def test_kernel_on_fig8_inputs_matches_to_rounding():
-    """On a real arm state (planar7 at fig8's start) the two agree to 1e-13 relative."""
+def test_kernel_on_fig8_inputs_matches_the_oracle_to_rounding():
+    """On a real arm state (planar7 at fig8's start, kinematics from Drake) the kernel and the
+    oracle agree to 1e-13 relative (the damped system is well conditioned there)."""
     from stap_drake.hardware import make_controller_plant
     from stap_drake.kinematics import ArmKinematics, pose_error
 
@@ -297,15 +367,25 @@ def test_kernel_on_fig8_inputs_matches_to_rounding():
     x, J = kin.pose_and_jacobian(q)
     e = pose_error([0.249, 0.279, 1.605], x)
     p = PlannerParams()
-    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_NONE, 2)
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_NONE, 2)
     s = q.size
     args = (e, J, np.zeros(3), np.array([1e3, 1e3, 1.0]), q, np.full(s, 0.01))
     args += (np.full(s, 0.01), np.full(s, 0.002), q, plant.GetPositionLowerLimits())
     args += (plant.GetPositionUpperLimits(), 0.95 * plant.GetVelocityUpperLimits())
     args += (0.95 * plant.GetAccelerationUpperLimits(), np.zeros((0, s)), np.zeros(0), 0.0)
     args += (gains, flags)
-    for name, a, b in zip(FIELDS, kernel.plan_core(*args), core.plan_core(*args), strict=True):
+    ref = _oracle(args, p, "robust")
+    for name, a, b in zip(FIELDS, plan_core(*args), ref, strict=True):
         _close(a, b, 1e-13, name)
+
+
+def test_damper_rows_reads_the_count_from_the_priority_slot():
+    assert escape.damper_rows(3.0, 8) == 3 and escape.damper_rows(9.0, 8) == 8
+    assert escape.damper_rows(-1.0, 8) == 0 and escape.damper_rows(2.4, 8) == 2
+
+
+def test_s_function_is_eq_13():
+    assert laws.s_function(3.0, 1.0, 2.0, 4.0) == pytest.approx(4.0 / (2.0 * 8.0), rel=1e-15)
 
 
 @pytest.mark.parametrize("backend", ["compiled", "reference"])

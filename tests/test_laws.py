@@ -1,14 +1,16 @@
-"""Numerical checks of stap_drake.laws: DLS inverse, weights, S-function, shaping, STA.
+"""Numerical checks of the compiled maths (stap_drake.numerics): DLS inverse, weights,
+S-function, shaping, STA.
 
 Every tolerance says why it is what it is. Random matrices are seeded.
 """
 
+import compiled
 import numpy as np
 import pytest
 
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
-from stap_drake.numerics import laws
+from stap_drake.numerics import laws, shaping
 
 RNG_SEED = 20240611
 
@@ -35,7 +37,7 @@ def _jacobians(arm_jacobian_mm):
 # ------------------------------------------------------------------ DLS inverse
 def test_dls_with_zero_damping_is_moore_penrose(arm_jacobian_mm):
     for J in _jacobians(arm_jacobian_mm):
-        J_star = laws.dls_inverse(J, 0.0)
+        J_star = compiled.dls_inverse(J, 0.0)
         pinv = np.linalg.pinv(J)
         # Both are backward stable; the difference is O(cond(J)^2 * eps) relative,
         # cond <= ~1e3 here, so 1e-9 relative leaves two orders of margin.
@@ -49,7 +51,7 @@ def test_dls_J_Jstar_tends_to_identity_with_exact_rate(arm_jacobian_mm):
         sigma_min = np.linalg.svd(J, compute_uv=False).min()
         errors = []
         for lambda_sq in (1e-1, 1e-3, 1e-5, 1e-7, 1e-9):
-            err = np.linalg.norm(J @ laws.dls_inverse(J, lambda_sq) - np.eye(3), 2)
+            err = np.linalg.norm(J @ compiled.dls_inverse(J, lambda_sq) - np.eye(3), 2)
             # I - J J* = U diag(lambda^2 / (sigma_i^2 + lambda^2)) U^T, so the 2-norm is
             # exactly lambda^2 / (sigma_min^2 + lambda^2); 1e-9 relative + 1e-13 absolute covers
             # rounding (cond^2 eps) at the smallest damping.
@@ -63,8 +65,8 @@ def test_dls_J_Jstar_tends_to_identity_with_exact_rate(arm_jacobian_mm):
 def test_weighted_dls_with_unit_weights_equals_unweighted(arm_jacobian_mm):
     for J in _jacobians(arm_jacobian_mm):
         for lambda_sq in (0.0, 0.01, 3.0):
-            a = laws.dls_inverse(J, lambda_sq)
-            b = laws.dls_inverse(J, lambda_sq, weights=np.ones(J.shape[1]))
+            a = compiled.dls_inverse(J, lambda_sq)
+            b = compiled.dls_inverse(J, lambda_sq, weights=np.ones(J.shape[1]))
             # Same floating-point operations (dividing by 1.0 is exact): equal to 1e-14 relative.
             assert np.linalg.norm(a - b) <= 1e-14 * np.linalg.norm(a)
 
@@ -76,7 +78,7 @@ def test_weighted_dls_matches_its_closed_form():
     Winv = np.diag(1.0 / w)
     for lambda_sq in (0.0, 0.01, 3.0):
         expected = Winv @ J.T @ np.linalg.inv(J @ Winv @ J.T + lambda_sq * np.eye(3))
-        got = laws.dls_inverse(J, lambda_sq, weights=w)
+        got = compiled.dls_inverse(J, lambda_sq, weights=w)
         # Explicit inverse vs solve, cond(J W^-1 J^T) < 1e4 here: 1e-10 relative.
         assert np.linalg.norm(got - expected) <= 1e-10 * np.linalg.norm(expected)
 
@@ -89,7 +91,7 @@ def test_dls_solution_satisfies_normal_equations_of_damped_cost(lambda_sq):
     e = rng.normal(size=3)
     for w in (None, rng.uniform(1.0, 20.0, size=7)):
         W = np.eye(7) if w is None else np.diag(w)
-        dq = laws.dls_inverse(J, lambda_sq, weights=w) @ e
+        dq = compiled.dls_inverse(J, lambda_sq, weights=w) @ e
         # Gradient of the (strictly convex) cost: 2 (J^T (J dq - e) + lambda^2 W dq) = 0.
         residual = J.T @ (J @ dq - e) + lambda_sq * W @ dq
         assert np.linalg.norm(residual) <= 1e-12 * (np.linalg.norm(J.T @ e) + 1.0)
@@ -107,7 +109,7 @@ def test_dls_solution_satisfies_normal_equations_of_damped_cost(lambda_sq):
 def test_proposition_orthogonal_at_zero_damping(arm_jacobian_mm):
     rng = np.random.default_rng(RNG_SEED + 3)
     for J in _jacobians(arm_jacobian_mm):
-        J_star = laws.dls_inverse(J, 0.0)
+        J_star = compiled.dls_inverse(J, 0.0)
         P = np.eye(7) - J_star @ J
         for _ in range(10):
             a = J_star @ rng.normal(size=3)
@@ -142,7 +144,7 @@ def test_proposition_approximately_orthogonal_with_damping(arm_jacobian_mm):
         lambda_sqs = [(f * sigma_min) ** 2 for f in (1e-3, 1e-2, 0.1, 0.3, 0.5)]
         worst = []
         for lambda_sq in lambda_sqs:
-            J_star = laws.dls_inverse(J, lambda_sq)
+            J_star = compiled.dls_inverse(J, lambda_sq)
             P = np.eye(7) - J_star @ J
             bound, u_k, v_k = _orthogonality_bound(J, lambda_sq)
             for _ in range(20):
@@ -151,7 +153,7 @@ def test_proposition_approximately_orthogonal_with_damping(arm_jacobian_mm):
                 # 1e-9 relative slack for rounding of the product.
                 norms = np.linalg.norm(alpha) * np.linalg.norm(v)
                 assert abs(ip) <= bound * norms * (1 + 1e-9)
-                # And the paper-level bound on laws.dls_inverse itself (not on the helper):
+                # And the paper-level bound on compiled.dls_inverse itself (not on the helper):
                 # |<J* a, (I - J*J) v>| <= lambda^2 / sigma_min^3 |a||v|.
                 assert abs(ip) <= lambda_sq / sigma_min**3 * norms * (1 + 1e-9)
             # The bound is tight (attained by the singular pair), so it is not vacuous.
@@ -168,7 +170,7 @@ LO, HI = -2.9670597283903604, 2.9670597283903604
 
 
 def test_joint_limit_weight_is_one_at_mid_range():
-    w = laws.joint_limit_weights([0.0, 0.5], [LO, 0.0], [HI, 1.0])
+    w = compiled.joint_limit_weights([0.0, 0.5], [LO, 0.0], [HI, 1.0])
     # dH/dq vanishes at the centre exactly (d_lo == d_hi): 1e-12 for rounding of the centre.
     np.testing.assert_allclose(w, 1.0, atol=1e-12)
 
@@ -179,7 +181,7 @@ def test_joint_limit_weight_large_and_finite_near_and_past_limit(side):
     approach = [limit - side * d for d in (1.0, 0.3, 0.1, 0.01, 1e-3, 1e-5)]
     beyond = [limit, limit + side * 1e-9, limit + side * 0.1, limit + side * 10.0]
     q = np.array(approach + beyond)
-    w = laws.joint_limit_weights(q, np.full_like(q, LO), np.full_like(q, HI))
+    w = compiled.joint_limit_weights(q, np.full_like(q, LO), np.full_like(q, HI))
     assert np.all(np.isfinite(w))
     assert np.all(w >= 1.0)
     # Monotone growth while approaching the limit (strict until the 1e6 cap is reached).
@@ -226,21 +228,21 @@ def test_soft_saturate_strictly_inside_and_unit_slope_at_centre():
         np.full(lo.size, np.inf),
         np.full(lo.size, -np.inf),
     ):
-        y = laws.soft_saturate(x, lo, hi)
+        y = compiled.soft_saturate(x, lo, hi)
         assert np.all(np.isfinite(y))
         assert np.all(y > lo) and np.all(y < hi)
     # Monotone.
     xs = np.linspace(-50.0, 50.0, 10_001)
-    y = laws.soft_saturate(xs, -2.0, 3.0)
+    y = compiled.soft_saturate(xs, -2.0, 3.0)
     assert np.all(np.diff(y) >= 0) and y[-1] > y[0]
     # Slope 1 at the centre: central difference, h = 1e-5 gives O(h^2) = 1e-10 truncation
     # (tanh''' ~ 1/half^2) and ~1e-11 rounding, so 1e-8.
     mid, h = 0.5, 1e-5
-    slope = (laws.soft_saturate(mid + h, -2.0, 3.0) - laws.soft_saturate(mid - h, -2.0, 3.0)) / (
-        2 * h
-    )
+    slope = (
+        compiled.soft_saturate(mid + h, -2.0, 3.0) - compiled.soft_saturate(mid - h, -2.0, 3.0)
+    ) / (2 * h)
     assert slope == pytest.approx(1.0, abs=1e-8)
-    assert laws.soft_saturate(mid, -2.0, 3.0) == pytest.approx(mid, abs=1e-15)
+    assert compiled.soft_saturate(mid, -2.0, 3.0) == pytest.approx(mid, abs=1e-15)
 
 
 # ------------------------------------------------------------------ acceleration bounds
@@ -253,7 +255,7 @@ def test_acceleration_bounds_never_empty_within_limits_and_contain_braking():
     qdot = rng.uniform(-5.0 * v_max, 5.0 * v_max, size=n)
     q[:10], qdot[:10] = 0.0, np.array([30.0, -30.0, 3.0, -3.0, 0.0, 1e3, -1e3, 2.9, -2.9, 6.0])
     dT = 1e-3
-    a_lo, a_hi = laws.acceleration_bounds(q, qdot, LO, HI, v_max, a_max, tau, period_s=dT)
+    a_lo, a_hi = compiled.acceleration_bounds(q, qdot, LO, HI, v_max, a_max, tau, period_s=dT)
     assert np.all(a_lo < a_hi)
     # The documented contract -a_max <= a_lo < a_hi <= a_max; 1e-12 for rounding only.
     assert np.all(a_lo >= -a_max - 1e-12)
@@ -261,7 +263,7 @@ def test_acceleration_bounds_never_empty_within_limits_and_contain_braking():
     # Braking (to rest at the shaping time constant, or at least at the deceleration
     # B = BRAKE_FRACTION a_max the braking curve plans with) is always allowed, wherever
     # the joint is and however fast it moves.
-    brake = np.minimum(np.abs(qdot) / tau, laws.BRAKE_FRACTION * a_max)
+    brake = np.minimum(np.abs(qdot) / tau, shaping.BRAKE_FRACTION * a_max)
     assert np.all(np.where(qdot > 0, a_lo <= -brake + 1e-12, a_hi >= brake - 1e-12))
     # Moving fast towards a limit, the interval excludes speeding up.
     i = np.flatnonzero((q > HI - 0.01) & (q < HI) & (qdot > v_max))
@@ -355,9 +357,11 @@ def test_variable_damping_does_not_depend_on_the_length_unit(arm_jacobian_mm):
             for unit in (1e-3, 1.0):
                 S = np.array([1 / unit, 1 / unit, 1.0])
                 r = np.array([reach_m / unit, reach_m / unit, 1.0])
-                lam = laws.variable_damping(S[:, None] * J_si, w, r, 0.01, 0.1)
-                out[unit, "variable"] = laws.dls_inverse(S[:, None] * J_si, lam, w) @ (S * alpha_si)
-                out[unit, "constant"] = laws.dls_inverse(S[:, None] * J_si, 0.01, w) @ (
+                lam = compiled.variable_damping(S[:, None] * J_si, w, r, 0.01, 0.1)
+                out[unit, "variable"] = compiled.dls_inverse(S[:, None] * J_si, lam, w) @ (
+                    S * alpha_si
+                )
+                out[unit, "constant"] = compiled.dls_inverse(S[:, None] * J_si, 0.01, w) @ (
                     S * alpha_si
                 )
             ref = np.linalg.norm(out[1e-3, "variable"])
@@ -371,13 +375,13 @@ def test_variable_damping_does_not_depend_on_the_length_unit(arm_jacobian_mm):
 def test_variable_damping_is_zero_away_from_singularities_and_rises_near_them():
     J = np.diag([2.0, 1.0, 0.5]) @ np.eye(3, 7)  # unit-free singular values 2, 1, 0.5
     r = np.ones(3)
-    assert np.all(laws.variable_damping(J, None, r, 0.01, 0.4) == 0.0)
+    assert np.all(compiled.variable_damping(J, None, r, 0.01, 0.4) == 0.0)
     # sigma = 0.05 below sigma_0 = 0.1: lambda^2 = 0.01 (1 - 0.25) on every row (r = 1).
     J[2] *= 0.1
-    np.testing.assert_allclose(laws.variable_damping(J, None, r, 0.01, 0.1), 0.0075, rtol=1e-12)
+    np.testing.assert_allclose(compiled.variable_damping(J, None, r, 0.01, 0.1), 0.0075, rtol=1e-12)
     # Scaled per row by r^2 (task units^2).
     np.testing.assert_allclose(
-        laws.variable_damping(J * [[10.0], [1.0], [1.0]], None, [10.0, 1, 1], 0.01, 0.1),
+        compiled.variable_damping(J * [[10.0], [1.0], [1.0]], None, [10.0, 1, 1], 0.01, 0.1),
         [0.75, 0.0075, 0.0075],
         rtol=1e-12,
     )
@@ -387,14 +391,14 @@ def test_joint_limit_weight_relaxes_when_moving_away_from_the_limit():
     """Chan & Dubey: weight 1 while |dH/dq| decreases, the full weight while it grows."""
     q = np.array([HI - 0.05, LO + 0.05, HI - 0.05, LO + 0.05, 0.0])
     lo, hi = np.full(5, LO), np.full(5, HI)
-    full = laws.joint_limit_weights(q, lo, hi)
+    full = compiled.joint_limit_weights(q, lo, hi)
     qdot = np.array([-0.1, 0.1, 0.1, -0.1, 1.0])  # away, away, towards, towards, centre
-    w = laws.joint_limit_weights(q, lo, hi, qdot)
+    w = compiled.joint_limit_weights(q, lo, hi, qdot)
     np.testing.assert_array_equal(w[:2], 1.0)
     np.testing.assert_array_equal(w[2:], full[2:])
     assert np.all(full[:4] > 10.0)  # near a limit the weight is large, so the test bites
     # At rest the weight applies (nothing says the joint leaves its limit).
-    np.testing.assert_array_equal(laws.joint_limit_weights(q, lo, hi, np.zeros(5)), full)
+    np.testing.assert_array_equal(compiled.joint_limit_weights(q, lo, hi, np.zeros(5)), full)
 
 
 def test_super_twisting_matches_eq_11_term_by_term():

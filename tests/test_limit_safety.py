@@ -1,6 +1,6 @@
 """Limit shaping is provably safe for the discrete integrator the planner runs.
 
-``laws.acceleration_bounds`` derives its interval for this update (period ``dT``):
+``shaping.acceleration_band`` derives its interval for this update (period ``dT``):
 ``v_{k+1} = v_k + a_k dT`` (explicit Euler of ``w = eta_d qdot_d``), then
 ``q_d[k+1] = q_d[k] + v_{k+1} dT`` (eq. 14), with ``a_k`` shaped at ``(q_d[k], v_k)``.
 Two layers check it:
@@ -15,6 +15,7 @@ Two layers check it:
   (so neither clip of ``_update`` acted), and the same check fails with shaping off.
 """
 
+import compiled
 import numpy as np
 import pytest
 from hypothesis import Phase, given, settings
@@ -22,7 +23,7 @@ from hypothesis import strategies as st
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
 from stap_drake.hardware import make_controller_plant
-from stap_drake.numerics import laws
+from stap_drake.numerics import shaping
 from stap_drake.planner import PlannerParams, StapPlanner
 
 
@@ -39,7 +40,7 @@ def _legacy_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau, period_s=None):
     return centre - 0.5 * width, centre + 0.5 * width
 
 
-def _replica(p, v, push, lo, hi, v_max, a_max, tau, dT, steps, bounds=laws.acceleration_bounds):
+def _replica(p, v, push, lo, hi, v_max, a_max, tau, dT, steps, bounds=compiled.acceleration_bounds):
     """Runs the planner's update ``steps`` times; returns the extreme positions and speed.
 
     ``push`` is the unshaped planned acceleration ``u / eta_d`` (constant here: the
@@ -50,7 +51,7 @@ def _replica(p, v, push, lo, hi, v_max, a_max, tau, dT, steps, bounds=laws.accel
     p_max, p_min, v_abs = p.copy(), p.copy(), np.abs(v)
     for _ in range(steps):
         a_lo, a_hi = bounds(p, w / eta_d, lo, hi, v_max, a_max, tau, dT)
-        w = w + dT * eta_d * laws.soft_saturate(push, a_lo, a_hi)  # explicit Euler
+        w = w + dT * eta_d * compiled.soft_saturate(push, a_lo, a_hi)  # explicit Euler
         v = w / eta_d  # the update event: qdot_d = w / eta_d
         p = p + v * dT  # q_d[k+1] = q_d[k] + qdot_d dT, before any clip
         p_max, p_min = np.maximum(p_max, p), np.minimum(p_min, p)
@@ -71,7 +72,7 @@ def _cases(draw):
     v_max = draw(floats(0.3, 5.0))
     a_max = draw(floats(1.0, 60.0))
     tau = draw(floats(0.0, 0.5))
-    B = laws.BRAKE_FRACTION * a_max
+    B = shaping.BRAKE_FRACTION * a_max
     u = np.array(draw(st.lists(floats(0.0, 1.0), min_size=N_JOINTS, max_size=N_JOINTS)))
     f = np.array(draw(st.lists(floats(-1.0, 1.0), min_size=N_JOINTS, max_size=N_JOINTS)))
     p = lo + u * (hi - lo)

@@ -1,18 +1,19 @@
-"""The two additions for the spatial family (issue 10): z anti-windup and joint centering.
+"""The two additions for the spatial family: z anti-windup and joint centering.
 
-Both are pure functions of the numeric core (``stap_drake.core``; the compiled
-twin is compared with them in tests/test_kernel.py). Each test states what
+Both are compiled functions of the numeric core (:mod:`stap_drake.numerics`;
+the whole period is compared with the oracle in tests/test_kernel.py). Each test states what
 the derivation in the docstring promises and checks it on random inputs;
 the last two show that both are off by default (the planar figures' numbers
 stay as they were).
 """
 
 import numpy as np
+import oracle
 import pytest
 
-from stap_drake import core
 from stap_drake.hardware import make_controller_plant
-from stap_drake.numerics import laws
+from stap_drake.numerics import linalg, params, shaping
+from stap_drake.numerics.backend import plan_core
 from stap_drake.planner import PlannerParams
 from stap_drake.task import make_task
 
@@ -37,8 +38,8 @@ def test_centering_is_invisible_to_the_task_and_points_inwards():
         q = rng.uniform(0.95 * lo, 0.95 * hi)
         tb = task.evaluate(q, np.zeros(6), np.zeros(6))
         Js = tb.S[:, None] * tb.J
-        w = laws.joint_limit_weights(q, lo, hi)
-        v = core.joint_centering_velocity(Js, w, q, lo, hi, 0.3)
+        w = linalg._joint_limit_weights(q, lo, hi, np.zeros(7), False)
+        v = linalg._joint_centering_velocity(Js, 1.0 / w, q, lo, hi, 0.3)
         v_c = -0.3 * (2 * q - (hi + lo)) / (hi - lo)
         assert np.all(np.abs(v_c) <= 0.3 + 1e-12)
         # Task rows in mm/s and rad/s: 1e-4 of what the unprojected term would give.
@@ -65,7 +66,10 @@ def test_anti_windup_only_slows_integration_outwards(seed):
     hi = rng.uniform(0.1, 10, s)
     x = rng.normal(0, 20, s)
     sw = np.tanh(rng.normal(0, 2, s))
-    zdot = core.z_anti_windup(sw, x, lo, hi)
+    zdot = np.array(
+        [shaping.integration_rate(sw[j], x[j], lo[j], hi[j], shaping.soft_saturate_one(x[j],
+         lo[j], hi[j])[1]) for j in range(s)]
+    )  # fmt: skip
     assert np.all(np.abs(zdot) <= np.abs(sw) + 1e-15)
     assert np.all(zdot * sw >= 0)
     mid = 0.5 * (lo + hi)
@@ -78,9 +82,9 @@ def test_anti_windup_only_slows_integration_outwards(seed):
 def test_both_are_off_by_default():
     """Defaults pack to "off", so the planar scenarios (fig8, fig11) run the same maths."""
     p = PlannerParams()
-    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_NONE, 2)
-    assert gains[core.G_CENTERING_SPEED] == 0.0
-    assert flags[core.F_INTEGRAL_ANTI_WINDUP] == 0
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_NONE, 2)
+    assert gains[params.G_CENTERING_SPEED] == 0.0
+    assert flags[params.F_INTEGRAL_ANTI_WINDUP] == 0
 
 
 def test_off_reproduces_the_core_to_the_bit():
@@ -96,15 +100,15 @@ def test_off_reproduces_the_core_to_the_bit():
     args += (rng.normal(0, 0.5, 7), 0.05 * rng.normal(0, 0.5, 7), q, lo, hi)
     args += (np.full(7, 1.3), np.full(7, 8.0), np.zeros((0, 7)), np.zeros(0), 0.0)
     p = PlannerParams()
-    base = core.pack_params(p, p.resolved(), core.AVOID_NONE, 3)
+    base = params.pack_params(p, p.resolved(), params.AVOID_NONE, 3)
     p.integral_anti_windup, p.joint_centering_speed_rad_s = True, 0.3
-    on = core.pack_params(p, p.resolved(), core.AVOID_NONE, 3)
-    ref = core.plan_core(*args, *base)
-    got = core.plan_core(*args, *on)
+    on = params.pack_params(p, p.resolved(), params.AVOID_NONE, 3)
+    ref = plan_core(*args, *base)
+    got = plan_core(*args, *on)
     # On, beta (centering) and zdot (anti-windup, joints at the band edges) change.
     assert not np.allclose(ref[1], got[1])
     p.integral_anti_windup, p.joint_centering_speed_rad_s = False, 0.0
-    again = core.plan_core(*args, *core.pack_params(p, p.resolved(), core.AVOID_NONE, 3))
+    again = plan_core(*args, *params.pack_params(p, p.resolved(), params.AVOID_NONE, 3))
     for a, b in zip(ref, again, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b))
 
@@ -113,10 +117,10 @@ def test_error_scaled_damping_is_the_constant_one_for_large_errors_and_vanishes_
     """``lambda^2 min(1, max(|alpha| / epsilon, f))``: Table 2's damping at and above the
     S-function's scale, proportional below it, floored at ``f lambda^2`` (never 0)."""
     lam, eps = 0.01, 3.0
-    assert core.error_scaled_damping(lam, 3.0, eps) == lam
-    assert core.error_scaled_damping(lam, 300.0, eps) == lam
-    assert core.error_scaled_damping(lam, 0.3, eps) == pytest.approx(lam / 10, rel=1e-15)
-    assert core.error_scaled_damping(lam, 0.0, eps) == lam * core.ERROR_DAMPING_FLOOR
+    assert linalg.error_scaled_damping(lam, 3.0, eps) == lam
+    assert linalg.error_scaled_damping(lam, 300.0, eps) == lam
+    assert linalg.error_scaled_damping(lam, 0.3, eps) == pytest.approx(lam / 10, rel=1e-15)
+    assert linalg.error_scaled_damping(lam, 0.0, eps) == lam * params.ERROR_DAMPING_FLOOR
     assert PlannerParams().damping == "constant"
 
 
@@ -128,7 +132,7 @@ def test_error_scaled_damping_closes_the_weak_direction_at_the_undamped_rate():
     q = np.radians([165.8, 18.7, -63.7, 64.4, -61.5, 19.7, 170.6])
     plant, Js = _iiwa_rows(q)
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
-    w = laws.joint_limit_weights(q, lo, hi)
+    w = oracle.joint_limit_weights(q, lo, hi)
     U, sv, _ = np.linalg.svd(Js / np.sqrt(w)[None, :])
     weak = U[:, -1]
     p = PlannerParams()
@@ -136,8 +140,8 @@ def test_error_scaled_damping_closes_the_weak_direction_at_the_undamped_rate():
         alpha = p.eta_p * size * weak
         norm = float(np.linalg.norm(alpha))
         rates = []
-        for lam in (p.lambda_sq, core.error_scaled_damping(p.lambda_sq, norm, p.epsilon)):
-            step = Js @ laws.dls_inverse(Js, lam, w) @ alpha
+        for lam in (p.lambda_sq, linalg.error_scaled_damping(p.lambda_sq, norm, p.epsilon)):
+            step = Js @ oracle.dls_inverse(Js, lam, w) @ alpha
             rates.append(float(step @ alpha) / float(alpha @ alpha))
         if low_rate:
             assert rates[0] < 0.2 and rates[1] > 0.95, rates

@@ -11,6 +11,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import oracle
 import pytest
 
 from stap_drake.avoidance import Avoidance, ClearanceModel, obstacle_rows
@@ -94,12 +95,12 @@ def test_avoidance_is_invisible_to_the_end_effector_at_lambda_zero():
     assert np.linalg.norm(term.v) > 0.1  # the obstacle is inside d_m: a real push
     _, J = ArmKinematics(make_controller_plant()).pose_and_jacobian(q)
     Js = np.diag([1e3, 1e3, 1.0]) @ J
-    J_star = laws.dls_inverse(Js, 0.0, laws.joint_limit_weights(q, -2.96, 2.96))
+    J_star = oracle.dls_inverse(Js, 0.0, oracle.joint_limit_weights(q, -2.96, 2.96))
     null_push = term.v - J_star @ (Js @ term.v)
     # Relative to the push itself, the EE velocity it causes is round-off.
     assert np.linalg.norm(Js @ null_push) < 1e-9 * np.linalg.norm(Js @ term.v) + 1e-12
     # ... while with lambda > 0 the projector is only approximate (and the test can fail).
-    J_star_d = laws.dls_inverse(Js, 3.0)
+    J_star_d = oracle.dls_inverse(Js, 3.0)
     leak = Js @ (term.v - J_star_d @ (Js @ term.v))
     assert np.linalg.norm(leak) > 1e3 * np.linalg.norm(Js @ null_push)
 

@@ -8,10 +8,11 @@ to its smallest squared singular value in the escape's null space (< 0.05 for
 the generic configurations drawn).
 """
 
+import compiled
 import numpy as np
+import oracle
 import pytest
 
-from stap_drake import core
 from stap_drake.crossings import (
     START_Q_DEG,
     _chain_points,
@@ -20,7 +21,8 @@ from stap_drake.crossings import (
 )
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
-from stap_drake.numerics import laws
+from stap_drake.numerics import params
+from stap_drake.numerics.backend import plan_core
 
 
 def _arm(seed):
@@ -33,7 +35,7 @@ def _arm(seed):
 @pytest.mark.parametrize("seed", range(5))
 def test_task_inverse_inside_the_escape_null_space(seed):
     _, Js, J_obs = _arm(seed)
-    T_o = core.escape_null_task_inverse(J_obs, Js, 3.0, 3.0)
+    T_o = compiled.escape_null_task_inverse(J_obs, Js, 3.0, 3.0)
     # The task motion does not move the close points ...
     assert np.abs(J_obs @ T_o).max() <= 1e-2 * np.abs(J_obs).max() * np.abs(T_o).max() * 7
     # ... and still reaches the task (7 joints: 2 escape rows, 2 task rows).
@@ -65,30 +67,31 @@ def _core_args(seed, gamma):
     )
     from stap_drake.planner import PlannerParams
 
-    # The Euclidean bound (rounds 2-4): this test is about the priority's blend, and with
+    # The Euclidean bound: this test is about the priority's blend, and with
     # the speed box the null space delivers more of this escape (priority 0.22, not > 0.3).
     p = PlannerParams(avoidance_form="passing", lambda_sq=3.0, passing_speed_bound="ball")
     assert p.passing_escape == "trust_region"
-    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_PASSING, 2)
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_PASSING, 2)
     return args + (gains, flags), p
 
 
 @pytest.mark.parametrize("seed", range(3))
 def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     args, p = _core_args(seed, 1.0)
-    alpha, beta, _, v, *_ = core.plan_core(*args)
+    alpha, beta, _, v, *_ = plan_core(*args)
     qdot = args[5]
     n = p.eta_d * (v - qdot)
     Js, J_obs, q = args[1], args[13], args[4]
-    W = laws.joint_limit_weights(q, args[9], args[10])
-    J_star = laws.dls_inverse(Js, p.lambda_sq, W)
+    W = oracle.joint_limit_weights(q, args[9], args[10])
+    J_star = oracle.dls_inverse(Js, p.lambda_sq, W)
 
     def priority_and_urgency(gamma):
-        _, prio, urgency = core.passing_velocity(
+        _, prio, urgency = compiled.passing_velocity(
             J_obs,
             args[14],
             p.lambda_sq,
-            np.eye(7) - J_star @ Js,
+            Js,  # the escape in the null space of Js (damped as J*)
+            p.lambda_sq,
             gamma,
             p.passing_max_speed_rad_s,
             W,
@@ -100,12 +103,12 @@ def test_priority_keeps_the_task_until_contact_is_imminent(seed):
     assert urgency == 0.0 and prio > 0.3
     # Priority without urgency: the task's inverse blends from J* to T_o (the task
     # kept in the escape's null space), it is not scaled down.
-    T_o = core.escape_null_task_inverse(J_obs, Js, p.lambda_sq, p.lambda_sq, W)
+    T_o = oracle.escape_null_task_inverse(J_obs, Js, p.lambda_sq, p.lambda_sq, W)
     want = n + ((1 - prio) * J_star + prio * T_o) @ (alpha - Js @ n)
     assert np.allclose(beta, want, atol=1e-9 * max(1, np.abs(beta).max()))
     # Urgency 1 (gamma = 2): no T_o; the task keeps only the share 1 - priority.
     args2, _ = _core_args(seed, 2.0)
-    _, beta2, _, v2, *_ = core.plan_core(*args2)
+    _, beta2, _, v2, *_ = plan_core(*args2)
     prio2, urgency2 = priority_and_urgency(2.0)
     assert urgency2 == 1.0 and prio2 == prio
     n2 = p.eta_d * (v2 - qdot)
@@ -147,8 +150,8 @@ def _two_close_points(seed):
 def test_trust_region_step_is_the_closest_step_within_the_bound(seed):
     rng, A, x, U, sv, V = _two_close_points(seed)
     lam, vmax = 0.01, 3.0
-    v = core.trust_region_step(A, x, lam, vmax)
-    v0 = laws.dls_inverse(A, lam) @ x
+    v = compiled.trust_region_step(A, x, lam, vmax)
+    v0 = oracle.dls_inverse(A, lam) @ x
     t = vmax * np.tanh(np.linalg.norm(v0) / vmax)
     # Its norm is the bounded one (bisection to round-off: 1e-12 relative).
     assert abs(np.linalg.norm(v) - t) <= 1e-12 * t
@@ -178,8 +181,8 @@ def test_trust_region_step_within_the_bound_is_the_dls_step():
     # tanh bound's own shrinkage (|v0| tanh(|v0| / vmax) vmax / |v0|, 1e-4 here).
     _, A, x, *_ = _two_close_points(0)
     x = x * 1e-5
-    v0 = laws.dls_inverse(A, 0.01) @ x
-    v = core.trust_region_step(A, x, 0.01, 3.0)
+    v0 = oracle.dls_inverse(A, 0.01) @ x
+    v = compiled.trust_region_step(A, x, 0.01, 3.0)
     assert np.linalg.norm(v - v0) <= 2e-4 * np.linalg.norm(v0)
 
 
@@ -225,11 +228,11 @@ def test_box_bounded_step_keeps_every_joint_in_its_box(seed):
     rng, A, x, *_ = _two_close_points(seed)
     vmax = 3.0
     box = rng.uniform(1.5, vmax, 7)  # per joint: min(vmax, the planner's limit)
-    v = core.trust_region_step(A, x, 0.01, vmax, box=box)
-    v0 = laws.dls_inverse(A, 0.01) @ x
-    t = vmax * np.tanh(core.bound_norm(v0, vmax, box) / vmax)
+    v = compiled.trust_region_step(A, x, 0.01, vmax, box=box)
+    v0 = oracle.dls_inverse(A, 0.01) @ x
+    t = vmax * np.tanh(compiled.bound_norm(v0, vmax, box) / vmax)
     # The most loaded joint is at its share t / vmax of the box (bisection: 1e-9).
-    assert abs(core.bound_norm(v, vmax, box) - t) <= 1e-9 * t
+    assert abs(compiled.bound_norm(v, vmax, box) - t) <= 1e-9 * t
     assert np.all(np.abs(v) <= box * (t / vmax) * (1 + 1e-9))
     # Still a Levenberg-Marquardt step (one mu for every singular direction).
     U, sv, Vt = np.linalg.svd(A, full_matrices=False)
@@ -239,8 +242,8 @@ def test_box_bounded_step_keeps_every_joint_in_its_box(seed):
     # inscribed ball, so with seven joints sharing the escape the box step has the larger
     # speed (measured 1.24-2.09x here) and comes closer to the demand.
     full = np.full(7, vmax)
-    v = core.trust_region_step(A, x, 0.01, vmax, box=full)
-    ball = core.trust_region_step(A, x, 0.01, vmax)
+    v = compiled.trust_region_step(A, x, 0.01, vmax, box=full)
+    ball = compiled.trust_region_step(A, x, 0.01, vmax)
     assert np.linalg.norm(v) >= 1.2 * np.linalg.norm(ball), (v, ball)
     assert np.linalg.norm(A @ v - x) < np.linalg.norm(A @ ball - x)
 
@@ -260,7 +263,7 @@ def test_normal_metric_keeps_a_point_from_moving_into_its_obstacle():
 
     def normal_speed(weight):
         R = escape_metric(n, weight)
-        v = core.trust_region_step(R @ A, R @ x, 3.0, 3.0)
+        v = compiled.trust_region_step(R @ A, R @ x, 3.0, 3.0)
         return float((A @ v) @ n)  # mm/s, > 0: away from the obstacle
 
     # Euclidean metric (rounds 2-4): the closest step moves the point into the

@@ -4,8 +4,8 @@ Fast unit tests (no simulation): every quantity of one period (``alpha``, ``beta
 with its null-space term, ``u``, ``zdot``, ``wdot``, the command) is recomputed here
 from an independent formula: the planar arm's kinematics by hand (Table 1 lengths,
 cumulative angles), the DLS inverse by ``np.linalg.solve``, the joint-limit gradient
-by differentiating ``H`` by hand. Both backends (numpy reference and compiled
-kernel) must agree with it.
+by differentiating ``H`` by hand. Both backends (compiled, and the same code
+uncompiled as ``backend: reference``) must agree with it.
 
 Tolerance: the formulas are the same up to the order of floating-point operations;
 ``Js W^-1 Js^T + lambda^2 I`` has condition number up to ~1e7 here (mm rows against
@@ -16,8 +16,9 @@ cond * eps ~ 2e-9, and is far below any change of a gain or a term (>= 1e-3).
 import numpy as np
 import pytest
 
-from stap_drake import core
 from stap_drake.hardware import make_controller_plant
+from stap_drake.numerics import params
+from stap_drake.numerics.backend import plan_core_function
 from stap_drake.planner import PlannerParams, StapPlanner
 
 LINKS_M = np.array([0.118, 0.088, 0.088, 0.088, 0.088, 0.088, 0.05785])
@@ -177,9 +178,7 @@ def test_literal_form_and_fixed_proportion_commands(plant, state, backend):
 def test_core_avoidance_priority_and_push_match_the_formulas(plant, state, backend):
     """The core with avoidance rows: v = J_o* xdot_o (bounded), and the priority gamma
     blends beta = (1 - gamma) J* alpha + n - (1 - gamma) J* Js n, n = eta_d (v - qdot)."""
-    from stap_drake.numerics import core as kernel
-
-    fn = core.plan_core if backend == "reference" else kernel.plan_core
+    fn = plan_core_function(backend)
     p = PlannerParams()
     rng = np.random.default_rng(7)
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
@@ -192,7 +191,7 @@ def test_core_avoidance_priority_and_push_match_the_formulas(plant, state, backe
     S = np.array([1e3, 1e3, 1.0])
     J_obs = rng.normal(scale=50.0, size=(4, 7))  # two close points, 2 rows each (mm/rad)
     xdot_obs = rng.normal(scale=20.0, size=4)
-    gains, flags = core.pack_params(p, p.resolved(), core.AVOID_STACKED, 2)
+    gains, flags = params.pack_params(p, p.resolved(), params.AVOID_STACKED, 2)
     for gamma in (0.0, 0.3, 1.0):
         out = fn(
             e, J, state["xdot_r"], S, q, qdot, state["z"], state["w"], state["q_d"],

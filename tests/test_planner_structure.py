@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import oracle
 import pytest
 from pydrake.systems.analysis import Simulator
 
@@ -227,7 +228,7 @@ def test_without_the_guard_a_nan_target_poisons_the_literal_computation(controll
     scale = np.array([1e3, 1e3, 1.0])
     e = pose_error(np.array([np.nan, 0.279, 1.605]), x)
     alpha = p.eta_p * scale * e  # eq. 1 (static target, arm at rest)
-    J_star = laws.dls_inverse(scale[:, None] * J, p.lambda_sq)
+    J_star = oracle.dls_inverse(scale[:, None] * J, p.lambda_sq)
     beta = J_star @ alpha  # eq. 2
     sw = laws.switching(beta, "sta_tanh", p.rho)
     u = laws.super_twisting(beta, np.zeros(S), p.k_a, p.k_r, sw)  # eq. 11

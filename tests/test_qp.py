@@ -1,4 +1,4 @@
-"""The damper form's QP (stap_drake.qp, core.damper_qp) against Drake's MathematicalProgram.
+"""The damper form's QP (numerics.qp, escape._damper_qp) against Drake's MathematicalProgram.
 
 Random strictly convex QPs ``min 1/2 x^T H x + g^T x, A x >= b`` (3-10 variables,
 2-24 constraints, many of them active at the solution) from a feasible start:
@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from stap_drake import core
 from stap_drake.numerics import escape, qp
+from stap_drake.numerics.params import DAMPER_NULL_WEIGHT, DAMPER_SLACK_WEIGHT
 
 
 def _random_qp(rng):
@@ -99,17 +99,22 @@ def _damper_problem(rng, opposing=False):
     return Js, weights, q_nom, D, b, box
 
 
+def _damper_qp(Js, weights, q_nom, D, b, box):
+    """The compiled damper QP on the speed box ``[-box, box]``."""
+    return escape._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
+
+
 def _drake_damper(Js, weights, q_nom, D, b, box, slack):
     """The same problem in Drake: hard dampers (``slack`` False) or with the penalised slack."""
     s, k = Js.shape[1], D.shape[0]
-    mu = core.DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / weights)) / Js.shape[0], 1.0)
+    mu = DAMPER_NULL_WEIGHT * max(float(np.sum(Js * Js / weights)) / Js.shape[0], 1.0)
     prog = MathematicalProgram()
     d = prog.NewContinuousVariables(s, "d")
     prog.AddQuadraticCost(Js.T @ Js + mu * np.diag(weights), np.zeros(s), d, is_convex=True)
     prog.AddBoundingBoxConstraint(-box - q_nom, box - q_nom, d)
     if slack:
         sig = prog.NewContinuousVariables(k, "sigma")
-        prog.AddQuadraticCost(core.DAMPER_SLACK_WEIGHT * np.eye(k), np.zeros(k), sig, True)
+        prog.AddQuadraticCost(DAMPER_SLACK_WEIGHT * np.eye(k), np.zeros(k), sig, True)
         prog.AddBoundingBoxConstraint(0.0, np.inf, sig)
         prog.AddLinearConstraint(
             np.hstack([D, np.eye(k)]), b - D @ q_nom, np.full(k, np.inf), np.concatenate([d, sig])
@@ -128,7 +133,7 @@ def test_damper_qp_meets_feasible_dampers_exactly(seed):
     ok, ref = _drake_damper(Js, weights, q_nom, D, b, box, slack=False)
     if not ok:
         pytest.skip("drawn problem infeasible within the box")
-    d, sigma, status = core.damper_qp(Js, weights, q_nom, D, b, box)
+    d, sigma, status = _damper_qp(Js, weights, q_nom, D, b, box)
     assert status == qp.QP_OPTIMAL
     qd = q_nom + d
     # Penalty 1e6: a feasible damper is violated by at most its multiplier / 1e6,
@@ -136,17 +141,13 @@ def test_damper_qp_meets_feasible_dampers_exactly(seed):
     assert np.all(D @ qd - b >= -1e-2)
     assert np.all(np.abs(qd) <= box + 1e-12)
     assert np.abs(d - ref).max() <= 1e-4 * (1.0 + np.abs(ref).max())
-    # The compiled mirror.
-    dk, sk, status_k = escape._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
-    assert status_k == qp.QP_OPTIMAL
-    assert np.abs(dk - d).max() <= 1e-9 * (1.0 + np.abs(d).max())
 
 
 def test_damper_qp_without_violated_dampers_leaves_the_nominal():
     rng = np.random.default_rng(7)
     Js, weights, q_nom, D, b, box = _damper_problem(rng)
     b = D @ q_nom - 10.0  # both dampers hold at q_nom
-    d, sigma, status = core.damper_qp(Js, weights, q_nom, D, b, box)
+    d, sigma, status = _damper_qp(Js, weights, q_nom, D, b, box)
     assert status == qp.QP_OPTIMAL and np.abs(d).max() == 0.0 and np.all(sigma == 0.0)
 
 
@@ -158,7 +159,7 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
     Js, weights, q_nom, D, b, box = _damper_problem(rng, opposing=True)
     ok, _ = _drake_damper(Js, weights, q_nom, D, b, box, slack=False)
     assert not ok  # D[1] = -D[0] with both bounds positive: infeasible
-    d, sigma, status = core.damper_qp(Js, weights, q_nom, D, b, box)
+    d, sigma, status = _damper_qp(Js, weights, q_nom, D, b, box)
     assert status == qp.QP_OPTIMAL and np.all(np.isfinite(d))
     assert np.all(np.abs(q_nom + d) <= box + 1e-12)
     assert sigma.max() > 1.0  # the slack is used (mm/s)
@@ -166,8 +167,6 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
     assert np.all(D @ (q_nom + d) + sigma >= b - 1e-6)
     ok, ref = _drake_damper(Js, weights, q_nom, D, b, box, slack=True)
     assert ok and np.abs(d - ref).max() <= 1e-4 * (1.0 + np.abs(ref).max())
-    dk, sk, _ = escape._damper_qp(Js, 1.0 / weights, q_nom, D, b, -box, box)
-    assert np.abs(dk - d).max() <= 1e-9 * (1.0 + np.abs(d).max())
 
 
 def test_a_singular_kkt_matrix_returns_the_feasible_iterate():

@@ -108,7 +108,7 @@ null space (``v_ref``), so ``J* J qdot + (I - J* J) qdot`` follows it (189 of 20
 W^-1/2`` (singular value 0.02-0.05 with joints 1 and 7 weighted up near their
 limits; 710/720 case 6: 0.029), where ``lambda^2 = 0.01`` leaves 5-19 % of the
 undamped rate. ``damping: error_scaled`` (``lambda^2 min(1, |alpha| / epsilon)``;
-:func:`stap_drake.core.error_scaled_damping`) keeps Table 2's damping for large errors
+:func:`stap_drake.numerics.linalg.error_scaled_damping`) keeps Table 2's damping for large errors
 and lets it vanish with the error (191 of 200 with both).
 
 What fails now (robust form, ``joint_flip`` and ``error_scaled``): pinned with no

@@ -1,4 +1,4 @@
-"""Tests for stap_drake.stability: gain condition (23)/(A-34) and Lyapunov bounds (18), (25)."""
+"""Tests for numerics.stability: gain condition (23)/(A-34) and Lyapunov bounds (18), (25)."""
 
 import math
 

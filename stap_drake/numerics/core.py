@@ -1,19 +1,45 @@
-"""The planner's numeric core compiled with numba (``PlannerParams.backend: compiled``).
+"""One period of the method after the Drake calls, compiled (the planner's numeric core).
 
-:func:`plan_core` has the signature and results of the numpy reference
-:func:`stap_drake.core.plan_core` (see that module for the arguments); the
-tests compare the two on random inputs. The reference composes
-:mod:`stap_drake.laws`; this module writes the same formulas as loops over
-the (small) arrays, so that a period costs about a microsecond instead of
-the ~60 numpy calls of the reference. Two differences in how, not what:
+:class:`~stap_drake.planner.StapPlanner` splits a period in two:
 
-- the DLS inverse is never formed: ``J* r = W^-1 J^T A^-1 r`` with
-  ``A = J W^-1 J^T + lambda^2 I`` solved by a Cholesky factorisation (``A`` is
-  symmetric positive definite for ``lambda^2 > 0``);
-- ``beta`` uses ``J* alpha - J* (J n) = J* (alpha - J n)`` (one solve).
+1. the Drake part: the end-effector pose and Jacobian from the MultibodyPlant,
+   the task error and rows, the SceneGraph clearance queries of the avoidance term;
+2. :func:`plan_core_into`: everything after those calls (the task and system errors
+   ``alpha``/``beta`` with the weighted DLS inverse and the null-space term, the
+   avoidance solve, the S-function, the law and limit shaping).
 
-``cache=True`` keeps the machine code in ``__pycache__``: the first run in a
-fresh checkout compiles (a few seconds), later processes load it.
+The formulas, with the paper's equations (``shared/paper/stap_paper.txt``):
+
+- eq. 7: ``alpha = eta_p S e + eta_d S (xdot_t - J qdot)`` (``S`` scales task rows to
+  the gains' units), ``Js = S J``;
+- eq. 2 / 8: ``beta = n + (1 - gamma) J* (alpha - Js n)`` with ``J*`` the weighted DLS
+  inverse (:func:`~stap_drake.numerics.linalg._dls_apply`) and ``n`` the null-space
+  term: the avoidance velocity ``v`` (eq. 3; :mod:`stap_drake.numerics.escape`) as
+  printed, or ``eta_d (v - qdot)`` with ``null_space_damping`` (``v`` is a joint
+  velocity: compared with ``qdot`` on the task term's ``eta_d`` scale. With damping
+  ``beta = 0`` leaves a steady task bias ``alpha = -lambda^2 (Js W^-1 Js^T)^-1 Js eta_d
+  (v - qdot)``; ``damping: variable`` is zero away from singularities, and so is the
+  bias);
+- eqs. 10-11: ``u = k_a |beta|^1/2 sw + (k_r / 2) z``, ``zdot = sw``, ``sw = tanh(rho
+  beta)`` or ``sgn(beta)``; ``wdot = u``;
+- eq. 13: ``varrho = (|alpha| + |v|) / (eta_d (|alpha| + |v| + epsilon))``, and the
+  planned velocity ``qdot_cmd = w varrho`` (as printed) or ``w / eta_d``
+  (``s_function_on_output: false``, the robust change: the S-function leaves the
+  output, so the velocity is the integral of the planned acceleration);
+- limit shaping (:mod:`stap_drake.numerics.shaping`): ``wdot = eta_d
+  sigma(u / eta_d)`` with ``sigma`` the soft saturation into the band that keeps
+  ``q_d`` in its limits.
+
+``damping: error_scaled`` (:func:`~stap_drake.numerics.linalg.error_scaled_damping`)
+scales the damping with the error; ``integral_anti_windup``
+(:func:`~stap_drake.numerics.shaping.integration_rate`) integrates ``z`` only with what
+gets through the limit shaping.
+
+The signature is fixed and generic in the number of task rows N and joints s;
+scalar parameters travel in ``gains`` and ``flags`` (:mod:`stap_drake.numerics.params`).
+:mod:`stap_drake.numerics.backend` calls it from Python, compiled or (``backend:
+reference``) as plain Python for a debugger. ``cache=True`` keeps the machine code in
+``__pycache__``: the first run in a fresh checkout compiles, later processes load it.
 """
 
 from __future__ import annotations
@@ -22,16 +48,32 @@ import math
 
 import numpy as np
 
-from stap_drake.core import (
+from stap_drake.numerics.escape import (
+    _avoidance_velocity,
+    _damper_qp,
+    _escape_null_task,
+    _passing_velocity,
+    damper_rows,
+)
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.laws import s_function
+from stap_drake.numerics.linalg import (
+    _clip,
+    _dls_apply,
+    _joint_centering_velocity,
+    _joint_limit_weights,
+    _norm,
+    _variable_damping,
+    error_scaled_damping,
+)
+from stap_drake.numerics.params import (
     AVOID_DAMPER,
-    AVOID_NONE,
     AVOID_PASSING,
     DAMPER_BOX_MIN_WIDTH,
     DAMPER_FILTER_HOLD,
     DAMPER_FILTER_MIN_WIDTH,
     DAMPING_ERROR_SCALED,
     DAMPING_VARIABLE,
-    ERROR_DAMPING_FLOOR,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
     F_DAMPER_FILTER,
@@ -64,23 +106,67 @@ from stap_drake.core import (
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
-from stap_drake.numerics.escape import (
-    _avoidance_velocity,
-    _damper_qp,
-    _escape_null_task,
-    _passing_velocity,
-)
-from stap_drake.numerics.jit import njit
-from stap_drake.numerics.laws import LIMIT_MARGIN
-from stap_drake.numerics.linalg import (
-    _clip,
-    _dls_apply,
-    _joint_centering_velocity,
-    _joint_limit_weights,
-    _norm,
-    _variable_damping,
-)
-from stap_drake.numerics.shaping import _upper_acceleration
+from stap_drake.numerics.shaping import acceleration_band, integration_rate, soft_saturate_one
+
+
+@njit(cache=True)
+def damper_box(qdot, v_max, a_max, horizon):
+    """The damper QP's joint velocity box: the speed limits and, with ``horizon > 0`` (s),
+    what the acceleration limits reach from ``qdot`` in it (``lo <= hi`` always).
+
+    A reference outside what the arm can reach soon is not followed soon: the dampers
+    would then hold for the reference and not for the arm.
+    """
+    s = qdot.shape[0]
+    lo_q, hi_q = -v_max.copy(), v_max.copy()
+    if horizon > 0.0:
+        for j in range(s):
+            lo_q[j] = max(lo_q[j], qdot[j] - a_max[j] * horizon)
+            hi_q[j] = min(hi_q[j], qdot[j] + a_max[j] * horizon)
+            lo_q[j] = min(lo_q[j], hi_q[j] - DAMPER_BOX_MIN_WIDTH)
+    return lo_q, hi_q
+
+
+@njit(cache=True)
+def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period):
+    """The dampers held by the planned velocity of the next period (``wdot``, ``zdot``
+    filtered in place).
+
+    The next planned velocity is ``qdot+ = qdot_cmd + dT c a``, with ``a = wdot / eta_d``
+    the shaped acceleration of the period, in the limit-shaping band ``[a_lo, a_hi]``
+    (``c = 1``; with ``s_function_on_output`` ``c`` is the S-function times ``eta_d``).
+    The filter solves :func:`~stap_drake.numerics.escape._damper_qp` on ``qdot+``:
+
+        ``min |Js d|^2 + mu |d|_W^2 + rho |sigma|^2``
+        ``s.t. D (x_nom + d) + sigma >= b,  lo <= x_nom + d <= hi``
+
+    with ``x_nom = qdot+`` and ``[lo, hi] = qdot_cmd + dT c [a_lo, a_hi]`` intersected
+    with ``[-v_max, v_max]`` (so the joint position, speed and acceleration limits hold
+    as without it; at least ``DAMPER_FILTER_MIN_WIDTH`` wide, since a box of 1e-6 rad/s
+    made the QP's KKT system singular; the result is clipped into the band), and plans
+    the acceleration of ``x_nom + d``. Where the correction opposes the law's push
+    (``zdot d < 0``), ``z`` integrates less, down to nothing for a correction large
+    against ``DAMPER_FILTER_HOLD a_max`` (conditional integration, made continuous:
+    what the filter holds back is not wound up). ``d = 0`` wherever the dampers already
+    hold at ``qdot+``. Skipped for ``c <= 0``.
+    """
+    if c <= 0.0:
+        return
+    s = qdot_cmd.shape[0]
+    h = period * c
+    lo_x = np.empty(s)
+    hi_x = np.empty(s)
+    x_nom = np.empty(s)
+    for j in range(s):
+        lo_x[j] = max(qdot_cmd[j] + h * a_lo[j], -v_max[j])
+        hi_x[j] = min(qdot_cmd[j] + h * a_hi[j], v_max[j])
+        lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
+        x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
+    d, _, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
+    for j in range(s):
+        wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, a_lo[j], a_hi[j])
+        if zdot[j] * d[j] < 0.0:
+            zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
 
 
 @njit(cache=True)
@@ -106,13 +192,32 @@ def plan_core_into(
     v_ref,
     out,
 ):
-    """:func:`plan_core` writing its results into ``out`` (length ``N + 6 s + 1``);
-    ``v_ref`` (s) as :func:`stap_drake.core.plan_core`'s (zeros: none).
+    """One period of the method after the Drake calls, results written into ``out``.
 
-    Layout of ``out``: ``alpha`` (N), then ``beta``, ``u``, ``v``, ``zdot``,
-    ``wdot``, ``qdot_cmd`` (s each), then ``varrho``. Returning seven arrays
-    from numba costs far more than the maths (each is boxed into a new numpy
-    object: ~10x the rest of the call); one caller-owned buffer avoids that.
+    Args:
+        e: task error ``x_r - x`` (N; m and rad).
+        J: task Jacobian (N x s; m/rad and rad/rad).
+        xdot_t: target task velocity (N).
+        S: per-row scaling of task coordinates to the gains' units (N;
+            ``1 / task_length_unit_m`` on length rows, 1 on angle rows).
+        q, qdot: measured joint positions and velocities (s).
+        z, w: the two integrals (s each).
+        q_d: the planned position (s).
+        q_lo, q_hi, v_max, a_max: joint limits the planner respects (s each).
+        J_obs, xdot_obs: the stacked avoidance rows of the close points (M x s, M;
+            :mod:`stap_drake.numerics.escape`).
+        gamma: the priority in [0, 1] (passing form: in [0, 2], 1 + the urgency of
+            an imminent contact; damper form: the number ``K`` of damper rows at the
+            end of ``J_obs``).
+        gains, flags: from :func:`stap_drake.numerics.params.pack_params`.
+        v_ref: a joint velocity the task asks of the null space (s; rad/s; zeros:
+            none), added to the null-space velocity and counted with ``v`` in the
+            S-function (the spatial task's ``joint_flip`` path).
+        out: the results (length ``N + 6 s + 1``): ``alpha`` (N, in gain units),
+            then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``, ``qdot_cmd`` (s each),
+            then ``varrho``. Returning seven arrays from numba costs far more than the
+            maths (each is boxed into a new numpy object: ~10x the rest of the call);
+            one caller-owned buffer avoids that.
     """
     n, s = J.shape
     eta_p = gains[G_ETA_P]
@@ -131,8 +236,7 @@ def plan_core_into(
     else:
         winv = np.ones(s)
     if flags[F_DAMPING] == DAMPING_ERROR_SCALED:
-        ratio = max(_norm(alpha) / gains[G_EPSILON], ERROR_DAMPING_FLOOR)
-        task_lambda_sq = np.full(n, lambda_sq * min(1.0, ratio))
+        task_lambda_sq = np.full(n, error_scaled_damping(lambda_sq, _norm(alpha), gains[G_EPSILON]))
     elif flags[F_DAMPING] == DAMPING_VARIABLE:
         task_lambda_sq = _variable_damping(
             Js, winv, gains[G_ROW_SCALE : G_ROW_SCALE + n], gains[G_DAMP_MAX], gains[G_DAMP_SIGMA]
@@ -142,8 +246,8 @@ def plan_core_into(
 
     urgency = 0.0
     damper = flags[F_AVOIDANCE] == AVOID_DAMPER
-    # Damper form: r k escape rows, then k damper rows (core.plan_core).
-    k_d = min(max(int(round(gamma)), 0), J_obs.shape[0]) if damper else 0  # core.damper_rows
+    # Damper form: r k escape rows, then K damper rows; the escape without priority.
+    k_d = damper_rows(gamma, J_obs.shape[0]) if damper else 0
     m_e = J_obs.shape[0] - k_d
     if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
         if damper:
@@ -197,21 +301,13 @@ def plan_core_into(
         )
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
-        # core.damper_box
-        lo_q, hi_q = -v_max.copy(), v_max.copy()
-        horizon = gains[G_DAMPER_HORIZON]
-        if horizon > 0.0:
-            for j in range(s):
-                lo_q[j] = max(lo_q[j], qdot[j] - a_max[j] * horizon)
-                hi_q[j] = min(hi_q[j], qdot[j] + a_max[j] * horizon)
-                lo_q[j] = min(lo_q[j], hi_q[j] - DAMPER_BOX_MIN_WIDTH)
+        lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
         d, _, _ = _damper_qp(
             Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
         )
         beta += eta_d * d
 
-    total = _norm(alpha) + _norm(v + v_ref)
-    varrho = total / (eta_d * (total + gains[G_EPSILON]))
+    varrho = s_function(_norm(alpha), _norm(v + v_ref), eta_d, gains[G_EPSILON])
     law = flags[F_LAW]
     u = np.zeros(s)
     zdot = np.zeros(s)
@@ -241,53 +337,22 @@ def plan_core_into(
         if not shaping:
             wdot[j] = u[j]
             continue
-        # acceleration_bounds (laws), per joint
-        a_m = a_max[j]
-        d_hi = max(q_hi[j] - q_d[j] - LIMIT_MARGIN, 0.0)
-        d_lo = max(q_d[j] - q_lo[j] - LIMIT_MARGIN, 0.0)
-        hi = max(_upper_acceleration(d_hi, qdot_cmd[j], v_max[j], a_m, tau, period), -a_m)
-        lo = min(-_upper_acceleration(d_lo, -qdot_cmd[j], v_max[j], a_m, tau, period), a_m)
-        width = 1e-3 * a_m
-        if hi - lo < width:
-            if qdot_cmd[j] >= 0.0:
-                lo = max(hi - width, -a_m)
-                hi = lo + width
-            else:
-                hi = min(lo + width, a_m)
-                lo = hi - width
-        # soft_saturate (laws)
+        lo, hi = acceleration_band(
+            q_d[j], qdot_cmd[j], q_lo[j], q_hi[j], v_max[j], a_max[j], tau, period
+        )
         x = u[j] / eta_d
-        mid = 0.5 * (hi + lo)
-        half = 0.5 * (hi - lo)
-        t = math.tanh((x - mid) / half)
-        y = mid + half * t
-        y = _clip(y, np.nextafter(lo, hi), np.nextafter(hi, lo))
+        y, t = soft_saturate_one(x, lo, hi)
         wdot[j] = eta_d * y
         band_lo[j] = lo
         band_hi[j] = hi
-        # z_anti_windup (core): integrate only what gets through the saturation.
-        if anti_windup and sw * (x - mid) > 0.0:
-            zdot[j] = sw * (1.0 - t * t)
+        if anti_windup:
+            zdot[j] = integration_rate(sw, x, lo, hi, t)
     if shaping and damper and flags[F_DAMPER_FILTER] and k_d > 0:
-        # core.damper_filter: the dampers held by the next planned velocity.
         c = varrho * eta_d if s_on_output else 1.0
-        if c > 0.0:
-            h = period * c
-            lo_x = np.empty(s)
-            hi_x = np.empty(s)
-            x_nom = np.empty(s)
-            for j in range(s):
-                lo_x[j] = max(qdot_cmd[j] + h * band_lo[j], -v_max[j])
-                hi_x[j] = min(qdot_cmd[j] + h * band_hi[j], v_max[j])
-                lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
-                x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
-            d, _, _ = _damper_qp(
-                Js, winv, x_nom, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_x, hi_x
-            )
-            for j in range(s):
-                wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, band_lo[j], band_hi[j])
-                if zdot[j] * d[j] < 0.0:
-                    zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
+        damper_filter(
+            Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,
+            J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period,
+        )  # fmt: skip
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
 
 
@@ -302,132 +367,3 @@ def _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho):
     out[n + 4 * s : n + 5 * s] = wdot
     out[n + 5 * s : n + 6 * s] = qdot_cmd
     out[n + 6 * s] = varrho
-
-
-def split_output(out, n: int, s: int):
-    """The results in ``out`` (see :func:`plan_core_into`) as :func:`plan_core` returns them."""
-    return (
-        out[:n],
-        out[n : n + s],
-        out[n + s : n + 2 * s],
-        out[n + 2 * s : n + 3 * s],
-        float(out[n + 6 * s]),
-        out[n + 3 * s : n + 4 * s],
-        out[n + 4 * s : n + 5 * s],
-        out[n + 5 * s : n + 6 * s],
-    )
-
-
-def plan_core(
-    e,
-    J,
-    xdot_t,
-    S,
-    q,
-    qdot,
-    z,
-    w,
-    q_d,
-    q_lo,
-    q_hi,
-    v_max,
-    a_max,
-    J_obs,
-    xdot_obs,
-    gamma,
-    gains,
-    flags,
-    v_ref=None,
-):
-    """Compiled :func:`stap_drake.core.plan_core` (same arguments and results)."""
-    n, s = J.shape
-    out = np.empty(n + 6 * s + 1)
-    v_ref = np.zeros(s) if v_ref is None else np.asarray(v_ref, dtype=float)
-    plan_core_into(
-        e,
-        J,
-        xdot_t,
-        S,
-        q,
-        qdot,
-        z,
-        w,
-        q_d,
-        q_lo,
-        q_hi,
-        v_max,
-        a_max,
-        J_obs,
-        xdot_obs,
-        gamma,
-        gains,
-        flags,
-        v_ref,
-        out,
-    )
-    return split_output(out, n, s)
-
-
-class PlanCore:
-    """:func:`plan_core` for a caller that runs it every period: a reused output buffer.
-
-    Same arguments and results as :func:`plan_core`; the results are views of
-    one fresh copy of the buffer, so they stay valid after the next call.
-    """
-
-    def __init__(self):
-        self._out = np.empty(0)
-
-    def __call__(self, *args):
-        n, s = args[1].shape
-        if self._out.size != n + 6 * s + 1:
-            self._out = np.empty(n + 6 * s + 1)
-        if len(args) == 18:  # no v_ref
-            args = (*args, np.zeros(s))
-        elif args[18] is None:
-            args = (*args[:18], np.zeros(s))
-        plan_core_into(*args, self._out)
-        return split_output(self._out.copy(), n, s)
-
-
-def warm_up() -> None:
-    """Compiles (or loads from the cache) :func:`plan_core_into` now, not in the first period.
-
-    A real-time loop must not pay the one-time cost (seconds to compile, a
-    fraction of a second to load the cache) inside its first deadline.
-    """
-    from stap_drake.core import NUM_FLAGS, NUM_GAINS
-
-    s, n = 2, 2
-    gains = np.ones(NUM_GAINS)
-    flags = np.zeros(NUM_FLAGS, dtype=np.int64)
-    flags[F_AVOIDANCE] = AVOID_NONE
-    v = np.zeros(s)
-    # The planner passes z, w and q_d as read-only views of its Context: that
-    # signature (numba compiles one per read-only/writable pattern) is the one
-    # to have ready; other callers (tests, benchmarks) load theirs on first use.
-    frozen = np.zeros(s)
-    frozen.setflags(write=False)
-    for state in (frozen,):
-        plan_core_into(
-            np.zeros(n),
-            np.ones((n, s)),
-            np.zeros(n),
-            np.ones(n),
-            v,
-            v,
-            state,
-            state,
-            state,
-            -np.ones(s),
-            np.ones(s),
-            np.ones(s),
-            np.ones(s),
-            np.zeros((0, s)),
-            np.zeros(0),
-            0.0,
-            gains,
-            flags,
-            np.zeros(s),
-            np.empty(n + 6 * s + 1),
-        )

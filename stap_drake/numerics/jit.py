@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import hashlib
 import re
+import types
 from pathlib import Path
 
 import numba
 from numba.core import caching
+from numba.core.dispatcher import Dispatcher
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -91,7 +93,7 @@ def import_closure(roots) -> list[Path]:
     numba compiles a module-level value a compiled function reads (a flag, a
     gain index, a margin) into the machine code, so the cache must change when
     any module such a value comes from changes: the period's core reads the
-    flag and gain indices of :mod:`stap_drake.core` and the margins of
+    flag and gain indices of :mod:`stap_drake.numerics.params` and the margins of
     :mod:`stap_drake.numerics.laws`, ``planner/period.py`` reads
     :mod:`stap_drake.task.branches`. Following the imports (``from stap_drake.x
     import ...``, ``from stap_drake import x``, ``import stap_drake.x``, at any
@@ -164,3 +166,40 @@ def njit(*args, cache: bool = False, digest: str | None = None, **kwargs):
         return dispatcher
 
     return decorate(args[0]) if bare else decorate
+
+
+def uncompiled(fn):
+    """A plain-Python clone of the numba dispatcher ``fn``, for stepping through in a debugger.
+
+    The clone runs ``fn``'s own code (``fn.py_func``) with globals in which every other
+    numba dispatcher is replaced by its uncompiled clone in turn (recursively, and one
+    clone per dispatcher and one copy per module's globals, so that the clones of one
+    module see each other). The formulas are the compiled ones, interpreted; anything
+    that is not a dispatcher is returned as it is.
+    """
+    if not isinstance(fn, Dispatcher):
+        return fn
+    clone = _CLONES.get(fn)
+    if clone is not None:
+        return clone
+    py = fn.py_func
+    source = py.__globals__
+    fresh = id(source) not in _GLOBALS
+    new_globals = _GLOBALS.setdefault(id(source), (source, dict(source)))[1]
+    clone = types.FunctionType(
+        py.__code__, new_globals, py.__name__, py.__defaults__, py.__closure__
+    )
+    clone.__doc__, clone.__qualname__, clone.__module__ = py.__doc__, py.__qualname__, py.__module__
+    clone.__wrapped_dispatcher__ = fn
+    _CLONES[fn] = clone
+    if fresh:
+        for name, value in source.items():
+            if isinstance(value, Dispatcher):
+                new_globals[name] = uncompiled(value)
+    return clone
+
+
+#: The clones made by :func:`uncompiled` (by dispatcher) and the globals they run in
+#: (by ``id`` of the original module globals, with those globals kept alive).
+_CLONES: dict = {}
+_GLOBALS: dict = {}

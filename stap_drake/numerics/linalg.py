@@ -14,15 +14,29 @@ import math
 
 import numpy as np
 
-from stap_drake.core import CENTERING_EPS
 from stap_drake.numerics.jit import njit
+from stap_drake.numerics.params import CENTERING_EPS, ERROR_DAMPING_FLOOR
 
 
 @njit(cache=True)
 def _dls_apply(J, lambda_sq, winv, r):
-    """``J* r`` for the weighted DLS inverse of ``J`` (N x s), ``winv = 1 / weights`` (s).
+    """``J* r`` for the damped-least-squares (weighted) inverse of ``J`` (eq. 2).
 
-    ``lambda_sq``: the damping of each row (N), as :func:`stap_drake.laws.dls_inverse`.
+    ``J* = W^-1 J^T (J W^-1 J^T + diag(lambda_i^2))^-1``; with ``W = I`` and one
+    ``lambda^2`` this is the paper's ``J^T (J J^T + lambda^2 I)^-1``. The inverse is never
+    formed: ``A = J W^-1 J^T + diag(lambda_sq)`` is factored by Cholesky.
+
+    Args:
+        J: N x s Jacobian.
+        lambda_sq: the damping of each row (N, task units squared, > 0 or the
+            Jacobian of full row rank): the paper's ``lambda^2 I`` repeated, or
+            :func:`_variable_damping`'s per-row values.
+        winv: ``1 / weights`` (s), the inverse joint weights (diagonal of ``W^-1``).
+        r: N task-space values.
+
+    Returns:
+        ``J* r`` (s). With ``W != I`` the paper's Proposition (``J* alpha`` orthogonal
+        to ``(I - J* J) v``) holds in the ``W`` inner product (exactly at ``lambda = 0``).
     """
     n, s = J.shape
     A = np.empty((n, n))
@@ -70,7 +84,40 @@ dls_apply = _dls_apply
 
 @njit(cache=True)
 def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
-    """Mirror of :func:`stap_drake.core.joint_centering_velocity` (``winv = 1 / weights``)."""
+    """Null-space joint centering: the gradient-projection term (Liegeois 1977).
+
+    The secondary objective is the range-weighted distance from the middle of
+    the joint ranges, ``H(q) = sum_i (q_i - qbar_i)^2 / Delta_i`` with
+    ``qbar_i = (q_lo + q_hi) / 2`` and ``Delta_i = q_hi - q_lo``. Its negative
+    gradient, scaled by ``speed`` (rad/s),
+
+        ``v_c,i = -speed dH/dq_i = -speed 2 (q_i - qbar_i) / Delta_i``,
+
+    is ``speed`` at a limit, pointing inwards, and 0 in the middle. It is
+    projected into the null space of the task with the ``W``-weighted projector
+    ``P = I - Js_W^+ Js``, ``Js_W^+ = W^-1 Js^T (Js W^-1 Js^T + eps I)^-1``
+    (the same joint-limit weights ``W`` as the task inverse; ``eps =
+    CENTERING_EPS`` only keeps it finite at a singularity). So
+    ``Js P v_c = eps (Js W^-1 Js^T + eps I)^-1 Js v_c ~ 0``: the term is
+    invisible to the task. The planner adds ``P v_c`` to the null-space
+    velocity ``v`` (eq. 2's ``(I - J* J) v``; the robust form drives the
+    null-space part of ``qdot`` towards it). Projecting it first matters with
+    damping: ``beta = 0`` leaves the task bias ``alpha = -lambda^2 (Js W^-1
+    Js^T)^-1 Js eta_d (v - qdot)`` (see :mod:`stap_drake.numerics.core`), and an unprojected
+    ``v_c`` that never vanishes (one null-space dimension cannot centre seven
+    joints) would leave a steady attitude error (measured: up to 0.015 rad at
+    1 rad/s on iiwa14); with ``Js P v_c ~ 0`` it adds nothing to that bias.
+
+    Args:
+        Js: task Jacobian in gain units (N x s).
+        winv: inverse joint-limit weights (diagonal of ``W^-1``).
+        q: measured joint positions (s).
+        q_lo, q_hi: joint limits (s).
+        speed: the centering speed at a limit, rad/s (> 0).
+
+    Returns:
+        ``P v_c`` (s), rad/s.
+    """
     n, s = Js.shape
     v_c = np.empty(s)
     for j in range(s):
@@ -86,7 +133,16 @@ def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
 
 @njit(cache=True)
 def _joint_limit_weights(q, lo, hi, qdot, relax):
-    """Mirror of :func:`stap_drake.laws.joint_limit_weights` (``qdot`` used if ``relax``)."""
+    """Joint-limit weights ``w_i = 1 + |dH/dq_i|`` (Chan & Dubey, 1995).
+
+    ``H = sum_i (q_max - q_min)^2 / (4 (q_max - q_i)(q_i - q_min))`` grows
+    without bound at a limit, so a joint near its limit gets a large weight
+    and moves little. In the middle of the range ``w_i = 1``.
+
+    With ``relax``, the weight relaxes to 1 for a joint moving away from
+    its nearer limit (``dH/dq_i qdot_i < 0``, i.e. ``|dH/dq_i|`` decreasing), as
+    Chan & Dubey do, so that leaving a limit is not slowed down.
+    """
     s = q.shape[0]
     out = np.empty(s)
     for i in range(s):
@@ -139,7 +195,28 @@ def _smallest_eigenvalue(A):
 
 @njit(cache=True)
 def _variable_damping(Js, winv, row_scale, lambda_max_sq, sigma_threshold):
-    """Mirror of :func:`stap_drake.laws.variable_damping` (per-row lambda^2, N)."""
+    """Per-row damping that does not depend on the length unit, and vanishes away from
+    singularities (Nakamura & Hanafusa 1986; Chiaverini 1997).
+
+    The rows of ``J`` are first made unit-free, ``J_n = diag(1 / r) Js``: a
+    position row divided by a characteristic length of the arm (its reach, in
+    the task's length unit), an attitude row by 1. With ``sigma`` the smallest
+    singular value of ``J_n W^-1/2``, the unit-free damping is
+    ``lambda_n^2 = lambda_max^2 (1 - (sigma / sigma_threshold)^2)`` below the
+    threshold and 0 above it. Damping ``J_n`` by ``lambda_n^2 I`` is damping
+    ``J`` by ``diag(lambda_n^2 r_i^2)``, which this returns: changing the length
+    unit scales ``r`` with ``J``'s position rows, so ``J* alpha`` is unchanged.
+
+    Args:
+        Js: N x s Jacobian in task units.
+        winv: inverse joint weights (diagonal of ``W^-1``, s).
+        row_scale: length-N ``r`` (task units per unit-free unit).
+        lambda_max_sq: largest unit-free damping (at a singularity).
+        sigma_threshold: unit-free singular value below which damping starts.
+
+    Returns:
+        Length-N ``lambda_i^2`` for :func:`_dls_apply`.
+    """
     n, s = Js.shape
     A = np.empty((n, n))
     for i in range(n):
@@ -206,3 +283,37 @@ def _null_projector(J, lam, winv):
         for j in range(s):
             N[j, k] = (1.0 if j == k else 0.0) - col[j]
     return N
+
+
+@njit(cache=True)
+def error_scaled_damping(lambda_sq, norm_alpha, epsilon):
+    """``damping: error_scaled``: ``lambda^2 min(1, max(|alpha| / epsilon, f))``.
+
+    ``f = ERROR_DAMPING_FLOOR`` keeps the damped system invertible at zero error.
+
+    With a constant ``lambda^2`` the damped inverse moves the error along a task
+    direction of (weighted) singular value ``sigma`` at ``sigma^2 / (sigma^2 +
+    lambda^2)`` of the undamped rate, however small the error. Measured on iiwa14
+    (tuning seeds): the last 0.02-0.05 rad of attitude error lies along the weakest
+    direction of ``Js W^-1/2`` (``sigma`` 0.02-0.05, with joints near a limit weighted
+    up), where Table 2's ``lambda^2 = 0.01`` leaves 5-19 % of the rate, and the error
+    is still closing at 15 s. The damping is there to bound the joint speed that a
+    weak direction asks for, ``|alpha| sigma / (sigma^2 + lambda^2) <= |alpha| /
+    (2 lambda)``; that speed shrinks with the error, so the damping may too. Scaled
+    by the error, as in Levenberg-Marquardt (Sugihara 2011: damping proportional to
+    the error), the bound is ``sqrt(|alpha| epsilon) / (2 lambda)``: unchanged for
+    ``|alpha| >= epsilon`` (the S-function's error scale, where the approach runs at
+    full speed), and tending to 0 with the error, while the rate along every
+    direction tends to the undamped one. Limit shaping still bounds the speed the
+    arm is given.
+
+    Args:
+        lambda_sq: the constant damping ``lambda^2``.
+        norm_alpha: ``|alpha|`` (gain units).
+        epsilon: the S-function's ``epsilon``.
+
+    Returns:
+        The damping of this period.
+    """
+    ratio = max(norm_alpha / epsilon, ERROR_DAMPING_FLOOR)
+    return lambda_sq * min(1.0, ratio)

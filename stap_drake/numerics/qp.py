@@ -28,7 +28,7 @@ Every iterate is feasible, so a problem cut off at ``max_iter`` (degenerate
 cycling; never seen on the planner's problems) still returns a feasible
 point, with status 1, and so does one whose KKT matrix is singular (a zero or
 non-finite pivot: a row that joined the working set dependent on it; seen once,
-in a round-8 trial, as a ``ZeroDivisionError`` that ended the simulation), with
+in one trial, as a ``ZeroDivisionError`` that ended the simulation), with
 status 2. Only an exact zero counts: these KKT systems mix the slacks' 1e6
 curvature with unit rows, so a small pivot relative to the matrix is normal
 (a relative test of 1e-14 stopped valid solves; tests/test_kernel.py found it).

@@ -34,7 +34,7 @@ any scheme, the rates being constant over the period). The commands for that
 period come from the value the integral reaches at its end,
 ``w(t_(k+1)) = w(t_k) + period * wdot``: ``qdot_d = w(t_(k+1)) / eta_d`` and
 ``q_d + period * qdot_d`` (the semi-implicit Euler step that
-:func:`laws.acceleration_bounds` is derived for). The update is unrestricted,
+:func:`shaping.acceleration_band` is derived for). The update is unrestricted,
 so Drake applies it before the plant's and the bus's discrete updates of the
 same instant.
 
@@ -62,7 +62,7 @@ Two forms are selectable (``PlannerParams.form``):
        interval that respects acceleration, velocity and position limits
        before it is integrated, so ``w`` cannot wind up. The interval is
        derived for this discrete integration (period and lag included, see
-       :func:`laws.acceleration_bounds`), so the commands never need clipping.
+       :func:`shaping.acceleration_band`), so the commands never need clipping.
 """
 
 from stap_drake.planner.config import PlannerParams

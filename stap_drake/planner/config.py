@@ -63,9 +63,9 @@ class PlannerParams:
     lambda_sq: float = 0.01
     #: ``constant`` (default, the paper's ``J W^-1 J^T + lambda^2 I``), ``variable``:
     #: unit-free per-row damping that is zero away from singularities and rises to
-    #: ``damping_lambda_max_sq`` at one (``laws.variable_damping``; Nakamura/Chiaverini),
+    #: ``damping_lambda_max_sq`` at one (``linalg._variable_damping``; Nakamura/Chiaverini),
     #: or ``error_scaled``: ``lambda^2 min(1, |alpha| / epsilon)``, the constant damping
-    #: while the error is large and vanishing with it (``core.error_scaled_damping``;
+    #: while the error is large and vanishing with it (``linalg.error_scaled_damping``;
     #: on in ``diagrams/iiwa_static.yaml``).
     damping: str = "constant"
     #: ``variable`` damping: the largest unit-free ``lambda^2`` (at a singularity).
@@ -88,11 +88,11 @@ class PlannerParams:
     joint_limit_relaxation: bool = False
     #: Time constant with which limit shaping steers a joint off a limit, s.
     limit_shaping_tau_s: float = 0.05
-    #: Conditional integration of ``z`` against limit shaping (``core.z_anti_windup``):
+    #: Conditional integration of ``z`` against limit shaping (``numerics.core``):
     #: ``z`` stops winding up while a joint is held at a speed or position limit.
     #: Off by default (the planar figures' numbers); on in the iiwa scenarios.
     integral_anti_windup: bool = False
-    #: Null-space joint centering (gradient projection, ``core.joint_centering_velocity``):
+    #: Null-space joint centering (gradient projection, ``linalg._joint_centering_velocity``):
     #: the centering speed at a joint limit, rad/s; 0 (default) is off.
     joint_centering_speed_rad_s: float = 0.0
     #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
@@ -140,7 +140,7 @@ class PlannerParams:
     passing_max_speed_rad_s: float = 3.0
     #: Passing form: the escape's bounded step. "trust_region": the step of norm
     #: ``tanh``-bounded by ``passing_max_speed_rad_s`` that comes closest to the escape
-    #: (Levenberg-Marquardt, ``core.trust_region_step``); "scaled": the DLS solution
+    #: (Levenberg-Marquardt, ``escape._trust_region_step``); "scaled": the DLS solution
     #: scaled down to that norm, which loses the escape's direction (docs/AVOIDANCE.md).
     passing_escape: str = "trust_region"
     #: Passing form: what bounds the escape. "box": every joint's speed,
@@ -197,7 +197,7 @@ class PlannerParams:
     #: (``avoidance.Avoidance._sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.numerics.core`) or "reference"
-    #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).
+    #: (the same functions uncompiled, for a debugger); same results (tests/test_kernel.py).
     backend: str = "compiled"
 
     def resolved(self) -> dict:

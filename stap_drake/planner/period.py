@@ -13,9 +13,9 @@ period cost a fraction of Drake's differential-IK step (``benchmarks/``).
 The spatial task's pieces are the task package's compiled functions
 (:mod:`stap_drake.task.rotation`, :mod:`stap_drake.task.branches`,
 :mod:`stap_drake.task.wrap`), which the Python task calls too; ``backend:
-reference`` runs the Python task (Drake's kinematics), the numpy core
-(:mod:`stap_drake.core`) and the planner's ``_update``, and ``tests/test_period.py``
-compares the two.
+reference`` runs the Python task (Drake's kinematics), the core uncompiled
+(:mod:`stap_drake.numerics.backend`) and the planner's ``_update``, and
+``tests/test_period.py`` compares the two.
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ import math
 
 import numpy as np
 
-from stap_drake.core import (
+from stap_drake.numerics.core import plan_core_into
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.params import (
     F_LAW,
     F_S_FUNCTION_ON_OUTPUT,
     G_ETA_D,
@@ -32,8 +34,6 @@ from stap_drake.core import (
     G_PERIOD,
     LAW_FIXED_PROPORTION,
 )
-from stap_drake.numerics.core import plan_core_into
-from stap_drake.numerics.jit import njit
 from stap_drake.task.branches import choose_attitude_branch
 from stap_drake.task.chain import chain_kinematics
 from stap_drake.task.rotation import rotation_matrix_into, rotation_vector_into
@@ -344,7 +344,7 @@ def period_step(
 def warm_up() -> None:
     """Compiles (or loads from the cache) :func:`period_step` for the argument types
     the planner passes, so that the first period does not pay for it."""
-    from stap_drake.core import NUM_FLAGS, NUM_GAINS
+    from stap_drake.numerics.params import NUM_FLAGS, NUM_GAINS
 
     s, n = 2, 3
     f = np.zeros

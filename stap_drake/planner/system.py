@@ -8,8 +8,8 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import LeafSystem
 
-from stap_drake import core
 from stap_drake.numerics import laws
+from stap_drake.numerics.params import AVOID_NONE, pack_params
 from stap_drake.planner.compiled import period_arguments
 from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.planner.diagnostics import (
@@ -27,13 +27,10 @@ _NO_STATE = np.zeros(0)
 
 
 def _core_function(backend: str):
-    """The numeric core for ``backend`` (the compiled one imports numba on first use)."""
-    if backend == "compiled":
-        from stap_drake.numerics import core as kernel
+    """The numeric core for ``backend`` (compiled, or the same code uncompiled)."""
+    from stap_drake.numerics.backend import plan_core_function
 
-        kernel.warm_up()
-        return kernel.PlanCore()
-    return core.plan_core
+    return plan_core_function(backend)
 
 
 class StapPlanner(LeafSystem):
@@ -119,10 +116,10 @@ class StapPlanner(LeafSystem):
         # (tests/test_kernel.py).
         self._core = _core_function(params.backend)
         if avoidance is None or num_obstacles == 0:
-            mode, block = core.AVOID_NONE, 2
+            mode, block = AVOID_NONE, 2
         else:
             mode, block = avoidance.core_mode, avoidance.block_rows
-        self._gains, self._flags = core.pack_params(
+        self._gains, self._flags = pack_params(
             params, self._switches, mode, block, row_scale=self._row_scale
         )
         # Avoidance arrays of a period without obstacles: (J_obs, xdot_obs, k_o, clearance, gamma).
@@ -202,8 +199,8 @@ class StapPlanner(LeafSystem):
             The evaluation every output and event of the planner reads.
 
         The Drake calls (kinematics, clearance queries) run here; the maths
-        after them is one call of the numeric core, :func:`stap_drake.core.plan_core`
-        (numpy reference) or :func:`stap_drake.numerics.core.plan_core` (compiled), as
+        after them is one call of the numeric core,
+        :func:`stap_drake.numerics.core.plan_core_into` (compiled, or uncompiled), as
         ``PlannerParams.backend`` selects.
         """
         # ---- task block: error, Jacobian rows, feed-forward, unit scaling ----
@@ -383,7 +380,7 @@ class StapPlanner(LeafSystem):
             return
         # Last-resort guard: the command stays inside the model's velocity and
         # position limits. With limit shaping on and qdot_d = w / eta_d (robust
-        # form) it never acts: laws.acceleration_bounds is derived for exactly this
+        # form) it never acts: shaping.acceleration_band is derived for exactly this
         # update (tests/test_limit_safety.py); without shaping, or with the
         # S-function on the output, it may.
         qdot = np.minimum(np.maximum(qdot, -self._v_max), self._v_max)

@@ -29,7 +29,7 @@ def check_avoidance_fields(p) -> None:
         raise ScenarioError(
             f"planner.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing/damper"
         )
-    from stap_drake.core import PASSING_ESCAPES, PASSING_SPEED_BOUNDS
+    from stap_drake.numerics.params import PASSING_ESCAPES, PASSING_SPEED_BOUNDS
 
     if p.passing_escape not in PASSING_ESCAPES:
         raise ScenarioError(
