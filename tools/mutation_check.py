@@ -2,8 +2,8 @@
 
     nice python tools/mutation_check.py [--only NAME,...]
 
-Each mutant is one realistic bug (the review of issue 15 found the first seven
-uncaught or caught only by a slow closed-loop test). The script copies the package
+Each mutant is one realistic bug (a review found the first seven uncaught or
+caught only by a slow closed-loop test). The script copies the package
 to a temporary folder, applies one mutant there, and runs the fast tests that cover
 the mutated function against that copy (``-x``: the first failure kills it). It
 prints one line per mutant and the kill rate; the exit status is 1 if a mutant
@@ -27,17 +27,17 @@ LAWS_FAST = "not (tanh_sta or sign_sta or sta_fails)"
 
 #: name: (file, original text, mutated text, tests to run: [pytest args]).
 MUTANTS = {
-    # --- the four the review found uncaught
+    # --- the four a review found uncaught
     "sta_integral_gain_k_r_not_half": (
-        "stap_drake/laws.py",
-        "+ 0.5 * k_r * z",
-        "+ k_r * z",
-        ["tests/test_laws.py", "-k", LAWS_FAST],
+        "stap_drake/numerics/core.py",
+        "+ 0.5 * k_r * z[j]",
+        "+ k_r * z[j]",
+        ["tests/test_kernel.py"],
     ),
     "braking_bound_from_the_wrong_side": (
-        "stap_drake/laws.py",
-        "a_hi = _upper_acceleration(d_hi, qdot,",
-        "a_hi = _upper_acceleration(d_lo, qdot,",
+        "stap_drake/numerics/shaping.py",
+        "hi = max(_upper_acceleration(d_hi, qdot,",
+        "hi = max(_upper_acceleration(d_lo, qdot,",
         ["tests/test_limit_safety.py", "-k", "not real_planner"],
     ),
     "check_status_accepts_an_equal_time_stamp": (
@@ -54,69 +54,69 @@ MUTANTS = {
     ),
     # --- the three only a slow closed-loop test caught
     "joint_limit_weights_forced_off": (
-        "stap_drake/core.py",
-        "if flags[F_JOINT_LIMIT_WEIGHTING]",
-        "if False",
+        "stap_drake/numerics/core.py",
+        "if flags[F_JOINT_LIMIT_WEIGHTING]:",
+        "if False:",
         ["tests/test_plan_formula.py"],
     ),
     "avoidance_priority_forced_to_zero": (
-        "stap_drake/core.py",
-        "task = (1.0 - gamma) * (J_star @ alpha)",
-        "gamma = 0.0\n    task = (1.0 - gamma) * (J_star @ alpha)",
-        ["tests/test_plan_formula.py"],
+        "stap_drake/numerics/core.py",
+        "beta = null_term + (1.0 - gamma) * _dls_apply(",
+        "beta = null_term + (1.0 - 0.0) * _dls_apply(",
+        ["tests/test_kernel.py"],
     ),
     "target_feed_forward_dropped": (
-        "stap_drake/core.py",
-        "eta_d * S * (xdot_t - J @ qdot)",
-        "eta_d * S * (0.0 - J @ qdot)",
+        "stap_drake/numerics/core.py",
+        "eta_d * S[i] * (xdot_t[i] - jq)",
+        "eta_d * S[i] * (0.0 - jq)",
         ["tests/test_plan_formula.py"],
     ),
     # --- more realistic bugs in the same code
     "dls_damping_dropped": (
-        "stap_drake/laws.py",
-        "A.flat[:: A.shape[0] + 1] += lambda_sq",
-        "A.flat[:: A.shape[0] + 1] += 0.0 * lambda_sq",
+        "stap_drake/numerics/linalg.py",
+        "A[i, i] += lambda_sq[i]",
+        "A[i, i] += 0.0 * lambda_sq[i]",
         ["tests/test_laws.py", "-k", LAWS_FAST],
     ),
     "null_space_damping_sign": (
-        "stap_drake/core.py",
-        "null_term = eta_d * (v - qdot)",
-        "null_term = eta_d * (v + qdot)",
+        "stap_drake/numerics/core.py",
+        "null_term = eta_d * (v_null - qdot)",
+        "null_term = eta_d * (v_null + qdot)",
         ["tests/test_plan_formula.py"],
     ),
     "joint_limit_gradient_signed": (
-        "stap_drake/laws.py",
-        "penalty = np.minimum(np.abs(grad), 1e6)",
-        "penalty = np.minimum(grad, 1e6)",
+        "stap_drake/numerics/linalg.py",
+        "penalty = min(abs(grad), 1e6)",
+        "penalty = min(grad, 1e6)",
         ["tests/test_laws.py", "-k", LAWS_FAST],
     ),
     "soft_saturate_slope_halved": (
-        "stap_drake/laws.py",
-        "np.tanh((x - mid) / half)",
-        "np.tanh((x - mid) / (2.0 * half))",
+        "stap_drake/numerics/shaping.py",
+        "t = math.tanh((x - mid) / half)",
+        "t = math.tanh((x - mid) / (2.0 * half))",
         ["tests/test_laws.py", "-k", LAWS_FAST],
     ),
     "s_function_without_eta_d": (
-        "stap_drake/laws.py",
+        "stap_drake/numerics/laws.py",
         "return s / (eta_d * (s + epsilon))",
         "return s / (s + epsilon)",
         ["tests/test_laws.py", "-k", LAWS_FAST],
     ),
     "braking_distance_without_factor_two": (
-        "stap_drake/laws.py",
-        "np.sqrt(ad * ad + 2.0 * a_brake * d)",
-        "np.sqrt(ad * ad + 4.0 * a_brake * d)",
+        "stap_drake/numerics/shaping.py",
+        "math.sqrt(ad * ad + 2.0 * BRAKE_FRACTION * a_max * d)",
+        "math.sqrt(ad * ad + 4.0 * BRAKE_FRACTION * a_max * d)",
         ["tests/test_limit_safety.py", "-k", "not real_planner"],
     ),
     "braking_curve_regained_with_the_lag": (
-        "stap_drake/laws.py",
-        "np.where(gap >= 0.0, gap / lag, gap / period_s)",
-        "np.where(gap >= 0.0, gap / lag, gap / lag)",
+        "stap_drake/numerics/shaping.py",
+        "if gap >= 0.0 else gap / period",
+        "if gap >= 0.0 else gap / max(tau, period)",
         ["tests/test_limit_safety.py", "-k", "not real_planner"],
     ),
     "variable_damping_threshold_not_squared": (
-        "stap_drake/laws.py",
-        "ratio = sigma_sq / sigma_threshold**2",
+        "stap_drake/numerics/linalg.py",
+        "ratio = sigma_sq / (sigma_threshold * sigma_threshold)",
         "ratio = sigma_sq / sigma_threshold",
         ["tests/test_laws.py", "-k", "variable"],
     ),
