@@ -850,8 +850,8 @@ print(time.perf_counter() - t0)
 
 def bench_compile() -> dict:
     """Planner and avoidance construction (fig11) in fresh processes: compiled backend
-    with an empty numba cache (first run: compiles), again (cached), and the numpy
-    reference (no numba for the planner; the avoidance's closed forms still load)."""
+    with an empty numba cache (first run: compiles), again (cached), and the uncompiled
+    reference (the planner's numerics uncompiled; the avoidance's closed forms still load)."""
     import tempfile
 
     def probe(backend, cache_dir):
@@ -957,7 +957,7 @@ def write_markdown(res: dict, path: Path):
         " (goal with 4: <= 1).",
         f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
         f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
-        f"numpy reference (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
+        f"uncompiled reference backend (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
     ]
     for name, r in res["closed_loop"].items():
         for label, run_ in r.get("runs", {}).items():
