@@ -280,7 +280,7 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
 
 def bench_breakdown(n: int, warmup: int) -> dict:
     """Cost of the pieces of one step (7 joints, no obstacles)."""
-    from stap_drake import core, kernel
+    from stap_drake.numerics.backend import plan_core, plan_core_function
 
     case = PlannerCase(7, 0)
     p = case.planner
@@ -291,6 +291,7 @@ def bench_breakdown(n: int, warmup: int) -> dict:
     args = (tb.e, tb.J, tb.xdot_r, tb.S, case.q, case.qdot, *np.split(case.zw, 2))
     args += (case.q, p._q_lo, p._q_hi, p._v_max, p._a_max, np.zeros((0, s)), np.zeros(0), 0.0)
     args += (p._gains, p._flags)
+    reference = plan_core_function("reference")
     from stap_drake.task.chain import chain_kinematics, serial_chain
 
     chain = serial_chain(p.task.plant, p.task.frame_name)
@@ -316,8 +317,8 @@ def bench_breakdown(n: int, warmup: int) -> dict:
         ),
         "kinematics (Drake pose + Jacobian)": lambda: task.pose_and_jacobian(case.q),
         "pose error": lambda: task.full_error(case.x_r, x),
-        "numeric core, compiled kernel": lambda: kernel.plan_core(*args),
-        "numeric core, numpy reference": lambda: core.plan_core(*args),
+        "numeric core, compiled kernel": lambda: plan_core(*args),
+        "numeric core, uncompiled (backend: reference)": lambda: reference(*args),
         "framework: read inputs and state": lambda: (
             p._measured.Eval(case.context),
             p.integrals(case.context),
@@ -849,8 +850,8 @@ print(time.perf_counter() - t0)
 
 def bench_compile() -> dict:
     """Planner and avoidance construction (fig11) in fresh processes: compiled backend
-    with an empty numba cache (first run: compiles), again (cached), and the numpy
-    reference (no numba for the planner; the avoidance's closed forms still load)."""
+    with an empty numba cache (first run: compiles), again (cached), and the uncompiled
+    reference (the planner's numerics uncompiled; the avoidance's closed forms still load)."""
     import tempfile
 
     def probe(backend, cache_dir):
@@ -956,7 +957,7 @@ def write_markdown(res: dict, path: Path):
         " (goal with 4: <= 1).",
         f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
         f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
-        f"numpy reference (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
+        f"uncompiled reference backend (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
     ]
     for name, r in res["closed_loop"].items():
         for label, run_ in r.get("runs", {}).items():

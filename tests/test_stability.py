@@ -1,11 +1,11 @@
-"""Tests for stap_drake.stability: gain condition (23)/(A-34) and Lyapunov bounds (18), (25)."""
+"""Tests for numerics.stability: gain condition (23)/(A-34) and Lyapunov bounds (18), (25)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from stap_drake import stability as st
+from stap_drake.numerics import stability as st
 
 
 def test_f_max_matches_paper():

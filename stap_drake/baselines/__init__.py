@@ -49,7 +49,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from stap_drake.baselines.common import BaselinePlanner
 from stap_drake.baselines.drake_diffik import DrakeDiffIkPlanner
 from stap_drake.baselines.drake_diks import DrakeDiksPlanner
-from stap_drake.laws import ALL_LAWS, LAWS
+from stap_drake.numerics.laws import ALL_LAWS, LAWS
 from stap_drake.planner import PlannerParams
 
 #: Laws that are separate systems (not a choice inside StapPlanner).
