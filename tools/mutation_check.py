@@ -122,9 +122,8 @@ MUTANTS = {
     ),
     "planner_hold_keeps_the_velocity": (
         "stap_drake/planner/system.py",
-        "            state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(self._s))\n"
-        "            if mode != MODE_UNSEEDED:",
-        "            if mode != MODE_UNSEEDED:",
+        "        state.get_mutable_discrete_state(self._qdot_d).set_value(np.zeros(s))\n",
+        "",
         ["tests/test_planner_structure.py", "-k", "holds"],
     ),
 }
