@@ -38,7 +38,7 @@ COMPILED_MODULES = (
     "jit.py",
     "kernel.py",
     "planner/period.py",
-    "clearance.py",
+    "avoidance/spheres.py",
     "task/chain.py",
     "task/rotation.py",
     "task/branches.py",

@@ -154,7 +154,7 @@ class ClearanceModel:
         it does not apply (``planner.backend: reference``, an obstacle that is not one
         sphere, an arm shape other than capsule, cylinder or sphere, or an arm without
         a serial chain)."""
-        from stap_drake import clearance
+        from stap_drake.avoidance import spheres as clearance
         from stap_drake.task.chain import serial_chain
 
         if scenario.planner.backend != "compiled":  # the reference: SceneGraph, numpy
@@ -208,7 +208,7 @@ class ClearanceModel:
         """The compiled query's arrays ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)`` (see
         :func:`stap_drake.clearance.sphere_clearance`), or None without a compiled
         query. The context is written only when a caller needs it."""
-        from stap_drake.clearance import sphere_clearance
+        from stap_drake.avoidance.spheres import sphere_clearance
 
         c = self._compiled
         if c is None:
@@ -378,7 +378,7 @@ class ClearanceModel:
             return out
         c = self._compiled
         if c is not None:
-            from stap_drake.clearance import sphere_link_clearance
+            from stap_drake.avoidance.spheres import sphere_link_clearance
 
             rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
             m, s, G = self.num_obstacles, len(self._arm_q), len(self._geo_bodies)
@@ -618,7 +618,7 @@ class Avoidance:
     def _compiled_rows(self, q, obstacles_rows):
         """:meth:`_reference_rows` on the compiled query (:func:`stap_drake.clearance.
         stacked_rows`); None where it does not apply or an escape needs the reference."""
-        from stap_drake.clearance import stacked_rows
+        from stap_drake.avoidance.spheres import stacked_rows
 
         model = self._model
         if not model.reachable(obstacles_rows, self._reach).any():
