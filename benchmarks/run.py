@@ -58,9 +58,9 @@ from pydrake.multibody.inverse_kinematics import (  # noqa: E402
 from pydrake.multibody.plant import MultibodyPlant  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
-from stap_drake import avoidance as avoidance_module  # noqa: E402
 from stap_drake import models  # noqa: E402
-from stap_drake import scene as scene_module  # noqa: E402
+from stap_drake.avoidance import forms as avoidance_module  # noqa: E402
+from stap_drake.avoidance import world as scene_module  # noqa: E402
 from stap_drake.diagram import initial_positions  # noqa: E402
 from stap_drake.hardware import make_controller_plant, make_hardware_interface  # noqa: E402
 from stap_drake.hardware.realtime import fifo_allowed, freeze_heap  # noqa: E402
@@ -168,7 +168,9 @@ class PlannerCase:
         scenario.q0_deg = list(np.degrees(self.q))
         scenario.obstacles = obstacles_near_arm(self.plant, self.q, num_obstacles)
         with arm_model(urdf):
-            self.avoidance = avoidance_module.make_avoidance(scenario)
+            self.avoidance = avoidance_module.make_avoidance(
+                scenario.planner, scenario.model, scenario.obstacles, scenario.ee_frame
+            )
         self.planner = StapPlanner(
             self.plant, scenario.planner, num_obstacles=num_obstacles, avoidance=self.avoidance
         )
@@ -839,9 +841,9 @@ plant = make_controller_plant(scenario.model)
 t0 = time.perf_counter()
 # Everything compiled a run loads: the period (kinematics, task block, core) and the
 # avoidance (closed-form clearance, stacked rows).
-from stap_drake.avoidance import make_avoidance
+from stap_drake.avoidance.forms import make_avoidance
 from stap_drake.planner import StapPlanner
-avoidance = make_avoidance(scenario)
+avoidance = make_avoidance(scenario.planner, scenario.model, scenario.obstacles, scenario.ee_frame)
 StapPlanner(plant, scenario.planner, num_obstacles=len(scenario.obstacles), avoidance=avoidance)
 print(time.perf_counter() - t0)
 """

@@ -135,7 +135,7 @@ def make_crossings(
         ScenarioError: bad options.
         RuntimeError: the family could not be generated.
     """
-    from stap_drake.avoidance import ClearanceModel
+    from stap_drake.avoidance.clearance import ClearanceModel
     from stap_drake.hardware import make_controller_plant
     from stap_drake.kinematics import ArmKinematics
 
@@ -165,7 +165,7 @@ def make_crossings(
             raise ScenarioError("--moving-target: only for the planar arm so far")
     links = _link_segments(plant, kin, q0, planar)
     fixed = [] if planar else _fixed_points(plant, kin, q0)
-    clearance = ClearanceModel(_probe_scenario(model))
+    clearance = ClearanceModel(model, _probe_scenario(model).obstacles)
     chain = _chain_points(kin, q0) if planar else None
     rng = np.random.default_rng(seed)
     out = []

@@ -17,7 +17,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from stap_drake.avoidance import make_avoidance
+from stap_drake.avoidance.forms import make_avoidance
 from stap_drake.baselines import BASELINE_LAWS, make_baseline_planner
 from stap_drake.hardware import make_controller_plant, make_hardware_interface
 from stap_drake.perception import make_perception, system_name, truth_port
@@ -78,7 +78,9 @@ def build_diagram(
         builder.Connect(
             hardware.GetOutputPort("arm.position_measured"), source.GetInputPort("arm_positions")
         )
-    avoidance = make_avoidance(scenario)
+    avoidance = make_avoidance(
+        scenario.planner, scenario.model, scenario.obstacles, scenario.ee_frame
+    )
     if params.law in BASELINE_LAWS:
         # A baseline (e.g. Drake's differential IK) with the planner's port names.
         planner_system = make_baseline_planner(

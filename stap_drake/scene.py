@@ -1,68 +1,22 @@
 """The world model: the arm plus the scripted obstacles, in a SceneGraph.
 
-One function builds it, for two users: the visualisation (Meshcat shows the
-measured arm and the obstacles) and the clearance queries (SceneGraph
-signed distances between the arm's and the obstacles' collision geometry).
+One function builds it (:func:`stap_drake.avoidance.world.populate_scene`), for
+two users: the visualisation (Meshcat shows the measured arm and the obstacles)
+and the clearance queries (SceneGraph signed distances between the arm's and the
+obstacles' collision geometry).
 The obstacles are free bodies whose poses are set from the scripted source;
 nothing in this plant is simulated.
 """
 
 import numpy as np
-from pydrake.geometry import Capsule as DrakeCapsule
-from pydrake.geometry import Cylinder as DrakeCylinder
 from pydrake.geometry import SceneGraph
-from pydrake.geometry import Sphere as DrakeSphere
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import SpatialInertia
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from stap_drake.models import add_arm
+from stap_drake.avoidance.world import populate_scene
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.scenario import Scenario
-from stap_drake.sources.config import Capsule, Cylinder
-
-OBSTACLE_RGBA = np.array([0.85, 0.25, 0.2, 0.8])
-
-
-def obstacle_geometry(spec):
-    """The Drake shape of an obstacle's ``shape`` field and its pose in the obstacle's body.
-
-    Args:
-        spec: a scenario ``Sphere``, ``Cylinder`` (axis world z) or ``Capsule``
-            (axis ``spec.axis``).
-
-    Returns:
-        ``(shape, X_BG)``: a ``pydrake.geometry`` shape and a ``RigidTransform`` (the
-        body never rotates, so ``X_BG`` fixes the axis in the world).
-    """
-    if isinstance(spec, Capsule):
-        axis = np.asarray(spec.axis, dtype=float)
-        R = RotationMatrix.MakeFromOneVector(axis / np.linalg.norm(axis), 2)
-        return DrakeCapsule(spec.radius_m, spec.length_m), RigidTransform(R, np.zeros(3))
-    if isinstance(spec, Cylinder):
-        return DrakeCylinder(spec.radius_m, spec.length_m), RigidTransform()
-    return DrakeSphere(spec.radius_m), RigidTransform()
-
-
-def populate_scene(plant: MultibodyPlant, scenario: Scenario):
-    """Adds the arm (welded) and one free body per obstacle to ``plant``.
-
-    Returns:
-        ``(arm_instance, obstacle_bodies)``.
-    """
-    arm = add_arm(plant, scenario.model)
-    bodies = []
-    for o in scenario.obstacles:
-        instance = plant.AddModelInstance(f"obstacle_{o.name}")
-        body = plant.AddRigidBody(
-            o.name, instance, SpatialInertia.SolidSphereWithMass(1.0, o.shape.radius_m)
-        )
-        shape, X_BG = obstacle_geometry(o.shape)
-        plant.RegisterVisualGeometry(body, X_BG, shape, o.name, OBSTACLE_RGBA)
-        plant.RegisterCollisionGeometry(body, X_BG, shape, o.name, CoulombFriction(0.5, 0.5))
-        bodies.append(body)
-    return arm, bodies
 
 
 class SceneModel:
@@ -81,7 +35,7 @@ class SceneModel:
     def __init__(self, scenario: Scenario, scene_graph: SceneGraph):
         plant = MultibodyPlant(0.0)
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        self.arm, self.obstacle_bodies = populate_scene(plant, scenario)
+        self.arm, self.obstacle_bodies = populate_scene(plant, scenario.model, scenario.obstacles)
         plant.Finalize()
         self.plant = plant
         self.scene_graph = scene_graph

@@ -195,7 +195,8 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
     states with SceneGraph signed distances (independent of what the planner
     saw), so ``collided`` means real penetration of arm and obstacle geometry.
     """
-    from stap_drake.avoidance import ClearanceModel, obstacle_rows
+    from stap_drake.avoidance.clearance import ClearanceModel
+    from stap_drake.avoidance.forms import obstacle_rows
     from stap_drake.task import pose_errors
 
     out = {}
@@ -220,7 +221,9 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
     out["tracking_max_error_m"] = float(np.max(err[window])) if window.any() else None
     if not scenario.obstacles:
         return out
-    model = ClearanceModel(scenario)
+    model = ClearanceModel(
+        scenario.model, scenario.obstacles, scenario.ee_frame, scenario.planner.backend
+    )
     d = np.array(
         [
             model.min_distance(q, obstacle_rows(o))

@@ -17,10 +17,10 @@ import os
 
 import numpy as np
 import pytest
+from fixtures import clearance_model
 from pydrake.geometry import Capsule as DrakeCapsule
 from pydrake.geometry import GeometrySet, Role
 
-from stap_drake.avoidance import ClearanceModel
 from stap_drake.scenario import load_scenario, override_scenario
 from stap_drake.simulate import run_scenario
 from stap_drake.sources.config import Capsule
@@ -75,7 +75,7 @@ def test_capsule_clearance_matches_segment_geometry(model_name):
     if model_name == "planar7":
         text = text.replace("[0.3, 0.0, 0.4]", "[0.2, 0.1, 0.0]")
     scenario = override_scenario(base, text)
-    model = ClearanceModel(scenario)
+    model = clearance_model(scenario)
     inspector = model._inspector
     ids = inspector.GetGeometryIds(GeometrySet(inspector.GetAllGeometryIds()), Role.kProximity)
     arm_ids = [g for g in ids if g in model._arm_ids]
@@ -153,7 +153,7 @@ def test_capsule_axis_is_the_world_direction_given():
         " axis: [0.0, 3.0, 4.0]}, motion: !Static {position: [0.5, 0.5, 0.5]}}]}",
     )
     assert isinstance(scenario.obstacles[0].shape, Capsule)
-    model = ClearanceModel(scenario)
+    model = clearance_model(scenario)
     gid = next(g for g in model._geometry_body if g not in model._arm_ids)
     model.set_configuration(np.zeros(7), np.r_[0.5, 0.5, 0.5, np.zeros(3), 0.02][None, :])
     p0, p1, r = _capsule_axis_W(model, gid, model._inspector.GetShape(gid))

@@ -18,8 +18,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fixtures import avoidance, clearance_model
 
-from stap_drake.avoidance import ClearanceModel, obstacle_rows
+from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.scenario import Scenario
 from stap_drake.sources.config import Cylinder, ObstacleSpec, Sphere, Static
 
@@ -32,7 +33,7 @@ def _model(num_obstacles, rng):
         ObstacleSpec(f"o{i}", SHAPES[rng.integers(len(SHAPES))], Static([0.0, 0.0, 0.0]))
         for i in range(num_obstacles)
     ]
-    return ClearanceModel(s), s
+    return clearance_model(s), s
 
 
 def _rows(model, scenario, q, rng):
@@ -120,7 +121,7 @@ def test_reach_test_skips_far_obstacles_only():
 
 @pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
 def test_compiled_query_equals_scenegraph(arm):
-    """Spheres against the arm's capsules and cylinders in closed form (stap_drake.clearance).
+    """Spheres against the arm's capsules and cylinders in closed form (avoidance.spheres).
 
     Same closest points as SceneGraph's query, in contact, penetrating, near and
     out of reach. Tolerance 1e-12 m on distances and witnesses, 1e-9 on normals and
@@ -135,7 +136,7 @@ def test_compiled_query_equals_scenegraph(arm):
         ObstacleSpec(f"o{i}", Sphere(r), Static([0.0, 0.0, 0.0]))
         for i, r in enumerate((0.01, 0.05, 0.03, 0.1))
     ]
-    model = ClearanceModel(sc)
+    model = clearance_model(sc)
     assert model._compiled is not None
     plant, ctx = model.plant, model.plant.CreateDefaultContext()
     lo = plant.GetPositionLowerLimits()[model._arm_q]
@@ -186,12 +187,10 @@ def test_compiled_query_equals_scenegraph(arm):
 @pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
 @pytest.mark.parametrize("form", ["robust", "literal"])
 def test_compiled_avoidance_rows_equal_the_reference(arm, form):
-    """Avoidance.rows from the compiled query (stap_drake.clearance.stacked_rows) against
+    """Avoidance.rows from the compiled query (stap_drake.avoidance.spheres.stacked_rows) against
     the numpy reference on ClosestPoint objects, with obstacles touching, inside, near
     and far from the links, moving in random directions. Tolerance 1e-9 relative to
     each array's size: the same formulas in another order (observed ~1e-15)."""
-    from stap_drake.avoidance import Avoidance
-
     rng = np.random.default_rng(5)
     sc = Scenario()
     sc.model = arm
@@ -200,7 +199,7 @@ def test_compiled_avoidance_rows_equal_the_reference(arm, form):
         ObstacleSpec(f"o{i}", Sphere(r), Static([0.0, 0.0, 0.0]))
         for i, r in enumerate((0.01, 0.05, 0.03))
     ]
-    av = Avoidance(sc)
+    av = avoidance(sc)
     assert av.compiled_rows
     model = av._model
     plant, ctx = model.plant, model.plant.CreateDefaultContext()

@@ -1,7 +1,7 @@
 """Round 9 of the damper form (issue 11): a contact damper's safety distance grows with
-the obstacle's speed (``avoidance.contact_safety``).
+the obstacle's speed (``avoidance.limits.contact.contact_safety``).
 
-- The closed form: ``min(d_s, d_0 + tau |v_o|)``; round 8 (``avoidance.ROUND8``) is the
+- The closed form: ``min(d_s, d_0 + tau |v_o|)``; round 8 (``FIXED_MARGIN``) is the
   fixed 15 mm at every speed.
 - On the real planar arm: the damper row the QP gets has the braking bound at that
   distance, so a slow obstacle 9 mm from a link may still close in (round 9) where round
@@ -14,9 +14,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fixtures import FIXED_MARGIN, avoidance
 
-from stap_drake import avoidance
-from stap_drake.avoidance import Avoidance, contact_safety, damper_allowance, obstacle_rows
+from stap_drake.avoidance.forms import obstacle_rows
+from stap_drake.avoidance.limits.contact import contact_safety, damper_allowance
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
 
@@ -42,7 +43,7 @@ def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_round_8():
     assert contact_safety(0.14, p) == pytest.approx(0.015, abs=1e-15)
     assert contact_safety(0.2, p) == contact_safety(1.0, p) == 0.015
     # Round 8 as an override: 15 mm at every speed.
-    r8 = _params(avoidance.ROUND8).planner
+    r8 = _params(FIXED_MARGIN).planner
     assert all(contact_safety(v, r8) == 0.015 for v in (0.0, 0.02, 0.2))
 
 
@@ -57,7 +58,7 @@ def _arm(override):
     s = _params(override)
     s.q0_deg = [-45.0, 12.0, 8.0, 25.0, 13.0, 25.0, 35.0]  # fig11's start
     s.planner = dataclasses.replace(s.planner, damper_sweep_horizon_s=0.0)  # contact rows only
-    return Avoidance(s), np.radians(s.q0_deg)
+    return avoidance(s), np.radians(s.q0_deg)
 
 
 @pytest.mark.parametrize("speed", [0.02, 0.08, 0.2])
@@ -67,7 +68,7 @@ def test_the_qp_gets_the_braking_bound_at_the_speeds_safety_distance(speed):
     distance and normal; round 8's row differs only by its 15 mm. Tolerance 1e-9 of the
     bound (the same arithmetic; the normal is a unit vector from the closed form)."""
     on, q = _arm(None)
-    r8, _ = _arm(avoidance.ROUND8)
+    r8, _ = _arm(FIXED_MARGIN)
     on._model.closest_points(q, obstacle_rows([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01]), 0.3)
     ee = on._model.frame_origin_in_world(on._ee_frame)  # at q (the query set the context)
     # An obstacle 9 mm from the arm, beside the end effector, closing along +y.

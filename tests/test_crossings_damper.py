@@ -14,8 +14,8 @@ import dataclasses
 import json
 
 import pytest
+from fixtures import DAMPERS_WITHOUT_SWEEP, FIXED_MARGIN, LINEAR_DAMPERS
 
-from stap_drake import avoidance
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.hardware import make_controller_plant
 from stap_drake.scenario import override_scenario
@@ -26,7 +26,7 @@ CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
 #: Rounds 6-8 as frozen, overrides of the damper form's defaults (round 9;
 #: docs/AVOIDANCE.md; tests/test_damper_filter.py, tests/test_sweep_dampers.py,
 #: tests/test_contact_safety.py).
-DAMPER, ROUND7, ROUND8 = avoidance.ROUND6, avoidance.ROUND7, avoidance.ROUND8
+DAMPER, ROUND7, ROUND8 = LINEAR_DAMPERS, DAMPERS_WITHOUT_SWEEP, FIXED_MARGIN
 ROUND9 = "{planner: {avoidance_form: damper}}"
 
 

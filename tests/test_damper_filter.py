@@ -5,7 +5,7 @@
   scale), stays in the limit-shaping band (so joint limits hold as before), leaves
   the acceleration alone where the dampers hold, and ``z`` stops winding up where
   the correction opposes the law.
-- ``avoidance.damper_allowance``: the braking profile is continuous, stops an
+- ``avoidance.limits.contact.damper_allowance``: the braking profile is continuous, stops an
   approach at ``a_b`` and pushes out inside ``d_s``.
 - ``ClearanceModel.link_points``: the compiled per-link query equals SceneGraph's.
 - A tuning crossing (614 #3, two obstacles at 0.198 m/s) that round 6 collides on
@@ -17,9 +17,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fixtures import DAMPERS_WITHOUT_SWEEP, LINEAR_DAMPERS, clearance_model
 
-from stap_drake import avoidance, core
-from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
+from stap_drake import core
+from stap_drake.avoidance.forms import obstacle_rows
+from stap_drake.avoidance.limits.contact import damper_allowance
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.planner import PlannerParams
 from stap_drake.scenario import Scenario, override_scenario
@@ -107,8 +109,8 @@ def test_link_points_compiled_equals_scenegraph(arm):
     sc = Scenario()
     sc.model = arm
     sc.obstacles = [ObstacleSpec(f"o{i}", Sphere(0.01), Static([0.0, 0.0, 0.0])) for i in range(2)]
-    fast = ClearanceModel(sc)
-    slow = ClearanceModel(dataclasses.replace(sc, planner=PlannerParams(backend="reference")))
+    fast = clearance_model(sc)
+    slow = clearance_model(dataclasses.replace(sc, planner=PlannerParams(backend="reference")))
     assert fast._compiled is not None and slow._compiled is None
     lo = fast.plant.GetPositionLowerLimits()[fast._arm_q]
     hi = fast.plant.GetPositionUpperLimits()[fast._arm_q]
@@ -146,9 +148,6 @@ def test_link_points_compiled_equals_scenegraph(arm):
 #: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; round 4's held-out seed, looked at
 #: since): round 6's damper form collides (-20.6 mm).
 HARD_SEED, HARD_INDEX = 614, 3
-#: Round 7 and round 6 as frozen (docs/AVOIDANCE.md), overrides of the damper form's
-#: defaults (round 9).
-ROUND7, ROUND6 = avoidance.ROUND7, avoidance.ROUND6
 
 
 def _hard(override):
@@ -161,10 +160,10 @@ def _hard(override):
 def test_round7_clears_a_crossing_that_round6_collides_on():
     # Measured at the frozen commit: round 7 14.9 mm; round 6 (linear dampers on the
     # reference, the passing escape as nominal) -20.6 mm.
-    r7 = _hard(ROUND7)
+    r7 = _hard(DAMPERS_WITHOUT_SWEEP)
     assert not r7["collided"] and r7["min_clearance_m"] >= 2e-3, r7["min_clearance_m"]
     assert r7["finite"]
-    round6 = _hard(ROUND6)
+    round6 = _hard(LINEAR_DAMPERS)
     assert round6["collided"], round6["min_clearance_m"]
 
 
@@ -172,8 +171,8 @@ def test_the_filter_holds_the_safety_distance_the_reference_alone_does_not():
     # The filter holds the plan at d_s = 15 mm; the arm (which lags the plan by ~3 mrad,
     # ~1 mm at a link) and the 5 ms log samples lose at most 1.5 mm of it (measured
     # 14.9 mm). The same dampers on the reference only: 12.7 mm.
-    on = _hard(ROUND7)["min_clearance_m"]
-    off = _hard(ROUND7.replace("damper_sweep", "damper_filter: false, damper_sweep"))
+    on = _hard(DAMPERS_WITHOUT_SWEEP)["min_clearance_m"]
+    off = _hard(DAMPERS_WITHOUT_SWEEP.replace("damper_sweep", "damper_filter: false, damper_sweep"))
     off = off["min_clearance_m"]
     assert on >= 0.015 - 1.5e-3, on
     assert off < 0.015 - 1.5e-3, off

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fixtures import avoidance, clearance_model
 
 from stap_drake import laws
-from stap_drake.avoidance import Avoidance, ClearanceModel, obstacle_rows
+from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
 from stap_drake.models import LINK_RADIUS_M, PLANAR7_LINK_LENGTHS_M
@@ -58,7 +59,7 @@ def test_clearance_matches_hand_computation(seed):
     rng = np.random.default_rng(seed)
     q = rng.uniform(-1.2, 1.2, 7)
     p = rng.uniform([-0.2, -0.2], [0.5, 0.5])
-    model = ClearanceModel(_scenario_with([[p[0], p[1], 0.0]]))
+    model = clearance_model(_scenario_with([[p[0], p[1], 0.0]]))
     rows = obstacle_rows([p[0], p[1], 0.0, 0, 0, 0, R_OBS])
     assert model.min_distance(q, rows) == pytest.approx(_hand_clearance(q, p), abs=1e-9)
     (cp,) = model.closest_points(q, rows)
@@ -69,7 +70,7 @@ def test_clearance_matches_hand_computation(seed):
 
 def test_point_jacobian_matches_finite_differences():
     q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
-    model = ClearanceModel(_scenario_with([[0.3, 0.1, 0.0]]))
+    model = clearance_model(_scenario_with([[0.3, 0.1, 0.0]]))
     rows = obstacle_rows([0.3, 0.1, 0.0, 0, 0, 0, R_OBS])
     (cp,) = model.closest_points(q, rows)
     J = model.point_jacobian(cp)
@@ -90,7 +91,7 @@ def test_avoidance_is_invisible_to_the_end_effector_at_lambda_zero():
     """Proposition of the paper: with lambda = 0 the null-space push moves no EE."""
     q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
     s = _scenario_with([[0.25, 0.05, 0.0]])
-    term = Avoidance(s).compute(q, obstacle_rows([0.25, 0.05, 0.0, 0, 0, 0, R_OBS]))
+    term = avoidance(s).compute(q, obstacle_rows([0.25, 0.05, 0.0, 0, 0, 0, R_OBS]))
     assert np.linalg.norm(term.v) > 0.1  # the obstacle is inside d_m: a real push
     _, J = ArmKinematics(make_controller_plant()).pose_and_jacobian(q)
     Js = np.diag([1e3, 1e3, 1.0]) @ J
@@ -110,10 +111,10 @@ def test_literal_gain_is_unbounded_and_robust_gain_is_not():
     q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
     p = _joint_points(q)[3] + np.array([0.0, 0.005])  # penetrating joint 3
     row = obstacle_rows([p[0], p[1], 0.0, 0, 0, 0, R_OBS])
-    robust = Avoidance(_scenario_with([[p[0], p[1], 0.0]])).compute(q, row)
+    robust = avoidance(_scenario_with([[p[0], p[1], 0.0]])).compute(q, row)
     assert robust.clearance < 0
     assert np.all(np.isfinite(robust.v)) and np.linalg.norm(robust.v) <= 1.5 + 1e-9
-    literal = Avoidance(_scenario_with([[p[0], p[1], 0.0]], avoidance_form="literal"))
+    literal = avoidance(_scenario_with([[p[0], p[1], 0.0]], avoidance_form="literal"))
     term = literal.compute(q, row)
     assert term.k_o > 1e3  # the literal gain explodes near contact
 
@@ -176,13 +177,13 @@ def fig11_runs():
     import subprocess
     import sys
 
-    from stap_drake.avoidance import ROUND8
+    from fixtures import FIXED_MARGIN
 
     out = {}
     runs = (
         ("on", ""),
         ("off", "{planner: {avoidance: false}}"),
-        ("round8", ROUND8),  # a fixed 15 mm safety distance (docs/AVOIDANCE.md)
+        ("fixed_margin", FIXED_MARGIN),  # a fixed 15 mm safety distance (docs/AVOIDANCE.md)
         ("robust", "{planner: {avoidance_form: robust}}"),  # what fig11 shipped with
     )
     cwd = Path(__file__).resolve().parent.parent
@@ -246,14 +247,14 @@ def test_fig11_collides_without_avoidance(fig11_runs):
 
 def test_escape_is_3d_and_projected_onto_what_the_arm_can_move():
     """The planar arm is the 3-D case z = 0: an obstacle above a link still pushes in-plane."""
-    from stap_drake.avoidance import arm_motion_basis, escape_direction
+    from stap_drake.avoidance.directions import arm_motion_basis, escape_direction
 
     q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
     mid = 0.5 * (_joint_points(q)[3] + _joint_points(q)[4])
     # Centre 30 mm above link 4 and 5 mm to one side: the normal is mostly +z.
     side = np.array([-np.sin(np.sum(q[:4])), np.cos(np.sum(q[:4]))])
     p = np.r_[mid + 0.005 * side, 0.03]
-    model = ClearanceModel(_scenario_with([p]))
+    model = clearance_model(_scenario_with([p]))
     row = obstacle_rows([*p, 0, 0, 0, R_OBS])[0]
     (cp,) = model.closest_points(q, row[None])
     assert abs(cp.n_away_W[2]) > 0.9  # the obstacle is above the link
@@ -266,5 +267,5 @@ def test_escape_is_3d_and_projected_onto_what_the_arm_can_move():
     # In-plane, perpendicular to the link and away from the obstacle's side.
     assert np.dot(e[:2], -side) == pytest.approx(1.0, abs=1e-6)
     # The avoidance term is finite and non-zero.
-    term = Avoidance(_scenario_with([p])).compute(q, row[None])
+    term = avoidance(_scenario_with([p])).compute(q, row[None])
     assert np.all(np.isfinite(term.v)) and np.linalg.norm(term.v) > 0.0

@@ -248,7 +248,7 @@ def test_normal_metric_keeps_a_point_from_moving_into_its_obstacle():
     # One close point whose rows (the task held) move it well along one direction only
     # (400 mm/rad, 120 degrees from the normal n) and hardly across it (5 mm/rad); the
     # escape is lateral, 66 degrees from n (as at 612 #5, round 5's diagnosis).
-    from stap_drake.avoidance import escape_metric
+    from stap_drake.avoidance.directions import escape_metric
 
     n, lateral = np.array([1.0, 0.0]), np.array([0.0, 1.0])
     e = 0.4 * n + np.sqrt(1 - 0.4**2) * lateral

@@ -17,22 +17,17 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fixtures import DAMPERS_WITHOUT_SWEEP, FIXED_MARGIN, avoidance
 
-from stap_drake import avoidance
-from stap_drake.avoidance import (
+from stap_drake.avoidance.limits.sweep import (
     SWEEP_LEAD_S,
     SWEEP_MIN_S,
-    Avoidance,
     _segment_in_tube,
     sweep_rows,
 )
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
-
-#: Round 7 (round 8 without the sweep dampers) and round 8 as frozen (overrides of the
-#: damper form's defaults, round 9: round 8 with a speed-dependent contact margin).
-ROUND7, ROUND8 = avoidance.ROUND7, avoidance.ROUND8
 
 PLANE = np.diag([1.0, 1.0, 0.0])
 X = np.array([1.0, 0.0, 0.0])
@@ -122,7 +117,7 @@ def _arm(horizon):
     s.planner = dataclasses.replace(
         s.planner, avoidance_form="damper", damper_sweep_horizon_s=horizon
     )
-    return Avoidance(s), np.radians(s.q0_deg)
+    return avoidance(s), np.radians(s.q0_deg)
 
 
 def test_on_the_planar_arm_the_rows_reach_the_qp_only_when_on():
@@ -162,7 +157,7 @@ def _hard(override):
 
 def test_round8_clears_a_crossing_round7_collides_on():
     # Measured at the frozen commit: round 8 16.0 mm; round 7 -21.9 mm.
-    r8 = _hard(ROUND8)
+    r8 = _hard(FIXED_MARGIN)
     assert not r8["collided"] and r8["min_clearance_m"] >= 2e-3, r8["min_clearance_m"]
-    r7 = _hard(ROUND7)
+    r7 = _hard(DAMPERS_WITHOUT_SWEEP)
     assert r7["collided"], r7["min_clearance_m"]

@@ -25,7 +25,7 @@ arm is the arm surface point along ``-n`` from its deepest point, on the
 obstacle ``c + r_o n``. The Jacobian of the arm witness ``p`` has, for each
 joint before its body, ``a x (p - o)`` (revolute) or ``a`` (prismatic).
 
-:class:`stap_drake.avoidance.ClearanceModel` uses this when every obstacle
+:class:`stap_drake.avoidance.clearance.ClearanceModel` uses this when every obstacle
 is a sphere and every arm geometry is one of the three shapes on a body of
 the chain; otherwise it asks SceneGraph. ``tests/test_clearance.py`` checks
 that both give the same closest points.
@@ -210,7 +210,7 @@ def sphere_link_clearance(
     q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind, geo_r, geo_h, centres,
     radii, max_distance, out_d, out_n, out_J,
 ):  # fmt: skip
-    """Per obstacle and arm geometry (round 7's per-link dampers): ``out_d[i, g]`` the
+    """Per obstacle and arm geometry (the per-link contact dampers): ``out_d[i, g]`` the
     signed distance (inf beyond ``max_distance``), ``out_n[i, g]`` the normal (obstacle
     -> arm, world) and ``out_J[i, g]`` the 3 x s Jacobian of the arm witness (zero beyond
     ``max_distance``). Arguments as for :func:`sphere_clearance`."""
@@ -233,7 +233,7 @@ def sphere_link_clearance(
 
 @njit(cache=True)
 def _escape(n, axis, p_A, row, P, out):
-    """:func:`stap_drake.avoidance.escape_direction` into ``out``; False where it
+    """:func:`stap_drake.avoidance.directions.escape_direction` into ``out``; False where it
     would need its last resort (an SVD), which the caller then computes."""
     nn = np.empty(3)
     for i in range(3):
@@ -275,7 +275,7 @@ def stacked_rows(
     d, g, p_A, n, J, x_B, rows, B, P, unit, d_m, robust, max_gain, priority_fraction,
     speed_factor, min_speed, J_out, x_out, scalars,
 ):  # fmt: skip
-    """The robust and literal forms' :meth:`stap_drake.avoidance.Avoidance.rows`
+    """The robust and literal forms' :meth:`stap_drake.avoidance.forms.Avoidance.rows`
     on the arrays of :func:`sphere_clearance`.
 
     Writes the close points' stacked rows into ``J_out`` ((r m) x s) and

@@ -182,19 +182,19 @@ class PlannerParams:
     #: Damper form: the approach speed a damper allows against the distance: "linear"
     #: (``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``) or
     #: "braking" (what the deceleration ``damper_brake_m_s2`` stops in the distance left
-    #: to ``damper_safety_m``; ``avoidance.damper_allowance``).
+    #: to ``damper_safety_m``; ``avoidance.limits.contact.damper_allowance``).
     damper_profile: str = "braking"
     #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
     damper_brake_m_s2: float = 1.0
     #: Damper form (docs/AVOIDANCE.md): a contact damper's safety distance is
     #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``
-    #: (``avoidance.contact_safety``): the margin is what the obstacle covers in ``tau``;
-    #: this is ``d_0``, m. Equal to ``damper_safety_m``: a fixed margin.
+    #: (``avoidance.limits.contact.contact_safety``): the margin is what the obstacle
+    #: covers in ``tau``; this is ``d_0``, m. Equal to ``damper_safety_m``: a fixed margin.
     damper_safety_min_m: float = 0.001
     #: Damper form: ``tau`` of ``damper_safety_min_m``, s.
     damper_safety_time_s: float = 0.1
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
-    #: (``avoidance.Avoidance._sweep_dampers``), s; 0: none (contact dampers only).
+    #: (``avoidance.limits.sweep.sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.kernel`) or "reference"
     #: (numpy, :mod:`stap_drake.core`); same results (see tests/test_kernel.py).

@@ -1,0 +1,89 @@
+"""The avoidance's part of the planner parameters: its choice lists and its checks.
+
+The fields live on ``PlannerParams`` (the YAML keeps them under ``planner:``);
+this module names the values each choice may take, once, and checks them with
+the messages the scenario loader shows (the field's dotted path first).
+"""
+
+import math
+
+from stap_drake.errors import ScenarioError
+
+#: The selectable forms (``PlannerParams.avoidance_form``).
+AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
+#: Passing form: the escape's bounded step (``passing_escape``).
+PASSING_ESCAPES = ("trust_region", "scaled")
+#: Passing form: what bounds the escape (``passing_speed_bound``).
+PASSING_SPEED_BOUNDS = ("box", "ball")
+#: Damper form: which arm points get a contact damper (``damper_pairs``).
+DAMPER_PAIRS = ("closest", "links")
+#: Damper form: the approach speed a damper allows against the distance (``damper_profile``).
+DAMPER_PROFILES = ("linear", "braking")
+#: Damper form: the nominal null-space motion the QP corrects (``damper_nominal``).
+DAMPER_NOMINALS = ("passing", "none")
+
+
+def _positive(value, where):
+    if not value > 0:
+        raise ScenarioError(f"{where}: must be > 0, got {value}")
+
+
+def _nonnegative(value, where):
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ScenarioError(f"{where}: must be finite and >= 0, got {value}")
+
+
+def _choice(value, choices, where):
+    if value not in choices:
+        raise ScenarioError(f"{where}: {value!r} is not one of {', '.join(choices)}")
+
+
+def check_avoidance(params, where: str = "planner") -> None:
+    """Checks the avoidance fields of ``params`` (a ``PlannerParams``).
+
+    Args:
+        params: the planner parameters.
+        where: the dotted path of ``params`` in the scenario, for the messages.
+
+    Raises:
+        ScenarioError: naming the first bad field.
+    """
+    p = params
+    for name in ("d_m_m", "avoidance_urgency_s", "passing_max_speed_rad_s"):
+        _positive(getattr(p, name), f"{where}.{name}")
+    if p.avoidance_form not in AVOIDANCE_FORMS:
+        raise ScenarioError(
+            f"{where}.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing/damper"
+        )
+    _choice(p.passing_escape, PASSING_ESCAPES, f"{where}.passing_escape")
+    _choice(p.passing_speed_bound, PASSING_SPEED_BOUNDS, f"{where}.passing_speed_bound")
+    if not (math.isfinite(p.passing_normal_weight) and p.passing_normal_weight >= 1.0):
+        raise ScenarioError(
+            f"{where}.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
+        )
+    _choice(p.damper_pairs, DAMPER_PAIRS, f"{where}.damper_pairs")
+    _choice(p.damper_profile, DAMPER_PROFILES, f"{where}.damper_profile")
+    if not (math.isfinite(p.damper_brake_m_s2) and p.damper_brake_m_s2 > 0.0):
+        raise ScenarioError(
+            f"{where}.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
+        )
+    _nonnegative(p.damper_sweep_horizon_s, f"{where}.damper_sweep_horizon_s")
+    _choice(p.damper_nominal, DAMPER_NOMINALS, f"{where}.damper_nominal")
+    if not (
+        math.isfinite(p.damper_safety_m)
+        and math.isfinite(p.damper_influence_m)
+        and 0.0 <= p.damper_safety_m < p.damper_influence_m
+    ):
+        raise ScenarioError(
+            f"{where}.damper_safety_m: must be >= 0 and below {where}.damper_influence_m, got "
+            f"{p.damper_safety_m} and {p.damper_influence_m}"
+        )
+    if not (
+        math.isfinite(p.damper_safety_min_m) and 0.0 <= p.damper_safety_min_m <= p.damper_safety_m
+    ):
+        raise ScenarioError(
+            f"{where}.damper_safety_min_m: must be >= 0 and at most {where}.damper_safety_m, "
+            f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
+        )
+    for name in ("damper_safety_time_s", "damper_accel_horizon_s", "damper_speed_m_s"):
+        _nonnegative(getattr(p, name), f"{where}.{name}")

@@ -1,0 +1,218 @@
+"""The avoidance forms, each a composition of the limits' rows.
+
+- ``robust`` and ``literal``: eq. 3's term (:mod:`.limits.escape`);
+- ``passing``: the passing escape (:mod:`.limits.passing`);
+- ``damper``: the passing escape as the nominal motion (``damper_nominal``), the
+  contact dampers (:mod:`.limits.contact`) and the sweep dampers
+  (:mod:`.limits.sweep`), for the kernel's damper QP.
+
+:func:`stap_drake.avoidance.rows.stack_rows` stacks them for the numeric core.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stap_drake.avoidance.clearance import ClearanceModel
+from stap_drake.avoidance.config import AVOIDANCE_FORMS
+from stap_drake.avoidance.directions import arm_motion_basis
+from stap_drake.avoidance.limits import contact, escape, passing, sweep
+from stap_drake.avoidance.limits.space import ArmSpace, close_points
+from stap_drake.avoidance.rows import AvoidanceRows, stack_rows
+from stap_drake.core import AVOID_DAMPER, AVOID_PASSING, AVOID_STACKED, AVOID_SUMMED
+from stap_drake.ports import OBSTACLE_STRIDE
+
+
+@dataclass
+class AvoidanceTerm:
+    """The avoidance's joint-space push and what it was computed from."""
+
+    v: np.ndarray  # joint-space push, rad/s
+    k_o: float  # largest gain over obstacles
+    clearance: float  # smallest signed distance, m
+    priority: float  # gamma in [0, 1] (robust form); 0 in the literal form
+
+
+class Avoidance:
+    """The avoidance rows of all obstacles (see :mod:`stap_drake.avoidance`).
+
+    Args:
+        params: the planner parameters (``PlannerParams``): the avoidance fields,
+            ``task_length_unit_m``, ``lambda_sq``, ``limit_fraction``, ``backend``.
+        model: the arm's model name.
+        obstacles: the obstacle specs (names and shapes).
+        ee_frame: the arm's end-effector frame (the end of its serial chain).
+    """
+
+    def __init__(self, params, model: str, obstacles, ee_frame: str = "ee"):
+        p = params
+        self._p = p
+        self._model = ClearanceModel(model, obstacles, ee_frame, p.backend)
+        if p.avoidance_form not in AVOIDANCE_FORMS:
+            raise ValueError(
+                f"planner.avoidance_form: {p.avoidance_form!r} is not one of {AVOIDANCE_FORMS}"
+            )
+        self._form = p.avoidance_form
+        self._robust = p.avoidance_form in ("robust", "passing", "damper")
+        self._s = self._model.plant.num_positions(self._model.arm)
+        self._unit = p.task_length_unit_m
+        # Queries reach out far enough for the clearance diagnostic.
+        self._reach = max(4.0 * p.d_m_m, 0.3)
+        # Orthonormal basis B (3 x r) of the directions the arm moves its points in;
+        # the core gets B^T J_o and B^T xdot_o (r rows per close point).
+        self._B = arm_motion_basis(self._model)
+        self._P = self._B @ self._B.T
+        self._space = ArmSpace(self._B, self._P, self._unit, self._s)
+        # The chain's anchors (passing form): its welded root and the end effector.
+        plant = self._model.plant
+        self._ee_frame = plant.GetFrameByName("ee", self._model.arm)
+        root = plant.get_body(plant.GetBodyIndices(self._model.arm)[0])
+        self._model.set_configuration(
+            np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
+        )
+        self._p_base = self._model.frame_origin_in_world(root.body_frame())
+        #: Robust and literal forms: the rows from the compiled query where it applies
+        #: (:mod:`stap_drake.avoidance.spheres`; same rows as :meth:`_reference_rows`).
+        self.compiled_rows = self._model._compiled is not None
+        if self.compiled_rows:  # compile (or load) now, not in the first period
+            self._B_c, self._P_c = np.ascontiguousarray(self._B), np.ascontiguousarray(self._P)
+            self._compiled_rows(
+                np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
+            )
+
+    @property
+    def block_rows(self) -> int:
+        """Rows of ``J_obs`` per close point: 2 for the planar arm (z = 0), 3 spatial."""
+        return self._B.shape[1]
+
+    @property
+    def core_mode(self) -> int:
+        """How the numeric core combines the rows (the kernel's ``AVOID_*``)."""
+        if self._form == "passing":
+            return AVOID_PASSING
+        if self._form == "damper":
+            return AVOID_DAMPER
+        return AVOID_STACKED if self._robust else AVOID_SUMMED
+
+    def _anchors(self):
+        """The chain's anchors: its welded root and the end effector (world)."""
+        return self._p_base, self._model.frame_origin_in_world(self._ee_frame)
+
+    def rows(self, q, obstacles_rows, qdot=None) -> AvoidanceRows:
+        """The clearance queries of eq. 3: the close points' rows for the numeric core.
+
+        Args:
+            q: joint positions, rad.
+            obstacles_rows: one row per obstacle, ``[p_WO (3), v_WO (3), radius]``.
+            qdot: joint velocities (the ``passing`` and ``damper`` forms use the arm
+                points' own velocities; zero if None).
+
+        Returns:
+            The :class:`AvoidanceRows`.
+        """
+        if self._form in ("passing", "damper"):
+            return self._passing_rows(q, obstacles_rows, qdot, self._form == "damper")
+        if self.compiled_rows:
+            rows_ = self._compiled_rows(q, obstacles_rows)
+            if rows_ is not None:
+                return rows_
+        return self._reference_rows(q, obstacles_rows)
+
+    def _compiled_rows(self, q, obstacles_rows):
+        """:meth:`_reference_rows` on the compiled query; None where it does not apply or
+        an escape needs the reference."""
+        out = escape.compiled_rows(
+            self._model, self._space, self._p, self._robust, q, obstacles_rows, self._reach,
+            self._B_c, self._P_c,
+        )  # fmt: skip
+        if out is None:
+            return None
+        J_obs, xdot_obs, k_o, clearance, gamma = out
+        return AvoidanceRows(self._form, J_obs, xdot_obs, k_o, clearance, gamma)
+
+    def _reference_rows(self, q, obstacles_rows) -> AvoidanceRows:
+        """:meth:`rows` of the robust and literal forms, in numpy on ClosestPoint objects."""
+        J_rows, xdot_rows, k_o, clearance, gamma = escape.reference_rows(
+            self._model, self._space, self._p, self._robust, q, obstacles_rows, self._reach
+        )
+        return stack_rows(self._form, self._s, J_rows, xdot_rows, k_o, clearance, gamma)
+
+    def _passing_rows(self, q, obstacles_rows, qdot, dampers=False) -> AvoidanceRows:
+        """Rows of the ``passing`` form (``dampers``: of the ``damper`` form).
+
+        The damper form's rows are the escape rows (``r`` per point; zero for a point
+        that has a damper and no escape, and with ``damper_nominal: none``), followed
+        by its damper rows: the contact dampers (per close point or per link) and,
+        with ``damper_sweep_horizon_s > 0``, the sweep dampers.
+        """
+        p, space = self._p, self._space
+        qdot = np.zeros(self._s) if qdot is None else np.asarray(qdot, dtype=float)
+        points, clearance = close_points(
+            self._model, space, p, q, obstacles_rows, qdot, self._reach, dampers
+        )
+        esc = passing.passing_rows(points, space, p, self._anchors)
+        limits = None
+        if dampers:
+            if p.damper_pairs == "links":
+                limits = [contact.link_dampers(self._model, space, p, q, obstacles_rows)]
+            else:
+                limits = [contact.closest_dampers(points, space, p)]
+            if p.damper_sweep_horizon_s > 0.0:
+                limits.append(
+                    sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
+                )
+        return stack_rows(
+            self._form, self._s, esc.J_rows, esc.xdot_rows, esc.k_o, clearance, esc.gamma,
+            esc.urgency, limits,
+        )  # fmt: skip
+
+    def compute(
+        self, q, obstacles_rows, qdot=None, null_projector=None, weights=None
+    ) -> AvoidanceTerm:
+        """The joint-space push ``v`` (numpy reference of the core's avoidance solve).
+
+        Robust form: all close points at once (stacked DLS), so one obstacle's
+        push cannot drive another link into its own obstacle, as summed pushes
+        can; ``||v||`` bounded smoothly. Literal form: eq. 3 per obstacle, summed.
+        Passing form: the escape solved for inside the task's null space
+        (``null_projector``, identity if None), the rest only with priority.
+
+        Args:
+            q, obstacles_rows, qdot: as for :meth:`rows`.
+            null_projector: the task's ``I - J* J`` (passing form).
+            weights: joint-limit weights (passing form; None: unweighted).
+
+        Returns:
+            The :class:`AvoidanceTerm` (its priority as the planner applies it).
+        """
+        r = self.rows(q, obstacles_rows, qdot)
+        if self._form == "damper":  # the escape part (the QP needs the task: core.plan_core)
+            r = r.escape_part()
+        if self._form in ("passing", "damper"):
+            v, gamma = passing.passing_velocity(
+                r, self._p, self._s, self._model, null_projector, weights
+            )
+            return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
+        v = escape.null_space_velocity(
+            r.J_obs, r.xdot_obs, self._p, self.core_mode, self.block_rows
+        )
+        return AvoidanceTerm(v, r.k_o, r.clearance, r.priority)
+
+
+def make_avoidance(params, model: str, obstacles, ee_frame: str = "ee"):
+    """The avoidance term for the obstacles, or None (none, or ``params.avoidance`` off).
+
+    Args:
+        params: the planner parameters (``Scenario.planner``).
+        model: the arm's model name (``Scenario.model``).
+        obstacles: the obstacle specs (``Scenario.obstacles``).
+        ee_frame: the end-effector frame (``Scenario.ee_frame``).
+    """
+    if not obstacles or not params.avoidance:
+        return None
+    return Avoidance(params, model, obstacles, ee_frame)
+
+
+def obstacle_rows(flat) -> np.ndarray:
+    """The ``obstacles`` port vector as one row per obstacle."""
+    return np.asarray(flat, dtype=float).reshape(-1, OBSTACLE_STRIDE)

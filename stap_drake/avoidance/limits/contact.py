@@ -1,0 +1,111 @@
+"""The contact dampers: a velocity damper per close point (or per link).
+
+A damper (Faverjon & Tournassoud) is the row ``G = n^T J_o`` and the bound
+``h = n^T xdot_obs - allowance(d)`` of ``G qdot >= h``: the separation rate
+``d' = n^T (J_o qdot - xdot_obs)`` of the point ``d`` from the obstacle is at least
+``-allowance(d)``, negative inside the safety distance (the point must move away).
+"""
+
+import math
+
+import numpy as np
+
+#: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
+#: the allowance is linear in the distance (the braking curve's slope is unbounded there).
+DAMPER_BRAKE_TAU_S = 0.05
+
+
+def contact_safety(speed, p) -> float:
+    """A contact damper's safety distance (m) against an obstacle moving at ``speed``
+    (m/s): ``min(damper_safety_m, damper_safety_min_m + damper_safety_time_s * speed)``.
+
+    The margin is the distance the obstacle covers in ``tau = damper_safety_time_s``
+    (the arm's reaction: its joints get to the damper's speed under their acceleration
+    limits, and the dampers act on the planned velocity a period late), on top of
+    ``d_0``, and never above ``damper_safety_m`` (the fixed margin it bounds). A slow
+    obstacle is held closer, so the postures it traps (fig11: an obstacle in the crook
+    of two links, held at ``d_s`` from both) are narrower.
+    """
+    return min(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * speed)
+
+
+def damper_bound(d, n_hat, v_W, B, p) -> float:
+    """A contact damper's bound ``n^ . v_o - damper_allowance(d, d_s(|v_o|))`` (m/s): its
+    row ``n^ . (J qdot) >= bound`` keeps the separation rate of a point ``d`` from an
+    obstacle moving at ``v_W`` (world) at least ``-allowance`` (``n^`` in the arm's
+    directions ``B``, pointing away from the obstacle)."""
+    d_s = contact_safety(float(np.linalg.norm(v_W)), p)
+    return float(n_hat @ (B.T @ v_W)) - damper_allowance(d, p, d_s)
+
+
+def damper_allowance(d, p, d_s=None) -> float:
+    """The approach speed (m/s) a damper allows at the distance ``d`` (m): the bound is
+    ``d' >= -damper_allowance(d)``; negative inside the safety distance ``d_s``
+    (``damper_safety_m`` if not given; move away).
+
+    ``damper_profile: linear`` (Faverjon-Tournassoud): ``xi (d - d_s) / (d_i - d_s)``
+    with ``d_s = damper_safety_m``. ``braking``: ``min(sqrt(2 a_b x),
+    x / tau)`` with ``x = d - d_s``, ``a_b = damper_brake_m_s2``, ``tau =
+    DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``): the speed from which a constant
+    deceleration ``a_b`` stops the approach at ``d_s``. An obstacle passing at a safe
+    distance is not pushed against while it is still far (the linear profile makes every
+    link within ``d_i`` run ahead of an obstacle faster than ``xi``); near contact the
+    demand is what the arm's acceleration can meet.
+    """
+    x = d - (p.damper_safety_m if d_s is None else d_s)
+    if p.damper_profile == "braking":
+        if x <= 0.0:
+            return x / DAMPER_BRAKE_TAU_S
+        return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
+    return p.damper_speed_m_s * damper_ratio(d, p)
+
+
+def damper_ratio(d, p) -> float:
+    """The velocity damper's share ``(d - d_s) / (d_i - d_s)`` of ``damper_speed_m_s``
+    at the distance ``d`` (m): the separation rate the damper allows is at least
+    ``-xi`` times it (negative inside ``d_s``: the point must move away)."""
+    return (d - p.damper_safety_m) / (p.damper_influence_m - p.damper_safety_m)
+
+
+def closest_dampers(points, space, p):
+    """The contact dampers of the close points (``damper_pairs: closest``).
+
+    One row per close point that has rows (:func:`..space.close_points`): its damper,
+    or ``0 >= -1`` (never binds) for a point with an escape and no damper, so the
+    damper rows line up with the escape blocks.
+
+    Returns:
+        ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
+    """
+    B, unit, s = space.B, space.unit, space.s
+    G, h = [], []
+    for pt in points:
+        G.append(pt.n_hat @ pt.J_m / unit if pt.has_damper else np.zeros(s))
+        h.append(
+            damper_bound(pt.cp.distance, pt.n_hat, pt.row[3:6], B, p) / unit
+            if pt.has_damper
+            else -1.0
+        )
+    return G, h
+
+
+def link_dampers(model, space, p, q, obstacles_rows):
+    """The contact dampers of every arm body within ``damper_influence_m`` of an obstacle
+    (``damper_pairs: links``; :meth:`ClearanceModel.link_points`): a damper per link
+    and obstacle, so the set does not change as the closest point moves between links.
+
+    Returns:
+        ``(G, h)`` as :func:`closest_dampers`.
+    """
+    B, unit = space.B, space.unit
+    G, h = [], []
+    links = model.link_points(q, obstacles_rows, p.damper_influence_m)
+    for pairs, row in zip(links, obstacles_rows, strict=True):
+        for d, n_W, J_W in pairs:
+            if d >= p.damper_influence_m:
+                continue
+            n = B.T @ n_W
+            n_hat = n / max(np.linalg.norm(n), 1e-12)
+            G.append(n_hat @ (B.T @ J_W) / unit)
+            h.append(damper_bound(d, n_hat, row[3:6], B, p) / unit)
+    return G, h

@@ -1,0 +1,118 @@
+"""The clearance model's compiled query: the closed forms of :mod:`.spheres` on the
+arm's serial chain, with the arrays they need built once from the model."""
+
+import numpy as np
+from pydrake.geometry import Capsule, Cylinder, Sphere
+
+from stap_drake.avoidance import spheres
+from stap_drake.ports import OBSTACLE_STRIDE
+from stap_drake.task.chain import serial_chain
+
+
+class SphereQuery:
+    """The arrays of :func:`.spheres.sphere_clearance` for one clearance model.
+
+    Build it with :meth:`build`, which returns None where the closed forms do not
+    apply (an obstacle that is not one sphere, an arm shape other than capsule,
+    cylinder or sphere, or an arm without a serial chain).
+    """
+
+    def __init__(self, chain, geometry, offsets, radii, geo_bodies, num_joints):
+        self.chain = chain
+        self.geometry = geometry
+        self.offsets = offsets
+        self.radii = radii
+        #: The arm body (index) of each arm geometry, in the query's order.
+        self.geo_bodies = geo_bodies
+        self._s = num_joints
+
+    @classmethod
+    def build(cls, model, arm_ids, obs_ids, ee_frame: str = "ee"):
+        """The query of ``model`` (a :class:`.clearance.ClearanceModel` being built), or
+        None where the closed forms do not apply."""
+        plant, inspector = model.plant, model._inspector
+        chain = serial_chain(plant, ee_frame)
+        if chain is None:
+            return None
+        local = {int(full): k for k, full in enumerate(model._arm_q)}
+        if any(int(i) not in local for i in chain.qidx):
+            return None
+        qidx = np.array([local[int(i)] for i in chain.qidx], dtype=np.int64)
+        kinds = {Sphere: spheres.GEOM_SPHERE, Capsule: spheres.GEOM_CAPSULE}
+        kinds[Cylinder] = spheres.GEOM_CYLINDER
+        geo = []
+        for gid in arm_ids:
+            body, X_BG = model._geometry_body[gid]
+            shape = inspector.GetShape(gid)
+            entry = chain.bodies.get(int(body.index()))
+            if entry is None or type(shape) not in kinds:
+                return None
+            k, X_MB = entry
+            half = 0.0 if isinstance(shape, Sphere) else 0.5 * shape.length()
+            geo.append((k, X_MB, X_BG.GetAsMatrix4(), kinds[type(shape)], shape.radius(), half))
+        per_obstacle = {}
+        for gid in obs_ids:
+            shape = inspector.GetShape(gid)
+            i = model._obs_index[gid]
+            if not isinstance(shape, Sphere) or i in per_obstacle or not model._fast_set:
+                return None
+            per_obstacle[i] = (model._geometry_body[gid][1].translation(), shape.radius())
+        if sorted(per_obstacle) != list(range(model.num_obstacles)):
+            return None
+        order = list(range(model.num_obstacles))
+        return cls(
+            chain=(chain.A, chain.axis, chain.kind, qidx),
+            geometry=(
+                np.array([g[0] for g in geo], dtype=np.int64),
+                np.ascontiguousarray([g[1] for g in geo], dtype=float),
+                np.ascontiguousarray([g[2] for g in geo], dtype=float),
+                np.array([g[3] for g in geo], dtype=np.int64),
+                np.array([g[4] for g in geo], dtype=float),
+                np.array([g[5] for g in geo], dtype=float),
+            ),
+            offsets=np.array([per_obstacle[i][0] for i in order]).reshape(-1, 3),
+            radii=np.array([per_obstacle[i][1] for i in order], dtype=float),
+            geo_bodies=[model._geometry_body[g][0].index() for g in arm_ids],
+            num_joints=len(model._arm_q),
+        )
+
+    def _centres(self, rows):
+        return np.ascontiguousarray(rows[:, :3] + self.offsets)
+
+    def closest(self, q_arm, obstacles_rows, max_distance):
+        """Per obstacle the closest arm geometry: ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)``
+        (:func:`.spheres.sphere_clearance`; ``rows`` the obstacles' rows as an array)."""
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        m, s = len(self.radii), self._s
+        d = np.empty(m)
+        g = np.empty(m, dtype=np.int64)
+        pA, pB, n, xB, pBA = (np.empty((m, 3)) for _ in range(5))
+        J = np.empty((m, 3, s))
+        spheres.sphere_clearance(
+            np.ascontiguousarray(q_arm, dtype=float),
+            *self.chain,
+            *self.geometry,
+            self._centres(rows),
+            self.radii,
+            float(max_distance),
+            d,
+            g,
+            pA,
+            pB,
+            n,
+            J,
+            xB,
+            pBA,
+        )
+        return d, g, pA, pB, n, J, xB, pBA, rows
+
+    def links(self, q_arm, obstacles_rows, max_distance):
+        """Per obstacle and arm geometry ``(d, n, J)`` (:func:`.spheres.sphere_link_clearance`)."""
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        m, s, G = len(self.radii), self._s, len(self.geo_bodies)
+        d, n, J = np.empty((m, G)), np.empty((m, G, 3)), np.empty((m, G, 3, s))
+        spheres.sphere_link_clearance(
+            np.ascontiguousarray(q_arm, dtype=float), *self.chain, *self.geometry,
+            self._centres(rows), self.radii, float(max_distance), d, n, J,
+        )  # fmt: skip
+        return d, n, J
