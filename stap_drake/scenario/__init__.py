@@ -22,6 +22,7 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
+from stap_drake.avoidance.config import check_avoidance
 from stap_drake.errors import ScenarioError, check_positive
 from stap_drake.hardware.config import LcmHardware, SimHardware, check_hardware
 from stap_drake.perception.config import Camera, Scripted, validate_perception
@@ -29,7 +30,6 @@ from stap_drake.perception.config import Camera, Scripted, validate_perception
 # The planner seam's struct: from stap_drake.planner.config once that module holds it.
 from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.scenario.preflight import preflight
-from stap_drake.scenario.seams import check_avoidance_fields
 from stap_drake.scenario.yaml_check import check_document, first_line, parse
 from stap_drake.sources.config import (
     Capsule,
@@ -154,7 +154,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
     check_hardware(s.hardware)
     check_shapes(s.obstacles)
     check_planner(s.planner)
-    check_avoidance_fields(s.planner)
+    check_avoidance(s.planner)
     check_obstacles(s.obstacles)
     validate_perception(
         s.perception, len(s.obstacles), ScenarioError, s.model, spatial=target_size == 6
