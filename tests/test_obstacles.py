@@ -222,9 +222,9 @@ def test_fig11_tracking_rms_is_within_5_mm(fig11_runs):
     2 is held 15 mm from links 3 and 4 in their crook, a posture from which the end
     effector cannot follow) and with the robust form (37.9 mm)."""
     assert fig11_runs["on"]["tracking_rms_error_m"] <= 5e-3
-    assert fig11_runs["round8"]["tracking_rms_error_m"] > 5e-3
+    assert fig11_runs["fixed_margin"]["tracking_rms_error_m"] > 5e-3
     assert fig11_runs["robust"]["tracking_rms_error_m"] > 5e-3
-    assert fig11_runs["round8"]["collided"] is False
+    assert fig11_runs["fixed_margin"]["collided"] is False
 
 
 @pytest.mark.xfail(

@@ -1,4 +1,4 @@
-"""Round 8's sweep dampers (issue 11; ``avoidance.sweep_rows``).
+"""Round 8's sweep dampers (issue 11; ``avoidance.limits.sweep.sweep_rows``).
 
 - ``_segment_in_tube``: the part of a segment within ``R`` of a line, against the
   closed form (exact up to rounding: 1e-12).
@@ -23,6 +23,7 @@ from stap_drake.avoidance.limits.sweep import (
     SWEEP_LEAD_S,
     SWEEP_MIN_S,
     _segment_in_tube,
+    sweep_dampers,
     sweep_rows,
 )
 from stap_drake.crossings import make_crossings, run_crossings
@@ -136,10 +137,12 @@ def test_on_the_planar_arm_the_rows_reach_the_qp_only_when_on():
         1.0,
     )
     assert 2 in [i for i, *_ in detail]  # the crossed capsule has a row
-    sweep = len(on._sweep_dampers(q, row)[0])
+    sweep = len(sweep_dampers(on._model, on._space, on._p, q, row, on._anchors)[0])
     assert sweep == len(detail) > 0
-    # The core reads the number of damper rows from the priority slot.
-    assert on.rows(q, row, np.zeros(7)).priority == off.rows(q, row, np.zeros(7)).priority + sweep
+    # The core reads the number of damper rows (num_damper_rows, its priority slot).
+    on_rows, off_rows = on.rows(q, row, np.zeros(7)), off.rows(q, row, np.zeros(7))
+    assert on_rows.num_damper_rows == off_rows.num_damper_rows + sweep
+    assert on_rows.priority == off_rows.priority + sweep
     assert off._p.damper_sweep_horizon_s == 0.0
 
 
