@@ -1,4 +1,4 @@
-"""Round 8's sweep dampers (issue 11; ``avoidance.sweep_rows``).
+"""Round 8's sweep dampers (issue 11; ``avoidance.limits.sweep.sweep_rows``).
 
 - ``_segment_in_tube``: the part of a segment within ``R`` of a line, against the
   closed form (exact up to rounding: 1e-12).
@@ -17,22 +17,18 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fixtures import DAMPERS_WITHOUT_SWEEP, FIXED_MARGIN, avoidance
 
-from stap_drake import avoidance
-from stap_drake.avoidance import (
+from stap_drake.avoidance.limits.sweep import (
     SWEEP_LEAD_S,
     SWEEP_MIN_S,
-    Avoidance,
     _segment_in_tube,
+    sweep_dampers,
     sweep_rows,
 )
 from stap_drake.crossings import make_crossings, run_crossings
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
-
-#: Round 7 (round 8 without the sweep dampers) and round 8 as frozen (overrides of the
-#: damper form's defaults, round 9: round 8 with a speed-dependent contact margin).
-ROUND7, ROUND8 = avoidance.ROUND7, avoidance.ROUND8
 
 PLANE = np.diag([1.0, 1.0, 0.0])
 X = np.array([1.0, 0.0, 0.0])
@@ -122,7 +118,7 @@ def _arm(horizon):
     s.planner = dataclasses.replace(
         s.planner, avoidance_form="damper", damper_sweep_horizon_s=horizon
     )
-    return Avoidance(s), np.radians(s.q0_deg)
+    return avoidance(s), np.radians(s.q0_deg)
 
 
 def test_on_the_planar_arm_the_rows_reach_the_qp_only_when_on():
@@ -141,10 +137,12 @@ def test_on_the_planar_arm_the_rows_reach_the_qp_only_when_on():
         1.0,
     )
     assert 2 in [i for i, *_ in detail]  # the crossed capsule has a row
-    sweep = len(on._sweep_dampers(q, row)[0])
+    sweep = len(sweep_dampers(on._model, on._space, on._p, q, row, on._anchors)[0])
     assert sweep == len(detail) > 0
-    # The core reads the number of damper rows from the priority slot.
-    assert on.rows(q, row, np.zeros(7)).priority == off.rows(q, row, np.zeros(7)).priority + sweep
+    # The core reads the number of damper rows (num_damper_rows, its priority slot).
+    on_rows, off_rows = on.rows(q, row, np.zeros(7)), off.rows(q, row, np.zeros(7))
+    assert on_rows.num_damper_rows == off_rows.num_damper_rows + sweep
+    assert on_rows.priority == off_rows.priority + sweep
     assert off._p.damper_sweep_horizon_s == 0.0
 
 
@@ -162,7 +160,7 @@ def _hard(override):
 
 def test_round8_clears_a_crossing_round7_collides_on():
     # Measured at the frozen commit: round 8 16.0 mm; round 7 -21.9 mm.
-    r8 = _hard(ROUND8)
+    r8 = _hard(FIXED_MARGIN)
     assert not r8["collided"] and r8["min_clearance_m"] >= 2e-3, r8["min_clearance_m"]
-    r7 = _hard(ROUND7)
+    r7 = _hard(DAMPERS_WITHOUT_SWEEP)
     assert r7["collided"], r7["min_clearance_m"]

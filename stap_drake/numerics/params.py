@@ -105,12 +105,6 @@ TRUST_REGION_STEPS = 60
 #: The trust-region bracket's lower end, relative to the DLS damping (or, without damping,
 #: to 1e-9 of the mean squared singular value): ``v(mu_min)`` is the unbounded step.
 TRUST_REGION_MU_MIN = 1e-6
-#: Passing form: the escape's bounded step (``PlannerParams.passing_escape``).
-PASSING_ESCAPES = ("trust_region", "scaled")
-#: Passing form: what bounds the escape (``PlannerParams.passing_speed_bound``): ``box``
-#: every joint's speed, ``max_j |v_j| / c_j`` with ``c_j = min(v_max, the planner's
-#: limit of joint j)``; ``ball`` the Euclidean norm ``|v|``.
-PASSING_SPEED_BOUNDS = ("box", "ball")
 #: Regularisation of the (otherwise undamped) inverse of the null-space joint centering
 #: (:func:`stap_drake.numerics.linalg._joint_centering_velocity`), task units squared
 #: (mm^2, rad^2): it only keeps the projector finite at a singularity.
