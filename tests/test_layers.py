@@ -254,21 +254,17 @@ def _loaded(module: str, path: Path) -> set[str]:
     )
     env = {**os.environ, "PYTHONPATH": str(path)}
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=path, check=True
     )
     return set(out.stdout.split())
 
 
 def _runs_above(module: str, path: Path = PACKAGE.parent) -> list[str]:
-    """What importing ``module`` runs from a higher layer (its packages' own
-    ``__init__`` aside: Python must run those)."""
-    parts = module.split(".")
-    parents = {".".join(parts[:i]) for i in range(1, len(parts))}
-    return sorted(
-        m
-        for m in _loaded(module, path) - parents
-        if m in MODULES and _known_layer(m) > _layer(module)
-    )
+    """What importing ``module`` runs from a higher layer (the packages above the
+    modules it runs aside: Python must run their ``__init__``)."""
+    loaded = _loaded(module, path)
+    packages = {".".join(m.split(".")[:i]) for m in loaded for i in range(1, m.count(".") + 1)}
+    return sorted(m for m in loaded - packages if m in MODULES and _known_layer(m) > _layer(module))
 
 
 @pytest.mark.parametrize("module", BELOW_THE_SYSTEMS)
@@ -283,5 +279,6 @@ def test_import_runner_sees_an_eager_package_init(tmp_path):
     (pkg / "planner" / "__init__.py").write_text("from stap_drake.planner import system\n")
     (pkg / "planner" / "config.py").write_text("X = 1\n")
     (pkg / "planner" / "system.py").write_text("Y = 2\n")
-    loaded = _loaded("stap_drake.planner.config", tmp_path)
-    assert {"stap_drake.planner.config", "stap_drake.planner.system"} <= loaded
+    assert _runs_above("stap_drake.planner.config", tmp_path) == ["stap_drake.planner.system"]
+    (pkg / "planner" / "__init__.py").write_text("")
+    assert _runs_above("stap_drake.planner.config", tmp_path) == []
