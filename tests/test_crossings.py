@@ -10,7 +10,9 @@ shows the collision check can fail. Commands stay finite and within limits.
 import numpy as np
 import pytest
 
-from stap_drake.crossings import collision_lines, make_crossings, run_crossings
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.experiments.crossings.report import collision_lines
+from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.hardware import make_controller_plant
 
 N = 20
@@ -69,21 +71,20 @@ def test_tracking_recovers_in_most_crossings(rows_on):
     # after the obstacle has left, commit 5f0dc05, run alone): 17 of 20 end within
     # 5 mm. The floor is 14: a crossing can flip on a last-bit difference (which
     # way the chain folds; see the fig11 fixture in test_obstacles.py), so three
-    # are allowed to; losing more is a regression. Since issue 11 round 3 the
-    # family rejects obstacles that start in a pocket of the chain and runs 2 s
-    # longer (docs/AVOIDANCE.md, "Campaign"): the seed-0 family changed and still
-    # meets this floor (the count itself was not re-measured).
+    # are allowed to; losing more is a regression. The family now rejects
+    # obstacles that start in a pocket of the chain and runs 2 s longer
+    # (docs/AVOIDANCE.md, "Campaign"): the seed-0 family changed and still meets
+    # this floor (the count itself was not re-measured).
     final = np.array([r["final_tracking_error_m"] for r in rows_on])
     assert np.sum(final < 5e-3) >= 14, np.round(final * 1e3, 1)
 
 
 # ------------------------------------------------------------------ campaign (CI-sized)
-#: A small family for CI (not a tuning seed, not a held-out seed of docs/AVOIDANCE.md):
-#: fast obstacles, so that each run is a few seconds of simulated time. Seed 7 was
-#: tried first: its crossing 1 collides (a path that runs along links 2-5 from next
-#: to the base; see docs/AVOIDANCE.md, "What still failed in round 2"), so this is a
-#: regression check of a family that passes, and the campaign figures are in the
-#: docs. Seed 8 was not a round-3 tuning seed either (those were 400-403).
+#: A small family for CI (neither a tuning seed nor a held-out seed of
+#: docs/AVOIDANCE.md): fast obstacles, so that each run is a few seconds of simulated
+#: time. Seed 7's crossing 1 collides (a path that runs along links 2-5 from next to
+#: the base; see docs/AVOIDANCE.md), so this is a regression check of a family that
+#: passes, and the campaign figures are in the docs.
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
 
 
@@ -162,30 +163,32 @@ def test_contact_context_finds_the_saturated_joint():
 def test_spatial_lines_keep_clear_of_what_the_first_joint_only_spins():
     """iiwa14: no obstacle line within BASE_MARGIN_M of the base and link 1 on joint 1's
     axis (z from 0 to joint 2, 0.36 m): joint 1 only spins them, so nothing moves it out of a line
-    that comes along it (round 7's held-out seed 2110 #1 went through it at the axis,
-    -84.8 mm, with the arm never moving). The segment is found from the model."""
-    from stap_drake import crossings as C
+    that comes along it (seed 2110's crossing 1 went through it at the axis, -84.8 mm,
+    with the arm never moving, before such lines were rejected). The segment is found
+    from the model."""
+    from stap_drake.experiments.crossings import families as F
+    from stap_drake.experiments.crossings import geometry as G
     from stap_drake.kinematics import ArmKinematics
 
     plant = make_controller_plant("iiwa14")
     kin = ArmKinematics(plant)
-    q0 = np.radians(C.START_Q_DEG_IIWA14)
-    fixed = C._fixed_points(plant, kin, q0)
+    q0 = np.radians(F.START_Q_DEG_IIWA14)
+    fixed = G._fixed_points(plant, kin, q0)
     heights = sorted(float(p[2]) for p in fixed)
     assert max(abs(p[0]) + abs(p[1]) for p in fixed) < 1e-9
     assert heights[0] == pytest.approx(0.0, abs=1e-9) and heights[-1] == pytest.approx(0.36)
-    for s in C.make_crossings(10, 2110, speed_range=(0.03, 0.2), model="iiwa14"):
+    for s in F.make_crossings(10, 2110, speed_range=(0.03, 0.2), model="iiwa14"):
         m = s.obstacles[0].motion
         u = np.asarray(m.velocity) / np.linalg.norm(m.velocity)
-        gap = min(C._line_distance(u, np.asarray(m.start), p) for p in fixed)
-        assert gap >= C.BASE_MARGIN_M, gap
+        gap = min(G._line_distance(u, np.asarray(m.start), p) for p in fixed)
+        assert gap >= G.BASE_MARGIN_M, gap
 
 
 def test_the_table_says_which_runs_had_no_recovery_window():
     """A run that ended before a full RECOVERY_S window after the pass is not counted as
     recovered, and the table says how many there were (held-out iiwa14 seed 2120: 2 of
     the 5 not back within 5 mm had no window)."""
-    from stap_drake.crossings import markdown, summarize_rows
+    from stap_drake.experiments.crossings.report import markdown, summarize_rows
 
     base = {
         "collided": False, "min_clearance_m": 0.015, "max_tracking_error_m": 0.01,
@@ -204,15 +207,15 @@ def test_the_table_says_which_runs_had_no_recovery_window():
 
 
 def test_the_campaign_runs_the_damper_form_unless_overridden():
-    """``stap-drake crossings`` measures the avoidance that meets issue 11's goals (the
-    damper form, docs/AVOIDANCE.md "Round 9") by default; an override picks another
-    form; ``make_crossings`` alone keeps the global default (``robust``)."""
-    from stap_drake.crossings import CrossingFamily, family_scenarios
+    """``stap-drake crossings`` measures the campaign's avoidance (the damper form,
+    ``CAMPAIGN_AVOIDANCE``) by default; an override picks another form;
+    ``make_crossings`` alone keeps the global default (``robust``)."""
+    from stap_drake.experiments.crossings.families import CrossingFamily, family_scenarios
 
     assert make_crossings(1, 0)[0].planner.avoidance_form == "robust"
     (s,) = family_scenarios(CrossingFamily(n=1, seed=0))
     assert s.planner.avoidance_form == "damper"
-    assert s.planner.damper_safety_min_m == 0.001  # round 9's defaults
+    assert s.planner.damper_safety_min_m == 0.001  # the damper form's defaults
     (s,) = family_scenarios(
         CrossingFamily(n=1, seed=0, override="{planner: {avoidance_form: robust}}")
     )

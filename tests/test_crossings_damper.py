@@ -1,13 +1,13 @@
-"""The damper avoidance form (issue 11, round 6) on seeded crossings.
+"""The damper avoidance form on seeded crossings.
 
 Safety property with its counter-checks: a CI-sized campaign through
-``stap-drake crossings`` with ``avoidance_form: damper`` (round 6, and round 7 as
-frozen, round 8: round 7 with the sweep dampers, and round 9: round 8 with a safety
-distance that grows with the obstacle's speed) has no collision
-(SceneGraph signed distance >= 0 at every 5 ms sample), and the same crossings
-collide with avoidance off; one tuning crossing that the passing form (round 5)
-collides on is cleared by the damper form, the same check failing with the
-feature (the QP's dampers) off.
+``stap-drake crossings`` with ``avoidance_form: damper`` (its defaults, whose safety
+distance grows with the obstacle's speed, and three variants kept as overrides: a
+fixed 15 mm safety distance, the same without the sweep dampers, and linear dampers
+on the reference) has no collision (SceneGraph signed distance >= 0 at every 5 ms
+sample), and the same crossings collide with avoidance off; one tuning crossing that
+the passing form collides on is cleared by the damper form, the same check failing
+with the feature (the QP's dampers) off.
 """
 
 import dataclasses
@@ -16,24 +16,26 @@ import json
 import pytest
 
 from stap_drake import avoidance
-from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.hardware import make_controller_plant
 from stap_drake.scenario import override_scenario
 
 #: The CI family of tests/test_crossings.py (seed 8, two fast crossings): not a tuning
 #: seed of docs/AVOIDANCE.md, not a held-out one.
 CI_SEED, CI_N, CI_SPEED = 8, 2, (0.15, 0.20)
-#: Rounds 6-8 as frozen, overrides of the damper form's defaults (round 9;
-#: docs/AVOIDANCE.md; tests/test_damper_filter.py, tests/test_sweep_dampers.py,
-#: tests/test_contact_safety.py).
-DAMPER, ROUND7, ROUND8 = avoidance.ROUND6, avoidance.ROUND7, avoidance.ROUND8
-ROUND9 = "{planner: {avoidance_form: damper}}"
+#: Variants of the damper form kept as overrides of its defaults (docs/AVOIDANCE.md;
+#: tests/test_damper_filter.py, tests/test_sweep_dampers.py, tests/test_contact_safety.py):
+#: linear dampers on the reference with a 10 mm safety distance; a fixed 15 mm safety
+#: distance without and with the sweep dampers; then the defaults themselves.
+DAMPER, NO_SWEEP, FIXED_SAFETY = avoidance.ROUND6, avoidance.ROUND7, avoidance.ROUND8
+DEFAULTS = "{planner: {avoidance_form: damper}}"
 
 
 @pytest.fixture(
     scope="module",
-    params=[DAMPER, ROUND7, ROUND8, ROUND9],
-    ids=["round6", "round7", "round8", "round9"],
+    params=[DAMPER, NO_SWEEP, FIXED_SAFETY, DEFAULTS],
+    ids=["linear", "no-sweep", "fixed-safety", "defaults"],
 )
 def damper_campaign(request, tmp_path_factory):
     from stap_drake import cli
@@ -62,8 +64,8 @@ def test_the_damper_campaign_collides_without_avoidance():
     assert sum(r["collided"] for r in rows) == CI_N, [r["min_clearance_m"] for r in rows]
 
 
-#: Tuning crossing 702 #16 (one obstacle, 0.163 m/s; round 5's held-out seed, looked at
-#: since): the passing form of round 5 collides (-21.6 mm in its campaign).
+#: Tuning crossing 702 #16 (one obstacle, 0.163 m/s): the passing form collides
+#: (-21.6 mm in its campaign).
 HARD_SEED, HARD_INDEX = 702, 16
 
 
@@ -75,8 +77,8 @@ def _hard(override):
 
 
 def test_damper_clears_a_crossing_the_passing_form_collides_on():
-    # Measured at the frozen commit: damper 34.0 mm; passing (round 5) -21.6 mm.
-    damper = _hard(DAMPER)  # round 6
+    # Measured when these variants were kept: damper 34.0 mm; passing -21.6 mm.
+    damper = _hard(DAMPER)
     assert not damper["collided"] and damper["min_clearance_m"] >= 2e-3, damper["min_clearance_m"]
     passing = _hard("{planner: {avoidance_form: passing}}")
     assert passing["collided"], passing["min_clearance_m"]

@@ -20,7 +20,8 @@ import pytest
 
 from stap_drake import avoidance, core
 from stap_drake.avoidance import ClearanceModel, damper_allowance, obstacle_rows
-from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.planner import PlannerParams
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere, Static

@@ -79,4 +79,4 @@ def test_the_package_digest_covers_the_modules_whose_constants_are_compiled_in()
     }
     assert {"kernel.py", "planner/period.py", "core.py", "laws.py", "task/branches.py"} <= files
     # Modules nothing compiled imports stay out (a CLI change recompiles nothing).
-    assert not {"cli.py", "simulate.py", "planner/system.py"} & files
+    assert not {"cli/__init__.py", "simulate.py", "planner/system.py"} & files

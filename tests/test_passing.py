@@ -12,12 +12,8 @@ import numpy as np
 import pytest
 
 from stap_drake import core, laws
-from stap_drake.crossings import (
-    START_Q_DEG,
-    _chain_points,
-    _ray_crossings,
-    make_crossings,
-)
+from stap_drake.experiments.crossings.families import START_Q_DEG, make_crossings
+from stap_drake.experiments.crossings.geometry import _chain_points, _ray_crossings
 from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics
 
@@ -191,7 +187,7 @@ def _tuning_crossing(escape, seed=400, index=1, extra=""):
     docs/AVOIDANCE.md, round 4), run until both obstacles have left (no recovery phase)."""
     import dataclasses
 
-    from stap_drake.crossings import run_crossings
+    from stap_drake.experiments.crossings.runs import run_crossings
     from stap_drake.scenario import override_scenario
 
     s = make_crossings(index + 1, seed=seed, speed_range=(0.03, 0.2), obstacles=2)[index]

@@ -8,9 +8,11 @@ from pathlib import Path
 
 import pytest
 
+import stap_drake
 from stap_drake import cli
+from stap_drake.experiments.study.params import parse_laws, parse_param
+from stap_drake.experiments.study.runs import code_id, run_key, run_study, source_digest
 from stap_drake.scenario import ScenarioError, load_scenario
-from stap_drake.study import code_id, parse_laws, parse_param, run_key, run_study, source_digest
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 FIG8 = DIAGRAMS / "fig8.yaml"
@@ -181,7 +183,7 @@ def test_cache_is_keyed_by_the_code_and_the_table_says_what_was_reused(tmp_path,
 
 
 def test_source_digest_follows_the_source_not_its_location(tmp_path):
-    package = Path(cli.__file__).resolve().parent
+    package = Path(stap_drake.__file__).resolve().parent
     copy = tmp_path / "stap_drake"
     shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
     assert source_digest(copy) == source_digest(package)

@@ -26,7 +26,8 @@ from stap_drake.avoidance import (
     _segment_in_tube,
     sweep_rows,
 )
-from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
 

@@ -6,7 +6,7 @@ and the seeded crossing family (the README's table of deviations).
 Each variant is a ``planner:`` override (YAML text, as ``--scenario-text``); each
 (variant, scenario) pair is one job, ``--jobs`` (default 2) at a time, and prints
 one JSON line when done. ``--crossings N`` runs the first N crossings of the seed-0
-family of 20 (``python -m stap_drake.crossings --n 20 --seed 0``).
+family of 20 (``stap-drake crossings --n 20 --seed 0``).
 """
 
 import argparse
@@ -58,7 +58,8 @@ SCENARIOS = ("fig8", "fig11", "near_singular", "crossings")
 def _run_job(args):
     """One (variant, scenario) pair; returns its metrics."""
     name, planner, scenario, n_cross = args
-    from stap_drake.crossings import make_crossings, run_crossings
+    from stap_drake.experiments.crossings.families import make_crossings
+    from stap_drake.experiments.crossings.runs import run_crossings
     from stap_drake.scenario import override_scenario
     from stap_drake.simulate import run_scenario
 

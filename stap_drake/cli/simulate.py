@@ -1,53 +1,14 @@
-"""``stap-drake`` command line: simulate, compare, sweep, crossings, arm-driver."""
+"""``stap-drake simulate``: one scenario, headless, live in Meshcat or on an LCM bus."""
 
-import argparse
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
-from stap_drake.hardware.lcm.status import HardwareError
-from stap_drake.scenario import ScenarioError, load_scenario
-
-EXIT_BAD_INPUT = 2
-EXIT_HARDWARE = 3
-
-
-def _add_scenario_args(p: argparse.ArgumentParser):
-    p.add_argument("scenario", help="scenario YAML file")
-    p.add_argument("--scenario-name", default=None, help="named entry of the file")
-    p.add_argument("--scenario-text", default=None, help="YAML overrides, e.g. '{duration_s: 5}'")
-    p.add_argument("--out", required=True, help="output folder")
-
-
-def _load(args):
-    return load_scenario(
-        args.scenario, scenario_name=args.scenario_name, scenario_text=args.scenario_text
-    )
-
-
-def prepare_out(out: str) -> Path:
-    """Creates the ``--out`` folder before any work starts, so a long run is not lost at the end.
-
-    Args:
-        out: the folder named by ``--out``.
-
-    Returns:
-        The folder.
-
-    Raises:
-        ScenarioError: it cannot be created or written to.
-    """
-    path = Path(out)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ScenarioError(f"--out: cannot create {out}: {e.strerror or e}") from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise ScenarioError(f"--out: cannot write to {out}: permission denied")
-    return path
+from stap_drake.cli.options import add_out_arg, add_scenario_args, load
+from stap_drake.cli.output import prepare_out
+from stap_drake.errors import ScenarioError
 
 
 def _check_simulate_args(args) -> None:
@@ -61,10 +22,11 @@ def _check_simulate_args(args) -> None:
 
 
 def cmd_simulate(args) -> int:
+    """``stap-drake simulate``: writes summary.json (and log, plots, recording) to ``--out``."""
     from stap_drake.simulate import run_scenario
 
     _check_simulate_args(args)
-    scenario = _load(args)
+    scenario = load(args)
     prepare_out(args.out)
     meshcat = None
     if args.record or args.meshcat:
@@ -153,11 +115,11 @@ def serve_until_interrupted(meshcat, stream=None) -> None:
         print("Meshcat: stopped", file=stream, flush=True)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="stap-drake", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("simulate", help="run one scenario headless")
-    _add_scenario_args(p)
+def add_subcommand(subparsers) -> None:
+    """Adds ``simulate`` to the ``stap-drake`` command line."""
+    p = subparsers.add_parser("simulate", help="run one scenario headless")
+    add_scenario_args(p)
+    add_out_arg(p)
     p.add_argument("--record", action="store_true", help="save recording.html")
     p.add_argument(
         "--meshcat",
@@ -174,40 +136,3 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
     p.set_defaults(func=cmd_simulate)
-    try:
-        from stap_drake.hardware.arm_driver import process as arm_driver
-
-        d = sub.add_parser("arm-driver", help="play the robot on an LCM bus")
-        arm_driver.add_arguments(d)
-        d.set_defaults(func=arm_driver.run)
-    except ImportError:
-        pass
-    try:
-        from stap_drake import study
-
-        study.add_subcommands(sub)
-    except ImportError:
-        pass
-    from stap_drake import crossings
-
-    crossings.add_subcommand(sub)
-    return parser
-
-
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ScenarioError as e:
-        print(f"stap-drake: error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except HardwareError as e:
-        print(f"stap-drake: hardware error: {e}", file=sys.stderr)
-        return EXIT_HARDWARE
-    except KeyboardInterrupt:
-        print("stap-drake: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,15 +1,14 @@
 """Perception vs scripted truth on the seeded crossing family (docs/PERCEPTION.md).
 
-``python -m stap_drake.perception.campaign --n 8 --seed 1 [--workers 2] [--json F]``
-runs each crossing of :func:`stap_drake.crossings.make_crossings` once with
-the scripted truth and once per camera set-up (30 and 15 frames/s, 0 and 50 ms
-latency), and prints one table row per set-up. Collisions, clearance and
-tracking error are measured against the truth in every case.
+:func:`run_campaign` runs each crossing of
+:func:`stap_drake.experiments.crossings.families.make_crossings` once with the
+scripted truth and once per camera set-up (30 and 15 frames/s, 0 and 50 ms
+latency); :func:`summarize_rows` makes one table row per set-up. Collisions,
+clearance and tracking error are measured against the truth in every case.
+``python -m stap_drake.cli.perception_campaign`` is its command line.
 """
 
-import argparse
 import dataclasses
-import json
 from multiprocessing import Pool
 
 import numpy as np
@@ -97,34 +96,26 @@ def summarize_rows(rows) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    from stap_drake.crossings import make_crossings
+def run_campaign(n: int, seed: int, workers: int = 1) -> list[dict]:
+    """Every crossing of the family ``(n, seed)`` under every set-up of :data:`SETUPS`.
 
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--n", type=int, default=8)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--json", default=None, help="write the rows and the table here")
-    args = ap.parse_args(argv)
-    crossings = make_crossings(args.n, args.seed)
+    Args:
+        n: crossings in the family.
+        seed: seed of the family.
+        workers: processes to run on (1: in this process).
+
+    Returns:
+        One row per (set-up, crossing), set-up by set-up (see :func:`run_one`).
+    """
+    from stap_drake.experiments.crossings.families import make_crossings
+
+    crossings = make_crossings(n, seed)
     jobs = [
         (i, with_setup(s, rate, lat), label)
         for label, rate, lat in SETUPS
         for i, s in enumerate(crossings)
     ]
-    if args.workers > 1:
-        with Pool(args.workers) as pool:
-            rows = pool.map(run_one, jobs, chunksize=1)
-    else:
-        rows = [run_one(j) for j in jobs]
-    table = summarize_rows(rows)
-    for label, s in table.items():
-        print(label, json.dumps(s))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"n": args.n, "seed": args.seed, "table": table, "rows": rows}, f, indent=2)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    if workers > 1:
+        with Pool(workers) as pool:
+            return pool.map(run_one, jobs, chunksize=1)
+    return [run_one(j) for j in jobs]

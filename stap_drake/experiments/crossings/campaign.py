@@ -1,0 +1,63 @@
+"""A crossing campaign: every crossing of a family with every law, and what it writes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from stap_drake.experiments.crossings.families import CAMPAIGN_AVOIDANCE, CrossingFamily
+from stap_drake.experiments.crossings.plots import plot_campaign
+from stap_drake.experiments.crossings.report import collision_lines, markdown, summarize_rows
+from stap_drake.experiments.crossings.runs import run_crossing
+from stap_drake.experiments.study.runs import run_study
+
+
+def campaign(
+    family: CrossingFamily, laws: list[str], out_dir, *, executor=None, progress: bool = True
+) -> tuple[dict, str]:
+    """Runs every crossing of ``family`` with every law; writes the three outputs.
+
+    Runs are cached in ``out_dir/runs/`` as by :func:`stap_drake.experiments.study.runs.run_study`.
+
+    Returns:
+        ``(document written to crossings.json, markdown table)``.
+    """
+    params = [{"index": i, "law": law} for law in laws for i in range(family.n)]
+    records = run_study(
+        family, params, out_dir, executor=executor, progress=progress, runner=run_crossing
+    )
+    rows_by_law = {law: [] for law in laws}
+    failures = []
+    for p, r in zip(params, records, strict=True):
+        if r["status"] == "ok":
+            rows_by_law[p["law"]].append({"index": p["index"], **r["summary"]})
+        else:
+            failures.append({**p, "error": r["error"]})
+    summaries = {law: summarize_rows(rows) for law, rows in rows_by_law.items()}
+    title = (
+        f"{family.n} crossings, seed {family.seed}, {family.obstacles} obstacle(s), "
+        f"{family.speed_range[0]:g}-{family.speed_range[1]:g} m/s"
+        f"{', moving target' if family.moving_target else ''}, {family.model}"
+        f", {CAMPAIGN_AVOIDANCE}{f' then {family.override}' if family.override else ''}"
+    )
+    doc = {
+        "title": title,
+        "family": dataclasses.asdict(family),
+        "summaries": summaries,
+        "failures": failures,
+        "rows": rows_by_law,
+    }
+    out = Path(out_dir)
+    (out / "crossings.json").write_text(json.dumps(doc, indent=2) + "\n")
+    table = markdown(summaries, title)
+    if failures:
+        table += (
+            f"\n{len(failures)} run(s) failed: "
+            + "; ".join(f"{f['law']} #{f['index']}: {f['error']}" for f in failures[:5])
+            + "\n"
+        )
+    table += collision_lines(rows_by_law)
+    (out / "crossings.md").write_text(table)
+    plot_campaign(rows_by_law, out / "crossings.png", title=title)
+    return doc, table

@@ -1,0 +1,225 @@
+"""A crossing family: its options, its constants and its seeded scenarios."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from stap_drake.errors import ScenarioError
+from stap_drake.experiments.crossings.geometry import (
+    OBSTACLE_RADIUS_M,
+    _chain_points,
+    _draw_line,
+    _exit_time,
+    _fixed_points,
+    _link_segments,
+    _ray_crossings,
+)
+from stap_drake.scenario import Scenario
+from stap_drake.sources.config import (
+    Circle,
+    ConstantVelocity,
+    ObstacleSpec,
+    Sphere,
+    Static,
+    TargetSpec,
+)
+
+#: Where fig8 ends (EE at (249, 279) mm): a posture with room in the null space.
+START_Q_DEG = [-25.3, 14.8, 36.6, 43.0, 30.9, 14.9, -23.0]
+#: iiwa14: elbow bent, wrist down, EE in front of the base.
+START_Q_DEG_IIWA14 = [0.0, 40.0, 0.0, -70.0, 0.0, 60.0, 0.0]
+APPROACH_M = 0.16  # obstacle starts this far before the crossed point
+START_CLEARANCE_M = 0.06  # ... and at least this far from every link
+RECOVERY_S = 2.0
+#: A run lasts this long beyond the recovery window the start posture predicts: the
+#: arm reshapes while it lets an obstacle pass, and a slow obstacle can then stay
+#: within d_m of it for longer (1 s leaves some slow crossings without a window).
+END_MARGIN_S = 3.0
+RECOVERY_TOL_M = 0.005
+#: Log (and clearance-check) period of campaign runs: 1 mm of obstacle travel at 0.2 m/s.
+LOG_PERIOD_S = 0.005
+#: Arms with a crossing start posture.
+CROSSING_MODELS = ("planar7", "iiwa14")
+#: Moving target: circle radius and period (the EE speed is 2 pi r / T = 21 mm/s).
+TARGET_CIRCLE_M = 0.02
+TARGET_PERIOD_S = 6.0
+
+#: The avoidance every campaign crossing runs before ``CrossingFamily.override``: the
+#: damper form (docs/AVOIDANCE.md), the one that keeps the planar crossings collision-free
+#: and recovers the tracking on seeds it was not tuned on. The global default form
+#: (``robust``) is one override away.
+CAMPAIGN_AVOIDANCE = "{planner: {avoidance_form: damper}}"
+
+
+@dataclasses.dataclass(frozen=True)
+class CrossingFamily:
+    """What defines a family; :func:`make_crossings` turns it into scenarios."""
+
+    n: int = 20
+    seed: int = 0
+    speed_range: tuple = (0.03, 0.10)
+    obstacles: int = 1
+    moving_target: bool = False
+    model: str = "planar7"
+    #: YAML overrides applied to every crossing after :data:`CAMPAIGN_AVOIDANCE` (e.g.
+    #: '{planner: {avoidance_form: robust}}').
+    override: str | None = None
+
+
+def _probe_scenario(model: str, k: int = 1) -> Scenario:
+    s = Scenario()
+    s.model = model
+    s.obstacles = [
+        ObstacleSpec(name=f"crossing{i}", shape=Sphere(OBSTACLE_RADIUS_M)) for i in range(k)
+    ]
+    return s
+
+
+def make_crossings(
+    n: int = 20,
+    seed: int = 0,
+    *,
+    speed_range=(0.03, 0.10),
+    obstacles: int = 1,
+    moving_target: bool = False,
+    model: str = "planar7",
+) -> list[Scenario]:
+    """``n`` crossing scenarios (deterministic for a given ``seed`` and options).
+
+    Args:
+        n: number of crossings.
+        seed: seed of the family.
+        speed_range: obstacle speeds ``(min, max)``, m/s.
+        obstacles: spheres per crossing (1 or 2); the second crosses another
+            link point, arriving within 0.5 s of the first.
+        moving_target: the target moves on a circle of ``TARGET_CIRCLE_M``
+            (period ``TARGET_PERIOD_S``) instead of staying still.
+        model: ``planar7`` or a spatial arm (``iiwa14``): lines in 3-D.
+
+    Returns:
+        The scenarios.
+
+    Raises:
+        ScenarioError: bad options.
+        RuntimeError: the family could not be generated.
+    """
+    from stap_drake.avoidance import ClearanceModel
+    from stap_drake.hardware import make_controller_plant
+    from stap_drake.kinematics import ArmKinematics
+
+    if n < 1:
+        raise ScenarioError(f"--n: must be >= 1, got {n}")
+    if obstacles not in (1, 2):
+        raise ScenarioError(f"--obstacles: must be 1 or 2, got {obstacles}")
+    lo, hi = (float(v) for v in speed_range)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo <= hi):
+        raise ScenarioError(f"--speed: expected 0 < MIN <= MAX, got {lo} {hi}")
+    planar = model == "planar7"
+    plant = make_controller_plant(model)
+    kin = ArmKinematics(plant)
+    q_deg = START_Q_DEG if planar else START_Q_DEG_IIWA14
+    if len(q_deg) != plant.num_positions():
+        raise ScenarioError(f"--model: no crossing start posture for {model!r}")
+    q0 = np.radians(q_deg)
+    ee = kin.pose(q0)
+    ee3 = kin.positions_of_points(q0, ["ee"], [[0.0, 0.0, 0.0]])[0]
+    if planar:
+        target_pose = [ee[0], ee[1], 0.0]
+    else:
+        from stap_drake.task import make_task
+
+        target_pose = list(make_task(plant, "ee", track_attitude=False).pose(q0))
+        if moving_target:
+            raise ScenarioError("--moving-target: only for the planar arm so far")
+    links = _link_segments(plant, kin, q0, planar)
+    fixed = [] if planar else _fixed_points(plant, kin, q0)
+    clearance = ClearanceModel(_probe_scenario(model))
+    chain = _chain_points(kin, q0) if planar else None
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(1000 * n):
+        if len(out) == n:
+            break
+        lines = []
+        for _ in range(obstacles):
+            line = _draw_line(rng, kin, links, ee, ee3, planar, q0, fixed)
+            if line is None:
+                break
+            lines.append(line)
+        if len(lines) < obstacles:
+            continue
+        speeds = [float(rng.uniform(lo, hi)) for _ in lines]
+        # Second obstacle: timed to reach its point within 0.5 s of the first.
+        starts, vels, t_exit = [], [], 0.0
+        t_first = APPROACH_M / speeds[0]
+        ok = True
+        for k, ((p, d), speed) in enumerate(zip(lines, speeds, strict=True)):
+            lead = APPROACH_M if k == 0 else speed * max(t_first + rng.uniform(-0.5, 0.5), 0.5)
+            start = p - lead * d
+            row = np.array([[*start, 0.0, 0.0, 0.0, OBSTACLE_RADIUS_M]])
+            if clearance.min_distance(q0, row) < START_CLEARANCE_M:
+                ok = False
+                break
+            starts.append(start)
+            vels.append(speed * d)
+            t_exit = max(t_exit, _exit_time(clearance, q0, start, speed * d, lead / speed))
+        if not ok:
+            continue
+        if planar and any(
+            _ray_crossings(chain, st[:2], ve[:2]) % 2 for st, ve in zip(starts, vels, strict=True)
+        ):
+            continue  # the obstacle starts in a pocket of the chain (see _ray_crossings)
+        s = Scenario()
+        s.model = model
+        s.q0_deg = list(q_deg)
+        s.duration_s = float(t_exit + RECOVERY_S + END_MARGIN_S)
+        s.track_attitude = False
+        if moving_target:
+            phase = float(rng.uniform(-np.pi, np.pi))
+            c = ee3[:2] - TARGET_CIRCLE_M * np.array([np.cos(phase), np.sin(phase)])
+            s.target = TargetSpec(
+                Circle(
+                    [float(c[0]), float(c[1]), float(ee3[2]) if not planar else 0.0],
+                    TARGET_CIRCLE_M,
+                    TARGET_PERIOD_S,
+                    phase,
+                    0.0,
+                    1.0,
+                )
+            )
+        else:
+            s.target = TargetSpec(Static([float(v) for v in target_pose]))
+        s.obstacles = [
+            ObstacleSpec(
+                name=f"crossing{k}" if k else "crossing",
+                shape=Sphere(OBSTACLE_RADIUS_M),
+                motion=ConstantVelocity([float(v) for v in st], [float(v) for v in ve]),
+            )
+            for k, (st, ve) in enumerate(zip(starts, vels, strict=True))
+        ]
+        s.planner = dataclasses.replace(s.planner, lambda_sq=3.0)
+        out.append(s)
+    if len(out) < n:
+        raise RuntimeError(f"could only generate {len(out)} of {n} crossings")
+    return out
+
+
+def family_scenarios(family: CrossingFamily) -> list[Scenario]:
+    """The family's scenarios with :data:`CAMPAIGN_AVOIDANCE`, then ``family.override``,
+    applied to each (:func:`make_crossings` alone keeps the global defaults)."""
+    from stap_drake.scenario import override_scenario
+
+    scenarios = make_crossings(
+        family.n,
+        family.seed,
+        speed_range=family.speed_range,
+        obstacles=family.obstacles,
+        moving_target=family.moving_target,
+        model=family.model,
+    )
+    scenarios = [override_scenario(s, CAMPAIGN_AVOIDANCE, where="crossings") for s in scenarios]
+    if family.override:
+        scenarios = [override_scenario(s, family.override, where="--override") for s in scenarios]
+    return scenarios

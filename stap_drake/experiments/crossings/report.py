@@ -1,0 +1,91 @@
+"""A crossing campaign's table: figures per law and the crossings that collided."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stap_drake.metrics import CONTACT_SATURATION, CONTACT_WINDOW_S
+
+
+def summarize_rows(rows: list[dict]) -> dict:
+    """Campaign figures over the rows of one law (failed runs counted apart)."""
+    ok = [r for r in rows if r is not None]
+    if not ok:
+        return {"runs": 0}
+
+    def med(key):
+        v = [r[key] for r in ok if r.get(key) is not None]
+        return float(np.median(v)) if v else None
+
+    rec = [r["recovery_time_s"] for r in ok if r["recovery_time_s"] is not None]
+    return {
+        "runs": len(ok),
+        "collisions": int(sum(r["collided"] for r in ok)),
+        "worst_clearance_m": float(min(r["min_clearance_m"] for r in ok)),
+        "recovered": int(sum(r["recovered"] for r in ok)),
+        "recovered_share": float(np.mean([r["recovered"] for r in ok])),
+        # Runs that ended before a full RECOVERY_S window after the pass (counted as not
+        # recovered: nothing says they were).
+        "no_window": int(sum(r["error_after_recovery_m"] is None for r in ok)),
+        "median_recovery_time_s": float(np.median(rec)) if rec else None,
+        "median_max_error_m": med("max_tracking_error_m"),
+        "max_max_error_m": float(max(r["max_tracking_error_m"] for r in ok)),
+        "median_accel_total_variation": med("accel_total_variation"),
+        "max_joint_accel_rad_s2": float(max(r["max_joint_accel_rad_s2"] for r in ok)),
+        "median_step_time_s": med("step_time_s"),
+        "all_finite": bool(all(r["finite"] for r in ok)),
+    }
+
+
+def markdown(summaries: dict, title: str) -> str:
+    """The campaign table: one row per law."""
+    head = (
+        "| law | runs | collisions | worst clearance (mm) | back within 5 mm 2 s after "
+        "| median recovery (s) | median max error (mm) | worst max error (mm) "
+        "| median accel TV (rad/s^2) | median step (ms) |"
+    )
+    lines = [f"# Crossings: {title}", "", head, "|" + "---|" * 10]
+
+    def f(v, scale=1.0, fmt="{:.1f}"):
+        return "-" if v is None else fmt.format(v * scale)
+
+    for law, s in summaries.items():
+        if not s.get("runs"):
+            lines.append(f"| {law} | 0 | - | - | - | - | - | - | - | - |")
+            continue
+        lines.append(
+            f"| {law} | {s['runs']} | {s['collisions']} | {f(s['worst_clearance_m'], 1e3)} "
+            f"| {s['recovered']}/{s['runs']} ({100 * s['recovered_share']:.0f} %"
+            f"{f'; {nw} without a window' if (nw := s.get('no_window')) else ''}) "
+            f"| {f(s['median_recovery_time_s'], 1, '{:.2f}')} "
+            f"| {f(s['median_max_error_m'], 1e3)} | {f(s['max_max_error_m'], 1e3)} "
+            f"| {f(s['median_accel_total_variation'], 1, '{:.4g}')} "
+            f"| {f(s['median_step_time_s'], 1e3, '{:.2f}')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def collision_lines(rows_by_law: dict) -> str:
+    """Markdown list of the crossings that collided, with what the joints did before.
+
+    A planned joint speed at its limit before the contact says the arm could not move
+    faster there; a share well below 1, that the avoidance did not ask it to.
+    """
+    lines = []
+    for law, rows in rows_by_law.items():
+        for r in rows:
+            c = r.get("contact") or {}
+            if not r["collided"] or c.get("t_contact_s") is None:
+                continue
+            sat = ", ".join(str(j) for j in c["saturated_joints"]) or "none"
+            above = f"above {CONTACT_SATURATION:g}"
+            lines.append(
+                f"- {law} #{r['index']}, {r['speed_m_s']:.3f} m/s: "
+                f"{1e3 * r['min_clearance_m']:.1f} mm, first contact at {c['t_contact_s']:.2f} s; "
+                f"in the {CONTACT_WINDOW_S:g} s before, the fastest planned joint at "
+                f"{c['speed_share']:.2f} of its speed limit ({above}: {sat}), "
+                f"the closest joint {c['limit_margin_rad']:.3f} rad from a position limit"
+            )
+    if not lines:
+        return ""
+    return "\nCollisions:\n\n" + "\n".join(lines) + "\n"

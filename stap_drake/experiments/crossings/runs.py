@@ -1,0 +1,128 @@
+"""One crossing's run and its metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from stap_drake.experiments.crossings.families import (
+    LOG_PERIOD_S,
+    RECOVERY_S,
+    RECOVERY_TOL_M,
+    CrossingFamily,
+    family_scenarios,
+)
+from stap_drake.metrics import contact_context
+from stap_drake.scenario import Scenario
+
+
+def crossing_metrics(scenario: Scenario, result: dict) -> dict:
+    """The crossing's row from a :func:`~stap_drake.simulate.run_scenario` result.
+
+    Args:
+        scenario: the crossing.
+        result: the run's summary with its ``log``.
+
+    Returns:
+        Collision, clearance, tracking, pass and recovery figures (m, s, rad/s^2).
+    """
+    log = result["log"]
+    t = log["t"]
+    from stap_drake.task import pose_errors
+
+    err, _ = pose_errors(log["target_pose"], log["ee_pose"])  # position error, m
+    d = log["clearance_true_m"]
+    d_m = scenario.planner.d_m_m
+    near = np.flatnonzero(d < d_m)
+    before = err[: near[0]] if len(near) else err
+    # The obstacles have passed once the clearance is beyond d_m for good.
+    t_pass = float(t[near[-1] + 1]) if len(near) and near[-1] + 1 < len(t) else None
+    if not len(near):
+        t_pass = float(t[0])
+    err_after = rec_time = None
+    recovered = False
+    if t_pass is not None and t_pass + RECOVERY_S <= t[-1] + 1e-9:
+        i2 = int(np.searchsorted(t, t_pass + RECOVERY_S - 1e-9))
+        err_after = float(np.max(err[i2:]))
+        recovered = bool(err_after < RECOVERY_TOL_M)
+        ip = int(np.searchsorted(t, t_pass - 1e-9))
+        above = np.flatnonzero(err[ip:] >= RECOVERY_TOL_M)
+        if not len(above):
+            rec_time = 0.0
+        elif above[-1] + ip + 1 < len(t):
+            rec_time = float(t[above[-1] + ip + 1] - t_pass)
+    speeds = [float(np.linalg.norm(o.motion.velocity)) for o in scenario.obstacles]
+    steps = result["sim_time_s"] / scenario.planner.period_s
+    contact = contact_context(t, d, log["q"], log["qdot_d"], *_planner_limits(scenario))
+    return {
+        "speed_m_s": max(speeds),
+        "collided": bool(result["collided"]),
+        "min_clearance_m": float(result["min_clearance_m"]),
+        "max_tracking_error_m": float(err.max()),
+        "final_tracking_error_m": float(err[-1]),
+        "max_error_before_near_m": float(before.max()) if len(before) else 0.0,
+        "t_pass_s": t_pass,
+        "error_after_recovery_m": err_after,
+        "recovered": recovered,
+        "recovery_time_s": rec_time,
+        "max_joint_accel_rad_s2": float(result["max_joint_accel_rad_s2"]),
+        "accel_total_variation": float(result["accel_total_variation"]),
+        "step_time_s": float(result["wall_time_s"] / max(steps, 1.0)),
+        "finite": bool(np.isfinite(log["q_d"]).all() and np.isfinite(log["qdot_d"]).all()),
+        # Before a first contact: joint speed share of its limit, position margin.
+        "contact": contact,
+    }
+
+
+def _planner_limits(scenario: Scenario):
+    """``(q_lo, q_hi, v_max)`` as the planner respects them (its ``limit_fraction``)."""
+    from stap_drake.hardware import make_controller_plant
+
+    plant = make_controller_plant(scenario.model)
+    return (
+        plant.GetPositionLowerLimits(),
+        plant.GetPositionUpperLimits(),
+        scenario.planner.limit_fraction * plant.GetVelocityUpperLimits(),
+    )
+
+
+def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
+    """Runs crossing ``params["index"]`` of ``family`` with ``params["law"]`` (a study runner).
+
+    Never raises: a failure is a record (see :func:`stap_drake.experiments.study.runs.run_one`).
+    """
+    record = {"params": dict(params), "status": "failed", "error": None, "summary": None}
+    try:
+        from stap_drake.simulate import run_scenario
+
+        s = family_scenarios(family)[int(params["index"])]
+        planner = dataclasses.replace(s.planner, law=params.get("law", s.planner.law))
+        if "avoidance" in params:
+            planner = dataclasses.replace(planner, avoidance=bool(params["avoidance"]))
+        s = dataclasses.replace(s, planner=planner)
+        r = run_scenario(
+            s, None, progress=False, log_period_s=params.get("log_period_s", LOG_PERIOD_S)
+        )
+        record.update(status="ok", summary=crossing_metrics(s, r))
+    except Exception as e:  # a failed run is reported, not lost
+        lines = str(e).strip().splitlines()
+        record["error"] = f"{type(e).__name__}: {lines[0] if lines else ''}"
+    return record
+
+
+def run_crossings(
+    scenarios, *, avoidance: bool = True, law: str | None = None, log_period_s: float = 0.002
+) -> list:
+    """Runs each crossing in this process; returns one row of metrics per crossing."""
+    from stap_drake.simulate import run_scenario
+
+    rows = []
+    for i, s in enumerate(scenarios):
+        planner = dataclasses.replace(s.planner, avoidance=avoidance)
+        if law is not None:
+            planner = dataclasses.replace(planner, law=law)
+        s = dataclasses.replace(s, planner=planner)
+        r = run_scenario(s, None, progress=False, log_period_s=log_period_s)
+        rows.append({"index": i, **crossing_metrics(s, r)})
+    return rows
