@@ -22,7 +22,8 @@ from fixtures import DAMPERS_WITHOUT_SWEEP, LINEAR_DAMPERS, clearance_model
 
 from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.avoidance.limits.contact import damper_allowance
-from stap_drake.crossings import make_crossings, run_crossings
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.numerics.params import DAMPER_FILTER_HOLD
 from stap_drake.planner import PlannerParams
 from stap_drake.scenario import Scenario, override_scenario
