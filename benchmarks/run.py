@@ -545,7 +545,7 @@ def _profile_shares(stats: pstats.Stats, total_s: float, hardware_s: float) -> d
     for (filename, _, name), (_, _, _, cum, _) in stats.stats.items():
         if filename.endswith("planner/system.py") and name in planner_fns:
             planner += cum
-        elif filename.endswith("sources.py") and name in source_fns:
+        elif filename.endswith("sources/scripted.py") and name in source_fns:
             source += cum
     plant = min(hardware_s, max(total_s - planner - source, 0.0))
     framework = max(total_s - planner - source - plant, 0.0)

@@ -112,8 +112,7 @@ class StapPlanner(LeafSystem):
         )
         # Task units per unit-free unit, for variable damping: the reach on position rows.
         self._row_scale = task.row_scale(reach)
-        # The compiled kernel mirrors the reference core, every option included
-        # (tests/test_kernel.py).
+        # backend "reference" runs the same functions uncompiled (tests/test_kernel.py).
         self._core = _core_function(params.backend)
         if avoidance is None or num_obstacles == 0:
             mode, block = AVOID_NONE, 2
