@@ -11,10 +11,11 @@ complementarity to ``1e-9`` relative to the problem's scale. Clarabel stops
 at its own tolerance (1e-8 relative by default; set to 1e-10 here), so the
 two solutions are compared to ``1e-6`` relative to ``1 + |x|``, a bound far
 below anything the planner could notice (its joint speeds are rad/s) and
-far above both solvers' residuals. The compiled solver and the reference
-run the same algorithm with the same pivoting rules: ``1e-9`` on ``x`` (the
-multipliers are checked by the KKT conditions: not unique where more
-constraints are active than there are variables).
+far above both solvers' residuals. The compiled solver and the same function
+uncompiled (``backend: reference``) run the same code: ``1e-9`` on ``x`` (LLVM
+may contract or reorder the arithmetic; the multipliers are checked by the KKT
+conditions: not unique where more constraints are active than there are
+variables).
 """
 
 import numpy as np
@@ -22,6 +23,7 @@ import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
 from stap_drake.numerics import escape, qp
+from stap_drake.numerics.jit import uncompiled
 from stap_drake.numerics.params import DAMPER_NULL_WEIGHT, DAMPER_SLACK_WEIGHT
 
 
@@ -62,7 +64,8 @@ def _clarabel(prog):
 def test_active_set_agrees_with_drake(seed):
     rng = np.random.default_rng(seed)
     H, g, A, b, x0 = _random_qp(rng)
-    x, lam, status, _ = qp.solve_reference(H, g, A, b, x0)
+    lam = np.empty(A.shape[0])
+    x, status, _ = uncompiled(qp.solve)(H, g, A, b, x0, 100, lam)
     assert status == qp.QP_OPTIMAL
     scale = 1.0 + np.abs(H).max() * (1.0 + np.abs(x).max()) + np.abs(g).max()
     # KKT: feasible, dual feasible, stationary, complementary.
@@ -72,12 +75,12 @@ def test_active_set_agrees_with_drake(seed):
     assert np.abs(lam * (A @ x - b)).max() <= 1e-9 * scale
     ref = _drake(H, g, A, b)
     assert np.abs(x - ref).max() <= 1e-6 * (1.0 + np.abs(ref).max())
-    # The compiled solver: same algorithm.
+    # The compiled solver: the same code.
     lam_c = np.empty(A.shape[0])
     xc, status_c, _ = qp.solve(H, g, A, b, x0, 100, lam_c)
     assert status_c == qp.QP_OPTIMAL
     assert np.abs(xc - x).max() <= 1e-9 * (1.0 + np.abs(x).max())
-    # Its multipliers need not equal the reference's (where more constraints are active
+    # Its multipliers need not equal the uncompiled run's (where more constraints are active
     # than there are variables they are not unique): they satisfy the KKT conditions.
     assert np.all(lam_c >= -1e-9 * scale)
     assert np.abs(H @ xc + g - A.T @ lam_c).max() <= 1e-9 * scale
@@ -172,12 +175,13 @@ def test_infeasible_dampers_are_relaxed_by_the_slack():
 def test_a_singular_kkt_matrix_returns_the_feasible_iterate():
     """A singular KKT system (here ``H`` = 0, so the first one is)
     ends the solve with ``QP_SINGULAR`` and the last feasible iterate, compiled and
-    reference, instead of a ZeroDivisionError (compiled) or LinAlgError (numpy)."""
+    uncompiled, instead of a ZeroDivisionError."""
     n = 3
     H, g = np.zeros((n, n)), np.ones(n)
     A, b = np.eye(n), -np.ones(n)
     x0 = np.array([0.5, -0.25, 0.0])
-    x, lam, status, it = qp.solve_reference(H, g, A, b, x0)
+    lam = np.full(n, np.nan)
+    x, status, it = uncompiled(qp.solve)(H, g, A, b, x0, 100, lam)
     assert status == qp.QP_SINGULAR and it == 1 and np.array_equal(x, x0)
     assert np.all(lam == 0.0)
     lam_c = np.full(n, np.nan)

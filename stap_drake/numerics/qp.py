@@ -32,9 +32,8 @@ in one trial, as a ``ZeroDivisionError`` that ended the simulation), with
 status 2. Only an exact zero counts: these KKT systems mix the slacks' 1e6
 curvature with unit rows, so a small pivot relative to the matrix is normal
 (a relative test of 1e-14 stopped valid solves; tests/test_kernel.py found it).
-:func:`solve_reference` is the numpy reference, :func:`solve` the same
-algorithm compiled with numba (identical arithmetic order is not promised:
-they agree to round-off, tests/test_qp.py).
+:func:`solve` is compiled with numba; ``backend: reference`` runs the same
+function uncompiled (tests/test_qp.py checks both against Drake's Clarabel).
 """
 
 from __future__ import annotations
@@ -51,78 +50,6 @@ QP_OPTIMAL, QP_MAX_ITER, QP_SINGULAR = 0, 1, 2
 #: above ``-QP_MULT_TOL (1 + |lam|_inf)`` as non-negative.
 QP_STEP_TOL = 1e-11
 QP_MULT_TOL = 1e-10
-
-
-def solve_reference(H, g, A, b, x0, max_iter=100):
-    """The QP's solution from the feasible start ``x0`` (numpy reference).
-
-    Args:
-        H: n x n symmetric positive definite.
-        g: n linear cost.
-        A: m x n constraint rows (``A x >= b``).
-        b: m bounds.
-        x0: a feasible point (``A x0 >= b`` up to round-off).
-        max_iter: iteration limit.
-
-    Returns:
-        ``(x, lam, status, iterations)``: the solution, the multipliers of every
-        constraint (0 outside the working set), ``QP_OPTIMAL``, ``QP_MAX_ITER`` or
-        ``QP_SINGULAR`` (then the last feasible iterate and zero multipliers).
-    """
-    H, g, A, b = (np.asarray(a, dtype=float) for a in (H, g, A, b))
-    n, m = H.shape[0], A.shape[0]
-    x = np.array(x0, dtype=float)
-    work: list[int] = []
-    lam_all = np.zeros(m)
-    at_min = False  # x minimises on the working set (a full step was just taken)
-    for it in range(max_iter):
-        k = len(work)
-        K = np.zeros((n + k, n + k))
-        K[:n, :n] = H
-        if k:
-            Aw = A[work]
-            K[:n, n:] = -Aw.T
-            K[n:, :n] = Aw
-        rhs = np.zeros(n + k)
-        rhs[:n] = -(H @ x + g)
-        sol = _kkt_solve(K, rhs)
-        if sol is None:
-            lam_all[:] = 0.0
-            return x, lam_all, QP_SINGULAR, it + 1
-        p, lam = sol[:n], sol[n:]
-        if at_min or np.max(np.abs(p)) <= QP_STEP_TOL * (1.0 + np.max(np.abs(x))):
-            at_min = False
-            if k == 0 or lam.min() >= -QP_MULT_TOL * (1.0 + np.max(np.abs(lam))):
-                lam_all[:] = 0.0
-                lam_all[work] = lam
-                return x, lam_all, QP_OPTIMAL, it + 1
-            del work[int(np.argmin(lam))]
-            continue
-        alpha, block = 1.0, -1
-        Ap = A @ p
-        for i in range(m):
-            if i in work or Ap[i] >= -1e-14 * (1.0 + np.abs(A[i]).max()):
-                continue
-            t = max((b[i] - A[i] @ x) / Ap[i], 0.0)
-            if t < alpha:
-                alpha, block = t, i
-        x = x + alpha * p
-        if block >= 0:
-            work.append(block)
-        else:
-            at_min = True
-    lam_all[:] = 0.0
-    return x, lam_all, QP_MAX_ITER, max_iter
-
-
-def _kkt_solve(K, rhs):
-    """The reference's KKT solve (LAPACK): the solution, or None where ``K`` is
-    singular (LAPACK's exact test, or a result that is not finite)."""
-    try:
-        sol = np.linalg.solve(K, rhs)
-    except np.linalg.LinAlgError:
-        return None
-    return sol if np.all(np.isfinite(sol)) else None
 
 
 @njit(cache=True)
@@ -158,7 +85,7 @@ def _gauss_solve_into(K, x):
 
 @njit(cache=True)
 def solve(H, g, A, b, x0, max_iter, lam_out):
-    """Compiled :func:`solve_reference`: returns ``(x, status, iterations)`` and writes
+    """The active-set solve: returns ``(x, status, iterations)`` and writes
     the multipliers into ``lam_out`` (m)."""
     n, m = H.shape[0], A.shape[0]
     x = x0.copy()
