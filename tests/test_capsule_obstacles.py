@@ -1,4 +1,4 @@
-"""Capsule obstacles (issue 10: "spheres (and capsules) move in 3-D").
+"""Capsule obstacles: spheres and capsules moving in 3-D.
 
 ``!Capsule {radius_m, length_m, axis}`` is a capsule centred on the obstacle's
 position with its axis along a fixed world direction. Both arms' links are

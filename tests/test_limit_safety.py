@@ -28,7 +28,7 @@ from stap_drake.planner import PlannerParams, StapPlanner
 
 
 def _legacy_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau, period_s=None):
-    """The bound before issue 15: a continuous-time lag onto ``sqrt(2 a_max d)``."""
+    """The superseded continuous-time bound: a lag onto ``sqrt(2 a_max d)``."""
     d_hi = np.maximum(q_upper - q, 0.0)
     d_lo = np.maximum(q - q_lower, 0.0)
     v_hi = np.minimum(v_max, np.sqrt(2.0 * a_max * d_hi))
@@ -79,8 +79,9 @@ def _cases(draw):
     # A safe start: the speed towards either limit brakes before it (p + v^2/2B <= hi).
     v_safe = np.where(f > 0, np.sqrt(2 * B * (hi - p)), np.sqrt(2 * B * (p - lo)))
     v = f * np.minimum(v_max, v_safe)
-    # The largest push: saturating (1e9) or the issue's constant 2 rad/s^2 (or 10, 100),
-    # towards the upper limit for the first half of the joints, the lower for the rest.
+    # The largest push: saturating (1e9) or constant, 2 rad/s^2 (the case the
+    # continuous-time bound overshoots in the planner) or 10 or 100, towards the upper
+    # limit for the first half of the joints, the lower for the rest.
     mag = draw(st.sampled_from([2.0, 10.0, 100.0, 1e9]))
     push = mag * np.where(np.arange(N_JOINTS) < N_JOINTS // 2, 1.0, -1.0)
     # Long enough to reach the limit from anywhere at this speed and sit there a while.
@@ -116,13 +117,13 @@ def test_the_replica_reaches_the_limits_so_the_property_is_not_vacuous():
 
 @pytest.mark.parametrize("push", [2.0, 1e9])
 def test_the_same_check_fails_for_the_old_continuous_time_bound(push):
-    """Without the discrete derivation (the bound before issue 15) q_d overshoots."""
+    """With the continuous-time bound instead of the discrete derivation q_d overshoots."""
     lo, hi, v_max, a_max, tau, dT = -2.967, 2.967, 0.95 * 3.0, 0.95 * 20.0, 0.05, 1e-3
     p_max, _, _, _ = _replica(
         np.zeros(1), np.zeros(1), np.array([push]), lo, hi, v_max, a_max, tau, dT, 4000,
         bounds=_legacy_bounds,
     )  # fmt: skip
-    # Measured 0.097 rad (2 rad/s^2) and 0.108 rad (saturating), as the issue found in
+    # Measured 0.097 rad (2 rad/s^2) and 0.108 rad (saturating), as was found in
     # the planner; 0.05 rad is half of that, far above any rounding. (The new bound:
     # 1.9e-7 and 1e-9 rad inside the limit.)
     assert p_max[0] - hi > 0.05

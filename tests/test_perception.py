@@ -1,4 +1,4 @@
-"""Perception (issue 12): camera, detector, filters, the hold on a miss, the full loop.
+"""Perception: camera, detector, filters, the hold on a miss, the full loop.
 
 Bounds and why:
 - detector, object disc: 1 mm without pixel noise, 1.5 mm with 6 levels (a

@@ -1,4 +1,4 @@
-"""The simulated arm's plant: computed output ports step exactly as sampled ones (issue 9).
+"""The simulated arm's plant: computed output ports step exactly as sampled ones.
 
 ``make_driven_plant`` turns off Drake's sampled output ports (they store contact
 results and reaction forces at each step, which nothing here reads; about 13 %

@@ -1,4 +1,4 @@
-"""The spatial task on iiwa14 from random starts to random reachable poses (issue 10).
+"""The spatial task on iiwa14 from random starts to random reachable poses.
 
 20 seeded random configurations well inside the joint limits (70 % of each
 range about zero) give the targets: their end-effector poses by forward
@@ -22,112 +22,52 @@ plant kinematics:
   literal form (loaded 2-core machine: ~55 s robust and ~45 s literal per
   family);
 - the *full diagram* (``STAP_SPATIAL_FAMILY=1``, about 10 min with the other
-  held-out and the six looked-at families' kinematic runs): the default
+  held-out and the ten tuning families' kinematic runs): the default
   ``SimHardware`` (PD-driven MultibodyPlant) as ``stap-drake simulate`` runs it.
 
-Seeds. *Looked at* (diagnosed, tuned on, or run after a change, rounds 1-4):
-``(10, 20)`` (targets ``default_rng(10)``, starts ``default_rng(20)``) for the
-two additions below, ``(110, 120)`` for the attitude branch, ``(210,
-220)``, ``(310, 320)``, ``(410, 420)``, ``(510, 520)`` (held out in round 2)
-for the joint wrap, and ``(610, 620)`` .. ``(910, 920)`` (held out in round 3)
-for the joint flip and the error-scaled damping (round 4). *Held out* (chosen
-before round 4 was frozen and never run until then; what the assertions use):
-``(1010, 1020)``, ``(1210, 1220)`` (CI), ``(1310, 1320)``, ``(1410, 1420)``
-(the opt-in test).
+Seed families ``(a, b)``: targets from ``default_rng(a)``, starts from
+``default_rng(b)``.
 
-Round 1, on ``(10, 20)`` (before: 14 of 20, literal 0 of 20). Four of the six
-failures (0, 1, 6, 19) were *integrator windup of z*: joints held at their
-speed limit for the first ~0.7 s while ``z`` kept integrating (``z`` = 0.65
-on joint 4 of case 19), then ``z`` unwound at only ``|tanh(rho beta)|`` ~
-0.075/s, opposing the task; the error stalled near 80 mm for ~10 s. Not a
-singularity, not the joint-limit weights (weights off: the same four fail).
-Fix: ``planner.integral_anti_windup`` (``core.z_anti_windup``). The other two
-(2, 8) ended *pinned at joint limits* with the position converged and
-0.6-0.8 rad of attitude error left. Fix for case 2: null-space joint
-centering (``planner.joint_centering_speed_rad_s: 0.3``,
-``core.joint_centering_velocity``).
+- *Tuning set* (diagnosed, tuned on, or run after a change while the robust
+  form's additions were designed; their counts show the fit, not generalisation):
+  ``(10, 20)`` for the two additions, ``(110, 120)`` for the limit-aware branch,
+  ``(210, 220)`` .. ``(510, 520)`` for the joint wrap (held out while the
+  limit-aware branch was designed), ``(610, 620)`` .. ``(910, 920)`` for the joint
+  flip and the error-scaled damping (held out while the joint wrap was designed:
+  ``tuning*`` below).
+- *Held out* (what the assertions use): ``(1010, 1020)``, ``(1210, 1220)``
+  (CI), ``(1310, 1320)``, ``(1410, 1420)`` (the opt-in test); chosen before the
+  joint flip and the error-scaled damping were frozen, and first run after.
 
-Round 2, on ``(110, 120)``: ``attitude_branch: limit_aware``, the long rotation
-vector ``-(2 pi - theta) k`` where the DLS prediction of the short one's end
-point leaves the limits and the long one's does not, latched
-(:mod:`stap_drake.task.spatial`). It converts the failures whose residual
-rotation is about the flange axis, but (measured on all six looked-at pairs)
-not the others, and on 510/520 case 8 its latch cycles 8 times and breaks a
-run the short way converges.
+Variants (the table's columns). The robust form's two additions, in all but
+``literal``: ``planner.integral_anti_windup`` (integrator windup of ``z`` while
+joints sat at their speed limit stalled four runs of 10/20) and null-space joint
+centering (``planner.joint_centering_speed_rad_s: 0.3``); without them 10/20
+converges 14 of 20. The attitude branches (:mod:`stap_drake.task.spatial`,
+derivations in ``docs/SPATIAL.md``):
 
-Round 3, on the six looked-at pairs: ``attitude_branch: joint_wrap``. In most
-failures left (310/320 cases 6, 15; 510/520 case 8; 110/120 case 11) the
-position converges and joint 7 (the flange, +-175 deg) ends at its limit with
-0.2-0.6 rad of attitude error about an axis that is *not* the flange's
-(``k . a_7`` = -0.63 on 510/520 case 8). That end state is a constrained
-minimum of the error with the flange held: the gradient over the other six
-joints, ``J_1..6^T e``, vanishes with ``e != 0``, so their Jacobian has lost
-rank (smallest singular value 0 there) and the residual lies in the lost
-direction; no rotation vector about ``k``, short or long, leads out. Unbounded
-damped Newton from those end states converges (residual 1e-16) with joint 7
-past its limit (-200.8 deg on 510/520 case 8) and every other joint inside,
-so the same pose with joint 7 one turn round (+159.2 deg) is reachable. The
-joint wrap detects this from the one-step DLS prediction (short end point out
-of the limits by > 0.1 rad, the flange or base joint within 0.2 rad of the
-limit it crosses, the end point with that joint wrapped by 2 pi inside) and
-moves the target along that joint's orbit (a spin about its axis at 75 % of
-its speed limit) until it has gone round; the derivation is in
-:mod:`stap_drake.task.spatial`. Measured there: 310/320 case 6 converges at
-10.5 s (was 0.22 rad left), 110/120 case 12 (joint 1 blocked at -170 deg) at
-12.4 s. A first version that started the wrap wherever the prediction
-allowed it (not only for a blocked joint) fixed these too but failed six runs
-that limit_aware converges, with wraps started far from the target (108 of
-120); the 0.2 rad gate, added on the looked-at pairs and then frozen, brings
-four of those six back (112 of 120).
+- ``shortest``: the short rotation vector, constant damping;
+- ``limit_aware``: the long rotation vector ``-(2 pi - theta) k`` where the DLS
+  prediction of the short one's end point leaves the limits and the long one's
+  does not, latched; constant damping;
+- ``joint_wrap``: when the flange or base joint is blocked (within 0.2 rad of the
+  limit it crosses, the one-step DLS end point out of the limits by > 0.1 rad and
+  inside with that joint wrapped by 2 pi), the target moves along that joint's
+  orbit until the joint has gone round; constant damping;
+- ``joint_flip`` with ``damping: error_scaled`` (the default of
+  ``diagrams/iiwa_static.yaml``): the joint wrap, and on an arm at rest (every
+  joint < 0.05 rad/s) pinned with the outer joints of a spherical triple (5-7,
+  3-5, 1-3) at their limits, a tracked move to the triple's second configuration
+  ``(q_a -+ pi, -q_b, q_c -+ pi)``, the path's joint velocity fed to the null
+  space; the damping ``lambda^2 min(1, |alpha| / epsilon)``
+  (:func:`stap_drake.numerics.linalg.error_scaled_damping`) keeps Table 2's for
+  large errors and lets it vanish with the error;
+- ``literal``: the paper's eqs. 1-14 as printed, none of the robust form's additions.
 
-Round 3 left (robust form, ``joint_wrap``; none of these starts a wrap): *more
-than one joint blocked* (310/320 cases 3 and 18, 210/220 case 6, 410/420 case 8,
-510/520 cases 4 and 7, 110/120 case 7, 710/720 case 16, 810/820 case 18, 910/920
-cases 6, 7 and 18: joints 5 and 7, 3 and 5, 1 and 3 at their limits, 0.1-1.8 rad
-left, the arm at rest); *slow* (610/620 cases 7 and 9, 710/720 case 6: the position
-converged, 0.02-0.04 rad still closing at 15 s); *pinned far from the target*
-(710/720 case 11, 937 mm; 10/20 case 8).
+Measured (loaded 2-core machine; kinematic loop; failing cases in brackets;
+``t_c`` of ``joint_flip``):
 
-Round 4, on the ten looked-at pairs (610/620 .. 910/920 were the held-out pairs of
-round 3 and are looked at now). *Blocked pairs*: 5-7, 3-5 and 1-3 are the outer
-joints of the iiwa's spherical triples (wrist, elbow, shoulder), and a triple has a
-second configuration of the same pose, ``(q_a -+ pi, -q_b, q_c -+ pi)``. From the
-pinned end states of 11 failures, restarting at the flip with the most margin
-converged in 10 (2.4-7.9 s). ``attitude_branch: joint_flip`` makes that move as a
-tracking problem (:mod:`stap_drake.task.spatial`). Two things were needed on the
-looked-at pairs. (a) A first version started wherever the wrap's test failed; it
-started flips during the approach (joints at 0.4-2.2 rad/s, the prediction failing
-in passing) and lost five runs that converge without it (186 of 200). The flip now
-starts only on an arm at rest (every joint < 0.05 rad/s; the pinned states sit at
-< 0.01 rad/s). (b) The arm did not follow the flip: the task alone leaves the
-null-space motion to the joint-limit weights, which hold the joints near a limit,
-exactly the ones the flip turns (810/820 case 18: joint 5 went 163 -> 154 deg where the
-path asks for -17 deg). The path's joint velocity and a pull towards it now go to the
-null space (``v_ref``), so ``J* J qdot + (I - J* J) qdot`` follows it (189 of 200).
-*Slow runs*: the attitude error left lies along the weakest direction of ``Js
-W^-1/2`` (singular value 0.02-0.05 with joints 1 and 7 weighted up near their
-limits; 710/720 case 6: 0.029), where ``lambda^2 = 0.01`` leaves 5-19 % of the
-undamped rate. ``damping: error_scaled`` (``lambda^2 min(1, |alpha| / epsilon)``;
-:func:`stap_drake.numerics.linalg.error_scaled_damping`) keeps Table 2's damping for large errors
-and lets it vanish with the error (191 of 200 with both).
-
-What fails now (robust form, ``joint_flip`` and ``error_scaled``): pinned with no
-flip that clears the prediction (510/520 case 4: joint 6 at its limit, which the wrist
-flip negates; 710/720 case 16: joint 2 at its limit; 10/20 case 8; 210/220 case 6 and
-710/720 case 11, far from the target); 610/620 case 9 (joints 3 and 7 within 2 deg of
-their limits, 0.013 rad left, below the wrap's 0.1 rad margin); a flip started late or
-not followed (510/520 case 7, started at 9.6 s; 310/320 case 7, an elbow flip through
-the stretched elbow, where the carried error may be out of reach: the one looked-at
-run the joint wrap converges and the flip loses). On the held-out pairs:
-1210/1220 case 0 and 1310/1320 case 13 (both also fail with ``joint_wrap``).
-
-Measured (loaded 2-core machine; kinematic loop unless said; failing cases in
-brackets; ``shortest`` and ``limit_aware`` are the robust form with those
-branches, as before rounds 2 and 3; ``joint_wrap`` as before round 4, with constant
-damping; ``joint_flip`` with ``damping: error_scaled``, the default of
-``diagrams/iiwa_static.yaml`` now; ``tuning*``: held out in round 3):
-
-| seeds | role | shortest | limit_aware | joint_wrap | joint_flip | t_c now (s) | literal |
+| seeds | role | shortest | limit_aware | joint_wrap | joint_flip | t_c (s) | literal |
 |---|---|---|---|---|---|---|---|
 | 10/20 | tuning | 19/20 | 19/20 | 19/20 [8] | 19/20 [8] | 6.2-12.0 | 1/20 |
 | 110/120 | tuning | 15/20 | 18/20 | 19/20 [7] | 20/20 | 6.2-13.5 | 0/20 |
@@ -144,17 +84,26 @@ damping; ``joint_flip`` with ``damping: error_scaled``, the default of
 | 1310/1320 | held out | - | - | 16/20 [0,3,9,13] | 19/20 [13] | 6.5-10.1 | 0/20 |
 | 1410/1420 | held out | - | - | 18/20 [0,5] | 20/20 | 6.6-13.3 | 0/20 |
 
-Full diagram (PD-driven arm, round 4): held out 1010/1020 20 of 20 (each t_c within
-0.15 s of the kinematic loop's); flip runs 910/920 cases 6, 7, 18 and 810/820 case 18
-converge at 9.74, 11.97, 12.46 and 8.54 s (kinematic loop 9.77, 11.91, 12.51, 8.54 s).
-Round 3's spot checks of wrap runs: 310/320 cases 6 and 15, 110/120 case 12 at 10.5,
-8.39 and 12.55 s.
+What ``joint_flip`` still fails: pinned with no flip that clears the prediction
+(510/520 case 4, 710/720 case 16, 10/20 case 8; 210/220 case 6 and 710/720 case
+11 far from the target); 610/620 case 9 (0.013 rad left, below the wrap's 0.1 rad
+margin); a flip started late or not followed (510/520 case 7; 310/320 case 7, the
+one tuning run the joint wrap converges and the flip loses); held out 1210/1220
+case 0 and 1310/1320 case 13 (both also fail with ``joint_wrap``).
 
-**Held out (round 4): 20, 19, 19 and 20 of 20 (78 of 80) with ``joint_flip``; the
-issue's bar (19 of 20) is met on all four fresh pairs.** ``joint_wrap`` on the same
-pairs: 19, 18, 16, 18 (71 of 80); the literal form (the paper's eqs. 1-14, with none
-of the robust form's additions) 0 of 80. The joint flip's failures are a subset of
-the joint wrap's on every held-out pair.
+Full diagram (PD-driven arm, ``joint_flip``): held out 1010/1020 20 of 20 (each t_c
+within 0.15 s of the kinematic loop's); flip runs 910/920 cases 6, 7, 18 and
+810/820 case 18 converge at 9.74, 11.97, 12.46 and 8.54 s (kinematic loop 9.77,
+11.91, 12.51, 8.54 s); with ``joint_wrap``, 310/320 cases 6 and 15 and 110/120
+case 12 at 10.5, 8.39 and 12.55 s.
+
+**Held out: 20, 19, 19 and 20 of 20 (78 of 80) with ``joint_flip``; the bar of
+19 of 20 is met on all four pairs.** ``joint_wrap`` on the same pairs: 19, 18,
+16, 18 (71 of 80); ``literal`` 0 of 80. The joint flip's failures are a subset of
+the joint wrap's on every held-out pair. The assertions: each held-out family at
+least ``max(19, measured)`` (the bar, and no regression below the first run);
+``joint_wrap``, the tuning families and the full diagram's 1010/1020 (opt-in test)
+at least their counts here.
 """
 
 import os
@@ -181,9 +130,9 @@ HORIZON_S = 15.0
 HOLD_S = 2.0
 CHUNK_S = 0.25
 LOG_PERIOD_S = 0.01
-#: (target seed, start seed) pairs looked at while designing the fixes (rounds 1-4):
-#: diagnosed, tuned on, or run after a change was landed (610/620 .. 910/920 were held
-#: out in round 3).
+#: The tuning set, (target seed, start seed) pairs: diagnosed, tuned on, or run after a
+#: change while the robust form's additions were designed (610/620 .. 910/920 were held
+#: out for the joint wrap and tuned on for the joint flip and the error-scaled damping).
 TUNING_SEEDS = (
     (10, 20),
     (110, 120),
@@ -196,9 +145,9 @@ TUNING_SEEDS = (
     (810, 820),
     (910, 920),
 )
-#: (target seed, start seed) pairs chosen before round 4 (joint flip, error-scaled
-#: damping) was frozen and never run until then; what the assertions use: these two in
-#: CI, ...
+#: The held-out (target seed, start seed) pairs, chosen before the joint flip and the
+#: error-scaled damping were frozen and first run after; what the assertions use: these
+#: two in CI, ...
 HELD_OUT_SEEDS = ((1010, 1020), (1210, 1220))
 #: ... and these two as well in the opt-in test.
 HELD_OUT_EXTRA = ((1310, 1320), (1410, 1420))
@@ -226,10 +175,10 @@ def _scenario(q0, x_target, form: str):
             " joint_centering_speed_rad_s: 0, attitude_branch: shortest, damping: constant}}"
         )
     elif form == "joint_wrap":
-        # The robust form as before round 4: the joint wrap, constant damping.
+        # The robust form with the joint wrap (no joint flip) and constant damping.
         text = "{planner: {attitude_branch: joint_wrap, damping: constant}}"
     elif form == "constant_damping":
-        # Round 4's joint flip without its error-scaled damping.
+        # The joint flip with constant damping (no error-scaled damping).
         text = "{planner: {damping: constant}}"
     else:
         text = f"{{planner: {{form: {form}}}}}"
@@ -334,7 +283,7 @@ def test_family_is_well_inside_limits_and_varied():
         # Targets spread over the workspace (not all near one pose): > 0.3 m apart on average.
         p = np.array([x[:3] for _, x in cases])
         assert np.mean(np.linalg.norm(p - p.mean(axis=0), axis=1)) > 0.3
-    # The ten families are different ones.
+    # The fourteen families are different ones.
     firsts = [family(*seeds)[0][0] for seeds in every]
     for i in range(len(firsts)):
         for j in range(i):
@@ -342,12 +291,12 @@ def test_family_is_well_inside_limits_and_varied():
 
 
 #: Robust-form counts (``diagrams/iiwa_static.yaml``: joint flip, error-scaled damping)
-#: of the held-out families measured once round 4 was frozen (kinematic loop, their
-#: first run): the regression floors. The issue's bar is 19 of 20.
+#: of the held-out families, measured on their first run once those were frozen
+#: (kinematic loop): the regression floors. The bar is 19 of 20.
 HELD_OUT_MEASURED = {(1010, 1020): 20, (1210, 1220): 19, (1310, 1320): 19, (1410, 1420): 20}
-#: The same families with ``joint_wrap`` and constant damping (round 3), first run.
+#: The same families with ``joint_wrap`` and constant damping, first run.
 HELD_OUT_JOINT_WRAP = {(1010, 1020): 19, (1210, 1220): 18, (1310, 1320): 16, (1410, 1420): 18}
-#: The looked-at families' counts (kinematic loop), asserted in the opt-in test.
+#: The tuning families' counts (kinematic loop), asserted in the opt-in test.
 TUNING_MEASURED = {
     (10, 20): 19,
     (110, 120): 20,
@@ -365,7 +314,7 @@ TUNING_MEASURED = {
 def test_held_out_poses_converge_within_15_s(record_property):
     """Two of the four held-out families (kinematic loop), the literal form beside them.
 
-    The issue's bar (19 of 20) is met on both: 20 of 20 (1010/1020) and 19 of 20
+    The bar (19 of 20) is met on both: 20 of 20 (1010/1020) and 19 of 20
     (1210/1220) on their first run, and on the other two held-out families (78 of 80
     together; ``joint_wrap`` 71, see the module docstring); asserted as
     ``max(19, measured)``. The literal form's counts are recorded
@@ -391,8 +340,8 @@ def test_held_out_poses_converge_within_15_s(record_property):
     not os.environ.get("STAP_SPATIAL_FAMILY"), reason="set STAP_SPATIAL_FAMILY=1 (about 10 min)"
 )
 def test_tuning_families_and_full_diagram_held_out():
-    """The other two held-out families (also with ``joint_wrap``, round 3's form) and the
-    looked-at ones (kinematic loop), and a held-out family through the full diagram
+    """The other two held-out families (also with ``joint_wrap`` and constant damping)
+    and the tuning ones (kinematic loop), and a held-out family through the full diagram
     (PD-driven simulated arm) at least at the kinematic loop's count."""
     for seeds in HELD_OUT_EXTRA:
         times = [kinematic_converge_time(q0, x, "robust") for q0, x in family(*seeds)]
@@ -413,7 +362,7 @@ def test_tuning_families_and_full_diagram_held_out():
 
 
 def test_joint_flip_converts_a_run_pinned_with_two_wrist_joints_at_their_limits():
-    """Looked-at 910/920 case 6: with ``joint_wrap`` the position converges and the arm
+    """Tuning-set 910/920 case 6: with ``joint_wrap`` the position converges and the arm
     stops with joints 5 and 7 at their lower limits and 0.55 rad of attitude error (no
     single wrap clears the prediction); the joint flip turns the wrist over (5-6-7)
     and the run converges within 15 s."""
@@ -424,7 +373,7 @@ def test_joint_flip_converts_a_run_pinned_with_two_wrist_joints_at_their_limits(
 
 
 def test_error_scaled_damping_converts_a_slow_run():
-    """Looked-at 710/720 case 6: with the joint flip and constant damping the attitude
+    """Tuning-set 710/720 case 6: with the joint flip and constant damping the attitude
     error is still closing at 15 s (0.02 rad, along the weakest weighted direction);
     with ``damping: error_scaled`` it converges within 15 s."""
     q0, x = family(710, 720)[6]
@@ -440,8 +389,8 @@ def test_iiwa_static_converges():
     null-space drift, the centering moving the redundant joint after arrival;
     without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. Neither the limit-aware
     attitude branch nor the joint wrap starts here: the same 7.04 s and 0.0888 rad.
-    Round 4, joint flip (no flip starts) and error-scaled damping: 7.05 s, 0.036 mm,
-    1.3e-4 rad, 0.097 rad of drift.)
+    With the joint flip (no flip starts) and error-scaled damping, the default now:
+    7.05 s, 0.036 mm, 1.3e-4 rad, 0.097 rad of drift.)
     """
     from stap_drake.simulate import run_scenario
 
