@@ -8,7 +8,7 @@ from the compiled code that ships.
 
 import numpy as np
 
-from stap_drake.numerics import core, escape, linalg, shaping
+from stap_drake.numerics import core, linalg, shaping
 
 
 def _arrays(*xs, like=None):
@@ -59,49 +59,6 @@ def acceleration_bounds(q, qdot, q_lower, q_upper, v_max, a_max, tau, period_s=0
 
 def _winv(weights, s):
     return np.ones(s) if weights is None else 1.0 / np.asarray(weights, float)
-
-
-def _ibox(max_speed, box):
-    return np.empty(0) if box is None else max_speed / np.asarray(box, float)
-
-
-def bound_norm(v, max_speed, box=None):
-    """The compiled norm of the passing escape's bound (``|v|``, or the speed box)."""
-    return escape._bound_norm(np.asarray(v, float), _ibox(max_speed, box))
-
-
-def trust_region_step(A, x, lambda_sq, max_speed, weights=None, post=None, box=None):
-    """The compiled trust-region escape step (``post``: the map after the solve, or I)."""
-    A = np.ascontiguousarray(A, dtype=float)
-    P = np.eye(A.shape[1]) if post is None else np.ascontiguousarray(post, dtype=float)
-    winv = _winv(weights, A.shape[1])
-    return escape._trust_region_step(
-        A, np.asarray(x, float), lambda_sq, winv, max_speed, P, _ibox(max_speed, box)
-    )
-
-
-def escape_null_task_inverse(J_obs, Js, lambda_sq, task_lambda_sq, weights=None):
-    """The compiled ``N_o (Js N_o)*`` as an s x N matrix (column k: applied to ``e_k``)."""
-    J_obs, Js = (np.ascontiguousarray(a, dtype=float) for a in (J_obs, Js))
-    n, s = Js.shape
-    lam = np.ascontiguousarray(np.broadcast_to(np.asarray(task_lambda_sq, float), (n,)))
-    winv = _winv(weights, s)
-    cols = [escape._escape_null_task(J_obs, Js, lambda_sq, lam, winv, e) for e in np.eye(n)]
-    return np.column_stack(cols)
-
-
-def passing_velocity(
-    J_obs, xdot_obs, lambda_sq, Js, task_lambda_sq, gamma, max_speed, weights=None,
-    trust_region=False, box=None,
-):  # fmt: skip
-    """The compiled passing escape ``(v, priority, urgency)``, in the null space of ``Js``
-    damped by ``task_lambda_sq``."""
-    J_obs, Js = (np.ascontiguousarray(a, dtype=float) for a in (J_obs, Js))
-    lam = np.ascontiguousarray(np.broadcast_to(np.asarray(task_lambda_sq, float), Js.shape[:1]))
-    return escape._passing_velocity(
-        J_obs, np.asarray(xdot_obs, float), lambda_sq, Js, lam, _winv(weights, Js.shape[1]),
-        float(gamma), max_speed, trust_region, _ibox(max_speed, box),
-    )  # fmt: skip
 
 
 def damper_filter(Js, weights, qdot_cmd, a, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period):

@@ -4,9 +4,6 @@ and the avoidance's objects built from a whole scenario.
 The damper form's defaults are the shipped ones; the tests compare them with the
 settings they replaced (docs/AVOIDANCE.md, "what was tried"):
 
-- ``LINEAR_DAMPERS``: linear dampers on the reference, without the filter of the planned
-  velocity, the passing escape as the nominal motion, a fixed 10 mm safety distance,
-  no sweep dampers;
 - ``DAMPERS_WITHOUT_SWEEP``: the braking dampers with a fixed 15 mm safety distance and
   no sweep dampers;
 - ``FIXED_MARGIN``: the shipped form with a fixed 15 mm safety distance (not growing
@@ -16,11 +13,6 @@ settings they replaced (docs/AVOIDANCE.md, "what was tried"):
 from stap_drake.avoidance.clearance import ClearanceModel
 from stap_drake.avoidance.forms import Avoidance
 
-LINEAR_DAMPERS = (
-    "{planner: {avoidance_form: damper, damper_filter: false, damper_profile: linear, "
-    "damper_nominal: passing, damper_safety_m: 0.01, damper_safety_min_m: 0.01, "
-    "damper_sweep_horizon_s: 0.0}}"
-)
 DAMPERS_WITHOUT_SWEEP = (
     "{planner: {avoidance_form: damper, damper_safety_min_m: 0.015, damper_sweep_horizon_s: 0.0}}"
 )

@@ -11,8 +11,8 @@ avoidance velocity, literal and stacked with its smooth bound), eqs. 7-8 (``alph
 ``beta``), eqs. 10-11 (super-twisting, sign or tanh), eq. 13 (the S-function), and
 the robust changes: null-space damping, the S-function off the output, limit shaping
 (the braking-curve band and the soft saturation), joint-limit weights (Chan & Dubey),
-variable damping, error-scaled damping, joint centering, conditional integration,
-and the passing form's scaled escape. The damper QP is checked against daqp
+variable damping, error-scaled damping, joint centering and conditional integration.
+The damper QP is checked against daqp
 (``tests/test_qp.py``), not here.
 """
 
@@ -61,9 +61,9 @@ def error_scaled_damping(lambda_sq, norm_alpha, epsilon, floor=1e-3):
     return lambda_sq * min(1.0, max(norm_alpha / epsilon, floor))
 
 
-def bounded(v, max_speed, box=None):
-    """``v`` scaled to norm ``max_speed tanh(|v| / max_speed)`` (``|v|_box`` with a box)."""
-    nv = np.linalg.norm(v) if box is None else max_speed * np.max(np.abs(v) / box)
+def bounded(v, max_speed):
+    """``v`` scaled to norm ``max_speed tanh(|v| / max_speed)``."""
+    nv = np.linalg.norm(v)
     return v * (max_speed * np.tanh(nv / max_speed) / nv) if nv > 1e-12 else v
 
 
@@ -78,30 +78,6 @@ def avoidance_velocity(J_obs, xdot_obs, lambda_sq, summed, rows, max_speed):
     if J_obs.shape[0] == 0:
         return np.zeros(J_obs.shape[1])
     return bounded(dls_inverse(J_obs, lambda_sq) @ xdot_obs, max_speed)
-
-
-def passing_velocity(J_obs, xdot_obs, lambda_sq, N, gamma, max_speed, weights, box=None):
-    """The passing form's scaled escape: ``v_N = N (J_obs N)* xdot_obs`` bounded; the
-    undelivered share ``c`` scales the priority, and with it the rest is added."""
-    urgency, gamma = np.clip(gamma - 1.0, 0.0, 1.0), min(gamma, 1.0)
-    if J_obs.shape[0] == 0:
-        return np.zeros(N.shape[0]), 0.0, 0.0
-    v = bounded(N @ dls_inverse(J_obs @ N, lambda_sq, weights) @ xdot_obs, max_speed, box)
-    achieved = J_obs @ v
-    denom = xdot_obs @ xdot_obs
-    c = np.clip(1.0 - achieved @ xdot_obs / denom, 0.0, 1.0) if denom > 0 else 0.0
-    if gamma * c > 0.0:
-        rest = dls_inverse(J_obs, lambda_sq, weights) @ (xdot_obs - achieved)
-        v = bounded(v + rest, max_speed, box)
-    return v, gamma * c, urgency
-
-
-def escape_null_task_inverse(J_obs, Js, lambda_sq, task_lambda_sq, weights, frac=0.05):
-    """``N_o (Js N_o)*`` with ``N_o = I - J_obs* J_obs``, damped by ``frac^2`` of
-    ``tr(Js W^-1 Js^T) / N`` on top of the task's damping."""
-    N_o = null_projector(J_obs, lambda_sq, weights)
-    lam = task_lambda_sq + frac**2 * np.trace(Js @ np.diag(1.0 / weights) @ Js.T) / Js.shape[0]
-    return N_o @ dls_inverse(Js @ N_o, lam, weights)
 
 
 def centering_velocity(Js, weights, q, lo, hi, speed, eps=1e-6):
@@ -152,25 +128,13 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
     elif o["damping"] == "variable":
         lam_t = variable_damping(Js, W, o["row_scale"], o["damp_max"], o["damp_sigma"])
     J_star = dls_inverse(Js, lam_t, W)
-    urgency = 0.0
-    if o["avoidance"] == "passing":
-        box = np.minimum(o["avoid_speed"], v_max) if o["box"] else None
-        N = np.eye(s) - J_star @ Js
-        v, gamma, urgency = passing_velocity(
-            J_obs, xdot_obs, o["lambda_sq"], N, gamma, o["avoid_speed"], W, box
-        )
-    else:
-        summed = o["avoidance"] == "literal"
-        v = avoidance_velocity(J_obs, xdot_obs, o["lambda_sq"], summed, o["rows"], o["avoid_speed"])
+    summed = o["avoidance"] == "literal"
+    v = avoidance_velocity(J_obs, xdot_obs, o["lambda_sq"], summed, o["rows"], o["avoid_speed"])
     v_null = v + v_ref
     if o["centering"] > 0.0:
         v_null = v_null + centering_velocity(Js, W, q, lo, hi, o["centering"])
     n_term = o["eta_d"] * (v_null - qdot) if o["null_space_damping"] else v_null
     T = (1.0 - gamma) * J_star  # eq. 8 with the priority gamma
-    if o["avoidance"] == "passing" and gamma * (1.0 - urgency) > 0.0:
-        T = T + gamma * (1 - urgency) * escape_null_task_inverse(
-            J_obs, Js, o["lambda_sq"], lam_t, W
-        )
     beta = T @ alpha + n_term - T @ Js @ n_term
     total = np.linalg.norm(alpha) + np.linalg.norm(v + v_ref)
     varrho = total / (o["eta_d"] * (total + o["epsilon"]))  # eq. 13
@@ -202,7 +166,5 @@ def options(p, switches, avoidance, rows, row_scale):
         centering=p.joint_centering_speed_rad_s, anti_windup=p.integral_anti_windup,
         null_space_damping=switches["null_space_damping"],
         s_on_output=switches["s_function_on_output"], shaping=switches["limit_shaping"],
-        avoidance=avoidance, rows=rows, box=p.passing_speed_bound == "box",
-        avoid_speed=p.passing_max_speed_rad_s if avoidance == "passing"
-        else p.max_avoidance_speed_rad_s,
+        avoidance=avoidance, rows=rows, avoid_speed=p.max_avoidance_speed_rad_s,
     )  # fmt: skip

@@ -182,21 +182,6 @@ ROWS = [
         ["planner.damping", "bogus", "error_scaled"],
     ),
     (
-        "bad_passing_speed_bound",
-        sim("{planner: {passing_speed_bound: sphere}}"),
-        ["planner.passing_speed_bound", "sphere", "box"],
-    ),
-    (
-        "passing_normal_weight_below_one",
-        sim("{planner: {passing_normal_weight: 0.5}}"),
-        ["planner.passing_normal_weight", ">= 1", "0.5"],
-    ),
-    (
-        "bad_damper_nominal",
-        sim("{planner: {avoidance_form: damper, damper_nominal: robust}}"),
-        ["planner.damper_nominal", "robust", "passing"],
-    ),
-    (
         "damper_safety_beyond_influence",
         sim("{planner: {damper_safety_m: 0.2, damper_influence_m: 0.1}}"),
         ["planner.damper_safety_m", "damper_influence_m", "0.2"],
@@ -495,7 +480,7 @@ ROWS = [
     ("crossings_jobs", crossings("--jobs", "0"), ["--jobs", ">= 1"]),
     (
         "crossings_override_field",
-        crossings("--override", "{planner: {avoidance_from: passing}}"),
+        crossings("--override", "{planner: {avoidance_from: damper}}"),
         ["planner.avoidance_from", "unknown field"],
     ),
     (

@@ -1,5 +1,5 @@
 """Seeded obstacle crossings: the family of 20 (robust form, avoidance on and off) and a
-CI-sized campaign through ``stap-drake crossings`` (passing form).
+CI-sized campaign through ``stap-drake crossings`` (damper form).
 
 Safety property with its counter-check: with the default parameters no
 crossing collides (SceneGraph signed distance >= 0 at every 2 ms sample);
@@ -96,7 +96,7 @@ def ci_campaign(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("crossings")
     argv = ["crossings", "--n", str(CI_N), "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
-    argv += ["--override", "{planner: {avoidance_form: passing}}", "--jobs", "2"]
+    argv += ["--override", "{planner: {avoidance_form: damper}}", "--jobs", "2"]
     assert cli.main([*argv, "--out", str(out)]) == 0
     return out, json.loads((out / "crossings.json").read_text())
 
@@ -108,7 +108,7 @@ def test_campaign_command_writes_its_outputs(ci_campaign):
     assert doc["failures"] == [] and doc["summaries"]["sta_tanh"]["runs"] == CI_N
 
 
-def test_campaign_has_no_collision_with_passing_avoidance(ci_campaign):
+def test_campaign_has_no_collision_with_damper_avoidance(ci_campaign):
     _, doc = ci_campaign
     rows = doc["rows"]["sta_tanh"]
     assert [r["index"] for r in rows if r["collided"]] == []

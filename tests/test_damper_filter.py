@@ -18,7 +18,7 @@ import dataclasses
 import compiled
 import numpy as np
 import pytest
-from fixtures import DAMPERS_WITHOUT_SWEEP, LINEAR_DAMPERS, clearance_model
+from fixtures import DAMPERS_WITHOUT_SWEEP, clearance_model
 
 from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.avoidance.limits.contact import damper_allowance
@@ -159,14 +159,12 @@ def _hard(override):
     return run_crossings([s], log_period_s=0.005)[0]
 
 
-def test_round7_clears_a_crossing_that_round6_collides_on():
-    # Measured at the frozen commit: round 7 14.9 mm; round 6 (linear dampers on the
-    # reference, the passing escape as nominal) -20.6 mm.
-    r7 = _hard(DAMPERS_WITHOUT_SWEEP)
-    assert not r7["collided"] and r7["min_clearance_m"] >= 2e-3, r7["min_clearance_m"]
-    assert r7["finite"]
-    round6 = _hard(LINEAR_DAMPERS)
-    assert round6["collided"], round6["min_clearance_m"]
+def test_the_braking_dampers_clear_a_hard_crossing():
+    # Measured at the frozen commit: 14.9 mm (linear dampers on the reference, with the
+    # removed passing escape as nominal, collided there: -20.6 mm).
+    r = _hard(DAMPERS_WITHOUT_SWEEP)
+    assert not r["collided"] and r["min_clearance_m"] >= 2e-3, r["min_clearance_m"]
+    assert r["finite"]
 
 
 def test_the_filter_holds_the_safety_distance_the_reference_alone_does_not():

@@ -18,10 +18,8 @@ the observed differences are ~1e-15 relative. Downstream of ``beta`` the law
 takes ``sqrt(|beta|)`` and ``sign(beta)``, which amplify rounding without bound
 where ``beta`` crosses zero: those joints are compared only where ``|beta|`` is
 well clear of the tolerance (the others are still checked finite and inside
-their limits). The oracle has no damper QP and no trust-region escape (the QP is
-checked against daqp in tests/test_qp.py, the trust-region step by its defining
-properties in tests/test_passing.py); those forms are covered by the reference
-backend's comparison.
+their limits). The oracle has no damper QP (it is checked against daqp in
+tests/test_qp.py); that form is covered by the reference backend's comparison.
 
 Reference backend: ``backend: reference`` runs the same code uncompiled
 (:func:`stap_drake.numerics.jit.uncompiled`). numba compiles without fast-math
@@ -61,7 +59,6 @@ def _params(
     mode = {
         "robust": params.AVOID_STACKED,
         "literal": params.AVOID_SUMMED,
-        "passing": params.AVOID_PASSING,
         "damper": params.AVOID_DAMPER,
     }[avoidance_form]
     # Task units per unit-free unit: a 0.45 m reach in mm on length rows, 1 on angles.
@@ -77,7 +74,7 @@ def inputs(draw):
     s = draw(st.integers(2, 9))
     law = draw(st.sampled_from(laws.LAWS))
     form = draw(st.sampled_from(["robust", "literal"]))
-    avoidance_form = draw(st.sampled_from(["robust", "literal", "passing", "damper"]))
+    avoidance_form = draw(st.sampled_from(["robust", "literal", "damper"]))
     weighting = draw(st.booleans())
     lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
     damping = draw(st.sampled_from(["constant", "variable", "error_scaled"]))
@@ -97,10 +94,6 @@ def inputs(draw):
         anti_windup,
     )
 
-    if avoidance_form in ("passing", "damper"):  # trust-region or scaled escape
-        flags[params.F_ESCAPE_TRUST_REGION] = draw(st.booleans())
-        # ... bounded per joint (the speed box) or in norm
-        flags[params.F_ESCAPE_BOX] = draw(st.booleans())
     q_lo = -rng.uniform(0.5, 3.0, s)
     q_hi = rng.uniform(0.5, 3.0, s)
     v_max = rng.uniform(0.5, 3.0, s)
@@ -137,16 +130,14 @@ def inputs(draw):
     gain = draw(st.sampled_from([0.0, 1.0, p.max_avoidance_gain]))  # contact: at the bound
     xdot_obs = gain * rng.normal(0, 50.0, 2 * points)
     gamma = draw(st.sampled_from([0.0, 0.3, 1.0])) if points else 0.0
-    if avoidance_form == "damper":  # r k escape rows, then K dampers a qdot >= b
-        # K = k (one per close point) or any other count (one per link and
-        # obstacle); the core reads K from the priority slot.
+    if avoidance_form == "damper":  # K dampers a qdot >= b (one per close point and more)
+        # K = k or any other count (the sweep dampers); the core reads K from the
+        # priority slot.
         dampers = draw(st.sampled_from([points, max(points - 1, 0), min(points + 1, 8)]))
-        J_obs = np.vstack([J_obs, rng.normal(0, 300.0, (dampers, s))])
-        xdot_obs = np.concatenate([xdot_obs, rng.normal(0, 200.0, dampers)])
+        J_obs = rng.normal(0, 300.0, (dampers, s))
+        xdot_obs = rng.normal(0, 200.0, dampers)
         gamma = float(dampers)
         flags[params.F_DAMPER_FILTER] = draw(st.booleans())  # the acceleration filter
-    if avoidance_form == "passing" and points and draw(st.booleans()):
-        gamma = 1.0 + draw(st.sampled_from([0.4, 1.0]))  # passing: priority 1 plus urgency
     if avoidance_form == "literal" or form == "literal":
         gamma = 0.0 if avoidance_form == "literal" else gamma
     args = (e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs)
@@ -158,9 +149,7 @@ def inputs(draw):
 
 def _oracle(args, p, avoidance_form, model=oracle):
     """The oracle's period for the kernel's arguments (its options from ``p``)."""
-    flags = args[17]
     o = model.options(p, p.resolved(), avoidance_form, 2, ROW_SCALE[args[0].size])
-    o["box"] = bool(flags[params.F_ESCAPE_BOX])
     return model.plan_core(*args[:16], o, *args[18:])
 
 
@@ -219,9 +208,7 @@ def _compare(got, ref, tol):
 
 def _oracle_case(case):
     args, p, avoidance_form = case
-    flags = args[17]
     assume(avoidance_form != "damper")
-    assume(not (avoidance_form == "passing" and flags[params.F_ESCAPE_TRUST_REGION]))
     return args, p, avoidance_form
 
 
@@ -289,7 +276,7 @@ def _same(a, b):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(inputs())
 def test_reference_backend_is_the_compiled_code_bit_for_bit(case):
-    """Every form (damper QP, filter and trust-region escape included): identical results."""
+    """Every form (damper QP and filter included): identical results."""
     args, _, _ = case
     got = plan_core(*args)
     ref = _REFERENCE(*args)

@@ -42,8 +42,8 @@ The modules, lowest first:
   (compiled); :mod:`.query` builds its arrays; :mod:`.bounds`: the culling spheres;
 - :mod:`.clearance`: the clearance model (SceneGraph queries, closest points);
 - :mod:`.directions`: the arm's motion directions and the escape directions;
-- :mod:`.limits`: one unit per kind of row (eq. 3's term, the passing escape,
-  contact and sweep dampers);
+- :mod:`.limits`: one unit per kind of row (eq. 3's term, contact and sweep
+  dampers);
 - :mod:`.rows`: the builder that stacks them (:class:`.rows.AvoidanceRows`);
 - :mod:`.forms`: :class:`.forms.Avoidance`, the forms as compositions of the limits,
   and :func:`.forms.make_avoidance`.

@@ -10,17 +10,11 @@ import math
 from stap_drake.errors import ScenarioError
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
-AVOIDANCE_FORMS = ("robust", "literal", "passing", "damper")
-#: Passing form: the escape's bounded step (``passing_escape``).
-PASSING_ESCAPES = ("trust_region", "scaled")
-#: Passing form: what bounds the escape (``passing_speed_bound``).
-PASSING_SPEED_BOUNDS = ("box", "ball")
+AVOIDANCE_FORMS = ("robust", "literal", "damper")
 #: Damper form: which arm points get a contact damper (``damper_pairs``).
 DAMPER_PAIRS = ("closest", "links")
 #: Damper form: the approach speed a damper allows against the distance (``damper_profile``).
 DAMPER_PROFILES = ("linear", "braking")
-#: Damper form: the nominal null-space motion the QP corrects (``damper_nominal``).
-DAMPER_NOMINALS = ("passing", "none")
 
 
 def _positive(value, where):
@@ -49,17 +43,10 @@ def check_avoidance(params, where: str = "planner") -> None:
         ScenarioError: naming the first bad field.
     """
     p = params
-    for name in ("d_m_m", "avoidance_urgency_s", "passing_max_speed_rad_s"):
-        _positive(getattr(p, name), f"{where}.{name}")
+    _positive(p.d_m_m, f"{where}.d_m_m")
     if p.avoidance_form not in AVOIDANCE_FORMS:
         raise ScenarioError(
-            f"{where}.avoidance_form: {p.avoidance_form!r} is not robust/literal/passing/damper"
-        )
-    _choice(p.passing_escape, PASSING_ESCAPES, f"{where}.passing_escape")
-    _choice(p.passing_speed_bound, PASSING_SPEED_BOUNDS, f"{where}.passing_speed_bound")
-    if not (math.isfinite(p.passing_normal_weight) and p.passing_normal_weight >= 1.0):
-        raise ScenarioError(
-            f"{where}.passing_normal_weight: must be finite and >= 1, got {p.passing_normal_weight}"
+            f"{where}.avoidance_form: {p.avoidance_form!r} is not robust/literal/damper"
         )
     _choice(p.damper_pairs, DAMPER_PAIRS, f"{where}.damper_pairs")
     _choice(p.damper_profile, DAMPER_PROFILES, f"{where}.damper_profile")
@@ -68,7 +55,6 @@ def check_avoidance(params, where: str = "planner") -> None:
             f"{where}.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
         )
     _nonnegative(p.damper_sweep_horizon_s, f"{where}.damper_sweep_horizon_s")
-    _choice(p.damper_nominal, DAMPER_NOMINALS, f"{where}.damper_nominal")
     if not (
         math.isfinite(p.damper_safety_m)
         and math.isfinite(p.damper_influence_m)

@@ -2,42 +2,14 @@
 
 :func:`arm_motion_basis` finds the directions the arm moves its points in (the
 plane z = 0 for the planar arm, R^3 for a spatial one); the limits get their rows
-in that basis ``B``. :func:`escape_direction` is eq. 3's ``xdot_o`` direction,
-:func:`passing_direction` the passing form's.
+in that basis ``B``. :func:`escape_direction` is eq. 3's ``xdot_o`` direction;
+:func:`anchors_side` the side of an obstacle's path the chain's anchors are on.
 """
 
 import numpy as np
 
 from stap_drake.avoidance.clearance import ClearanceModel, ClosestPoint
 from stap_drake.ports import OBSTACLE_STRIDE
-
-
-def escape_metric(n, weight) -> np.ndarray:
-    """The passing form's metric on one close point's escape rows.
-
-    The escape is the least-squares step ``min |A v - x|^2`` over the stacked
-    point rows (within the speed bound). That measures an error along the
-    contact normal ``n`` and one across it alike, but they are not alike: along
-    ``n`` the error decides whether the point approaches the obstacle, across it
-    only how fast the obstacle passes. Where a point's rows move it well in one
-    direction only (the task held, a short lever to the base) the closest step to a
-    lateral escape ``x`` can move the point *into* the obstacle. The metric
-    ``|R (A v - x)|^2`` with
-
-        ``R = I + (weight - 1) n n^T``
-
-    costs an error along ``n`` ``weight^2`` times one across it; the planner
-    applies ``R`` to the point's rows and demand (``R A``, ``R x``), so the core's
-    solve is unchanged. ``weight = 1`` weighs both alike.
-
-    Args:
-        n: unit contact normal (motion-space coordinates, r).
-        weight: ``passing_normal_weight`` (>= 1).
-
-    Returns:
-        ``R`` (r x r, symmetric, eigenvalues ``weight`` along ``n`` and 1 across).
-    """
-    return np.eye(len(n)) + (float(weight) - 1.0) * np.outer(n, n)
 
 
 def anchors_side(L, anchors) -> np.ndarray:
@@ -51,49 +23,6 @@ def anchors_side(L, anchors) -> np.ndarray:
         if np.linalg.norm(lx) > 1e-9:
             a += lx / np.linalg.norm(lx)
     return a
-
-
-def passing_direction(n, u, anchors, d, d_m, min_speed=1e-3):
-    """Escape direction that lets the obstacle pass (``passing`` form), or None.
-
-    Across the relative velocity ``u`` (the obstacle's, relative to the arm
-    point), towards the side of the obstacle's path where the chain's anchors
-    (its root and its end effector) are: the chain can be cleared from the
-    path on that side without moving the anchors. Blended with the contact
-    normal by how head-on the obstacle comes, and back to the normal near
-    contact (``d < d_m / 4``).
-
-    Args:
-        n: contact normal, obstacle to arm (motion-space coordinates).
-        u: obstacle velocity relative to the arm point (same coordinates), m/s.
-        anchors: anchor positions minus the obstacle centre.
-        d: signed distance, m.
-        d_m: critical distance, m.
-        min_speed: below this relative speed the normal is used.
-
-    Returns:
-        A unit vector, or None if the normal has no part the arm can move along.
-    """
-    nn = np.linalg.norm(n)
-    if nn < 0.3:
-        return None
-    n = n / nn
-    su = np.linalg.norm(u)
-    if su < min_speed:
-        return n
-    uh = u / su
-    L = np.eye(len(u)) - np.outer(uh, uh)
-    side = L @ anchors_side(L, anchors)
-    if np.linalg.norm(side) < 0.2:
-        # Anchors on both sides of the path: the normal's side across it.
-        side = L @ n if np.linalg.norm(L @ n) > 0.1 else n
-    side = side / np.linalg.norm(side)
-    head = max(0.0, float(uh @ n))  # 1: the obstacle comes straight at the point
-    near = float(np.clip(d / (0.25 * d_m), 0.0, 1.0))
-    w = head * near
-    e = w * side + (1.0 - w) * n
-    ne = np.linalg.norm(e)
-    return e / ne if ne > 0.1 else n
 
 
 def motion_projector(J: np.ndarray, rtol: float = 1e-6) -> np.ndarray:

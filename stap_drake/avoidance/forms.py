@@ -1,9 +1,7 @@
 """The avoidance forms, each a composition of the limits' rows.
 
 - ``robust`` and ``literal``: eq. 3's term (:mod:`.limits.escape`);
-- ``passing``: the passing escape (:mod:`.limits.passing`);
-- ``damper``: the passing escape as the nominal motion (``damper_nominal``), the
-  contact dampers (:mod:`.limits.contact`) and the sweep dampers
+- ``damper``: the contact dampers (:mod:`.limits.contact`) and the sweep dampers
   (:mod:`.limits.sweep`), for the kernel's damper QP.
 
 :func:`stap_drake.avoidance.rows.stack_rows` stacks them for the numeric core.
@@ -16,10 +14,10 @@ import numpy as np
 from stap_drake.avoidance.clearance import ClearanceModel
 from stap_drake.avoidance.config import AVOIDANCE_FORMS
 from stap_drake.avoidance.directions import arm_motion_basis
-from stap_drake.avoidance.limits import contact, escape, passing, sweep
+from stap_drake.avoidance.limits import contact, escape, sweep
 from stap_drake.avoidance.limits.space import ArmSpace, close_points
 from stap_drake.avoidance.rows import AvoidanceRows, stack_rows
-from stap_drake.numerics.params import AVOID_DAMPER, AVOID_PASSING, AVOID_STACKED, AVOID_SUMMED
+from stap_drake.numerics.params import AVOID_DAMPER, AVOID_STACKED, AVOID_SUMMED
 from stap_drake.ports import OBSTACLE_STRIDE
 
 
@@ -53,7 +51,7 @@ class Avoidance:
                 f"planner.avoidance_form: {p.avoidance_form!r} is not one of {AVOIDANCE_FORMS}"
             )
         self._form = p.avoidance_form
-        self._robust = p.avoidance_form in ("robust", "passing", "damper")
+        self._robust = p.avoidance_form in ("robust", "damper")
         self._s = self._model.plant.num_positions(self._model.arm)
         self._unit = p.task_length_unit_m
         # Queries reach out far enough for the clearance diagnostic.
@@ -63,7 +61,7 @@ class Avoidance:
         self._B = arm_motion_basis(self._model)
         self._P = self._B @ self._B.T
         self._space = ArmSpace(self._B, self._P, self._unit, self._s)
-        # The chain's anchors (passing form): its welded root and the end effector.
+        # The chain's anchors (sweep dampers): its welded root and the end effector.
         plant = self._model.plant
         self._ee_frame = plant.GetFrameByName("ee", self._model.arm)
         root = plant.get_body(plant.GetBodyIndices(self._model.arm)[0])
@@ -88,8 +86,6 @@ class Avoidance:
     @property
     def core_mode(self) -> int:
         """How the numeric core combines the rows (the kernel's ``AVOID_*``)."""
-        if self._form == "passing":
-            return AVOID_PASSING
         if self._form == "damper":
             return AVOID_DAMPER
         return AVOID_STACKED if self._robust else AVOID_SUMMED
@@ -104,14 +100,13 @@ class Avoidance:
         Args:
             q: joint positions, rad.
             obstacles_rows: one row per obstacle, ``[p_WO (3), v_WO (3), radius]``.
-            qdot: joint velocities (the ``passing`` and ``damper`` forms use the arm
-                points' own velocities; zero if None).
+            qdot: joint velocities (unused: the rows depend on the positions only).
 
         Returns:
             The :class:`AvoidanceRows`.
         """
-        if self._form in ("passing", "damper"):
-            return self._passing_rows(q, obstacles_rows, qdot, self._form == "damper")
+        if self._form == "damper":
+            return self._damper_rows(q, obstacles_rows)
         if self.compiled_rows:
             rows_ = self._compiled_rows(q, obstacles_rows)
             if rows_ is not None:
@@ -137,59 +132,35 @@ class Avoidance:
         )
         return stack_rows(self._form, self._s, J_rows, xdot_rows, k_o, clearance, gamma)
 
-    def _passing_rows(self, q, obstacles_rows, qdot, dampers=False) -> AvoidanceRows:
-        """Rows of the ``passing`` form (``dampers``: of the ``damper`` form).
-
-        The damper form's rows are the escape rows (``r`` per point; zero for a point
-        that has a damper and no escape, and with ``damper_nominal: none``), followed
-        by its damper rows: the contact dampers (per close point or per link) and,
-        with ``damper_sweep_horizon_s > 0``, the sweep dampers.
-        """
+    def _damper_rows(self, q, obstacles_rows) -> AvoidanceRows:
+        """Rows of the ``damper`` form: the contact dampers (one per close point) and,
+        with ``damper_sweep_horizon_s > 0``, the sweep dampers."""
         p, space = self._p, self._space
-        qdot = np.zeros(self._s) if qdot is None else np.asarray(qdot, dtype=float)
-        points, clearance = close_points(
-            self._model, space, p, q, obstacles_rows, qdot, self._reach, dampers
-        )
-        esc = passing.passing_rows(points, space, p, self._anchors)
-        limits = None
-        if dampers:
-            if p.damper_pairs == "links":
-                limits = [contact.link_dampers(self._model, space, p, q, obstacles_rows)]
-            else:
-                limits = [contact.closest_dampers(points, space, p)]
-            if p.damper_sweep_horizon_s > 0.0:
-                limits.append(
-                    sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
-                )
-        return stack_rows(
-            self._form, self._s, esc.J_rows, esc.xdot_rows, esc.k_o, clearance, esc.gamma,
-            esc.urgency, limits,
-        )  # fmt: skip
+        points, clearance = close_points(self._model, space, p, q, obstacles_rows, self._reach)
+        limits = [contact.closest_dampers(points, space, p)]
+        if p.damper_sweep_horizon_s > 0.0:
+            limits.append(
+                sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
+            )
+        return stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
 
-    def compute(self, q, obstacles_rows, qdot=None, task=None, weights=None) -> AvoidanceTerm:
+    def compute(self, q, obstacles_rows, qdot=None) -> AvoidanceTerm:
         """The joint-space push ``v`` (the core's avoidance solve, outside the period).
 
         Robust form: all close points at once (stacked DLS), so one obstacle's
         push cannot drive another link into its own obstacle, as summed pushes
         can; ``||v||`` bounded smoothly. Literal form: eq. 3 per obstacle, summed.
-        Passing form: the escape solved for inside the task's null space
-        (``task``; none: the identity), the rest only with priority.
+        Damper form: no push (zero; its QP needs the task: :mod:`stap_drake.numerics.core`).
 
         Args:
             q, obstacles_rows, qdot: as for :meth:`rows`.
-            task: ``(Js, lambda_sq)``, the task Jacobian (gain units) and its damping
-                per row, whose null space the passing escape is solved in; or None.
-            weights: joint-limit weights (passing form; None: unweighted).
 
         Returns:
             The :class:`AvoidanceTerm` (its priority as the planner applies it).
         """
         r = self.rows(q, obstacles_rows, qdot)
-        if self._form == "damper":  # the escape part (the QP needs the task: numerics.core)
-            r = r.escape_part()
-        if self._form in ("passing", "damper"):
-            v, gamma = passing.passing_velocity(r, self._p, self._s, self._model, task, weights)
-            return AvoidanceTerm(v, r.k_o, r.clearance, gamma)
+        if self._form == "damper":
+            return AvoidanceTerm(np.zeros(self._s), r.k_o, r.clearance, 0.0)
         v = escape.null_space_velocity(
             r.J_obs, r.xdot_obs, self._p, self.core_mode, self.block_rows
         )

@@ -2,10 +2,9 @@
 
 As mink's ``solve_ik`` stacks each limit's ``compute_qp_inequalities``, one
 function (:func:`stack_rows`) stacks the rows of the limits a form uses
-(:mod:`stap_drake.avoidance.limits`): first the escape rows ``J_obs``,
-``xdot_obs`` (eq. 3's term, or the passing form's), then the damper rows
-``G qdot >= h`` (contact, then sweep dampers) at the end of ``J_obs`` and
-``xdot_obs``.
+(:mod:`stap_drake.avoidance.limits`): the escape rows ``J_obs``,
+``xdot_obs`` (eq. 3's term), or the damper form's rows ``G qdot >= h``
+(contact, then sweep dampers).
 
 Two limits of the damper form are not rows of this package: the QP's joint
 velocity box (the speed limits) and the acceleration reach (what the
@@ -25,16 +24,15 @@ class AvoidanceRows:
     """The avoidance data the numeric core takes.
 
     Attributes:
-        form: ``avoidance_form`` (robust, literal, passing or damper).
-        J_obs: (r k) x s stacked Jacobians of the k close points (task units/rad),
-            followed, in the damper form, by its ``num_damper_rows`` damper rows.
-        xdot_obs: the stacked gain-weighted escape velocities ``k_o xdot_o``, then
-            the damper rows' bounds.
+        form: ``avoidance_form`` (robust, literal or damper).
+        J_obs: (r k) x s stacked Jacobians of the k close points (task units/rad);
+            in the damper form its ``num_damper_rows`` damper rows.
+        xdot_obs: the stacked gain-weighted escape velocities ``k_o xdot_o``; in the
+            damper form the damper rows' bounds.
         k_o: the largest gain over obstacles.
         clearance: the smallest signed distance (m).
-        gamma: the distance priority in [0, 1] (robust and passing forms; 0 in the
-            literal and damper forms: the QP decides what the task gives up).
-        urgency: passing form: in [0, 1], how imminent a contact is (1: now).
+        gamma: the distance priority in [0, 1] (robust form; 0 in the literal and
+            damper forms: the QP decides what the task gives up).
         num_damper_rows: damper form: the number of damper rows at the end of ``J_obs``.
     """
 
@@ -44,31 +42,20 @@ class AvoidanceRows:
     k_o: float
     clearance: float
     gamma: float = 0.0
-    urgency: float = 0.0
     num_damper_rows: int = 0
 
     @property
     def priority(self):
         """The kernel's one priority slot: what the compiled core reads per form.
 
-        Robust and literal forms: ``gamma``. Passing form: ``1 + urgency`` where a
-        contact is imminent (an imminent contact has full priority), else ``gamma``
-        (the core splits the slot into ``min(slot, 1)`` and ``slot - 1``). Damper
-        form: ``num_damper_rows``.
+        Robust and literal forms: ``gamma``. Damper form: ``num_damper_rows``.
         """
         if self.form == "damper":
             return self.num_damper_rows
-        if self.form == "passing":
-            return 1.0 + self.urgency if self.urgency > 0.0 else self.gamma
         return self.gamma
 
-    def escape_part(self) -> "AvoidanceRows":
-        """The escape rows alone (without the damper rows), priority 0."""
-        m = self.J_obs.shape[0] - self.num_damper_rows
-        return AvoidanceRows(self.form, self.J_obs[:m], self.xdot_obs[:m], self.k_o, self.clearance)
 
-
-def stack_rows(form, s, J_rows, xdot_rows, k_o, clearance, gamma=0.0, urgency=0.0, dampers=None):
+def stack_rows(form, s, J_rows, xdot_rows, k_o, clearance, gamma=0.0, dampers=None):
     """Stacks the limits' rows into one :class:`AvoidanceRows`.
 
     Args:
@@ -76,7 +63,7 @@ def stack_rows(form, s, J_rows, xdot_rows, k_o, clearance, gamma=0.0, urgency=0.
         s: number of arm joints.
         J_rows, xdot_rows: the escape rows, lists of r x s blocks and r demands.
         k_o, clearance: the largest gain and the smallest signed distance (m).
-        gamma, urgency: the escape's priority and urgency.
+        gamma: the escape's priority.
         dampers: the damper form's rows, a list of ``(G, h)`` (lists of rows and
             bounds), one per damper limit, in order; None for the other forms.
 
@@ -94,4 +81,4 @@ def stack_rows(form, s, J_rows, xdot_rows, k_o, clearance, gamma=0.0, urgency=0.
         )
     J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, s))
     xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
-    return AvoidanceRows(form, J_obs, xdot_obs, float(k_o), float(clearance), gamma, urgency)
+    return AvoidanceRows(form, J_obs, xdot_obs, float(k_o), float(clearance), gamma)

@@ -51,8 +51,6 @@ import numpy as np
 from stap_drake.numerics.escape import (
     _avoidance_velocity,
     _damper_qp,
-    _escape_null_task,
-    _passing_velocity,
     damper_rows,
 )
 from stap_drake.numerics.jit import njit
@@ -68,7 +66,6 @@ from stap_drake.numerics.linalg import (
 )
 from stap_drake.numerics.params import (
     AVOID_DAMPER,
-    AVOID_PASSING,
     DAMPER_BOX_MIN_WIDTH,
     DAMPER_FILTER_HOLD,
     DAMPER_FILTER_MIN_WIDTH,
@@ -78,8 +75,6 @@ from stap_drake.numerics.params import (
     F_AVOIDANCE,
     F_DAMPER_FILTER,
     F_DAMPING,
-    F_ESCAPE_BOX,
-    F_ESCAPE_TRUST_REGION,
     F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
     F_JOINT_LIMIT_WEIGHTING,
@@ -206,9 +201,8 @@ def plan_core_into(
         q_lo, q_hi, v_max, a_max: joint limits the planner respects (s each).
         J_obs, xdot_obs: the stacked avoidance rows of the close points (M x s, M;
             :mod:`stap_drake.numerics.escape`).
-        gamma: the priority in [0, 1] (passing form: in [0, 2], 1 + the urgency of
-            an imminent contact; damper form: the number ``K`` of damper rows at the
-            end of ``J_obs``).
+        gamma: the priority in [0, 1] (damper form: the number ``K`` of damper rows,
+            all of ``J_obs``).
         gains, flags: from :func:`stap_drake.numerics.params.pack_params`.
         v_ref: a joint velocity the task asks of the null space (s; rad/s; zeros:
             none), added to the null-space velocity and counted with ``v`` in the
@@ -244,32 +238,13 @@ def plan_core_into(
     else:
         task_lambda_sq = np.full(n, lambda_sq)
 
-    urgency = 0.0
     damper = flags[F_AVOIDANCE] == AVOID_DAMPER
-    # Damper form: r k escape rows, then K damper rows; the escape without priority.
+    # Damper form: K damper rows and no escape (the QP corrects the task's motion).
     k_d = damper_rows(gamma, J_obs.shape[0]) if damper else 0
     m_e = J_obs.shape[0] - k_d
-    if flags[F_AVOIDANCE] == AVOID_PASSING or damper:
-        if damper:
-            gamma = 0.0
-        if flags[F_ESCAPE_BOX]:
-            ibox = np.empty(s)
-            for j in range(s):
-                ibox[j] = gains[G_AVOID_SPEED] / min(gains[G_AVOID_SPEED], v_max[j])
-        else:
-            ibox = np.empty(0)
-        v, gamma, urgency = _passing_velocity(
-            J_obs[:m_e].copy(),
-            xdot_obs[:m_e].copy(),
-            lambda_sq,
-            Js,
-            task_lambda_sq,
-            winv,
-            gamma,
-            gains[G_AVOID_SPEED],
-            flags[F_ESCAPE_TRUST_REGION] != 0,
-            ibox,
-        )
+    if damper:
+        gamma = 0.0
+        v = np.zeros(s)
     else:
         v = _avoidance_velocity(
             J_obs,
@@ -295,10 +270,6 @@ def plan_core_into(
             acc += Js[i, j] * null_term[j]
         r[i] -= acc
     beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
-    if flags[F_AVOIDANCE] == AVOID_PASSING and gamma * (1.0 - urgency) > 0.0:
-        beta += (gamma * (1.0 - urgency)) * _escape_null_task(
-            J_obs, Js, lambda_sq, task_lambda_sq, winv, r
-        )
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
         lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])

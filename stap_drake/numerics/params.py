@@ -48,10 +48,8 @@ F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
-F_ESCAPE_TRUST_REGION = 10  # passing form: the escape's bounded step is a trust-region step
-F_ESCAPE_BOX = 11  # passing form: the escape is bounded per joint (the speed box), not in norm
-F_DAMPER_FILTER = 12  # damper form: the dampers also filter the planned acceleration
-NUM_FLAGS = 13
+F_DAMPER_FILTER = 10  # damper form: the dampers also filter the planned acceleration
+NUM_FLAGS = 11
 
 DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
 DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
@@ -65,15 +63,10 @@ AVOID_NONE = 0
 AVOID_STACKED = 1
 #: Literal form (eq. 3 as printed): one DLS per point (``F_AVOID_BLOCK_ROWS`` rows), summed.
 AVOID_SUMMED = 2
-#: Passing form: the stacked escape solved inside the task's null space first; the
-#: rest of it (what the null space cannot give) added, with the priority scaled by it.
-AVOID_PASSING = 3
-#: Damper form: the passing form's escape in the task's null space as the nominal
-#: motion, then a QP with one velocity damper per close point (hard, relaxed by a
-#: penalised slack only where infeasible) and the joint speed box (docs/AVOIDANCE.md).
-#: ``J_obs`` holds ``r k`` escape rows, then ``K`` damper rows, and the ``gamma``
-#: argument carries ``K`` (the form has no priority; per-link dampers make ``K`` differ
-#: from ``k``).
+#: Damper form: a QP with one velocity damper per close point (hard, relaxed by a
+#: penalised slack only where infeasible) and the joint speed box, correcting the task's
+#: motion (docs/AVOIDANCE.md). ``J_obs`` holds the ``K`` damper rows, and the ``gamma``
+#: argument carries ``K`` (the form has no priority).
 AVOID_DAMPER = 4
 #: Damper form: in the QP's cost ``|Js d|^2 + mu |d|_W^2`` over the correction ``d`` of the
 #: nominal joint velocity, ``mu`` is this times the task Jacobian's mean squared singular
@@ -95,16 +88,6 @@ DAMPER_FILTER_MIN_WIDTH = 1e-3
 DAMPER_FILTER_HOLD = 0.1
 #: Damper form: iteration limit of the active-set QP (it ends within 2 s + 2 k + a few).
 DAMPER_QP_MAX_ITER = 60
-#: Passing form with priority: the task's inverse inside the escape's null space is
-#: damped by this fraction of the task Jacobian's RMS singular value (weighted), so
-#: that a task nearly out of reach there does not ask for unbounded joint speed.
-ESCAPE_NULL_DAMPING = 0.05
-#: Passing form, trust-region escape: bisection steps on ``log mu`` (each halves the
-#: bracket; 60 leave it below round-off for any bracket the solve builds).
-TRUST_REGION_STEPS = 60
-#: The trust-region bracket's lower end, relative to the DLS damping (or, without damping,
-#: to 1e-9 of the mean squared singular value): ``v(mu_min)`` is the unbounded step.
-TRUST_REGION_MU_MIN = 1e-6
 #: Regularisation of the (otherwise undamped) inverse of the null-space joint centering
 #: (:func:`stap_drake.numerics.linalg._joint_centering_velocity`), task units squared
 #: (mm^2, rad^2): it only keeps the projector finite at a singularity.
@@ -139,11 +122,7 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     gains[G_RHO] = params.rho
     gains[G_LIMIT_TAU] = params.limit_shaping_tau_s
     gains[G_FIXED_GAIN] = params.fixed_proportion_gain
-    gains[G_AVOID_SPEED] = (
-        params.passing_max_speed_rad_s
-        if avoidance_mode in (AVOID_PASSING, AVOID_DAMPER)
-        else params.max_avoidance_speed_rad_s
-    )
+    gains[G_AVOID_SPEED] = params.max_avoidance_speed_rad_s
     gains[G_PERIOD] = params.period_s
     gains[G_DAMP_MAX] = params.damping_lambda_max_sq
     gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
@@ -162,7 +141,5 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
-    flags[F_ESCAPE_TRUST_REGION] = params.passing_escape == "trust_region"
-    flags[F_ESCAPE_BOX] = params.passing_speed_bound == "box"
     flags[F_DAMPER_FILTER] = bool(params.damper_filter)
     return gains, flags

@@ -128,30 +128,6 @@ class PlannerParams:
     #: Robust form: avoidance priority gamma rises from 0 at
     #: ``priority_fraction * d_m`` to 1 at contact.
     priority_fraction: float = 0.5
-    #: Passing form: the gain acts on the distance the obstacle will have after
-    #: this look-ahead at its closing speed (a time-to-contact gain), s.
-    avoidance_horizon_s: float = 0.3
-    #: Passing form: a contact closer than this (time at the closing speed) is imminent:
-    #: the escape then also takes the joints the task keeps in its null space, s.
-    avoidance_urgency_s: float = 0.15
-    #: Passing form: bound on ``||v||`` (rad/s). Twice the robust form's: with the task kept
-    #: in the escape's null space the escape has fewer joints to move the close point
-    #: with, and 1.5 rad/s let the fastest tuning obstacles (0.18-0.2 m/s) through.
-    passing_max_speed_rad_s: float = 3.0
-    #: Passing form: the escape's bounded step. "trust_region": the step of norm
-    #: ``tanh``-bounded by ``passing_max_speed_rad_s`` that comes closest to the escape
-    #: (Levenberg-Marquardt, ``escape._trust_region_step``); "scaled": the DLS solution
-    #: scaled down to that norm, which loses the escape's direction (docs/AVOIDANCE.md).
-    passing_escape: str = "trust_region"
-    #: Passing form: what bounds the escape. "box": every joint's speed,
-    #: ``|v_j| <= min(passing_max_speed_rad_s, the joint's limit)`` (smoothly); "ball":
-    #: the Euclidean norm ``|v|``, which holds seven joints to ``3 / sqrt(7)`` rad/s
-    #: each when they share the escape (docs/AVOIDANCE.md).
-    passing_speed_bound: str = "box"
-    #: Passing form: in the escape's least squares an error along a close point's contact
-    #: normal costs this factor squared times one across it (1: isotropic). Along the
-    #: normal the error decides a collision, across it only how fast the obstacle passes.
-    passing_normal_weight: float = 3.0
     #: Damper form (docs/AVOIDANCE.md); the presets in :mod:`stap_drake.avoidance` are
     #: overrides of these defaults. A close point closer than this gets a velocity damper
     #: in the QP, m.
@@ -163,9 +139,6 @@ class PlannerParams:
     #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
     #: (falling linearly to 0 at ``damper_safety_m``), m/s.
     damper_speed_m_s: float = 0.1
-    #: Damper form: the nominal null-space motion the QP corrects: "passing" (the passing
-    #: form's escape in the task's null space, without its priority) or "none".
-    damper_nominal: str = "none"
     #: Damper form: the QP's box is also what the acceleration limits reach from the
     #: measured joint velocity in this time (0: the speed limits only), s.
     damper_accel_horizon_s: float = 0.05

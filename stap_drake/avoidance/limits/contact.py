@@ -70,22 +70,16 @@ def damper_ratio(d, p) -> float:
 def closest_dampers(points, space, p):
     """The contact dampers of the close points (``damper_pairs: closest``).
 
-    One row per close point that has rows (:func:`..space.close_points`): its damper,
-    or ``0 >= -1`` (never binds) for a point with an escape and no damper, so the
-    damper rows line up with the escape blocks.
+    One row per close point (:func:`..space.close_points`): its damper.
 
     Returns:
         ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
     """
-    B, unit, s = space.B, space.unit, space.s
+    B, unit = space.B, space.unit
     G, h = [], []
     for pt in points:
-        G.append(pt.n_hat @ pt.J_m / unit if pt.has_damper else np.zeros(s))
-        h.append(
-            damper_bound(pt.cp.distance, pt.n_hat, pt.row[3:6], B, p) / unit
-            if pt.has_damper
-            else -1.0
-        )
+        G.append(pt.n_hat @ pt.J_m / unit)
+        h.append(damper_bound(pt.cp.distance, pt.n_hat, pt.row[3:6], B, p) / unit)
     return G, h
 
 

@@ -30,7 +30,7 @@ def sweep_dampers(model, space, p, q, obstacles_rows, anchors):
     (``d_s = damper_safety_m``). It leaves the path on the side of the line
     where the chain's anchors (its welded root and the end effector) are: with
     ``L = I - v^ v^T``, ``s = normalize(L(p_0 - c)/|L(p_0 - c)| + L(p_E - c)/|L(p_E -
-    c)|)`` (as :func:`stap_drake.avoidance.directions.passing_direction`; no rows
+    c)|)`` (:func:`stap_drake.avoidance.directions.anchors_side`; no rows
     where the anchors lie on both sides, ``|a| < 0.2``). For the planar arm this side
     is forced: the obstacle cannot carry a cut of the chain past itself, so every cut
     ahead of it must
