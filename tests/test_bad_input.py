@@ -202,34 +202,14 @@ ROWS = [
         ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],
     ),
     (
-        "negative_damper_speed",
-        sim("{planner: {damper_speed_m_s: -0.1}}"),
-        ["planner.damper_speed_m_s", ">= 0", "-0.1"],
-    ),
-    (
         "negative_damper_accel_horizon",
         sim("{planner: {damper_accel_horizon_s: -1}}"),
         ["planner.damper_accel_horizon_s", ">= 0", "-1"],
     ),
     (
-        "bad_damper_pairs",
-        sim("{planner: {avoidance_form: damper, damper_pairs: all}}"),
-        ["planner.damper_pairs", "'all'", "closest, links"],
-    ),
-    (
-        "bad_damper_profile",
-        sim("{planner: {avoidance_form: damper, damper_profile: quadratic}}"),
-        ["planner.damper_profile", "'quadratic'", "linear, braking"],
-    ),
-    (
         "zero_damper_brake",
         sim("{planner: {damper_brake_m_s2: 0}}"),
         ["planner.damper_brake_m_s2", "> 0", "0"],
-    ),
-    (
-        "damper_filter_not_bool",
-        sim("{planner: {damper_filter: maybe}}"),
-        ["planner.damper_filter", "maybe"],
     ),
     (
         "target_vector_length",

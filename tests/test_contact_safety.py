@@ -1,11 +1,11 @@
-"""Round 9 of the damper form (issue 11): a contact damper's safety distance grows with
-the obstacle's speed (``avoidance.limits.contact.contact_safety``).
+"""The damper form's speed-dependent safety distance: a contact damper's safety distance
+grows with the obstacle's speed (``avoidance.limits.contact.contact_safety``).
 
-- The closed form: ``min(d_s, d_0 + tau |v_o|)``; round 8 (``FIXED_MARGIN``) is the
-  fixed 15 mm at every speed.
+- The closed form: ``min(d_s, d_0 + tau |v_o|)``; ``FIXED_MARGIN`` (tests/fixtures.py) is
+  the fixed 15 mm at every speed.
 - On the real planar arm: the damper row the QP gets has the braking bound at that
-  distance, so a slow obstacle 9 mm from a link may still close in (round 9) where round
-  8 pushes the link out.
+  distance, so a slow obstacle 9 mm from a link may still close in (the shipped form)
+  where the fixed margin pushes the link out.
 - fig11's tracking goal (RMS at most 5 mm) with its counter-check is in
   tests/test_obstacles.py, the safety campaign in tests/test_crossings_damper.py.
 """
@@ -29,7 +29,7 @@ def _params(override=None):
     return s
 
 
-def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_round_8():
+def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_the_fixed_margin():
     p = _params().planner
     assert (p.damper_safety_min_m, p.damper_safety_time_s, p.damper_safety_m) == (
         0.001,
@@ -39,19 +39,19 @@ def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_round_8():
     # Exact in double precision up to one rounding of d_0 + tau v (1e-15 m).
     for v, d in ((0.0, 0.001), (0.02, 0.003), (0.05, 0.006), (0.10, 0.011)):
         assert contact_safety(v, p) == pytest.approx(d, abs=1e-15)
-    # From 0.14 m/s on: round 8's 15 mm.
+    # From 0.14 m/s on: the fixed margin's 15 mm.
     assert contact_safety(0.14, p) == pytest.approx(0.015, abs=1e-15)
     assert contact_safety(0.2, p) == contact_safety(1.0, p) == 0.015
-    # Round 8 as an override: 15 mm at every speed.
-    r8 = _params(FIXED_MARGIN).planner
-    assert all(contact_safety(v, r8) == 0.015 for v in (0.0, 0.02, 0.2))
+    # The fixed margin as an override: 15 mm at every speed.
+    fixed = _params(FIXED_MARGIN).planner
+    assert all(contact_safety(v, fixed) == 0.015 for v in (0.0, 0.02, 0.2))
 
 
-def test_a_slow_obstacle_may_close_in_where_round_8_pushes_out():
+def test_a_slow_obstacle_may_close_in_where_the_fixed_margin_pushes_out():
     p = _params().planner
     d, v = 0.009, 0.02  # 9 mm, 20 mm/s (fig11's obstacle 2): d_s 3 mm
     assert damper_allowance(d, p, contact_safety(v, p)) > 0.1  # m/s towards the link
-    assert damper_allowance(d, p, 0.015) < 0.0  # round 8: away from it
+    assert damper_allowance(d, p, 0.015) < 0.0  # fixed margin: away from it
 
 
 def _arm(override):
@@ -65,10 +65,10 @@ def _arm(override):
 def test_the_qp_gets_the_braking_bound_at_the_speeds_safety_distance(speed):
     """On the planar arm (MultibodyPlant + the compiled closest points): the damper row's
     bound is ``(n . v_o - allowance(d, d_s(|v_o|))) / unit`` with the closest point's own
-    distance and normal; round 8's row differs only by its 15 mm. Tolerance 1e-9 of the
+    distance and normal; the fixed margin's row differs only by its 15 mm. Tolerance 1e-9 of the
     bound (the same arithmetic; the normal is a unit vector from the closed form)."""
     on, q = _arm(None)
-    r8, _ = _arm(FIXED_MARGIN)
+    fixed, _ = _arm(FIXED_MARGIN)
     on._model.closest_points(q, obstacle_rows([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01]), 0.3)
     ee = on._model.frame_origin_in_world(on._ee_frame)  # at q (the query set the context)
     # An obstacle 9 mm from the arm, beside the end effector, closing along +y.
@@ -79,18 +79,18 @@ def test_the_qp_gets_the_braking_bound_at_the_speeds_safety_distance(speed):
             break
     else:
         pytest.fail("no obstacle position 9 mm from the arm")
-    rows, rows8 = on.rows(q, row, np.zeros(7)), r8.rows(q, row, np.zeros(7))
-    assert rows.priority == rows8.priority == 1  # one damper row, the last
+    rows, rows_fixed = on.rows(q, row, np.zeros(7)), fixed.rows(q, row, np.zeros(7))
+    assert rows.priority == rows_fixed.priority == 1  # one damper row, the last
     n = on._B.T @ cp.n_away_W
     n_hat = n / np.linalg.norm(n)
     v_n = float(n_hat @ (on._B.T @ row[0, 3:6]))
     d_s = contact_safety(speed, on._p)
-    for got, ds in ((rows.xdot_obs[-1], d_s), (rows8.xdot_obs[-1], 0.015)):
+    for got, ds in ((rows.xdot_obs[-1], d_s), (rows_fixed.xdot_obs[-1], 0.015)):
         want = (v_n - damper_allowance(cp.distance, on._p, ds)) / on._unit
         assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
-    np.testing.assert_allclose(rows.J_obs[-1], rows8.J_obs[-1], rtol=0, atol=0)
-    # Slower than 0.14 m/s the round-9 bound is looser (the point may approach more).
+    np.testing.assert_allclose(rows.J_obs[-1], rows_fixed.J_obs[-1], rtol=0, atol=0)
+    # Slower than 0.14 m/s the speed-dependent bound is looser (the point may approach more).
     if speed < 0.14:
-        assert rows.xdot_obs[-1] < rows8.xdot_obs[-1]
+        assert rows.xdot_obs[-1] < rows_fixed.xdot_obs[-1]
     else:
-        assert rows.xdot_obs[-1] == rows8.xdot_obs[-1]
+        assert rows.xdot_obs[-1] == rows_fixed.xdot_obs[-1]

@@ -1,4 +1,4 @@
-"""Round 7 of the damper form (issue 11): the dampers held by the planned velocity.
+"""The damper form's dampers held by the planned velocity.
 
 - ``numerics.core.damper_filter``: the next planned velocity meets every feasible damper
   (to the slack penalty's 1e-6 of the multipliers: asserted 1e-6 of the bound's
@@ -7,10 +7,8 @@
   the correction opposes the law.
 - ``avoidance.limits.contact.damper_allowance``: the braking profile is continuous, stops an
   approach at ``a_b`` and pushes out inside ``d_s``.
-- ``ClearanceModel.link_points``: the compiled per-link query equals SceneGraph's.
-- A tuning crossing (614 #3, two obstacles at 0.198 m/s) that round 6 collides on
-  is cleared by round 7 as frozen; without its filter the same dampers (on the
-  reference only) let the arm inside the safety distance.
+- A tuning crossing (614 #3, two obstacles at 0.198 m/s) is cleared by the dampers
+  without the sweep dampers, with the safety distance held.
 """
 
 import dataclasses
@@ -18,16 +16,14 @@ import dataclasses
 import compiled
 import numpy as np
 import pytest
-from fixtures import DAMPERS_WITHOUT_SWEEP, clearance_model
+from fixtures import DAMPERS_WITHOUT_SWEEP
 
-from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.avoidance.limits.contact import damper_allowance
 from stap_drake.experiments.crossings.families import make_crossings
 from stap_drake.experiments.crossings.runs import run_crossings
 from stap_drake.numerics.params import DAMPER_FILTER_HOLD
 from stap_drake.planner import PlannerParams
-from stap_drake.scenario import Scenario, override_scenario
-from stap_drake.sources.config import ObstacleSpec, Sphere, Static
+from stap_drake.scenario import override_scenario
 
 
 def _problem(rng, s=7):
@@ -81,9 +77,7 @@ def test_filter_leaves_a_planned_velocity_that_meets_the_dampers():
 
 
 def test_braking_allowance():
-    p = dataclasses.replace(
-        PlannerParams(), damper_profile="braking", damper_brake_m_s2=1.0, damper_safety_m=0.01
-    )
+    p = dataclasses.replace(PlannerParams(), damper_brake_m_s2=1.0, damper_safety_m=0.01)
     # Far: the speed a 1 m/s^2 deceleration stops in the distance left to d_s.
     assert damper_allowance(0.01 + 0.02, p) == pytest.approx(np.sqrt(2 * 1.0 * 0.02), 1e-12)
     # Near d_s: linear (x / 0.05 s), continuous where the two meet (x = 2 a_b tau^2 = 5 mm).
@@ -94,61 +88,10 @@ def test_braking_allowance():
     assert damper_allowance(0.005, p) < 0.0
     d = np.linspace(-0.02, 0.2, 500)
     assert np.all(np.diff([damper_allowance(x, p) for x in d]) > 0.0)
-    # The linear profile of round 6 is unchanged.
-    lin = dataclasses.replace(p, damper_profile="linear")
-    assert damper_allowance(lin.damper_influence_m, lin) == pytest.approx(lin.damper_speed_m_s)
 
 
-@pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
-def test_link_points_compiled_equals_scenegraph(arm):
-    """Per-link closest points in closed form against SceneGraph's pairwise query.
-
-    Tolerance as tests/test_clearance.py: 1e-12 m on distances, 1e-9 on normals and
-    Jacobians (the same closed forms in double precision). Every link within reach is
-    listed, and the closest of them is :meth:`ClearanceModel.closest_points`' point.
-    """
-    rng = np.random.default_rng(5)
-    sc = Scenario()
-    sc.model = arm
-    sc.obstacles = [ObstacleSpec(f"o{i}", Sphere(0.01), Static([0.0, 0.0, 0.0])) for i in range(2)]
-    fast = clearance_model(sc)
-    slow = clearance_model(dataclasses.replace(sc, planner=PlannerParams(backend="reference")))
-    assert fast._compiled is not None and slow._compiled is None
-    lo = fast.plant.GetPositionLowerLimits()[fast._arm_q]
-    hi = fast.plant.GetPositionUpperLimits()[fast._arm_q]
-    pairs = 0
-    for trial in range(40):
-        q = rng.uniform(lo, hi)
-        ctx = fast.plant.CreateDefaultContext()
-        fast.plant.SetPositions(ctx, fast.arm, q)
-        bodies = [fast.plant.get_body(i) for i in fast.plant.GetBodyIndices(fast.arm)]
-        rows = []
-        for _ in range(2):
-            p = (
-                bodies[rng.integers(len(bodies))]
-                .EvalPoseInWorld(ctx)
-                .multiply(rng.normal(0, 0.06, 3))
-            )
-            rows.append(np.r_[p, np.zeros(3), 0.01])
-        rows = obstacle_rows(np.concatenate(rows))
-        a = fast.link_points(q, rows, 0.15)
-        b = slow.link_points(q, rows, 0.15)
-        closest = fast.closest_points(q, rows, 0.15)
-        for i in range(2):
-            assert len(a[i]) == len(b[i]), (trial, i)
-            for (da, na, Ja), (db, nb, Jb) in zip(a[i], b[i], strict=True):
-                assert abs(da - db) <= 1e-12
-                np.testing.assert_allclose(Ja, Jb, atol=1e-9)
-                if da > 1e-6:  # a normal is defined off contact
-                    np.testing.assert_allclose(na, nb, atol=1e-9)
-                pairs += 1
-            if closest[i] is not None:
-                assert min(d for d, _, _ in a[i]) == pytest.approx(closest[i].distance, abs=1e-12)
-    assert pairs > 100
-
-
-#: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; round 4's held-out seed, looked at
-#: since): round 6's damper form collides (-20.6 mm).
+#: Tuning crossing 614 #3 (two obstacles, 0.198 m/s; an earlier held-out seed, looked at
+#: since): linear dampers on the reference collided there (-20.6 mm).
 HARD_SEED, HARD_INDEX = 614, 3
 
 
@@ -160,19 +103,9 @@ def _hard(override):
 
 
 def test_the_braking_dampers_clear_a_hard_crossing():
-    # Measured at the frozen commit: 14.9 mm (linear dampers on the reference, with the
-    # removed passing escape as nominal, collided there: -20.6 mm).
-    r = _hard(DAMPERS_WITHOUT_SWEEP)
-    assert not r["collided"] and r["min_clearance_m"] >= 2e-3, r["min_clearance_m"]
-    assert r["finite"]
-
-
-def test_the_filter_holds_the_safety_distance_the_reference_alone_does_not():
     # The filter holds the plan at d_s = 15 mm; the arm (which lags the plan by ~3 mrad,
     # ~1 mm at a link) and the 5 ms log samples lose at most 1.5 mm of it (measured
-    # 14.9 mm). The same dampers on the reference only: 12.7 mm.
-    on = _hard(DAMPERS_WITHOUT_SWEEP)["min_clearance_m"]
-    off = _hard(DAMPERS_WITHOUT_SWEEP.replace("damper_sweep", "damper_filter: false, damper_sweep"))
-    off = off["min_clearance_m"]
-    assert on >= 0.015 - 1.5e-3, on
-    assert off < 0.015 - 1.5e-3, off
+    # 14.9 mm; the same dampers on the reference only, without the filter: 12.7 mm).
+    r = _hard(DAMPERS_WITHOUT_SWEEP)
+    assert not r["collided"] and r["min_clearance_m"] >= 0.015 - 1.5e-3, r["min_clearance_m"]
+    assert r["finite"]

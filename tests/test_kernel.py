@@ -137,7 +137,6 @@ def inputs(draw):
         J_obs = rng.normal(0, 300.0, (dampers, s))
         xdot_obs = rng.normal(0, 200.0, dampers)
         gamma = float(dampers)
-        flags[params.F_DAMPER_FILTER] = draw(st.booleans())  # the acceleration filter
     if avoidance_form == "literal" or form == "literal":
         gamma = 0.0 if avoidance_form == "literal" else gamma
     args = (e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs)

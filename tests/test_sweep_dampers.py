@@ -1,4 +1,4 @@
-"""Round 8's sweep dampers (issue 11; ``avoidance.limits.sweep.sweep_rows``).
+"""The damper form's sweep dampers (``avoidance.limits.sweep.sweep_rows``).
 
 - ``_segment_in_tube``: the part of a segment within ``R`` of a line, against the
   closed form (exact up to rounding: 1e-12).
@@ -9,8 +9,8 @@
 - On the real planar arm (SceneGraph's model of it, Drake's Jacobians): the rows
   reach the QP (the damper count the core reads) only with the feature on.
 - Safety with its counter-check: tuning crossing 611 #11 (two obstacles, 0.154 m/s),
-  which round 7 collides on (-21.9 mm), is cleared by round 8; the same check fails
-  with the sweep dampers off.
+  which the dampers without the sweep rows collide on (-21.9 mm), is cleared with
+  them (the fixed 15 mm margin); the same check fails with the sweep dampers off.
 """
 
 import dataclasses
@@ -147,7 +147,7 @@ def test_on_the_planar_arm_the_rows_reach_the_qp_only_when_on():
     assert off._p.damper_sweep_horizon_s == 0.0
 
 
-#: Tuning crossing 611 #11 (docs/AVOIDANCE.md, "Round 8"): two obstacles; a loop of
+#: Tuning crossing 611 #11 (docs/AVOIDANCE.md, the sweep dampers): two obstacles; a loop of
 #: the chain lies across the faster one's path.
 HARD_SEED, HARD_INDEX = 611, 11
 
@@ -159,9 +159,9 @@ def _hard(override):
     return run_crossings([s], log_period_s=0.005)[0]
 
 
-def test_round8_clears_a_crossing_round7_collides_on():
-    # Measured at the frozen commit: round 8 16.0 mm; round 7 -21.9 mm.
-    r8 = _hard(FIXED_MARGIN)
-    assert not r8["collided"] and r8["min_clearance_m"] >= 2e-3, r8["min_clearance_m"]
-    r7 = _hard(DAMPERS_WITHOUT_SWEEP)
-    assert r7["collided"], r7["min_clearance_m"]
+def test_sweep_dampers_clear_a_crossing_the_contact_dampers_alone_collide_on():
+    # Measured at the frozen commit: with the sweep dampers 16.0 mm; without -21.9 mm.
+    sweep = _hard(FIXED_MARGIN)
+    assert not sweep["collided"] and sweep["min_clearance_m"] >= 2e-3, sweep["min_clearance_m"]
+    no_sweep = _hard(DAMPERS_WITHOUT_SWEEP)
+    assert no_sweep["collided"], no_sweep["min_clearance_m"]

@@ -234,49 +234,6 @@ class ClearanceModel:
                 winner[i], key[i] = pair, k
         return self._witnesses(winner, obstacles_rows)
 
-    def link_points(self, q_arm, obstacles_rows, max_distance) -> list:
-        """Per obstacle, the closest point of every arm body within ``max_distance``.
-
-        For the per-link contact dampers (``damper_pairs: links``): one damper per link
-        and obstacle, so the damper set does not change when the closest point moves from
-        one link to the next. Compiled in closed form where :meth:`closest_points` is
-        (:func:`stap_drake.avoidance.spheres.sphere_link_clearance`), else from SceneGraph's
-        pairwise query (every arm-obstacle pair within ``max_distance``).
-
-        Returns:
-            Per obstacle a list of ``(distance, n_away_W, J_W)`` (m, unit normal from
-            the obstacle towards the arm, 3 x s Jacobian of the arm witness), one per
-            arm body, bodies in model order.
-        """
-        out: list = [[] for _ in range(self.num_obstacles)]
-        if not self.reachable(obstacles_rows, max_distance).any():
-            return out
-        c = self._compiled
-        if c is not None:
-            d, n, J = c.links(q_arm, obstacles_rows, max_distance)
-            for i in range(self.num_obstacles):
-                best: dict = {}
-                for g in np.flatnonzero(np.isfinite(d[i])):
-                    body = c.geo_bodies[g]
-                    if body not in best or d[i, g] < best[body][0]:
-                        best[body] = (float(d[i, g]), n[i, g], J[i, g])
-                out[i] = [best[b] for b in sorted(best, key=int)]
-            return out
-        self.set_configuration(q_arm, obstacles_rows)
-        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(max_distance)
-        winner: dict = {}
-        for pair in pairs:
-            arm_a = self._id_info[pair.id_A][0]
-            i = self._id_info[pair.id_B if arm_a else pair.id_A][1]
-            body = self._geometry_body[pair.id_A if arm_a else pair.id_B][0].index()
-            if (i, body) not in winner or pair.distance < winner[i, body].distance:
-                winner[i, body] = pair
-        for (i, _), pair in sorted(winner.items(), key=lambda kv: (kv[0][0], int(kv[0][1]))):
-            cp = self._witnesses([pair if j == i else None for j in range(self.num_obstacles)],
-                                 obstacles_rows)[i]  # fmt: skip
-            out[i].append((cp.distance, cp.n_away_W, self.point_jacobian(cp)))
-        return out
-
     def _witnesses(self, winner, obstacles_rows) -> list:
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         best: list[ClosestPoint | None] = [None] * self.num_obstacles

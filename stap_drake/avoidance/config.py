@@ -11,10 +11,6 @@ from stap_drake.errors import ScenarioError
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "damper")
-#: Damper form: which arm points get a contact damper (``damper_pairs``).
-DAMPER_PAIRS = ("closest", "links")
-#: Damper form: the approach speed a damper allows against the distance (``damper_profile``).
-DAMPER_PROFILES = ("linear", "braking")
 
 
 def _positive(value, where):
@@ -48,8 +44,6 @@ def check_avoidance(params, where: str = "planner") -> None:
         raise ScenarioError(
             f"{where}.avoidance_form: {p.avoidance_form!r} is not robust/literal/damper"
         )
-    _choice(p.damper_pairs, DAMPER_PAIRS, f"{where}.damper_pairs")
-    _choice(p.damper_profile, DAMPER_PROFILES, f"{where}.damper_profile")
     if not (math.isfinite(p.damper_brake_m_s2) and p.damper_brake_m_s2 > 0.0):
         raise ScenarioError(
             f"{where}.damper_brake_m_s2: must be finite and > 0, got {p.damper_brake_m_s2}"
@@ -71,5 +65,5 @@ def check_avoidance(params, where: str = "planner") -> None:
             f"{where}.damper_safety_min_m: must be >= 0 and at most {where}.damper_safety_m, "
             f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
         )
-    for name in ("damper_safety_time_s", "damper_accel_horizon_s", "damper_speed_m_s"):
+    for name in ("damper_safety_time_s", "damper_accel_horizon_s"):
         _nonnegative(getattr(p, name), f"{where}.{name}")

@@ -105,14 +105,3 @@ class SphereQuery:
             pBA,
         )
         return d, g, pA, pB, n, J, xB, pBA, rows
-
-    def links(self, q_arm, obstacles_rows, max_distance):
-        """Per obstacle and arm geometry ``(d, n, J)`` (:func:`.spheres.sphere_link_clearance`)."""
-        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
-        m, s, G = len(self.radii), self._s, len(self.geo_bodies)
-        d, n, J = np.empty((m, G)), np.empty((m, G, 3)), np.empty((m, G, 3, s))
-        spheres.sphere_link_clearance(
-            np.ascontiguousarray(q_arm, dtype=float), *self.chain, *self.geometry,
-            self._centres(rows), self.radii, float(max_distance), d, n, J,
-        )  # fmt: skip
-        return d, n, J

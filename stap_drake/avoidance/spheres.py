@@ -206,32 +206,6 @@ def sphere_clearance(
 
 
 @njit(cache=True)
-def sphere_link_clearance(
-    q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind, geo_r, geo_h, centres,
-    radii, max_distance, out_d, out_n, out_J,
-):  # fmt: skip
-    """Per obstacle and arm geometry (the per-link contact dampers): ``out_d[i, g]`` the
-    signed distance (inf beyond ``max_distance``), ``out_n[i, g]`` the normal (obstacle
-    -> arm, world) and ``out_J[i, g]`` the 3 x s Jacobian of the arm witness (zero beyond
-    ``max_distance``). Arguments as for :func:`sphere_clearance`."""
-    a_W, o_W, _, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
-    G = geo_k.shape[0]
-    qW = np.empty(3)
-    for i in range(centres.shape[0]):
-        for g in range(G):
-            out_J[i, g] = 0.0
-            d = _sphere_vs_world(
-                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, out_n[i, g]
-            )
-            if d > max_distance:
-                out_d[i, g] = np.inf
-                continue
-            out_d[i, g] = d
-            _point_jacobian(geo_k[g], qW, qidx, kind, a_W, o_W, out_J[i, g])
-    return G
-
-
-@njit(cache=True)
 def _escape(n, axis, p_A, row, P, out):
     """:func:`stap_drake.avoidance.directions.escape_direction` into ``out``; False where it
     would need its last resort (an SVD), which the caller then computes."""

@@ -73,7 +73,6 @@ from stap_drake.numerics.params import (
     DAMPING_VARIABLE,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
-    F_DAMPER_FILTER,
     F_DAMPING,
     F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
@@ -318,7 +317,7 @@ def plan_core_into(
         band_hi[j] = hi
         if anti_windup:
             zdot[j] = integration_rate(sw, x, lo, hi, t)
-    if shaping and damper and flags[F_DAMPER_FILTER] and k_d > 0:
+    if shaping and damper and k_d > 0:
         c = varrho * eta_d if s_on_output else 1.0
         damper_filter(
             Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,

@@ -48,8 +48,7 @@ F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
-F_DAMPER_FILTER = 10  # damper form: the dampers also filter the planned acceleration
-NUM_FLAGS = 11
+NUM_FLAGS = 10
 
 DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
 DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
@@ -141,5 +140,4 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
-    flags[F_DAMPER_FILTER] = bool(params.damper_filter)
     return gains, flags

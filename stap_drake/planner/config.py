@@ -136,28 +136,13 @@ class PlannerParams:
     #: not be negative there; inside it the point must move away), m: the largest such
     #: distance (see ``damper_safety_min_m``) and the sweep dampers' margin.
     damper_safety_m: float = 0.015
-    #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
-    #: (falling linearly to 0 at ``damper_safety_m``), m/s.
-    damper_speed_m_s: float = 0.1
     #: Damper form: the QP's box is also what the acceleration limits reach from the
     #: measured joint velocity in this time (0: the speed limits only), s.
     damper_accel_horizon_s: float = 0.05
-    #: Damper form (docs/AVOIDANCE.md): the dampers also hold for the planned velocity of
-    #: the next period, ``D (qdot_d + a dT) >= b``: the planned acceleration ``a`` is
-    #: corrected by the same QP inside the limit-shaping band (a safety filter on what the
-    #: arm is commanded, not only on the reference the super-twisting law follows).
-    #: False: the dampers act on the reference only.
-    damper_filter: bool = True
-    #: Damper form: which arm points get a damper: "closest" (the closest point of each
-    #: obstacle) or "links" (the closest point of every link within ``damper_influence_m``
-    #: of each obstacle, so a damper does not jump between links).
-    damper_pairs: str = "closest"
-    #: Damper form: the approach speed a damper allows against the distance: "linear"
-    #: (``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``) or
-    #: "braking" (what the deceleration ``damper_brake_m_s2`` stops in the distance left
-    #: to ``damper_safety_m``; ``avoidance.limits.contact.damper_allowance``).
-    damper_profile: str = "braking"
-    #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
+    #: Damper form: the approach speed a damper allows is what this deceleration stops in
+    #: the distance left to ``damper_safety_m`` (the braking allowance,
+    #: ``avoidance.limits.contact.damper_allowance``), m/s^2. The dampers hold for the
+    #: reference and for the planned velocity of the next period (docs/AVOIDANCE.md).
     damper_brake_m_s2: float = 1.0
     #: Damper form (docs/AVOIDANCE.md): a contact damper's safety distance is
     #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``

@@ -6,8 +6,7 @@ Each unit returns its rows for the numeric core, which the builder
 
 - :mod:`.escape`: eq. 3's null-space term, literal or robust (escape rows
   ``J_o``, ``k_o xdot_o`` per close point, and the velocity they give);
-- :mod:`.contact`: the contact dampers, one row ``G qdot >= h`` per close point
-  (or per link);
+- :mod:`.contact`: the contact dampers, one row ``G qdot >= h`` per close point;
 - :mod:`.sweep`: the sweep dampers, rows that clear each obstacle's path ahead of it.
 
 :mod:`.space` holds what they share: the directions the arm moves its points in

@@ -1,4 +1,4 @@
-"""The contact dampers: a velocity damper per close point (or per link).
+"""The contact dampers: a velocity damper per close point.
 
 A damper (Faverjon & Tournassoud) is the row ``G = n^T J_o`` and the bound
 ``h = n^T xdot_obs - allowance(d)`` of ``G qdot >= h``: the separation rate
@@ -43,32 +43,21 @@ def damper_allowance(d, p, d_s=None) -> float:
     ``d' >= -damper_allowance(d)``; negative inside the safety distance ``d_s``
     (``damper_safety_m`` if not given; move away).
 
-    ``damper_profile: linear`` (Faverjon-Tournassoud): ``xi (d - d_s) / (d_i - d_s)``
-    with ``d_s = damper_safety_m``. ``braking``: ``min(sqrt(2 a_b x),
-    x / tau)`` with ``x = d - d_s``, ``a_b = damper_brake_m_s2``, ``tau =
-    DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``): the speed from which a constant
-    deceleration ``a_b`` stops the approach at ``d_s``. An obstacle passing at a safe
-    distance is not pushed against while it is still far (the linear profile makes every
-    link within ``d_i`` run ahead of an obstacle faster than ``xi``); near contact the
-    demand is what the arm's acceleration can meet.
+    The braking allowance: ``min(sqrt(2 a_b x), x / tau)`` with ``x = d - d_s``,
+    ``a_b = damper_brake_m_s2``, ``tau = DAMPER_BRAKE_TAU_S`` (``x / tau`` for ``x < 0``):
+    the speed from which a constant deceleration ``a_b`` stops the approach at ``d_s``.
+    An obstacle passing at a safe distance is not pushed against while it is still far
+    (a linear profile, Faverjon and Tournassoud's, makes every link within ``d_i`` run
+    ahead of an obstacle); near contact the demand is what the arm's acceleration can meet.
     """
     x = d - (p.damper_safety_m if d_s is None else d_s)
-    if p.damper_profile == "braking":
-        if x <= 0.0:
-            return x / DAMPER_BRAKE_TAU_S
-        return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
-    return p.damper_speed_m_s * damper_ratio(d, p)
-
-
-def damper_ratio(d, p) -> float:
-    """The velocity damper's share ``(d - d_s) / (d_i - d_s)`` of ``damper_speed_m_s``
-    at the distance ``d`` (m): the separation rate the damper allows is at least
-    ``-xi`` times it (negative inside ``d_s``: the point must move away)."""
-    return (d - p.damper_safety_m) / (p.damper_influence_m - p.damper_safety_m)
+    if x <= 0.0:
+        return x / DAMPER_BRAKE_TAU_S
+    return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
 
 
 def closest_dampers(points, space, p):
-    """The contact dampers of the close points (``damper_pairs: closest``).
+    """The contact dampers of the close points.
 
     One row per close point (:func:`..space.close_points`): its damper.
 
@@ -80,26 +69,4 @@ def closest_dampers(points, space, p):
     for pt in points:
         G.append(pt.n_hat @ pt.J_m / unit)
         h.append(damper_bound(pt.cp.distance, pt.n_hat, pt.row[3:6], B, p) / unit)
-    return G, h
-
-
-def link_dampers(model, space, p, q, obstacles_rows):
-    """The contact dampers of every arm body within ``damper_influence_m`` of an obstacle
-    (``damper_pairs: links``; :meth:`ClearanceModel.link_points`): a damper per link
-    and obstacle, so the set does not change as the closest point moves between links.
-
-    Returns:
-        ``(G, h)`` as :func:`closest_dampers`.
-    """
-    B, unit = space.B, space.unit
-    G, h = [], []
-    links = model.link_points(q, obstacles_rows, p.damper_influence_m)
-    for pairs, row in zip(links, obstacles_rows, strict=True):
-        for d, n_W, J_W in pairs:
-            if d >= p.damper_influence_m:
-                continue
-            n = B.T @ n_W
-            n_hat = n / max(np.linalg.norm(n), 1e-12)
-            G.append(n_hat @ (B.T @ J_W) / unit)
-            h.append(damper_bound(d, n_hat, row[3:6], B, p) / unit)
     return G, h
