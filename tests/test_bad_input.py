@@ -165,6 +165,7 @@ ROWS = [
     ("limit_fraction_range", sim("{planner: {limit_fraction: 1.5}}"), ["planner.limit_fraction"]),
     ("bad_law", sim("{planner: {law: sta_bogus}}"), ["planner.law", "sta_bogus"]),
     ("bad_form", sim("{planner: {form: sloppy}}"), ["planner.form", "sloppy"]),
+    ("bad_preset", sim("{preset: fastest}"), ["preset", "'fastest'", "recommended, paper"]),
     (
         "bad_avoidance_form",
         sim("{planner: {avoidance_form: maybe}}"),

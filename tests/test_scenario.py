@@ -26,6 +26,7 @@ BAD_INPUTS = {
     "missing_file": ("missing", "no_such_scenario.yaml", ["no_such_scenario.yaml", "not found"]),
     "bad_law": ("text", "{planner: {law: sta_bogus}}", ["planner.law", "sta_bogus"]),
     "bad_form": ("text", "{planner: {form: sloppy}}", ["planner.form", "sloppy"]),
+    "bad_preset_in_file": ("file", "preset: fastest\n", ["bad.yaml", "preset", "fastest"]),
     "bad_motion_tag": ("text", "{target: {motion: !Spiral {}}}", ["Spiral", "motion"]),
     "bad_hardware_tag": ("text", "{hardware: !FooHardware {}}", ["FooHardware", "hardware"]),
     "malformed_yaml_text": ("text", "{duration_s: [1, 2", ["--scenario-text"]),
@@ -116,3 +117,25 @@ def test_named_scenario_then_override_text(tmp_path):
     assert both.duration_s == 0.05 and both.planner.k_a == 19.0
     # Loading does not leak state between calls (defaults are not mutated).
     assert load_scenario(path, scenario_name="other").planner.k_a == 25.0
+
+
+def test_preset_paper_is_the_literal_reproduction_and_explicit_fields_override_it(tmp_path):
+    path = tmp_path / "paper.yaml"
+    path.write_text("preset: paper\n")
+    paper = load_scenario(path)
+    assert paper.preset == "paper"
+    assert (paper.planner.form, paper.planner.avoidance_form) == ("literal", "literal")
+    assert paper.planner.resolved() == dict(
+        null_space_damping=False, s_function_on_output=True, limit_shaping=False
+    )
+    # A field the file sets overrides the preset; the others keep it.
+    path.write_text("preset: paper\nplanner: {form: robust}\n")
+    mixed = load_scenario(path)
+    assert (mixed.planner.form, mixed.planner.avoidance_form) == ("robust", "literal")
+    # The preset of the override text applies under the file's own fields.
+    over = load_scenario(FIG8, scenario_text="{preset: paper, planner: {avoidance_form: damper}}")
+    assert (over.planner.form, over.planner.avoidance_form) == ("robust", "damper")
+    # The default preset is today's defaults.
+    default = load_scenario(tmp_path / "paper.yaml", scenario_text="{preset: recommended}")
+    assert default.preset == "recommended" and default.planner.avoidance_form == "robust"
+    assert load_scenario().preset == "recommended"

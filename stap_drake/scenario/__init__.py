@@ -30,6 +30,12 @@ from stap_drake.perception.config import Camera, Scripted, validate_perception
 # The planner seam's struct: from stap_drake.planner.config once that module holds it.
 from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.scenario.preflight import preflight
+from stap_drake.scenario.presets import (
+    DEFAULT_PRESET,
+    check_preset,
+    preset_planner,
+    switch_preset,
+)
 from stap_drake.scenario.yaml_check import check_document, first_line, parse
 from stap_drake.sources.config import (
     Capsule,
@@ -48,6 +54,10 @@ class VisualizationParams:
 
 @dataclass
 class Scenario:
+    #: The planner's defaults: ``recommended`` (the package's) or ``paper`` (the literal
+    #: reproduction); the ``planner:`` fields the YAML sets override them
+    #: (:mod:`stap_drake.scenario.presets`).
+    preset: str = DEFAULT_PRESET
     #: A shipped model (planar7, iiwa14), a URDF/SDF path or a package:// URL.
     model: str = "planar7"
     #: Name of the end-effector frame in the model.
@@ -93,6 +103,12 @@ def load_scenario(
             raise ScenarioError(f"{path}: scenario file not found")
         raw, node = parse(str(path), filename=str(path))
         check_document(str(path), raw, node, Scenario, child_name=scenario_name)
+        entry = raw[scenario_name] if scenario_name is not None else raw
+        # The preset sets the planner's defaults; the file's fields override them.
+        # An override's preset is the file's too (the file's fields still win).
+        preset = _preset_of(entry, str(path))
+        preset = _named_preset(scenario_text) or preset or DEFAULT_PRESET
+        scenario = Scenario(preset=preset, planner=preset_planner(preset))
         try:
             scenario = yaml_load_typed(
                 schema=Scenario,
@@ -102,6 +118,7 @@ def load_scenario(
             )
         except Exception as e:  # pydrake raises RuntimeError/KeyError/TypeError here
             raise ScenarioError(f"{path}: {first_line(e)}") from None
+        scenario = dataclasses.replace(scenario, preset=preset)
     if scenario_text:
         return override_scenario(scenario, scenario_text)
     validate(scenario)
@@ -115,12 +132,34 @@ def override_scenario(base: Scenario, text: str, where: str = "--scenario-text")
     """
     raw, node = parse(where, data=text)
     check_document(where, raw, node, Scenario)
+    preset = _preset_of(raw, where)
+    if preset is not None and preset != base.preset:
+        # The new preset's defaults, under the fields the text sets.
+        old = check_preset(base.preset)
+        base = dataclasses.replace(
+            base, preset=preset, planner=switch_preset(base.planner, old, preset)
+        )
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text, defaults=base)
     except Exception as e:
         raise ScenarioError(f"{where}: {first_line(e)}") from None
     validate(scenario)
     return scenario
+
+
+def _preset_of(raw, where: str) -> str | None:
+    """The checked ``preset:`` of a parsed document (None where it names none)."""
+    if not isinstance(raw, dict) or "preset" not in raw:
+        return None
+    return check_preset(raw["preset"], f"{where}: preset")
+
+
+def _named_preset(text: str | None) -> str | None:
+    """The ``preset:`` of override text (checked), or None."""
+    if not text:
+        return None
+    raw, _ = parse("--scenario-text", data=text)
+    return _preset_of(raw, "--scenario-text")
 
 
 def _check_finite(value, where: str):
@@ -149,6 +188,7 @@ def validate(s: Scenario, num_joints: int | None = None, target_size: int | None
             loaded and the start is not checked against its limits).
     """
     _check_finite(s, "")
+    check_preset(s.preset)
     target_size = preflight(s, num_joints, target_size)
     check_positive(s.duration_s, "duration_s")
     check_hardware(s.hardware)
