@@ -20,6 +20,9 @@
 # the obstacles pass (issue 11: collision-free, tracking RMS at most 5 mm). The robust
 # form of the paper's eq. 3, which this scenario shipped with before, is one override
 # away: '{planner: {avoidance_form: robust}}' (collision-free, but dragged 0.1 m off).
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: planar7
 q0_deg: [-45, 12, 8, 25, 13, 25, 35]
 duration_s: 25.0
@@ -60,4 +63,5 @@ planner:
   avoidance: true
   avoidance_form: damper
   d_m_m: 0.08
+  damping: constant
 hardware: !SimHardware {}

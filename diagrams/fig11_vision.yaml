@@ -14,6 +14,9 @@
 # form (fig11.yaml's since round 9, docs/AVOIDANCE.md) reads the obstacles' velocities,
 # and from the filter's estimates it leaves the moving object by up to 16.6 mm at
 # 5.5-7 s (10 s run) where the robust form stays within 5 mm; not yet looked into.
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: planar7
 q0_deg: [-45, 12, 8, 25, 13, 25, 35]
 duration_s: 25.0
@@ -54,6 +57,7 @@ planner:
   avoidance: true
   avoidance_form: robust
   d_m_m: 0.08
+  damping: constant
 hardware: !SimHardware {}
 perception: !Camera
   frame_rate_hz: 30.0

@@ -7,6 +7,9 @@
 # (docs/REPRODUCTION.md lists all five commands). lambda^2 and epsilon as in
 # Table 2. Lengths in m, angles in rad (q0 in deg). The gains act on task
 # lengths in mm (planner.task_length_unit_m: 0.001), as in fig8.yaml.
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: planar7
 q0_deg: [-5, 5, 5, 10, 10, 20, 20]
 duration_s: 20.0
@@ -27,6 +30,7 @@ planner:
   epsilon: 3.0
   task_length_unit_m: 0.001
   period_s: 0.001
+  damping: constant
 hardware: !SimHardware
   plant_time_step_s: 0.001
   bus_period_s: 0.001

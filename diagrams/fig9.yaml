@@ -2,6 +2,9 @@
 # Lengths in m, angles in rad (q0 in deg). The gains act on task lengths in mm
 # (planner.task_length_unit_m: 0.001): that is the unit in which the paper's
 # Table 2 gives its published behaviour (see README, "Units").
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: planar7
 q0_deg: [-1, 5, 8, 10, 10, 20, 20]
 duration_s: 20.0
@@ -21,6 +24,7 @@ planner:
   epsilon: 3.0
   task_length_unit_m: 0.001
   period_s: 0.001
+  damping: constant
 hardware: !SimHardware
   plant_time_step_s: 0.001
   bus_period_s: 0.001

@@ -56,6 +56,9 @@
 # are left off here: this scenario was tuned without them, and with them it is
 # still collision-free but with less margin (min clearance 10.3 mm, tracking
 # 4.7 mm RMS, 18.9 mm max while the target moves).
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: iiwa14
 q0_deg: [22.3, 15.8, -14.3, -80.1, 3.9, 84.5, 8.2]
 duration_s: 20.0
@@ -95,3 +98,6 @@ planner:
   task_length_unit_m: 0.001
   d_m_m: 0.12
   priority_fraction: 0.15
+  period_s: 0.001
+  avoidance: true
+  avoidance_form: robust

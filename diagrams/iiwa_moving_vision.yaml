@@ -19,6 +19,9 @@
 # 6.8 mm RMS, 14.7 mm max (scripted 4.4 / 13.9 mm); object estimate error
 # 2.8 mm RMS, 7.7 mm max; detection rate 100 % (obstacles 98.6 %).
 # Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: iiwa14
 q0_deg: [22.3, 15.8, -14.3, -80.1, 3.9, 84.5, 8.2]
 duration_s: 20.0
@@ -58,6 +61,9 @@ planner:
   task_length_unit_m: 0.001
   d_m_m: 0.12
   priority_fraction: 0.15
+  period_s: 0.001
+  avoidance: true
+  avoidance_form: robust
 perception: !Camera
   frame_rate_hz: 30.0
   width_px: 320

@@ -47,6 +47,9 @@
 #   down with the error below it, so the last hundredths of a radian along a
 #   weak direction close at the undamped rate (stap_drake/numerics/core.py).
 #   Here nothing is blocked: neither the wrap nor a flip starts.
+# The planner's defaults (stap_drake.scenario.presets); the planner fields below
+# pin what this scenario's documented results rely on.
+preset: recommended
 model: iiwa14
 ee_frame: ee
 q0_deg: [5, 35, -5, -110, 5, -40, 10]
@@ -68,3 +71,4 @@ planner:
   joint_centering_speed_rad_s: 0.3
   attitude_branch: joint_flip
   damping: error_scaled
+  period_s: 0.001
