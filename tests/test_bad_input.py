@@ -165,6 +165,7 @@ ROWS = [
     ("limit_fraction_range", sim("{planner: {limit_fraction: 1.5}}"), ["planner.limit_fraction"]),
     ("bad_law", sim("{planner: {law: sta_bogus}}"), ["planner.law", "sta_bogus"]),
     ("bad_form", sim("{planner: {form: sloppy}}"), ["planner.form", "sloppy"]),
+    ("bad_preset", sim("{preset: fastest}"), ["preset", "'fastest'", "recommended, paper"]),
     (
         "bad_avoidance_form",
         sim("{planner: {avoidance_form: maybe}}"),
@@ -180,21 +181,6 @@ ROWS = [
         "bad_damping",
         sim("{planner: {damping: bogus}}"),
         ["planner.damping", "bogus", "error_scaled"],
-    ),
-    (
-        "bad_passing_speed_bound",
-        sim("{planner: {passing_speed_bound: sphere}}"),
-        ["planner.passing_speed_bound", "sphere", "box"],
-    ),
-    (
-        "passing_normal_weight_below_one",
-        sim("{planner: {passing_normal_weight: 0.5}}"),
-        ["planner.passing_normal_weight", ">= 1", "0.5"],
-    ),
-    (
-        "bad_damper_nominal",
-        sim("{planner: {avoidance_form: damper, damper_nominal: robust}}"),
-        ["planner.damper_nominal", "robust", "passing"],
     ),
     (
         "damper_safety_beyond_influence",
@@ -217,34 +203,14 @@ ROWS = [
         ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],
     ),
     (
-        "negative_damper_speed",
-        sim("{planner: {damper_speed_m_s: -0.1}}"),
-        ["planner.damper_speed_m_s", ">= 0", "-0.1"],
-    ),
-    (
         "negative_damper_accel_horizon",
         sim("{planner: {damper_accel_horizon_s: -1}}"),
         ["planner.damper_accel_horizon_s", ">= 0", "-1"],
     ),
     (
-        "bad_damper_pairs",
-        sim("{planner: {avoidance_form: damper, damper_pairs: all}}"),
-        ["planner.damper_pairs", "'all'", "closest, links"],
-    ),
-    (
-        "bad_damper_profile",
-        sim("{planner: {avoidance_form: damper, damper_profile: quadratic}}"),
-        ["planner.damper_profile", "'quadratic'", "linear, braking"],
-    ),
-    (
         "zero_damper_brake",
         sim("{planner: {damper_brake_m_s2: 0}}"),
         ["planner.damper_brake_m_s2", "> 0", "0"],
-    ),
-    (
-        "damper_filter_not_bool",
-        sim("{planner: {damper_filter: maybe}}"),
-        ["planner.damper_filter", "maybe"],
     ),
     (
         "target_vector_length",
@@ -495,7 +461,7 @@ ROWS = [
     ("crossings_jobs", crossings("--jobs", "0"), ["--jobs", ">= 1"]),
     (
         "crossings_override_field",
-        crossings("--override", "{planner: {avoidance_from: passing}}"),
+        crossings("--override", "{planner: {avoidance_from: damper}}"),
         ["planner.avoidance_from", "unknown field"],
     ),
     (

@@ -128,30 +128,6 @@ class PlannerParams:
     #: Robust form: avoidance priority gamma rises from 0 at
     #: ``priority_fraction * d_m`` to 1 at contact.
     priority_fraction: float = 0.5
-    #: Passing form: the gain acts on the distance the obstacle will have after
-    #: this look-ahead at its closing speed (a time-to-contact gain), s.
-    avoidance_horizon_s: float = 0.3
-    #: Passing form: a contact closer than this (time at the closing speed) is imminent:
-    #: the escape then also takes the joints the task keeps in its null space, s.
-    avoidance_urgency_s: float = 0.15
-    #: Passing form: bound on ``||v||`` (rad/s). Twice the robust form's: with the task kept
-    #: in the escape's null space the escape has fewer joints to move the close point
-    #: with, and 1.5 rad/s let the fastest tuning obstacles (0.18-0.2 m/s) through.
-    passing_max_speed_rad_s: float = 3.0
-    #: Passing form: the escape's bounded step. "trust_region": the step of norm
-    #: ``tanh``-bounded by ``passing_max_speed_rad_s`` that comes closest to the escape
-    #: (Levenberg-Marquardt, ``escape._trust_region_step``); "scaled": the DLS solution
-    #: scaled down to that norm, which loses the escape's direction (docs/AVOIDANCE.md).
-    passing_escape: str = "trust_region"
-    #: Passing form: what bounds the escape. "box": every joint's speed,
-    #: ``|v_j| <= min(passing_max_speed_rad_s, the joint's limit)`` (smoothly); "ball":
-    #: the Euclidean norm ``|v|``, which holds seven joints to ``3 / sqrt(7)`` rad/s
-    #: each when they share the escape (docs/AVOIDANCE.md).
-    passing_speed_bound: str = "box"
-    #: Passing form: in the escape's least squares an error along a close point's contact
-    #: normal costs this factor squared times one across it (1: isotropic). Along the
-    #: normal the error decides a collision, across it only how fast the obstacle passes.
-    passing_normal_weight: float = 3.0
     #: Damper form (docs/AVOIDANCE.md); the presets in :mod:`stap_drake.avoidance` are
     #: overrides of these defaults. A close point closer than this gets a velocity damper
     #: in the QP, m.
@@ -160,31 +136,13 @@ class PlannerParams:
     #: not be negative there; inside it the point must move away), m: the largest such
     #: distance (see ``damper_safety_min_m``) and the sweep dampers' margin.
     damper_safety_m: float = 0.015
-    #: Damper form: ``xi``, the approach speed the damper allows at ``damper_influence_m``
-    #: (falling linearly to 0 at ``damper_safety_m``), m/s.
-    damper_speed_m_s: float = 0.1
-    #: Damper form: the nominal null-space motion the QP corrects: "passing" (the passing
-    #: form's escape in the task's null space, without its priority) or "none".
-    damper_nominal: str = "none"
     #: Damper form: the QP's box is also what the acceleration limits reach from the
     #: measured joint velocity in this time (0: the speed limits only), s.
     damper_accel_horizon_s: float = 0.05
-    #: Damper form (docs/AVOIDANCE.md): the dampers also hold for the planned velocity of
-    #: the next period, ``D (qdot_d + a dT) >= b``: the planned acceleration ``a`` is
-    #: corrected by the same QP inside the limit-shaping band (a safety filter on what the
-    #: arm is commanded, not only on the reference the super-twisting law follows).
-    #: False: the dampers act on the reference only.
-    damper_filter: bool = True
-    #: Damper form: which arm points get a damper: "closest" (the closest point of each
-    #: obstacle) or "links" (the closest point of every link within ``damper_influence_m``
-    #: of each obstacle, so a damper does not jump between links).
-    damper_pairs: str = "closest"
-    #: Damper form: the approach speed a damper allows against the distance: "linear"
-    #: (``damper_speed_m_s`` at ``damper_influence_m``, 0 at ``damper_safety_m``) or
-    #: "braking" (what the deceleration ``damper_brake_m_s2`` stops in the distance left
-    #: to ``damper_safety_m``; ``avoidance.limits.contact.damper_allowance``).
-    damper_profile: str = "braking"
-    #: Damper form, braking profile: the deceleration of the approach it plans with, m/s^2.
+    #: Damper form: the approach speed a damper allows is what this deceleration stops in
+    #: the distance left to ``damper_safety_m`` (the braking allowance,
+    #: ``avoidance.limits.contact.damper_allowance``), m/s^2. The dampers hold for the
+    #: reference and for the planned velocity of the next period (docs/AVOIDANCE.md).
     damper_brake_m_s2: float = 1.0
     #: Damper form (docs/AVOIDANCE.md): a contact damper's safety distance is
     #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``
