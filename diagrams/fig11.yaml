@@ -16,10 +16,10 @@
 # So without avoidance both obstacles hit the arm (try the override
 # '{planner: {avoidance: false}}'); with it they pass.
 #
-# Avoidance: the damper form (docs/AVOIDANCE.md, round 9), which keeps tracking while
-# the obstacles pass (issue 11: collision-free, tracking RMS at most 5 mm). The robust
-# form of the paper's eq. 3, which this scenario shipped with before, is one override
-# away: '{planner: {avoidance_form: robust}}' (collision-free, but dragged 0.1 m off).
+# Avoidance: the damper form (docs/AVOIDANCE.md), which keeps tracking while the
+# obstacles pass (collision-free, tracking RMS at most 5 mm). The robust form of the
+# paper's eq. 3 is one override away: '{planner: {avoidance_form: robust}}'
+# (collision-free, but dragged 0.1 m off).
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below
 # pin what this scenario's documented results rely on.
 preset: recommended

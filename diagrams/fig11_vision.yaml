@@ -1,4 +1,4 @@
-# Paper Fig. 11-12 seen through a camera (issue 12): the same object, obstacles
+# Paper Fig. 11-12 seen through a camera: the same object, obstacles
 # and planner gains as diagrams/fig11.yaml (read its header for the motions), but the
 # planner no longer gets the scripted truth. A fixed camera 1 m above the arm's
 # plane renders the scene (Drake RgbdSensor, RenderEngineVtk, 320 x 240 px,
@@ -11,7 +11,7 @@
 # Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
 #
 # One difference from fig11.yaml: the avoidance stays on the robust form. The damper
-# form (fig11.yaml's since round 9, docs/AVOIDANCE.md) reads the obstacles' velocities,
+# form (fig11.yaml's, docs/AVOIDANCE.md) reads the obstacles' velocities,
 # and from the filter's estimates it leaves the moving object by up to 16.6 mm at
 # 5.5-7 s (10 s run) where the robust form stays within 5 mm; not yet looked into.
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below

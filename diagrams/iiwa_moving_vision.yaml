@@ -1,4 +1,4 @@
-# diagrams/iiwa_moving.yaml seen through a fixed RGB-D camera (issue 12): the
+# diagrams/iiwa_moving.yaml seen through a fixed RGB-D camera: the
 # same target, spheres and planner (read that file's header for the motions
 # and the gains), but the planner gets the camera's estimates, not the truth.
 # The camera (Drake RgbdSensor colour + depth, RenderEngineVtk, 320 x 240 px,

@@ -217,7 +217,7 @@ ROWS = [
         sim("{target: {motion: !Static {position: [0.2, 0.3]}}}"),
         ["target.motion.position", "expected 3", "got 2"],
     ),
-    # --- spatial arms and bring-your-own models (issue 10) ---
+    # --- spatial arms and bring-your-own models ---
     (
         "spatial_target_wrong_length",
         sim(IIWA + ", target: {motion: !Static {position: [0.5, 0.1, 0.6]}}}"),
@@ -271,7 +271,7 @@ ROWS = [
         sim("{obstacles: [{shape: !Cylinder {length_m: 0}}]}"),
         ["obstacles[0].shape.length_m", "> 0"],
     ),
-    # --- capsule obstacles (issue 10) ---
+    # --- capsule obstacles ---
     (
         "capsule_length",
         sim("{obstacles: [{shape: !Capsule {length_m: 0}}]}"),
@@ -334,7 +334,7 @@ ROWS = [
         sim("{visualization: {trail_points: -1}}"),
         ["visualization.trail_points", ">= 0"],
     ),
-    # --- perception: !Camera (issue 12) ---
+    # --- perception: !Camera ---
     (
         "unknown_perception_tag",
         sim("{perception: !Eyes {}}"),

@@ -217,8 +217,8 @@ def test_fig11_is_collision_free_and_tracks(fig11_runs, form):
 
 
 def test_fig11_tracking_rms_is_within_5_mm(fig11_runs):
-    """Issue 11's fig11 goal (the RMS in the window from the first arrival within 10 mm,
-    README "Obstacles"): measured 4.48 mm with the damper form as shipped.
+    """fig11's tracking goal, at most 5 mm (the RMS in the window from the first arrival
+    within 10 mm, docs/AVOIDANCE.md): measured 4.48 mm with the damper form as shipped.
     The same check fails with a fixed 15 mm safety distance (10.25 mm: obstacle
     2 is held 15 mm from links 3 and 4 in their crook, a posture from which the end
     effector cannot follow) and with the robust form (37.9 mm)."""
