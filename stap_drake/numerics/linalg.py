@@ -249,43 +249,6 @@ def _clip(x, lo, hi):
 
 
 @njit(cache=True)
-def _matvec_into(A, x, out):
-    """``out = A x`` (loops, in the order the kernel has always summed)."""
-    for j in range(A.shape[0]):
-        acc = 0.0
-        for k in range(A.shape[1]):
-            acc += A[j, k] * x[k]
-        out[j] = acc
-    return out
-
-
-@njit(cache=True)
-def _matmul(A, B):
-    """``A B`` (loops, summed in the same order as :func:`_matvec_into`)."""
-    C = np.zeros((A.shape[0], B.shape[1]))
-    for i in range(A.shape[0]):
-        for k in range(B.shape[1]):
-            acc = 0.0
-            for j in range(A.shape[1]):
-                acc += A[i, j] * B[j, k]
-            C[i, k] = acc
-    return C
-
-
-@njit(cache=True)
-def _null_projector(J, lam, winv):
-    """``I - J* J`` with ``J*`` the weighted damped inverse (damping ``lam``), by columns:
-    ``N e_k = e_k - J* (J e_k)``."""
-    s = J.shape[1]
-    N = np.empty((s, s))
-    for k in range(s):
-        col = _dls_apply(J, lam, winv, J[:, k].copy())
-        for j in range(s):
-            N[j, k] = (1.0 if j == k else 0.0) - col[j]
-    return N
-
-
-@njit(cache=True)
 def error_scaled_damping(lambda_sq, norm_alpha, epsilon):
     """``damping: error_scaled``: ``lambda^2 min(1, max(|alpha| / epsilon, f))``.
 
