@@ -173,7 +173,8 @@ def check_arm(plant: MultibodyPlant, ee_frame: str, model: str = "") -> None:
     Raises:
         ValueError: one line naming what is missing: revolute/prismatic
             joints, the frame ``ee_frame``, or finite position, velocity and
-            acceleration limits.
+            acceleration limits, or an actuator on every joint (a model with
+            none gets them in the simulated arm; one with some must have all).
     """
     where = f"{model!r}: " if model else ""
     if plant.num_positions() == 0 or plant.num_positions() != plant.num_velocities():
@@ -199,6 +200,17 @@ def check_arm(plant: MultibodyPlant, ee_frame: str, model: str = "") -> None:
             raise ValueError(
                 f"{where}joint {int(np.flatnonzero(bad)[0])} has no finite {what} limit{tag}"
             )
+    if plant.num_actuators() > 0:
+        actuated = {
+            plant.get_joint_actuator(a).joint().index() for a in plant.GetJointActuatorIndices()
+        }
+        for j in plant.GetJointIndices():
+            joint = plant.get_joint(j)
+            if joint.num_velocities() == 1 and j not in actuated:
+                raise ValueError(
+                    f"{where}joint {joint.name()!r} has no actuator (URDF: <transmission>); "
+                    "give every joint one, or none"
+                )
 
 
 def planar_chain_urdf(

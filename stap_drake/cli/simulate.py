@@ -23,11 +23,25 @@ def _check_simulate_args(args) -> None:
 
 def cmd_simulate(args) -> int:
     """``stap-drake simulate``: writes summary.json (and log, plots, recording) to ``--out``."""
-    from stap_drake.simulate import run_scenario
 
     _check_simulate_args(args)
     scenario = load(args)
+    out_existed = Path(args.out).exists()
     prepare_out(args.out)
+    try:
+        return _simulate(args, scenario)
+    except BaseException:
+        # A run that fails before writing anything leaves no empty --out behind.
+        out = Path(args.out)
+        if not out_existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise
+
+
+def _simulate(args, scenario) -> int:
+    """The body of :func:`cmd_simulate` once ``--out`` exists."""
+    from stap_drake.simulate import run_scenario
+
     meshcat = None
     if args.record or args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams

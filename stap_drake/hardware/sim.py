@@ -44,6 +44,32 @@ def make_controller_plant(model: str = "planar7") -> MultibodyPlant:
     return plant
 
 
+def add_missing_actuators(plant: MultibodyPlant, instance) -> int:
+    """Gives each revolute/prismatic joint of ``instance`` an actuator if it has none.
+
+    A URDF exported from CAD has no ``<transmission>`` tags, so Drake adds no
+    actuators and the simulated drivers would have nothing to servo. A model
+    that declares any actuator is left as it is (the shipped arms declare all).
+
+    Args:
+        plant: an unfinalized plant holding the arm.
+        instance: the arm's model instance.
+
+    Returns:
+        The number of actuators added.
+    """
+    for i in range(plant.num_actuators()):
+        if plant.get_joint_actuator(JointActuatorIndex(i)).model_instance() == instance:
+            return 0
+    added = 0
+    for j in plant.GetJointIndices(instance):
+        joint = plant.get_joint(j)
+        if joint.type_name() in ("revolute", "prismatic") and joint.num_velocities() == 1:
+            plant.AddJointActuator(f"{joint.name()}_actuator", joint)
+            added += 1
+    return added
+
+
 def make_driven_plant(
     model: str, time_step_s: float, kp: float, kd: float, *, sampled_output_ports: bool = False
 ):
@@ -77,6 +103,7 @@ def make_driven_plant(
     plant = MultibodyPlant(time_step_s)
     plant.SetUseSampledOutputPorts(sampled_output_ports)
     instance = add_arm(plant, model)
+    add_missing_actuators(plant, instance)
     plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
     for i in range(plant.num_actuators()):
         plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
