@@ -10,7 +10,9 @@ commands (a first-order hold, as a driver's interpolator does), and publishes
 - it holds its position until the first command (an empty command,
   ``num_joints = 0``, is "nothing commanded" and is ignored);
 - commands with the wrong joint count or non-finite values are refused;
-- commanded positions are clamped to the URDF joint limits;
+- commanded positions are clamped to the URDF joint limits (a model without
+  finite position and velocity limits is refused unless
+  ``--allow-unlimited-joints``);
 - a command farther than ``--max-jump-rad`` from the current position is
   refused (the arm keeps tracking the last accepted command);
 - when commands stop coming it holds still after one command interval.
@@ -82,6 +84,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=0.2,
         help="refuse commands farther than this from the current position",
+    )
+    parser.add_argument(
+        "--allow-unlimited-joints",
+        action="store_true",
+        help="run a model whose joints lack finite position or velocity limits (no clamp)",
     )
     parser.add_argument(
         "--command-timeout-s",
@@ -164,6 +171,26 @@ def _check_args(args) -> str | None:
     )
 
 
+def unlimited_joint(plant) -> str | None:
+    """What the driver's clamp lacks: the first joint without finite position or
+    velocity limits, in words, or None if every joint has both."""
+    from pydrake.multibody.tree import JointIndex
+
+    names = [""] * plant.num_positions()
+    for i in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(i))
+        for k in range(joint.num_positions()):
+            names[joint.position_start() + k] = joint.name()
+    for what, lo, hi in (
+        ("position", plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()),
+        ("velocity", plant.GetVelocityLowerLimits(), plant.GetVelocityUpperLimits()),
+    ):
+        bad = np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi)))
+        if bad.size:
+            return f"joint {names[bad[0]]!r} has no finite {what} limit"
+    return None
+
+
 def _default_q0_deg(num_joints: int):
     from stap_drake.scenario import Scenario
 
@@ -197,6 +224,12 @@ def run(args) -> int:
         from stap_drake.scenario.preflight import check_start_deg
 
         plant = make_controller_plant(args.model)
+        unlimited = None if args.allow_unlimited_joints else unlimited_joint(plant)
+        if unlimited:
+            raise ValueError(
+                f"--model {args.model!r}: {unlimited}; the driver clamps commands to the "
+                "joint limits (--allow-unlimited-joints runs it without them)"
+            )
         s = plant.num_positions()
         q0_deg = args.q0_deg if args.q0_deg is not None else _default_q0_deg(s)
         if len(q0_deg) == s:  # a wrong count is the driver's own error below
