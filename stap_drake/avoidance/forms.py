@@ -63,7 +63,7 @@ class Avoidance:
         self._space = ArmSpace(self._B, self._P, self._unit, self._s)
         # The chain's anchors (sweep dampers): its welded root and the end effector.
         plant = self._model.plant
-        self._ee_frame = plant.GetFrameByName("ee", self._model.arm)
+        self._ee_frame = plant.GetFrameByName(ee_frame, self._model.arm)
         root = plant.get_body(plant.GetBodyIndices(self._model.arm)[0])
         self._model.set_configuration(
             np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))

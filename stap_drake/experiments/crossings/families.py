@@ -85,6 +85,7 @@ def make_crossings(
     obstacles: int = 1,
     moving_target: bool = False,
     model: str = "planar7",
+    ee_frame: str | None = None,
 ) -> list[Scenario]:
     """``n`` crossing scenarios (deterministic for a given ``seed`` and options).
 
@@ -97,6 +98,8 @@ def make_crossings(
         moving_target: the target moves on a circle of ``TARGET_CIRCLE_M``
             (period ``TARGET_PERIOD_S``) instead of staying still.
         model: ``planar7`` or a spatial arm (``iiwa14``): lines in 3-D.
+        ee_frame: the arm's end-effector frame (default: the scenario's, ``ee``);
+            the crossings' scenarios get it too.
 
     Returns:
         The scenarios.
@@ -116,26 +119,27 @@ def make_crossings(
     lo, hi = (float(v) for v in speed_range)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo <= hi):
         raise ScenarioError(f"--speed: expected 0 < MIN <= MAX, got {lo} {hi}")
+    ee_frame = Scenario().ee_frame if ee_frame is None else ee_frame
     planar = model == "planar7"
     plant = make_controller_plant(model)
-    kin = ArmKinematics(plant)
+    kin = ArmKinematics(plant, ee_frame)
     q_deg = START_Q_DEG if planar else START_Q_DEG_IIWA14
     if len(q_deg) != plant.num_positions():
         raise ScenarioError(f"--model: no crossing start posture for {model!r}")
     q0 = np.radians(q_deg)
     ee = kin.pose(q0)
-    ee3 = kin.positions_of_points(q0, ["ee"], [[0.0, 0.0, 0.0]])[0]
+    ee3 = kin.positions_of_points(q0, [ee_frame], [[0.0, 0.0, 0.0]])[0]
     if planar:
         target_pose = [ee[0], ee[1], 0.0]
     else:
         from stap_drake.task import make_task
 
-        target_pose = list(make_task(plant, "ee", track_attitude=False).pose(q0))
+        target_pose = list(make_task(plant, ee_frame, track_attitude=False).pose(q0))
         if moving_target:
             raise ScenarioError("--moving-target: only for the planar arm so far")
-    links = _link_segments(plant, kin, q0, planar)
-    fixed = [] if planar else _fixed_points(plant, kin, q0)
-    clearance = ClearanceModel(model, _probe_scenario(model).obstacles)
+    links = _link_segments(plant, kin, q0, planar, ee_frame)
+    fixed = [] if planar else _fixed_points(plant, kin, q0, ee_frame=ee_frame)
+    clearance = ClearanceModel(model, _probe_scenario(model).obstacles, ee_frame)
     chain = _chain_points(kin, q0) if planar else None
     rng = np.random.default_rng(seed)
     out = []
@@ -173,6 +177,7 @@ def make_crossings(
             continue  # the obstacle starts in a pocket of the chain (see _ray_crossings)
         s = Scenario()
         s.model = model
+        s.ee_frame = ee_frame
         s.q0_deg = list(q_deg)
         s.duration_s = float(t_exit + RECOVERY_S + END_MARGIN_S)
         s.track_attitude = False

@@ -72,7 +72,7 @@ def _exit_time(clearance, q0, start, velocity, t_cross, d_clear=0.10):
     return float(last + 0.002 / speed)
 
 
-def _link_segments(plant, kin, q0, planar: bool):
+def _link_segments(plant, kin, q0, planar: bool, ee_frame: str = "ee"):
     """The crossable links at ``q0``: ``(frame name, length, p_start, p_end)``.
 
     Planar: links 2..6 (the redundant middle of the chain), by frame and length.
@@ -83,16 +83,16 @@ def _link_segments(plant, kin, q0, planar: bool):
 
     if planar:
         return [(f"link{i}", PLANAR7_LINK_LENGTHS_M[i - 1], None, None) for i in range(2, 7)]
-    segs = _chain_segments(plant, kin, q0)
+    segs = _chain_segments(plant, kin, q0, ee_frame)
     # Without the base, the wrist and what lies on the first joint's axis (the
     # first joint only spins it: nothing moves it out of a line that comes along it).
-    segs = [seg for seg in segs[1:-1] if not _on_first_axis(plant, kin, q0, seg)]
-    return segs if segs else _chain_segments(plant, kin, q0)
+    segs = [seg for seg in segs[1:-1] if not _on_first_axis(plant, kin, q0, seg, ee_frame=ee_frame)]
+    return segs if segs else _chain_segments(plant, kin, q0, ee_frame)
 
 
-def _chain_segments(plant, kin, q0):
+def _chain_segments(plant, kin, q0, ee_frame: str = "ee"):
     """Segments longer than 5 cm between consecutive body origins of the spatial chain."""
-    names = [plant.get_body(i).name() for i in plant.GetBodyIndices(kin_instance(plant))]
+    names = [plant.get_body(i).name() for i in plant.GetBodyIndices(kin_instance(plant, ee_frame))]
     origins = kin.positions_of_points(q0, names, [np.zeros(3)] * len(names))
     return [
         (None, None, a, b)
@@ -101,31 +101,35 @@ def _chain_segments(plant, kin, q0):
     ]
 
 
-def _first_axis(plant, kin, q0):
+def _first_axis(plant, kin, q0, ee_frame: str = "ee"):
     """The first joint's axis at ``q0``: ``(point, unit direction)`` (world)."""
     from stap_drake.task.chain import serial_chain
 
-    chain = serial_chain(plant, "ee")
+    chain = serial_chain(plant, ee_frame)
     axis = np.asarray(chain.axis[0], dtype=float)
     X = np.asarray(chain.A[0], dtype=float)  # the first joint's frame on its parent
     return X[:3, 3], X[:3, :3] @ axis / np.linalg.norm(axis)
 
 
-def _on_first_axis(plant, kin, q0, seg, tol=1e-3):
+def _on_first_axis(plant, kin, q0, seg, tol=1e-3, ee_frame: str = "ee"):
     """Does the segment lie on the first joint's axis (within ``tol``, m)?"""
-    o, u = _first_axis(plant, kin, q0)
+    o, u = _first_axis(plant, kin, q0, ee_frame)
     return all(_line_distance(u, o, x) < tol for x in (seg[2], seg[3]))
 
 
-def _fixed_points(plant, kin, q0, n=20):
+def _fixed_points(plant, kin, q0, n=20, ee_frame: str = "ee"):
     """Points of the spatial chain that no joint moves off the first joint's axis."""
-    segs = [seg for seg in _chain_segments(plant, kin, q0) if _on_first_axis(plant, kin, q0, seg)]
+    segs = [
+        seg
+        for seg in _chain_segments(plant, kin, q0, ee_frame)
+        if _on_first_axis(plant, kin, q0, seg, ee_frame=ee_frame)
+    ]
     return [a + f * (b - a) for _, _, a, b in segs for f in np.linspace(0.0, 1.0, n)]
 
 
-def kin_instance(plant):
-    """The arm's model instance in a plant of the arm alone (the one holding ``ee``)."""
-    return plant.GetFrameByName("ee").model_instance()
+def kin_instance(plant, ee_frame: str = "ee"):
+    """The arm's model instance in a plant of the arm alone (the one holding ``ee_frame``)."""
+    return plant.GetFrameByName(ee_frame).model_instance()
 
 
 def _draw_line(rng, kin, links, ee, ee3, planar, q0, fixed=()):
