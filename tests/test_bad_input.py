@@ -70,6 +70,30 @@ NO_LIMITS_URDF = """<?xml version="1.0"?>
   </joint>
 </robot>
 """
+# Two joints without any <limit> (the driver's clamp has nothing to clamp to).
+NO_JOINT_LIMITS_URDF = """<?xml version="1.0"?>
+<robot name="unlimited">
+  <link name="base"/><link name="l1"/><link name="ee"/>
+  <joint name="j1" type="continuous"><parent link="base"/><child link="l1"/>
+    <axis xyz="0 0 1"/></joint>
+  <joint name="j2" type="continuous"><parent link="l1"/><child link="ee"/>
+    <origin xyz="0.1 0 0"/><axis xyz="0 0 1"/></joint>
+</robot>
+"""
+# Full limits, but a <transmission> on the first joint only: the simulated drivers
+# would servo one joint of two.
+PART_ACTUATED_URDF = """<?xml version="1.0"?>
+<robot name="part" xmlns:drake="http://drake.mit.edu">
+  <link name="base"/><link name="l1"/><link name="ee"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1" drake:acceleration="5"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="ee"/>
+    <origin xyz="0.1 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1" drake:acceleration="5"/></joint>
+  <transmission name="t1" type="SimpleTransmission"><actuator name="m1"/><joint name="j1"/>
+    <mechanicalReduction>1</mechanicalReduction></transmission>
+</robot>
+"""
 
 ROWS = [
     # --- scenario schema (yaml_load_typed plus the path-aware checks) ---
@@ -233,6 +257,18 @@ ROWS = [
         sim("{model: '{tmp}/nolimits.urdf', q0_deg: [0, 0]}"),
         ["model", "nolimits.urdf", "no finite acceleration limit"],
         {"nolimits.urdf": NO_LIMITS_URDF},
+    ),
+    (
+        "model_partly_actuated",
+        sim("{model: '{tmp}/part.urdf', q0_deg: [0, 0]}"),
+        ["model", "part.urdf", "joint 'j2' has no actuator", "<transmission>"],
+        {"part.urdf": PART_ACTUATED_URDF},
+    ),
+    (
+        "driver_model_without_joint_limits",
+        driver("--model", "{tmp}/unlimited.urdf"),
+        ["--model", "unlimited.urdf", "no finite position limit", "--allow-unlimited-joints"],
+        {"unlimited.urdf": NO_JOINT_LIMITS_URDF},
     ),
     ("unknown_model_lists_shipped", sim("{model: iiwa15}"), ["model", "iiwa15", "iiwa14, planar7"]),
     ("model_file_missing", sim("{model: '{tmp}/arm.urdf'}"), ["model", "arm.urdf", "not found"]),

@@ -1,0 +1,121 @@
+"""A new user's own arm: a 7-joint URDF of boxes and cylinders as CAD exports it.
+
+Joint limits (position, velocity, ``drake:acceleration``) as docs/SPATIAL.md asks,
+an end-effector link named ``tool`` (not ``ee``) and no ``<transmission>`` tags:
+the simulated arm gives each joint an actuator, and the end-effector frame is
+the scenario's in the planner, the avoidance and the crossing families.
+"""
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+
+from stap_drake.experiments.crossings.families import make_crossings
+from stap_drake.models import add_arm
+from stap_drake.scenario import load_scenario, override_scenario
+from stap_drake.simulate import run_scenario
+
+START_DEG = [0, 30, 0, -60, 0, 40, 0]
+
+
+def own_arm_urdf(*, limits: bool = True, ee: str = "tool") -> str:
+    """URDF text of a spatial 7-joint arm (axes z, y, z, y, ...), no transmissions.
+
+    Args:
+        limits: give every joint position, velocity and acceleration limits.
+        ee: name of the end-effector link.
+    """
+    lengths = [0.2, 0.2, 0.2, 0.2, 0.2, 0.15, 0.08]
+    out = ['<?xml version="1.0"?>', '<robot name="my_arm" xmlns:drake="http://drake.mit.edu">']
+    box = '<geometry><box size="0.2 0.2 0.1"/></geometry>'
+    out.append(
+        '<link name="base"><inertial><mass value="5"/>'
+        '<inertia ixx="0.05" iyy="0.05" izz="0.05" ixy="0" ixz="0" iyz="0"/></inertial>'
+        f"<visual>{box}</visual><collision>{box}</collision></link>"
+    )
+    parent, z = "base", 0.05
+    for i, length in enumerate(lengths, start=1):
+        m, r = 1.0, 0.04
+        ixx, izz = m * (3 * r * r + length * length) / 12, m * r * r / 2
+        if i % 3 == 0:
+            shape = f'<box size="{2 * r} {2 * r} {length}"/>'
+        else:
+            shape = f'<cylinder radius="{r}" length="{length}"/>'
+        at = f'<origin xyz="0 0 {length / 2}"/>'
+        out.append(
+            f'<link name="link{i}"><inertial>{at}<mass value="{m}"/>'
+            f'<inertia ixx="{ixx}" iyy="{ixx}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>'
+            f"<visual>{at}<geometry>{shape}</geometry></visual>"
+            f"<collision>{at}<geometry>{shape}</geometry></collision></link>"
+        )
+        limit = (
+            '<limit lower="-2.9" upper="2.9" effort="100" velocity="2.0" drake:acceleration="10"/>'
+            if limits
+            else ""
+        )
+        axis = "0 0 1" if i % 2 else "0 1 0"
+        out.append(
+            f'<joint name="j{i}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="link{i}"/><origin xyz="0 0 {z}"/><axis xyz="{axis}"/>{limit}</joint>'
+        )
+        parent, z = f"link{i}", length
+    out.append(
+        f'<link name="{ee}"/><joint name="{ee}_fixed" type="fixed"><parent link="{parent}"/>'
+        f'<child link="{ee}"/><origin xyz="0 0 {z}"/></joint>'
+    )
+    out.append("</robot>")
+    return "\n".join(out)
+
+
+def _write(tmp_path, **kw):
+    path = tmp_path / "my_arm.urdf"
+    path.write_text(own_arm_urdf(**kw))
+    return path
+
+
+def _tool_pose(path, q_deg) -> list[float]:
+    """The ``tool`` frame's pose at ``q_deg``: position and rotation vector."""
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, str(path))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.radians(q_deg))
+    X = plant.GetFrameByName("tool").CalcPoseInWorld(context)
+    aa = X.rotation().ToAngleAxis()
+    return [float(v) for v in [*X.translation(), *(aa.angle() * aa.axis())]]
+
+
+def test_own_arm_without_transmissions_reaches_a_static_pose(tmp_path):
+    path = _write(tmp_path)
+    target = _tool_pose(path, [2, 32, 2, -58, 2, 42, 2])  # about 60 mm from the start
+    s = load_scenario(
+        scenario_text=f"{{model: '{path}', ee_frame: tool, q0_deg: {START_DEG}, "
+        f"duration_s: 5.0, target: {{motion: !Static {{position: {target}}}}}}}"
+    )
+    r = run_scenario(s, None, progress=False, log_period_s=0.01)
+    assert r["converged"], (r["final_position_error_m"], r["final_attitude_error_rad"])
+    assert r["final_position_error_m"] < 1e-3
+
+
+def test_own_arm_crossing_is_avoided_with_its_own_ee_frame(tmp_path):
+    """One crossing of the spatial family through a link of the user's arm: with
+    avoidance the obstacle passes without contact; without, it hits the arm."""
+    path = _write(tmp_path)
+    (s,) = make_crossings(1, 0, model=str(path), ee_frame="tool", speed_range=(0.08, 0.1))
+    assert s.ee_frame == "tool"
+    s = override_scenario(
+        s, "{duration_s: 4.0, planner: {avoidance: true, avoidance_form: damper}}"
+    )
+    r = run_scenario(s, None, progress=False, log_period_s=0.005)
+    assert not r["collided"] and r["min_clearance_m"] > 0.0
+    off = override_scenario(s, "{planner: {avoidance: false}}")
+    assert run_scenario(off, None, progress=False, log_period_s=0.005)["collided"]
+
+
+def test_arm_driver_runs_an_unlimited_arm_only_when_asked(tmp_path, capsys):
+    from stap_drake.hardware.arm_driver.process import main
+
+    path = _write(tmp_path, limits=False)
+    argv = ["--lcm-url", "memq://", "--duration", "0.02", "--model", str(path)]
+    assert main(argv) == 2
+    assert "--allow-unlimited-joints" in capsys.readouterr().err
+    assert main([*argv, "--allow-unlimited-joints"]) == 0
