@@ -6,7 +6,10 @@ the simulated arm gives each joint an actuator, and the end-effector frame is
 the scenario's in the planner, the avoidance and the crossing families.
 """
 
+from pathlib import Path
+
 import numpy as np
+import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
 from stap_drake.experiments.crossings.families import make_crossings
@@ -119,3 +122,22 @@ def test_arm_driver_runs_an_unlimited_arm_only_when_asked(tmp_path, capsys):
     assert main(argv) == 2
     assert "--allow-unlimited-joints" in capsys.readouterr().err
     assert main([*argv, "--allow-unlimited-joints"]) == 0
+
+
+def test_a_simulate_that_fails_before_writing_leaves_no_empty_out(tmp_path, monkeypatch):
+    import stap_drake.simulate
+    from stap_drake import cli
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("the diagram cannot be built")
+
+    monkeypatch.setattr(stap_drake.simulate, "run_scenario", fail)
+    out = tmp_path / "out"
+    fig8 = str(Path(__file__).resolve().parent.parent / "diagrams" / "fig8.yaml")
+    with pytest.raises(RuntimeError):
+        cli.main(["simulate", fig8, "--out", str(out)])
+    assert not out.exists()
+    out.mkdir()  # a folder the user made is kept
+    with pytest.raises(RuntimeError):
+        cli.main(["simulate", fig8, "--out", str(out)])
+    assert out.is_dir()
