@@ -798,8 +798,8 @@ class HostSteal:
     def around_late_episodes(self, episodes) -> dict:
         """Steal in the sampling windows where the run fell late, against all windows.
 
-        ``episodes``: rows ``(wall_start_s, sim_time_s, ticks, max_lateness_s)`` of
-        ``DeadlineMonitor.late_episodes`` (monotonic clock, as the samples). An
+        ``episodes``: summary.json's ``late_episodes`` records (``wall_start_s`` on
+        the monotonic clock, as the samples; ``late_ticks``). An
         episode is charged the larger steal of the window it started in and the
         one before (a stall at the end of a window shows as lateness in the next).
         """
@@ -808,7 +808,8 @@ class HostSteal:
         times = np.array([t for t, _ in self._samples])
         steal_ms = 10.0 * np.diff([v for _, v in self._samples])
         charged, ticks = [], []
-        for wall, _, n, _ in episodes:
+        for episode in episodes:
+            wall, n = episode["wall_start_s"], episode["late_ticks"]
             k = int(np.searchsorted(times, wall)) - 1
             if 0 <= k < steal_ms.size:
                 charged.append(max(steal_ms[k], steal_ms[k - 1] if k else 0.0))

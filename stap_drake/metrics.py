@@ -55,6 +55,37 @@ def high_frequency_share(t, qdot, cutoff_hz: float = 5.0) -> float:
     return float(spec[f > cutoff_hz].sum() / total) if total > 0 else 0.0
 
 
+#: The end effector's first arrival within this of the target opens the tracking window, m.
+TRACKING_ARRIVAL_M = 1e-2
+#: ``tracking_within_tolerance``: the largest tracking RMS error of a moving target, m.
+TRACKING_TOL_M = 5e-3
+
+
+def target_moves(target) -> np.ndarray:
+    """Per sample (T,), whether the target's position changed since the previous one."""
+    k = 3 if target.shape[1] == 6 else 2  # position entries: spatial or planar
+    return np.r_[False, np.linalg.norm(np.diff(target[:, :k], axis=0), axis=1) > 1e-9]
+
+
+def tracking_window(pos_err, target) -> np.ndarray:
+    """Per sample (T,), whether it counts in the tracking figures.
+
+    From the end effector's first arrival within ``TRACKING_ARRIVAL_M`` of the target
+    (the initial approach is not tracking) to the end; for a target that moves, only
+    while it moves. (Until 2026-12-13 the window opened at the first arrival within
+    1 mm, which in fig11 came only after the obstacles had gone and hid a drag of
+    0.25 m.)
+    """
+    moving = target_moves(target)
+    window = moving.copy() if moving.any() else np.ones(len(pos_err), dtype=bool)
+    start = np.flatnonzero(pos_err < TRACKING_ARRIVAL_M)
+    if len(start):
+        window[: start[0]] = False
+    else:
+        window[:] = False
+    return window
+
+
 def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
     """The tracking summary of one run.
 
@@ -69,34 +100,51 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
 
     The attitude error of a spatial pose is the angle of ``R_r R^T``; the
     path length is measured in the plane (planar) or in 3-D (spatial).
+    ``converged`` and ``convergence_time_s`` are given for a static target,
+    ``tracking_within_tolerance`` for a moving one, the attitude keys only
+    when the attitude is tracked (docs/SCENARIOS.md lists every key).
     """
     from stap_drake.task import pose_errors
 
     pos_err, att_err = pose_errors(target, ee)
     k = 3 if ee.shape[1] == 6 else 2
-    t_conv = convergence_time(t, pos_err, att_err if track_attitude else None)
     arrive = first_arrival_index(pos_err)
     a = acceleration(t, qdot_d)
     drift = None
     if arrive is not None:
         qa = q[arrive:]
         drift = float(np.max(qa.max(axis=0) - qa.min(axis=0)))
-    return {
-        "converged": t_conv is not None,
-        "convergence_time_s": t_conv,
-        "first_arrival_time_s": float(t[arrive]) if arrive is not None else None,
-        "final_position_error_m": float(pos_err[-1]),
-        "final_attitude_error_rad": float(att_err[-1]),
-        "path_length_m": path_length(ee[:, :k]),
-        "max_joint_speed_rad_s": float(np.max(np.abs(qdot))),
-        "max_planned_joint_speed_rad_s": float(np.max(np.abs(qdot_d))),
-        "max_joint_accel_rad_s2": float(np.max(np.abs(a))) if a.size else 0.0,
-        "accel_total_variation": float(np.sum(np.abs(np.diff(a, axis=0)))) if len(a) > 1 else 0.0,
-        "jerk_rms_rad_s3": jerk_rms(t, qdot_d),
-        "accel_high_frequency_share": high_frequency_share(t, qdot_d),
-        "null_space_drift_rad": drift,
-        "sim_time_s": float(t[-1] - t[0]),
-    }
+    window = tracking_window(pos_err, target)
+    rms = float(np.sqrt(np.mean(pos_err[window] ** 2))) if window.any() else None
+    out = {}
+    if target_moves(target).any():
+        out["tracking_within_tolerance"] = rms is not None and rms <= TRACKING_TOL_M
+    else:
+        t_conv = convergence_time(t, pos_err, att_err if track_attitude else None)
+        out["converged"] = t_conv is not None
+        out["convergence_time_s"] = t_conv
+    if track_attitude:
+        out["final_attitude_error_rad"] = float(att_err[-1])
+    out.update(
+        {
+            "first_arrival_time_s": float(t[arrive]) if arrive is not None else None,
+            "final_position_error_m": float(pos_err[-1]),
+            "tracking_rms_error_m": rms,
+            "tracking_max_error_m": float(np.max(pos_err[window])) if window.any() else None,
+            "path_length_m": path_length(ee[:, :k]),
+            "max_joint_speed_rad_s": float(np.max(np.abs(qdot))),
+            "max_planned_joint_speed_rad_s": float(np.max(np.abs(qdot_d))),
+            "max_joint_accel_rad_s2": float(np.max(np.abs(a))) if a.size else 0.0,
+            "accel_total_variation_rad_s2": (
+                float(np.sum(np.abs(np.diff(a, axis=0)))) if len(a) > 1 else 0.0
+            ),
+            "jerk_rms_rad_s3": jerk_rms(t, qdot_d),
+            "accel_high_frequency_share": high_frequency_share(t, qdot_d),
+            "null_space_drift_rad": drift,
+            "sim_time_s": float(t[-1] - t[0]),
+        }
+    )
+    return out
 
 
 #: The window before a first contact that :func:`contact_context` looks at, s.

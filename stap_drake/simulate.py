@@ -197,38 +197,22 @@ def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:
 
 
 def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
-    """Clearance and moving-target tracking metrics (empty without obstacles).
+    """Clearance metrics and the tracking deviation near obstacles.
 
+    ``max_tracking_deviation_m`` is None without obstacles, the only key then.
     The clearance is recomputed from the logged measured joints and obstacle
     states with SceneGraph signed distances (independent of what the planner
     saw), so ``collided`` means real penetration of arm and obstacle geometry.
     """
     from stap_drake.avoidance.clearance import ClearanceModel
     from stap_drake.avoidance.forms import obstacle_rows
+    from stap_drake.metrics import TRACKING_ARRIVAL_M
     from stap_drake.task import pose_errors
 
-    out = {}
-    t, ee, tgt = series["t"], series["ee_pose"], series["target_pose"]
-    err, _ = pose_errors(tgt, ee)
-    k = 3 if tgt.shape[1] == 6 else 2  # position entries: spatial or planar
-    moving = np.r_[False, np.linalg.norm(np.diff(tgt[:, :k], axis=0), axis=1) > 1e-9]
-    # From the end effector's first arrival within 10 mm of the target (the initial
-    # approach is not tracking) to the end, while the target moves: what the
-    # obstacles cost the task counts. (Until 2026-12-13 the window opened at the first
-    # arrival within 1 mm, which in fig11 came only after the obstacles had gone and
-    # hid a drag of 0.25 m.)
-    start = np.flatnonzero(err < 1e-2)
-    window = moving.copy()
-    if len(start):
-        window[: start[0]] = False
-    else:
-        window[:] = False
-    out["tracking_rms_error_m"] = (
-        float(np.sqrt(np.mean(err[window] ** 2))) if window.any() else None
-    )
-    out["tracking_max_error_m"] = float(np.max(err[window])) if window.any() else None
+    t = series["t"]
     if not scenario.obstacles:
-        return out
+        return {"max_tracking_deviation_m": None}
+    out = {}
     model = ClearanceModel(
         scenario.model, scenario.obstacles, scenario.ee_frame, scenario.planner.backend
     )
@@ -243,4 +227,16 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
     out["min_clearance_m"] = float(np.min(d))
     out["collided"] = bool(np.any(d < 0.0))
     out["time_within_critical_distance_s"] = float(np.sum(d < scenario.planner.d_m_m) * dt)
+    # The largest position error while an obstacle is within the avoidance's
+    # influence distance, after the first arrival within TRACKING_ARRIVAL_M.
+    p = scenario.planner
+    influence = p.damper_influence_m if p.avoidance_form == "damper" else p.d_m_m
+    err, _ = pose_errors(series["target_pose"], series["ee_pose"])
+    near = d < influence
+    start = np.flatnonzero(err < TRACKING_ARRIVAL_M)
+    if len(start):
+        near[: start[0]] = False
+    else:
+        near[:] = False
+    out["max_tracking_deviation_m"] = float(np.max(err[near])) if near.any() else None
     return out

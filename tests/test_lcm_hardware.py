@@ -469,8 +469,9 @@ def test_deadline_monitor_counts_late_periods():
     assert 0.01 < out["lateness_p50_s"] <= out["lateness_p99_s"] <= out["max_lateness_s"]
     # Every tick after the first is late: one episode holding all the missed ticks.
     (episode,) = out["late_episodes"]
-    assert episode[2] == out["missed_deadlines"]
-    assert episode[3] == out["max_lateness_s"]
+    assert set(episode) == {"wall_start_s", "sim_start_s", "late_ticks", "max_lateness_s"}
+    assert episode["late_ticks"] == out["missed_deadlines"]
+    assert episode["max_lateness_s"] == out["max_lateness_s"]
 
 
 def test_deadline_monitor_records_when_late_episodes_start():

@@ -42,7 +42,7 @@ def _summary(r):
         "null_space_drift_rad",
         "max_joint_accel_rad_s2",
         "max_joint_speed_rad_s",
-        "accel_total_variation",
+        "accel_total_variation_rad_s2",
         "path_length_m",
         "collided",
         "min_clearance_m",

@@ -85,6 +85,9 @@ def _simulate(args, scenario) -> int:
     keys = (
         "converged",
         "convergence_time_s",
+        "tracking_within_tolerance",
+        "tracking_rms_error_m",
+        "max_tracking_deviation_m",
         "final_position_error_m",
         "final_attitude_error_rad",
         "null_space_drift_rad",

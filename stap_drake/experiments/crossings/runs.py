@@ -67,7 +67,7 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
         "recovered": recovered,
         "recovery_time_s": rec_time,
         "max_joint_accel_rad_s2": float(result["max_joint_accel_rad_s2"]),
-        "accel_total_variation": float(result["accel_total_variation"]),
+        "accel_total_variation": float(result["accel_total_variation_rad_s2"]),
         "step_time_s": float(result["wall_time_s"] / max(steps, 1.0)),
         "finite": bool(np.isfinite(log["q_d"]).all() and np.isfinite(log["qdot_d"]).all()),
         # Before a first contact: joint speed share of its limit, position margin.

@@ -7,7 +7,7 @@ METRICS = (
     ("path_length_m", "path (mm)", 1e3),
     ("max_joint_speed_rad_s", "max qdot (rad/s)", 1.0),
     ("max_joint_accel_rad_s2", "max qddot_d (rad/s^2)", 1.0),
-    ("accel_total_variation", "accel TV (rad/s^2)", 1.0),
+    ("accel_total_variation_rad_s2", "accel TV (rad/s^2)", 1.0),
     ("jerk_rms_rad_s3", "jerk RMS (rad/s^3)", 1.0),
     ("accel_high_frequency_share", "HF share >5 Hz", 1.0),
     ("final_position_error_m", "final e_p (mm)", 1e3),

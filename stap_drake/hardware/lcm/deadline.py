@@ -34,7 +34,7 @@ class DeadlineMonitor(LeafSystem):
     EPISODES = 512
 
     # [ticks, missed, max_lateness_s, wall0, t0, episodes, open, histogram..., episodes
-    # as (wall_start_s, sim_time_s, ticks, max_lateness_s)...]
+    # as (wall_start_s, sim_start_s, late_ticks, max_lateness_s)...]
     def __init__(self, period_s: float, *, realtime_rate: float = 1.0):
         super().__init__()
         self.set_name("deadline_monitor")
@@ -86,7 +86,7 @@ class DeadlineMonitor(LeafSystem):
     def late_episodes(self, context) -> np.ndarray:
         """Runs of consecutive late ticks so far, one row each (the first
         ``EPISODES``): ``wall_start_s`` (``time.perf_counter``, the monotonic
-        clock, comparable across processes), ``sim_time_s``, ``ticks`` and
+        clock, comparable across processes), ``sim_start_s``, ``late_ticks`` and
         ``max_lateness_s``."""
         x = context.get_discrete_state(self._stats).value()
         n = int(x[5])
@@ -99,7 +99,8 @@ class DeadlineMonitor(LeafSystem):
 
         Percentiles are upper edges of histogram bins (10 us resolution; early
         ticks count as on time); the first tick, which sets the clocks, is not
-        counted in them. ``late_episodes``: :meth:`late_episodes` as lists.
+        counted in them. ``late_episodes``: :meth:`late_episodes` as records
+        ``{"wall_start_s", "sim_start_s", "late_ticks", "max_lateness_s"}``.
         """
         x = context.get_discrete_state(self._stats).value()
         hist = x[7 : self._ep0]
@@ -109,7 +110,15 @@ class DeadlineMonitor(LeafSystem):
             "missed_deadlines": int(x[1]),
             "missed_deadline_share": float(x[1] / max(x[0] - 1, 1)),
             "max_lateness_s": float(x[2]),
-            "late_episodes": self.late_episodes(context).tolist(),
+            "late_episodes": [
+                {
+                    "wall_start_s": float(wall),
+                    "sim_start_s": float(sim),
+                    "late_ticks": int(ticks),
+                    "max_lateness_s": float(late),
+                }
+                for wall, sim, ticks, late in self.late_episodes(context)
+            ],
         }
         cum = np.cumsum(hist)
         for name, q in (
