@@ -95,7 +95,7 @@ def test_own_arm_without_transmissions_reaches_a_static_pose(tmp_path):
         f"duration_s: 5.0, target: {{motion: !Static {{position: {target}}}}}}}"
     )
     r = run_scenario(s, None, progress=False, log_period_s=0.01)
-    assert r["converged"], (r["final_position_error_m"], r["final_attitude_error_rad"])
+    assert r["converged"], (r["final_position_error_m"], r.get("final_attitude_error_rad"))
     assert r["final_position_error_m"] < 1e-3
 
 

@@ -90,7 +90,8 @@ def plot_sweep(rows: list[dict], params: list[str], path: str | Path, title: str
         y = [r["path_length_m"] * 1e3 for r in ok]
         ax.plot(x, y, "o-")
         for r in ok:
-            if not r.get("converged"):
+            # A static target's convergence, or a moving one's tracking tolerance.
+            if not r.get("converged", r.get("tracking_within_tolerance")):
                 ax.plot(r["value"], r["path_length_m"] * 1e3, "s", mfc="none", color="C1")
         if bad:
             ax.plot([r["value"] for r in bad], [0.0] * len(bad), "rx", ms=10, label="failed")
@@ -99,6 +100,6 @@ def plot_sweep(rows: list[dict], params: list[str], path: str | Path, title: str
         ax.grid(alpha=0.3)
     for ax in axes[len(params) :]:
         ax.set_visible(False)
-    fig.suptitle(title + "  (open square: not converged)")
+    fig.suptitle(title + "  (open square: not converged or tracking RMS over 5 mm)")
     fig.savefig(path, dpi=80)
     return Path(path)
