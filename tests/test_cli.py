@@ -93,7 +93,7 @@ def test_cli_runs_named_scenario_from_map_file(tmp_path):
     # The entry "short" was used: 0.05 s of simulated time (logged at the 1 ms planner
     # period, so to within one sample).
     assert summary["sim_time_s"] == pytest.approx(0.05, abs=1e-3)
-    assert printed["converged"] == summary["converged"]
+    assert printed and all(summary[k] == v for k, v in printed.items())
     assert (out / "log.npz").is_file() and (out / "plots.png").is_file()
     assert not (out / "recording.html").exists()  # only with --record
 
