@@ -1,4 +1,5 @@
-"""``stap-drake`` command line: simulate, compare, sweep, crossings, arm-driver."""
+"""``stap-drake`` command line: simulate, compare, sweep, crossings, arm-driver, and the
+vision processes (world-camera, perceive, deploy-vision)."""
 
 import argparse
 import sys
@@ -28,9 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
         sweep.add_subcommand(sub)
     except ImportError:
         pass
-    from stap_drake.cli import crossings
+    from stap_drake.cli import crossings, vision
 
     crossings.add_subcommand(sub)
+    vision.add_subcommand(sub)
     return parser
 
 

@@ -71,6 +71,12 @@ def _simulate(args, scenario) -> int:
             # the wall clock would see every status as stale.
             args.realtime = 1.0
             print("LCM backend: pacing at --realtime 1.0", file=sys.stderr)
+    from stap_drake.perception.config import Lcm
+
+    if isinstance(scenario.perception, Lcm) and not args.realtime:
+        # The estimates' ages are measured on the wall clock.
+        args.realtime = 1.0
+        print("LCM perception: pacing at --realtime 1.0", file=sys.stderr)
     summary = run_scenario(
         scenario,
         args.out,
@@ -102,6 +108,7 @@ def _simulate(args, scenario) -> int:
         "obstacle_estimate_error_rms_mm",
         "obstacle_detection_rate",
         "end_to_end_latency_mean_s",
+        "missed_deadline_share",
         "real_time_factor",
     )
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2), flush=True)

@@ -3,19 +3,20 @@
 :func:`make_perception` is the one factory, as :func:`stap_drake.hardware.
 make_hardware_interface` is for the arm: the scenario's tagged ``perception``
 field picks ``!Scripted`` (the exact scripted truth, the default) or
-``!Camera`` (render, detect, filter). Both export ``target_pose``,
+``!Camera`` (render, detect, filter) or ``!Lcm`` (a perception process's
+estimates on a bus, :mod:`stap_drake.perception.lcm`). All export ``target_pose``,
 ``target_velocity`` and ``obstacles``; the camera also exports
 ``perception_status``, ``detections`` and the truth as ``truth.*``.
 """
 
-from stap_drake.perception.config import Camera, Scripted
+from stap_drake.perception.config import Camera, Lcm, Scripted
 
-__all__ = ["Camera", "Scripted", "make_perception", "system_name", "truth_port"]
+__all__ = ["Camera", "Lcm", "Scripted", "make_perception", "system_name", "truth_port"]
 
 
 def system_name(perception) -> str:
     """Name of the source subsystem in the run's diagram for a ``perception`` config."""
-    return "perception" if isinstance(perception, Camera) else "scripted_source"
+    return "perception" if isinstance(perception, Camera | Lcm) else "scripted_source"
 
 
 def make_perception(
@@ -53,6 +54,10 @@ def make_perception(
             ee_frame=ee_frame,
             track_attitude=track_attitude,
         )
+    if isinstance(p, Lcm):
+        from stap_drake.perception.lcm.source import LcmPerception
+
+        return LcmPerception(p, target, obstacles, controller_plant, ee_frame=ee_frame)
     raise TypeError(f"perception: unknown source {type(p).__name__}")
 
 

@@ -96,6 +96,69 @@ class Camera:
     seed: int = 0
 
 
+#: Default LCM channels of the camera's images and of the perception process's estimates.
+#: The images go on a bus of their own (another multicast port), so the arm's
+#: 1 kHz processes never receive the camera's large fragmented messages.
+IMAGE_CHANNEL = "CAMERA_IMAGES"
+IMAGE_LCM_URL = "udpm://239.255.76.67:7668?ttl=0"
+ESTIMATE_CHANNEL = "PERCEPTION_ESTIMATES"
+
+
+@dataclass
+class Lcm:
+    """Estimates from a perception process on an LCM bus (``stap-drake perceive``).
+
+    The planner's source reads the newest estimate message, measures its age
+    (wall clock now minus the frame's capture time) and predicts each item
+    forward by that age on its filtered velocity. A missed detection holds
+    the item and widens its margin; an estimate stream that stops makes the
+    arm hold where it is. See docs/PERCEPTION.md, "Perception as a process".
+    """
+
+    lcm_url: str = "udpm://239.255.76.67:7667?ttl=0"
+    estimate_channel: str = ESTIMATE_CHANNEL
+    #: How often the bus is looked at (s).
+    poll_period_s: float = 0.005
+    #: How long to wait for the first estimate before starting (s).
+    first_estimate_timeout_s: float = 20.0
+    #: An estimate older than this is stale: the target is held at the end
+    #: effector's pose from then on (the arm stops) and the obstacles are held.
+    stale_timeout_s: float = 0.25
+    #: Items are predicted forward by their age at most this long (s).
+    max_predict_s: float = 0.3
+    #: Each obstacle's radius is widened by this many standard deviations of
+    #: its position estimate ...
+    uncertainty_sigmas: float = 3.0
+    #: ... and by its speed times the estimate's age, in all by at most this (m).
+    max_margin_growth_m: float = 0.05
+    #: The target is held (zero velocity) once it has been missed this long (s).
+    target_hold_s: float = 0.1
+
+
+def check_lcm_perception(p: Lcm, error) -> None:
+    """Checks an ``Lcm`` perception config; raises ``error`` naming the field."""
+    from stap_drake.hardware.config import lcm_url_problem
+
+    problem = lcm_url_problem(p.lcm_url, "perception.lcm_url")
+    if problem:
+        raise error(problem)
+    if not p.estimate_channel:
+        raise error("perception.estimate_channel: must not be empty")
+    for name in ("poll_period_s", "first_estimate_timeout_s", "stale_timeout_s"):
+        v = getattr(p, name)
+        if not (math.isfinite(v) and v > 0):
+            raise error(f"perception.{name}: must be > 0, got {v}")
+    for name in ("max_predict_s", "uncertainty_sigmas", "max_margin_growth_m", "target_hold_s"):
+        v = getattr(p, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise error(f"perception.{name}: must be >= 0, got {v}")
+    if p.stale_timeout_s < p.poll_period_s:
+        raise error(
+            f"perception.stale_timeout_s: must be >= perception.poll_period_s "
+            f"({p.poll_period_s}), got {p.stale_timeout_s}"
+        )
+
+
 def camera_view(camera, *, spatial: bool) -> tuple[list, list, list]:
     """``(position_m, look_at_m, up_hint)`` of ``camera``, the task's default where left out.
 
@@ -125,6 +188,9 @@ def validate_perception(
     The camera's view fields left out (None) are checked as the task's default view.
     """
     if isinstance(p, Scripted):
+        return
+    if isinstance(p, Lcm):
+        check_lcm_perception(p, error)
         return
 
     def where(name):

@@ -32,19 +32,36 @@ def perception_metrics(
     k = 3 if truth.shape[1] == 6 else 2  # position coordinates: spatial or planar
     err = np.linalg.norm(est[:, :k] - truth[:, :k], axis=1)
     frames = max(1, counts["frames"])
-    out = {
-        "perception": "camera",
-        "perception_filter": cam.filter,
-        "perception_frame_rate_hz": float(cam.frame_rate_hz),
-        "perception_latency_s": float(cam.latency_s),
+    if hasattr(cam, "estimate_channel"):  # !Lcm: a perception process on a bus
+        ages = np.asarray(counts["estimate_age_at_receipt_s"] or [0.0])
+        duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+        out = {
+            "perception": "lcm",
+            "perception_estimate_rate_hz": counts["frames"] / duration if duration else None,
+            "perception_estimates_rejected": counts["rejected"],
+            "perception_stale_time_s": float(counts["stale_time_s"]),
+            # Capture (the camera's wall stamp) to arrival in the planner.
+            "estimate_age_at_receipt_mean_s": float(np.mean(ages)),
+            "estimate_age_at_receipt_max_s": float(np.max(ages)),
+        }
+    else:
+        out = {
+            "perception": "camera",
+            "perception_filter": cam.filter,
+            "perception_frame_rate_hz": float(cam.frame_rate_hz),
+            "perception_latency_s": float(cam.latency_s),
+        }
+    used = status[:, 1] < 1e5  # the target's age once it has been seen
+    age = status[used, 1] if used.any() else np.zeros(1)
+    out |= {
         "perception_frames": counts["frames"],
         "detection_rate": counts["target_detected"] / frames,
         "estimate_error_rms_mm": float(1e3 * np.sqrt(np.mean(err**2))),
         "estimate_error_max_mm": float(1e3 * np.max(err)),
         # Age of the information the planner acted on: capture to use, including
         # the configured latency and the hold between frames.
-        "end_to_end_latency_mean_s": float(np.mean(status[:, 1])),
-        "end_to_end_latency_max_s": float(np.max(status[:, 1])),
+        "end_to_end_latency_mean_s": float(np.mean(age)),
+        "end_to_end_latency_max_s": float(np.max(age)),
         "perception_flagged_time_s": float(np.sum(status[:, 0] < 0.5) * dt),
         "estimate_finite": bool(
             all(np.isfinite(series[k]).all() for k in series if k.endswith("_estimate"))

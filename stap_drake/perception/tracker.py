@@ -207,12 +207,34 @@ class VisionTracker(LeafSystem):
 
     def _frame(self, context, state):
         st = copy.deepcopy(context.get_abstract_state(0).get_value())
-        t = context.get_time()
-        image = self._image.Eval(context)
-        rgb = np.asarray(image.data)[:, :, :3]
-        noisy = self._detector.noisy(rgb, st.rng)
+        rgb = np.asarray(self._image.Eval(context).data)[:, :, :3]
+        depth = None
         if self._spatial:
             depth = np.asarray(self._depth.Eval(context).data)[:, :, 0]
+        self.step(st, context.get_time(), rgb, depth, lambda: self._q.Eval(context))
+        state.get_mutable_abstract_state(0).set_value(st)
+
+    def initial_state(self) -> TrackerState:
+        """A fresh tracker state (for running :meth:`step` outside a diagram)."""
+        return self._initial_state()
+
+    def step(self, st: TrackerState, t: float, rgb, depth=None, arm_positions=None) -> None:
+        """Detects in one frame captured at ``t`` and updates the filters in ``st``.
+
+        The one frame step of the in-diagram tracker and of the perception
+        process (``stap-drake perceive``).
+
+        Args:
+            st: the tracker state, updated in place.
+            t: the frame's capture time (s).
+            rgb: the colour image (h, w, 3), 8-bit.
+            depth: the depth image (h, w) in m (spatial task), else None.
+            arm_positions: a callable giving the arm's joints (the end
+                effector's pose before the object is first seen), or None to
+                leave that pose as it is.
+        """
+        noisy = self._detector.noisy(rgb, st.rng)
+        if self._spatial:
             det = self._detector.detect(noisy, depth, st.rng)
         else:
             det = self._detector.detect(noisy)
@@ -231,8 +253,8 @@ class VisionTracker(LeafSystem):
             if p is not None and np.all(np.isfinite(p)):
                 st.obstacles[i].update(t, p)
                 st.obstacles_detected[i] += 1
-        if st.target.t is None:
-            st.fallback_pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
+        if st.target.t is None and arm_positions is not None:
+            st.fallback_pose = np.asarray(self._task.pose(arm_positions()), dtype=float)
         snap = Snapshot(
             t,
             copy.deepcopy(st.target),
@@ -247,7 +269,6 @@ class VisionTracker(LeafSystem):
         ready = [k for k, s in enumerate(st.history) if s.t_capture + self._latency <= t + 1e-9]
         if ready:
             del st.history[: ready[-1]]
-        state.get_mutable_abstract_state(0).set_value(st)
 
     def _measured_target(self, t: float, det: Detection) -> np.ndarray | None:
         """The target position this frame measured (None: missed): planar ``(x, y)``;
@@ -268,7 +289,11 @@ class VisionTracker(LeafSystem):
 
     def _calc_estimates(self, context, value):
         st = context.get_abstract_state(0).get_value()
-        t = context.get_time()
+        value.set_value(self.estimates(st, context.get_time()))
+
+    def estimates(self, st: TrackerState, t: float) -> dict:
+        """The outputs at time ``t`` from ``st``: a dict ``pose``, ``velocity``,
+        ``obstacles``, ``status``, ``detections`` (the output ports' values)."""
         out = {}
         size = 6 if self._spatial else 3
         if not st.history:  # only before initialization
@@ -278,8 +303,7 @@ class VisionTracker(LeafSystem):
             )
             out["status"] = np.zeros(status_size(self._n))
             out["detections"] = np.zeros(detections_size(self._n, self._spatial))
-            value.set_value(out)
-            return
+            return out
         snap, delivered = self._snapshot(st, t)
         fresh = delivered and t - snap.t_capture <= self._latency + self._frame_period + 1e-9
         k = self._k
@@ -328,7 +352,7 @@ class VisionTracker(LeafSystem):
         out["obstacles"] = _finite(np.concatenate(rows)) if rows else np.zeros(0)
         out["status"] = _finite(np.r_[float(fresh and all_seen), target_age, ages])
         out["detections"] = _finite(np.asarray(d, dtype=float))
-        value.set_value(out)
+        return out
 
     def _copier(self, key):
         def calc(context, output: BasicVector):

@@ -25,7 +25,7 @@ from pydrake.common.yaml import yaml_load_typed
 from stap_drake.avoidance.config import check_avoidance
 from stap_drake.errors import ScenarioError, check_positive
 from stap_drake.hardware.config import LcmHardware, SimHardware, check_hardware
-from stap_drake.perception.config import Camera, Scripted, validate_perception
+from stap_drake.perception.config import Camera, Lcm, Scripted, validate_perception
 
 # The planner seam's struct: from stap_drake.planner.config once that module holds it.
 from stap_drake.planner.config import PlannerParams, check_planner
@@ -72,7 +72,7 @@ class Scenario:
     hardware: SimHardware | LcmHardware = field(default_factory=SimHardware)
     #: Where the planner's target and obstacles come from (``!Scripted`` truth or
     #: ``!Camera``: see :mod:`stap_drake.perception`).
-    perception: Scripted | Camera = field(default_factory=Scripted)
+    perception: Scripted | Camera | Lcm = field(default_factory=Scripted)
     visualization: VisualizationParams = field(default_factory=VisualizationParams)
 
 

@@ -1,0 +1,337 @@
+"""``perception: !Lcm {...}``: the planner's source, reading a perception process's estimates.
+
+::
+
+    LCM estimate channel --> estimates (LcmEstimateSource) --> target_pose, target_velocity,
+    arm_positions ---------^                                   obstacles, perception_status
+    truth (ScriptedSource) --> truth.target_pose, truth.target_velocity, truth.obstacles
+
+Every ``poll_period_s`` the bus is looked at and the newest estimate record
+(:mod:`.messages`) is kept, with its age when it arrived (wall clock now
+minus the frame's capture time). At any planner time ``t`` the age is that
+plus the planner time since, and each item is **predicted forward by its
+age** (at most ``max_predict_s``) on its filtered velocity:
+
+- **target**: detected within ``target_hold_s``, ``p + v age`` with velocity
+  ``v``; missed longer, held where it was last estimated with zero velocity
+  (the arm stops at it). Spatial: the attitude and angular velocity are the
+  script's (the camera measures none), as in ``!Camera``. Before the first
+  detection the target is the end effector's own pose.
+- **obstacles**: ``p + v age`` with velocity ``v``; the radius the planner
+  avoids is the estimate's (already grown by the tracker while missed) plus
+  ``uncertainty_sigmas`` times its position uncertainty plus its speed times
+  its age, the widening at most ``max_margin_growth_m``.
+- **stale stream** (no estimate for ``stale_timeout_s``, e.g. the perception
+  process died): the target becomes the end effector's pose at that moment
+  (the arm holds where it is) and the obstacles are held, predicted no
+  further, their margin widened by the full ``max_margin_growth_m``. Fresh
+  estimates resume tracking.
+
+``perception_status`` is ``[fresh and every item seen, target age, obstacle
+ages]`` as for ``!Camera``; every output is finite. The truth (``truth.*``)
+is the scenario's script on the planner's clock, for the run's metrics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+
+from stap_drake.perception.lcm.messages import OBSTACLE_AXES, decode_estimate, target_axes
+from stap_drake.perception.scene import is_spatial
+from stap_drake.ports import OBSTACLE_STRIDE
+from stap_drake.sources.scripted import MotionFn, ScriptedSource
+from stap_drake.task import make_task
+
+#: Where an obstacle is reported before any estimate (far above the arm), as ``!Camera``.
+UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
+
+
+@dataclass
+class EstimateState:
+    """What the source remembers (the Context's abstract state)."""
+
+    values: dict | None = None  # the newest record
+    capture_utime: int = 0
+    age_at_receipt_s: float = 0.0
+    t_receipt: float = 0.0
+    received: int = 0
+    rejected: int = 0
+    target_seen: int = 0
+    obstacles_seen: list = field(default_factory=list)
+    hold_pose: np.ndarray | None = None  # latched while stale
+    stale_time_s: float = 0.0
+    ages: list = field(default_factory=list)  # age at receipt of each record
+
+
+class LcmEstimateSource(LeafSystem):
+    """The newest estimate on the bus, predicted to the planner's time.
+
+    Args:
+        config: the ``Lcm`` perception config.
+        target: the ``TargetSpec`` (its script's attitude, spatial task).
+        obstacles: the ``ObstacleSpec`` list (names and radii).
+        controller_plant: the arm alone (the end effector's pose).
+        ee_frame: the end-effector frame.
+        lcm: the bus, or None for a ``DrakeLcm`` on ``config.lcm_url``.
+    """
+
+    def __init__(self, config, target, obstacles, controller_plant, *, ee_frame, lcm=None):
+        super().__init__()
+        self._cfg = config
+        self._spatial = is_spatial(target)
+        self._names = [o.name for o in obstacles]
+        self._radii = np.array([o.shape.radius_m for o in obstacles], dtype=float)
+        self._n = len(obstacles)
+        self._script = MotionFn(target.motion)
+        self._task = make_task(controller_plant, ee_frame)
+        self._pose_size = 6 if self._spatial else 3
+        self._lcm = DrakeLcm(config.lcm_url) if lcm is None else lcm
+        self._latest: list[bytes] = []
+        self._lcm.Subscribe(
+            config.estimate_channel, lambda data: self._latest.__setitem__(slice(None), [data])
+        )
+        self._required = self._required_names()
+        self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
+        self._state = self.DeclareAbstractState(
+            AbstractValue.Make(EstimateState(obstacles_seen=[0] * self._n))
+        )
+        deps = {self.time_ticket(), self.all_state_ticket(), self._q.ticket()}
+        self._out = self.DeclareCacheEntry(
+            description="predicted estimates",
+            value_producer=self._producer(),
+            prerequisites_of_calc=deps,
+        )
+        ticket = {self._out.ticket()}
+        for name, size in (
+            ("target_pose", self._pose_size),
+            ("target_velocity", self._pose_size),
+            ("obstacles", OBSTACLE_STRIDE * self._n),
+            ("perception_status", 2 + self._n),
+        ):
+            self.DeclareVectorOutputPort(
+                name, size, self._copier(name), prerequisites_of_calc=ticket
+            )
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._first)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.poll_period_s, 0.0, self._poll)
+
+    def _producer(self):
+        from pydrake.systems.framework import ValueProducer
+
+        return ValueProducer(allocate=lambda: AbstractValue.Make(None), calc=self._calc)
+
+    def _required_names(self) -> list[str]:
+        pos, vel = target_axes(self._spatial)
+        names = ["scene_time_s", "target.seen", "target.age_s", "target.sigma_m"]
+        names += [f"target.{a}" for a in pos + vel]
+        for o in self._names:
+            names += [f"{o}.{a}" for a in OBSTACLE_AXES[0] + OBSTACLE_AXES[1]]
+            names += [f"{o}.seen", f"{o}.age_s", f"{o}.sigma_m", f"{o}.radius_m"]
+        return names
+
+    # ---------------------------------------------------------------- state
+    def estimate_state(self, context) -> EstimateState:
+        """The source's state in ``context`` (this system's or the root's)."""
+        return self.GetMyContextFromRoot(context).get_abstract_state(0).get_value()
+
+    def frame_counts(self, context) -> dict:
+        """Estimates received and items seen in them (for the summary)."""
+        st = self.estimate_state(context)
+        return {
+            "frames": st.received,
+            "target_detected": st.target_seen,
+            "attitude_detected": 0,
+            "obstacles_detected": list(st.obstacles_seen),
+            "rejected": st.rejected,
+            "estimate_age_at_receipt_s": list(st.ages),
+            "stale_time_s": st.stale_time_s,
+        }
+
+    def _first(self, context, state):
+        """Waits (wall clock) for the first estimate, so the run starts on one."""
+        from stap_drake.hardware.lcm.status import HardwareError
+
+        deadline = time.monotonic() + self._cfg.first_estimate_timeout_s
+        st = self._copy(context)
+        while st.values is None and time.monotonic() < deadline:
+            self._lcm.HandleSubscriptions(20)
+            self._take(st, context.get_time())
+        if st.values is None:
+            raise HardwareError(
+                f"no estimate on {self._cfg.estimate_channel!r} ({self._cfg.lcm_url}) within "
+                f"{self._cfg.first_estimate_timeout_s:g} s (is `stap-drake perceive` running? "
+                f"{st.rejected} message(s) rejected)"
+            )
+        state.get_mutable_abstract_state(0).set_value(st)
+
+    def _copy(self, context) -> EstimateState:
+        import copy
+
+        return copy.copy(context.get_abstract_state(0).get_value())
+
+    def _take(self, st: EstimateState, t: float) -> None:
+        """Decodes the newest message, if any, into ``st``."""
+        if not self._latest:
+            return
+        data = self._latest.pop()
+        try:
+            utime, values = decode_estimate(data)
+            missing = [k for k in self._required if k not in values]
+            if missing:
+                raise ValueError(f"no {missing[0]!r} (another scenario's perception?)")
+        except ValueError:
+            st.rejected += 1
+            return
+        if st.values is not None and utime <= st.capture_utime:
+            return  # not newer than what we have
+        st.values, st.capture_utime = values, utime
+        st.age_at_receipt_s = max(0.0, time.time() - utime * 1e-6)
+        st.t_receipt = t
+        st.received += 1
+        st.ages = [*st.ages, st.age_at_receipt_s]
+        st.target_seen += int(values["target.seen"] > 0.5)
+        st.obstacles_seen = [
+            c + int(values[f"{o}.seen"] > 0.5)
+            for c, o in zip(st.obstacles_seen, self._names, strict=True)
+        ]
+
+    def _poll(self, context, state):
+        st = self._copy(context)
+        t = context.get_time()
+        self._lcm.HandleSubscriptions(0)
+        self._take(st, t)
+        if self._age(st, t) > self._cfg.stale_timeout_s:
+            if st.hold_pose is None:  # hold where the arm is
+                st.hold_pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
+            st.stale_time_s += self._cfg.poll_period_s
+        else:
+            st.hold_pose = None
+        state.get_mutable_abstract_state(0).set_value(st)
+
+    @staticmethod
+    def _age(st: EstimateState, t: float) -> float:
+        """Age of the newest estimate at planner time ``t``: since its frame's
+        capture, in the planner's clock (the frame's scene time)."""
+        return max(0.0, t - st.values["scene_time_s"]) if st.values is not None else 1e6
+
+    # ---------------------------------------------------------------- outputs
+    def _calc(self, context, value):
+        st = context.get_abstract_state(0).get_value()
+        t = context.get_time()
+        cfg = self._cfg
+        size = self._pose_size
+        pose, vel = np.zeros(size), np.zeros(size)
+        rows = [np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, r] for r in self._radii]
+        status = np.r_[0.0, 1e6, np.full(self._n, 1e6)]
+        v = st.values
+        if v is None:
+            pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
+            value.set_value(_finished(pose, vel, rows, status))
+            return
+        age = self._age(st, t)
+        stale = st.hold_pose is not None
+        predict = 0.0 if stale else min(age, cfg.max_predict_s)
+        pos_names, vel_names = target_axes(self._spatial)
+        p_t = np.array([v[f"target.{a}"] for a in pos_names])
+        v_t = np.array([v[f"target.{a}"] for a in vel_names])
+        target_age = v["target.age_s"] + age
+        if stale:
+            pose, vel = st.hold_pose.copy(), np.zeros(size)
+        elif v["target.age_s"] >= 1e5:  # never seen: hold still where the arm is
+            pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
+        elif target_age > cfg.target_hold_s:  # missed: held, zero velocity
+            pose[:3] = p_t
+        else:
+            pose[:3], vel[:3] = p_t + predict * v_t, v_t  # planar: x, y, phi
+        if self._spatial and not stale and v["target.age_s"] < 1e5:
+            x_s, w_s = self._script(t)
+            pose[3:], vel[3:] = x_s[3:6], w_s[3:6]
+        ages, all_seen = [], v["target.seen"] > 0.5
+        for i, o in enumerate(self._names):
+            if v[f"{o}.age_s"] >= 1e5:
+                ages.append(1e6)
+                all_seen = False
+                continue
+            p = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[0]])
+            u = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[1]])
+            speed = float(np.linalg.norm(u))
+            widen = cfg.uncertainty_sigmas * v[f"{o}.sigma_m"] + speed * age
+            if stale:
+                widen = cfg.max_margin_growth_m
+            widen = min(widen, cfg.max_margin_growth_m)
+            u_out = np.zeros(3) if stale or age > cfg.max_predict_s else u
+            rows[i] = np.r_[p + predict * u, u_out, v[f"{o}.radius_m"] + widen]
+            ages.append(v[f"{o}.age_s"] + age)
+            all_seen &= v[f"{o}.seen"] > 0.5
+        fresh = not stale and all_seen
+        status = np.r_[float(fresh), target_age, ages]
+        value.set_value(_finished(pose, vel, rows, status))
+
+    def _copier(self, name):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(self._out.Eval(context)[name])
+
+        return calc
+
+
+def _finished(pose, vel, rows, status) -> dict:
+    """The outputs, any non-finite entry replaced by 0 (no NaN can leave the source)."""
+
+    def fin(x):
+        x = np.asarray(x, dtype=float)
+        return np.where(np.isfinite(x), x, 0.0)
+
+    return {
+        "target_pose": fin(pose),
+        "target_velocity": fin(vel),
+        "obstacles": fin(np.concatenate(rows)) if rows else np.zeros(0),
+        "perception_status": fin(status),
+    }
+
+
+class LcmPerception(Diagram):
+    """The estimates from the bus with the scripted source's port names, and the truth.
+
+    .. pydrake_system::
+
+        name: perception
+        input_ports:
+        - arm_positions
+        output_ports:
+        - target_pose
+        - target_velocity
+        - obstacles
+        - perception_status
+        - truth.target_pose
+        - truth.target_velocity
+        - truth.obstacles
+    """
+
+    def __init__(self, config, target, obstacles, controller_plant, *, ee_frame, lcm=None):
+        super().__init__()
+        builder = DiagramBuilder()
+        truth = builder.AddNamedSystem("truth", ScriptedSource(target, obstacles))
+        est = builder.AddNamedSystem(
+            "estimates",
+            LcmEstimateSource(
+                config, target, obstacles, controller_plant, ee_frame=ee_frame, lcm=lcm
+            ),
+        )
+        builder.ExportInput(est.GetInputPort("arm_positions"), "arm_positions")
+        for name in ("target_pose", "target_velocity", "obstacles", "perception_status"):
+            builder.ExportOutput(est.GetOutputPort(name), name)
+        for name in ("target_pose", "target_velocity", "obstacles"):
+            builder.ExportOutput(truth.GetOutputPort(name), f"truth.{name}")
+        builder.BuildInto(self)
+        self.set_name("perception")
+        self.estimates = est
+        self.num_obstacles = len(obstacles)
+
+    def frame_counts(self, root_context) -> dict:
+        """Estimates received so far (see :meth:`LcmEstimateSource.frame_counts`)."""
+        return self.estimates.frame_counts(root_context)
