@@ -370,6 +370,22 @@ ROWS = [
         sim("{visualization: {trail_points: -1}}"),
         ["visualization.trail_points", ">= 0"],
     ),
+    # --- perception: !Lcm ---
+    (
+        "lcm_perception_url",
+        sim("{perception: !Lcm {lcm_url: 'udpm://10.0.0.1:7667'}}"),
+        ["perception.lcm_url", "not a multicast address"],
+    ),
+    (
+        "lcm_perception_stale_timeout",
+        sim("{perception: !Lcm {stale_timeout_s: 0}}"),
+        ["perception.stale_timeout_s", "> 0"],
+    ),
+    (
+        "lcm_perception_margin",
+        sim("{perception: !Lcm {max_margin_growth_m: -0.01}}"),
+        ["perception.max_margin_growth_m", ">= 0"],
+    ),
     # --- perception: !Camera ---
     (
         "unknown_perception_tag",

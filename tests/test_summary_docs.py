@@ -23,6 +23,8 @@ CONDITIONS = {
     "attitude tracked",
     "obstacles",
     "camera",
+    "in process",
+    "perception process",
     "planar",
     "spatial",
     "LCM",

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -122,7 +123,7 @@ def deploy_commands(args, scenario) -> dict:
     return {
         "arm-driver": py
         + ["arm-driver", *common, "--model", scenario.model, "--q0-deg", *q0]
-        + ["--duration", f"{grace:g}"],
+        + ["--time-step", f"{args.arm_time_step:g}", "--duration", f"{grace:g}"],
         "world-camera": py
         + ["world-camera", *scen, *text, *common, *cam_bus, "--duration", f"{grace:g}"],
         "perceive": py + ["perceive", *scen, *text, *common, *cam_bus, "--duration", f"{grace:g}"],
@@ -145,6 +146,10 @@ def _merge_text(a: str, b: str) -> str:
 
 
 def cmd_deploy_vision(args) -> int:
+    if not (0 < args.arm_time_step <= 0.01):
+        raise ScenarioError(f"--arm-time-step: must be in (0, 0.01] s, got {args.arm_time_step}")
+    if not 0 <= args.vision_nice <= 19:
+        raise ScenarioError(f"--vision-nice: must be in 0..19, got {args.vision_nice}")
     scenario = load(args)
     _camera(scenario, "deploy-vision")
     _check_url(args.lcm_url)
@@ -153,7 +158,9 @@ def cmd_deploy_vision(args) -> int:
     procs = {}
     try:
         for name in ("arm-driver", "world-camera", "perceive"):
-            procs[name] = subprocess.Popen(cmds[name], stdout=subprocess.DEVNULL)
+            # The vision processes below the control loops, as on a vision computer.
+            lower = (lambda: os.nice(args.vision_nice)) if name != "arm-driver" else None
+            procs[name] = subprocess.Popen(cmds[name], stdout=subprocess.DEVNULL, preexec_fn=lower)
             _log(f"deploy-vision: started {name} (pid {procs[name].pid})")
         time.sleep(1.0)
         _log("deploy-vision: planner: " + " ".join(cmds["simulate"][2:]))
@@ -203,4 +210,16 @@ def add_subcommand(subparsers) -> None:
     add_scenario_args(d)
     add_out_arg(d)
     _bus_args(d, images=True, estimates=False, arm=False)
+    d.add_argument(
+        "--arm-time-step",
+        type=float,
+        default=0.001,
+        help="the arm driver's plant step (s); 0.004 on a loaded machine (docs/PERCEPTION.md)",
+    )
+    d.add_argument(
+        "--vision-nice",
+        type=int,
+        default=5,
+        help="niceness added to world-camera and perceive (default %(default)s)",
+    )
     d.set_defaults(func=cmd_deploy_vision)

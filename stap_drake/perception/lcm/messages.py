@@ -6,18 +6,18 @@ read by ``LcmImageArrayToImages``: one colour image (and, for the spatial
 task, one 32-bit depth image), zlib-compressed. Two clocks are stamped:
 
 - ``header.utime`` of the array: the **wall clock** (``CLOCK_REALTIME``,
-  microseconds) when the frame was captured; the estimates' ages are measured
-  from it. Processes on one host share this clock; across hosts it needs the
-  cameras' and the controller's clocks synchronised (PTP or NTP).
-- ``header.utime`` of each image: the **scene time** (microseconds since the
-  world's script started), Drake's own convention for simulated sensors. The
-  perception process needs it only for the spatial task, where the target's
-  (unmeasured) attitude is the scenario script's at that time.
+  microseconds) when the frame was captured, for the latency figures.
+- ``header.utime`` of each image: the **scene time**, the frame's capture
+  time in the planner's clock (Drake's convention for simulated sensors; the
+  simulated world takes it from the planner's commands). The filters run on
+  it, the planner measures each estimate's age from it, and for the spatial
+  task the target's (unmeasured) attitude is the script's at that time. A
+  real camera must stamp frames in the controller's time base.
 
 **Estimates** are Drake's ``lcmt_robot_state`` used as a record of named
 scalars (``joint_name[i]`` = ``joint_position[i]``). ``utime`` is the capture
-wall time of the frame they come from. Per item (``target``, then each
-obstacle by its scenario name):
+wall time of the frame they come from; ``scene_time_s`` its scene time. Per
+item (``target``, then each obstacle by its scenario name):
 
 | name | meaning |
 |---|---|
@@ -132,3 +132,15 @@ def _position_std(f, meas_std: float) -> float:
     if std is not None:
         return std()
     return float(meas_std)
+
+
+def drain(lcm, limit: int = 10000) -> int:
+    """Handles every message already received on ``lcm``; returns how many.
+
+    ``DrakeLcm.HandleSubscriptions`` handles at most one message per call, so a
+    loop that calls it once per frame falls behind a 200 Hz status stream.
+    """
+    n = 0
+    while n < limit and lcm.HandleSubscriptions(0) > 0:
+        n += 1
+    return n

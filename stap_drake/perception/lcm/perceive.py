@@ -27,7 +27,7 @@ from pydrake.systems.sensors import LcmImageArrayToImages
 
 from stap_drake.perception.camera import make_pinhole
 from stap_drake.perception.detector import Detector
-from stap_drake.perception.lcm.messages import encode_estimate, estimate_values
+from stap_drake.perception.lcm.messages import drain, encode_estimate, estimate_values
 from stap_drake.perception.scene import is_spatial
 from stap_drake.perception.tracker import VisionTracker
 
@@ -137,7 +137,7 @@ def run_perceive(
         images.HandleSubscriptions(20)
         if not latest:
             continue
-        images.HandleSubscriptions(0)  # the newest frame that is already there
+        drain(images)  # the newest frame that is already there
         data = latest.pop()
         c0 = time.monotonic()
         try:

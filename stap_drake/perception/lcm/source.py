@@ -7,10 +7,11 @@
     truth (ScriptedSource) --> truth.target_pose, truth.target_velocity, truth.obstacles
 
 Every ``poll_period_s`` the bus is looked at and the newest estimate record
-(:mod:`.messages`) is kept, with its age when it arrived (wall clock now
-minus the frame's capture time). At any planner time ``t`` the age is that
-plus the planner time since, and each item is **predicted forward by its
-age** (at most ``max_predict_s``) on its filtered velocity:
+(:mod:`.messages`) is kept. At any planner time ``t`` its age is ``t`` minus
+the frame's scene time (the planner's clock at capture: the simulated world
+stamps frames with the commands' time, a real camera must stamp them in the
+controller's time base), and each item is **predicted forward by its age**
+(at most ``max_predict_s``) on its filtered velocity:
 
 - **target**: detected within ``target_hold_s``, ``p + v age`` with velocity
   ``v``; missed longer, held where it was last estimated with zero velocity
@@ -42,7 +43,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
-from stap_drake.perception.lcm.messages import OBSTACLE_AXES, decode_estimate, target_axes
+from stap_drake.perception.lcm.messages import (
+    OBSTACLE_AXES,
+    decode_estimate,
+    drain,
+    target_axes,
+)
 from stap_drake.perception.scene import is_spatial
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.sources.scripted import MotionFn, ScriptedSource
@@ -203,7 +209,7 @@ class LcmEstimateSource(LeafSystem):
     def _poll(self, context, state):
         st = self._copy(context)
         t = context.get_time()
-        self._lcm.HandleSubscriptions(0)
+        drain(self._lcm)
         self._take(st, t)
         if self._age(st, t) > self._cfg.stale_timeout_s:
             if st.hold_pose is None:  # hold where the arm is

@@ -33,6 +33,7 @@ from pydrake.systems.lcm import _Serializer_
 from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
 
 from stap_drake.perception.camera import CameraPerception
+from stap_drake.perception.lcm.messages import drain
 from stap_drake.perception.scene import is_spatial
 
 
@@ -154,7 +155,7 @@ def run_world_camera(
         if now < next_frame:
             lcm.HandleSubscriptions(max(1, int((next_frame - now) * 1000)))
             continue
-        lcm.HandleSubscriptions(0)
+        drain(lcm)  # the newest status and command
         wall = time.time()
         scene_t = scene[0] if scene else 0.0
         c0 = time.monotonic()
