@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from stap_drake.cli.options import add_out_arg, add_scenario_args, load
 from stap_drake.errors import ScenarioError
@@ -102,14 +103,17 @@ def cmd_perceive(args) -> int:
 
 
 def deploy_commands(args, scenario) -> dict:
-    """The command lines of the four processes of a simulated deployment."""
+    """The command lines of the four processes of a simulated deployment.
+
+    The three beside the planner run until it ends (then SIGINT): a loaded
+    machine may run the planner much slower than real time.
+    """
     py = [sys.executable, "-m", "stap_drake.cli"]
     common = ["--lcm-url", args.lcm_url]
     cam_bus = ["--image-lcm-url", args.image_lcm_url]
     scen = [args.scenario] + (["--scenario-name", args.scenario_name] if args.scenario_name else [])
     text = ["--scenario-text", args.scenario_text] if args.scenario_text else []
     q0 = [f"{v:g}" for v in scenario.q0_deg]
-    grace = scenario.duration_s + 60.0
     url = args.lcm_url
     planner_text = (
         f"{{hardware: !LcmHardware {{lcm_url: '{url}'}}, perception: !Lcm {{lcm_url: '{url}'}}}}"
@@ -123,10 +127,9 @@ def deploy_commands(args, scenario) -> dict:
     return {
         "arm-driver": py
         + ["arm-driver", *common, "--model", scenario.model, "--q0-deg", *q0]
-        + ["--time-step", f"{args.arm_time_step:g}", "--duration", f"{grace:g}"],
-        "world-camera": py
-        + ["world-camera", *scen, *text, *common, *cam_bus, "--duration", f"{grace:g}"],
-        "perceive": py + ["perceive", *scen, *text, *common, *cam_bus, "--duration", f"{grace:g}"],
+        + ["--time-step", f"{args.arm_time_step:g}"],
+        "world-camera": py + ["world-camera", *scen, *text, *common, *cam_bus],
+        "perceive": py + ["perceive", *scen, *text, *common, *cam_bus],
         "simulate": simulate,
     }
 
@@ -160,7 +163,9 @@ def cmd_deploy_vision(args) -> int:
         for name in ("arm-driver", "world-camera", "perceive"):
             # The vision processes below the control loops, as on a vision computer.
             lower = (lambda: os.nice(args.vision_nice)) if name != "arm-driver" else None
-            procs[name] = subprocess.Popen(cmds[name], stdout=subprocess.DEVNULL, preexec_fn=lower)
+            procs[name] = subprocess.Popen(
+                cmds[name], stdout=subprocess.PIPE, text=True, preexec_fn=lower
+            )
             _log(f"deploy-vision: started {name} (pid {procs[name].pid})")
         time.sleep(1.0)
         _log("deploy-vision: planner: " + " ".join(cmds["simulate"][2:]))
@@ -169,11 +174,20 @@ def cmd_deploy_vision(args) -> int:
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        for p in procs.values():
+        summaries = {}
+        for name, p in procs.items():
             try:
-                p.wait(timeout=10)
+                out, _ = p.communicate(timeout=30)
+                lines = (out or "").strip().splitlines()
+                summaries[name] = json.loads(lines[-1]) if lines else None
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.communicate()
+            except json.JSONDecodeError:
+                summaries[name] = None
+        out_dir = Path(args.out)
+        if out_dir.is_dir():  # the processes' own summaries beside the planner's
+            (out_dir / "processes.json").write_text(json.dumps(summaries, indent=2) + "\n")
 
 
 def _bus_args(p, *, images: bool, estimates: bool, arm: bool) -> None:

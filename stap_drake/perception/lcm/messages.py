@@ -15,9 +15,10 @@ task, one 32-bit depth image), zlib-compressed. Two clocks are stamped:
   real camera must stamp frames in the controller's time base.
 
 **Estimates** are Drake's ``lcmt_robot_state`` used as a record of named
-scalars (``joint_name[i]`` = ``joint_position[i]``). ``utime`` is the capture
-wall time of the frame they come from; ``scene_time_s`` its scene time. Per
-item (``target``, then each obstacle by its scenario name):
+scalars (``joint_name[i]`` = ``joint_position[i]``, single precision: 0.1 um
+at 1 m). ``utime`` is the scene time of the frame they come from (exact, in
+microseconds: the planner measures the estimate's age from it). Per item
+(``target``, then each obstacle by its scenario name):
 
 | name | meaning |
 |---|---|
@@ -28,7 +29,9 @@ item (``target``, then each obstacle by its scenario name):
 | ``ITEM.sigma_m`` | the filter's 1-sigma position uncertainty (m) |
 | ``OBSTACLE.radius_m`` | bounding radius, grown while the obstacle is missed (m) |
 
-plus ``frame`` (frames processed) and ``scene_time_s``. Named entries make a
+plus ``frame`` (frames processed), ``pipeline_s`` (wall clock from capture to
+publication) and ``publish_wall_mod_s`` (the wall clock at publication modulo
+1000 s; the planner adds the transit to ``pipeline_s``). Named entries make a
 mismatched pair of processes fail loudly (a missing name is refused) rather
 than read the wrong numbers, and any LCM tool (``lcm-spy``, ``drake-lcm-spy``)
 decodes them without a custom type.
@@ -43,6 +46,9 @@ from drake import lcmt_robot_state
 
 #: Age reported for an item that was never detected (s).
 NEVER_SEEN_AGE_S = 1.0e6
+#: ``publish_wall_mod_s`` is the wall clock modulo this (s): ``joint_position``
+#: is single precision, exact to ~0.1 ms below 1000 s.
+WALL_MODULUS_S = 1000.0
 
 
 def target_axes(spatial: bool) -> tuple[tuple[str, ...], tuple[str, ...]]:

@@ -27,7 +27,12 @@ from pydrake.systems.sensors import LcmImageArrayToImages
 
 from stap_drake.perception.camera import make_pinhole
 from stap_drake.perception.detector import Detector
-from stap_drake.perception.lcm.messages import drain, encode_estimate, estimate_values
+from stap_drake.perception.lcm.messages import (
+    WALL_MODULUS_S,
+    drain,
+    encode_estimate,
+    estimate_values,
+)
 from stap_drake.perception.scene import is_spatial
 from stap_drake.perception.tracker import VisionTracker
 
@@ -69,7 +74,7 @@ class Perceiver:
         self._serializer = _Serializer_[lcmt_image_array]()
 
     def process(self, data: bytes) -> tuple[int, dict]:
-        """``(capture wall utime, named estimates)`` of one encoded ``lcmt_image_array``.
+        """``(capture wall utime, named estimates, scene time)`` of one ``lcmt_image_array``.
 
         Raises:
             ValueError: the message is not a camera frame this process can use.
@@ -103,7 +108,7 @@ class Perceiver:
             frame_t=scene_t,
             meas_std=self.camera.measurement_std_m,
         )
-        return int(msg.header.utime), values
+        return int(msg.header.utime), values, scene_t
 
 
 def run_perceive(
@@ -141,7 +146,7 @@ def run_perceive(
         data = latest.pop()
         c0 = time.monotonic()
         try:
-            utime, values = perceiver.process(data)
+            utime, values, scene_t = perceiver.process(data)
         except ValueError as e:
             rejected += 1
             if str(e) not in reasons:
@@ -149,9 +154,11 @@ def run_perceive(
                 log(f"perceive: frame rejected: {e}")
             continue
         busy_s += time.monotonic() - c0
-        values["pipeline_s"] = max(0.0, time.time() - utime * 1e-6)
+        now = time.time()
+        values["pipeline_s"] = max(0.0, now - utime * 1e-6)
+        values["publish_wall_mod_s"] = now % WALL_MODULUS_S
         pipeline.append(values["pipeline_s"])
-        lcm.Publish(estimate_channel, encode_estimate(utime, values))
+        lcm.Publish(estimate_channel, encode_estimate(round(scene_t * 1e6), values))
         published += 1
     elapsed = max(1e-9, time.monotonic() - start)
     return {

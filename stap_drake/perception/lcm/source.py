@@ -45,6 +45,7 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 
 from stap_drake.perception.lcm.messages import (
     OBSTACLE_AXES,
+    WALL_MODULUS_S,
     decode_estimate,
     drain,
     target_axes,
@@ -63,7 +64,7 @@ class EstimateState:
     """What the source remembers (the Context's abstract state)."""
 
     values: dict | None = None  # the newest record
-    capture_utime: int = 0
+    capture_utime: int = 0  # its frame's scene time (us)
     age_at_receipt_s: float = 0.0
     t_receipt: float = 0.0
     received: int = 0
@@ -133,7 +134,8 @@ class LcmEstimateSource(LeafSystem):
 
     def _required_names(self) -> list[str]:
         pos, vel = target_axes(self._spatial)
-        names = ["scene_time_s", "target.seen", "target.age_s", "target.sigma_m"]
+        names = ["frame", "pipeline_s", "publish_wall_mod_s"]
+        names += ["target.seen", "target.age_s", "target.sigma_m"]
         names += [f"target.{a}" for a in pos + vel]
         for o in self._names:
             names += [f"{o}.{a}" for a in OBSTACLE_AXES[0] + OBSTACLE_AXES[1]]
@@ -193,10 +195,16 @@ class LcmEstimateSource(LeafSystem):
         except ValueError:
             st.rejected += 1
             return
-        if st.values is not None and utime <= st.capture_utime:
+        if st.values is not None and (utime, values["frame"]) <= (
+            st.capture_utime,
+            st.values["frame"],
+        ):
             return  # not newer than what we have
         st.values, st.capture_utime = values, utime
-        st.age_at_receipt_s = max(0.0, time.time() - utime * 1e-6)
+        transit = (time.time() - values["publish_wall_mod_s"]) % WALL_MODULUS_S
+        st.age_at_receipt_s = values["pipeline_s"] + (
+            transit if transit < 0.5 * WALL_MODULUS_S else 0.0
+        )
         st.t_receipt = t
         st.received += 1
         st.ages = [*st.ages, st.age_at_receipt_s]
@@ -223,7 +231,7 @@ class LcmEstimateSource(LeafSystem):
     def _age(st: EstimateState, t: float) -> float:
         """Age of the newest estimate at planner time ``t``: since its frame's
         capture, in the planner's clock (the frame's scene time)."""
-        return max(0.0, t - st.values["scene_time_s"]) if st.values is not None else 1e6
+        return max(0.0, t - st.capture_utime * 1e-6) if st.values is not None else 1e6
 
     # ---------------------------------------------------------------- outputs
     def _calc(self, context, value):
