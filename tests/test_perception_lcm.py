@@ -1,0 +1,160 @@
+"""The perception process's pieces in one process: the world camera's frames through the
+perception process's detector, and the planner's ``!Lcm`` source on ``memq://``.
+
+No timing: the source runs in a Simulator without pacing, fed by messages
+published at known scene times, so every figure below is exact or bounded by
+the detector's noise.
+
+- A frame rendered by ``WorldCamera`` (the arm at its start, the object under
+  its tool) and decoded by ``Perceiver`` (the
+  ``lcmt_image_array`` round trip, zlib) gives the object and the spheres
+  within 5 mm of the script (the RGB-D detector's bound in
+  ``test_perception.py`` is 3-5 mm with noise).
+- The source predicts an item forward by its age on its velocity (to 1e-6 m,
+  the single precision of the message), holds a missed target with zero
+  velocity after ``target_hold_s`` (0.12 s here), widens an obstacle by ``sigmas * sigma +
+  speed * age`` (capped), and once the stream is stale holds the target at the
+  end effector's pose and the obstacles at rest, widened by the full cap; a
+  message with a NaN is refused and counted; no output is ever non-finite.
+  Without the widening (both terms 0) the radius stays the estimate's.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.lcm import DrakeLcm
+from pydrake.systems.analysis import Simulator
+
+from stap_drake.hardware.sim import make_controller_plant
+from stap_drake.perception.config import Lcm
+from stap_drake.perception.lcm.messages import encode_estimate
+from stap_drake.perception.lcm.perceive import Perceiver
+from stap_drake.perception.lcm.source import LcmPerception
+from stap_drake.perception.lcm.world import WorldCamera
+from stap_drake.scenario import load_scenario
+from stap_drake.sources.scripted import MotionFn
+
+SCENARIO = "diagrams/iiwa_moving_vision.yaml"
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(SCENARIO)
+
+
+def test_world_frames_through_the_perception_process_find_the_truth(scenario):
+    cam = scenario.perception
+    world, perceiver = WorldCamera(scenario, cam), Perceiver(scenario, cam)
+    q = np.radians(scenario.q0_deg)
+    t = 1.0  # the object under the tool at q0 (the arm is not moved here)
+    for k in range(4):  # a few frames so the filters settle
+        data = world.message(t + k / cam.frame_rate_hz, q, wall_utime=123 + k)
+        wall, values, scene_t = perceiver.process(data)
+    assert wall == 126 and scene_t == pytest.approx(t + 3 / cam.frame_rate_hz)
+    target = MotionFn(scenario.target.motion)(scene_t)[0][:3]
+    got = np.array([values[f"target.{a}"] for a in "xyz"])
+    assert values["target.seen"] == 1.0
+    assert np.linalg.norm(got - target) < 0.005
+    for o in scenario.obstacles:
+        p = MotionFn(o.motion)(scene_t)[0][:3]
+        est = np.array([values[f"{o.name}.{a}"] for a in "xyz"])
+        assert values[f"{o.name}.seen"] == 1.0
+        assert np.linalg.norm(est - p) < 0.005, o.name
+    with pytest.raises(ValueError):
+        perceiver.process(b"not an image")
+
+
+def _values(scenario, *, p_t, v_t, seen_t=1.0, age_t=0.0, sigma=0.002, speed=0.1):
+    v = {"frame": 1.0, "scene_time_s": 0.0, "pipeline_s": 0.01, "publish_wall_mod_s": 0.0}
+    v |= {"target.seen": seen_t, "target.age_s": age_t, "target.sigma_m": 0.001}
+    for a, x, u in zip(("x", "y", "z"), p_t, v_t, strict=True):
+        v[f"target.{a}"], v[f"target.v{a}"] = x, u
+    for i, o in enumerate(scenario.obstacles):
+        p = np.array([0.0, 0.3 * i, 1.2])
+        for k, a in enumerate("xyz"):
+            v[f"{o.name}.{a}"] = p[k]
+            v[f"{o.name}.v{a}"] = speed if a == "x" else 0.0
+        v |= {f"{o.name}.seen": 1.0, f"{o.name}.age_s": 0.0}
+        v |= {f"{o.name}.sigma_m": sigma, f"{o.name}.radius_m": o.shape.radius_m}
+    return v
+
+
+def _source(scenario, config, lcm):
+    plant = make_controller_plant(scenario.model)
+    src = LcmPerception(
+        config, scenario.target, scenario.obstacles, plant, ee_frame=scenario.ee_frame, lcm=lcm
+    )
+    ctx = src.CreateDefaultContext()
+    q = np.radians(scenario.q0_deg)
+    src.GetInputPort("arm_positions").FixValue(ctx, q)
+    sim = Simulator(src, ctx)
+    from stap_drake.task import make_task
+
+    return src, sim, make_task(plant, scenario.ee_frame).pose(q)
+
+
+def _out(src, sim, name):
+    return src.GetOutputPort(name).Eval(sim.get_context()).copy()
+
+
+def test_the_source_predicts_holds_widens_and_never_emits_nan(scenario):
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://", stale_timeout_s=0.25, max_predict_s=0.3, target_hold_s=0.12)
+    src, sim, ee_pose = _source(scenario, cfg, lcm)
+    p0, v0 = np.array([0.5, 0.1, 0.6]), np.array([0.1, -0.05, 0.02])
+    lcm.Publish(cfg.estimate_channel, encode_estimate(0, _values(scenario, p_t=p0, v_t=v0)))
+    sim.Initialize()
+    sim.AdvanceTo(0.1)
+    pose = _out(src, sim, "target_pose")
+    assert np.allclose(pose[:3], p0 + 0.1 * v0, atol=1e-6)
+    assert np.allclose(_out(src, sim, "target_velocity")[:3], v0, atol=1e-6)
+    rows = _out(src, sim, "obstacles").reshape(-1, 7)
+    r = scenario.obstacles[0].shape.radius_m
+    # 3 sigma (6 mm) + speed x age (0.1 m/s x 0.1 s = 10 mm).
+    assert rows[0, 6] == pytest.approx(r + 0.006 + 0.010, abs=1e-6)
+    assert rows[0, 0] == pytest.approx(0.0 + 0.1 * 0.1, abs=1e-6)
+
+    # A missed target (age since detection 0.2 s > target_hold_s): held, zero velocity.
+    t1 = 0.15
+    missed = _values(scenario, p_t=p0, v_t=v0, seen_t=0.0, age_t=0.2)
+    missed["frame"] = 2.0
+    lcm.Publish(cfg.estimate_channel, encode_estimate(round(t1 * 1e6), missed))
+    sim.AdvanceTo(0.2)
+    assert np.allclose(_out(src, sim, "target_pose")[:3], p0, atol=1e-6)
+    assert np.all(_out(src, sim, "target_velocity") == 0.0)
+    assert _out(src, sim, "perception_status")[0] == 0.0
+
+    # A message with a NaN is refused and counted; the last good one stays.
+    bad = _values(scenario, p_t=[np.nan, 0, 0], v_t=v0)
+    bad["frame"] = 3.0
+    lcm.Publish(cfg.estimate_channel, encode_estimate(round(0.19 * 1e6), bad))
+    sim.AdvanceTo(0.22)
+    assert src.frame_counts(sim.get_context())["rejected"] == 1
+
+    # Stale (no estimate for 0.25 s): the target is the end effector's pose, at rest;
+    # the obstacles are held at rest, widened by the full cap.
+    sim.AdvanceTo(0.6)
+    assert np.allclose(_out(src, sim, "target_pose"), ee_pose, atol=1e-9)
+    assert np.all(_out(src, sim, "target_velocity") == 0.0)
+    held = _out(src, sim, "obstacles").reshape(-1, 7)
+    assert np.all(held[:, 3:6] == 0.0)
+    assert held[0, 6] == pytest.approx(r + cfg.max_margin_growth_m, abs=1e-6)
+    sim.AdvanceTo(0.8)
+    assert np.allclose(_out(src, sim, "obstacles").reshape(-1, 7), held)
+    for name in ("target_pose", "target_velocity", "obstacles", "perception_status"):
+        assert np.all(np.isfinite(_out(src, sim, name)))
+
+
+def test_without_widening_the_radius_stays_the_estimates(scenario):
+    lcm = DrakeLcm("memq://")
+    cfg = dataclasses.replace(
+        Lcm(lcm_url="memq://"), uncertainty_sigmas=0.0, max_margin_growth_m=0.0
+    )
+    src, sim, _ = _source(scenario, cfg, lcm)
+    values = _values(scenario, p_t=[0.5, 0.1, 0.6], v_t=[0, 0, 0])
+    lcm.Publish(cfg.estimate_channel, encode_estimate(0, values))
+    sim.Initialize()
+    sim.AdvanceTo(0.1)
+    rows = _out(src, sim, "obstacles").reshape(-1, 7)
+    assert np.allclose(rows[:, 6], [o.shape.radius_m for o in scenario.obstacles], atol=1e-7)
