@@ -493,6 +493,11 @@ ROWS = [
     ("crossings_speed_negative", crossings("--speed", "-1", "0.1"), ["--speed", "-1"]),
     ("crossings_obstacles", crossings("--obstacles", "3"), ["--obstacles", "1 or 2", "3"]),
     ("crossings_model", crossings("--model", "ur5"), ["--model", "ur5", "planar7"]),
+    (
+        "crossings_ee_frame",
+        crossings("--model", "iiwa14", "--ee-frame", "tool0"),
+        ["--ee-frame", "no frame named 'tool0'", "iiwa_link_7"],
+    ),
     ("crossings_law", crossings("--laws", "sta_tanh,bogus"), ["--laws", "bogus"]),
     ("crossings_jobs", crossings("--jobs", "0"), ["--jobs", ">= 1"]),
     (

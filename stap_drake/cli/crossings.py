@@ -16,11 +16,7 @@ from stap_drake.cli.options import (
 from stap_drake.cli.output import prepare_out
 from stap_drake.errors import ScenarioError
 from stap_drake.experiments.crossings.campaign import campaign
-from stap_drake.experiments.crossings.families import (
-    CROSSING_MODELS,
-    CrossingFamily,
-    family_scenarios,
-)
+from stap_drake.experiments.crossings.families import CrossingFamily, family_scenarios
 from stap_drake.experiments.study.params import parse_laws
 
 
@@ -36,10 +32,6 @@ def cmd_crossings(args) -> int:
         raise ScenarioError(f"--speed: expected 0 < MIN <= MAX (m/s), got {lo:g} {hi:g}")
     if args.obstacles not in (1, 2):
         raise ScenarioError(f"--obstacles: must be 1 or 2, got {args.obstacles}")
-    if args.model not in CROSSING_MODELS:
-        raise ScenarioError(
-            f"--model: {args.model!r} has no crossing family; one of {', '.join(CROSSING_MODELS)}"
-        )
     laws = parse_laws(args.laws)
     check_executor_args(args)
     family = CrossingFamily(
@@ -49,9 +41,11 @@ def cmd_crossings(args) -> int:
         obstacles=args.obstacles,
         moving_target=args.moving_target,
         model=args.model,
+        ee_frame=args.ee_frame,
         override=args.override,
     )
-    family_scenarios(dataclasses.replace(family, n=1))  # a bad --override fails here, once
+    # A bad --model, --ee-frame or --override fails here, once, before --out is made.
+    family_scenarios(dataclasses.replace(family, n=1))
     prepare_out(args.out)
     _, table = with_executor(args, lambda ex: campaign(family, laws, args.out, executor=ex))
     print(table, end="")
@@ -76,7 +70,16 @@ def add_subcommand(subparsers) -> None:
     )
     c.add_argument("--obstacles", type=int, default=1, help="obstacles per crossing (1 or 2)")
     c.add_argument("--moving-target", action="store_true", help="the target moves on a circle")
-    c.add_argument("--model", default="planar7", help="arm model (planar7, iiwa14)")
+    c.add_argument(
+        "--model",
+        default="planar7",
+        help="arm model: a shipped name (planar7, iiwa14), a URDF/SDF path or a package:// URL",
+    )
+    c.add_argument(
+        "--ee-frame",
+        default=None,
+        help="the model's end-effector frame (default: ee); the lines cross its own links",
+    )
     c.add_argument("--laws", default="sta_tanh", help="comma-separated laws (e.g. drake_diks)")
     c.add_argument(
         "--override",

@@ -4,7 +4,9 @@ Each crossing: the arm rests at a start configuration holding its
 end-effector position (the target is static at the start pose, or moves on a
 small circle with ``moving_target``); one or two spheres move on straight
 lines through points of the arm's links, at speeds in ``speed_range``, from
-any direction. For the planar arm a line is kept only if the base and the end
+any direction. The links, and for an arm other than the shipped ones the start
+configuration, come from the arm's own chain (any model, planar or spatial, with
+its ``ee_frame``). For a planar arm a line is kept only if the base and the end
 effector lie on the same side of it: the arm can then always clear it by
 reshaping in the null space (a line that separates the base from the held end
 effector cuts every possible chain and cannot be avoided without giving up
@@ -19,7 +21,7 @@ tracking error, the time ``t_pass`` after which every obstacle stays beyond
 recovery time (from ``t_pass`` until the error stays below ``RECOVERY_TOL_M``).
 
 ``stap-drake crossings --n N --seed S --speed MIN MAX [--obstacles K]
-[--moving-target] [--model M] [--laws ...] --jobs J --out DIR`` runs a family
+[--moving-target] [--model M [--ee-frame F]] [--laws ...] --jobs J --out DIR`` runs a family
 on a process pool or a Dask cluster (the executors of the studies' command
 line) and writes ``crossings.json``, ``crossings.md`` and ``crossings.png``.
 

@@ -15,6 +15,8 @@ from stap_drake.experiments.crossings.geometry import (
     _fixed_points,
     _link_segments,
     _ray_crossings,
+    chain_points,
+    start_posture,
 )
 from stap_drake.scenario import Scenario
 from stap_drake.sources.config import (
@@ -40,8 +42,9 @@ END_MARGIN_S = 3.0
 RECOVERY_TOL_M = 0.005
 #: Log (and clearance-check) period of campaign runs: 1 mm of obstacle travel at 0.2 m/s.
 LOG_PERIOD_S = 0.005
-#: Arms with a crossing start posture.
-CROSSING_MODELS = ("planar7", "iiwa14")
+#: The shipped arms' start postures (deg); any other arm gets one from its own chain
+#: (:func:`~stap_drake.experiments.crossings.geometry.start_posture`).
+START_POSTURES_DEG = {"planar7": START_Q_DEG, "iiwa14": START_Q_DEG_IIWA14}
 #: Moving target: circle radius and period (the EE speed is 2 pi r / T = 21 mm/s).
 TARGET_CIRCLE_M = 0.02
 TARGET_PERIOD_S = 6.0
@@ -63,6 +66,8 @@ class CrossingFamily:
     obstacles: int = 1
     moving_target: bool = False
     model: str = "planar7"
+    #: The arm's end-effector frame (None: the scenario's default, ``ee``).
+    ee_frame: str | None = None
     #: YAML overrides applied to every crossing after :data:`CAMPAIGN_AVOIDANCE` (e.g.
     #: '{planner: {avoidance_form: robust}}').
     override: str | None = None
@@ -75,6 +80,27 @@ def _probe_scenario(model: str, k: int = 1) -> Scenario:
         ObstacleSpec(name=f"crossing{i}", shape=Sphere(OBSTACLE_RADIUS_M)) for i in range(k)
     ]
     return s
+
+
+def _checked_plant(model: str, ee_frame: str):
+    """The arm alone, finalized and checked for the planner; ScenarioError naming the option."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from stap_drake.models import add_arm, check_arm
+    from stap_drake.scenario.yaml_check import first_line
+
+    try:
+        plant = MultibodyPlant(0.0)
+        add_arm(plant, model)
+        plant.Finalize()
+    except Exception as e:
+        raise ScenarioError(f"--model: {first_line(e)}") from None
+    try:
+        check_arm(plant, ee_frame, model)
+    except ValueError as e:
+        option = "--model" if plant.HasFrameNamed(ee_frame) else "--ee-frame"
+        raise ScenarioError(f"{option}: {first_line(e)}") from None
+    return plant
 
 
 def make_crossings(
@@ -97,7 +123,12 @@ def make_crossings(
             link point, arriving within 0.5 s of the first.
         moving_target: the target moves on a circle of ``TARGET_CIRCLE_M``
             (period ``TARGET_PERIOD_S``) instead of staying still.
-        model: ``planar7`` or a spatial arm (``iiwa14``): lines in 3-D.
+        model: any arm a scenario's ``model:`` names (a shipped name, a URDF/SDF
+            path or a ``package://`` URL): a planar arm (every axis along z) gets
+            lines in its plane, any other arm lines in 3-D. The shipped arms start
+            at :data:`START_POSTURES_DEG`, any other at the posture its chain gives
+            (:func:`~stap_drake.experiments.crossings.geometry.start_posture`);
+            the lines go through its own links there.
         ee_frame: the arm's end-effector frame (default: the scenario's, ``ee``);
             the crossings' scenarios get it too.
 
@@ -105,12 +136,13 @@ def make_crossings(
         The scenarios.
 
     Raises:
-        ScenarioError: bad options.
+        ScenarioError: bad options, or a model the planner cannot drive (one line
+            naming ``--model`` or ``--ee-frame``).
         RuntimeError: the family could not be generated.
     """
     from stap_drake.avoidance.clearance import ClearanceModel
-    from stap_drake.hardware import make_controller_plant
     from stap_drake.kinematics import ArmKinematics
+    from stap_drake.task import is_planar_arm, make_task
 
     if n < 1:
         raise ScenarioError(f"--n: must be >= 1, got {n}")
@@ -120,27 +152,27 @@ def make_crossings(
     if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo <= hi):
         raise ScenarioError(f"--speed: expected 0 < MIN <= MAX, got {lo} {hi}")
     ee_frame = Scenario().ee_frame if ee_frame is None else ee_frame
-    planar = model == "planar7"
-    plant = make_controller_plant(model)
+    plant = _checked_plant(model, ee_frame)
+    planar = is_planar_arm(plant)
     kin = ArmKinematics(plant, ee_frame)
-    q_deg = START_Q_DEG if planar else START_Q_DEG_IIWA14
-    if len(q_deg) != plant.num_positions():
-        raise ScenarioError(f"--model: no crossing start posture for {model!r}")
+    if model in START_POSTURES_DEG:
+        q_deg = list(START_POSTURES_DEG[model])
+    else:  # rounded as a scenario file would hold it
+        q_deg = [round(float(v), 3) for v in np.degrees(start_posture(plant, kin, ee_frame))]
     q0 = np.radians(q_deg)
     ee = kin.pose(q0)
     ee3 = kin.positions_of_points(q0, [ee_frame], [[0.0, 0.0, 0.0]])[0]
     if planar:
         target_pose = [ee[0], ee[1], 0.0]
     else:
-        from stap_drake.task import make_task
-
         target_pose = list(make_task(plant, ee_frame, track_attitude=False).pose(q0))
         if moving_target:
-            raise ScenarioError("--moving-target: only for the planar arm so far")
-    links = _link_segments(plant, kin, q0, planar, ee_frame)
+            raise ScenarioError("--moving-target: only for a planar arm so far")
+    links = _link_segments(plant, kin, q0, ee_frame)
     fixed = [] if planar else _fixed_points(plant, kin, q0, ee_frame=ee_frame)
+    base = chain_points(plant, kin, q0, ee_frame)[0]
     clearance = ClearanceModel(model, _probe_scenario(model).obstacles, ee_frame)
-    chain = _chain_points(kin, q0) if planar else None
+    chain = _chain_points(plant, kin, q0, ee_frame) if planar else None
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(1000 * n):
@@ -148,7 +180,7 @@ def make_crossings(
             break
         lines = []
         for _ in range(obstacles):
-            line = _draw_line(rng, kin, links, ee, ee3, planar, q0, fixed)
+            line = _draw_line(rng, links, ee, ee3, planar, base, fixed)
             if line is None:
                 break
             lines.append(line)
@@ -223,6 +255,7 @@ def family_scenarios(family: CrossingFamily) -> list[Scenario]:
         obstacles=family.obstacles,
         moving_target=family.moving_target,
         model=family.model,
+        ee_frame=family.ee_frame,
     )
     scenarios = [override_scenario(s, CAMPAIGN_AVOIDANCE, where="crossings") for s in scenarios]
     if family.override:
