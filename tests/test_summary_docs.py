@@ -2,9 +2,10 @@
 
 The docs' tables say, per key, in which runs it is written (`when`: `always`, or
 conditions joined by `, ` that must all hold); a short planar run with obstacles
-and a static target and a short spatial one with a moving target and attitude
-must write those keys and no others, and the log's arrays must have the
-documented second dimension.
+and a static target, a short spatial one with a moving target and attitude, and
+a short planar and spatial camera run each must write those keys and no others,
+and the log's arrays must have the documented second dimension. (The LCM rows are
+not checked here: such a run needs an arm-driver process on a real bus.)
 """
 
 import json
@@ -75,6 +76,10 @@ def check_run(out: Path, scenario) -> None:
         case.add("attitude tracked")
     if scenario.obstacles:
         case.add("obstacles")
+    if type(scenario.perception).__name__ == "Camera":
+        case.add("camera")
+    if type(scenario.hardware).__name__ == "LcmHardware":
+        case.add("LCM")
     text = DOCS.read_text()
     assert set(summary) == set(documented(parse_table(text, SUMMARY_HEADER), case)), case
     shapes = documented(parse_table(text, LOG_HEADER), case)
@@ -105,6 +110,20 @@ def test_planar_run_with_obstacles_writes_the_documented_keys(tmp_path):
 def test_spatial_moving_run_writes_the_documented_keys(tmp_path):
     """iiwa_moving for 2.5 s: the target moves from 2 s, attitude tracked, two spheres."""
     check_run(*_run(tmp_path, "iiwa_moving.yaml", "{duration_s: 2.5}"))
+
+
+def test_planar_camera_run_writes_the_documented_keys(tmp_path):
+    """fig11_vision for 0.3 s (10 frames): the perception keys and the estimate logs."""
+    out, scenario = _run(tmp_path, "fig11_vision.yaml", "{duration_s: 0.3}")
+    assert "detection_rate" in json.loads((out / "summary.json").read_text())
+    check_run(out, scenario)
+
+
+def test_spatial_camera_run_writes_the_documented_keys(tmp_path):
+    """iiwa_moving_vision for 0.3 s: the depth camera's keys (its attitude is scripted)."""
+    out, scenario = _run(tmp_path, "iiwa_moving_vision.yaml", "{duration_s: 0.3}")
+    assert json.loads((out / "summary.json").read_text())["perception_attitude"] == "scripted"
+    check_run(out, scenario)
 
 
 def test_the_check_fails_on_a_table_missing_a_key():
