@@ -13,7 +13,9 @@
 # One difference from fig11.yaml: the avoidance stays on the robust form. The damper
 # form (fig11.yaml's, docs/AVOIDANCE.md) reads the obstacles' velocities,
 # and from the filter's estimates it leaves the moving object by up to 16.6 mm at
-# 5.5-7 s (10 s run) where the robust form stays within 5 mm; not yet looked into.
+# 5.5-7 s (10 s run) where the robust form stays within 5 mm: a sweep damper
+# switches with the estimated path's direction. The robust form chatters at
+# 10.5-14 s instead (with the truth too); docs/PERCEPTION.md, "Smoothness".
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below
 # pin what this scenario's documented results rely on.
 preset: recommended
