@@ -79,7 +79,9 @@ def check_run(out: Path, scenario) -> None:
     if scenario.obstacles:
         case.add("obstacles")
     if type(scenario.perception).__name__ == "Camera":
-        case.add("camera")
+        case |= {"camera", "in process"}
+    if type(scenario.perception).__name__ == "Lcm":
+        case |= {"camera", "perception process"}
     if type(scenario.hardware).__name__ == "LcmHardware":
         case.add("LCM")
     text = DOCS.read_text()
