@@ -16,7 +16,10 @@ runs at ~0.1 of real time, and the world follows the planner's clock):
   (+5) than the control loops, as a vision computer would be;
 - ``arm-driver --time-step 0.004``: at its default 1 ms plant step the driver
   needs ~0.25 of a core and, starved, falls into a catch-up spiral (measured:
-  10 status messages in 60 s under a load of 15);
+  10 status messages in 60 s under a load of 15). At 4 ms its SAP step
+  raised "failed to converge" while tracking in 2 of 4 runs of 20 s (none of
+  the four 10 s runs of this module): if this test fails with the driver's
+  traceback, that is the driver under load, not perception;
 - ``stale_timeout_s: 1.0``: on this machine estimates arrive 0.2-1 s
   (planner time) after capture; the default 0.25 s would hold the arm most
   of the run.
