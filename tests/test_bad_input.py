@@ -386,6 +386,33 @@ ROWS = [
         sim("{perception: !Lcm {max_margin_growth_m: -0.01}}"),
         ["perception.max_margin_growth_m", ">= 0"],
     ),
+    (
+        "perceive_needs_a_camera",
+        ["perceive", "diagrams/iiwa_moving.yaml", "--duration", "0.05"],
+        ["perceive:", "must be !Camera", "!Scripted"],
+    ),
+    (
+        "world_camera_image_url",
+        [
+            "world-camera",
+            "diagrams/iiwa_moving_vision.yaml",
+            "--image-lcm-url",
+            "udpm://10.0.0.1:1",
+        ],
+        ["--image-lcm-url", "not a multicast address"],
+    ),
+    (
+        "deploy_vision_arm_time_step",
+        [
+            "deploy-vision",
+            "diagrams/iiwa_moving_vision.yaml",
+            "--out",
+            "{tmp}/o",
+            "--arm-time-step",
+            "0",
+        ],
+        ["--arm-time-step", "(0, 0.01]"],
+    ),
     # --- perception: !Camera ---
     (
         "unknown_perception_tag",
