@@ -39,23 +39,27 @@
 # from singularities) was used for every run of this file; the constant
 # lambda^2 was not compared here.
 #
-# Avoidance: d_m = 0.12 m and priority_fraction = 0.15, so the push starts
-# 120 mm from a link and avoidance takes priority over tracking only inside
-# 18 mm: with a one-dimensional null space the push needs room to
-# swing the elbow away before the sphere is close. Measured on the way here:
-# the defaults (80 mm, 0.5) with sphere 1 on an earlier path dragged the tool
-# by up to 40 mm (10.3 mm RMS); 0.10 m and 0.3 on this path gave 6.1 mm RMS.
+# Avoidance: the damper form (the default; docs/AVOIDANCE.md): velocity dampers
+# as constraints of a small QP on the planned motion. d_m = 0.12 m and
+# priority_fraction = 0.15 are the robust form's (eq. 3), kept so that
+# '{planner: {avoidance_form: robust}}' runs what this file shipped with: the push
+# starts 120 mm from a link and avoidance takes priority over tracking only inside
+# 18 mm (with a one-dimensional null space the push needs room to swing the elbow
+# away before the sphere is close; the defaults 80 mm, 0.5 with sphere 1 on an
+# earlier path dragged the tool by up to 40 mm, 10.3 mm RMS).
 #
-# Measured (a scripted scenario; the obstacle paths and these two values
-# were tuned on it, so it is not a held-out result): with avoidance no
-# collision (min clearance 11.6 mm), tracking error while the target moves
-# 4.4 mm RMS, 13.9 mm max; with '{planner: {avoidance: false}}' the arm
-# is hit (min clearance -14.9 mm) and tracks within 1.4 mm RMS.
+# Measured (a scripted scenario; the obstacle paths were tuned on it with the
+# robust form, so it is not a held-out result):
+# - damper form (shipped): no collision (min clearance 11.1 mm), tracking error
+#   while the target moves 2.6 mm RMS, 8.2 mm max;
+# - robust form: no collision (min clearance 11.6 mm), 4.4 mm RMS, 13.9 mm max;
+# - '{planner: {avoidance: false}}': the arm is hit (min clearance -14.9 mm) and
+#   tracks within 1.4 mm RMS.
 #
 # iiwa_static's two additions (integral_anti_windup, joint_centering_speed_rad_s)
-# are left off here: this scenario was tuned without them, and with them it is
-# still collision-free but with less margin (min clearance 10.3 mm, tracking
-# 4.7 mm RMS, 18.9 mm max while the target moves).
+# are left off here: this scenario was tuned without them, and with them (robust
+# form) it is still collision-free but with less margin (min clearance 10.3 mm,
+# tracking 4.7 mm RMS, 18.9 mm max while the target moves).
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below
 # pin what this scenario's documented results rely on.
 preset: recommended
@@ -100,4 +104,4 @@ planner:
   priority_fraction: 0.15
   period_s: 0.001
   avoidance: true
-  avoidance_form: robust
+  avoidance_form: damper

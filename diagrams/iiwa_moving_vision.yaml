@@ -13,7 +13,8 @@
 # Kalman filter per item gives the planner target position, velocity and the
 # obstacles. The camera measures no attitude: the target's attitude and
 # angular velocity are the script's. Metrics are against the truth.
-# Measured (20 s, this machine, one run; the view was picked from three
+# Measured with the robust form, before iiwa_moving.yaml moved to the damper form
+# (20 s, this machine, one run; the view was picked from three
 # rendered candidates, nothing else tuned): no collision, min clearance
 # 12.1 mm (scripted: 11.6 mm); tracking vs truth while the target moves
 # 6.8 mm RMS, 14.7 mm max (scripted 4.4 / 13.9 mm); object estimate error
@@ -63,7 +64,7 @@ planner:
   priority_fraction: 0.15
   period_s: 0.001
   avoidance: true
-  avoidance_form: robust
+  avoidance_form: damper
 perception: !Camera
   frame_rate_hz: 30.0
   width_px: 320

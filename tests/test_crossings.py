@@ -209,10 +209,10 @@ def test_the_table_says_which_runs_had_no_recovery_window():
 def test_the_campaign_runs_the_damper_form_unless_overridden():
     """``stap-drake crossings`` measures the campaign's avoidance (the damper form,
     ``CAMPAIGN_AVOIDANCE``) by default; an override picks another form;
-    ``make_crossings`` alone keeps the global default (``robust``)."""
+    ``make_crossings`` alone keeps the global default (now the damper form too)."""
     from stap_drake.experiments.crossings.families import CrossingFamily, family_scenarios
 
-    assert make_crossings(1, 0)[0].planner.avoidance_form == "robust"
+    assert make_crossings(1, 0)[0].planner.avoidance_form == "damper"
     (s,) = family_scenarios(CrossingFamily(n=1, seed=0))
     assert s.planner.avoidance_form == "damper"
     assert s.planner.damper_safety_min_m == 0.001  # the damper form's defaults

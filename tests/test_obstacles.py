@@ -91,7 +91,7 @@ def test_point_jacobian_matches_finite_differences():
 def test_avoidance_is_invisible_to_the_end_effector_at_lambda_zero():
     """Proposition of the paper: with lambda = 0 the null-space push moves no EE."""
     q = np.radians([-5.0, 5, 5, 10, 10, 20, 20])
-    s = _scenario_with([[0.25, 0.05, 0.0]])
+    s = _scenario_with([[0.25, 0.05, 0.0]], avoidance_form="robust")  # eq. 3's push
     term = avoidance(s).compute(q, obstacle_rows([0.25, 0.05, 0.0, 0, 0, 0, R_OBS]))
     assert np.linalg.norm(term.v) > 0.1  # the obstacle is inside d_m: a real push
     _, J = ArmKinematics(make_controller_plant()).pose_and_jacobian(q)
@@ -267,6 +267,6 @@ def test_escape_is_3d_and_projected_onto_what_the_arm_can_move():
     assert np.linalg.norm(e) == pytest.approx(1.0, abs=1e-12) and abs(e[2]) < 1e-9
     # In-plane, perpendicular to the link and away from the obstacle's side.
     assert np.dot(e[:2], -side) == pytest.approx(1.0, abs=1e-6)
-    # The avoidance term is finite and non-zero.
-    term = avoidance(_scenario_with([p])).compute(q, row[None])
+    # The avoidance term (eq. 3's push, the robust form) is finite and non-zero.
+    term = avoidance(_scenario_with([p], avoidance_form="robust")).compute(q, row[None])
     assert np.all(np.isfinite(term.v)) and np.linalg.norm(term.v) > 0.0

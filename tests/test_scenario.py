@@ -137,5 +137,5 @@ def test_preset_paper_is_the_literal_reproduction_and_explicit_fields_override_i
     assert (over.planner.form, over.planner.avoidance_form) == ("robust", "damper")
     # The default preset is today's defaults.
     default = load_scenario(tmp_path / "paper.yaml", scenario_text="{preset: recommended}")
-    assert default.preset == "recommended" and default.planner.avoidance_form == "robust"
+    assert default.preset == "recommended" and default.planner.avoidance_form == "damper"
     assert load_scenario().preset == "recommended"

@@ -113,7 +113,9 @@ class PlannerParams:
     limit_shaping: bool | None = None
     # Obstacle avoidance (eq. 3); see stap_drake.avoidance.
     avoidance: bool = True
-    avoidance_form: str = "robust"
+    #: ``damper`` (default: velocity dampers in a QP, docs/AVOIDANCE.md), ``robust``
+    #: (eq. 3 bounded) or ``literal`` (eq. 3 as printed; ``preset: paper``).
+    avoidance_form: str = "damper"
     #: Critical distance of eq. 3, m. Here ``d`` is the surface-to-surface distance
     #: between the obstacle and the arm's collision geometry (a SceneGraph query), not
     #: the paper's distance to the obstacle's centre: the paper's ``d_m`` is this plus

@@ -5,7 +5,9 @@ sets itself override them (the file is loaded with ``yaml_load_typed`` on
 ``defaults=`` the preset's scenario).
 
 - ``recommended`` (the default): the package's defaults, :class:`PlannerParams` as
-  it stands (the robust form and the robust avoidance, docs/METHOD.md).
+  it stands: the robust form (docs/METHOD.md) and the damper form of avoidance, the
+  one that holds on crossings it was not tuned on (docs/AVOIDANCE.md), for every
+  model (the shipped arms and a user's URDF alike).
 - ``paper``: the literal reproduction of the paper: eqs. 1-14 as printed
   (``form: literal``: no null-space damping, the S-function on the output, no limit
   shaping) and eq. 3 as printed (``avoidance_form: literal``), with Table 2's constant
@@ -22,7 +24,7 @@ from stap_drake.planner.config import PlannerParams
 PRESETS = {
     "recommended": dict(
         form="robust",
-        avoidance_form="robust",
+        avoidance_form="damper",
         damping="constant",
         task_length_unit_m=0.001,
         integral_anti_windup=False,
