@@ -18,6 +18,7 @@ from fixtures import FIXED_MARGIN, avoidance
 
 from stap_drake.avoidance.forms import obstacle_rows
 from stap_drake.avoidance.limits.contact import contact_safety, damper_allowance
+from stap_drake.avoidance.limits.space import pair_points
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
 
@@ -80,17 +81,22 @@ def test_the_qp_gets_the_braking_bound_at_the_speeds_safety_distance(speed):
     else:
         pytest.fail("no obstacle position 9 mm from the arm")
     rows, rows_fixed = on.rows(q, row, np.zeros(7)), fixed.rows(q, row, np.zeros(7))
-    assert rows.priority == rows_fixed.priority == 1  # one damper row, the last
+    # One contact row per close link-obstacle pair, first (the self-collision rows of the
+    # links' own pairs follow); the closest pair's is checked.
+    points, _ = pair_points(on._model, on._space, on._p, q, row, on._reach)
+    assert rows.priority == rows_fixed.priority >= len(points) >= 2
+    k = int(np.argmin([pt.cp.distance for pt in points]))
+    assert points[k].cp.distance == cp.distance
     n = on._B.T @ cp.n_away_W
     n_hat = n / np.linalg.norm(n)
     v_n = float(n_hat @ (on._B.T @ row[0, 3:6]))
     d_s = contact_safety(speed, on._p)
-    for got, ds in ((rows.xdot_obs[-1], d_s), (rows_fixed.xdot_obs[-1], 0.015)):
+    for got, ds in ((rows.xdot_obs[k], d_s), (rows_fixed.xdot_obs[k], 0.015)):
         want = (v_n - damper_allowance(cp.distance, on._p, ds)) / on._unit
         assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
-    np.testing.assert_allclose(rows.J_obs[-1], rows_fixed.J_obs[-1], rtol=0, atol=0)
+    np.testing.assert_allclose(rows.J_obs[k], rows_fixed.J_obs[k], rtol=0, atol=0)
     # Slower than 0.14 m/s the speed-dependent bound is looser (the point may approach more).
     if speed < 0.14:
-        assert rows.xdot_obs[-1] < rows_fixed.xdot_obs[-1]
+        assert rows.xdot_obs[k] < rows_fixed.xdot_obs[k]
     else:
-        assert rows.xdot_obs[-1] == rows_fixed.xdot_obs[-1]
+        assert rows.xdot_obs[k] == rows_fixed.xdot_obs[k]

@@ -12,6 +12,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from stap_drake.avoidance.bounds import arm_bounding_radius, bounding_radius
+from stap_drake.avoidance.pairs import PairQueries
 from stap_drake.avoidance.query import SphereQuery
 from stap_drake.avoidance.world import arm_indices, arm_shapes, populate_scene
 from stap_drake.ports import OBSTACLE_STRIDE
@@ -32,7 +33,7 @@ class ClosestPoint:
     J_W: np.ndarray | None = None
 
 
-class ClearanceModel:
+class ClearanceModel(PairQueries):
     """Signed distances between the arm's and the obstacles' collision geometry.
 
     Owns a small diagram (a plant with the arm and one free body per
@@ -49,6 +50,8 @@ class ClearanceModel:
     smallest upper bound of its obstacle (it could be the obstacle's closest
     pair); obstacles with no such pair are never queried. The result is
     that of the full query (``closest_points_full``; tests/test_clearance.py).
+    Every pair rather than the closest per obstacle, and the arm's own pairs:
+    :class:`stap_drake.avoidance.pairs.PairQueries`.
 
     Args:
         model: the arm's model name (``Scenario.model``).
@@ -56,6 +59,8 @@ class ClearanceModel:
         ee_frame: the arm's end-effector frame (the end of its serial chain).
         backend: ``planner.backend``; "reference" always asks SceneGraph (numpy).
     """
+
+    _point_type = ClosestPoint
 
     def __init__(self, model: str, obstacles, ee_frame: str = "ee", backend: str = "compiled"):
         builder = DiagramBuilder()
@@ -107,6 +112,8 @@ class ClearanceModel:
         # scratch context unwritten (frame_origin_in_world writes it on demand).
         self._pending = None
         self._segments = None  # arm_segments' shapes, listed on first use
+        self._segments_at = None  # (q, arm_segments(q)) of the last call
+        self._self_index = None  # (pair ids, their indices in the compiled query)
 
     def closest_arrays(self, q_arm, obstacles_rows, max_distance):
         """The compiled query's arrays ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)`` (see
@@ -290,18 +297,26 @@ class ClearanceModel:
             positions of the axis' two ends, their translational Jacobians w.r.t. the
             arm joints and the radius (m).
         """
-        if self._segments is None:
-            self._segments = arm_shapes(self._arm_ids, self._geometry_body, self._inspector)
+        q_arm = np.asarray(q_arm, dtype=float)
+        if self._segments_at is not None and np.array_equal(self._segments_at[0], q_arm):
+            return self._segments_at[1]  # the arm's shapes depend on its joints alone
         self.set_configuration(q_arm, obstacles_rows)
         out = []
         world = self.plant.world_frame()
-        for body, ends, radius in self._segments:
+        for body, ends, radius, _ in self._shapes():
             p = self.plant.CalcPointsPositions(self._plant_context, body.body_frame(), ends, world)
             Jv = self.plant.CalcJacobianTranslationalVelocity(
                 self._plant_context, JacobianWrtVariable.kV, body.body_frame(), ends, world, world
             )[:, self._arm_v]
             out.append((p.T, Jv.reshape(2, 3, -1), radius))
+        self._segments_at = (q_arm.copy(), out)
         return out
+
+    def _shapes(self) -> list:
+        """The arm's shapes of :meth:`arm_segments`, listed on first use."""
+        if self._segments is None:
+            self._segments = arm_shapes(self._arm_ids, self._geometry_body, self._inspector)
+        return self._segments
 
     def frame_origin_in_world(self, frame) -> np.ndarray:
         """World position of ``frame``'s origin at the configuration of the last query."""

@@ -11,6 +11,8 @@ from stap_drake.errors import ScenarioError
 
 #: The selectable forms (``PlannerParams.avoidance_form``).
 AVOIDANCE_FORMS = ("robust", "literal", "damper")
+#: The damper form's braking allowance (``PlannerParams.damper_brake``).
+DAMPER_BRAKES = ("capacity", "constant")
 
 
 def _positive(value, where):
@@ -65,5 +67,10 @@ def check_avoidance(params, where: str = "planner") -> None:
             f"{where}.damper_safety_min_m: must be >= 0 and at most {where}.damper_safety_m, "
             f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
         )
-    for name in ("damper_safety_time_s", "damper_accel_horizon_s"):
+    for name in ("damper_safety_time_s", "damper_accel_horizon_s", "damper_obstacle_accel_m_s2"):
         _nonnegative(getattr(p, name), f"{where}.{name}")
+    _choice(p.damper_brake, DAMPER_BRAKES, f"{where}.damper_brake")
+    if not (math.isfinite(p.damper_capacity_share) and 0.0 < p.damper_capacity_share <= 1.0):
+        raise ScenarioError(
+            f"{where}.damper_capacity_share: must be in (0, 1], got {p.damper_capacity_share}"
+        )

@@ -14,8 +14,8 @@ import numpy as np
 from stap_drake.avoidance.clearance import ClearanceModel
 from stap_drake.avoidance.config import AVOIDANCE_FORMS
 from stap_drake.avoidance.directions import arm_motion_basis
-from stap_drake.avoidance.limits import contact, escape, sweep
-from stap_drake.avoidance.limits.space import ArmSpace, close_points
+from stap_drake.avoidance.limits import braking, contact, escape, selfcollision, sweep
+from stap_drake.avoidance.limits.space import ArmSpace, pair_points
 from stap_drake.avoidance.rows import AvoidanceRows, stack_rows
 from stap_drake.numerics.params import AVOID_DAMPER, AVOID_STACKED, AVOID_SUMMED
 from stap_drake.ports import OBSTACLE_STRIDE
@@ -69,6 +69,22 @@ class Avoidance:
             np.zeros(self._s), np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
         )
         self._p_base = self._model.frame_origin_in_world(root.body_frame())
+        # The joint limits the planner respects (its limit fraction in): the braking
+        # barrier's acceleration band (limits.braking).
+        q_full_lo, q_full_hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+        v_full, a_full = plant.GetVelocityUpperLimits(), plant.GetAccelerationUpperLimits()
+        arm_q, arm_v = self._model._arm_q, self._model._arm_v
+        self._limits = (
+            q_full_lo[arm_q],
+            q_full_hi[arm_q],
+            p.limit_fraction * v_full[arm_v],
+            p.limit_fraction * a_full[arm_v],
+        )
+        #: Damper form: the pairs of the arm's own shapes its self-collision dampers
+        #: watch (:mod:`.limits.selfcollision`; none with ``damper_self_collision`` off).
+        self._self_pairs = []
+        if self._form == "damper" and p.damper_self_collision:
+            self._self_pairs = selfcollision.self_pairs(self._model, p)
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.avoidance.spheres`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
@@ -100,13 +116,14 @@ class Avoidance:
         Args:
             q: joint positions, rad.
             obstacles_rows: one row per obstacle, ``[p_WO (3), v_WO (3), radius]``.
-            qdot: joint velocities (unused: the rows depend on the positions only).
+            qdot: measured joint velocities (the damper form's braking barrier; None:
+                at rest). The robust and literal forms depend on the positions only.
 
         Returns:
             The :class:`AvoidanceRows`.
         """
         if self._form == "damper":
-            return self._damper_rows(q, obstacles_rows)
+            return self._damper_rows(q, obstacles_rows, qdot)
         if self.compiled_rows:
             rows_ = self._compiled_rows(q, obstacles_rows)
             if rows_ is not None:
@@ -132,12 +149,34 @@ class Avoidance:
         )
         return stack_rows(self._form, self._s, J_rows, xdot_rows, k_o, clearance, gamma)
 
-    def _damper_rows(self, q, obstacles_rows) -> AvoidanceRows:
-        """Rows of the ``damper`` form: the contact dampers (one per close point) and,
-        with ``damper_sweep_horizon_s > 0``, the sweep dampers."""
+    def _damper_rows(self, q, obstacles_rows, qdot=None) -> AvoidanceRows:
+        """Rows of the ``damper`` form: the contact dampers (one per close link-obstacle
+        pair), the self-collision dampers (one per close pair of non-adjacent links)
+        and, with ``damper_sweep_horizon_s > 0``, the sweep dampers."""
         p, space = self._p, self._space
-        points, clearance = close_points(self._model, space, p, q, obstacles_rows, self._reach)
-        limits = [contact.closest_dampers(points, space, p)]
+        band = None
+        if qdot is None:
+            qdot = np.zeros(self._s)
+        qdot = np.asarray(qdot, dtype=float)
+        if p.damper_brake == "capacity":
+            band = braking.joint_band(q, qdot, self._limits, p)
+        points, clearance = pair_points(
+            self._model,
+            space,
+            p,
+            q,
+            obstacles_rows,
+            self._reach,
+            qdot if band is not None else None,
+        )
+        limits = [contact.closest_dampers(points, space, p, band, qdot)]
+        if self._self_pairs:
+            G, h, _ = selfcollision.self_dampers(
+                self._model, self._self_pairs, q, space, p, band, qdot
+            )
+            limits.append((G, h))
+            # The self queries may move the model's configuration: back to q (the anchors).
+            self._model.set_configuration(q, obstacles_rows)
         if p.damper_sweep_horizon_s > 0.0:
             limits.append(
                 sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)

@@ -4,7 +4,7 @@ arm's serial chain, with the arrays they need built once from the model."""
 import numpy as np
 from pydrake.geometry import Capsule, Cylinder, Sphere
 
-from stap_drake.avoidance import spheres
+from stap_drake.avoidance import segments, spheres
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task.chain import serial_chain
 
@@ -17,8 +17,10 @@ class SphereQuery:
     cylinder or sphere, or an arm without a serial chain).
     """
 
-    def __init__(self, chain, geometry, offsets, radii, geo_bodies, num_joints):
+    def __init__(self, chain, geometry, offsets, radii, geo_bodies, num_joints, geo_ids=()):
         self.chain = chain
+        #: The arm geometry ids, in the query's order.
+        self.geo_ids = list(geo_ids)
         self.geometry = geometry
         self.offsets = offsets
         self.radii = radii
@@ -74,6 +76,7 @@ class SphereQuery:
             radii=np.array([per_obstacle[i][1] for i in order], dtype=float),
             geo_bodies=[model._geometry_body[g][0].index() for g in arm_ids],
             num_joints=len(model._arm_q),
+            geo_ids=list(arm_ids),
         )
 
     def _centres(self, rows):
@@ -105,3 +108,39 @@ class SphereQuery:
             pBA,
         )
         return d, g, pA, pB, n, J, xB, pBA, rows
+
+    def pairs(self, q_arm, obstacles_rows, max_distance):
+        """Every (obstacle, arm geometry) pair: ``(d, p_A, n, J)`` of shapes ``(m, G)``,
+        ``(m, G, 3)``, ``(m, G, 3)``, ``(m, G, 3, s)`` (:func:`.spheres.sphere_pairs`;
+        ``d`` is inf beyond ``max_distance``)."""
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        m, G, s = len(self.radii), len(self.geo_bodies), self._s
+        d = np.empty((m, G))
+        pA, n = np.empty((m, G, 3)), np.empty((m, G, 3))
+        J = np.empty((m, G, 3, s))
+        spheres.sphere_pairs(
+            np.ascontiguousarray(q_arm, dtype=float),
+            *self.chain,
+            *self.geometry,
+            self._centres(rows),
+            self.radii,
+            float(max_distance),
+            d,
+            pA,
+            n,
+            J,
+        )
+        return d, pA, n, J
+
+    def self_pairs(self, q_arm, pairs, max_distance):
+        """Per pair of arm geometry indices (rows of ``pairs``, the query's order):
+        ``(d, n, J)`` (:func:`.segments.self_clearance`)."""
+        k, s = len(pairs), self._s
+        d, n, J = np.empty(k), np.empty((k, 3)), np.empty((k, 3, s))
+        A, axis, kind, qidx = self.chain
+        geo_k, geo_XMB, geo_XBG, _, geo_r, geo_h = self.geometry
+        segments.self_clearance(
+            np.ascontiguousarray(q_arm, dtype=float), A, axis, kind, qidx, geo_k, geo_XMB,
+            geo_XBG, geo_r, geo_h, pairs, float(max_distance), d, n, J,
+        )  # fmt: skip
+        return d, n, J

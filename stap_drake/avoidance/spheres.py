@@ -297,3 +297,56 @@ def stacked_rows(
     scalars[1] = clearance
     scalars[2] = priority
     return count
+
+
+@njit(cache=True)
+def sphere_pairs(
+    q,
+    A,
+    axis,
+    kind,
+    qidx,
+    geo_k,
+    geo_XMB,
+    geo_XBG,
+    geo_kind,
+    geo_r,
+    geo_h,
+    centres,
+    radii,
+    max_distance,
+    out_d,
+    out_pA,
+    out_n,
+    out_J,
+):
+    """Every (obstacle, arm geometry) pair: :func:`sphere_clearance` without the minimum.
+
+    Writes, per obstacle i and arm geometry g: ``out_d[i, g]`` the signed distance (inf
+    beyond ``max_distance``), the arm witness ``out_pA[i, g]`` and the normal
+    ``out_n[i, g]`` (obstacle -> arm) in the world and ``out_J[i, g]`` the 3 x s
+    Jacobian of the arm witness (zero beyond ``max_distance``). Each pair's distance,
+    witness and normal are continuous in ``q`` and the obstacle's centre wherever the
+    centre is off the shape's axis, so rows built on them do not jump where the pair
+    closest to an obstacle changes.
+    """
+    a_W, o_W, X_WB, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
+    G = geo_k.shape[0]
+    m = centres.shape[0]
+    qW = np.empty(3)
+    nW = np.empty(3)
+    for i in range(m):
+        for g in range(G):
+            d = _sphere_vs_world(
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW
+            )
+            out_J[i, g] = 0.0
+            if not d <= max_distance:
+                out_d[i, g] = np.inf
+                continue
+            out_d[i, g] = d
+            for j in range(3):
+                out_pA[i, g, j] = qW[j]
+                out_n[i, g, j] = nW[j]
+            _point_jacobian(geo_k[g], qW, qidx, kind, a_W, o_W, out_J[i, g])
+    return G

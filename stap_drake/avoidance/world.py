@@ -83,7 +83,8 @@ def arm_indices(plant: MultibodyPlant, arm, kind: str) -> list:
 
 def arm_shapes(arm_ids, geometry_body, inspector) -> list:
     """The arm's capsules, cylinders (as the capsule through their end circles' centres)
-    and spheres (capsules of length 0) as ``(body, ends (3 x 2) in the body, radius)``.
+    and spheres (capsules of length 0) as ``(body, ends (3 x 2) in the body, radius,
+    geometry id)``.
 
     In model order (bodies, then geometry ids): the QP sees the rows built on them in a
     fixed order whatever the order of ``arm_ids``.
@@ -99,6 +100,6 @@ def arm_shapes(arm_ids, geometry_body, inspector) -> list:
         else:
             continue
         ends = np.column_stack([X_BG @ [0.0, 0.0, -half], X_BG @ [0.0, 0.0, half]])
-        out.append((body, ends, radius))
+        out.append((body, ends, radius, gid))
     out.sort(key=lambda e: int(e[0].index()))
     return out

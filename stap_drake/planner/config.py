@@ -146,6 +146,18 @@ class PlannerParams:
     #: ``avoidance.limits.contact.damper_allowance``), m/s^2. The dampers hold for the
     #: reference and for the planned velocity of the next period (docs/AVOIDANCE.md).
     damper_brake_m_s2: float = 1.0
+    #: Damper form: the braking allowance's deceleration: ``capacity`` (per pair
+    #: what the arm can supply along the normal now, less the bias acceleration and the
+    #: obstacle's, and a safety distance growing with both sides' closing speed;
+    #: ``avoidance.limits.braking``) or ``constant`` (default: ``damper_brake_m_s2``, and the
+    #: safety distance of the obstacle's speed alone).
+    damper_brake: str = "constant"
+    #: Damper form, ``damper_brake: capacity``: the share of the arm's acceleration
+    #: capacity along a pair's normal one row may plan its braking with.
+    damper_capacity_share: float = 0.5
+    #: Damper form, ``damper_brake: capacity``: the bound on an obstacle's acceleration
+    #: the braking keeps in reserve, m/s^2.
+    damper_obstacle_accel_m_s2: float = 0.5
     #: Damper form (docs/AVOIDANCE.md): a contact damper's safety distance is
     #: ``min(damper_safety_m, d_0 + tau |v_o|)`` with the obstacle's speed ``|v_o|``
     #: (``avoidance.limits.contact.contact_safety``): the margin is what the obstacle
@@ -156,6 +168,10 @@ class PlannerParams:
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
     #: (``avoidance.limits.sweep.sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
+    #: Damper form: a velocity damper per close pair of the arm's own non-adjacent links
+    #: (``avoidance.limits.selfcollision``; adjacent links are SceneGraph's filtered
+    #: pairs). They act while the avoidance runs (a scenario with obstacles).
+    damper_self_collision: bool = True
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.numerics.core`) or "reference"
     #: (the same functions uncompiled, for a debugger); same results (tests/test_kernel.py).
     backend: str = "compiled"

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from stap_drake.avoidance.limits import braking
+
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
 #: the allowance is linear in the distance (the braking curve's slope is unbounded there).
 DAMPER_BRAKE_TAU_S = 0.05
@@ -56,17 +58,32 @@ def damper_allowance(d, p, d_s=None) -> float:
     return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
 
 
-def closest_dampers(points, space, p):
+def closest_dampers(points, space, p, band=None, qdot=None):
     """The contact dampers of the close points.
 
-    One row per close point (:func:`..space.close_points`): its damper.
+    One row per close point (:func:`..space.pair_points`: one per close link-obstacle
+    pair): its damper. With ``damper_brake: capacity`` and the joints' acceleration
+    band (``band``, :func:`.braking.joint_band`) and velocities, the allowance is the
+    braking barrier of :mod:`.braking` (the arm's capacity along the normal, the
+    safety distance growing with both sides' closing speed); otherwise the constant
+    ``damper_brake_m_s2`` profile of :func:`damper_allowance`.
 
     Returns:
         ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
     """
     B, unit = space.B, space.unit
+    capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
     G, h = [], []
     for pt in points:
-        G.append(pt.n_hat @ pt.J_m / unit)
-        h.append(damper_bound(pt.cp.distance, pt.n_hat, pt.row[3:6], B, p) / unit)
+        g = pt.n_hat @ pt.J_m  # m/rad
+        G.append(g / unit)
+        v_W = pt.row[3:6]
+        if not capacity_mode:
+            h.append(damper_bound(pt.cp.distance, pt.n_hat, v_W, B, p) / unit)
+            continue
+        v_o = float(np.linalg.norm(v_W))
+        d_s = braking.safety_distance(v_o, -float(g @ qdot), p)
+        a_bar = braking.capacity(g, band, pt.bias, p, p.damper_obstacle_accel_m_s2)
+        allowance = braking.braking_allowance(pt.cp.distance - d_s, a_bar, p, DAMPER_BRAKE_TAU_S)
+        h.append((float(pt.n_hat @ (B.T @ v_W)) - allowance) / unit)
     return G, h

@@ -1,0 +1,99 @@
+"""The damper rows' braking barrier tied to the arm's capacity (avoidance.limits.braking).
+
+- the allowance is the exact discrete braking speed: ``c dT + c^2 / (2 a) = x`` to
+  1e-12 m (a root of a quadratic in double precision), never above ``x / tau``;
+- the capacity is the largest separating acceleration of the joint box mapped through
+  the row (checked against every corner of the box), less the bias and the obstacle's;
+- the bias is the distance's second derivative along ``qdot`` (``n^T Jdot qdot`` and the
+  normal's turn): against SceneGraph's distance, differenced independently;
+- on the planar arm the rows get less allowance where the arm can brake less along the
+  normal (a link near the base), and the safety distance grows with the arm's approach.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from stap_drake.avoidance.clearance import ClearanceModel
+from stap_drake.avoidance.forms import Avoidance
+from stap_drake.avoidance.limits import braking
+from stap_drake.avoidance.limits.space import pair_points
+from stap_drake.planner.config import PlannerParams
+from stap_drake.sources.config import ObstacleSpec, Sphere, Static
+
+R_OBS = 0.01
+OBS = [ObstacleSpec(name="o", shape=Sphere(R_OBS), motion=Static([0.3, 0.1, 0.0]))]
+
+
+def test_the_allowance_is_the_exact_one_step_braking_speed():
+    p = PlannerParams(damper_brake="capacity")
+    tau = 0.05
+    for a in (0.05, 0.8, 5.0):
+        for x in (1e-4, 1e-3, 0.01, 0.1):
+            c = braking.braking_allowance(x, a, p, tau)
+            exact = np.sqrt((a * p.period_s) ** 2 + 2 * a * x) - a * p.period_s
+            assert c == pytest.approx(min(exact, x / tau), abs=1e-15)
+            if exact < x / tau:  # the braking curve binds: the stop lands on d_s
+                assert c * p.period_s + c * c / (2 * a) == pytest.approx(x, abs=1e-12)
+    assert braking.braking_allowance(-0.002, 3.0, p, tau) == pytest.approx(-0.04)
+    # A pair that cannot brake plans with the smallest capacity, not a negative one.
+    assert braking.braking_allowance(0.01, -2.0, p, tau) == braking.braking_allowance(
+        0.01, braking.DAMPER_MIN_BRAKE_M_S2, p, tau
+    )
+
+
+def test_the_capacity_is_the_box_mapped_through_the_row():
+    p = PlannerParams(damper_brake="capacity")
+    rng = np.random.default_rng(31)
+    for _ in range(20):
+        g = rng.normal(size=7) * 0.1
+        lo = -rng.uniform(1.0, 20.0, 7)
+        hi = rng.uniform(1.0, 20.0, 7)
+        best = max(g @ np.where(corner, hi, lo) for corner in itertools.product([0, 1], repeat=7))
+        bias = rng.normal()
+        want = p.damper_capacity_share * best - abs(bias) - 0.3
+        assert braking.capacity(g, (lo, hi), bias, p, 0.3) == pytest.approx(want, rel=1e-12)
+
+
+def test_the_bias_is_the_distances_second_derivative():
+    """Static sphere beside link 4 of the moving planar arm: the rows' bias (compiled
+    pairs, central difference at h = 1 ms) equals the second derivative of SceneGraph's
+    signed distance along ``qdot`` (at h = 0.1 ms): 1e-4 m/s^2, the O(h^2) truncation of
+    the two steps at joint speeds of 1 rad/s (the round-off, 1e-15 m / h^2, is 1e-7)."""
+    p = PlannerParams(damper_brake="capacity")
+    av = Avoidance(p, "planar7", OBS)
+    model = av._model
+    ref = ClearanceModel("planar7", OBS, "ee", "reference")
+    q = np.radians([-20.0, 15, 10, 30, 15, 20, 25])
+    qdot = np.array([0.8, -0.5, 0.6, 1.0, -0.7, 0.4, 0.9])
+    ends = model.arm_segments(q, np.zeros((1, 7)))[3][0]  # link 4's axis
+    axis = ends[1] - ends[0]
+    normal = np.array([-axis[1], axis[0], 0.0]) / np.linalg.norm(axis)
+    centre = 0.5 * (ends[0] + ends[1]) + (0.012 + R_OBS + 0.02) * normal
+    rows = np.array([[*centre, 0.0, 0.0, 0.0, R_OBS]])
+    points, _ = pair_points(model, av._space, p, q, rows, 0.3, qdot)
+    pt = min(points, key=lambda e: e.cp.distance)
+    h = 1e-4
+    d = [ref.closest_points_full(q + k * h * qdot, rows)[0].distance for k in (-1, 0, 1)]
+    want = (d[0] - 2 * d[1] + d[2]) / h**2
+    assert pt.bias == pytest.approx(want, abs=1e-4)
+    assert abs(pt.bias) > 1e-3  # a real bias, not zero on both sides
+
+
+def test_rows_near_the_base_get_less_allowance_and_the_margin_grows_with_the_approach():
+    p = PlannerParams(damper_brake="capacity")
+    av = Avoidance(p, "planar7", OBS)
+    # Constant and capacity rows at rest and with the arm closing in.
+    q = np.radians([0.0, 0, 0, 0, 0, 0, 0])
+    near_base = np.array([[0.06, 0.012 + R_OBS + 0.03, 0.0, 0.0, 0.0, 0.0, R_OBS]])
+    near_tip = np.array([[0.55, 0.012 + R_OBS + 0.03, 0.0, 0.0, 0.0, 0.0, R_OBS]])
+    h_base = av.rows(q, near_base, np.zeros(7)).xdot_obs[0]
+    h_tip = av.rows(q, near_tip, np.zeros(7)).xdot_obs
+    # The allowance is -h: the link at the tip may approach faster than the first link.
+    assert -h_tip.min() > -h_base
+    # The arm swinging up at 0.5 rad/s (towards the obstacles above it): d_s grows.
+    d_rest = braking.safety_distance(0.0, 0.0, p)
+    d_moving = braking.safety_distance(0.0, 0.5 * 0.55, p)
+    assert d_rest == pytest.approx(p.damper_safety_min_m) and d_moving > d_rest
+    assert braking.safety_distance(0.0, -1.0, p) == d_rest  # moving away: no growth
