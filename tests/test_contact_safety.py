@@ -22,11 +22,15 @@ from stap_drake.avoidance.limits.space import pair_points
 from stap_drake.scenario import Scenario, override_scenario
 from stap_drake.sources.config import ObstacleSpec, Sphere
 
+#: The constant braking profile this file checks (``damper_brake: constant``; the
+#: capacity barrier: tests/test_braking_barrier.py).
+CONSTANT = "{planner: {avoidance_form: damper, damper_brake: constant}}"
+
 
 def _params(override=None):
     s = Scenario()
     s.obstacles = [ObstacleSpec(name="o", shape=Sphere(0.010))]
-    s = override_scenario(s, override or "{planner: {avoidance_form: damper}}", where="test")
+    s = override_scenario(s, override or CONSTANT, where="test")
     return s
 
 
@@ -69,7 +73,7 @@ def test_the_qp_gets_the_braking_bound_at_the_speeds_safety_distance(speed):
     distance and normal; the fixed margin's row differs only by its 15 mm. Tolerance 1e-9 of the
     bound (the same arithmetic; the normal is a unit vector from the closed form)."""
     on, q = _arm(None)
-    fixed, _ = _arm(FIXED_MARGIN)
+    fixed, _ = _arm(FIXED_MARGIN[:-2] + ", damper_brake: constant}}")
     on._model.closest_points(q, obstacle_rows([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01]), 0.3)
     ee = on._model.frame_origin_in_world(on._ee_frame)  # at q (the query set the context)
     # An obstacle 9 mm from the arm, beside the end effector, closing along +y.
