@@ -14,10 +14,13 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stap_drake.avoidance.clearance import ClearanceModel
 from stap_drake.avoidance.forms import Avoidance
 from stap_drake.avoidance.limits import braking
+from stap_drake.avoidance.limits.contact import damper_allowance
 from stap_drake.avoidance.limits.space import pair_points
 from stap_drake.planner.config import PlannerParams
 from stap_drake.sources.config import ObstacleSpec, Sphere, Static
@@ -97,3 +100,37 @@ def test_rows_near_the_base_get_less_allowance_and_the_margin_grows_with_the_app
     d_moving = braking.safety_distance(0.0, 0.5 * 0.55, p)
     assert d_rest == pytest.approx(p.damper_safety_min_m) and d_moving > d_rest
     assert braking.safety_distance(0.0, -1.0, p) == d_rest  # moving away: no growth
+
+
+@given(
+    a_bar=st.floats(0.05, 20.0),
+    x=st.floats(1e-5, 0.2),
+    share=st.floats(0.0, 1.0),
+)
+@settings(max_examples=300, deadline=None)
+def test_a_pair_that_meets_its_allowance_stops_before_the_safety_distance(a_bar, x, share):
+    """The barrier's one-step guarantee along the normal, in discrete time: a pair
+    closing at ``c <= allowance(x)`` (any share of it) that keeps ``c`` for the period's
+    delay and then brakes at ``a_bar`` every period covers at most ``x``: the distance
+    never falls below ``d_s`` (1e-12 m for the rounding of the sums)."""
+    p = PlannerParams(damper_brake="capacity")
+    dT = p.period_s
+    c = share * braking.braking_allowance(x, a_bar, p, 1e9)  # tau large: the curve alone
+    travelled = c * dT  # the delay: one period at c
+    while c > 0.0:
+        c = max(c - a_bar * dT, 0.0)
+        travelled += c * dT
+    assert travelled <= x + 1e-12
+
+
+def test_the_constant_profile_overshoots_where_the_arm_brakes_less_than_it_assumes():
+    """The counter-check: the constant profile (1 m/s^2 whatever the arm) lets a pair
+    that can brake at only 0.3 m/s^2 close 50 mm from d_s at 0.32 m/s, which then takes
+    0.17 m to stop; the capacity barrier allows 0.17 m/s, which stops in the 50 mm."""
+    constant = PlannerParams(damper_brake="constant")
+    p = PlannerParams(damper_brake="capacity")
+    x, a_bar, dT = 0.05, 0.3, p.period_s
+    c_const = damper_allowance(x + constant.damper_safety_m, constant)
+    c_cap = braking.braking_allowance(x, a_bar, p, 0.05)
+    assert c_const * dT + c_const**2 / (2 * a_bar) > 3 * x
+    assert c_cap * dT + c_cap**2 / (2 * a_bar) == pytest.approx(x, abs=1e-12)
