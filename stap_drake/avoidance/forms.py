@@ -85,6 +85,7 @@ class Avoidance:
         self._self_pairs = []
         if self._form == "damper" and p.damper_self_collision:
             self._self_pairs = selfcollision.self_pairs(self._model, p)
+        self._self_checked = False
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.avoidance.spheres`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
@@ -170,6 +171,11 @@ class Avoidance:
             qdot if band is not None else None,
         )
         limits = [contact.closest_dampers(points, space, p, band, qdot)]
+        if self._self_pairs and not self._self_checked:
+            # The pairs within the safety distance at the first configuration seen (the
+            # start, collision-free by the scenario) are the model's own overlaps there.
+            self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, p)
+            self._self_checked = True
         if self._self_pairs:
             G, h, _ = selfcollision.self_dampers(
                 self._model, self._self_pairs, q, space, p, band, qdot

@@ -3,8 +3,11 @@
 The pairs are the arm's capsules (cylinders as capsules, spheres as capsules of length
 0: :meth:`ClearanceModel.arm_segments`) on different bodies that SceneGraph's collision
 filters do not exclude (MultibodyPlant filters the bodies a joint connects, the adjacent
-links), less those already within the safety distance in the zero configuration (a
-model's overlapping neighbours: its shapes were drawn to touch there). Per pair the
+links), less those already within the safety distance in the zero configuration or
+in the first configuration the avoidance sees (a model's overlapping neighbours: its
+shapes were drawn to touch there, or a bent wrist overlaps its neighbours' capsules:
+the iiwa14's start posture in diagrams/iiwa_moving.yaml has one such pair at
+-8.4 mm). Per pair the
 closest points ``p_a``, ``p_b`` of the two axes give ``d = |p_a - p_b| - r_a - r_b``, the
 normal ``n = (p_a - p_b) / |p_a - p_b|`` (b -> a) and the separation rate
 ``d' = n^T (J_a - J_b) qdot``, with ``J_a``, ``J_b`` the Jacobians of the two material
@@ -68,6 +71,15 @@ def self_pairs(model, p) -> list:
     ids = model.self_pair_ids()
     d, _, _ = model.self_clearance(np.zeros(model.plant.num_positions(model.arm)), ids)
     return [pair for pair, dist in zip(ids, d, strict=True) if dist > p.damper_safety_m]
+
+
+def apart_at(model, pairs, q, p) -> list:
+    """The ``pairs`` farther apart than ``damper_safety_m`` at the configuration ``q``
+    (the first one the avoidance sees: pairs within it there are the model's own
+    overlaps in that posture, as MoveIt drops the pairs in contact in its default
+    state)."""
+    d, _, _ = model.self_clearance(q, pairs)
+    return [pair for pair, dist in zip(pairs, d, strict=True) if dist > p.damper_safety_m]
 
 
 def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
