@@ -50,8 +50,10 @@
 #
 # Measured (a scripted scenario; the obstacle paths were tuned on it with the
 # robust form, so it is not a held-out result):
-# - damper form (shipped): no collision (min clearance 11.1 mm), tracking error
-#   while the target moves 2.6 mm RMS, 8.2 mm max;
+# - damper form (shipped, with its defaults: a row per link-obstacle pair, the
+#   self-collision rows and the braking barrier tied to the arm's capacity): no
+#   collision (min clearance 11.5 mm), tracking error while the target moves
+#   2.6 mm RMS, 8.2 mm max (the constant braking profile: 11.1 mm, 2.6 / 8.2 mm);
 # - robust form: no collision (min clearance 11.6 mm), 4.4 mm RMS, 13.9 mm max;
 # - '{planner: {avoidance: false}}': the arm is hit (min clearance -14.9 mm) and
 #   tracks within 1.4 mm RMS.

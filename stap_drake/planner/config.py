@@ -146,12 +146,12 @@ class PlannerParams:
     #: ``avoidance.limits.contact.damper_allowance``), m/s^2. The dampers hold for the
     #: reference and for the planned velocity of the next period (docs/AVOIDANCE.md).
     damper_brake_m_s2: float = 1.0
-    #: Damper form: the braking allowance's deceleration: ``capacity`` (per pair
-    #: what the arm can supply along the normal now, less the bias acceleration and the
-    #: obstacle's, and a safety distance growing with both sides' closing speed;
-    #: ``avoidance.limits.braking``) or ``constant`` (default: ``damper_brake_m_s2``, and the
+    #: Damper form: the braking allowance's deceleration: ``capacity`` (default: per
+    #: pair what the arm can supply along the normal now, less the bias acceleration and
+    #: the obstacle's, and a safety distance growing with both sides' closing speed;
+    #: ``avoidance.limits.braking``) or ``constant`` (``damper_brake_m_s2``, and the
     #: safety distance of the obstacle's speed alone).
-    damper_brake: str = "constant"
+    damper_brake: str = "capacity"
     #: Damper form, ``damper_brake: capacity``: the share of the arm's acceleration
     #: capacity along a pair's normal one row may plan its braking with.
     damper_capacity_share: float = 0.5
