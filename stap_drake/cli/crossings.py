@@ -53,7 +53,9 @@ def cmd_crossings(args) -> int:
     )
     family_scenarios(dataclasses.replace(family, n=1))  # a bad --override fails here, once
     prepare_out(args.out)
-    _, table = with_executor(args, lambda ex: campaign(family, laws, args.out, executor=ex))
+    _, table = with_executor(
+        args, lambda ex: campaign(family, laws, args.out, executor=ex, oracle=args.oracle == "on")
+    )
     print(table, end="")
     print(
         f"wrote {Path(args.out) / 'crossings.md'}, crossings.json, crossings.png", file=sys.stderr
@@ -83,6 +85,13 @@ def add_subcommand(subparsers) -> None:
         default=None,
         help="YAML overrides for every crossing, after the campaign's damper form, e.g. "
         "'{planner: {avoidance_form: robust}}'",
+    )
+    c.add_argument(
+        "--oracle",
+        choices=("on", "off"),
+        default="on",
+        help="judge every collision with the avoidability oracle (rows' 'avoidable'; "
+        "a few seconds to a minute per collision)",
     )
     add_out_arg(c, CACHED_OUT_HELP)
     add_executor_args(c)

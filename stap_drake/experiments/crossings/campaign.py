@@ -14,16 +14,25 @@ from stap_drake.experiments.study.runs import run_study
 
 
 def campaign(
-    family: CrossingFamily, laws: list[str], out_dir, *, executor=None, progress: bool = True
+    family: CrossingFamily,
+    laws: list[str],
+    out_dir,
+    *,
+    executor=None,
+    progress: bool = True,
+    oracle: bool = True,
 ) -> tuple[dict, str]:
     """Runs every crossing of ``family`` with every law; writes the three outputs.
 
     Runs are cached in ``out_dir/runs/`` as by :func:`stap_drake.experiments.study.runs.run_study`.
+    With ``oracle`` every collided row gets the avoidability oracle's verdict
+    (:mod:`stap_drake.experiments.crossings.oracle`).
 
     Returns:
         ``(document written to crossings.json, markdown table)``.
     """
-    params = [{"index": i, "law": law} for law in laws for i in range(family.n)]
+    off = {} if oracle else {"oracle": False}
+    params = [{"index": i, "law": law, **off} for law in laws for i in range(family.n)]
     records = run_study(
         family, params, out_dir, executor=executor, progress=progress, runner=run_crossing
     )

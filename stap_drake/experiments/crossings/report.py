@@ -21,6 +21,12 @@ def summarize_rows(rows: list[dict]) -> dict:
     return {
         "runs": len(ok),
         "collisions": int(sum(r["collided"] for r in ok)),
+        # The avoidability oracle's verdicts on the collisions (None: not judged).
+        **{
+            f"{name}_collisions": int(sum(r["collided"] and r.get("avoidable") == v for r in ok))
+            for name, v in (("avoidable", True), ("unavoidable", False), ("unknown", "unknown"))
+        },
+        "unjudged_collisions": int(sum(r["collided"] and r.get("avoidable") is None for r in ok)),
         "worst_clearance_m": float(min(r["min_clearance_m"] for r in ok)),
         "recovered": int(sum(r["recovered"] for r in ok)),
         "recovered_share": float(np.mean([r["recovered"] for r in ok])),
@@ -54,7 +60,8 @@ def markdown(summaries: dict, title: str) -> str:
             lines.append(f"| {law} | 0 | - | - | - | - | - | - | - | - |")
             continue
         lines.append(
-            f"| {law} | {s['runs']} | {s['collisions']} | {f(s['worst_clearance_m'], 1e3)} "
+            f"| {law} | {s['runs']} | {s['collisions']}{_verdicts(s)} "
+            f"| {f(s['worst_clearance_m'], 1e3)} "
             f"| {s['recovered']}/{s['runs']} ({100 * s['recovered_share']:.0f} %"
             f"{f'; {nw} without a window' if (nw := s.get('no_window')) else ''}) "
             f"| {f(s['median_recovery_time_s'], 1, '{:.2f}')} "
@@ -63,6 +70,25 @@ def markdown(summaries: dict, title: str) -> str:
             f"| {f(s['median_step_time_s'], 1e3, '{:.2f}')} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _verdicts(s: dict) -> str:
+    """The oracle's verdicts on a law's collisions, for its table cell ("" without any)."""
+    if not s.get("collisions"):
+        return ""
+    parts = [
+        f"{s.get(f'{k}_collisions', 0)} {k}"
+        for k in ("avoidable", "unavoidable", "unknown", "unjudged")
+        if s.get(f"{k}_collisions", 0)
+    ]
+    return f" ({', '.join(parts)})"
+
+
+def _verdict_line(r: dict) -> str:
+    o = r.get("oracle")
+    if not o:
+        return ""
+    return f"; avoidable: {o['avoidable']} ({o['reason']})"
 
 
 def collision_lines(rows_by_law: dict) -> str:
@@ -85,6 +111,7 @@ def collision_lines(rows_by_law: dict) -> str:
                 f"in the {CONTACT_WINDOW_S:g} s before, the fastest planned joint at "
                 f"{c['speed_share']:.2f} of its speed limit ({above}: {sat}), "
                 f"the closest joint {c['limit_margin_rad']:.3f} rad from a position limit"
+                + _verdict_line(r)
             )
     if not lines:
         return ""

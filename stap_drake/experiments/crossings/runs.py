@@ -91,6 +91,8 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
     """Runs crossing ``params["index"]`` of ``family`` with ``params["law"]`` (a study runner).
 
     Never raises: a failure is a record (see :func:`stap_drake.experiments.study.runs.run_one`).
+    A collided run's row gets the avoidability oracle's verdict (``avoidable``, ``oracle``:
+    :mod:`stap_drake.experiments.crossings.oracle`) unless ``params["oracle"]`` is false.
     """
     record = {"params": dict(params), "status": "failed", "error": None, "summary": None}
     try:
@@ -104,7 +106,12 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
         r = run_scenario(
             s, None, progress=False, log_period_s=params.get("log_period_s", LOG_PERIOD_S)
         )
-        record.update(status="ok", summary=crossing_metrics(s, r))
+        summary = crossing_metrics(s, r)
+        if params.get("oracle", True):  # the avoidability oracle, on collided runs
+            from stap_drake.experiments.crossings.oracle import row_fields
+
+            summary.update(row_fields(s, r["log"], summary["collided"]))
+        record.update(status="ok", summary=summary)
     except Exception as e:  # a failed run is reported, not lost
         lines = str(e).strip().splitlines()
         record["error"] = f"{type(e).__name__}: {lines[0] if lines else ''}"
