@@ -47,8 +47,9 @@ def _rest_log(s, dt=0.005):
     q0 = np.radians(s.q0_deg)
     t = np.arange(0.0, s.duration_s, dt)
     d = np.array([scene.min_clearance(q0, ti) for ti in t])
+    target = np.r_[scene.ee_point(q0)[0], np.zeros(3)]  # held where it starts
     return {"t": t, "q": np.tile(q0, (len(t), 1)), "qdot": np.zeros((len(t), 7)),
-            "clearance_true_m": d}  # fmt: skip
+            "clearance_true_m": d, "target_pose": np.tile(target, (len(t), 1))}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +81,8 @@ def test_a_slow_obstacle_a_small_motion_avoids_is_avoidable(easy):
     # Certified positive (the dense check's sphere tracing), not just at the samples.
     assert v["min_clearance_m"] > 0.0
     assert v["contact"]["body"].startswith("iiwa_link_")
+    # The polished motion's tracking loss is reported (a figure, not a pass mark).
+    assert 0.0 <= v["ee_deviation_m"] < 1.0
 
 
 def test_the_dense_check_rejects_the_colliding_rest_motion(easy):

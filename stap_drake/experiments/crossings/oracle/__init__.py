@@ -16,7 +16,10 @@ before the first contact and the obstacles' known future paths, and answers:
   guesses: that is not a proof).
 
 The arm is free to give up the tracking task: the question is whether the limits
-allowed a clear motion at all, not whether the planner's law would find it.
+allowed a clear motion at all, not whether the planner's law would find it. A motion
+found is polished (solved again with the end effector's distance from its target as
+the cost), and the row gives its largest tracking loss (``ee_deviation_m``): what
+avoiding this contact cost the task at least as far as the oracle found.
 
 - :mod:`~.scene`: the arm and the moving obstacles in SceneGraph;
 - :mod:`~.proof`: the unavoidability proofs;
@@ -121,6 +124,17 @@ def _guesses(log, t_s, q_s, v_s, N, limits, rng):
     return out
 
 
+def _targets(scenario, log, ts) -> np.ndarray:
+    """The end effector's logged target positions at ``ts`` (len(ts) x 3, m)."""
+    t = np.asarray(log["t"], dtype=float)
+    pose = np.asarray(log["target_pose"], dtype=float)
+    cols = pose[:, :2] if scenario.model == "planar7" else pose[:, :3]
+    out = np.zeros((len(ts), 3))
+    for j in range(cols.shape[1]):
+        out[:, j] = np.interp(ts, t, cols[:, j])
+    return out
+
+
 def _start(log, t_c, lead_s):
     """The logged state ``lead_s`` before ``t_c`` (at the log's start if earlier)."""
     t = np.asarray(log["t"], dtype=float)
@@ -175,13 +189,18 @@ def judge(scenario, log, *, lead_s: float = LEAD_S, seed: int = 0) -> dict:
         N = int(np.ceil((t_c - t_s + AFTER_S) / KNOT_S))
         limits = limits_at(v_s)
         guesses = _guesses(log, t_s, q_s, v_s, N, limits, np.random.default_rng(seed))
-        found = search(scene, limits, (t_s, q_s, v_s), guesses, gone_time(scenario, scene))
+        targets = _targets(scenario, log, t_s + KNOT_S * np.arange(N + 1))
+        found = search(
+            scene, limits, (t_s, q_s, v_s), guesses, gone_time(scenario, scene), targets=targets
+        )
         if found["found"]:
             verdict = {
                 "avoidable": True,
                 "reason": f"a motion from the guess {found['guess']!r} keeps "
-                f"{1e3 * found['min_clearance_m']:.1f} mm (certified dense check)",
+                f"{1e3 * found['min_clearance_m']:.1f} mm (certified dense check), the end "
+                f"effector at most {1e3 * found['ee_deviation_m']:.0f} mm from its target",
                 "min_clearance_m": found["min_clearance_m"],
+                "ee_deviation_m": found["ee_deviation_m"],
                 "t_start_s": t_s,
             }
         else:

@@ -70,6 +70,7 @@ class OracleScene:
         self._v_idx = np.array(arm_indices(plant, self.arm, "velocities"), dtype=int)
         self.n = len(self._q_idx)
         self._motions = [MotionFn(o.motion) for o in scenario.obstacles]
+        self._ee = plant.GetFrameByName(scenario.ee_frame, self.arm)
         self._query = None
         self._chain_bounds()
 
@@ -162,6 +163,18 @@ class OracleScene:
             world,
             world,
         )[:, self._v_idx]
+
+    def ee_point(self, q):
+        """The end-effector frame's origin at ``q`` and its 3 x n Jacobian (world)."""
+        x = self.plant.GetPositions(self._pctx)
+        x[self._q_idx] = q
+        self.plant.SetPositions(self._pctx, x)
+        world = self.plant.world_frame()
+        p = self.plant.CalcPointsPositions(self._pctx, self._ee, np.zeros(3), world).ravel()
+        J = self.plant.CalcJacobianTranslationalVelocity(
+            self._pctx, JacobianWrtVariable.kV, self._ee, np.zeros(3), world, world
+        )[:, self._v_idx]
+        return p, J
 
     def geometry_distance(self, gid, q, t) -> float:
         """The smallest signed distance between arm geometry ``gid`` and the obstacles, m."""

@@ -29,6 +29,11 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver
 DISTANCE_CAP_M = 0.15
 #: Rounds of solve and check; sampled times added where the check failed.
 MAX_ROUNDS = 4
+#: Weight of the end effector's squared distance from its target in the polishing
+#: solve, per second of motion (the acceleration's weight is 1e-3).
+TRACKING_WEIGHT = 100.0
+#: Major iterations of the polishing solve (its best point so far is checked).
+POLISH_ITERATIONS = 60
 #: Sphere tracing stops (the check fails) below this step, s.
 MIN_STEP_S = 1e-6
 
@@ -118,8 +123,28 @@ def _sample_fn(scene, t, tau, cap):
     return f
 
 
-def solve(scene, limits, start, guess: Motion, samples, margin, iterations=300):
-    """One solve from ``guess``; returns the solution as a :class:`Motion` (or None)."""
+def _tracking_fn(scene, target, weight):
+    """``weight |p_ee(q) - target|^2``, the tracking cost at a knot."""
+
+    def f(x):
+        ad = x.dtype == object
+        q = ExtractValue(x).ravel() if ad else np.asarray(x, dtype=float)
+        p, J = scene.ee_point(q)
+        e = p - target
+        if not ad:
+            return weight * float(e @ e)
+        return InitializeAutoDiff(
+            np.array([weight * float(e @ e)]), (2.0 * weight * e @ J)[None, :] @ ExtractGradient(x)
+        ).ravel()[0]
+
+    return f
+
+
+def solve(scene, limits, start, guess: Motion, samples, margin, iterations=300, targets=None):
+    """One solve from ``guess``; returns the solution as a :class:`Motion` (or None).
+
+    With ``targets`` ((N+1) x 3, m), the end effector's squared distance from them at
+    the knots is added to the cost (the least tracking loss among clear motions)."""
     t_s, q_s, v_s = start
     N, dt, n = guess.N, guess.dt, scene.n
     prog = MathematicalProgram()
@@ -144,6 +169,9 @@ def solve(scene, limits, start, guess: Motion, samples, margin, iterations=300):
         )
         prog.AddLinearEqualityConstraint(vel_eq, zeros, np.concatenate([v[k], v[k + 1], a[k]]))
         prog.AddQuadraticCost(2e-3 * dt * np.eye(n), np.zeros(n), a[k])  # 1e-3 dt |a|^2
+    if targets is not None:
+        for k in range(1, N + 1):
+            prog.AddCost(_tracking_fn(scene, np.asarray(targets[k]), TRACKING_WEIGHT * dt), q[k])
     P = len(scene.pairs)
     for t in samples:
         k, tau = guess.knot(t)
@@ -183,11 +211,22 @@ def initial_samples(scene, m: Motion, t_gone, spacing_m=0.03):
     return ts
 
 
-def search(scene, limits, start, guesses, t_gone, margin=0.003):
+def ee_deviation(scene, m: Motion, targets) -> float:
+    """The end effector's largest distance from its target at the knots, m."""
+    return float(
+        max(np.linalg.norm(scene.ee_point(q)[0] - p) for q, p in zip(m.q, targets, strict=True))
+    )
+
+
+def search(scene, limits, start, guesses, t_gone, margin=0.003, targets=None):
     """Tries every guess (a few rounds each) until one certified motion is found.
 
+    With ``targets`` (the end effector's targets at the knots), a found motion is
+    polished: solved again with the tracking cost, kept if it passes the check too.
+
     Returns:
-        ``{"found", "guess", "min_clearance_m", "rounds", "motion"}``.
+        ``{"found", "guess", "min_clearance_m", "rounds", "motion", "ee_deviation_m"}``
+        (``tried`` instead when nothing was found).
     """
     tried = []
     for name, guess in guesses:
@@ -199,13 +238,17 @@ def search(scene, limits, start, guesses, t_gone, margin=0.003):
                 break
             ok, worst, t_fail = certify(scene, m, limits, t_gone)
             if ok:
-                return {
-                    "found": True,
-                    "guess": name,
-                    "min_clearance_m": worst,
-                    "rounds": r + 1,
-                    "motion": m,
-                }
+                out = {"found": True, "guess": name, "min_clearance_m": worst, "rounds": r + 1}
+                if targets is not None:
+                    out["ee_deviation_m"] = ee_deviation(scene, m, targets)
+                    p = solve(scene, limits, start, m, samples, margin, POLISH_ITERATIONS, targets)
+                    if p is not None:
+                        ok, worst_p, _ = certify(scene, p, limits, t_gone)
+                        if ok and ee_deviation(scene, p, targets) < out["ee_deviation_m"]:
+                            out.update(min_clearance_m=worst_p, guess=f"{name}, polished")
+                            out["ee_deviation_m"] = ee_deviation(scene, p, targets)
+                            m = p
+                return {**out, "motion": m}
             if t_fail is None:
                 break  # limits broken: the solver did not converge
             samples = sorted({*samples, t_fail, t_fail - 0.25 * m.dt, t_fail + 0.25 * m.dt})
