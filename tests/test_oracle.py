@@ -131,3 +131,16 @@ def test_the_campaign_table_counts_the_verdicts():
     assert (s["collisions"], s["avoidable_collisions"], s["unavoidable_collisions"]) == (4, 1, 1)
     assert (s["unknown_collisions"], s["unjudged_collisions"]) == (2, 0)
     assert "| 4 (1 avoidable, 1 unavoidable, 2 unknown) |" in markdown({"sta_tanh": s}, "t")
+
+
+def test_a_line_through_link_1_beside_the_axis_is_unavoidable():
+    """Joint 1 only spins link 1 (a capsule of radius 75 mm on its axis): a 10 mm sphere
+    passing 70 mm from the axis at 30 cm height meets it at every joint-1 angle. The
+    proof is the reachable-box one (branch and bound over joint 1), not the base's;
+    at 90 mm from the axis the resting arm is clear and nothing is proved."""
+    s = _crossing([-0.5, 0.07, 0.3], [0.1, 0.0, 0.0], 8.0)
+    scene, limits, q0 = OracleScene(s), limits_of(s), np.radians(START_Q_DEG_IIWA14)
+    reason = prove_unavoidable(scene, limits, 4.0, q0, np.zeros(7), 6.0)
+    assert reason is not None and "joint(s) 1 " in reason and "iiwa_link_1" in reason
+    s = _crossing([-0.5, 0.09, 0.3], [0.1, 0.0, 0.0], 8.0)
+    assert prove_unavoidable(OracleScene(s), limits, 4.0, q0, np.zeros(7), 6.0) is None
