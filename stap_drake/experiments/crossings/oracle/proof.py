@@ -115,6 +115,6 @@ def prove_unavoidable(scene, limits, t_s, q_s, v_s, t_end, step_s=0.01) -> str |
                 return (
                     f"at t = {t:.2f} s every position of joint(s) {names} reachable within "
                     f"the limits from the state at {t_s:.2f} s puts {name} into the obstacle "
-                    f"(certified distance <= {1e3 * bound:.2f} mm)"
+                    f"(certified distance <= {1e3 * bound:.3f} mm)"
                 )
     return None
