@@ -154,9 +154,16 @@ def solve(scene, limits, start, guess: Motion, samples, margin, iterations=300, 
     prog.AddBoundingBoxConstraint(q_s, q_s, q[0])
     prog.AddBoundingBoxConstraint(v_s, v_s, v[0])
     prog.AddBoundingBoxConstraint(np.zeros(n), np.zeros(n), v[N])
-    for k in range(N + 1):
-        prog.AddBoundingBoxConstraint(limits.lo, limits.hi, q[k])
-        if 0 < k < N:
+    # Between knots a position leaves the chord by at most |a| dt^2 / 8: the knots keep
+    # that far inside the limits (the first one no further in than the start), so the
+    # exact path stays within them.
+    pad = limits.amax * dt**2 / 8.0
+    for k in range(1, N + 1):
+        lo, hi = limits.lo + pad, limits.hi - pad
+        if k == 1:
+            lo, hi = np.minimum(lo, q_s), np.maximum(hi, q_s)
+        prog.AddBoundingBoxConstraint(lo, hi, q[k])
+        if k < N:
             prog.AddBoundingBoxConstraint(-limits.vmax, limits.vmax, v[k])
     eye, zeros = np.eye(n), np.zeros(n)
     pos_eq = np.hstack([-eye, eye, -dt * eye, -0.5 * dt**2 * eye])
