@@ -11,7 +11,9 @@ avoidance velocity, literal and stacked with its smooth bound), eqs. 7-8 (``alph
 ``beta``), eqs. 10-11 (super-twisting, sign or tanh), eq. 13 (the S-function), and
 the robust changes: null-space damping, the S-function off the output, limit shaping
 (the braking-curve band and the soft saturation), joint-limit weights (Chan & Dubey),
-variable damping, error-scaled damping, joint centering and conditional integration.
+variable damping (also as the singularity floor under the other two), error-scaled
+damping, joint centering (gradient projection and the constrained Newton step) and
+conditional integration.
 The damper QP is checked against daqp
 (``tests/test_qp.py``), not here.
 """
@@ -86,6 +88,16 @@ def centering_velocity(Js, weights, q, lo, hi, speed, eps=1e-6):
     return null_projector(Js, eps, weights) @ v_c
 
 
+def centering_step(Js, q, lo, hi, rate, speed, eps=1e-6):
+    """The constrained Newton step of ``H = sum (q - qbar)^2 / Delta`` on ``Js dq = 0``:
+    ``-rate P_D (q - qbar)`` with ``P_D`` the projector weighted by ``D = diag(2 / Delta)``,
+    scaled down so that no joint exceeds ``speed``."""
+    d = 2.0 / (hi - lo)
+    v = -rate * null_projector(Js, eps, d) @ (q - (hi + lo) / 2.0)
+    top = np.max(np.abs(v))
+    return v * (speed / top) if top > speed else v
+
+
 def braking_band(q, qdot, lo, hi, v_max, a_max, tau, dT):
     """Limit shaping's band: the braking curve ``V(d) = sqrt((B dT)^2 + 2 B d) - B dT``
     (and ``v_max``) approached with lag ``tau``, per side; widened to ``1e-3 a_max``."""
@@ -127,11 +139,19 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
         lam_t[:] = error_scaled_damping(o["lambda_sq"], np.linalg.norm(alpha), o["epsilon"])
     elif o["damping"] == "variable":
         lam_t = variable_damping(Js, W, o["row_scale"], o["damp_max"], o["damp_sigma"])
+    if o["damping"] != "variable" and o["singularity_sigma"] > 0.0:
+        floor = variable_damping(
+            Js, np.ones(s), o["row_scale"], o["damp_max"], o["singularity_sigma"]
+        )
+        scale = error_scaled_damping(1.0, np.linalg.norm(alpha), o["epsilon"])
+        lam_t = np.maximum(lam_t, scale * floor)
     J_star = dls_inverse(Js, lam_t, W)
     summed = o["avoidance"] == "literal"
     v = avoidance_velocity(J_obs, xdot_obs, o["lambda_sq"], summed, o["rows"], o["avoid_speed"])
     v_null = v + v_ref
-    if o["centering"] > 0.0:
+    if o["centering"] > 0.0 and o["centering_rate"] > 0.0:
+        v_null = v_null + centering_step(Js, q, lo, hi, o["centering_rate"], o["centering"])
+    elif o["centering"] > 0.0:
         v_null = v_null + centering_velocity(Js, W, q, lo, hi, o["centering"])
     n_term = o["eta_d"] * (v_null - qdot) if o["null_space_damping"] else v_null
     T = (1.0 - gamma) * J_star  # eq. 8 with the priority gamma
@@ -164,6 +184,7 @@ def options(p, switches, avoidance, rows, row_scale):
         relaxation=p.joint_limit_relaxation, damping=p.damping, row_scale=row_scale,
         damp_max=p.damping_lambda_max_sq, damp_sigma=p.damping_sigma_threshold,
         centering=p.joint_centering_speed_rad_s, anti_windup=p.integral_anti_windup,
+        centering_rate=p.joint_centering_rate_per_s, singularity_sigma=p.singularity_damping_sigma,
         null_space_damping=switches["null_space_damping"],
         s_on_output=switches["s_function_on_output"], shaping=switches["limit_shaping"],
         avoidance=avoidance, rows=rows, avoid_speed=p.max_avoidance_speed_rad_s,

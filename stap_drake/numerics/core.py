@@ -31,7 +31,16 @@ The formulas, with the paper's equations (``shared/paper/stap_paper.txt``):
   ``q_d`` in its limits.
 
 ``damping: error_scaled`` (:func:`~stap_drake.numerics.linalg.error_scaled_damping`)
-scales the damping with the error; ``integral_anti_windup``
+scales the damping with the error; ``singularity_damping_sigma`` keeps the variable
+damping (:func:`~stap_drake.numerics.linalg._variable_damping`, with that threshold: zero
+away from singularities), scaled with the error as ``error_scaled`` is, as a floor under
+it and under the constant one. Table 2's
+``lambda^2 = 0.01`` mm^2 bounds a weak direction's gain by ``1 / (2 lambda)`` = 5 rad/s
+per gain unit, so at the singular pose an out-of-reach target stretches the arm into,
+``J* alpha`` of a 2 m error asks for hundreds of rad/s and flips sign across the
+singularity: the joints swing through it at their speed limit (limit shaping bounds
+them, nothing else does); with the floor they stop where ``J* alpha = 0``;
+``integral_anti_windup``
 (:func:`~stap_drake.numerics.shaping.integration_rate`) integrates ``z`` only with what
 gets through the limit shaping.
 
@@ -58,6 +67,7 @@ from stap_drake.numerics.laws import s_function
 from stap_drake.numerics.linalg import (
     _clip,
     _dls_apply,
+    _joint_centering_step,
     _joint_centering_velocity,
     _joint_limit_weights,
     _norm,
@@ -82,6 +92,7 @@ from stap_drake.numerics.params import (
     F_NULL_SPACE_DAMPING,
     F_S_FUNCTION_ON_OUTPUT,
     G_AVOID_SPEED,
+    G_CENTERING_RATE,
     G_CENTERING_SPEED,
     G_DAMP_MAX,
     G_DAMP_SIGMA,
@@ -97,6 +108,7 @@ from stap_drake.numerics.params import (
     G_PERIOD,
     G_RHO,
     G_ROW_SCALE,
+    G_SINGULARITY_SIGMA,
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
@@ -236,6 +248,22 @@ def plan_core_into(
         )
     else:
         task_lambda_sq = np.full(n, lambda_sq)
+    if gains[G_SINGULARITY_SIGMA] > 0.0 and flags[F_DAMPING] != DAMPING_VARIABLE:
+        # The kinematic singularity (unweighted): joints pinned at their limits weigh the
+        # weighted Jacobian down without any singularity, and must not be damped for it.
+        floor = _variable_damping(
+            Js,
+            np.ones(s),
+            gains[G_ROW_SCALE : G_ROW_SCALE + n],
+            gains[G_DAMP_MAX],
+            gains[G_SINGULARITY_SIGMA],
+        )
+        # Scaled with the error as ``damping: error_scaled`` is: the floor is there for a
+        # large error the arm cannot reduce, not for the last hundredths of a radian along
+        # a weak direction of a reachable target.
+        scale = error_scaled_damping(1.0, _norm(alpha), gains[G_EPSILON])
+        for i in range(n):
+            task_lambda_sq[i] = max(task_lambda_sq[i], scale * floor[i])
 
     damper = flags[F_AVOIDANCE] == AVOID_DAMPER
     # Damper form: K damper rows and no escape (the QP corrects the task's motion).
@@ -255,7 +283,11 @@ def plan_core_into(
         )
     # The null-space velocity: avoidance, plus the secondary objective (if on).
     v_null = v + v_ref
-    if gains[G_CENTERING_SPEED] > 0.0:
+    if gains[G_CENTERING_SPEED] > 0.0 and gains[G_CENTERING_RATE] > 0.0:
+        v_null += _joint_centering_step(
+            Js, q, q_lo, q_hi, gains[G_CENTERING_RATE], gains[G_CENTERING_SPEED]
+        )
+    elif gains[G_CENTERING_SPEED] > 0.0:
         v_null += _joint_centering_velocity(Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
     if flags[F_NULL_SPACE_DAMPING]:
         null_term = eta_d * (v_null - qdot)

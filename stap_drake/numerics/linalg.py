@@ -132,6 +132,58 @@ def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
 
 
 @njit(cache=True)
+def _joint_centering_step(Js, q, q_lo, q_hi, rate, speed):
+    """Null-space joint centering that finishes: the constrained Newton step of ``H``.
+
+    ``H(q) = sum_i (q_i - qbar_i)^2 / Delta_i`` as in :func:`_joint_centering_velocity`,
+    whose gradient flow ``-speed dH/dq`` moves along the self-motion at the rate
+    ``speed n^T diag(2 / Delta) n`` (``n`` the unit null-space direction): on iiwa14,
+    0.3 rad/s at a limit is 0.05-0.15 /s, a time constant of 7-20 s, so at the task's
+    arrival (the task converges at ``eta_p / eta_d``, 1 /s) the centering is far from
+    its fixed point and creeps on for tens of seconds. Here the rate is set: with
+    ``D = diag(2 / Delta)`` the Hessian of ``H``, the step to the minimum of ``H`` on
+    the task's linearised self-motion (``Js dq = 0``) is
+
+        ``dq* = -P_D (q - qbar)``,  ``P_D = I - D^-1 Js^T (Js D^-1 Js^T + eps I)^-1 Js``
+
+    (the KKT condition ``D (q + dq - qbar) = Js^T mu``), and the term is ``rate dq*``,
+    scaled as a whole so that no joint is asked for more than ``speed``. Near its fixed
+    point (the minimum of ``H`` on the self-motion, where ``dq* = 0``) it converges at
+    ``rate`` whatever the curvature of ``H`` along the self-motion; ``Js dq* ~ 0`` as in
+    :func:`_joint_centering_velocity`.
+
+    Args:
+        Js: task Jacobian in gain units (N x s).
+        q: measured joint positions (s).
+        q_lo, q_hi: joint limits (s).
+        rate: the convergence rate, 1/s (> 0).
+        speed: the largest joint speed it asks for, rad/s (> 0).
+
+    Returns:
+        The null-space velocity (s), rad/s.
+    """
+    n, s = Js.shape
+    v = np.empty(s)
+    dinv = np.empty(s)
+    for j in range(s):
+        v[j] = -rate * (q[j] - 0.5 * (q_hi[j] + q_lo[j]))
+        dinv[j] = 0.5 * (q_hi[j] - q_lo[j])
+    r = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(s):
+            acc += Js[i, j] * v[j]
+        r[i] = acc
+    v = v - _dls_apply(Js, np.full(n, CENTERING_EPS), dinv, r)
+    top = 0.0
+    for j in range(s):
+        top = max(top, abs(v[j]))
+    if top > speed:
+        v *= speed / top
+    return v
+
+
+@njit(cache=True)
 def _joint_limit_weights(q, lo, hi, qdot, relax):
     """Joint-limit weights ``w_i = 1 + |dH/dq_i|`` (Chan & Dubey, 1995).
 

@@ -35,7 +35,13 @@ G_CENTERING_SPEED = 19  # joint centering in the null space: speed at a limit (r
 G_DAMPER_HORIZON = (
     20  # damper form: the QP's box is what a_max reaches from qdot in this (s), 0 = off
 )
-NUM_GAINS = 21
+#: joint centering: 0 = the gradient projection; > 0 = the constrained Newton step at this
+#: rate (1/s), its speed bounded by G_CENTERING_SPEED (linalg._joint_centering_step)
+G_CENTERING_RATE = 21
+#: the variable damping's threshold as a floor under constant / error-scaled damping
+#: (unit-free smallest singular value; 0 = no floor)
+G_SINGULARITY_SIGMA = 22
+NUM_GAINS = 23
 
 # Indices into ``flags``.
 F_LAW = 0  # LAW_CODES
@@ -106,7 +112,8 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
         avoidance_mode: one of the ``AVOID_*`` codes.
         block_rows: rows of ``J_obs`` per obstacle point (2 planar, 3 spatial).
         row_scale: per task row (N <= 6), task units per unit-free unit, for
-            ``damping: variable`` (see :func:`stap_drake.numerics.linalg._variable_damping`).
+            ``damping: variable`` and the singularity floor (see
+            :func:`stap_drake.numerics.linalg._variable_damping`); None: 1 on every row.
 
     Returns:
         ``gains`` (float64) and ``flags`` (int64).
@@ -127,6 +134,11 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     gains[G_DAMP_SIGMA] = params.damping_sigma_threshold
     gains[G_CENTERING_SPEED] = params.joint_centering_speed_rad_s
     gains[G_DAMPER_HORIZON] = params.damper_accel_horizon_s
+    gains[G_CENTERING_RATE] = params.joint_centering_rate_per_s
+    gains[G_SINGULARITY_SIGMA] = params.singularity_damping_sigma
+    # Without row scales the rows count as unit-free (no division by zero in the
+    # variable damping or its singularity floor).
+    gains[G_ROW_SCALE : G_ROW_SCALE + 6] = 1.0
     if row_scale is not None:
         gains[G_ROW_SCALE : G_ROW_SCALE + len(row_scale)] = row_scale
     flags = np.zeros(NUM_FLAGS, dtype=np.int64)

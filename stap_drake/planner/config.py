@@ -38,6 +38,8 @@ _NONNEGATIVE = (
     "epsilon",
     "damping_lambda_max_sq",
     "joint_centering_speed_rad_s",
+    "joint_centering_rate_per_s",
+    "singularity_damping_sigma",
 )
 
 
@@ -68,6 +70,12 @@ class PlannerParams:
     #: while the error is large and vanishing with it (``linalg.error_scaled_damping``;
     #: on in ``diagrams/iiwa_static.yaml``).
     damping: str = "constant"
+    #: The ``variable`` damping with this threshold (instead of
+    #: ``damping_sigma_threshold``) as a floor under ``constant`` and ``error_scaled``;
+    #: 0 is none. Zero away from singularities (where the planner is unchanged), it is
+    #: what keeps an arm stretched towards an out-of-reach target from swinging through
+    #: the singularity at its speed limit (``numerics.core``; docs/SPATIAL.md).
+    singularity_damping_sigma: float = 0.05
     #: ``variable`` damping: the largest unit-free ``lambda^2`` (at a singularity).
     damping_lambda_max_sq: float = 0.01
     #: ``variable`` damping: the unit-free smallest singular value below which it starts.
@@ -95,6 +103,12 @@ class PlannerParams:
     #: Null-space joint centering (gradient projection, ``linalg._joint_centering_velocity``):
     #: the centering speed at a joint limit, rad/s; 0 (default) is off.
     joint_centering_speed_rad_s: float = 0.0
+    #: Joint centering's convergence rate, 1/s: 0 (default) is the gradient projection
+    #: above (speed ``joint_centering_speed_rad_s`` at a limit, a rate of 0.05-0.15 /s
+    #: along iiwa14's self-motion); > 0 the constrained Newton step to the centre of the
+    #: ranges on the self-motion at this rate, no joint faster than
+    #: ``joint_centering_speed_rad_s`` (``linalg._joint_centering_step``; docs/SPATIAL.md).
+    joint_centering_rate_per_s: float = 0.0
     #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
     #: ``R_r R^T``, angle <= pi), ``limit_aware`` (the long way round where the short
     #: one would drive a joint into its limit), ``joint_wrap`` (the short one, and
