@@ -147,6 +147,28 @@ def summarize(t, q, qdot, qdot_d, ee, target, *, track_attitude=True) -> dict:
     return out
 
 
+def target_reachable(target, origin, bound_m: float, summary: dict) -> bool | None:
+    """``target_reachable``: False if some target sample lies beyond the arm's reach
+    bound (``stap_drake.scenario.preflight.reach_bound``: no pose gets there), True if
+    the run reached the target (``converged``, or ``tracking_within_tolerance`` for a
+    moving one), else None (neither shown).
+
+    Args:
+        target: the logged target poses (T, 3) planar or (T, 6) spatial.
+        origin: the first joint's position (3,), m.
+        bound_m: the reach bound, m.
+        summary: the run's summary so far (:func:`summarize`).
+    """
+    target = np.asarray(target, dtype=float)
+    k = 3 if target.shape[1] == 6 else 2
+    distance = np.linalg.norm(target[:, :k] - np.asarray(origin, dtype=float)[:k], axis=1)
+    if len(distance) and float(np.max(distance)) > bound_m:
+        return False
+    if summary.get("converged") or summary.get("tracking_within_tolerance"):
+        return True
+    return None
+
+
 #: The window before a first contact that :func:`contact_context` looks at, s.
 CONTACT_WINDOW_S = 0.3
 #: :func:`contact_context`: a joint above this share of its speed limit counts as at it.

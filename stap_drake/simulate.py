@@ -11,7 +11,7 @@ from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
 from stap_drake.hardware.config import LcmHardware
 from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
-from stap_drake.metrics import summarize
+from stap_drake.metrics import summarize, target_reachable
 from stap_drake.progress import Progress
 from stap_drake.scenario import Scenario
 
@@ -142,6 +142,10 @@ def run_scenario(
         series["target_pose"],
         track_attitude=scenario.track_attitude,
     )
+    from stap_drake.scenario.preflight import reach_bound
+
+    origin, bound = reach_bound(built.controller_plant, scenario.ee_frame)
+    summary["target_reachable"] = target_reachable(series["target_pose"], origin, bound, summary)
     summary.update(obstacle_metrics(scenario, series))
     if "perception_status" in logs:
         from stap_drake.perception.metrics import perception_metrics

@@ -21,11 +21,24 @@ def _check_simulate_args(args) -> None:
         raise ScenarioError(f"--port: must be 0 (any free port) or in 1024..65535, got {args.port}")
 
 
+def _check_reach(scenario, strict: bool) -> None:
+    """A static target beyond the arm's reach: a warning, or with ``--strict`` an error."""
+    from stap_drake.scenario.preflight import out_of_reach
+
+    message = out_of_reach(scenario)
+    if message is None:
+        return
+    if strict:
+        raise ScenarioError(f"{message} (--strict)")
+    print(f"stap-drake: warning: {message}", file=sys.stderr, flush=True)
+
+
 def cmd_simulate(args) -> int:
     """``stap-drake simulate``: writes summary.json (and log, plots, recording) to ``--out``."""
 
     _check_simulate_args(args)
     scenario = load(args)
+    _check_reach(scenario, getattr(args, "strict", False))
     out_existed = Path(args.out).exists()
     prepare_out(args.out)
     try:
@@ -91,6 +104,7 @@ def _simulate(args, scenario) -> int:
         "final_position_error_m",
         "final_attitude_error_rad",
         "null_space_drift_rad",
+        "target_reachable",
         "path_length_m",
         "max_joint_speed_rad_s",
         "max_joint_accel_rad_s2",
@@ -152,4 +166,9 @@ def add_subcommand(subparsers) -> None:
         help="with --meshcat, exit when the run ends (default: serve its replay until Ctrl-C)",
     )
     p.add_argument("--realtime", type=float, default=None, help="target real-time rate")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a target beyond the arm's reach (default: warn and run)",
+    )
     p.set_defaults(func=cmd_simulate)

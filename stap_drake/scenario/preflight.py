@@ -3,6 +3,10 @@
 They run in one place, :func:`preflight`, which :func:`stap_drake.scenario.validate`
 calls as a scenario is loaded, so a run refuses a scenario before it writes
 anything (the command line exits with status 2).
+
+:func:`out_of_reach` is the one check that is a warning, not an error (``stap-drake
+simulate`` prints it, and refuses the scenario with ``--strict``): a static target
+farther from the arm's first joint than :func:`reach_bound` allows.
 """
 
 import math
@@ -91,3 +95,84 @@ def preflight(s, num_joints: int | None = None, target_size: int | None = None) 
         check_start_deg(s.q0_deg, plant, s.model)
     check_motion(s.target.motion, target_size, "target.motion")
     return target_size
+
+
+def reach_bound(plant, ee_frame: str, q=None):
+    """``(origin, bound)``: no pose of the arm puts ``ee_frame`` farther than ``bound`` (m)
+    from ``origin``, the first joint's position in the world.
+
+    Along the chain from the world to the end-effector frame, consecutive joints'
+    origins are fixed in the link between them (a revolute joint's origin lies on its
+    axis and does not move as it turns), so their distances do not depend on ``q``:
+    their sum, with the end-effector frame as the last point, bounds the distance.
+    A prismatic joint adds its travel (``upper - lower``; infinite without limits).
+
+    Args:
+        plant: the finalized plant of the arm alone.
+        ee_frame: the end-effector frame's name.
+        q: the configuration to measure the distances at (default: zeros, clipped
+            into the limits).
+    """
+    import numpy as np
+    from pydrake.multibody.tree import PrismaticJoint
+
+    frame = plant.GetFrameByName(ee_frame)
+    context = plant.CreateDefaultContext()
+    if q is None:
+        q = np.clip(
+            np.zeros(plant.num_positions()),
+            plant.GetPositionLowerLimits(),
+            plant.GetPositionUpperLimits(),
+        )
+    plant.SetPositions(context, q)
+    joints = [plant.get_joint(i) for i in plant.GetJointIndices()]
+    chain = []
+    body = frame.body()
+    while body.index() != plant.world_body().index():
+        joint = next((j for j in joints if j.child_body().index() == body.index()), None)
+        if joint is None:
+            break
+        chain.append(joint)
+        body = joint.parent_body()
+    chain.reverse()
+    moving = [j for j in chain if j.num_positions() > 0]
+    if not moving:
+        return frame.CalcPoseInWorld(context).translation(), 0.0
+    points = [j.frame_on_child().CalcPoseInWorld(context).translation() for j in moving]
+    points.append(frame.CalcPoseInWorld(context).translation())
+    bound = sum(float(np.linalg.norm(b - a)) for a, b in zip(points, points[1:], strict=False))
+    for j in moving:
+        if isinstance(j, PrismaticJoint):
+            bound += float(j.position_upper_limits()[0] - j.position_lower_limits()[0])
+    return points[0], bound
+
+
+def target_distance(x_target, origin, target_size: int) -> float:
+    """The distance of a target's position from ``origin`` (m): in 3-D for a spatial
+    target, in the plane (x, y) for a planar one, which a projection only shortens."""
+    import numpy as np
+
+    k = 3 if target_size == 6 else 2
+    return float(np.linalg.norm(np.asarray(x_target[:k], dtype=float) - np.asarray(origin)[:k]))
+
+
+def out_of_reach(s) -> str | None:
+    """One line if ``s``'s static target lies beyond :func:`reach_bound` (no pose reaches
+    it), else None (a moving target, or one within the bound, which may still be out of
+    reach: the bound is an upper one)."""
+    from stap_drake.sources.config import Static
+    from stap_drake.task import is_planar_arm
+
+    if not isinstance(s.target.motion, Static):
+        return None
+    plant = _arm_plant(s.model, s.ee_frame)
+    origin, bound = reach_bound(plant, s.ee_frame)
+    size = 3 if is_planar_arm(plant) else 6
+    d = target_distance(s.target.motion.position, origin, size)
+    if d <= bound:
+        return None
+    return (
+        f"target.motion: the target is {d:.3f} m from the first joint of model {s.model!r},"
+        f" beyond its reach ({bound:.3f} m, the sum of its link lengths): the arm will stop"
+        " at the closest pose it can reach"
+    )
