@@ -141,3 +141,80 @@ def test_a_simulate_that_fails_before_writing_leaves_no_empty_out(tmp_path, monk
     with pytest.raises(RuntimeError):
         cli.main(["simulate", fig8, "--out", str(out)])
     assert out.is_dir()
+
+
+#: A target 2.9 m from the base of an arm that reaches 1.23 m (tool pointing down).
+FAR = [2.5, 1.0, 1.0, 0.0, 3.14159265, 0.0]
+
+
+def _far_scenario(path, duration_s: float = 8.0, planner: str = ""):
+    return load_scenario(
+        scenario_text=f"{{model: '{path}', ee_frame: tool, q0_deg: {START_DEG}, "
+        f"duration_s: {duration_s}, target: {{motion: !Static {{position: {FAR}}}}}"
+        + (f", planner: {planner}" if planner else "")
+        + "}"
+    )
+
+
+def _last_2_s_speed(r) -> float:
+    t, qdot = r["log"]["t"], r["log"]["qdot"]
+    return float(np.max(np.abs(qdot[t >= t[-1] - 2.0])))
+
+
+def test_reach_bound_holds_on_sampled_configurations(tmp_path):
+    """The sum of the link lengths bounds the tool's distance from the first joint: no
+    sampled configuration exceeds it, and the stretched arm comes within 1 % of it."""
+    from stap_drake.scenario.preflight import reach_bound
+
+    path = _write(tmp_path)
+    plant = MultibodyPlant(0.0)
+    add_arm(plant, str(path))
+    plant.Finalize()
+    origin, bound = reach_bound(plant, "tool")
+    assert bound == pytest.approx(0.2 * 4 + 0.15 + 0.08 + 0.2, abs=1e-9)  # j1 at z = 0.05
+    context = plant.CreateDefaultContext()
+    frame = plant.GetFrameByName("tool")
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for q in np.random.default_rng(1).uniform(lo, hi, size=(500, 7)):
+        plant.SetPositions(context, q)
+        assert np.linalg.norm(frame.CalcPoseInWorld(context).translation() - origin) <= bound
+    plant.SetPositions(context, np.zeros(7))
+    stretched = np.linalg.norm(frame.CalcPoseInWorld(context).translation() - origin)
+    assert stretched >= 0.99 * bound
+
+
+def test_out_of_reach_target_is_refused_with_strict_and_warned_without(tmp_path, capsys):
+    from stap_drake import cli
+
+    path = _write(tmp_path)
+    text = f"{{model: '{path}', ee_frame: tool, q0_deg: {START_DEG}, duration_s: 0.05, "
+    text += f"target: {{motion: !Static {{position: {FAR}}}}}}}"
+    fig8 = str(Path(__file__).resolve().parent.parent / "diagrams" / "fig8.yaml")
+    out = tmp_path / "out"
+    argv = ["simulate", fig8, "--scenario-text", text, "--out", str(out)]
+    assert cli.main([*argv, "--strict"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "beyond its reach" in err[0] and "--strict" in err[0], err
+    assert not out.exists()
+    assert cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "beyond its reach" in err
+    import json
+
+    assert json.loads((out / "summary.json").read_text())["target_reachable"] is False
+
+
+def test_out_of_reach_target_ends_at_rest_and_is_reported_unreachable(tmp_path):
+    """The arm stops at the closest pose the damped least squares finds (the tool
+    pointing down, as far out as it gets: 2.0 m short; measured |qdot| 0.005 rad/s over
+    the last 2 s); without the singularity floor under Table 2's damping
+    (``singularity_damping_sigma: 0``) it swings through the stretched pose at its speed
+    limit (measured 1.9 rad/s, ``u`` up to 246)."""
+    path = _write(tmp_path)
+    r = run_scenario(_far_scenario(path), None, progress=False, log_period_s=0.01)
+    assert _last_2_s_speed(r) < 0.05
+    assert r["target_reachable"] is False
+    assert r["final_position_error_m"] > 1.5
+    off = _far_scenario(path, planner="{singularity_damping_sigma: 0}")
+    r_off = run_scenario(off, None, progress=False, log_period_s=0.01)
+    assert _last_2_s_speed(r_off) > 0.5
