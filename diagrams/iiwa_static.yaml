@@ -31,13 +31,8 @@
 # - integral_anti_windup: z (the super-twisting integral) integrates only what
 #   limit shaping lets through, so it does not wind up while a joint is held at
 #   its speed limit and then stall the approach;
-# - joint centering in the task's null space, which keeps the joints away from
-#   their limits: joint_centering_rate_per_s: 2.0, the constrained Newton step to
-#   the centre of the joint ranges on the self-motion at 2 /s, no joint faster
-#   than joint_centering_speed_rad_s: 0.6 (stap_drake/numerics/linalg.py). The
-#   gradient projection (rate 0: 0.3 rad/s at a limit) moves along iiwa14's
-#   self-motion at 0.05-0.15 /s and kept creeping for tens of seconds after the
-#   arrival (docs/SPATIAL.md, "Coming to rest").
+# - joint_centering_speed_rad_s: 0.3 rad/s at a limit, a gradient-projection
+#   term in the task's null space that keeps the joints away from their limits.
 # A third, also off by default:
 # - attitude_branch: joint_wrap: where the error's least-squares step would
 #   take the joints past their limits while the flange (or the base) is
@@ -73,8 +68,7 @@ planner:
   epsilon: 3.0
   task_length_unit_m: 0.001
   integral_anti_windup: true
-  joint_centering_speed_rad_s: 0.6
-  joint_centering_rate_per_s: 2.0
+  joint_centering_speed_rad_s: 0.3
   attitude_branch: joint_flip
   damping: error_scaled
   period_s: 0.001

@@ -139,7 +139,7 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
         lam_t[:] = error_scaled_damping(o["lambda_sq"], np.linalg.norm(alpha), o["epsilon"])
     elif o["damping"] == "variable":
         lam_t = variable_damping(Js, W, o["row_scale"], o["damp_max"], o["damp_sigma"])
-    if o["damping"] != "variable" and o["singularity_sigma"] > 0.0:
+    if o["damping"] == "constant" and o["singularity_sigma"] > 0.0:
         floor = variable_damping(
             Js, np.ones(s), o["row_scale"], o["damp_max"], o["singularity_sigma"]
         )

@@ -1,9 +1,11 @@
 """The arm comes to rest at a static target: |qdot| < 0.01 rad/s within 3 s of the arrival.
 
-The joint centering of ``diagrams/iiwa_static.yaml`` is the constrained Newton step to
-the centre of the joint ranges at 2 /s (``linalg._joint_centering_step``); the gradient
-projection it replaces (``joint_centering_rate_per_s: 0``, 0.3 rad/s at a limit)
-creeps along the self-motion at 0.05-0.15 /s. The family is
+With the joint centering as the constrained Newton step to the centre of the joint
+ranges at 2 /s, at most 0.6 rad/s (``linalg._joint_centering_step``, ``NEWTON``), on
+``diagrams/iiwa_static.yaml``'s planner; its own gradient projection
+(``joint_centering_rate_per_s: 0``, 0.3 rad/s at a limit) creeps along the
+self-motion at 0.05-0.15 /s. (Not the scenario's default: it costs two held-out
+convergences, docs/SPATIAL.md.) The family is
 :func:`stap_drake.experiments.rest.rest_family` (tuning seeds 3000-3019 were used to
 choose the rate and the speed bound; docs/SPATIAL.md has the held-out table).
 """
@@ -20,7 +22,7 @@ from stap_drake.task import make_task
 #: (3004: 0.59 rad of drift, still at 0.07 rad/s 6 s after it; 3006: 0.60 rad, 0.07
 #: rad/s) and one that did not (3009).
 SEEDS = (3004, 3006, 3009)
-GRADIENT = "{joint_centering_rate_per_s: 0, joint_centering_speed_rad_s: 0.3}"
+NEWTON = "{joint_centering_rate_per_s: 2.0, joint_centering_speed_rad_s: 0.6}"
 
 
 def _self_motion(step, q, horizon_s: float, dt: float = 0.01):
@@ -88,7 +90,7 @@ def cases():
 
 def test_family_comes_to_rest_within_3_s_of_arrival(cases):
     for seed, (q0, x) in zip(SEEDS, cases, strict=True):
-        r = run_case(q0, x)
+        r = run_case(q0, x, NEWTON)
         assert r["arrival_s"] is not None, (seed, r)
         assert r["rest_after_s"] is not None and r["rest_after_s"] <= REST_WITHIN_S, (seed, r)
         assert r["drift_rad"] < 0.05, (seed, r)
@@ -99,6 +101,6 @@ def test_with_the_gradient_projection_the_same_family_creeps(cases):
     moving 3 s after the arrival (``rest_after_s`` over 3 s, or None)."""
     creeping = 0
     for q0, x in cases[:2]:
-        r = run_case(q0, x, GRADIENT)
+        r = run_case(q0, x)
         creeping += r["rest_after_s"] is None or r["rest_after_s"] > REST_WITHIN_S
     assert creeping == 2

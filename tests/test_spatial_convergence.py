@@ -390,9 +390,7 @@ def test_iiwa_static_converges():
     without them 6.2 s, 0.04 mm, 1.3e-4 rad, 0.007 rad. Neither the limit-aware
     attitude branch nor the joint wrap starts here: the same 7.04 s and 0.0888 rad.
     With the joint flip (no flip starts) and error-scaled damping, the default now:
-    7.05 s, 0.036 mm, 1.3e-4 rad, 0.097 rad of drift. With the centering as the
-    constrained Newton step, 2 /s and at most 0.6 rad/s, and the singularity floor:
-    7.06 s, 0.0066 rad of drift.)
+    7.05 s, 0.036 mm, 1.3e-4 rad, 0.097 rad of drift.)
     """
     from stap_drake.simulate import run_scenario
 

@@ -89,7 +89,8 @@ def run_case(q0, x_target, planner_text: str | None = None, duration_s: float | 
         q0: the start (rad).
         x_target: the static pose (position m, rotation vector rad).
         planner_text: YAML overriding ``diagrams/iiwa_static.yaml``'s planner fields,
-            e.g. ``"{joint_centering_speed_rad_s: 0}"``.
+            e.g. ``"{joint_centering_rate_per_s: 2.0, joint_centering_speed_rad_s: 0.6}"``
+            (the Newton centering of docs/SPATIAL.md).
         duration_s: a fixed length; default: ``AFTER_ARRIVAL_S`` after the arrival,
             at most ``MAX_DURATION_S``.
     """

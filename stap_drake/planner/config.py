@@ -71,7 +71,7 @@ class PlannerParams:
     #: on in ``diagrams/iiwa_static.yaml``).
     damping: str = "constant"
     #: The ``variable`` damping with this threshold (instead of
-    #: ``damping_sigma_threshold``) as a floor under ``constant`` and ``error_scaled``;
+    #: ``damping_sigma_threshold``), scaled with the error, as a floor under ``constant``;
     #: 0 is none. Zero away from singularities (where the planner is unchanged), it is
     #: what keeps an arm stretched towards an out-of-reach target from swinging through
     #: the singularity at its speed limit (``numerics.core``; docs/SPATIAL.md).
