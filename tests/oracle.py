@@ -88,11 +88,12 @@ def centering_velocity(Js, weights, q, lo, hi, speed, eps=1e-6):
     return null_projector(Js, eps, weights) @ v_c
 
 
-def centering_step(Js, q, lo, hi, rate, speed, eps=1e-6):
+def centering_step(Js, weights, q, lo, hi, rate, speed, eps=1e-6):
     """The constrained Newton step of ``H = sum (q - qbar)^2 / Delta`` on ``Js dq = 0``:
     ``-rate P_D (q - qbar)`` with ``P_D`` the projector weighted by ``D = diag(2 / Delta)``,
-    scaled down so that no joint exceeds ``speed``."""
-    d = 2.0 / (hi - lo)
+    scaled down so that no joint exceeds ``speed``; the metric also carries the joint-limit
+    weights."""
+    d = 2.0 / (hi - lo) * weights
     v = -rate * null_projector(Js, eps, d) @ (q - (hi + lo) / 2.0)
     top = np.max(np.abs(v))
     return v * (speed / top) if top > speed else v
@@ -150,7 +151,7 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
     v = avoidance_velocity(J_obs, xdot_obs, o["lambda_sq"], summed, o["rows"], o["avoid_speed"])
     v_null = v + v_ref
     if o["centering"] > 0.0 and o["centering_rate"] > 0.0:
-        v_null = v_null + centering_step(Js, q, lo, hi, o["centering_rate"], o["centering"])
+        v_null = v_null + centering_step(Js, W, q, lo, hi, o["centering_rate"], o["centering"])
     elif o["centering"] > 0.0:
         v_null = v_null + centering_velocity(Js, W, q, lo, hi, o["centering"])
     n_term = o["eta_d"] * (v_null - qdot) if o["null_space_damping"] else v_null

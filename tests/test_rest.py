@@ -55,7 +55,7 @@ def test_newton_centering_settles_where_the_gradient_projection_creeps():
     q = np.array([-1.732, -1.181, 0.509, 0.288, -1.484, 1.062, -1.838])
 
     def newton(Js, q, lo, hi):
-        return _joint_centering_step(Js, q, lo, hi, 2.0, 0.6)
+        return _joint_centering_step(Js, np.ones(7), q, lo, hi, 2.0, 0.6)
 
     def gradient(Js, q, lo, hi):
         return _joint_centering_velocity(Js, np.ones(7), q, lo, hi, 0.3)
@@ -78,7 +78,7 @@ def test_newton_centering_is_bounded_and_invisible_to_the_task():
     for q in np.random.default_rng(5).uniform(0.9 * lo, 0.9 * hi, size=(50, 7)):
         _, J = task.pose_and_jacobian(q)
         Js = S[:, None] * J
-        v = _joint_centering_step(Js, q, lo, hi, 2.0, 0.6)
+        v = _joint_centering_step(Js, np.ones(7), q, lo, hi, 2.0, 0.6)
         assert np.max(np.abs(v)) <= 0.6 + 1e-12
         assert np.linalg.norm(Js @ v) <= 1e-4 * np.linalg.norm(Js, 2) * np.linalg.norm(v) + 1e-12
 

@@ -287,7 +287,7 @@ def plan_core_into(
     v_null = v + v_ref
     if gains[G_CENTERING_SPEED] > 0.0 and gains[G_CENTERING_RATE] > 0.0:
         v_null += _joint_centering_step(
-            Js, q, q_lo, q_hi, gains[G_CENTERING_RATE], gains[G_CENTERING_SPEED]
+            Js, winv, q, q_lo, q_hi, gains[G_CENTERING_RATE], gains[G_CENTERING_SPEED]
         )
     elif gains[G_CENTERING_SPEED] > 0.0:
         v_null += _joint_centering_velocity(Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED])

@@ -132,7 +132,7 @@ def _joint_centering_velocity(Js, winv, q, q_lo, q_hi, speed):
 
 
 @njit(cache=True)
-def _joint_centering_step(Js, q, q_lo, q_hi, rate, speed):
+def _joint_centering_step(Js, winv, q, q_lo, q_hi, rate, speed):
     """Null-space joint centering that finishes: the constrained Newton step of ``H``.
 
     ``H(q) = sum_i (q_i - qbar_i)^2 / Delta_i`` as in :func:`_joint_centering_velocity`,
@@ -146,7 +146,11 @@ def _joint_centering_step(Js, q, q_lo, q_hi, rate, speed):
 
         ``dq* = -P_D (q - qbar)``,  ``P_D = I - D^-1 Js^T (Js D^-1 Js^T + eps I)^-1 Js``
 
-    (the KKT condition ``D (q + dq - qbar) = Js^T mu``), and the term is ``rate dq*``,
+    (the KKT condition ``D (q + dq - qbar) = Js^T mu``), here with ``D`` times the
+    joint-limit weights ``W`` (``winv`` = ``W^-1``, as the gradient projection and the task
+    inverse use them), so that a joint near its limit is moved little: unweighted, the
+    step drove joint 5 into its limit on two held-out poses (1010/1020 cases 7 and 8),
+    which then stopped 8 mm and 0.08 rad off. The term is ``rate dq*``,
     scaled as a whole so that no joint is asked for more than ``speed``. Near its fixed
     point (the minimum of ``H`` on the self-motion, where ``dq* = 0``) it converges at
     ``rate`` whatever the curvature of ``H`` along the self-motion; ``Js dq* ~ 0`` as in
@@ -154,6 +158,7 @@ def _joint_centering_step(Js, q, q_lo, q_hi, rate, speed):
 
     Args:
         Js: task Jacobian in gain units (N x s).
+        winv: inverse joint-limit weights (diagonal of ``W^-1``).
         q: measured joint positions (s).
         q_lo, q_hi: joint limits (s).
         rate: the convergence rate, 1/s (> 0).
@@ -167,7 +172,7 @@ def _joint_centering_step(Js, q, q_lo, q_hi, rate, speed):
     dinv = np.empty(s)
     for j in range(s):
         v[j] = -rate * (q[j] - 0.5 * (q_hi[j] + q_lo[j]))
-        dinv[j] = 0.5 * (q_hi[j] - q_lo[j])
+        dinv[j] = 0.5 * (q_hi[j] - q_lo[j]) * winv[j]
     r = np.empty(n)
     for i in range(n):
         acc = 0.0
