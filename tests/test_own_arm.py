@@ -6,6 +6,8 @@ the simulated arm gives each joint an actuator, and the end-effector frame is
 the scenario's in the planner, the avoidance and the crossing families.
 """
 
+import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +112,8 @@ def test_own_arm_crossing_is_avoided_with_its_own_ee_frame(tmp_path):
     )
     r = run_scenario(s, None, progress=False, log_period_s=0.005)
     assert not r["collided"] and r["min_clearance_m"] > 0.0
+    # The drag off the static target while the obstacle passes is reported, in metres.
+    assert math.isfinite(r["max_tracking_deviation_m"]) and r["max_tracking_deviation_m"] > 0.0
     off = override_scenario(s, "{planner: {avoidance: false}}")
     assert run_scenario(off, None, progress=False, log_period_s=0.005)["collided"]
 
@@ -199,8 +203,6 @@ def test_out_of_reach_target_is_refused_with_strict_and_warned_without(tmp_path,
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
     assert "warning:" in err and "beyond its reach" in err
-    import json
-
     assert json.loads((out / "summary.json").read_text())["target_reachable"] is False
 
 
