@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import EventStatus
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
@@ -14,6 +15,20 @@ from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.metrics import summarize
 from stap_drake.progress import Progress
 from stap_drake.scenario import Scenario
+
+
+def _step_timer(step_times: list):
+    """A simulator monitor that appends the wall time between successive steps."""
+    last = [None]
+
+    def monitor(context):
+        now = time.perf_counter()
+        if last[0] is not None:
+            step_times.append(now - last[0])
+        last[0] = now
+        return EventStatus.DidNothing()
+
+    return monitor
 
 
 def run_scenario(
@@ -28,6 +43,7 @@ def run_scenario(
     lcm=None,
     before_start=None,
     log_period_s: float | None = None,
+    step_times: list | None = None,
 ) -> dict:
     """Simulates ``scenario`` and returns (and optionally writes) its results.
 
@@ -48,6 +64,8 @@ def run_scenario(
         log_period_s: sampling period of the logged series (default: the
             planner period). Every logged sample evaluates the planner's
             diagnostics, so a coarser period makes the run faster.
+        step_times: a list to append the wall time of every simulator step to (s;
+            the whole diagram's step, planner included), or None.
 
     Returns:
         The summary dict; its ``"log"`` entry holds the time series.
@@ -75,6 +93,8 @@ def run_scenario(
         ),
         simulator,
     )
+    if step_times is not None:
+        simulator.set_monitor(_step_timer(step_times))
     recording = meshcat is not None and (record or replay)
     if recording:
         built.visualizer.StartRecording(set_transforms_while_recording=True)

@@ -33,6 +33,10 @@ def summarize_rows(rows: list[dict]) -> dict:
         "median_accel_total_variation": med("accel_total_variation"),
         "max_joint_accel_rad_s2": float(max(r["max_joint_accel_rad_s2"] for r in ok)),
         "median_step_time_s": med("step_time_s"),
+        "median_jerk_rms_rad_s3": med("jerk_rms_rad_s3"),
+        # Per run: median and p99 of its simulator steps; here their medians over runs.
+        "median_step_median_s": med("step_time_median_s"),
+        "median_step_p99_s": med("step_time_p99_s"),
         "all_finite": bool(all(r["finite"] for r in ok)),
     }
 
@@ -42,16 +46,17 @@ def markdown(summaries: dict, title: str) -> str:
     head = (
         "| law | runs | collisions | worst clearance (mm) | back within 5 mm 2 s after "
         "| median recovery (s) | median max error (mm) | worst max error (mm) "
-        "| median accel TV (rad/s^2) | median step (ms) |"
+        "| median accel TV (rad/s^2) | median jerk RMS (rad/s^3) "
+        "| step median / p99 (ms) |"
     )
-    lines = [f"# Crossings: {title}", "", head, "|" + "---|" * 10]
+    lines = [f"# Crossings: {title}", "", head, "|" + "---|" * 11]
 
     def f(v, scale=1.0, fmt="{:.1f}"):
         return "-" if v is None else fmt.format(v * scale)
 
     for law, s in summaries.items():
         if not s.get("runs"):
-            lines.append(f"| {law} | 0 | - | - | - | - | - | - | - | - |")
+            lines.append(f"| {law} | 0 | - | - | - | - | - | - | - | - | - |")
             continue
         lines.append(
             f"| {law} | {s['runs']} | {s['collisions']} | {f(s['worst_clearance_m'], 1e3)} "
@@ -60,9 +65,19 @@ def markdown(summaries: dict, title: str) -> str:
             f"| {f(s['median_recovery_time_s'], 1, '{:.2f}')} "
             f"| {f(s['median_max_error_m'], 1e3)} | {f(s['max_max_error_m'], 1e3)} "
             f"| {f(s['median_accel_total_variation'], 1, '{:.4g}')} "
-            f"| {f(s['median_step_time_s'], 1e3, '{:.2f}')} |"
+            f"| {f(s.get('median_jerk_rms_rad_s3'), 1, '{:.4g}')} "
+            f"| {_step_cell(s)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _step_cell(s: dict) -> str:
+    """Median and p99 of the simulator steps where they were timed, else the mean step."""
+    med, p99 = s.get("median_step_median_s"), s.get("median_step_p99_s")
+    if med is None or p99 is None:
+        mean = s.get("median_step_time_s")
+        return "-" if mean is None else f"{1e3 * mean:.2f} (mean)"
+    return f"{1e3 * med:.2f} / {1e3 * p99:.2f}"
 
 
 def collision_lines(rows_by_law: dict) -> str:

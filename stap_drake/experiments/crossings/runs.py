@@ -69,9 +69,22 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
         "max_joint_accel_rad_s2": float(result["max_joint_accel_rad_s2"]),
         "accel_total_variation": float(result["accel_total_variation_rad_s2"]),
         "step_time_s": float(result["wall_time_s"] / max(steps, 1.0)),
+        "jerk_rms_rad_s3": float(result["jerk_rms_rad_s3"]),
+        # Wall time of every simulator step (the whole diagram's), when it was timed.
+        **_step_percentiles(result.get("step_times_s")),
         "finite": bool(np.isfinite(log["q_d"]).all() and np.isfinite(log["qdot_d"]).all()),
         # Before a first contact: joint speed share of its limit, position margin.
         "contact": contact,
+    }
+
+
+def _step_percentiles(step_times) -> dict:
+    if not step_times:
+        return {}
+    st = np.asarray(step_times, dtype=float)
+    return {
+        "step_time_median_s": float(np.median(st)),
+        "step_time_p99_s": float(np.percentile(st, 99)),
     }
 
 
@@ -101,9 +114,15 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
         if "avoidance" in params:
             planner = dataclasses.replace(planner, avoidance=bool(params["avoidance"]))
         s = dataclasses.replace(s, planner=planner)
+        step_times: list = []
         r = run_scenario(
-            s, None, progress=False, log_period_s=params.get("log_period_s", LOG_PERIOD_S)
+            s,
+            None,
+            progress=False,
+            log_period_s=params.get("log_period_s", LOG_PERIOD_S),
+            step_times=step_times,
         )
+        r["step_times_s"] = step_times
         record.update(status="ok", summary=crossing_metrics(s, r))
     except Exception as e:  # a failed run is reported, not lost
         lines = str(e).strip().splitlines()
