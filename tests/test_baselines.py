@@ -1,10 +1,11 @@
-"""Drake's differential IK baselines in the planner's slot: structure, limits, runs.
+"""The baselines in the planner's slot: structure, limits, runs.
 
-``drake_diffik`` (DoDifferentialInverseKinematics) and ``drake_diks``
-(DifferentialInverseKinematicsSystem with a CollisionConstraint) both obey the
-planner's joint velocity and acceleration limits; the acceleration bound is
-checked on the planned velocity's finite difference (1e-6 rad/s^2 of
-round-off allowed).
+``drake_diffik`` (DoDifferentialInverseKinematics), ``drake_diks``
+(DifferentialInverseKinematicsSystem with a CollisionConstraint) and the peers
+``neo`` (NEO on Drake kinematics) and ``mink``/``mink_scaled`` (mink on MuJoCo,
+optional extra) all obey the planner's joint velocity and acceleration limits;
+the acceleration bound is checked on the planned velocity's finite difference
+(1e-6 rad/s^2 of round-off allowed).
 """
 
 from pathlib import Path
@@ -37,13 +38,15 @@ def _ports(system):
 
 
 def test_laws_tuple():
-    assert set(BASELINE_LAWS) == {"drake_diffik", "drake_diks"}
+    assert set(BASELINE_LAWS) == {"drake_diffik", "drake_diks", "neo", "mink", "mink_scaled"}
     assert ALL_LAWS == LAWS + BASELINE_LAWS
 
 
-@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks"])
+@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks", "neo", "mink"])
 @pytest.mark.parametrize("num_obstacles", [0, 2])
 def test_ports_match_planner(num_obstacles, law):
+    if law == "mink":
+        pytest.importorskip("mink")
     from stap_drake.scenario import Scenario
     from stap_drake.sources.config import ObstacleSpec, Sphere
 
@@ -108,7 +111,7 @@ def test_build_diagram_picks_baseline():
     assert isinstance(build_diagram(load_scenario(FIG8)).planner, StapPlanner)
 
 
-@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks"])
+@pytest.mark.parametrize("law", ["drake_diffik", "drake_diks", "neo"])
 def test_fig8_baselines_keep_the_planners_limits(law):
     # Before the limits were passed on, drake_diffik planned 2854 rad/s^2 on fig8.
     scenario = load_scenario(FIG8, scenario_text=f"{{duration_s: 1.5, planner: {{law: {law}}}}}")
@@ -120,3 +123,131 @@ def test_fig8_baselines_keep_the_planners_limits(law):
     # ... and they move towards the target (0.28 m away at the start).
     assert summary["final_position_error_m"] < 0.1
     assert summary["law"] == law
+
+
+# ---------------------------------------------------------------- the peers: NEO, mink
+
+
+def _neo_scene(model):
+    from stap_drake.baselines.neo import NeoScene
+    from stap_drake.sources.config import ObstacleSpec, Sphere
+
+    return NeoScene(model, [ObstacleSpec(name="o0", shape=Sphere(0.03))])
+
+
+#: (model, q, obstacle centre, obstacle velocity): the obstacle within d_i of several links.
+_DAMPER_CASES = [
+    ("planar7", np.radians([-1.0, 5, 8, 10, 10, 20, 20]), [0.25, 0.12, 0.0], [-0.05, 0.02, 0.0]),
+    ("iiwa14", np.radians([10.0, 40, -20, -70, 15, 50, 30]), [0.35, 0.2, 0.7], [0.0, -0.1, 0.03]),
+]
+
+
+@pytest.mark.parametrize("case", _DAMPER_CASES, ids=[c[0] for c in _DAMPER_CASES])
+def test_neo_damper_rows_match_finite_differences_of_scenegraph_distance(case):
+    """Each collision row ``nᵀ J q̇ <= ξ (d − d_s)/(d_i − d_s) + nᵀ v_obs`` is the damper
+    ``ḋ >= −ξ (...)`` with ``ḋ = nᵀ (v_obs − J q̇)``: its coefficients equal minus the
+    gradient of that pair's SceneGraph signed distance in q, and its velocity term the
+    distance's rate along v_obs, both by central differences.
+
+    Tolerance 1e-7 (m/rad, m/m): the sphere-capsule distance is closed form in SceneGraph
+    (exact to round-off); central differences with h = 1e-5 leave a truncation error of
+    order h² = 1e-10 times the distance's third derivative (~1/radius² m, ~1e3) and a
+    round-off of 1e-16/h = 1e-11. The same test fails by far more than that with the
+    Jacobian in the link frame (the toolbox example's pitfall).
+    """
+    from stap_drake.baselines.neo import NeoGains, collision_damper_rows
+
+    model, q, p_o, v_o = case
+    scene = _neo_scene(model)
+    rows = np.concatenate([p_o, v_o, [0.03]])
+    gains = NeoGains()
+    pairs = scene.pairs(q, rows, gains.d_i)
+    assert len(pairs) >= 3  # several links inside d_i: one row each
+    A, b = collision_damper_rows(pairs, rows, gains)
+    h, tol = 1e-5, 1e-7
+    for k, p in enumerate(pairs):
+        grad = np.zeros(len(q))
+        for j in range(len(q)):
+            dq = np.zeros(len(q))
+            dq[j] = h
+            up = scene.distances(q + dq, rows)[p.ids]
+            down = scene.distances(q - dq, rows)[p.ids]
+            grad[j] = (up - down) / (2 * h)
+        np.testing.assert_allclose(A[k], -grad, atol=tol)
+        shift = np.concatenate([h * np.asarray(v_o), np.zeros(4)])
+        rate = (
+            scene.distances(q, rows + shift)[p.ids] - scene.distances(q, rows - shift)[p.ids]
+        ) / (2 * h)
+        damper = gains.xi * (p.distance - gains.d_s) / (gains.d_i - gains.d_s)
+        assert abs((b[k] - damper) - rate) < tol
+        if k == 0:
+            # The pitfall: the same normal against the point Jacobian in the link frame.
+            body = scene.plant.get_body(scene._body_of[p.ids[0]][0].index())
+            R_WB = body.EvalPoseInWorld(scene._pc).rotation().matrix()
+            assert np.max(np.abs(p.n_W @ (R_WB.T @ p.J_W) + grad)) > 1e3 * tol
+
+
+def _one_crossing(law, index=0):
+    from stap_drake.experiments.crossings.families import CrossingFamily
+    from stap_drake.experiments.crossings.runs import run_crossing
+
+    # Fresh seed 3390 (not a tuning seed); its first crossing meets the arm at 0.088 m/s.
+    record = run_crossing(CrossingFamily(n=1, seed=3390), {"index": index, "law": law})
+    assert record["status"] == "ok", record["error"]
+    return record["summary"]
+
+
+def test_neo_one_crossing_keeps_clear_within_the_limits():
+    """NEO holds its stopping distance d_s = 50 mm on a crossing that the static-target
+    arm meets (1 mm allowed: the damper is linearised once per 1 ms period)."""
+    row = _one_crossing("neo")
+    a_max = 0.95 * make_controller_plant().GetAccelerationUpperLimits()[0]
+    assert row["finite"] and not row["collided"]
+    assert row["min_clearance_m"] > 0.05 - 1e-3
+    assert row["max_joint_accel_rad_s2"] <= a_max + 1e-6
+    assert row["recovered"]
+
+
+def test_mink_one_crossing_runs_within_the_limits():
+    """mink as shipped on the same crossing: within the limits, and, its collision limit
+    seeing no obstacle velocity and the target being static, it never moves: collides."""
+    pytest.importorskip("mink")
+    row = _one_crossing("mink")
+    a_max = 0.95 * make_controller_plant().GetAccelerationUpperLimits()[0]
+    assert row["finite"]
+    assert row["max_joint_accel_rad_s2"] <= a_max + 1e-6
+    assert row["collided"] and row["max_tracking_error_m"] < 1e-6
+
+
+def test_mink_without_the_extra_is_one_line_and_exit_2(tmp_path):
+    """With mink absent (a meta-path finder that refuses to import it: the package is
+    missing, nothing is mocked), ``--laws mink`` is one line naming the extra, exit 2."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'mink' or name.startswith('mink.'):\n"
+        "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n"
+        "        return None\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from stap_drake.cli import main\n"
+        "args = ['crossings', '--laws', 'sta_tanh,mink', '--n', '1', '--out', sys.argv[1]]\n"
+        "sys.exit(main(args))\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+        timeout=300,
+    )
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "pip install -e '.[peers]'" in lines[0] and "mink" in lines[0]
+    assert not (tmp_path / "out").exists()

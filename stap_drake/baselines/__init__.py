@@ -31,6 +31,20 @@ the model's):
     acceleration limit afterwards (a clip that can, when it binds, cost the
     collision constraint some of its margin).
 
+``neo``
+    NEO (Haviland & Corke, RA-L 2021) written on Drake kinematics and
+    SceneGraph distances, solved with daqp: a slack on the end-effector
+    velocity, a manipulability gradient, joint-limit dampers and collision
+    dampers that take the obstacle's velocity; the acceleration box is one of
+    its bounds (:mod:`~stap_drake.baselines.neo`).
+
+``mink``, ``mink_scaled``
+    mink's differential IK on a MuJoCo model built from the same URDF, with
+    its ``CollisionAvoidanceLimit`` as shipped (``mink``) or with the limit's
+    gain scaled by the period (``mink_scaled``), plus an acceleration limit;
+    needs the optional extra ``pip install -e '.[peers]'``
+    (:mod:`~stap_drake.baselines.mink_ik`).
+
 ::
 
     measured_state, status_valid ─> <velocity source> ─v_request─> command_integrator
@@ -49,18 +63,41 @@ from pydrake.multibody.plant import MultibodyPlant
 from stap_drake.baselines.common import BaselinePlanner
 from stap_drake.baselines.drake_diffik import DrakeDiffIkPlanner
 from stap_drake.baselines.drake_diks import DrakeDiksPlanner
+from stap_drake.baselines.neo import NeoPlanner
+from stap_drake.errors import ScenarioError
 from stap_drake.numerics.laws import ALL_LAWS, LAWS
 from stap_drake.planner import PlannerParams
 
 #: Laws that are separate systems (not a choice inside StapPlanner).
 BASELINE_LAWS = tuple(law for law in ALL_LAWS if law not in LAWS)
+#: Laws that need the optional extra ``peers`` (mink and MuJoCo).
+PEER_EXTRA_LAWS = ("mink", "mink_scaled")
+PEERS_INSTALL = "pip install -e '.[peers]'"
+
+
+def require_extra(law: str, where: str = "planner.law") -> None:
+    """Raises ScenarioError (one line, how to install it) if ``law`` lacks its extra."""
+    if law not in PEER_EXTRA_LAWS:
+        return
+    try:
+        import mink  # noqa: F401
+        import mujoco  # noqa: F401
+    except ImportError as e:
+        raise ScenarioError(
+            f"{where}: {law!r} needs the optional extra 'peers' (module {e.name!r} is "
+            f"missing): {PEERS_INSTALL}"
+        ) from None
+
 
 __all__ = [
     "BASELINE_LAWS",
     "BaselinePlanner",
     "DrakeDiffIkPlanner",
     "DrakeDiksPlanner",
+    "NeoPlanner",
+    "PEER_EXTRA_LAWS",
     "make_baseline_planner",
+    "require_extra",
 ]
 
 
@@ -81,8 +118,9 @@ def make_baseline_planner(
         law: the law name.
         plant: a finalized plant of the arm alone.
         params: planner parameters.
-        model: the arm model (``drake_diks`` builds its collision model from it).
-        obstacles: the obstacle specs (``drake_diks`` reads their shapes).
+        model: the arm model (``drake_diks``, ``neo`` and ``mink`` build their
+            collision models from it).
+        obstacles: the obstacle specs (their shapes).
         num_obstacles: number of obstacles on the ``obstacles`` input.
         track_attitude: whether the attitude is tracked.
         ee_frame: name of the end-effector frame.
@@ -91,7 +129,8 @@ def make_baseline_planner(
         A system with StapPlanner's port names and a ``layout`` attribute.
 
     Raises:
-        ValueError: ``law`` is not a baseline, or ``drake_diks`` has no ``model``.
+        ValueError: ``law`` is not a baseline, or a collision-aware one has no ``model``.
+        ScenarioError: ``law`` needs the extra ``peers``, which is not installed.
     """
     if law not in BASELINE_LAWS:
         raise ValueError(f"planner.law: {law!r} is not one of {BASELINE_LAWS}")
@@ -99,5 +138,19 @@ def make_baseline_planner(
     if law == "drake_diffik":
         return DrakeDiffIkPlanner(plant, params, **common)
     if model is None:
-        raise ValueError("drake_diks needs the arm's model (its collision model) and obstacles")
+        raise ValueError(f"{law} needs the arm's model (its collision model) and obstacles")
+    if law == "neo":
+        return NeoPlanner(plant, params, model=model, obstacles=obstacles, **common)
+    if law in PEER_EXTRA_LAWS:
+        require_extra(law)
+        from stap_drake.baselines.mink_ik import MinkPlanner
+
+        return MinkPlanner(
+            plant,
+            params,
+            model=model,
+            obstacles=obstacles,
+            gain_scaled_by_dt=law == "mink_scaled",
+            **common,
+        )
     return DrakeDiksPlanner(plant, params, model=model, obstacles=obstacles, **common)

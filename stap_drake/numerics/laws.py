@@ -18,7 +18,7 @@ from stap_drake.numerics.jit import njit
 LAWS = ("sta_tanh", "sta_sign", "fixed_proportion")
 #: Every law a scenario may name: ``LAWS`` (inside StapPlanner) and the baselines that
 #: replace the planner (``stap_drake.baselines.BASELINE_LAWS``).
-ALL_LAWS = LAWS + ("drake_diffik", "drake_diks")
+ALL_LAWS = LAWS + ("drake_diffik", "drake_diks", "neo", "mink", "mink_scaled")
 
 
 @njit(cache=True)

@@ -86,6 +86,10 @@ def parse_laws(text: str) -> list[str]:
             raise ScenarioError(f"--laws: {law!r} is not one of {', '.join(ALL_LAWS)}")
     if len(set(laws)) != len(laws):
         raise ScenarioError("--laws: a law is listed twice")
+    from stap_drake.baselines import require_extra
+
+    for law in laws:
+        require_extra(law, "--laws")
     return laws
 
 
