@@ -13,11 +13,11 @@ pairs collide (arm 1/2, obstacles 2/1). Every period::
             CollisionAvoidanceLimit (arm geoms x obstacle geoms, defaults otherwise)
 
 solved with daqp through mink's ``solve_ik``; the request is ``Δq / dt``.
-mink's collision bound is ``G Δq <= gain (d − d_min) / dt`` on a *displacement*:
-as shipped (``mink``, gain 0.85) the arm may close 0.85/dt² times the gap per
-second squared, i.e. the limit never binds at 1 kHz; ``mink_scaled`` passes
-``gain·dt``, so the next step may close at most 85 % of the gap (a wall at
-``d_min``). Neither sees the obstacle's velocity.
+mink's collision bound is ``G Δq <= gain (d − d_min) / dt`` on a *displacement*
+``Δq = q̇ dt``: an approach speed of ``gain (d − d_min) / dt²``. As shipped
+(``mink``, gain 0.85) that is 850 m/s per millimetre of gap at 1 kHz: the limit
+never binds; ``mink_scaled`` passes ``gain·dt``, so the next step may close at
+most 85 % of the gap (a wall at ``d_min``). Neither sees the obstacle's velocity.
 """
 
 from __future__ import annotations
