@@ -192,7 +192,9 @@ def _one_crossing(law, index=0):
     from stap_drake.experiments.crossings.runs import run_crossing
 
     # Fresh seed 3390 (not a tuning seed); its first crossing meets the arm at 0.088 m/s.
-    record = run_crossing(CrossingFamily(n=1, seed=3390), {"index": index, "law": law})
+    record = run_crossing(
+        CrossingFamily(n=1, seed=3390), {"index": index, "law": law, "oracle": False}
+    )
     assert record["status"] == "ok", record["error"]
     return record["summary"]
 

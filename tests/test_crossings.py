@@ -97,6 +97,7 @@ def ci_campaign(tmp_path_factory):
     out = tmp_path_factory.mktemp("crossings")
     argv = ["crossings", "--n", str(CI_N), "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
     argv += ["--override", "{planner: {avoidance_form: damper}}", "--jobs", "2"]
+    argv += ["--oracle", "off"]  # tests/test_oracle.py tests the verdicts
     assert cli.main([*argv, "--out", str(out)]) == 0
     return out, json.loads((out / "crossings.json").read_text())
 
@@ -238,6 +239,7 @@ def test_campaign_runs_on_a_dask_cluster(tmp_path):
     ) as cluster:
         argv = ["crossings", "--n", "1", "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
         argv += ["--laws", "drake_diffik", "--dask-scheduler", cluster.scheduler_address]
+        argv += ["--oracle", "off"]
         assert cli.main([*argv, "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "crossings.json").read_text())
     assert doc["failures"] == [] and len(doc["rows"]["drake_diffik"]) == 1

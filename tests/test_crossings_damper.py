@@ -36,7 +36,7 @@ def damper_campaign(request, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("crossings_damper")
     argv = ["crossings", "--n", str(CI_N), "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
-    argv += ["--override", request.param, "--jobs", "2", "--out", str(out)]
+    argv += ["--override", request.param, "--jobs", "2", "--out", str(out), "--oracle", "off"]
     assert cli.main(argv) == 0
     return json.loads((out / "crossings.json").read_text())
 

@@ -68,7 +68,7 @@ def _campaign(arm, out, avoidance: str, capsys) -> list[dict]:
         "crossings", "--model", str(arm), "--ee-frame", "tool", "--n", "2",
         "--seed", str(SEED), "--speed", "0.08", "0.1", "--jobs", "1",
         "--override", f"{{duration_s: 3.0, planner: {{avoidance: {avoidance}}}}}",
-        "--out", str(out),
+        "--out", str(out), "--oracle", "off",
     ]  # fmt: skip
     assert cli.main(argv) == 0
     err = capsys.readouterr().err
