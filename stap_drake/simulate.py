@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import EventStatus
 
 from stap_drake.diagram import build_diagram, initial_positions
 from stap_drake.hardware import SimHardwareInterface
@@ -14,6 +15,20 @@ from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
 from stap_drake.metrics import summarize, target_reachable
 from stap_drake.progress import Progress
 from stap_drake.scenario import Scenario
+
+
+def _step_timer(step_times: list):
+    """A simulator monitor that appends the wall time between successive steps."""
+    last = [None]
+
+    def monitor(context):
+        now = time.perf_counter()
+        if last[0] is not None:
+            step_times.append(now - last[0])
+        last[0] = now
+        return EventStatus.DidNothing()
+
+    return monitor
 
 
 def run_scenario(
@@ -28,6 +43,7 @@ def run_scenario(
     lcm=None,
     before_start=None,
     log_period_s: float | None = None,
+    step_times: list | None = None,
 ) -> dict:
     """Simulates ``scenario`` and returns (and optionally writes) its results.
 
@@ -48,6 +64,8 @@ def run_scenario(
         log_period_s: sampling period of the logged series (default: the
             planner period). Every logged sample evaluates the planner's
             diagnostics, so a coarser period makes the run faster.
+        step_times: a list to append the wall time of every simulator step to (s;
+            the whole diagram's step, planner included), or None.
 
     Returns:
         The summary dict; its ``"log"`` entry holds the time series.
@@ -75,6 +93,8 @@ def run_scenario(
         ),
         simulator,
     )
+    if step_times is not None:
+        simulator.set_monitor(_step_timer(step_times))
     recording = meshcat is not None and (record or replay)
     if recording:
         built.visualizer.StartRecording(set_transforms_while_recording=True)
@@ -124,6 +144,7 @@ def run_scenario(
         "planner_mode": layout.get(diag, "mode"),
         "k_o": layout.get(diag, "k_o"),
         "clearance_m": layout.get(diag, "clearance_m"),
+        "protective_stop": layout.get(diag, "protective_stop"),
         "ee_pose": ee,
         "target_pose": logs["target"].data().T,
         "status_age_s": logs["status_age"].data().ravel(),
@@ -179,10 +200,20 @@ def run_scenario(
     summary["hold_time_s"] = (
         float(np.sum(series["planner_mode"] != 1.0) * np.median(np.diff(t))) if len(t) > 1 else 0.0
     )
+    summary.update(protective_stop_metrics(t, series["protective_stop"]))
     if out_dir is not None:
         write_outputs(Path(out_dir), scenario, summary, series, meshcat if record else None, built)
     summary["log"] = series
     return summary
+
+
+def protective_stop_metrics(t, stop) -> dict:
+    """``protective_stop_time_s``: the first time (s) the planner commanded a protective
+    stop (None: never); ``protective_stop_share``: the share of logged periods with one."""
+    on = np.asarray(stop) > 0.5
+    first = float(t[np.argmax(on)]) if on.any() else None
+    share = float(np.mean(on)) if len(on) else 0.0
+    return {"protective_stop_time_s": first, "protective_stop_share": share}
 
 
 def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:
