@@ -252,7 +252,6 @@ class StapPlanner(LeafSystem):
             k_o,
             clearance,
             True,
-            bool(getattr(self._core, "protective_stop", False)),
         )
 
     # ---------------------------------------------------------------- events
