@@ -157,7 +157,9 @@ def obstacles_near_arm(plant, q, count: int) -> list[ObstacleSpec]:
 class PlannerCase:
     """A planner on a Context with fixed inputs (fig8's parameters and target)."""
 
-    def __init__(self, num_joints=7, num_obstacles=0, *, generated=False, law="sta_tanh"):
+    def __init__(
+        self, num_joints=7, num_obstacles=0, *, generated=False, law="sta_tanh", form="robust"
+    ):
         urdf = chain_urdf(num_joints) if generated else None
         self.plant = controller_plant_for(urdf)
         s = self.s = self.plant.num_positions()
@@ -165,6 +167,9 @@ class PlannerCase:
         scenario = load_scenario(FIG8)
         scenario.model = "planar7"
         scenario.planner.law = law
+        # The avoidance form: robust unless asked (the rows measured before the damper
+        # form became the default keep measuring what they did).
+        scenario.planner.avoidance_form = form
         scenario.q0_deg = list(np.degrees(self.q))
         scenario.obstacles = obstacles_near_arm(self.plant, self.q, num_obstacles)
         with arm_model(urdf):
@@ -257,8 +262,12 @@ class DiffIkCase:
 
 
 # ------------------------------------------------------------------ benchmarks
-def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
-    case = PlannerCase(7, num_obstacles)
+#: The obstacle counts of the damper form's step rows.
+DAMPER_OBSTACLES = (1, 4, 16)
+
+
+def bench_step(num_obstacles: int, n: int, warmup: int, form="robust") -> dict:
+    case = PlannerCase(7, num_obstacles, form=form)
     out = {
         "planner_step": time_calls(case.step, n, warmup, before=case.nudge),
         "planner_maths": time_calls(case.maths, n, warmup),
@@ -278,6 +287,51 @@ def bench_step(num_obstacles: int, n: int, warmup: int) -> dict:
             lambda: model.closest_points_full(case.q, obstacles, reach), n, warmup
         )
     return out
+
+
+def bench_damper_steps(n: int) -> dict:
+    """The damper form's step (rows, QP, filter) with 1, 4 and 16 obstacles, as
+    ``res["step"]`` times the robust form's (fig8's)."""
+    out = {}
+    for k in DAMPER_OBSTACLES:
+        m = n if k < 16 else max(n // 5, 10)
+        out[str(k)] = bench_step(k, m, max(m // 10, 2), form="damper")
+    return out
+
+
+def damper_ratios(damper_step: dict, dik: dict) -> dict:
+    """Median damper step / Drake DIK step, per obstacle count (headline keys)."""
+    return {
+        f"damper_ratio_{k}_obstacles_median": damper_step[str(k)]["planner_step"]["median_us"]
+        / dik["median_us"]
+        for k in DAMPER_OBSTACLES
+    }
+
+
+def run_steps(out: Path, n: int) -> dict:
+    """Only the per-step rows (robust and damper, 1 / 4 / 16 obstacles) and Drake's DIK,
+    into ``out / results_steps.json``: a quick check, not the full benchmark."""
+    out.mkdir(parents=True, exist_ok=True)
+    freeze_heap()
+    res = {"machine": machine(), "step": {}, "repeats": n}
+    for k in DAMPER_OBSTACLES:
+        m = n if k < 16 else max(n // 5, 10)
+        res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
+    res["damper_step"] = bench_damper_steps(n)
+    res["drake_diffik"] = bench_diffik(n, max(n // 10, 2))
+    dik = res["drake_diffik"]
+    res["headline"] = {
+        **{
+            f"ratio_{k}_obstacles_median": res["step"][str(k)]["planner_step"]["median_us"]
+            / dik["median_us"]
+            for k in DAMPER_OBSTACLES
+        },
+        **damper_ratios(res["damper_step"], dik),
+        "diffik_median_us": dik["median_us"],
+    }
+    _check_finite(res)
+    (out / "results_steps.json").write_text(json.dumps(res, indent=2) + "\n")
+    return res
 
 
 def bench_breakdown(n: int, warmup: int) -> dict:
@@ -958,6 +1012,9 @@ def write_markdown(res: dict, path: Path):
         f"- Ratio with 1 / 4 / 16 obstacles: {h['ratio_1_obstacle_median']:.2f} / "
         f"**{h['ratio_4_obstacles_median']:.2f}** / {h['ratio_16_obstacles_median']:.2f}"
         " (goal with 4: <= 1).",
+        "- Damper form, ratio with 1 / 4 / 16 obstacles: "
+        + " / ".join(f"{h[f'damper_ratio_{k}_obstacles_median']:.2f}" for k in DAMPER_OBSTACLES)
+        + " (goal <= 0.5 / 1.0 / 2.0).",
         f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
         f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
         f"uncompiled reference backend (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
@@ -1028,6 +1085,12 @@ def write_markdown(res: dict, path: Path):
         ):
             if key in r:
                 lines.append(f"| {what}, {k} obstacles | {_fmt(r[key])} |")
+    for k, r in res.get("damper_step", {}).items():
+        lines.append(f"| planner step, damper form, {k} obstacles | {_fmt(r['planner_step'])} |")
+        lines.append(
+            f"| planner maths (no framework), damper form, {k} obstacles |"
+            f" {_fmt(r['planner_maths'])} |"
+        )
     lines.append(f"| Drake DoDifferentialInverseKinematics | {_fmt(res['drake_diffik'])} |")
     lines += [
         "",
@@ -1109,6 +1172,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     for k in (0, 1, 4, 16):
         m = n if k < 16 else max(n // 5, 10)
         res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
+    res["damper_step"] = bench_damper_steps(n)
     res["breakdown"] = bench_breakdown(n, warmup)
     res["drake_diffik"] = bench_diffik(n, warmup)
     step0 = res["step"]["0"]["planner_step"]
@@ -1123,6 +1187,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
         / dik["median_us"],
         "ratio_16_obstacles_median": res["step"]["16"]["planner_step"]["median_us"]
         / dik["median_us"],
+        **damper_ratios(res["damper_step"], dik),
         "planner_median_us": step0["median_us"],
         "planner_p99_us": step0["p99_us"],
         "planner_max_us": step0["max_us"],
@@ -1169,7 +1234,27 @@ def main(argv=None) -> int:
         default=None,
         help="length of each real-time LCM run (default 60 s; 2 s with --smoke)",
     )
+    ap.add_argument(
+        "--steps-only",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only the per-step rows (robust, damper, Drake DIK; 1/4/16 obstacles), N calls"
+        " each, into OUT/results_steps.json",
+    )
     args = ap.parse_args(argv)
+    if args.steps_only:
+        h = run_steps(Path(args.out), args.steps_only)["headline"]
+        print(
+            f"Drake diff IK {h['diffik_median_us']:.1f} µs; ratio robust / damper, 1 / 4 / 16"
+            " obstacles: "
+            + " / ".join(
+                f"{h[f'ratio_{k}_obstacles_median']:.2f}"
+                f" / {h[f'damper_ratio_{k}_obstacles_median']:.2f}"
+                for k in DAMPER_OBSTACLES
+            )
+        )
+        return 0
     lcm_seconds = args.lcm_seconds if args.lcm_seconds else (2.0 if args.smoke else 60.0)
     res = run(Path(args.out), args.smoke, lcm_seconds)
     h = res["headline"]

@@ -55,6 +55,9 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
     for k, r in res["step"].items():
         _check_timing(r["planner_step"], f"step[{k}].planner_step")
         _check_timing(r["planner_maths"], f"step[{k}].planner_maths")
+    assert set(res["damper_step"]) == {"1", "4", "16"}
+    for k, r in res["damper_step"].items():
+        _check_timing(r["planner_step"], f"damper_step[{k}].planner_step")
     _check_timing(res["drake_diffik"], "drake_diffik")
     for name, r in res["breakdown"].items():
         _check_timing(r, f"breakdown[{name}]")
@@ -63,6 +66,7 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
         "ratio_median",
         "floor_ratio_median",
         "ratio_4_obstacles_median",
+        "damper_ratio_4_obstacles_median",
         "planner_median_us",
         "planner_p99_us",
         "diffik_median_us",
