@@ -178,8 +178,9 @@ def _scenario(q0, x_target, form: str):
         # The robust form with the joint wrap (no joint flip) and constant damping.
         text = "{planner: {attitude_branch: joint_wrap, damping: constant}}"
     elif form == "constant_damping":
-        # The joint flip with constant damping (no error-scaled damping).
-        text = "{planner: {damping: constant}}"
+        # The joint flip with Table 2's constant damping alone (no error-scaled damping,
+        # no singularity floor).
+        text = "{planner: {damping: constant, singularity_damping_sigma: 0}}"
     else:
         text = f"{{planner: {{form: {form}}}}}"
     return override_scenario(base, text)
