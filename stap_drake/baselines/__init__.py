@@ -52,10 +52,11 @@ the model's):
                                             └────── q_cmd, v_cmd ─────┘
     command_integrator ─> position_command, velocity_command, diagnostics
 
-:mod:`~stap_drake.baselines.common` holds the integrator and the diagram both
-share (:class:`~stap_drake.baselines.common.BaselinePlanner`);
-:mod:`~stap_drake.baselines.drake_diffik` and
-:mod:`~stap_drake.baselines.drake_diks` each add their velocity source.
+:mod:`~stap_drake.baselines.common` holds the integrator and the diagram they
+all share (:class:`~stap_drake.baselines.common.BaselinePlanner`; its
+``ModelBaselinePlanner`` keeps the arm model and obstacles of those that build a
+collision model) and the ports of a velocity source (``VelocitySource``); each
+baseline's module adds its velocity source.
 """
 
 from pydrake.multibody.plant import MultibodyPlant

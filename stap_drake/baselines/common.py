@@ -94,6 +94,30 @@ class _CommandIntegrator(LeafSystem):
         output.SetFromVector(d)
 
 
+class VelocitySource(LeafSystem):
+    """A baseline's velocity source: what :meth:`BaselinePlanner._add_velocity_source` connects.
+
+    Inputs ``target_pose`` (and ``obstacles`` where it reads them), ``q_cmd`` and
+    ``v_cmd``, output ``v_request``, computed by the subclass's ``_calc``.
+    """
+
+    def _declare_source_ports(self, task: TaskSpace, s: int, num_obstacles: int | None = None):
+        """Declares the ports (``obstacles`` only when ``num_obstacles`` is given)."""
+        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
+        if num_obstacles is not None:
+            self._obs = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
+        self._q = self.DeclareVectorInputPort("q_cmd", s)
+        self._v = self.DeclareVectorInputPort("v_cmd", s)
+        self.DeclareVectorOutputPort("v_request", s, self._calc)
+
+    def _inputs(self, context):
+        """``(q_cmd, v_cmd, target_pose)`` of ``context``."""
+        return self._q.Eval(context), self._v.Eval(context), self._target.Eval(context)
+
+    def _calc(self, context, output: BasicVector):
+        raise NotImplementedError
+
+
 class _Sink(LeafSystem):
     """Vector inputs that are read by nothing."""
 
@@ -123,7 +147,8 @@ class BaselinePlanner(Diagram):
     ``target_velocity`` is accepted and unused (and ``obstacles`` too by
     ``drake_diffik``). In ``diagnostics`` only the errors, ``mode`` and
     ``fault`` are filled (the rest is zero; ``clearance_m`` is -1, "not
-    computed"). A baseline is a subclass that adds its velocity source
+    computed"). A baseline is a subclass that makes its velocity source
+    (:meth:`_make_velocity_source`), or adds and connects it itself
     (:meth:`_add_velocity_source`).
 
     Args:
@@ -147,6 +172,10 @@ class BaselinePlanner(Diagram):
         super().__init__()
         s = plant.num_positions()
         self._s = s
+        # Read by the velocity source hooks, which are called while this builds.
+        self._num_obstacles = num_obstacles
+        self._track_attitude = track_attitude
+        self._ee_frame = ee_frame
         task_out = make_task(plant, ee_frame, track_attitude=track_attitude)
         self.task = task_out
         n = task_out.target_size
@@ -165,9 +194,6 @@ class BaselinePlanner(Diagram):
             q_cmd=q_cmd,
             v_cmd=v_cmd,
             v_request=integrator.GetInputPort("v_request"),
-            num_obstacles=num_obstacles,
-            track_attitude=track_attitude,
-            ee_frame=ee_frame,
         )
         used_obstacles = obstacles_sink is not None
         builder.ExportInput(integrator.GetInputPort("measured_state"), "measured_state")
@@ -189,33 +215,68 @@ class BaselinePlanner(Diagram):
         builder.BuildInto(self)
         self.set_name("planner")
 
-    def _add_velocity_source(
-        self,
-        builder,
-        plant,
-        params,
-        *,
-        q_cmd,
-        v_cmd,
-        v_request,
-        num_obstacles,
-        track_attitude,
-        ee_frame,
-    ):
+    def _add_velocity_source(self, builder, plant, params, *, q_cmd, v_cmd, v_request):
         """Adds the systems that request a joint velocity, connected to the integrator.
+
+        By default: the system of :meth:`_make_velocity_source` (kept as
+        ``velocity_source``), its ``q_cmd`` / ``v_cmd`` inputs on the commands and
+        its ``v_request`` output on the integrator.
 
         Args:
             builder: the baseline's builder.
             plant, params: as for the constructor.
             q_cmd, v_cmd: the integrator's command outputs.
             v_request: the integrator's ``v_request`` input, to connect.
-            num_obstacles, track_attitude, ee_frame: as for the constructor.
 
         Returns:
             ``(target_pose, obstacles)``: the inputs that take the target pose and
             the obstacles (None when the source ignores them).
         """
+        task = make_task(plant, self._ee_frame, track_attitude=self._track_attitude)
+        name, system = self._make_velocity_source(plant, params, task)
+        source = builder.AddNamedSystem(name, system)
+        self.velocity_source = source
+        builder.Connect(q_cmd, source.GetInputPort("q_cmd"))
+        builder.Connect(v_cmd, source.GetInputPort("v_cmd"))
+        builder.Connect(source.GetOutputPort("v_request"), v_request)
+        obstacles = source.GetInputPort("obstacles") if source.HasInputPort("obstacles") else None
+        return source.GetInputPort("target_pose"), obstacles
+
+    def _make_velocity_source(self, plant, params, task: TaskSpace):
+        """The system that requests a joint velocity, for :meth:`_add_velocity_source`.
+
+        Args:
+            plant, params: as for the constructor.
+            task: a task space of its own for the source.
+
+        Returns:
+            ``(name, system)``: the system's name and a :class:`VelocitySource`.
+        """
         raise NotImplementedError
 
     def num_joints(self) -> int:
         return self._s
+
+
+class ModelBaselinePlanner(BaselinePlanner):
+    """A :class:`BaselinePlanner` whose velocity source builds on the arm model and obstacles.
+
+    Args:
+        plant, params: as for :class:`BaselinePlanner`.
+        model: the arm model (the source builds its collision model from it).
+        obstacles: the obstacle specs (their names and shapes; the first
+            ``num_obstacles`` are on the ``obstacles`` input).
+        **kwargs: the keyword arguments of :class:`BaselinePlanner`.
+    """
+
+    def __init__(
+        self, plant: MultibodyPlant, params: PlannerParams, *, model: str, obstacles=(), **kwargs
+    ):
+        # Read by the velocity source hooks, which the base class calls while it builds.
+        self._model = model
+        self._obstacle_specs = list(obstacles)
+        super().__init__(plant, params, **kwargs)
+
+    def _obstacles_on_input(self) -> list:
+        """The obstacle specs of the obstacles on the ``obstacles`` input."""
+        return self._obstacle_specs[: self._num_obstacles]

@@ -6,15 +6,14 @@ from pydrake.multibody.inverse_kinematics import (
     DifferentialInverseKinematicsStatus,
     DoDifferentialInverseKinematics,
 )
-from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector
 
-from stap_drake.baselines.common import BaselinePlanner, planner_limits
+from stap_drake.baselines.common import BaselinePlanner, VelocitySource, planner_limits
 from stap_drake.planner import PlannerParams
-from stap_drake.task import TaskSpace, make_task
+from stap_drake.task import TaskSpace
 
 
-class _DiffIkVelocity(LeafSystem):
+class _DiffIkVelocity(VelocitySource):
     """``DoDifferentialInverseKinematics`` on the command (open loop), with accel limits."""
 
     def __init__(self, task: TaskSpace, plant, params: PlannerParams):
@@ -32,14 +31,10 @@ class _DiffIkVelocity(LeafSystem):
         # it far below 1 while the error is large; that is not being stuck.
         ik.set_maximum_scaling_to_report_stuck(0.0)
         self._ik = ik
-        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
-        self._q = self.DeclareVectorInputPort("q_cmd", s)
-        self._v = self.DeclareVectorInputPort("v_cmd", s)
-        self.DeclareVectorOutputPort("v_request", s, self._calc)
+        self._declare_source_ports(task, s)
 
     def _calc(self, context, output: BasicVector):
-        q, v_prev = self._q.Eval(context), self._v.Eval(context)
-        x_r = self._target.Eval(context)
+        q, v_prev, x_r = self._inputs(context)
         if not np.all(np.isfinite(x_r)):
             output.SetFromVector(np.zeros_like(q))
             return
@@ -59,34 +54,8 @@ class _DiffIkVelocity(LeafSystem):
 class DrakeDiffIkPlanner(BaselinePlanner):
     """``drake_diffik``: :class:`BaselinePlanner` with ``DoDifferentialInverseKinematics``.
 
-    Args:
-        plant, params: as for :class:`BaselinePlanner`.
-        **kwargs: its keyword arguments.
+    It takes the arguments of :class:`BaselinePlanner`.
     """
 
-    def __init__(self, plant: MultibodyPlant, params: PlannerParams, **kwargs):
-        super().__init__(plant, params, **kwargs)
-
-    def _add_velocity_source(
-        self,
-        builder,
-        plant,
-        params,
-        *,
-        q_cmd,
-        v_cmd,
-        v_request,
-        num_obstacles,
-        track_attitude,
-        ee_frame,
-    ):
-        source = builder.AddNamedSystem(
-            "diffik_velocity",
-            _DiffIkVelocity(
-                make_task(plant, ee_frame, track_attitude=track_attitude), plant, params
-            ),
-        )
-        builder.Connect(q_cmd, source.GetInputPort("q_cmd"))
-        builder.Connect(v_cmd, source.GetInputPort("v_cmd"))
-        builder.Connect(source.GetOutputPort("v_request"), v_request)
-        return source.GetInputPort("target_pose"), None
+    def _make_velocity_source(self, plant, params, task: TaskSpace):
+        return "diffik_velocity", _DiffIkVelocity(task, plant, params)

@@ -7,7 +7,7 @@ from pydrake.geometry import Sphere as DrakeSphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import DifferentialInverseKinematicsSystem
 from pydrake.multibody.math import SpatialVelocity
-from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.multibody.plant import CoulombFriction
 from pydrake.multibody.tree import PrismaticJoint, SpatialInertia
 from pydrake.planning import (
     DofMask,
@@ -17,9 +17,8 @@ from pydrake.planning import (
 )
 from pydrake.systems.framework import BasicVector, BusValue, LeafSystem
 
-from stap_drake.baselines.common import BaselinePlanner, planner_limits
+from stap_drake.baselines.common import ModelBaselinePlanner, planner_limits
 from stap_drake.models import add_arm
-from stap_drake.planner import PlannerParams
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.sources.config import Cylinder
 from stap_drake.task import rotation_matrix
@@ -123,8 +122,8 @@ class _DiksInputs(LeafSystem):
         output.set_value(bus)
 
 
-class DrakeDiksPlanner(BaselinePlanner):
-    """``drake_diks``: :class:`BaselinePlanner` with ``DifferentialInverseKinematicsSystem``.
+class DrakeDiksPlanner(ModelBaselinePlanner):
+    """``drake_diks``: :class:`ModelBaselinePlanner` with ``DifferentialInverseKinematicsSystem``.
 
     Args:
         plant, params: as for :class:`BaselinePlanner`.
@@ -134,28 +133,8 @@ class DrakeDiksPlanner(BaselinePlanner):
         **kwargs: the keyword arguments of :class:`BaselinePlanner`.
     """
 
-    def __init__(
-        self, plant: MultibodyPlant, params: PlannerParams, *, model: str, obstacles=(), **kwargs
-    ):
-        # Read by _add_velocity_source, which the base class calls while it builds.
-        self._model = model
-        self._obstacle_specs = list(obstacles)
-        super().__init__(plant, params, **kwargs)
-
-    def _add_velocity_source(
-        self,
-        builder,
-        plant,
-        params,
-        *,
-        q_cmd,
-        v_cmd,
-        v_request,
-        num_obstacles,
-        track_attitude,
-        ee_frame,
-    ):
-        obstacles = self._obstacle_specs[:num_obstacles]
+    def _add_velocity_source(self, builder, plant, params, *, q_cmd, v_cmd, v_request):
+        obstacles = self._obstacles_on_input()
         model, arm = make_collision_model(self._model, obstacles)
         # Keep the model alive as long as this diagram (the checker refers to it).
         checker = SceneGraphCollisionChecker(
@@ -172,8 +151,8 @@ class DrakeDiksPlanner(BaselinePlanner):
         self._checker = checker
         active = DofMask.MakeFromModel(cplant, arm)
         q_lo, q_hi, v_max, a_max = planner_limits(plant, params)
-        ee_name = cplant.GetFrameByName(ee_frame, arm).scoped_name().to_string()
-        att = 1.0 if track_attitude else 0.0
+        ee_name = cplant.GetFrameByName(self._ee_frame, arm).scoped_name().to_string()
+        att = 1.0 if self._track_attitude else 0.0
         # V = [w; v]: planar (w_z, v_x, v_y), spatial all of it (v only without attitude).
         if self.task.target_size == 6:
             mask = np.array([att, att, att, 1.0, 1.0, 1.0])

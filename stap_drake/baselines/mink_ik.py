@@ -25,14 +25,14 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.parsing import PackageMap
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector
 
-from stap_drake.baselines.common import BaselinePlanner, planner_limits
+from stap_drake.baselines.common import ModelBaselinePlanner, VelocitySource, planner_limits
 from stap_drake.models import PACKAGE_NAME, models_dir, resolve_model
 from stap_drake.planner import PlannerParams
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.sources.config import Cylinder, Sphere
-from stap_drake.task import TaskSpace, make_task, rotation_matrix
+from stap_drake.task import TaskSpace, rotation_matrix
 
 #: mink's CollisionAvoidanceLimit default gain (mink 1.3.0).
 MINK_COLLISION_GAIN = 0.85
@@ -141,7 +141,7 @@ def acceleration_limit_class():
     return AccelerationLimit
 
 
-class _MinkVelocity(LeafSystem):
+class _MinkVelocity(VelocitySource):
     """mink's ``solve_ik`` on the command (open loop), with the planner's limits."""
 
     def __init__(
@@ -192,11 +192,7 @@ class _MinkVelocity(LeafSystem):
         self._mujoco = mujoco
         self._mink = mink
         self.failed_solves = 0
-        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
-        self._obs = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
-        self._q = self.DeclareVectorInputPort("q_cmd", s)
-        self._v = self.DeclareVectorInputPort("v_cmd", s)
-        self.DeclareVectorOutputPort("v_request", s, self._calc)
+        self._declare_source_ports(task, s, num_obstacles)
 
     def _orientation_cost(self, attitude: float):
         if self._task.target_size == 3:  # planar: only the rotation about z
@@ -217,8 +213,7 @@ class _MinkVelocity(LeafSystem):
         return float(self.configuration.data.site("ee").xpos[2])
 
     def _calc(self, context, output: BasicVector):
-        q, v_prev = self._q.Eval(context), self._v.Eval(context)
-        x_r = self._target.Eval(context)
+        q, v_prev, x_r = self._inputs(context)
         rows = np.asarray(self._obs.Eval(context), dtype=float).reshape(-1, OBSTACLE_STRIDE)
         brake = v_prev - np.clip(v_prev, -self._a_max * self._dt, self._a_max * self._dt)
         if not (np.all(np.isfinite(x_r)) and np.all(np.isfinite(rows))):
@@ -249,8 +244,8 @@ class _MinkVelocity(LeafSystem):
         output.SetFromVector(v if np.all(np.isfinite(v)) else brake)
 
 
-class MinkPlanner(BaselinePlanner):
-    """``mink`` / ``mink_scaled``: :class:`BaselinePlanner` with mink's ``solve_ik``.
+class MinkPlanner(ModelBaselinePlanner):
+    """``mink`` / ``mink_scaled``: :class:`ModelBaselinePlanner` with mink's ``solve_ik``.
 
     Args:
         plant, params: as for :class:`BaselinePlanner`.
@@ -270,40 +265,12 @@ class MinkPlanner(BaselinePlanner):
         gain_scaled_by_dt: bool = False,
         **kwargs,
     ):
-        self._model_name = model
-        self._obstacle_specs = list(obstacles)
         self._scaled = bool(gain_scaled_by_dt)
-        super().__init__(plant, params, **kwargs)
+        super().__init__(plant, params, model=model, obstacles=obstacles, **kwargs)
 
-    def _add_velocity_source(
-        self,
-        builder,
-        plant,
-        params,
-        *,
-        q_cmd,
-        v_cmd,
-        v_request,
-        num_obstacles,
-        track_attitude,
-        ee_frame,
-    ):
-        mj = make_mujoco_model(
-            self._model_name, plant, self._obstacle_specs[:num_obstacles], ee_frame
+    def _make_velocity_source(self, plant, params, task: TaskSpace):
+        mj = make_mujoco_model(self._model, plant, self._obstacles_on_input(), self._ee_frame)
+        source = _MinkVelocity(
+            task, plant, params, mj, self._num_obstacles, gain_scaled_by_dt=self._scaled
         )
-        source = builder.AddNamedSystem(
-            "mink_velocity",
-            _MinkVelocity(
-                make_task(plant, ee_frame, track_attitude=track_attitude),
-                plant,
-                params,
-                mj,
-                num_obstacles,
-                gain_scaled_by_dt=self._scaled,
-            ),
-        )
-        self.velocity_source = source
-        builder.Connect(q_cmd, source.GetInputPort("q_cmd"))
-        builder.Connect(v_cmd, source.GetInputPort("v_cmd"))
-        builder.Connect(source.GetOutputPort("v_request"), v_request)
-        return source.GetInputPort("target_pose"), source.GetInputPort("obstacles")
+        return "mink_velocity", source

@@ -32,15 +32,15 @@ import dataclasses
 import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role
 from pydrake.math import RigidTransform
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder
 
 from stap_drake.avoidance.world import arm_indices, populate_scene
-from stap_drake.baselines.common import BaselinePlanner, planner_limits
+from stap_drake.baselines.common import ModelBaselinePlanner, VelocitySource, planner_limits
 from stap_drake.planner import PlannerParams
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.task import TaskSpace, make_task
+from stap_drake.task import TaskSpace
 
 #: daqp's exit flags that mean a solution (1 optimal, 2 soft constraints violated).
 _DAQP_OK = (1, 2)
@@ -279,7 +279,7 @@ def neo_qp_step(task, q, v_prev, x_r, obstacles_rows, pairs, limits, dt, gains: 
     return np.asarray(sol[:s], dtype=float), int(flag)
 
 
-class _NeoVelocity(LeafSystem):
+class _NeoVelocity(VelocitySource):
     """NEO's QP on the command (open loop), with the planner's limits."""
 
     def __init__(self, task: TaskSpace, plant, params: PlannerParams, scene, num_obstacles):
@@ -291,15 +291,10 @@ class _NeoVelocity(LeafSystem):
         #: Periods whose QP needed its collision rows soft, and whose QP failed.
         self.soft_solves = 0
         self.failed_solves = 0
-        self._target = self.DeclareVectorInputPort("target_pose", task.target_size)
-        self._obs = self.DeclareVectorInputPort("obstacles", OBSTACLE_STRIDE * num_obstacles)
-        self._q = self.DeclareVectorInputPort("q_cmd", s)
-        self._v = self.DeclareVectorInputPort("v_cmd", s)
-        self.DeclareVectorOutputPort("v_request", s, self._calc)
+        self._declare_source_ports(task, s, num_obstacles)
 
     def _calc(self, context, output: BasicVector):
-        q, v_prev = self._q.Eval(context), self._v.Eval(context)
-        x_r = self._target.Eval(context)
+        q, v_prev, x_r = self._inputs(context)
         rows = np.asarray(self._obs.Eval(context), dtype=float)
         if not (np.all(np.isfinite(x_r)) and np.all(np.isfinite(rows))):
             output.SetFromVector(np.zeros_like(q))
@@ -313,8 +308,8 @@ class _NeoVelocity(LeafSystem):
         output.SetFromVector(v)
 
 
-class NeoPlanner(BaselinePlanner):
-    """``neo``: :class:`BaselinePlanner` with NEO's QP.
+class NeoPlanner(ModelBaselinePlanner):
+    """``neo``: :class:`ModelBaselinePlanner` with NEO's QP.
 
     Args:
         plant, params: as for :class:`BaselinePlanner`.
@@ -323,39 +318,6 @@ class NeoPlanner(BaselinePlanner):
         **kwargs: the keyword arguments of :class:`BaselinePlanner`.
     """
 
-    def __init__(
-        self, plant: MultibodyPlant, params: PlannerParams, *, model: str, obstacles=(), **kwargs
-    ):
-        self._model = model
-        self._obstacle_specs = list(obstacles)
-        super().__init__(plant, params, **kwargs)
-
-    def _add_velocity_source(
-        self,
-        builder,
-        plant,
-        params,
-        *,
-        q_cmd,
-        v_cmd,
-        v_request,
-        num_obstacles,
-        track_attitude,
-        ee_frame,
-    ):
-        self.scene = NeoScene(self._model, self._obstacle_specs[:num_obstacles])
-        source = builder.AddNamedSystem(
-            "neo_velocity",
-            _NeoVelocity(
-                make_task(plant, ee_frame, track_attitude=track_attitude),
-                plant,
-                params,
-                self.scene,
-                num_obstacles,
-            ),
-        )
-        self.velocity_source = source
-        builder.Connect(q_cmd, source.GetInputPort("q_cmd"))
-        builder.Connect(v_cmd, source.GetInputPort("v_cmd"))
-        builder.Connect(source.GetOutputPort("v_request"), v_request)
-        return source.GetInputPort("target_pose"), source.GetInputPort("obstacles")
+    def _make_velocity_source(self, plant, params, task: TaskSpace):
+        self.scene = NeoScene(self._model, self._obstacles_on_input())
+        return "neo_velocity", _NeoVelocity(task, plant, params, self.scene, self._num_obstacles)
