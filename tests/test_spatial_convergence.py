@@ -110,14 +110,11 @@ import os
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHold
 
 from stap_drake.diagram import build_diagram, initial_positions
+from stap_drake.experiments.kinematic_loop import euler_simulator, kinematic_loop
 from stap_drake.hardware import make_controller_plant
 from stap_drake.metrics import ATTITUDE_TOL_RAD, POSITION_TOL_M
-from stap_drake.planner import StapPlanner
 from stap_drake.scenario import load_scenario, override_scenario
 from stap_drake.sources.config import Static, TargetSpec
 from stap_drake.task import make_task
@@ -209,59 +206,26 @@ def _advance(simulator, context, log, layout):
     return None if t_c is None else float(t_c)
 
 
-def _simulator(diagram, context, period_s):
-    simulator = Simulator(diagram, context)
-    ApplySimulatorConfig(
-        SimulatorConfig(
-            integration_scheme="explicit_euler", max_step_size=period_s, use_error_control=False
-        ),
-        simulator,
-    )
-    simulator.Initialize()
-    return simulator
-
-
 def converge_time(q0, x_target, form: str = "robust") -> float | None:
     """``t_c`` of one run of the full diagram (None: not within 15 s)."""
     scenario = _scenario(q0, x_target, form)
     built = build_diagram(scenario, log_period_s=LOG_PERIOD_S)
     context = built.diagram.CreateDefaultContext()
     built.hardware.set_initial_positions(context, initial_positions(scenario))
-    simulator = _simulator(built.diagram, context, scenario.planner.period_s)
+    simulator = euler_simulator(built.diagram, context, scenario.planner.period_s)
     return _advance(simulator, context, built.logs["diagnostics"], built.planner.layout)
 
 
 def kinematic_converge_time(q0, x_target, form: str = "robust") -> float | None:
     """``t_c`` of one run of the kinematic loop (None: not within 15 s).
 
-    The planner of the scenario, on the iiwa14 plant's kinematics; its
-    ``[q_d; qdot_d]`` sampled by a zero-order hold at the planner period and
-    fed back as ``measured_state``: the arm is where it was commanded one
-    period before (the bus delay of ``SimHardware``, without its servo lag).
+    The planner of the scenario on the iiwa14 plant's kinematics, its commands fed
+    back as ``measured_state`` one period later
+    (:mod:`stap_drake.experiments.kinematic_loop`).
     """
     scenario = _scenario(q0, x_target, form)
-    plant = make_controller_plant(scenario.model)
-    s, period = plant.num_positions(), scenario.planner.period_s
-    builder = DiagramBuilder()
-    planner = builder.AddSystem(StapPlanner(plant, scenario.planner, ee_frame=scenario.ee_frame))
-    mux = builder.AddSystem(Multiplexer([s, s]))
-    bus = builder.AddSystem(ZeroOrderHold(period, 2 * s))
-    builder.Connect(planner.GetOutputPort("position_command"), mux.get_input_port(0))
-    builder.Connect(planner.GetOutputPort("velocity_command"), mux.get_input_port(1))
-    builder.Connect(mux.get_output_port(), bus.get_input_port())
-    builder.Connect(bus.get_output_port(), planner.GetInputPort("measured_state"))
-    log = LogVectorOutput(planner.GetOutputPort("diagnostics"), builder, LOG_PERIOD_S)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    pc = planner.GetMyMutableContextFromRoot(context)
-    planner.GetInputPort("target_pose").FixValue(pc, np.asarray(x_target, dtype=float))
-    planner.GetInputPort("target_velocity").FixValue(pc, np.zeros(6))
-    planner.GetInputPort("obstacles").FixValue(pc, np.zeros(0))
-    planner.GetInputPort("status_valid").FixValue(pc, [1.0])
-    q_start = initial_positions(scenario)
-    bus.SetVectorState(bus.GetMyMutableContextFromRoot(context), np.r_[q_start, np.zeros(s)])
-    simulator = _simulator(diagram, context, period)
-    return _advance(simulator, context, log, planner.layout)
+    loop = kinematic_loop(scenario, initial_positions(scenario), x_target, LOG_PERIOD_S)
+    return _advance(loop.simulator, loop.context, loop.diagnostics_log, loop.planner.layout)
 
 
 def _report(name, times):

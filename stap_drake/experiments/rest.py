@@ -4,8 +4,9 @@ Each case is a static pose reached by forward kinematics from a seeded random
 configuration (so it is reachable), from another seeded random start, both drawn
 from ``BOX`` of each joint range about zero. One run is the planner of
 ``diagrams/iiwa_static.yaml`` in the kinematic loop (its ``[q_d; qdot_d]`` fed back
-as the measured state one period later, as ``tests/test_spatial_convergence.py``
-does), so ``qdot`` is the planned joint velocity the arm would follow.
+as the measured state one period later, :mod:`~stap_drake.experiments.kinematic_loop`,
+as in ``tests/test_spatial_convergence.py``), so ``qdot`` is the planned joint
+velocity the arm would follow.
 
 Measured per case (:func:`rest_figures`):
 
@@ -94,46 +95,15 @@ def run_case(q0, x_target, planner_text: str | None = None, duration_s: float | 
         duration_s: a fixed length; default: ``AFTER_ARRIVAL_S`` after the arrival,
             at most ``MAX_DURATION_S``.
     """
-    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput, Multiplexer, ZeroOrderHold
-
-    from stap_drake.hardware import make_controller_plant
-    from stap_drake.planner import StapPlanner
+    from stap_drake.experiments.kinematic_loop import kinematic_loop
     from stap_drake.scenario import load_scenario, override_scenario
 
     scenario = load_scenario(IIWA_STATIC)
     if planner_text:
         scenario = override_scenario(scenario, f"{{planner: {planner_text}}}")
-    plant = make_controller_plant(scenario.model)
-    s, period = plant.num_positions(), scenario.planner.period_s
-    builder = DiagramBuilder()
-    planner = builder.AddSystem(StapPlanner(plant, scenario.planner, ee_frame=scenario.ee_frame))
-    mux = builder.AddSystem(Multiplexer([s, s]))
-    bus = builder.AddSystem(ZeroOrderHold(period, 2 * s))
-    builder.Connect(planner.GetOutputPort("position_command"), mux.get_input_port(0))
-    builder.Connect(planner.GetOutputPort("velocity_command"), mux.get_input_port(1))
-    builder.Connect(mux.get_output_port(), bus.get_input_port())
-    builder.Connect(bus.get_output_port(), planner.GetInputPort("measured_state"))
-    log = LogVectorOutput(planner.GetOutputPort("diagnostics"), builder, LOG_PERIOD_S)
-    state_log = LogVectorOutput(bus.get_output_port(), builder, LOG_PERIOD_S)
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    pc = planner.GetMyMutableContextFromRoot(context)
-    planner.GetInputPort("target_pose").FixValue(pc, np.asarray(x_target, dtype=float))
-    planner.GetInputPort("target_velocity").FixValue(pc, np.zeros(6))
-    planner.GetInputPort("obstacles").FixValue(pc, np.zeros(0))
-    planner.GetInputPort("status_valid").FixValue(pc, [1.0])
-    bus.SetVectorState(bus.GetMyMutableContextFromRoot(context), np.r_[q0, np.zeros(s)])
-    simulator = Simulator(diagram, context)
-    ApplySimulatorConfig(
-        SimulatorConfig(
-            integration_scheme="explicit_euler", max_step_size=period, use_error_control=False
-        ),
-        simulator,
-    )
-    simulator.Initialize()
-    layout = planner.layout
+    loop = kinematic_loop(scenario, q0, x_target, LOG_PERIOD_S)
+    simulator, context, layout = loop.simulator, loop.context, loop.planner.layout
+    log, state_log, s = loop.diagnostics_log, loop.state_log, loop.num_joints
     end = MAX_DURATION_S if duration_s is None else duration_s
     t = 0.0
     while t < end - 1e-9:
