@@ -57,49 +57,52 @@ def _log(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def cmd_world_camera(args) -> int:
-    from stap_drake.perception.lcm.world import run_world_camera
+def _run_camera_process(args, command: str, run, **channels) -> int:
+    """Runs ``run`` (a camera-side process) on the scenario's camera and prints its summary.
 
+    Args:
+        args: the parsed command line (scenario, buses, ``--image-channel``, ``--duration``).
+        command: the command's name, for the error lines.
+        run: ``run_world_camera`` or ``run_perceive``.
+        **channels: its other channel arguments.
+    """
     scenario = load(args)
-    cam = _camera(scenario, "world-camera")
+    cam = _camera(scenario, command)
     _check_url(args.lcm_url)
     _check_url(args.image_lcm_url, "--image-lcm-url")
-    summary = run_world_camera(
+    summary = run(
         scenario,
         cam,
         lcm_url=args.lcm_url,
         image_lcm_url=args.image_lcm_url,
         image_channel=args.image_channel,
-        status_channel=args.status_channel,
-        command_channel=args.command_channel,
+        **channels,
         duration_s=args.duration,
         should_stop=_stopper(),
         log=_log,
     )
     print(json.dumps(summary), flush=True)
     return 0
+
+
+def cmd_world_camera(args) -> int:
+    from stap_drake.perception.lcm.world import run_world_camera
+
+    return _run_camera_process(
+        args,
+        "world-camera",
+        run_world_camera,
+        status_channel=args.status_channel,
+        command_channel=args.command_channel,
+    )
 
 
 def cmd_perceive(args) -> int:
     from stap_drake.perception.lcm.perceive import run_perceive
 
-    scenario = load(args)
-    cam = _camera(scenario, "perceive")
-    _check_url(args.lcm_url)
-    _check_url(args.image_lcm_url, "--image-lcm-url")
-    summary = run_perceive(
-        scenario,
-        cam,
-        lcm_url=args.lcm_url,
-        image_lcm_url=args.image_lcm_url,
-        image_channel=args.image_channel,
-        estimate_channel=args.estimate_channel,
-        duration_s=args.duration,
-        should_stop=_stopper(),
-        log=_log,
+    return _run_camera_process(
+        args, "perceive", run_perceive, estimate_channel=args.estimate_channel
     )
-    print(json.dumps(summary), flush=True)
-    return 0
 
 
 def deploy_commands(args, scenario) -> dict:
