@@ -15,6 +15,7 @@ from stap_drake.avoidance.clearance import ClearanceModel
 from stap_drake.avoidance.config import AVOIDANCE_FORMS
 from stap_drake.avoidance.directions import arm_motion_basis
 from stap_drake.avoidance.limits import braking, contact, escape, selfcollision, sweep
+from stap_drake.avoidance.limits.compiled import DamperKernel
 from stap_drake.avoidance.limits.space import ArmSpace, pair_points
 from stap_drake.avoidance.rows import AvoidanceRows, stack_rows
 from stap_drake.numerics.params import AVOID_DAMPER, AVOID_STACKED, AVOID_SUMMED
@@ -86,6 +87,16 @@ class Avoidance:
         if self._form == "damper" and p.damper_self_collision:
             self._self_pairs = selfcollision.self_pairs(self._model, p)
         self._self_checked = False
+        #: Damper form: the contact and self-collision rows in one compiled call where the
+        #: compiled query applies (:mod:`.limits.compiled`; the Python path otherwise).
+        self._kernel = None
+        if self._form == "damper" and self._model._compiled is not None:
+            self._kernel = DamperKernel(
+                self._model._compiled, p, self._space, self._limits, self._reach
+            )
+            self._kernel.watch(self._self_pairs)
+            zeros = np.zeros(self._s)
+            self._kernel.rows(zeros, zeros, np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE)))
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.avoidance.spheres`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
@@ -159,6 +170,15 @@ class Avoidance:
         if qdot is None:
             qdot = np.zeros(self._s)
         qdot = np.asarray(qdot, dtype=float)
+        if self._self_pairs and not self._self_checked:
+            # The pairs within the safety distance at the first configuration seen (the
+            # start, collision-free by the scenario) are the model's own overlaps there.
+            self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, p)
+            self._self_checked = True
+            if self._kernel is not None:
+                self._kernel.watch(self._self_pairs)
+        if self._kernel is not None:
+            return self._kernel_rows(q, obstacles_rows, qdot)
         if p.damper_brake == "capacity":
             band = braking.joint_band(q, qdot, self._limits, p)
         points, clearance = pair_points(
@@ -171,11 +191,6 @@ class Avoidance:
             qdot if band is not None else None,
         )
         limits = [contact.closest_dampers(points, space, p, band, qdot)]
-        if self._self_pairs and not self._self_checked:
-            # The pairs within the safety distance at the first configuration seen (the
-            # start, collision-free by the scenario) are the model's own overlaps there.
-            self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, p)
-            self._self_checked = True
         if self._self_pairs:
             G, h, _ = selfcollision.self_dampers(
                 self._model, self._self_pairs, q, space, p, band, qdot
@@ -188,6 +203,20 @@ class Avoidance:
                 sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
             )
         return stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
+
+    def _kernel_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
+        """:meth:`_damper_rows` with the contact and self-collision rows from the compiled
+        kernel (:class:`.limits.compiled.DamperKernel`)."""
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        G, h, _, clearance = self._kernel.rows(q, qdot, rows)
+        if self._p.damper_sweep_horizon_s > 0.0 and rows[:, 3:6].any():  # a moving one
+            self._model._pending = (np.array(q, dtype=float), rows)  # the anchors' pose
+            G_s, h_s = sweep.sweep_dampers(
+                self._model, self._space, self._p, q, rows, self._anchors
+            )
+            if G_s:
+                G, h = np.vstack([G, np.array(G_s)]), np.concatenate([h, h_s])
+        return AvoidanceRows(self._form, G.copy(), h.copy(), 0.0, clearance, num_damper_rows=len(h))
 
     def compute(self, q, obstacles_rows, qdot=None) -> AvoidanceTerm:
         """The joint-space push ``v`` (the core's avoidance solve, outside the period).

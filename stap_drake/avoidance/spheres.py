@@ -108,12 +108,11 @@ def _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG):
 
 
 @njit(cache=True)
-def _sphere_vs_world(X, centre, radius, kind, r, h, qW, nW):
+def _sphere_vs_world(X, centre, radius, kind, r, h, qW, nW, scratch):
     """:func:`_sphere_vs` for a shape at the world pose ``X``: writes the arm witness
-    ``qW`` and the normal ``nW`` in the world and returns the signed distance."""
-    cG = np.empty(3)
-    qG = np.empty(3)
-    nG = np.empty(3)
+    ``qW`` and the normal ``nW`` in the world and returns the signed distance
+    (``scratch``: a 3 x 3 work array, so that the loops over pairs do not allocate)."""
+    cG, qG, nG = scratch[0], scratch[1], scratch[2]
     d0, d1, d2 = centre[0] - X[0, 3], centre[1] - X[1, 3], centre[2] - X[2, 3]
     for j in range(3):
         cG[j] = X[0, j] * d0 + X[1, j] * d1 + X[2, j] * d2
@@ -171,6 +170,7 @@ def sphere_clearance(
     m = centres.shape[0]
     qW = np.empty(3)
     nW = np.empty(3)
+    work = np.empty((3, 3))
     for i in range(m):
         best = np.inf
         best_g = -1
@@ -178,7 +178,7 @@ def sphere_clearance(
         bn = np.empty(3)
         for g in range(G):
             d = _sphere_vs_world(
-                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW, work
             )
             if d <= max_distance and d < best:
                 best, best_g = d, g
@@ -335,10 +335,11 @@ def sphere_pairs(
     m = centres.shape[0]
     qW = np.empty(3)
     nW = np.empty(3)
+    work = np.empty((3, 3))
     for i in range(m):
         for g in range(G):
             d = _sphere_vs_world(
-                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW, work
             )
             out_J[i, g] = 0.0
             if not d <= max_distance:

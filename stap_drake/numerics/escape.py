@@ -97,10 +97,22 @@ def _damper_qp(Js, winv, q_nom, D, b, lo_q, hi_q):
         lo_q, hi_q: the joint velocity box (s, rad/s, ``lo_q <= hi_q``).
 
     Returns:
-        ``(d, sigma, status)``.
+        ``(d, sigma, status)`` (``sigma`` per row of ``D``).
     """
     n, s = Js.shape
-    k = D.shape[0]
+    # A damper that holds everywhere in the box (min over the box of D_i qdot >= b_i)
+    # can neither bind nor need its slack: leaving it out does not change the
+    # solution (its slack is 0), and most far pairs' rows are such.
+    k_all = D.shape[0]
+    keep = np.empty(k_all, dtype=np.int64)
+    k = 0
+    for i in range(k_all):
+        low = 0.0
+        for j in range(s):
+            low += min(D[i, j] * lo_q[j], D[i, j] * hi_q[j])
+        if not low >= b[i]:
+            keep[k] = i
+            k += 1
     tr = 0.0
     for i in range(n):
         for j in range(s):
@@ -128,14 +140,18 @@ def _damper_qp(Js, winv, q_nom, D, b, lo_q, hi_q):
         lo[2 * k + s + j] = q_nom[j] - hi_q[j]
     for i in range(k):
         dq, dx = 0.0, 0.0
+        row = keep[i]
         for j in range(s):
-            A[i, j] = D[i, j]
-            dq += D[i, j] * q_nom[j]
-            dx += D[i, j] * (q_nom[j] + x0[j])
+            A[i, j] = D[row, j]
+            dq += D[row, j] * q_nom[j]
+            dx += D[row, j] * (q_nom[j] + x0[j])
         A[i, s + i] = 1.0
-        lo[i] = b[i] - dq
+        lo[i] = b[row] - dq
         A[k + i, s + i] = 1.0
         lo[k + i] = 0.0
-        x0[s + i] = max(0.0, b[i] - dx)
+        x0[s + i] = max(0.0, b[row] - dx)
     x, status, _ = qp_solve(H, np.zeros(s + k), A, lo, x0, DAMPER_QP_MAX_ITER, np.empty(m))
-    return x[:s].copy(), x[s:].copy(), status
+    sigma = np.zeros(k_all)
+    for i in range(k):
+        sigma[keep[i]] = x[s + i]
+    return x[:s].copy(), sigma, status

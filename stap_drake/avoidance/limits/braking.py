@@ -40,6 +40,7 @@ import math
 
 import numpy as np
 
+from stap_drake.numerics.jit import njit
 from stap_drake.numerics.shaping import acceleration_band
 
 #: The smallest braking capacity a pair plans with, m/s^2 (a pair the arm cannot brake
@@ -70,25 +71,53 @@ def capacity(g, band, bias, p, obstacle_accel) -> float:
     """``a_bar`` of a row ``g`` (m/rad): the module docstring's capacity, m/s^2, with
     ``obstacle_accel`` the bound ``a_o`` (0 for a pair of the arm's own links)."""
     lo, hi = band
-    reach = float(np.maximum(g * hi, g * lo).sum())
-    return p.damper_capacity_share * reach - abs(bias) - obstacle_accel
+    g = np.ascontiguousarray(g, dtype=float)
+    return capacity_core(g, lo, hi, float(bias), p.damper_capacity_share, obstacle_accel)
+
+
+@njit(cache=True)
+def capacity_core(g, lo, hi, bias, share, obstacle_accel):
+    """:func:`capacity` on arrays and numbers (compiled; ``share`` is
+    ``damper_capacity_share``)."""
+    reach = 0.0
+    for j in range(g.shape[0]):
+        reach += max(g[j] * hi[j], g[j] * lo[j])
+    return share * reach - abs(bias) - obstacle_accel
 
 
 def braking_allowance(x, a_bar, p, tau) -> float:
     """The approach speed (m/s) allowed ``x`` (m) from the safety distance with the
     capacity ``a_bar`` (m/s^2): ``min(c(x), x / tau)``, ``x / tau`` for ``x <= 0``."""
+    return allowance_core(x, a_bar, p.period_s, tau)
+
+
+@njit(cache=True)
+def allowance_core(x, a_bar, period_s, tau):
+    """:func:`braking_allowance` with the period ``dT`` (s) as a number (compiled)."""
     if x <= 0.0:
         return x / tau
     a = max(a_bar, DAMPER_MIN_BRAKE_M_S2)
-    dT = p.period_s
-    return min(math.sqrt((a * dT) ** 2 + 2.0 * a * x) - a * dT, x / tau)
+    return min(math.sqrt((a * period_s) ** 2 + 2.0 * a * x) - a * period_s, x / tau)
 
 
 def safety_distance(obstacle_speed, arm_approach, p) -> float:
     """``min(d_s,max, d_0 + t_s (|v_o| + max(0, arm_approach)))`` (m; the arm's
     approach speed along the normal, m/s)."""
+    return safety_core(
+        obstacle_speed,
+        arm_approach,
+        p.damper_safety_m,
+        p.damper_safety_min_m,
+        p.damper_safety_time_s,
+    )
+
+
+@njit(cache=True)
+def safety_core(obstacle_speed, arm_approach, d_max, d_0, t_s):
+    """:func:`safety_distance` with ``damper_safety_m``, ``damper_safety_min_m`` and
+    ``damper_safety_time_s`` as numbers (compiled)."""
     speed = obstacle_speed + max(arm_approach, 0.0)
-    return min(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * speed)
+    return min(d_max, d_0 + t_s * speed)
 
 
 def second_difference(d_minus, d, d_plus, step) -> float:

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from stap_drake.avoidance.limits import braking
+from stap_drake.numerics.jit import njit
 
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
 #: the allowance is linear in the distance (the braking curve's slope is unbounded there).
@@ -28,16 +29,9 @@ def contact_safety(speed, p) -> float:
     obstacle is held closer, so the postures it traps (fig11: an obstacle in the crook
     of two links, held at ``d_s`` from both) are narrower.
     """
-    return min(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * speed)
-
-
-def damper_bound(d, n_hat, v_W, B, p) -> float:
-    """A contact damper's bound ``n^ . v_o - damper_allowance(d, d_s(|v_o|))`` (m/s): its
-    row ``n^ . (J qdot) >= bound`` keeps the separation rate of a point ``d`` from an
-    obstacle moving at ``v_W`` (world) at least ``-allowance`` (``n^`` in the arm's
-    directions ``B``, pointing away from the obstacle)."""
-    d_s = contact_safety(float(np.linalg.norm(v_W)), p)
-    return float(n_hat @ (B.T @ v_W)) - damper_allowance(d, p, d_s)
+    return braking.safety_core(
+        speed, 0.0, p.damper_safety_m, p.damper_safety_min_m, p.damper_safety_time_s
+    )
 
 
 def damper_allowance(d, p, d_s=None) -> float:
@@ -53,9 +47,96 @@ def damper_allowance(d, p, d_s=None) -> float:
     ahead of an obstacle); near contact the demand is what the arm's acceleration can meet.
     """
     x = d - (p.damper_safety_m if d_s is None else d_s)
+    return constant_allowance(x, p.damper_brake_m_s2)
+
+
+@njit(cache=True)
+def constant_allowance(x, a_b):
+    """:func:`damper_allowance` at ``x = d - d_s`` (m) with ``a_b`` (m/s^2) as a number."""
     if x <= 0.0:
         return x / DAMPER_BRAKE_TAU_S
-    return min(math.sqrt(2.0 * p.damper_brake_m_s2 * x), x / DAMPER_BRAKE_TAU_S)
+    return min(math.sqrt(2.0 * a_b * x), x / DAMPER_BRAKE_TAU_S)
+
+
+#: The entries of the bound parameters (:func:`bound_parameters`, :func:`row_bound`).
+(
+    BP_SAFETY,
+    BP_SAFETY_MIN,
+    BP_SAFETY_TIME,
+    BP_BRAKE,
+    BP_CAPACITY,
+    BP_SHARE,
+    BP_OBSTACLE_ACCEL,
+    BP_PERIOD,
+    BP_INFLUENCE,
+    BP_UNIT,
+    BP_SIZE,
+) = range(11)
+
+
+def bound_parameters(p, unit) -> np.ndarray:
+    """The planner parameters :func:`row_bound` reads, as numbers (``unit``: the task's
+    length unit, m)."""
+    out = np.zeros(BP_SIZE)
+    out[BP_SAFETY] = p.damper_safety_m
+    out[BP_SAFETY_MIN] = p.damper_safety_min_m
+    out[BP_SAFETY_TIME] = p.damper_safety_time_s
+    out[BP_BRAKE] = p.damper_brake_m_s2
+    out[BP_CAPACITY] = 1.0 if p.damper_brake == "capacity" else 0.0
+    out[BP_SHARE] = p.damper_capacity_share
+    out[BP_OBSTACLE_ACCEL] = p.damper_obstacle_accel_m_s2
+    out[BP_PERIOD] = p.period_s
+    out[BP_INFLUENCE] = p.damper_influence_m
+    out[BP_UNIT] = unit
+    return out
+
+
+@njit(cache=True)
+def row_bound(d, n_v, speed, g, qdot, lo, hi, bias, own, bp, info):
+    """The bound ``h`` (m/s) of one damper row ``g qdot >= h`` (``g = n^T J``, m/rad).
+
+    With ``damper_brake: capacity`` (``bp[BP_CAPACITY]``) the braking barrier of
+    :mod:`.braking`: ``h = n^T v_o - c(d - d_s)``, ``d_s`` growing with both sides'
+    closing speed, ``c`` the one-step braking speed of the capacity ``a_bar`` along
+    ``g`` (the joints' band ``[lo, hi]``, less ``|bias|`` and the obstacle's
+    acceleration); otherwise the constant profile of :func:`damper_allowance` with
+    ``d_s`` growing with the obstacle's speed alone. A pair of the arm's own shapes
+    (``own``) has the fixed ``damper_safety_m`` and no obstacle: ``n_v = speed = 0``.
+
+    Args:
+        d: the pair's signed distance (m).
+        n_v: ``n^T v_o``, the obstacle's speed along the normal (obstacle -> arm), m/s.
+        speed: ``|v_o|`` (m/s).
+        g: the row (m/rad); qdot: the measured joint velocities (rad/s).
+        lo, hi: the joints' acceleration band (rad/s^2; read with the capacity only).
+        bias: ``qdot^T H_d qdot`` (m/s^2).
+        own: a pair of the arm's own shapes.
+        bp: :func:`bound_parameters`.
+        info: written: ``[d_s, closing speed]`` (m, m/s; the closing speed
+            ``n^T v_o - g qdot``, positive when the pair closes).
+    """
+    approach = 0.0
+    for j in range(g.shape[0]):
+        approach -= g[j] * qdot[j]
+    info[1] = n_v + approach
+    if bp[BP_CAPACITY] > 0.5:
+        if own:
+            d_s = bp[BP_SAFETY]
+            a_o = 0.0
+        else:
+            d_s = braking.safety_core(
+                speed, approach, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME]
+            )
+            a_o = bp[BP_OBSTACLE_ACCEL]
+        a_bar = braking.capacity_core(g, lo, hi, bias, bp[BP_SHARE], a_o)
+        info[0] = d_s
+        return n_v - braking.allowance_core(d - d_s, a_bar, bp[BP_PERIOD], DAMPER_BRAKE_TAU_S)
+    if own:
+        d_s = bp[BP_SAFETY]
+    else:
+        d_s = braking.safety_core(speed, 0.0, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME])
+    info[0] = d_s
+    return n_v - constant_allowance(d - d_s, bp[BP_BRAKE])
 
 
 def closest_dampers(points, space, p, band=None, qdot=None):
@@ -66,24 +147,27 @@ def closest_dampers(points, space, p, band=None, qdot=None):
     band (``band``, :func:`.braking.joint_band`) and velocities, the allowance is the
     braking barrier of :mod:`.braking` (the arm's capacity along the normal, the
     safety distance growing with both sides' closing speed); otherwise the constant
-    ``damper_brake_m_s2`` profile of :func:`damper_allowance`.
+    ``damper_brake_m_s2`` profile of :func:`damper_allowance` (:func:`row_bound`).
 
     Returns:
         ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
     """
     B, unit = space.B, space.unit
+    bp = bound_parameters(p, unit)
     capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
+    if not capacity_mode:
+        bp[BP_CAPACITY] = 0.0
+    s = space.s
+    lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
+    qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
+    info = np.zeros(2)
     G, h = [], []
     for pt in points:
-        g = pt.n_hat @ pt.J_m  # m/rad
+        g = np.ascontiguousarray(pt.n_hat @ pt.J_m)  # m/rad
         G.append(g / unit)
         v_W = pt.row[3:6]
-        if not capacity_mode:
-            h.append(damper_bound(pt.cp.distance, pt.n_hat, v_W, B, p) / unit)
-            continue
-        v_o = float(np.linalg.norm(v_W))
-        d_s = braking.safety_distance(v_o, -float(g @ qdot), p)
-        a_bar = braking.capacity(g, band, pt.bias, p, p.damper_obstacle_accel_m_s2)
-        allowance = braking.braking_allowance(pt.cp.distance - d_s, a_bar, p, DAMPER_BRAKE_TAU_S)
-        h.append((float(pt.n_hat @ (B.T @ v_W)) - allowance) / unit)
+        n_v = float(pt.n_hat @ (B.T @ v_W))
+        speed = float(np.linalg.norm(v_W))
+        bound = row_bound(pt.cp.distance, n_v, speed, g, qd, lo, hi, pt.bias, False, bp, info)
+        h.append(bound / unit)
     return G, h

@@ -23,7 +23,7 @@ obstacle speed to grow with).
 import numpy as np
 
 from stap_drake.avoidance.limits import braking
-from stap_drake.avoidance.limits.contact import DAMPER_BRAKE_TAU_S, damper_allowance
+from stap_drake.avoidance.limits.contact import BP_CAPACITY, bound_parameters, row_bound
 
 
 def segment_closest(p0, p1, q0, q1):
@@ -101,22 +101,27 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
     """
     B, unit = space.B, space.unit
     d, n, J = model.self_clearance(q, pairs, p.damper_influence_m)
+    bp = bound_parameters(p, unit)
     capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
+    bias = np.zeros(len(d))
     if capacity_mode:
         step = braking.BIAS_STEP_S
         d_minus = model.self_clearance(q - step * qdot, pairs, 0.0)[0]
         d_plus = model.self_clearance(q + step * qdot, pairs, 0.0)[0]
         bias = braking.second_difference(d_minus, d, d_plus, step)
+    else:
+        bp[BP_CAPACITY] = 0.0
+    s = space.s
+    lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
+    qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
+    info = np.zeros(2)
     G, h = [], []
     for k in np.nonzero(d < p.damper_influence_m)[0]:
         n_hat = B.T @ n[k]
         n_hat = n_hat / max(np.linalg.norm(n_hat), 1e-12)
-        g = n_hat @ (B.T @ J[k])
+        g = np.ascontiguousarray(n_hat @ (B.T @ J[k]))
         G.append(g / unit)
-        x = float(d[k]) - p.damper_safety_m
-        if capacity_mode:
-            a_bar = braking.capacity(g, band, float(bias[k]), p, 0.0)
-            h.append(-braking.braking_allowance(x, a_bar, p, DAMPER_BRAKE_TAU_S) / unit)
-        else:
-            h.append(-damper_allowance(float(d[k]), p, p.damper_safety_m) / unit)
+        h.append(
+            row_bound(float(d[k]), 0.0, 0.0, g, qd, lo, hi, float(bias[k]), True, bp, info) / unit
+        )
     return G, h, float(d.min()) if len(d) else np.inf

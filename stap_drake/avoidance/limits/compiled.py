@@ -1,0 +1,251 @@
+"""The damper form's contact and self-collision rows, compiled end to end.
+
+Where the clearance model has its compiled query (spherical obstacles, an arm of
+capsules, cylinders and spheres on a serial chain: :mod:`stap_drake.avoidance.spheres`),
+one compiled call per period builds every row the Python path of
+:func:`stap_drake.avoidance.limits.space.pair_points`,
+:func:`stap_drake.avoidance.limits.contact.closest_dampers` and
+:func:`stap_drake.avoidance.limits.selfcollision.self_dampers` builds, with the same
+bound (:func:`stap_drake.avoidance.limits.contact.row_bound`, one source for both):
+
+- the joints' acceleration band (:func:`stap_drake.numerics.shaping.acceleration_band`);
+- the chain's frames at ``q`` and, for the braking barrier's bias, at ``q -+ h qdot``;
+- one row per (obstacle, arm shape) pair within ``damper_influence_m``: its signed
+  distance, normal and witness Jacobian, ``g = n^T J`` in the arm's directions, the
+  bias ``qdot^T H_d qdot`` by the central difference of that pair's distance;
+- one row per watched pair of the arm's own shapes, the same way.
+
+Only reading the inputs and writing the rows' arrays stays in Python
+(:class:`DamperKernel`). ``tests/test_compiled_dampers.py`` checks the rows against
+the Python path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from stap_drake.avoidance.limits.braking import BIAS_STEP_S
+from stap_drake.avoidance.limits.contact import (
+    BP_CAPACITY,
+    BP_INFLUENCE,
+    BP_PERIOD,
+    BP_UNIT,
+    bound_parameters,
+    row_bound,
+)
+from stap_drake.avoidance.segments import axis_ends, segment_gap
+from stap_drake.avoidance.spheres import _geometry_frames, _point_jacobian, _sphere_vs_world
+from stap_drake.numerics.jit import njit
+from stap_drake.numerics.shaping import acceleration_band
+
+
+@njit(cache=True)
+def _pair_distances(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind, geo_r, geo_h,
+                    centres, radii, self_pairs, row_obs, row_pair, count, out):  # fmt: skip
+    """The signed distances at ``q`` of the rows' pairs alone (``row_obs[k]``: the
+    obstacle, -1 for a self pair; ``row_pair[k]``: the arm shape, or the self pair)."""
+    _, _, _, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
+    qW, nW, work = np.empty(3), np.empty(3), np.empty((3, 3))
+    ends = axis_ends(X_WG, geo_h)
+    xa, xb = np.empty(3), np.empty(3)
+    for k in range(count):
+        i, g = row_obs[k], row_pair[k]
+        if i >= 0:
+            out[k] = _sphere_vs_world(
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW, work
+            )
+        else:
+            a, b = self_pairs[g, 0], self_pairs[g, 1]
+            out[k] = segment_gap(ends, a, b, xa, xb, nW) - geo_r[a] - geo_r[b]
+
+
+@njit(cache=True)
+def _write_row(Jw, nW, B, unit, count, G_out, nb):
+    """The row ``g / unit`` into ``G_out[count]``, ``g = n^T J`` in the arm's directions
+    ``B`` (m/rad): ``n^ = B^T n / |B^T n|``, ``J_m = B^T J``;
+    writes ``B^T n`` into ``nb`` and returns its norm."""
+    r, s = B.shape[1], Jw.shape[1]
+    norm = 0.0
+    for a in range(r):
+        nb[a] = B[0, a] * nW[0] + B[1, a] * nW[1] + B[2, a] * nW[2]
+        norm += nb[a] * nb[a]
+    norm = max(math.sqrt(norm), 1e-12)
+    for j in range(s):
+        acc = 0.0
+        for a in range(r):
+            acc += nb[a] / norm * (B[0, a] * Jw[0, j] + B[1, a] * Jw[1, j] + B[2, a] * Jw[2, j])
+        G_out[count, j] = acc / unit
+    return norm
+
+
+@njit(cache=True)
+def damper_rows(
+    q, qdot, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind, geo_r, geo_h,
+    centres, radii, v_obs, self_pairs, B, q_lo, q_hi, v_max, a_max, shaping_tau, reach, bp,
+    order, G_out, h_out, info_out, scalars,
+):  # fmt: skip
+    """The contact and self-collision rows ``G qdot >= h`` (task units) of one period.
+
+    Writes the rows into ``G_out``, ``h_out`` and, per row, ``info_out = [d, d_s,
+    closing speed]`` (m, m, m/s); ``scalars[0]`` the smallest signed distance to an
+    obstacle within ``reach`` (m, inf without any). Returns the number of rows: the
+    contact rows (per obstacle, its shapes in the order ``order``: by body, as the
+    Python path sorts them), then the self-collision rows.
+    """
+    s = q.shape[0]
+    m, G, K = centres.shape[0], geo_k.shape[0], self_pairs.shape[0]
+    unit, influence = bp[BP_UNIT], bp[BP_INFLUENCE]
+    capacity = bp[BP_CAPACITY] > 0.5
+    lo, hi = np.zeros(s), np.zeros(s)
+    moving = False
+    for j in range(s):
+        moving = moving or qdot[j] != 0.0
+        if capacity:
+            lo[j], hi[j] = acceleration_band(
+                q[j], qdot[j], q_lo[j], q_hi[j], v_max[j], a_max[j], shaping_tau, bp[BP_PERIOD]
+            )
+    a_W, o_W, _, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
+    qW, nW, work = np.empty(3), np.empty(3), np.empty((3, 3))
+    Jw, Jb = np.empty((3, s)), np.empty((3, s))
+    nb = np.empty(B.shape[1])
+    cap = m * G + K
+    row_obs = np.empty(cap, dtype=np.int64)
+    row_pair = np.empty(cap, dtype=np.int64)
+    row_nv, row_speed = np.empty(cap), np.empty(cap)
+    clearance = np.inf
+    count = 0
+    # The rows at q: each pair within the influence distance.
+    for i in range(m):
+        speed = math.sqrt(v_obs[i, 0] ** 2 + v_obs[i, 1] ** 2 + v_obs[i, 2] ** 2)
+        for g in order:
+            d = _sphere_vs_world(
+                X_WG[g], centres[i], radii[i], geo_kind[g], geo_r[g], geo_h[g], qW, nW, work
+            )
+            if d <= reach:
+                clearance = min(clearance, d)
+            if not d < influence:
+                continue
+            Jw[:] = 0.0
+            _point_jacobian(geo_k[g], qW, qidx, kind, a_W, o_W, Jw)
+            norm = _write_row(Jw, nW, B, unit, count, G_out, nb)
+            n_v = 0.0
+            for a in range(B.shape[1]):
+                n_v += nb[a] / norm * (B[0, a] * v_obs[i, 0] + B[1, a] * v_obs[i, 1]
+                                       + B[2, a] * v_obs[i, 2])  # fmt: skip
+            row_obs[count], row_pair[count] = i, g
+            row_nv[count], row_speed[count] = n_v, speed
+            info_out[count, 0] = d
+            count += 1
+    if K:
+        ends = axis_ends(X_WG, geo_h)
+        xa, xb = np.empty(3), np.empty(3)
+        for k in range(K):
+            a, b = self_pairs[k, 0], self_pairs[k, 1]
+            d = segment_gap(ends, a, b, xa, xb, nW) - geo_r[a] - geo_r[b]
+            if not d < influence:
+                continue
+            Jw[:] = 0.0
+            _point_jacobian(geo_k[a], xa, qidx, kind, a_W, o_W, Jw)
+            Jb[:] = 0.0
+            _point_jacobian(geo_k[b], xb, qidx, kind, a_W, o_W, Jb)
+            Jw -= Jb
+            _write_row(Jw, nW, B, unit, count, G_out, nb)
+            row_obs[count], row_pair[count] = -1, k
+            row_nv[count], row_speed[count] = 0.0, 0.0
+            info_out[count, 0] = d
+            count += 1
+    # The braking barrier's bias: the rows' pair distances at q -+ h qdot.
+    bias = np.zeros(count)
+    if capacity and moving and count:
+        d_minus, d_plus = np.empty(count), np.empty(count)
+        _pair_distances(q - BIAS_STEP_S * qdot, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG,
+                        geo_kind, geo_r, geo_h, centres, radii, self_pairs, row_obs, row_pair,
+                        count, d_minus)  # fmt: skip
+        _pair_distances(q + BIAS_STEP_S * qdot, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG,
+                        geo_kind, geo_r, geo_h, centres, radii, self_pairs, row_obs, row_pair,
+                        count, d_plus)  # fmt: skip
+        for k in range(count):
+            bias[k] = (d_plus[k] - 2.0 * info_out[k, 0] + d_minus[k]) / BIAS_STEP_S**2
+    g_row, info = np.empty(s), np.zeros(2)
+    for k in range(count):
+        for j in range(s):
+            g_row[j] = G_out[k, j] * unit
+        h = row_bound(info_out[k, 0], row_nv[k], row_speed[k], g_row, qdot, lo, hi, bias[k],
+                      row_obs[k] < 0, bp, info)  # fmt: skip
+        h_out[k] = h / unit
+        info_out[k, 1], info_out[k, 2] = info[0], info[1]
+    scalars[0] = clearance
+    return count
+
+
+class DamperKernel:
+    """:func:`damper_rows` with its constant arguments, for one avoidance.
+
+    Args:
+        query: the clearance model's compiled query (:class:`..query.SphereQuery`).
+        p: the planner parameters.
+        space: the arm's directions (:class:`.space.ArmSpace`).
+        limits: ``(q_lo, q_hi, v_max, a_max)`` the planner respects.
+        reach: how far the clearance diagnostic looks (m).
+    """
+
+    def __init__(self, query, p, space, limits, reach):
+        self._query = query
+        self._chain = query.chain
+        self._geometry = query.geometry
+        self._B = np.ascontiguousarray(space.B, dtype=float)
+        self._limits = tuple(np.ascontiguousarray(x, dtype=float) for x in limits)
+        self._tau = float(p.limit_shaping_tau_s)
+        self._reach = float(reach)
+        self._bp = bound_parameters(p, space.unit)
+        if p.damper_brake != "capacity":
+            self._bp[BP_CAPACITY] = 0.0
+        self._self = np.zeros((0, 2), dtype=np.int64)
+        bodies = [int(b) for b in query.geo_bodies]
+        self._order = np.array(
+            sorted(range(len(bodies)), key=lambda g: (bodies[g], g)), dtype=np.int64
+        )
+        self._s = space.s
+        self._scalars = np.zeros(1)
+        self._resize(0)
+
+    def _resize(self, num_self):
+        rows = len(self._query.radii) * len(self._query.geo_bodies) + num_self
+        self._G = np.zeros((rows, self._s))
+        self._h = np.zeros(rows)
+        self._info = np.zeros((rows, 3))
+
+    def watch(self, pair_ids):
+        """The self pairs (geometry ids, :func:`..selfcollision.self_pairs`) to watch."""
+        rank = {g: k for k, g in enumerate(self._query.geo_ids)}
+        self._self = np.array([[rank[a], rank[b]] for a, b in pair_ids], dtype=np.int64)
+        self._self = self._self.reshape(-1, 2)
+        self._resize(len(self._self))
+
+    def rows(self, q, qdot, obstacles_rows):
+        """``(G, h, info, clearance)`` of :func:`damper_rows` at the measured state (views
+        of the kernel's buffers, valid until the next call)."""
+        rows = np.asarray(obstacles_rows, dtype=float)
+        count = damper_rows(
+            np.ascontiguousarray(q, dtype=float),
+            np.ascontiguousarray(qdot, dtype=float),
+            *self._chain,
+            *self._geometry,
+            rows[:, :3] + self._query.offsets,
+            self._query.radii,
+            rows[:, 3:6],
+            self._self,
+            self._B,
+            *self._limits,
+            self._tau,
+            self._reach,
+            self._bp,
+            self._order,
+            self._G,
+            self._h,
+            self._info,
+            self._scalars,
+        )
+        return self._G[:count], self._h[:count], self._info[:count], float(self._scalars[0])

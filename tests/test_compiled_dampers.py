@@ -1,0 +1,118 @@
+"""The damper form's compiled rows (``avoidance.limits.compiled``) against the Python path.
+
+The compiled kernel builds the contact rows (one per obstacle-shape pair within
+``damper_influence_m``), the self-collision rows and their braking-barrier bounds in
+one call; ``backend: reference`` builds the same rows in numpy on SceneGraph's
+distance queries. On random arm states and moving obstacles the two must give the
+same rows: the set of rows (their order may differ: the Python path sorts pairs by
+body), each row and bound within 1e-5 task units. The tolerance: SceneGraph's
+distances agree with the closed forms to about 1e-12 m, and the bound's bias is their
+second difference over a 1 ms step of ``qdot``, which multiplies that by 1e6 (observed
+differences are below 5e-7).
+
+The QP leaves out dampers that hold everywhere in its box; the solution must not
+change: checked against the QP with every row.
+"""
+
+import copy
+
+import numpy as np
+import pytest
+
+from stap_drake.avoidance.forms import make_avoidance
+from stap_drake.numerics.escape import _damper_qp
+from stap_drake.scenario import load_scenario
+
+#: Rows and bounds, task units (module docstring).
+TOL = 1e-5
+
+
+def _pair(path, sweep):
+    sc = load_scenario(path)
+    p = sc.planner
+    p.damper_sweep_horizon_s = p.damper_sweep_horizon_s if sweep else 0.0
+    fast = make_avoidance(p, sc.model, sc.obstacles, sc.ee_frame)
+    ref_p = copy.deepcopy(p)
+    ref_p.backend = "reference"
+    ref = make_avoidance(ref_p, sc.model, sc.obstacles, sc.ee_frame)
+    return sc, fast, ref
+
+
+def _random_rows(sc, rng):
+    rows = np.zeros((len(sc.obstacles), 7))
+    for i, o in enumerate(sc.obstacles):
+        if sc.model == "planar7":
+            rows[i, :3] = rng.uniform([0.0, -0.6, 0.0], [0.9, 0.6, 0.0])
+            rows[i, 3:5] = rng.normal(0.0, 0.1, 2)
+        else:
+            rows[i, :3] = rng.uniform([-0.6, -0.6, 0.2], [0.6, 0.6, 1.1])
+            rows[i, 3:6] = rng.normal(0.0, 0.1, 3)
+        rows[i, 6] = o.shape.radius_m
+    return rows
+
+
+@pytest.mark.parametrize("path", ["diagrams/fig11.yaml", "diagrams/iiwa_moving.yaml"])
+@pytest.mark.parametrize("sweep", [False, True])
+def test_compiled_rows_match_the_python_path(path, sweep):
+    sc, fast, ref = _pair(path, sweep)
+    assert fast._kernel is not None and ref._kernel is None
+    rng = np.random.default_rng(11)
+    q0 = np.radians(sc.q0_deg)
+    s = len(q0)
+    total = 0
+    for _ in range(40):
+        q = q0 + rng.normal(0.0, 0.3, s)
+        qdot = rng.normal(0.0, 0.5, s)
+        rows = _random_rows(sc, rng)
+        a, b = fast.rows(q, rows, qdot), ref.rows(q, rows, qdot)
+        A = np.c_[a.J_obs, a.xdot_obs]
+        Bm = np.c_[b.J_obs, b.xdot_obs]
+        assert A.shape == Bm.shape
+        assert a.num_damper_rows == b.num_damper_rows == len(A)
+        if len(A):
+            gap = np.abs(A[:, None, :] - Bm[None, :, :]).max(axis=2)
+            assert gap.min(axis=1).max() < TOL
+            assert gap.min(axis=0).max() < TOL
+        assert a.clearance == pytest.approx(b.clearance, abs=1e-9)
+        total += len(A)
+    assert total > 100  # the states put obstacles near the arm
+
+
+def test_the_rows_change_with_the_arm_speed():
+    """The braking barrier reads qdot: a faster approach gets a tighter bound (the rows'
+    ``info`` closing speed follows it), so the kernel cannot be ignoring the velocity."""
+    sc, fast, _ = _pair("diagrams/fig11.yaml", False)
+    q = np.radians(sc.q0_deg)
+    rows = _random_rows(sc, np.random.default_rng(3))
+    rows[0, :3] = [0.45, 0.12, 0.0]
+    rows[0, 3:6] = 0.0
+    G, h, info, _ = (
+        x.copy() if isinstance(x, np.ndarray) else x
+        for x in fast._kernel.rows(q, np.zeros(len(q)), rows)
+    )  # views: copied
+    assert len(h)
+    g = G[0] / np.linalg.norm(G[0])
+    G2, h2, info2, _ = fast._kernel.rows(q, -0.3 * g, rows)  # towards the obstacle
+    assert info2[0, 2] > info[0, 2] + 1e-3  # closing faster
+    assert h2[0] > h[0]  # a tighter bound: less approach allowed
+
+
+def test_qp_without_redundant_rows_is_the_same_solution():
+    """Rows that hold over the whole box are left out of the QP: same solution as with a
+    copy that is never redundant (1e-9 rad/s: the active-set solve's round-off)."""
+    rng = np.random.default_rng(5)
+    s = 7
+    for _ in range(50):
+        Js = rng.normal(size=(3, s))
+        winv = rng.uniform(0.5, 1.0, s)
+        q_nom = rng.normal(0.0, 0.3, s)
+        lo, hi = q_nom - 0.5, q_nom + 0.5
+        D = rng.normal(size=(12, s))
+        b = D @ q_nom + rng.normal(0.0, 0.5, 12)
+        b[:6] -= 10.0  # these six hold over the whole box
+        d, sigma, status = _damper_qp(Js, winv, q_nom, D, b, lo, hi)
+        d6, sigma6, status6 = _damper_qp(Js, winv, q_nom, D[6:], b[6:], lo, hi)
+        assert status == status6 == 0
+        np.testing.assert_allclose(d, d6, atol=1e-9)
+        np.testing.assert_allclose(sigma[6:], sigma6, atol=1e-9)
+        assert np.all(sigma[:6] == 0.0)
