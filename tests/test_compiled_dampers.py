@@ -116,3 +116,22 @@ def test_qp_without_redundant_rows_is_the_same_solution():
         np.testing.assert_allclose(d, d6, atol=1e-9)
         np.testing.assert_allclose(sigma[6:], sigma6, atol=1e-9)
         assert np.all(sigma[:6] == 0.0)
+
+
+@pytest.mark.parametrize("path", ["diagrams/fig11.yaml", "diagrams/iiwa_moving.yaml"])
+def test_compiled_segments_match_the_plant(path):
+    """``arm_segments`` on the compiled chain (the sweep dampers' shapes) equals the
+    plant's ``CalcPointsPositions`` and ``CalcJacobianTranslationalVelocity`` (1e-12:
+    the same rigid transforms composed in another order)."""
+    sc, fast, ref = _pair(path, True)
+    rng = np.random.default_rng(2)
+    q0 = np.radians(sc.q0_deg)
+    rows = np.zeros((len(sc.obstacles), 7))
+    for _ in range(5):
+        q = q0 + rng.normal(0.0, 0.5, len(q0))
+        got, want = fast._model.arm_segments(q, rows), ref._model.arm_segments(q, rows)
+        assert len(got) == len(want) > 0
+        for (p, J, r), (p_ref, J_ref, r_ref) in zip(got, want, strict=True):
+            np.testing.assert_allclose(p, p_ref, atol=1e-12)
+            np.testing.assert_allclose(J, J_ref, atol=1e-12)
+            assert r == r_ref

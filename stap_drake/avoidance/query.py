@@ -144,3 +144,16 @@ class SphereQuery:
             geo_XBG, geo_r, geo_h, pairs, float(max_distance), d, n, J,
         )  # fmt: skip
         return d, n, J
+
+    def segments(self, q_arm):
+        """Every arm shape's axis ends and their Jacobians, ``(p (G x 2 x 3), J (G x 2 x 3
+        x s))`` in the query's order (:func:`.segments.segment_frames`)."""
+        G, s = len(self.geo_bodies), self._s
+        p, J = np.empty((G, 2, 3)), np.empty((G, 2, 3, s))
+        A, axis, kind, qidx = self.chain
+        geo_k, geo_XMB, geo_XBG, _, _, geo_h = self.geometry
+        segments.segment_frames(
+            np.ascontiguousarray(q_arm, dtype=float), A, axis, kind, qidx, geo_k, geo_XMB,
+            geo_XBG, geo_h, p, J,
+        )  # fmt: skip
+        return p, J

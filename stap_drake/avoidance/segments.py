@@ -111,3 +111,16 @@ def self_clearance(
         _point_jacobian(geo_k[b], xb, qidx, kind, a_W, o_W, Jb)
         out_J[k] -= Jb
     return pairs.shape[0]
+
+
+@njit(cache=True)
+def segment_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_h, out_p, out_J):
+    """Every arm shape's axis ends (world, ``out_p``: G x 2 x 3) and their translational
+    Jacobians (``out_J``: G x 2 x 3 x s), for :meth:`ClearanceModel.arm_segments`."""
+    a_W, o_W, _, X_WG = _geometry_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG)
+    ends = axis_ends(X_WG, geo_h)
+    for g in range(geo_k.shape[0]):
+        for e in range(2):
+            out_p[g, e] = ends[g, e]
+            out_J[g, e] = 0.0
+            _point_jacobian(geo_k[g], ends[g, e], qidx, kind, a_W, o_W, out_J[g, e])
