@@ -6,6 +6,10 @@
   a shape across an obstacle's path ahead gets the row that takes it to the anchors'
   side by the obstacle's arrival; none once the obstacle is at it, beyond the
   horizon, for a shape already clear, a static obstacle, or anchors on both sides.
+- With an uncertain velocity (``v_std > 0``, a camera's estimate) the rows are
+  continuous in the velocity's direction where the truth's switch: an anchor
+  crossing the path's line turns the side instead of flipping it, and the row's
+  scale fades; a path slower than twice ``v_std`` gets none.
 - On the real planar arm (SceneGraph's model of it, Drake's Jacobians): the rows
   reach the QP (the damper count the core reads) only with the feature on.
 - Safety with its counter-check: tuning crossing 611 #11 (two obstacles, 0.154 m/s),
@@ -20,8 +24,10 @@ import pytest
 from fixtures import DAMPERS_WITHOUT_SWEEP, FIXED_MARGIN, avoidance
 
 from stap_drake.avoidance.limits.sweep import (
+    SWEEP_FADE_EXPONENT,
     SWEEP_LEAD_S,
     SWEEP_MIN_S,
+    SWEEP_ROW_WEIGHT,
     _segment_in_tube,
     sweep_dampers,
     sweep_rows,
@@ -70,7 +76,8 @@ def _obstacle(speed=SPEED, at=0.0):
 def test_a_shape_across_the_path_gets_the_row_to_the_anchors_side():
     rows = sweep_rows(_loop(), _obstacle(), ANCHORS, PLANE, D_S, H)
     assert len(rows) == 1
-    i, side, J_p, rate = rows[0]
+    i, side, J_p, rate, w = rows[0]
+    assert w == 1.0  # a known velocity: no fade
     assert i == 0 and side == pytest.approx([0.0, 1.0, 0.0], abs=1e-12)  # the anchors' side
     assert J_p is not None and np.array_equal(J_p, J0)  # the lower end (y = -0.1)
     # Reach y >= r_o + d_s with the surface (y - r_l) SWEEP_LEAD_S before the obstacle's
@@ -80,7 +87,7 @@ def test_a_shape_across_the_path_gets_the_row_to_the_anchors_side():
     assert rate == pytest.approx((R_O + D_S - (-0.1 - R_L)) / t_go, rel=1e-12)
     # Anchors below: the other side and the other end.
     below = tuple(a * [1, -1, 1] for a in ANCHORS)
-    _, side, J_p, rate = sweep_rows(_loop(), _obstacle(), below, PLANE, D_S, H)[0]
+    _, side, J_p, rate, _ = sweep_rows(_loop(), _obstacle(), below, PLANE, D_S, H)[0]
     assert side == pytest.approx([0.0, -1.0, 0.0], abs=1e-12) and np.array_equal(J_p, J1)
     # Close to arrival (a fast obstacle, 1 mm beyond R) the time to go is floored.
     fast = 1.0
@@ -110,6 +117,50 @@ def test_no_row_at_the_obstacle_beyond_the_horizon_or_when_clear():
     # A point that cannot move sideways (a zero Jacobian, the welded root) gets none.
     frozen = [(_loop()[0][0], np.zeros((2, 3, 2)), R_L)]
     assert sweep_rows(frozen, _obstacle(), ANCHORS, PLANE, D_S, H) == []
+
+
+def _scaled(rows):
+    """The rows as the QP gets them (``sweep_dampers``' scale), per shape: ``(G, h)``."""
+    out = {}
+    for i, side, J_p, rate, w in rows:
+        scale = SWEEP_ROW_WEIGHT * w**SWEEP_FADE_EXPONENT
+        out[i] = (scale * side @ J_p, scale * rate)
+    return out
+
+
+def _largest_step(v_std, angles, anchors):
+    """The largest change of the scaled rows between neighbouring velocity angles."""
+    steps, last = [], None
+    for a in angles:
+        ob = np.array([0.0, 0.0, 0.0, SPEED * np.cos(a), SPEED * np.sin(a), 0.0, R_O])
+        rows = _scaled(sweep_rows(_loop(), ob, anchors, PLANE, D_S, H, v_std))
+        if last is not None:
+            for i in set(rows) | set(last):
+                g0, h0 = last.get(i, (np.zeros(2), 0.0))
+                g1, h1 = rows.get(i, (np.zeros(2), 0.0))
+                steps.append(max(np.abs(g1 - g0).max(), abs(h1 - h0)))
+        last = rows
+    return max(steps)
+
+
+def test_an_uncertain_velocity_gives_rows_continuous_in_its_direction():
+    # The end effector 0.6 m ahead on the path's line (x axis), the root above it: as
+    # the velocity's direction turns by +-0.15 rad, the end effector crosses the line.
+    anchors = (np.array([0.0, 0.2, 0.0]), np.array([0.6, 0.0, 0.0]))
+    angles = np.linspace(-0.15, 0.15, 1201)  # 0.25 mrad apart
+    # Truth: the anchors' side flips at 0 (both sides: no row; one side: the full row),
+    # a jump of the row's whole size (measured 0.6 mm/s in h).
+    assert _largest_step(0.0, angles, anchors) > 0.3
+    # Known to 5 mm/s (0.05 rad at 0.1 m/s): the end effector turns the side while it is
+    # within 60 mm (2 sigma) of the line, and the row fades out from 0.05 to 0.08 rad,
+    # where the end effector is 30-48 mm across; no step above 1/6 of the truth's
+    # (measured 0.014: the whole row over 120 steps).
+    assert _largest_step(0.005, angles, anchors) < 0.1
+    # A path whose direction is unknown (slower than 2 v_std) has no rows; from 4 v_std
+    # they are full (the shape across the path, the anchors on one side).
+    assert sweep_rows(_loop(), _obstacle(speed=0.009), ANCHORS, PLANE, D_S, H, 0.005) == []
+    rows = sweep_rows(_loop(), _obstacle(speed=0.05, at=0.2), ANCHORS, PLANE, D_S, H, 0.005)
+    assert len(rows) == 1 and rows[0][4] == pytest.approx(1.0, abs=1e-12)
 
 
 def _arm(horizon):

@@ -67,7 +67,12 @@ def check_avoidance(params, where: str = "planner") -> None:
             f"{where}.damper_safety_min_m: must be >= 0 and at most {where}.damper_safety_m, "
             f"got {p.damper_safety_min_m} and {p.damper_safety_m}"
         )
-    for name in ("damper_safety_time_s", "damper_accel_horizon_s", "damper_obstacle_accel_m_s2"):
+    for name in (
+        "damper_safety_time_s",
+        "damper_accel_horizon_s",
+        "damper_obstacle_accel_m_s2",
+        "damper_obstacle_velocity_std_m_s",
+    ):
         _nonnegative(getattr(p, name), f"{where}.{name}")
     _choice(p.damper_brake, DAMPER_BRAKES, f"{where}.damper_brake")
     if not (math.isfinite(p.damper_capacity_share) and 0.0 < p.damper_capacity_share <= 1.0):

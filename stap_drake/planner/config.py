@@ -182,6 +182,12 @@ class PlannerParams:
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
     #: (``avoidance.limits.sweep.sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
+    #: Damper form: the obstacles' velocity uncertainty (one standard deviation per axis,
+    #: m/s) the sweep dampers allow for: 0 for the truth; from a camera, the filter's
+    #: velocity noise. A path whose direction it leaves unknown gets no sweep row, and
+    #: every row fades in and out over the margins it makes uncertain
+    #: (``avoidance.limits.sweep``).
+    damper_obstacle_velocity_std_m_s: float = 0.0
     #: Damper form: a velocity damper per close pair of the arm's own non-adjacent links
     #: (``avoidance.limits.selfcollision``; adjacent links are SceneGraph's filtered
     #: pairs). They act while the avoidance runs (a scenario with obstacles).

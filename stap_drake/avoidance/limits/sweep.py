@@ -18,6 +18,19 @@ SWEEP_MIN_S = 0.05
 SWEEP_ROW_WEIGHT = 0.3
 SWEEP_MIN_SPEED_M_S = 1e-3
 SWEEP_MIN_LEVER_M = 1e-3
+#: With an uncertain velocity (``damper_obstacle_velocity_std_m_s`` = sigma_v > 0): the
+#: widths of the fades, in standard deviations of what they fade on; the speeds a path
+#: fades in over (from ``SWEEP_MIN_SPEED_M_S + SWEEP_SPEED_SIGMAS[0] sigma_v`` to ``+
+#: [1] sigma_v``: below, the path's direction is not known); and the width of the
+#: anchors' side fade in ``|a|`` (from 0.2).
+SWEEP_FADE_SIGMAS = 2.0
+SWEEP_SPEED_SIGMAS = (2.0, 4.0)
+SWEEP_SIDE_FADE = 0.3
+#: A faded row of weight ``w`` (the product of its fades, in [0, 1]) is scaled by
+#: ``SWEEP_ROW_WEIGHT w^SWEEP_FADE_EXPONENT``: its slack costs ``w^8`` of a full row's,
+#: so it is soft (its slack cheaper than moving the end effector) below w ~ 0.2 and
+#: as hard as a full row above w ~ 0.5.
+SWEEP_FADE_EXPONENT = 4
 
 
 def sweep_dampers(model, space, p, q, obstacles_rows, anchors):
@@ -52,6 +65,13 @@ def sweep_dampers(model, space, p, q, obstacles_rows, anchors):
     damper's. A point that moves less than ``SWEEP_MIN_LEVER_M`` per radian along
     ``s`` (on a joint axis near the root) gets none.
 
+    An uncertain velocity (``sigma_v = damper_obstacle_velocity_std_m_s > 0``, an
+    estimate's) makes each of those choices uncertain; each then fades instead of
+    switching (:func:`sweep_rows`), so the rows are continuous in the obstacle's
+    velocity and position: a row of weight ``w`` is scaled by ``SWEEP_ROW_WEIGHT
+    w^SWEEP_FADE_EXPONENT``, so its slack's cost fades with it (the QP's rows are
+    hard only through that cost) and at ``w = 0`` it is absent.
+
     Args:
         model: the clearance model.
         space: the arm's directions (:class:`.space.ArmSpace`).
@@ -68,16 +88,38 @@ def sweep_dampers(model, space, p, q, obstacles_rows, anchors):
     ends = anchors()
     G, h = [], []
     for row in moving:
-        for _, side, J_p, rate in sweep_rows(
-            segments, row, ends, P, p.damper_safety_m, p.damper_sweep_horizon_s
+        for _, side, J_p, rate, w in sweep_rows(
+            segments,
+            row,
+            ends,
+            P,
+            p.damper_safety_m,
+            p.damper_sweep_horizon_s,
+            p.damper_obstacle_velocity_std_m_s,
         ):
-            G.append(SWEEP_ROW_WEIGHT * (B.T @ side) @ (B.T @ J_p) / unit)
-            h.append(SWEEP_ROW_WEIGHT * rate / unit)
+            scale = SWEEP_ROW_WEIGHT * w**SWEEP_FADE_EXPONENT
+            G.append(scale * (B.T @ side) @ (B.T @ J_p) / unit)
+            h.append(scale * rate / unit)
     return G, h
 
 
-def sweep_rows(segments, row, anchors, P, d_s, horizon) -> list:
+def sweep_rows(segments, row, anchors, P, d_s, horizon, v_std=0.0) -> list:
     """The sweep dampers of one obstacle (:func:`sweep_dampers`, unweighted, m).
+
+    With ``v_std = 0`` (a known velocity) every test is a switch, as in
+    :func:`sweep_dampers`. With ``v_std > 0`` the path's direction is known to
+    ``sigma_t = v_std / |v|`` (rad), so its line at ``t`` ahead is known to ``b = 2
+    v_std t`` across (2 sigma): a shape's row fades in (smoothstep) over ``b`` beyond
+    each margin it is tested on (the tube ``R``, the clearance ``R'``) and over ``2
+    v_std T_h`` before the horizon, and at least ``R`` ahead it fades in over ``b``;
+    an anchor within ``2 sigma_t |x . v^|`` of the line counts for its distance over
+    that (the side turns with the anchor instead of flipping); the side's weight fades
+    in over ``0.2 <= |a| <= 0.2 + SWEEP_SIDE_FADE``, the lever's over ``SWEEP_MIN_LEVER_M``,
+    the path's over the speeds ``SWEEP_SPEED_SIGMAS`` times ``v_std`` above
+    ``SWEEP_MIN_SPEED_M_S`` (a slower path's direction is not known); and the
+    shape's two axis ends share the row, weighted ``exp(-(y - y_min) / b)``, instead
+    of the lower one taking it. The row's weight ``w`` is the product of the fades
+    (:func:`sweep_dampers` scales the row with it).
 
     Args:
         segments: the arm's shapes, ``(p_W (2 x 3), J_W (2 x 3 x s), radius)`` each
@@ -86,37 +128,91 @@ def sweep_rows(segments, row, anchors, P, d_s, horizon) -> list:
         anchors: the chain's root and end effector positions (world).
         P: projector onto the directions the arm moves its points in.
         d_s: the safety distance (m); horizon: how far ahead (s).
+        v_std: the velocity's standard deviation per axis (m/s; 0: known).
 
     Returns:
-        ``(shape index, s, J_p, rate)`` per row ``s^T J_p qdot >= rate`` (m/s).
+        ``(shape index, s, J_p, rate, w)`` per row ``s^T J_p qdot >= rate`` (m/s) of
+        weight ``w`` in (0, 1] (1 wherever ``v_std = 0``).
     """
     c, v, r_o = row[:3], P @ row[3:6], row[6]
     speed = float(np.linalg.norm(v))
-    if speed < SWEEP_MIN_SPEED_M_S:
+    uncertain = v_std > 0.0
+    fade = SWEEP_FADE_SIGMAS * v_std  # the 2-sigma spread of the path per second ahead
+    w_path = _fade(
+        speed - SWEEP_MIN_SPEED_M_S - SWEEP_SPEED_SIGMAS[0] * v_std,
+        (SWEEP_SPEED_SIGMAS[1] - SWEEP_SPEED_SIGMAS[0]) * v_std,
+    )
+    if speed < SWEEP_MIN_SPEED_M_S or w_path <= 0.0:
         return []
     vh = v / speed
     L = P - np.outer(vh, vh)
-    a = anchors_side(L, [anchor - c for anchor in anchors])
-    if np.linalg.norm(a) < 0.2:
+    offsets = [anchor - c for anchor in anchors]
+    widths = [fade / speed * abs(float(x @ vh)) for x in offsets]
+    a = anchors_side(L, offsets, widths)
+    a_norm = float(np.linalg.norm(a))
+    w_side = _fade(a_norm - 0.2, SWEEP_SIDE_FADE if uncertain else 0.0)
+    if a_norm < 0.2 or w_side <= 0.0:
         return []  # the anchors on both sides: no side is free for the task
-    side = a / np.linalg.norm(a)
+    side = a / a_norm
+    w_path *= w_side
     out = []
     for i, (ends, J, r_l) in enumerate(segments):
-        # The axis' points within R of the line, and where they are along it.
+        # The axis' points within R (and the spread at the horizon) of the line, and
+        # where they are along it.
         R = r_o + r_l + d_s
-        t_in = _segment_in_tube(ends, c, vh, L, R)
+        t_in = _segment_in_tube(ends, c, vh, L, R + fade * horizon)
         if t_in is None:
             continue
         sigma = (ends[0] + np.outer(t_in, ends[1] - ends[0]) - c) @ vh
-        if sigma.min() < R or sigma.min() > speed * horizon:
+        s_min = float(sigma.min())
+        reach = speed * horizon
+        if s_min < R or s_min > reach:
             continue  # at the obstacle (its contact dampers hold it) or beyond
+        b = fade * s_min / speed  # the path's 2-sigma spread across, there
+        w = w_path * _fade(s_min - R, b) * _fade(reach - s_min, fade * horizon)
+        w *= _fade(R + b - _line_distance(ends, c, L), b)
         y = (ends - c) @ side - r_l  # the shape's side coordinates (surface)
-        k = int(np.argmin(y))
-        if y[k] >= r_o + d_s or np.linalg.norm(side @ J[k]) < SWEEP_MIN_LEVER_M:
+        y_row, J_p = _lower_end(y, J, b)
+        lever = float(np.linalg.norm(side @ J_p))
+        if y_row >= r_o + d_s + b or lever < SWEEP_MIN_LEVER_M:
             continue
-        t_go = max(float(sigma.min()) / speed - SWEEP_LEAD_S, SWEEP_MIN_S)
-        out.append((i, side, J[k], (r_o + d_s - y[k]) / t_go))
+        w *= _fade(r_o + d_s + b - y_row, b)
+        w *= _fade(lever - SWEEP_MIN_LEVER_M, SWEEP_MIN_LEVER_M if uncertain else 0.0)
+        if w <= 0.0:
+            continue
+        t_go = max(s_min / speed - SWEEP_LEAD_S, SWEEP_MIN_S)
+        out.append((i, side, J_p, (r_o + d_s - y_row) / t_go, w))
     return out
+
+
+def _fade(x: float, width: float) -> float:
+    """0 for ``x < 0``, 1 for ``x >= width``, smoothstep between (a step at 0 where
+    ``width`` is 0)."""
+    if width <= 0.0:
+        return 1.0 if x >= 0.0 else 0.0
+    u = min(max(x / width, 0.0), 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _lower_end(y, J, b):
+    """The side coordinate and Jacobian of a shape's row: its lower axis end's
+    (``b = 0``), or both ends' weighted by ``exp(-(y - y_min) / b)``."""
+    k = int(np.argmin(y))
+    if b <= 0.0:
+        return float(y[k]), J[k]
+    w = np.exp(-(y - y[k]) / b)
+    w /= w.sum()
+    return float(w @ y), np.tensordot(w, J, axes=1)
+
+
+def _line_distance(ends, c, L) -> float:
+    """The least distance of the segment ``ends[0] -> ends[1]`` to the line through
+    ``c`` (``L`` its across projector)."""
+    p0 = L @ (ends[0] - c)
+    dp = L @ (ends[1] - ends[0])
+    A = float(dp @ dp)
+    t = 0.0 if A < 1e-18 else min(max(-float(p0 @ dp) / A, 0.0), 1.0)
+    return float(np.linalg.norm(p0 + t * dp))
 
 
 def _segment_in_tube(ends, c, vh, L, R):
