@@ -256,6 +256,51 @@ def test_a_missed_item_is_held_flagged_and_never_nan():
     assert obs[:, 6].max() <= 0.01 + 0.03 + 1e-12
 
 
+def _moving_obstacle_estimates(blend):
+    """The estimated obstacle (at 1 ms) of a sphere crossing the view at 50 mm/s, with
+    the camera's correction blend on or off; times after 0.2 s (the filter settled)."""
+    s = Scenario()
+    s.track_attitude = False
+    s.target = TargetSpec(Static([0.2, 0.3, 0.0]))
+    s.obstacles = [
+        ObstacleSpec(
+            name="o", shape=Sphere(0.01), motion=ConstantVelocity([0.3, 0.0, 0.0], [0.0, 0.05, 0.0])
+        )
+    ]
+    s.perception = Camera(blend_corrections=blend)
+    builder = DiagramBuilder()
+    perception = builder.AddSystem(_camera(s, make_controller_plant()))
+    log = LogVectorOutput(perception.GetOutputPort("obstacles"), builder, 0.001)
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    q = np.radians([-90, 0, 0, 0, 0, 0, 0])
+    perception.GetInputPort("arm_positions").FixValue(perception.GetMyContextFromRoot(ctx), q)
+    Simulator(diagram, ctx).AdvanceTo(0.6)
+    t, x = log.FindLog(ctx).sample_times(), log.FindLog(ctx).data().T
+    keep = t > 0.2
+    truth = np.array([0.3, 0.0]) + np.outer(t[keep], [0.0, 0.05])
+    return x[keep], np.linalg.norm(x[keep, :2] - truth, axis=1)
+
+
+def test_blended_corrections_make_the_estimates_continuous_without_losing_accuracy():
+    # Stepped (blend off), each frame's correction enters in one 1 ms step: measured
+    # 0.61 mm and 4.6 mm/s. Blended over the frame (33 ms): 0.025 mm (the motion's
+    # 0.05 mm per step taken out) and 0.14 mm/s. The error to the truth is the same
+    # (RMS 0.30 / 0.31 mm): the blend delays a correction, not the prediction.
+    on, err_on = _moving_obstacle_estimates(True)
+    off, err_off = _moving_obstacle_estimates(False)
+
+    def steps(x):
+        dp = np.abs(np.diff(x[:, :2], axis=0) - [0.0, 0.05e-3]).max()
+        return dp, np.abs(np.diff(x[:, 3:5], axis=0)).max()
+
+    (dp_on, dv_on), (dp_off, dv_off) = steps(on), steps(off)
+    assert dp_off > 0.2e-3 and dv_off > 2e-3  # the counter-check: steps at the frames
+    assert dp_on < 0.1e-3 and dv_on < 1e-3
+    rms = [float(np.sqrt(np.mean(e**2))) for e in (err_on, err_off)]
+    assert rms[0] < 1.2 * rms[1] + 0.1e-3, rms
+
+
 def test_without_radius_growth_a_missed_obstacle_stays_its_size():
     s = _leaving_scenario(max_radius_growth_m=0.0)
     out = _run_perception(s, 1.2, np.radians([-90, 0, 0, 0, 0, 0, 0]))

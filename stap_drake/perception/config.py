@@ -64,6 +64,10 @@ class Camera:
     pixel_noise_std: float = 6.0
     #: Time from capturing a frame to its estimate reaching the planner.
     latency_s: float = 0.0
+    #: Each frame's correction of the filtered estimates is blended in over the next
+    #: frame period (from the previous frame's prediction, linearly), not stepped in
+    #: at the frame: the planner's inputs are continuous in time. False: stepped.
+    blend_corrections: bool = True
     #: ``kalman`` (constant-velocity Kalman filter, extrapolated to the output time)
     #: or ``gaussian`` (the paper's Gaussian smoothing of the last detections).
     filter: str = "kalman"

@@ -265,10 +265,11 @@ class VisionTracker(LeafSystem):
             z,
         )
         st.history.append(snap)
-        # Keep the newest snapshot already delivered and every one after it.
+        # Keep the newest snapshot already delivered, the one before it (the correction
+        # blend's start) and every one after it.
         ready = [k for k, s in enumerate(st.history) if s.t_capture + self._latency <= t + 1e-9]
         if ready:
-            del st.history[: ready[-1]]
+            del st.history[: max(ready[-1] - 1, 0)]
 
     def _measured_target(self, t: float, det: Detection) -> np.ndarray | None:
         """The target position this frame measured (None: missed): planar ``(x, y)``;
@@ -287,13 +288,35 @@ class VisionTracker(LeafSystem):
             return ready[-1], True
         return st.history[0], False  # before the first frame is delivered
 
+    def _blend_start(self, st: TrackerState, snap: Snapshot, t: float):
+        """``(previous snapshot, beta)``: the newest snapshot's correction is blended in
+        from the previous one's prediction, ``beta`` rising from 0 at its delivery to 1
+        a frame interval later; ``(None, 1)`` where nothing is blended."""
+        if not self._cam.blend_corrections:
+            return None, 1.0
+        k = next((i for i, s in enumerate(st.history) if s is snap), 0)
+        if k == 0:
+            return None, 1.0
+        prev = st.history[k - 1]
+        gap = snap.t_capture - prev.t_capture
+        if gap <= 0.0:
+            return None, 1.0
+        beta = (t - snap.t_capture - self._latency) / gap
+        return (None, 1.0) if beta >= 1.0 else (prev, max(beta, 0.0))
+
     def _calc_estimates(self, context, value):
         st = context.get_abstract_state(0).get_value()
         value.set_value(self.estimates(st, context.get_time()))
 
-    def estimates(self, st: TrackerState, t: float) -> dict:
+    def estimates(self, st: TrackerState, t: float, blend: bool = True) -> dict:
         """The outputs at time ``t`` from ``st``: a dict ``pose``, ``velocity``,
-        ``obstacles``, ``status``, ``detections`` (the output ports' values)."""
+        ``obstacles``, ``status``, ``detections`` (the output ports' values).
+
+        ``blend``: with the camera's ``blend_corrections``, the newest frame's
+        correction enters over a frame interval (the in-diagram source); False: the
+        newest frame's estimates as they are (the perception process, whose reader
+        predicts them forward).
+        """
         out = {}
         size = 6 if self._spatial else 3
         if not st.history:  # only before initialization
@@ -308,7 +331,17 @@ class VisionTracker(LeafSystem):
         fresh = delivered and t - snap.t_capture <= self._latency + self._frame_period + 1e-9
         k = self._k
         pose, vel = snap.fallback_pose.copy(), np.zeros(size)
-        est = snap.target.estimate(t)
+        prev, beta = self._blend_start(st, snap, t) if blend else (None, 1.0)
+
+        def filtered(f, f_prev):
+            """The filter's estimate at ``t``, blended from the previous snapshot's."""
+            e = f.estimate(t)
+            e_prev = None if f_prev is None or f_prev.t == f.t else f_prev.estimate(t)
+            if e is None or e_prev is None:
+                return e
+            return tuple((1.0 - beta) * a + beta * b for a, b in zip(e_prev, e, strict=True))
+
+        est = filtered(snap.target, prev.target if prev else None)
         target_age = t - snap.target.t if est is not None else t + self._frame_period
         all_seen = est is not None and snap.target.t == snap.t_capture
         if est is not None:
@@ -319,14 +352,15 @@ class VisionTracker(LeafSystem):
             else:
                 pose[2] = 0.0
         if snap.attitude is not None:
-            a = snap.attitude.estimate(t)
+            a = filtered(snap.attitude, prev.attitude if prev else None)
             if a is not None:
                 pose[2], vel[2] = a[0][0], a[1][0]
         elif est is not None and not self._spatial:
             pose[2] = 0.0  # attitude untracked
         rows, ages = [], []
-        for f, r in zip(snap.obstacles, self._radii, strict=True):
-            e = f.estimate(t)
+        prev_obstacles = prev.obstacles if prev else [None] * self._n
+        for f, f_prev, r in zip(snap.obstacles, prev_obstacles, self._radii, strict=True):
+            e = filtered(f, f_prev)
             if e is None:
                 rows.append(np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, r])
                 ages.append(t + self._frame_period)

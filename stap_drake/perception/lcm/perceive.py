@@ -99,7 +99,7 @@ class Perceiver:
             depth = np.asarray(self._from_lcm.depth_image_output_port().Eval(self._ctx).data)
             depth = depth[:, :, 0]
         self.tracker.step(self.state, scene_t, rgb, depth, None)
-        est = self.tracker.estimates(self.state, scene_t)
+        est = self.tracker.estimates(self.state, scene_t, blend=False)
         values = estimate_values(
             est,
             self.state,
