@@ -10,12 +10,13 @@
 # truth; the estimate errors, detection rate and latency are added.
 # Swap back to the truth with --scenario-text '{perception: !Scripted {}}'.
 #
-# One difference from fig11.yaml: the avoidance stays on the robust form. The damper
-# form (fig11.yaml's, docs/AVOIDANCE.md) reads the obstacles' velocities,
-# and from the filter's estimates it leaves the moving object by up to 16.6 mm at
-# 5.5-7 s (10 s run) where the robust form stays within 5 mm: a sweep damper
-# switches with the estimated path's direction. The robust form chatters at
-# 10.5-14 s instead (with the truth too); docs/PERCEPTION.md, "Smoothness".
+# The avoidance is fig11.yaml's damper form. Two things make it smooth on the
+# estimates (docs/PERCEPTION.md, "Smoothness"): the camera blends each frame's
+# correction in over the next frame (blend_corrections, on by default), and the
+# sweep dampers are told the estimate's velocity noise
+# (damper_obstacle_velocity_std_m_s, 5 mm/s: twice the 2.5 mm/s per axis measured
+# against the truth in this run), so their rows fade instead of switching where the
+# noisy direction makes a side or a margin uncertain.
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below
 # pin what this scenario's documented results rely on.
 preset: recommended
@@ -57,7 +58,8 @@ planner:
   task_length_unit_m: 0.001
   period_s: 0.001
   avoidance: true
-  avoidance_form: robust
+  avoidance_form: damper
+  damper_obstacle_velocity_std_m_s: 0.005
   d_m_m: 0.08
   damping: constant
 hardware: !SimHardware {}

@@ -227,6 +227,11 @@ ROWS = [
         ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],
     ),
     (
+        "negative_obstacle_velocity_std",
+        sim("{planner: {damper_obstacle_velocity_std_m_s: -0.005}}"),
+        ["planner.damper_obstacle_velocity_std_m_s", ">= 0", "-0.005"],
+    ),
+    (
         "negative_damper_accel_horizon",
         sim("{planner: {damper_accel_horizon_s: -1}}"),
         ["planner.damper_accel_horizon_s", ">= 0", "-1"],
