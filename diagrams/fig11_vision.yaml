@@ -14,9 +14,10 @@
 # estimates (docs/PERCEPTION.md, "Smoothness"): the camera blends each frame's
 # correction in over the next frame (blend_corrections, on by default), and the
 # sweep dampers are told the estimate's velocity noise
-# (damper_obstacle_velocity_std_m_s, 5 mm/s: twice the 2.5 mm/s per axis measured
-# against the truth in this run), so their rows fade instead of switching where the
-# noisy direction makes a side or a margin uncertain.
+# (damper_obstacle_velocity_std_m_s, 10 mm/s: the Kalman filter's own steady-state
+# velocity deviation at 30 Hz, 10.8 mm/s; 2.5 mm/s per axis measured against the
+# truth), so their rows fade instead of switching where the noisy direction makes a
+# side or a margin uncertain.
 # The planner's defaults (stap_drake.scenario.presets); the planner fields below
 # pin what this scenario's documented results rely on.
 preset: recommended
@@ -59,7 +60,7 @@ planner:
   period_s: 0.001
   avoidance: true
   avoidance_form: damper
-  damper_obstacle_velocity_std_m_s: 0.005
+  damper_obstacle_velocity_std_m_s: 0.010
   d_m_m: 0.08
   damping: constant
 hardware: !SimHardware {}
