@@ -144,6 +144,7 @@ def run_scenario(
         "planner_mode": layout.get(diag, "mode"),
         "k_o": layout.get(diag, "k_o"),
         "clearance_m": layout.get(diag, "clearance_m"),
+        "protective_stop": layout.get(diag, "protective_stop"),
         "ee_pose": ee,
         "target_pose": logs["target"].data().T,
         "status_age_s": logs["status_age"].data().ravel(),
@@ -199,10 +200,20 @@ def run_scenario(
     summary["hold_time_s"] = (
         float(np.sum(series["planner_mode"] != 1.0) * np.median(np.diff(t))) if len(t) > 1 else 0.0
     )
+    summary.update(protective_stop_metrics(t, series["protective_stop"]))
     if out_dir is not None:
         write_outputs(Path(out_dir), scenario, summary, series, meshcat if record else None, built)
     summary["log"] = series
     return summary
+
+
+def protective_stop_metrics(t, stop) -> dict:
+    """``protective_stop_time_s``: the first time (s) the planner commanded a protective
+    stop (None: never); ``protective_stop_share``: the share of logged periods with one."""
+    on = np.asarray(stop) > 0.5
+    first = float(t[np.argmax(on)]) if on.any() else None
+    share = float(np.mean(on)) if len(on) else 0.0
+    return {"protective_stop_time_s": first, "protective_stop_share": share}
 
 
 def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:

@@ -80,7 +80,7 @@ def plan_core(
     of ``z`` and ``w``, and the planned velocity command (s each; ``varrho`` a float).
     """
     n, s = J.shape
-    out = np.empty(n + 6 * s + 1)
+    out = np.empty(n + 6 * s + 2)
     v_ref = np.zeros(s) if v_ref is None else np.asarray(v_ref, dtype=float)
     plan_core_into(
         e,
@@ -118,17 +118,20 @@ class PlanCore:
 
     def __init__(self, into=None):
         self._out = np.empty(0)
+        self.protective_stop = False
         self._into = plan_core_into if into is None else into
 
     def __call__(self, *args):
         n, s = args[1].shape
-        if self._out.size != n + 6 * s + 1:
-            self._out = np.empty(n + 6 * s + 1)
+        if self._out.size != n + 6 * s + 2:
+            self._out = np.empty(n + 6 * s + 2)
         if len(args) == 18:  # no v_ref
             args = (*args, np.zeros(s))
         elif args[18] is None:
             args = (*args[:18], np.zeros(s))
         self._into(*args, self._out)
+        #: Whether the last call commanded a protective stop (damper form).
+        self.protective_stop = bool(self._out[n + 6 * s + 1] > 0.5)
         return split_output(self._out.copy(), n, s)
 
 
@@ -169,5 +172,5 @@ def warm_up() -> None:
             gains,
             flags,
             np.zeros(s),
-            np.empty(n + 6 * s + 1),
+            np.empty(n + 6 * s + 2),
         )

@@ -116,6 +116,14 @@ from stap_drake.numerics.params import (
 )
 from stap_drake.numerics.shaping import acceleration_band, integration_rate, soft_saturate_one
 
+#: A damper left short by more than this (m/s) after the solve (its slack, in the row's
+#: scale: contact rows are weighted by their time to contact, up to 100x, so a sooner
+#: contact counts more) means no safe motion exists: the period commands a protective
+#: stop. Smaller shortfalls are left to the QP's compromise, which ranks the soonest
+#: contact first: stopping in front of a moving obstacle is no safer (docs/AVOIDANCE.md,
+#: "Priority by danger and the protective stop").
+PROTECTIVE_STOP_SLACK_M_S = 0.1
+
 
 @njit(cache=True)
 def damper_box(qdot, v_max, a_max, horizon):
@@ -159,7 +167,7 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
     hold at ``qdot+``. Skipped for ``c <= 0``.
     """
     if c <= 0.0:
-        return
+        return 0.0
     s = qdot_cmd.shape[0]
     h = period * c
     lo_x = np.empty(s)
@@ -170,11 +178,41 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
         hi_x[j] = min(qdot_cmd[j] + h * a_hi[j], v_max[j])
         lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
         x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
-    d, _, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
+    d, sigma, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
     for j in range(s):
         wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, a_lo[j], a_hi[j])
         if zdot[j] * d[j] < 0.0:
             zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
+    return _max_or_zero(sigma)
+
+
+@njit(cache=True)
+def _max_or_zero(x):
+    m = 0.0
+    for i in range(x.shape[0]):
+        m = max(m, x[i])
+    return m
+
+
+@njit(cache=True)
+def protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period):
+    """Overwrites the period's ``wdot`` and ``zdot`` with a protective stop: the planned
+    joint velocity ``qdot_cmd + period c wdot / eta_d`` brakes toward zero at the
+    acceleration limits ``a_max`` (reaching zero without overshoot), and the integral
+    ``z`` is held (``zdot = 0``). ``c`` as in :func:`damper_filter`; nothing brakes for
+    ``c <= 0`` (``wdot = 0``).
+
+    Braking only lowers each joint's speed, so the position limits hold as they do for
+    the acceleration band (which keeps a stop at ``a_max`` within them).
+    """
+    for j in range(qdot_cmd.shape[0]):
+        zdot[j] = 0.0
+        v = qdot_cmd[j]
+        if c <= 0.0 or v == 0.0:
+            wdot[j] = 0.0
+            continue
+        a = min(a_max[j], abs(v) / (period * c))
+        wdot[j] = -eta_d * a if v > 0.0 else eta_d * a
 
 
 @njit(cache=True)
@@ -220,10 +258,12 @@ def plan_core_into(
         v_ref: a joint velocity the task asks of the null space (s; rad/s; zeros:
             none), added to the null-space velocity and counted with ``v`` in the
             S-function (the spatial task's ``joint_flip`` path).
-        out: the results (length ``N + 6 s + 1``): ``alpha`` (N, in gain units),
+        out: the results (length ``N + 6 s + 2``): ``alpha`` (N, in gain units),
             then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``, ``qdot_cmd`` (s each),
-            then ``varrho``. Returning seven arrays from numba costs far more than the
-            maths (each is boxed into a new numpy object: ~10x the rest of the call);
+            then ``varrho``, then 1.0 where the period commands a protective stop
+            (damper form: slack left after the solve; :func:`protective_stop`), else 0.
+            Returning seven arrays from numba costs far more than the maths (each
+            is boxed into a new numpy object: ~10x the rest of the call);
             one caller-owned buffer avoids that.
     """
     n, s = J.shape
@@ -306,10 +346,13 @@ def plan_core_into(
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
         lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
-        d, _, _ = _damper_qp(
+        d, sigma, _ = _damper_qp(
             Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
         )
         beta += eta_d * d
+        slack = _max_or_zero(sigma)
+    else:
+        slack = 0.0
 
     varrho = s_function(_norm(alpha), _norm(v + v_ref), eta_d, gains[G_EPSILON])
     law = flags[F_LAW]
@@ -321,6 +364,7 @@ def plan_core_into(
         for j in range(s):
             qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
         _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+        out[n + 6 * s + 1] = 0.0
         return
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
@@ -353,11 +397,19 @@ def plan_core_into(
             zdot[j] = integration_rate(sw, x, lo, hi, t)
     if shaping and damper and k_d > 0:
         c = varrho * eta_d if s_on_output else 1.0
-        damper_filter(
+        slack = max(slack, damper_filter(
             Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,
             J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period,
-        )  # fmt: skip
+        ))  # fmt: skip
+    # No safe motion: a damper is left short after the solve (its slack, in the row's
+    # units, above PROTECTIVE_STOP_SLACK_M_S; S[0] = 1 / task length unit): brake at
+    # the acceleration limits.
+    stop = damper and slack > PROTECTIVE_STOP_SLACK_M_S * S[0]
+    if stop:
+        c = varrho * eta_d if s_on_output else 1.0
+        protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period)
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+    out[n + 6 * s + 1] = 1.0 if stop else 0.0
 
 
 @njit(cache=True)

@@ -27,6 +27,8 @@ class Evaluation:
     k_o: float
     clearance: float
     valid: bool
+    #: The damper form found no safe motion and commanded a protective stop.
+    protective_stop: bool = False
 
 
 class DiagnosticsLayout:
@@ -45,6 +47,7 @@ class DiagnosticsLayout:
                 "clearance_m",
                 "mode",
                 "fault",
+                "protective_stop",
             )
         ]
         self.slices = {}
@@ -76,6 +79,7 @@ class DiagnosticsLayout:
         d[self.slices["clearance_m"]] = ev.clearance if np.isfinite(ev.clearance) else -1.0
         d[self.slices["mode"]] = MODE_PLANNING
         d[self.slices["fault"]] = 0.0
+        d[self.slices["protective_stop"]] = 1.0 if ev.protective_stop else 0.0
         return d
 
     def at_rest(self, mode: float) -> np.ndarray:

@@ -269,7 +269,7 @@ def period_step(
         for j in range(s):
             J[i, j] = J_full[rows[i], j]
 
-    out = np.empty(n + 6 * s + 1)
+    out = np.empty(n + 6 * s + 2)
     plan_core_into(
         e,
         J,
@@ -321,7 +321,8 @@ def period_step(
     held_out[2 * s] = 1.0
     held_out[2 * s + 1] = 0.0
     # DiagnosticsLayout: alpha (n_full), beta, u, w, v (s each), varrho,
-    # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault.
+    # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault,
+    # protective_stop.
     for i in range(n_full):
         diag_out[i] = out[i] if i < n else 0.0
     o = n_full
@@ -338,6 +339,7 @@ def period_step(
     diag_out[o + 4] = clearance if math.isfinite(clearance) else -1.0
     diag_out[o + 5] = 1.0
     diag_out[o + 6] = 0.0
+    diag_out[o + 7] = out[n + 6 * s + 1]
     return STEP_OK
 
 

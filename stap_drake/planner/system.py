@@ -252,6 +252,7 @@ class StapPlanner(LeafSystem):
             k_o,
             clearance,
             True,
+            bool(getattr(self._core, "protective_stop", False)),
         )
 
     # ---------------------------------------------------------------- events

@@ -15,6 +15,25 @@ from stap_drake.avoidance.limits import braking
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
 #: the allowance is linear in the distance (the braking curve's slope is unbounded there).
 DAMPER_BRAKE_TAU_S = 0.05
+#: Priority by danger: a contact row whose time to contact ``t_c = d / closing speed`` is
+#: under this (s) is scaled by ``DANGER_HORIZON_S / t_c`` (at most ``DANGER_MAX_WEIGHT``).
+#: Scaling a row ``G qdot >= h`` by ``w > 0`` leaves its feasible set as it was, and
+#: weighs its slack ``w^2`` times in the damper QP: where not every damper can hold,
+#: the soonest contact is honoured first, not the shortfall spread equally.
+DANGER_HORIZON_S = 0.5
+DANGER_MAX_WEIGHT = 100.0
+
+
+def danger_weight(d, closing) -> float:
+    """A contact row's weight (>= 1) from its distance ``d`` (m) and closing speed (m/s;
+    positive approaching): ``DANGER_HORIZON_S / t_c`` with ``t_c = max(d, 0) / closing``,
+    clipped to ``[1, DANGER_MAX_WEIGHT]``; 1 for a pair that does not close."""
+    if not closing > 0.0:
+        return 1.0
+    t_c = max(d, 0.0) / closing
+    if t_c * DANGER_MAX_WEIGHT <= DANGER_HORIZON_S:
+        return DANGER_MAX_WEIGHT
+    return min(max(DANGER_HORIZON_S / t_c, 1.0), DANGER_MAX_WEIGHT)
 
 
 def contact_safety(speed, p) -> float:
@@ -76,14 +95,17 @@ def closest_dampers(points, space, p, band=None, qdot=None):
     G, h = [], []
     for pt in points:
         g = pt.n_hat @ pt.J_m  # m/rad
-        G.append(g / unit)
         v_W = pt.row[3:6]
+        v_n = float(pt.n_hat @ (B.T @ v_W))  # the obstacle's speed along n^ (m/s)
+        # Priority by danger (rows scaled by their time to contact at the arm's speed).
+        wt = 1.0 if qdot is None else danger_weight(pt.cp.distance, v_n - float(g @ qdot))
+        G.append(wt * g / unit)
         if not capacity_mode:
-            h.append(damper_bound(pt.cp.distance, pt.n_hat, v_W, B, p) / unit)
+            h.append(wt * damper_bound(pt.cp.distance, pt.n_hat, v_W, B, p) / unit)
             continue
         v_o = float(np.linalg.norm(v_W))
         d_s = braking.safety_distance(v_o, -float(g @ qdot), p)
         a_bar = braking.capacity(g, band, pt.bias, p, p.damper_obstacle_accel_m_s2)
         allowance = braking.braking_allowance(pt.cp.distance - d_s, a_bar, p, DAMPER_BRAKE_TAU_S)
-        h.append((float(pt.n_hat @ (B.T @ v_W)) - allowance) / unit)
+        h.append(wt * (v_n - allowance) / unit)
     return G, h
