@@ -360,7 +360,8 @@ def bench_breakdown(n: int, warmup: int) -> dict:
     state_out = (np.empty(s), np.empty(s), held.copy(), np.empty(p.layout.size))
     # np.zeros(0): the task state of a task without one (planar7 here).
     period_args = (xs, case.x_r, np.zeros(3), np.ones(1), zw, q_d, np.zeros(0), *fixed)
-    period_args += (np.zeros((0, s)), np.zeros(0), 0.0, 0.0, np.inf, p._gains, p._flags)
+    period_args += (np.zeros((0, s)), np.zeros(0), np.zeros(0), 0.0, 0.0, np.inf)
+    period_args += (p._gains, p._flags)
 
     def compiled_period():
         q_d[:] = case.q  # the same period every call

@@ -24,6 +24,7 @@ def _shapes(T, s, k):
         "k_o": (T,),
         "clearance_m": (T,),
         "planner_mode": (T,),
+        "protective_stop": (T,),
         "ee_pose": (T, 3),
         "target_pose": (T, 3),
         "status_age_s": (T,),

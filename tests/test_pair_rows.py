@@ -83,7 +83,7 @@ def _corrected(av, params, q, centre, velocity, pairs: bool):
         D, b = r.J_obs, r.xdot_obs
     else:
         points, _ = close_points(av._model, av._space, params, q, rows, 0.3)
-        G, h = contact.closest_dampers(points, av._space, params)
+        G, h, _ = contact.closest_dampers(points, av._space, params)
         D, b = np.array(G), np.array(h)
     plant = make_controller_plant()
     _, J = ArmKinematics(plant).pose_and_jacobian(q)

@@ -177,10 +177,10 @@ class Avoidance:
             self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, p)
             self._self_checked = True
         if self._self_pairs:
-            G, h, _ = selfcollision.self_dampers(
+            G, h, _, info = selfcollision.self_dampers(
                 self._model, self._self_pairs, q, space, p, band, qdot
             )
-            limits.append((G, h))
+            limits.append((G, h, info))
             # The self queries may move the model's configuration: back to q (the anchors).
             self._model.set_configuration(q, obstacles_rows)
         if p.damper_sweep_horizon_s > 0.0:

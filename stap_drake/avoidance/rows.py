@@ -14,9 +14,13 @@ the arm's limits only, so the compiled kernel computes them inside the period
 (``damper_box`` in the numeric core, applied by the kernel's damper QP).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def _none():
+    return np.zeros(0)
 
 
 @dataclass
@@ -34,6 +38,11 @@ class AvoidanceRows:
         gamma: the distance priority in [0, 1] (robust form; 0 in the literal and
             damper forms: the QP decides what the task gives up).
         num_damper_rows: damper form: the number of damper rows at the end of ``J_obs``.
+        distance, safety_distance, closing_speed: damper form, one per damper row: the
+            pair's signed distance ``d`` (m), its safety distance ``d_s`` (m) and its
+            closing speed at the measured velocities (m/s, positive approaching); NaN
+            for a row that is not a pair's (the sweep dampers). The protective stop
+            reads ``d - d_s`` (:attr:`margin`).
     """
 
     form: str
@@ -43,6 +52,17 @@ class AvoidanceRows:
     clearance: float
     gamma: float = 0.0
     num_damper_rows: int = 0
+    distance: np.ndarray = field(default_factory=_none)
+    safety_distance: np.ndarray = field(default_factory=_none)
+    closing_speed: np.ndarray = field(default_factory=_none)
+
+    @property
+    def margin(self) -> np.ndarray:
+        """``d - d_s`` per damper row (m; NaN: not a pair's row; NaN for every row where
+        the builder gave no distances)."""
+        if self.distance.shape[0] != self.num_damper_rows:
+            return np.full(self.num_damper_rows, np.nan)
+        return self.distance - self.safety_distance
 
     @property
     def priority(self):
@@ -64,21 +84,29 @@ def stack_rows(form, s, J_rows, xdot_rows, k_o, clearance, gamma=0.0, dampers=No
         J_rows, xdot_rows: the escape rows, lists of r x s blocks and r demands.
         k_o, clearance: the largest gain and the smallest signed distance (m).
         gamma: the escape's priority.
-        dampers: the damper form's rows, a list of ``(G, h)`` (lists of rows and
-            bounds), one per damper limit, in order; None for the other forms.
+        dampers: the damper form's rows, a list of ``(G, h)`` or ``(G, h, (d, d_s,
+            closing))`` (lists of rows, bounds and, per row, the pair's distance, safety
+            distance and closing speed; NaN without), one per damper limit, in order;
+            None for the other forms.
 
     Returns:
         The :class:`AvoidanceRows`.
     """
     if dampers is not None:
-        G_rows, h_rows = [], []
-        for G, h in dampers:
-            G_rows, h_rows = G_rows + G, h_rows + h
+        G_rows, h_rows, meta = [], [], [[], [], []]
+        for limit in dampers:
+            G, h = limit[0], limit[1]
+            G_rows, h_rows = G_rows + list(G), h_rows + list(h)
+            info = limit[2] if len(limit) > 2 else ([np.nan] * len(G),) * 3
+            for column, values in zip(meta, info, strict=True):
+                column.extend(values)
         J_obs = np.vstack(J_rows + G_rows) if G_rows or J_rows else np.zeros((0, s))
         xdot_obs = np.concatenate(xdot_rows + [np.array(h_rows)])
+        d, d_s, closing = (np.array(column, dtype=float) for column in meta)
         return AvoidanceRows(
-            form, J_obs, xdot_obs, float(k_o), float(clearance), num_damper_rows=len(G_rows)
-        )
+            form, J_obs, xdot_obs, float(k_o), float(clearance), num_damper_rows=len(G_rows),
+            distance=d, safety_distance=d_s, closing_speed=closing,
+        )  # fmt: skip
     J_obs = np.vstack(J_rows) if J_rows else np.zeros((0, s))
     xdot_obs = np.concatenate(xdot_rows) if xdot_rows else np.zeros(0)
     return AvoidanceRows(form, J_obs, xdot_obs, float(k_o), float(clearance), gamma)

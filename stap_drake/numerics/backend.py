@@ -23,8 +23,8 @@ BACKENDS = ("compiled", "reference")
 def plan_core_function(backend: str):
     """The period's core for ``backend``, called as
     ``core(e, J, xdot_t, S, q, qdot, z, w, q_d, q_lo, q_hi, v_max, a_max, J_obs, xdot_obs,
-    gamma, gains, flags, v_ref)`` and returning ``(alpha, beta, u, v, varrho, zdot, wdot,
-    qdot_cmd)`` (:func:`plan_core`).
+    gamma, gains, flags, v_ref, damper_margin)`` and returning ``(alpha, beta, u, v,
+    varrho, zdot, wdot, qdot_cmd)`` (:func:`plan_core`).
 
     ``compiled`` loads (or compiles) the machine code now, not in the first period;
     ``reference`` is the same code uncompiled.
@@ -71,10 +71,12 @@ def plan_core(
     gains,
     flags,
     v_ref=None,
+    damper_margin=None,
 ):
     """:func:`~stap_drake.numerics.core.plan_core_into` with its results returned.
 
-    Same arguments (without ``out``; ``v_ref`` None: zeros). Returns ``(alpha, beta, u,
+    Same arguments (without ``out``; ``v_ref`` None: zeros; ``damper_margin`` None:
+    none, so no protective stop). Returns ``(alpha, beta, u,
     v, varrho, zdot, wdot, qdot_cmd)``: the task error (N, in gain units), the system
     error, the control input, the avoidance velocity, the S-function, the derivatives
     of ``z`` and ``w``, and the planned velocity command (s each; ``varrho`` a float).
@@ -82,6 +84,7 @@ def plan_core(
     n, s = J.shape
     out = np.empty(n + 6 * s + 2)
     v_ref = np.zeros(s) if v_ref is None else np.asarray(v_ref, dtype=float)
+    margin = _NO_MARGIN if damper_margin is None else np.asarray(damper_margin, dtype=float)
     plan_core_into(
         e,
         J,
@@ -102,9 +105,14 @@ def plan_core(
         gains,
         flags,
         v_ref,
+        margin,
         out,
     )
     return split_output(out, n, s)
+
+
+#: No damper margins (no protective stop; :func:`plan_core`).
+_NO_MARGIN = np.zeros(0)
 
 
 class PlanCore:
@@ -125,11 +133,9 @@ class PlanCore:
         n, s = args[1].shape
         if self._out.size != n + 6 * s + 2:
             self._out = np.empty(n + 6 * s + 2)
-        if len(args) == 18:  # no v_ref
-            args = (*args, np.zeros(s))
-        elif args[18] is None:
-            args = (*args[:18], np.zeros(s))
-        self._into(*args, self._out)
+        v_ref = args[18] if len(args) > 18 and args[18] is not None else np.zeros(s)
+        margin = args[19] if len(args) > 19 and args[19] is not None else _NO_MARGIN
+        self._into(*args[:18], v_ref, margin, self._out)
         #: Whether the last call commanded a protective stop (damper form).
         self.protective_stop = bool(self._out[n + 6 * s + 1] > 0.5)
         return split_output(self._out.copy(), n, s)
@@ -172,5 +178,6 @@ def warm_up() -> None:
             gains,
             flags,
             np.zeros(s),
+            _NO_MARGIN,
             np.empty(n + 6 * s + 2),
         )

@@ -115,14 +115,12 @@ from stap_drake.numerics.params import (
     LAW_STA_TANH,
 )
 from stap_drake.numerics.shaping import acceleration_band, integration_rate, soft_saturate_one
-
-#: A damper left short by more than this (m/s) after the solve (its slack, in the row's
-#: scale: contact rows are weighted by their time to contact, up to 100x, so a sooner
-#: contact counts more) means no safe motion exists: the period commands a protective
-#: stop. Smaller shortfalls are left to the QP's compromise, which ranks the soonest
-#: contact first: stopping in front of a moving obstacle is no safer (docs/AVOIDANCE.md,
-#: "Priority by danger and the protective stop").
-PROTECTIVE_STOP_SLACK_M_S = 0.1
+from stap_drake.numerics.stop import (
+    PROTECTIVE_STOP_SLACK_M_S,
+    inside_safety,
+    no_safe_motion,
+    protective_stop,
+)
 
 
 @njit(cache=True)
@@ -144,7 +142,9 @@ def damper_box(qdot, v_max, a_max, horizon):
 
 
 @njit(cache=True)
-def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period):
+def damper_filter(
+    Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period, margin, tol
+):
     """The dampers held by the planned velocity of the next period (``wdot``, ``zdot``
     filtered in place).
 
@@ -164,10 +164,11 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
     (``zdot d < 0``), ``z`` integrates less, down to nothing for a correction large
     against ``DAMPER_FILTER_HOLD a_max`` (conditional integration, made continuous:
     what the filter holds back is not wound up). ``d = 0`` wherever the dampers already
-    hold at ``qdot+``. Skipped for ``c <= 0``.
+    hold at ``qdot+``. Skipped for ``c <= 0``. Returns :func:`no_safe_motion` of the
+    solve (``margin``: ``d - d_s`` per row; ``tol``: its tolerance, task units/s).
     """
     if c <= 0.0:
-        return 0.0
+        return False
     s = qdot_cmd.shape[0]
     h = period * c
     lo_x = np.empty(s)
@@ -183,36 +184,7 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
         wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, a_lo[j], a_hi[j])
         if zdot[j] * d[j] < 0.0:
             zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
-    return _max_or_zero(sigma)
-
-
-@njit(cache=True)
-def _max_or_zero(x):
-    m = 0.0
-    for i in range(x.shape[0]):
-        m = max(m, x[i])
-    return m
-
-
-@njit(cache=True)
-def protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period):
-    """Overwrites the period's ``wdot`` and ``zdot`` with a protective stop: the planned
-    joint velocity ``qdot_cmd + period c wdot / eta_d`` brakes toward zero at the
-    acceleration limits ``a_max`` (reaching zero without overshoot), and the integral
-    ``z`` is held (``zdot = 0``). ``c`` as in :func:`damper_filter`; nothing brakes for
-    ``c <= 0`` (``wdot = 0``).
-
-    Braking only lowers each joint's speed, so the position limits hold as they do for
-    the acceleration band (which keeps a stop at ``a_max`` within them).
-    """
-    for j in range(qdot_cmd.shape[0]):
-        zdot[j] = 0.0
-        v = qdot_cmd[j]
-        if c <= 0.0 or v == 0.0:
-            wdot[j] = 0.0
-            continue
-        a = min(a_max[j], abs(v) / (period * c))
-        wdot[j] = -eta_d * a if v > 0.0 else eta_d * a
+    return no_safe_motion(D, sigma, x_nom + d, margin, tol)
 
 
 @njit(cache=True)
@@ -236,6 +208,7 @@ def plan_core_into(
     gains,
     flags,
     v_ref,
+    damper_margin,
     out,
 ):
     """One period of the method after the Drake calls, results written into ``out``.
@@ -258,10 +231,15 @@ def plan_core_into(
         v_ref: a joint velocity the task asks of the null space (s; rad/s; zeros:
             none), added to the null-space velocity and counted with ``v`` in the
             S-function (the spatial task's ``joint_flip`` path).
+        damper_margin: damper form: ``d - d_s`` (m) per damper row (NaN: not a pair's
+            row; shorter than ``K``: the rest count as NaN). The protective stop's
+            trigger (:func:`no_safe_motion`); no stop while any row is within its
+            safety distance (the rows then demand the escape).
         out: the results (length ``N + 6 s + 2``): ``alpha`` (N, in gain units),
             then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``, ``qdot_cmd`` (s each),
             then ``varrho``, then 1.0 where the period commands a protective stop
-            (damper form: slack left after the solve; :func:`protective_stop`), else 0.
+            (damper form: no safe motion after a solve, :func:`no_safe_motion`;
+            :func:`protective_stop`), else 0.
             Returning seven arrays from numba costs far more than the maths (each
             is boxed into a new numpy object: ~10x the rest of the call);
             one caller-owned buffer avoids that.
@@ -343,16 +321,19 @@ def plan_core_into(
             acc += Js[i, j] * null_term[j]
         r[i] -= acc
     beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
+    # The protective stop's trigger (no stop while a row is within its safety distance:
+    # those rows demand the escape, and it must go on).
+    stop = False
+    tol = PROTECTIVE_STOP_SLACK_M_S * S[0]  # S[0] = 1 / task length unit
+    escaping = damper and inside_safety(damper_margin)
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
         lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
-        d, sigma, _ = _damper_qp(
-            Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
-        )
+        q_nom = qdot + beta / eta_d
+        D = J_obs[m_e:].copy()
+        d, sigma, _ = _damper_qp(Js, winv, q_nom, D, xdot_obs[m_e:].copy(), lo_q, hi_q)
         beta += eta_d * d
-        slack = _max_or_zero(sigma)
-    else:
-        slack = 0.0
+        stop = not escaping and no_safe_motion(D, sigma, q_nom + d, damper_margin, tol)
 
     varrho = s_function(_norm(alpha), _norm(v + v_ref), eta_d, gains[G_EPSILON])
     law = flags[F_LAW]
@@ -397,14 +378,12 @@ def plan_core_into(
             zdot[j] = integration_rate(sw, x, lo, hi, t)
     if shaping and damper and k_d > 0:
         c = varrho * eta_d if s_on_output else 1.0
-        slack = max(slack, damper_filter(
+        short = damper_filter(
             Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,
-            J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period,
-        ))  # fmt: skip
-    # No safe motion: a damper is left short after the solve (its slack, in the row's
-    # units, above PROTECTIVE_STOP_SLACK_M_S; S[0] = 1 / task length unit): brake at
-    # the acceleration limits.
-    stop = damper and slack > PROTECTIVE_STOP_SLACK_M_S * S[0]
+            J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period, damper_margin, tol,
+        )  # fmt: skip
+        stop = stop or (short and not escaping)
+    # No safe motion ahead: brake at the acceleration limits.
     if stop:
         c = varrho * eta_d if s_on_output else 1.0
         protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period)

@@ -185,6 +185,7 @@ def period_step(
     q_mid,
     J_obs,
     xdot_obs,
+    damper_margin,
     gamma,
     k_o,
     clearance,
@@ -201,11 +202,11 @@ def period_step(
     ``task_state``: the task's discrete state, updated in place, empty for a
     task without one); the chain arrays of a :class:`stap_drake.task.chain.SerialChain`; the task's
     kind, tracked ``rows`` and scaling ``S``; the avoidance rows of the period
-    and their ``k_o``, ``clearance`` (diagnostics only); the core's ``gains``
-    and ``flags``. Writes ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot,
-    wdot, mode = 1, fresh = 0]``) and ``diag_out`` (the planner's
-    ``DiagnosticsLayout``) only when it returns ``STEP_OK``; ``q_d_out`` may be
-    ``q_d`` itself.
+    (with the damper rows' ``d - d_s``, ``damper_margin``) and their ``k_o``,
+    ``clearance`` (diagnostics only); the core's ``gains`` and ``flags``. Writes
+    ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot, wdot, mode = 1, fresh = 0]``)
+    and ``diag_out`` (the planner's ``DiagnosticsLayout``) only when it returns
+    ``STEP_OK``; ``q_d_out`` may be ``q_d`` itself.
     """
     s = q_d.shape[0]
     n_full = x_r.shape[0]
@@ -290,6 +291,7 @@ def period_step(
         gains,
         flags,
         v_ref,
+        damper_margin,
         out,
     )
     beta = out[n : n + s]
@@ -380,6 +382,7 @@ def warm_up() -> None:
         f(s),
         f((0, s)),
         f(0),
+        f(0),
         0.0,
         0.0,
         np.inf,
@@ -388,5 +391,5 @@ def warm_up() -> None:
         f(s),
         f(s),
         f(2 * s + 2),
-        f(n + 4 * s + 7),
+        f(n + 4 * s + 8),
     )

@@ -122,7 +122,8 @@ class StapPlanner(LeafSystem):
             params, self._switches, mode, block, row_scale=self._row_scale
         )
         # Avoidance arrays of a period without obstacles: (J_obs, xdot_obs, k_o, clearance, gamma).
-        self._no_avoidance = (np.zeros((0, s)), np.zeros(0), 0.0, np.inf, 0.0)
+        # No rows: J_obs, xdot_obs, k_o, clearance, gamma, damper margins (no stop).
+        self._no_avoidance = (np.zeros((0, s)), np.zeros(0), 0.0, np.inf, 0.0, np.zeros(0))
 
         self._measured = self.DeclareVectorInputPort("measured_state", 2 * s)
         self._target_pose = self.DeclareVectorInputPort("target_pose", n)
@@ -209,12 +210,13 @@ class StapPlanner(LeafSystem):
         e, J, xdot_t, S, e_pos, e_att = tb.e, tb.J, tb.xdot_r, tb.S, tb.e_pos, tb.e_att
         # ---- end of task block ----
 
-        J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
+        J_obs, xdot_obs, k_o, clearance, gamma, margin = self._no_avoidance
         if self._avoidance is not None and self._num_obstacles > 0:
             obstacles = np.reshape(obstacles, (-1, OBSTACLE_STRIDE))
             rows_ = self._avoidance.rows(q, obstacles, qdot)
             J_obs, xdot_obs = rows_.J_obs, rows_.xdot_obs
             k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+            margin = rows_.margin
         alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd = self._core(
             e,
             J,
@@ -235,6 +237,7 @@ class StapPlanner(LeafSystem):
             self._gains,
             self._flags,
             tb.v_ref,
+            margin,
         )
         alpha_full = np.zeros(self.task.target_size)
         alpha_full[: len(alpha)] = alpha
@@ -405,7 +408,7 @@ class StapPlanner(LeafSystem):
         status = self._status.Eval(context)
         zw = context.get_continuous_state_vector().CopyToVector()
         q_d = dv.get_mutable_value(self._q_d)
-        J_obs, xdot_obs, k_o, clearance, gamma = self._no_avoidance
+        J_obs, xdot_obs, k_o, clearance, gamma, margin = self._no_avoidance
         if self._avoidance is not None and self._num_obstacles > 0:
             if not (status[0] >= 0.5 and math.isfinite(xs.sum())):
                 return 1
@@ -414,6 +417,7 @@ class StapPlanner(LeafSystem):
             rows_ = self._avoidance.rows(xs[:s], obstacles, xs[s:])
             J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
             xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
+            margin = np.ascontiguousarray(rows_.margin, dtype=float)
             k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
         task_state = (
             dv.get_mutable_value(self._task_state) if self._task_state is not None else _NO_STATE
@@ -429,6 +433,7 @@ class StapPlanner(LeafSystem):
             *self._fast,
             J_obs,
             xdot_obs,
+            margin,
             float(gamma),
             float(k_o),
             float(clearance),

@@ -15,25 +15,28 @@ from stap_drake.avoidance.limits import braking
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
 #: the allowance is linear in the distance (the braking curve's slope is unbounded there).
 DAMPER_BRAKE_TAU_S = 0.05
-#: Priority by danger: a contact row whose time to contact ``t_c = d / closing speed`` is
-#: under this (s) is scaled by ``DANGER_HORIZON_S / t_c`` (at most ``DANGER_MAX_WEIGHT``).
-#: Scaling a row ``G qdot >= h`` by ``w > 0`` leaves its feasible set as it was, and
-#: weighs its slack ``w^2`` times in the damper QP: where not every damper can hold,
-#: the soonest contact is honoured first, not the shortfall spread equally.
+#: Priority by danger (:func:`danger_weight`): the horizon (s), the largest weight, and
+#: the least distance to the safety distance a time to reach it is taken from (m).
 DANGER_HORIZON_S = 0.5
 DANGER_MAX_WEIGHT = 100.0
+DANGER_MIN_GAP_M = 1e-3
 
 
-def danger_weight(d, closing) -> float:
-    """A contact row's weight (>= 1) from its distance ``d`` (m) and closing speed (m/s;
-    positive approaching): ``DANGER_HORIZON_S / t_c`` with ``t_c = max(d, 0) / closing``,
-    clipped to ``[1, DANGER_MAX_WEIGHT]``; 1 for a pair that does not close."""
-    if not closing > 0.0:
-        return 1.0
-    t_c = max(d, 0.0) / closing
-    if t_c * DANGER_MAX_WEIGHT <= DANGER_HORIZON_S:
-        return DANGER_MAX_WEIGHT
-    return min(max(DANGER_HORIZON_S / t_c, 1.0), DANGER_MAX_WEIGHT)
+def danger_weight(d, d_s, closing) -> float:
+    """A pair row's weight in ``[1, DANGER_MAX_WEIGHT]`` from its distance ``d`` (m), its
+    safety distance ``d_s`` (m) and its closing speed (m/s, positive approaching):
+
+        ``min(W, 1 + H max(closing, 0) / max(d - d_s, x_min))``,
+
+    ``H / t`` for the time ``t = (d - d_s) / closing`` the pair takes to reach ``d_s``
+    (``H = DANGER_HORIZON_S``, ``W = DANGER_MAX_WEIGHT``, ``x_min = DANGER_MIN_GAP_M``),
+    plus 1; 1 for a pair that does not close. Continuous in all three, so that the QP's
+    answer is continuous where the weights rank rows against each other. Scaling a row
+    ``G qdot >= h`` by ``w > 0`` leaves its feasible set as it was and weighs its slack
+    ``w^2`` times: where not every row can hold, the sooner contact is honoured first.
+    """
+    c = max(closing, 0.0)
+    return min(DANGER_MAX_WEIGHT, 1.0 + DANGER_HORIZON_S * c / max(d - d_s, DANGER_MIN_GAP_M))
 
 
 def contact_safety(speed, p) -> float:
@@ -87,25 +90,34 @@ def closest_dampers(points, space, p, band=None, qdot=None):
     safety distance growing with both sides' closing speed); otherwise the constant
     ``damper_brake_m_s2`` profile of :func:`damper_allowance`.
 
+    Each row is scaled by its :func:`danger_weight` (with ``qdot``).
+
     Returns:
-        ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
+        ``(G, h, (d, d_s, closing))``: lists of rows (s, task units/rad) and bounds (task
+        units/s), and per row the pair's distance, safety distance (m) and closing speed
+        (m/s).
     """
     B, unit = space.B, space.unit
     capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
-    G, h = [], []
+    G, h, info = [], [], ([], [], [])
     for pt in points:
         g = pt.n_hat @ pt.J_m  # m/rad
         v_W = pt.row[3:6]
         v_n = float(pt.n_hat @ (B.T @ v_W))  # the obstacle's speed along n^ (m/s)
-        # Priority by danger (rows scaled by their time to contact at the arm's speed).
-        wt = 1.0 if qdot is None else danger_weight(pt.cp.distance, v_n - float(g @ qdot))
-        G.append(wt * g / unit)
-        if not capacity_mode:
-            h.append(wt * damper_bound(pt.cp.distance, pt.n_hat, v_W, B, p) / unit)
-            continue
         v_o = float(np.linalg.norm(v_W))
-        d_s = braking.safety_distance(v_o, -float(g @ qdot), p)
-        a_bar = braking.capacity(g, band, pt.bias, p, p.damper_obstacle_accel_m_s2)
-        allowance = braking.braking_allowance(pt.cp.distance - d_s, a_bar, p, DAMPER_BRAKE_TAU_S)
+        closing = v_n - (0.0 if qdot is None else float(g @ qdot))
+        if capacity_mode:
+            d_s = braking.safety_distance(v_o, -float(g @ qdot), p)
+            a_bar = braking.capacity(g, band, pt.bias, p, p.damper_obstacle_accel_m_s2)
+            allowance = braking.braking_allowance(
+                pt.cp.distance - d_s, a_bar, p, DAMPER_BRAKE_TAU_S
+            )
+        else:
+            d_s = contact_safety(v_o, p)
+            allowance = damper_allowance(pt.cp.distance, p, d_s)
+        wt = danger_weight(pt.cp.distance, d_s, closing)
+        G.append(wt * g / unit)
         h.append(wt * (v_n - allowance) / unit)
-    return G, h
+        for column, value in zip(info, (pt.cp.distance, d_s, closing), strict=True):
+            column.append(value)
+    return G, h, info

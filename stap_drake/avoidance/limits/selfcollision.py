@@ -23,7 +23,11 @@ obstacle speed to grow with).
 import numpy as np
 
 from stap_drake.avoidance.limits import braking
-from stap_drake.avoidance.limits.contact import DAMPER_BRAKE_TAU_S, damper_allowance
+from stap_drake.avoidance.limits.contact import (
+    DAMPER_BRAKE_TAU_S,
+    damper_allowance,
+    danger_weight,
+)
 
 
 def segment_closest(p0, p1, q0, q1):
@@ -96,8 +100,10 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
             obstacle acceleration: both sides are the arm's); None: the constant profile.
 
     Returns:
-        ``(G, h, clearance)``: one row per pair within ``damper_influence_m``, and the
-        smallest distance over the watched pairs (m, inf without any).
+        ``(G, h, clearance, (d, d_s, closing))``: one row per pair within
+        ``damper_influence_m`` (scaled by its :func:`.contact.danger_weight`), the
+        smallest distance over the watched pairs (m, inf without any), and per row the
+        pair's distance, safety distance (m) and closing speed (m/s).
     """
     B, unit = space.B, space.unit
     d, n, J = model.self_clearance(q, pairs, p.damper_influence_m)
@@ -107,16 +113,21 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
         d_minus = model.self_clearance(q - step * qdot, pairs, 0.0)[0]
         d_plus = model.self_clearance(q + step * qdot, pairs, 0.0)[0]
         bias = braking.second_difference(d_minus, d, d_plus, step)
-    G, h = [], []
+    G, h, info = [], [], ([], [], [])
     for k in np.nonzero(d < p.damper_influence_m)[0]:
         n_hat = B.T @ n[k]
         n_hat = n_hat / max(np.linalg.norm(n_hat), 1e-12)
         g = n_hat @ (B.T @ J[k])
-        G.append(g / unit)
         x = float(d[k]) - p.damper_safety_m
         if capacity_mode:
             a_bar = braking.capacity(g, band, float(bias[k]), p, 0.0)
-            h.append(-braking.braking_allowance(x, a_bar, p, DAMPER_BRAKE_TAU_S) / unit)
+            bound = -braking.braking_allowance(x, a_bar, p, DAMPER_BRAKE_TAU_S)
         else:
-            h.append(-damper_allowance(float(d[k]), p, p.damper_safety_m) / unit)
-    return G, h, float(d.min()) if len(d) else np.inf
+            bound = -damper_allowance(float(d[k]), p, p.damper_safety_m)
+        closing = 0.0 if qdot is None else -float(g @ qdot)
+        wt = danger_weight(float(d[k]), p.damper_safety_m, closing)
+        G.append(wt * g / unit)
+        h.append(wt * bound / unit)
+        for column, value in zip(info, (float(d[k]), p.damper_safety_m, closing), strict=True):
+            column.append(value)
+    return G, h, float(d.min()) if len(d) else np.inf, info
