@@ -66,9 +66,10 @@ def damper_filter(Js, weights, qdot_cmd, a, zdot, c, a_lo, a_hi, v_max, a_max, D
     exactly): returns the filtered ``(a, zdot)``, the inputs left as they were."""
     a, zdot = np.array(a, dtype=float), np.array(zdot, dtype=float)
     Js, D = (np.ascontiguousarray(m, dtype=float) for m in (Js, D))
+    # No damper margins: the protective stop's trigger is not asked.
     core.damper_filter(
         Js, _winv(weights, Js.shape[1]), np.asarray(qdot_cmd, float), a, 1.0, zdot, c,
         np.asarray(a_lo, float), np.asarray(a_hi, float), np.asarray(v_max, float),
-        np.asarray(a_max, float), D, np.asarray(b, float), period,
+        np.asarray(a_max, float), D, np.asarray(b, float), period, np.zeros(0), 0.0,
     )  # fmt: skip
     return a, zdot
