@@ -192,10 +192,10 @@ class Avoidance:
         )
         limits = [contact.closest_dampers(points, space, p, band, qdot)]
         if self._self_pairs:
-            G, h, _ = selfcollision.self_dampers(
+            G, h, _, info = selfcollision.self_dampers(
                 self._model, self._self_pairs, q, space, p, band, qdot
             )
-            limits.append((G, h))
+            limits.append((G, h, info))
             # The self queries may move the model's configuration: back to q (the anchors).
             self._model.set_configuration(q, obstacles_rows)
         if p.damper_sweep_horizon_s > 0.0:
@@ -208,15 +208,20 @@ class Avoidance:
         """:meth:`_damper_rows` with the contact and self-collision rows from the compiled
         kernel (:class:`.limits.compiled.DamperKernel`)."""
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
-        G, h, _, clearance = self._kernel.rows(q, qdot, rows)
+        G, h, info, clearance = self._kernel.rows(q, qdot, rows)
+        G, h, info = G.copy(), h.copy(), info.copy()
         if self._p.damper_sweep_horizon_s > 0.0 and rows[:, 3:6].any():  # a moving one
             self._model._pending = (np.array(q, dtype=float), rows)  # the anchors' pose
             G_s, h_s = sweep.sweep_dampers(
                 self._model, self._space, self._p, q, rows, self._anchors
             )
-            if G_s:
+            if G_s:  # sweep rows are no pair's: no distances (NaN)
                 G, h = np.vstack([G, np.array(G_s)]), np.concatenate([h, h_s])
-        return AvoidanceRows(self._form, G.copy(), h.copy(), 0.0, clearance, num_damper_rows=len(h))
+                info = np.vstack([info, np.full((len(h_s), 3), np.nan)])
+        return AvoidanceRows(
+            self._form, G, h, 0.0, clearance, num_damper_rows=len(h),
+            distance=info[:, 0], safety_distance=info[:, 1], closing_speed=info[:, 2],
+        )  # fmt: skip
 
     def compute(self, q, obstacles_rows, qdot=None) -> AvoidanceTerm:
         """The joint-space push ``v`` (the core's avoidance solve, outside the period).

@@ -115,6 +115,12 @@ from stap_drake.numerics.params import (
     LAW_STA_TANH,
 )
 from stap_drake.numerics.shaping import acceleration_band, integration_rate, soft_saturate_one
+from stap_drake.numerics.stop import (
+    PROTECTIVE_STOP_SLACK_M_S,
+    inside_safety,
+    no_safe_motion,
+    protective_stop,
+)
 
 
 @njit(cache=True)
@@ -136,7 +142,9 @@ def damper_box(qdot, v_max, a_max, horizon):
 
 
 @njit(cache=True)
-def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period):
+def damper_filter(
+    Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a_max, D, b, period, margin, tol
+):
     """The dampers held by the planned velocity of the next period (``wdot``, ``zdot``
     filtered in place).
 
@@ -156,10 +164,11 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
     (``zdot d < 0``), ``z`` integrates less, down to nothing for a correction large
     against ``DAMPER_FILTER_HOLD a_max`` (conditional integration, made continuous:
     what the filter holds back is not wound up). ``d = 0`` wherever the dampers already
-    hold at ``qdot+``. Skipped for ``c <= 0``.
+    hold at ``qdot+``. Skipped for ``c <= 0``. Returns :func:`no_safe_motion` of the
+    solve (``margin``: ``d - d_s`` per row; ``tol``: its tolerance, task units/s).
     """
     if c <= 0.0:
-        return
+        return False
     s = qdot_cmd.shape[0]
     h = period * c
     lo_x = np.empty(s)
@@ -170,11 +179,12 @@ def damper_filter(Js, winv, qdot_cmd, wdot, eta_d, zdot, c, a_lo, a_hi, v_max, a
         hi_x[j] = min(qdot_cmd[j] + h * a_hi[j], v_max[j])
         lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
         x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
-    d, _, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
+    d, sigma, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
     for j in range(s):
         wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, a_lo[j], a_hi[j])
         if zdot[j] * d[j] < 0.0:
             zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
+    return no_safe_motion(D, sigma, x_nom + d, margin, tol)
 
 
 @njit(cache=True)
@@ -198,6 +208,7 @@ def plan_core_into(
     gains,
     flags,
     v_ref,
+    damper_margin,
     out,
 ):
     """One period of the method after the Drake calls, results written into ``out``.
@@ -220,10 +231,17 @@ def plan_core_into(
         v_ref: a joint velocity the task asks of the null space (s; rad/s; zeros:
             none), added to the null-space velocity and counted with ``v`` in the
             S-function (the spatial task's ``joint_flip`` path).
-        out: the results (length ``N + 6 s + 1``): ``alpha`` (N, in gain units),
+        damper_margin: damper form: ``d - d_s`` (m) per damper row (NaN: not a pair's
+            row; shorter than ``K``: the rest count as NaN). The protective stop's
+            trigger (:func:`no_safe_motion`); no stop while any row is within its
+            safety distance (the rows then demand the escape).
+        out: the results (length ``N + 6 s + 2``): ``alpha`` (N, in gain units),
             then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``, ``qdot_cmd`` (s each),
-            then ``varrho``. Returning seven arrays from numba costs far more than the
-            maths (each is boxed into a new numpy object: ~10x the rest of the call);
+            then ``varrho``, then 1.0 where the period commands a protective stop
+            (damper form: no safe motion after a solve, :func:`no_safe_motion`;
+            :func:`protective_stop`), else 0.
+            Returning seven arrays from numba costs far more than the maths (each
+            is boxed into a new numpy object: ~10x the rest of the call);
             one caller-owned buffer avoids that.
     """
     n, s = J.shape
@@ -303,13 +321,19 @@ def plan_core_into(
             acc += Js[i, j] * null_term[j]
         r[i] -= acc
     beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
+    # The protective stop's trigger (no stop while a row is within its safety distance:
+    # those rows demand the escape, and it must go on).
+    stop = False
+    tol = PROTECTIVE_STOP_SLACK_M_S * S[0]  # S[0] = 1 / task length unit
+    escaping = damper and inside_safety(damper_margin)
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.
         lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
-        d, _, _ = _damper_qp(
-            Js, winv, qdot + beta / eta_d, J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), lo_q, hi_q
-        )
+        q_nom = qdot + beta / eta_d
+        D = J_obs[m_e:].copy()
+        d, sigma, _ = _damper_qp(Js, winv, q_nom, D, xdot_obs[m_e:].copy(), lo_q, hi_q)
         beta += eta_d * d
+        stop = not escaping and no_safe_motion(D, sigma, q_nom + d, damper_margin, tol)
 
     varrho = s_function(_norm(alpha), _norm(v + v_ref), eta_d, gains[G_EPSILON])
     law = flags[F_LAW]
@@ -321,6 +345,7 @@ def plan_core_into(
         for j in range(s):
             qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
         _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+        out[n + 6 * s + 1] = 0.0
         return
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
@@ -353,11 +378,17 @@ def plan_core_into(
             zdot[j] = integration_rate(sw, x, lo, hi, t)
     if shaping and damper and k_d > 0:
         c = varrho * eta_d if s_on_output else 1.0
-        damper_filter(
+        short = damper_filter(
             Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,
-            J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period,
+            J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period, damper_margin, tol,
         )  # fmt: skip
+        stop = stop or (short and not escaping)
+    # No safe motion ahead: brake at the acceleration limits.
+    if stop:
+        c = varrho * eta_d if s_on_output else 1.0
+        protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period)
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
+    out[n + 6 * s + 1] = 1.0 if stop else 0.0
 
 
 @njit(cache=True)

@@ -185,6 +185,7 @@ def period_step(
     q_mid,
     J_obs,
     xdot_obs,
+    damper_margin,
     gamma,
     k_o,
     clearance,
@@ -201,11 +202,11 @@ def period_step(
     ``task_state``: the task's discrete state, updated in place, empty for a
     task without one); the chain arrays of a :class:`stap_drake.task.chain.SerialChain`; the task's
     kind, tracked ``rows`` and scaling ``S``; the avoidance rows of the period
-    and their ``k_o``, ``clearance`` (diagnostics only); the core's ``gains``
-    and ``flags``. Writes ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot,
-    wdot, mode = 1, fresh = 0]``) and ``diag_out`` (the planner's
-    ``DiagnosticsLayout``) only when it returns ``STEP_OK``; ``q_d_out`` may be
-    ``q_d`` itself.
+    (with the damper rows' ``d - d_s``, ``damper_margin``) and their ``k_o``,
+    ``clearance`` (diagnostics only); the core's ``gains`` and ``flags``. Writes
+    ``q_d_out``, ``qdot_d_out``, ``held_out`` (``[zdot, wdot, mode = 1, fresh = 0]``)
+    and ``diag_out`` (the planner's ``DiagnosticsLayout``) only when it returns
+    ``STEP_OK``; ``q_d_out`` may be ``q_d`` itself.
     """
     s = q_d.shape[0]
     n_full = x_r.shape[0]
@@ -269,7 +270,7 @@ def period_step(
         for j in range(s):
             J[i, j] = J_full[rows[i], j]
 
-    out = np.empty(n + 6 * s + 1)
+    out = np.empty(n + 6 * s + 2)
     plan_core_into(
         e,
         J,
@@ -290,6 +291,7 @@ def period_step(
         gains,
         flags,
         v_ref,
+        damper_margin,
         out,
     )
     beta = out[n : n + s]
@@ -321,7 +323,8 @@ def period_step(
     held_out[2 * s] = 1.0
     held_out[2 * s + 1] = 0.0
     # DiagnosticsLayout: alpha (n_full), beta, u, w, v (s each), varrho,
-    # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault.
+    # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault,
+    # protective_stop.
     for i in range(n_full):
         diag_out[i] = out[i] if i < n else 0.0
     o = n_full
@@ -338,6 +341,7 @@ def period_step(
     diag_out[o + 4] = clearance if math.isfinite(clearance) else -1.0
     diag_out[o + 5] = 1.0
     diag_out[o + 6] = 0.0
+    diag_out[o + 7] = out[n + 6 * s + 1]
     return STEP_OK
 
 
@@ -378,6 +382,7 @@ def warm_up() -> None:
         f(s),
         f((0, s)),
         f(0),
+        f(0),
         0.0,
         0.0,
         np.inf,
@@ -386,5 +391,5 @@ def warm_up() -> None:
         f(s),
         f(s),
         f(2 * s + 2),
-        f(n + 4 * s + 7),
+        f(n + 4 * s + 8),
     )

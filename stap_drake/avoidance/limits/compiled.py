@@ -13,7 +13,9 @@ bound (:func:`stap_drake.avoidance.limits.contact.row_bound`, one source for bot
 - one row per (obstacle, arm shape) pair within ``damper_influence_m``: its signed
   distance, normal and witness Jacobian, ``g = n^T J`` in the arm's directions, the
   bias ``qdot^T H_d qdot`` by the central difference of that pair's distance;
-- one row per watched pair of the arm's own shapes, the same way.
+- one row per watched pair of the arm's own shapes, the same way;
+- each row scaled by its danger weight (:func:`stap_drake.avoidance.limits.contact.
+  danger_weight`).
 
 Only reading the inputs and writing the rows' arrays stays in Python
 (:class:`DamperKernel`). ``tests/test_compiled_dampers.py`` checks the rows against
@@ -33,6 +35,7 @@ from stap_drake.avoidance.limits.contact import (
     BP_PERIOD,
     BP_UNIT,
     bound_parameters,
+    danger_weight,
     row_bound,
 )
 from stap_drake.avoidance.segments import axis_ends, segment_gap
@@ -174,7 +177,12 @@ def damper_rows(
             g_row[j] = G_out[k, j] * unit
         h = row_bound(info_out[k, 0], row_nv[k], row_speed[k], g_row, qdot, lo, hi, bias[k],
                       row_obs[k] < 0, bp, info)  # fmt: skip
-        h_out[k] = h / unit
+        # Priority by danger: the row scaled by its weight (the same feasible set; its
+        # slack weighs the weight squared).
+        wt = danger_weight(info_out[k, 0], info[0], info[1])
+        for j in range(s):
+            G_out[k, j] *= wt
+        h_out[k] = wt * h / unit
         info_out[k, 1], info_out[k, 2] = info[0], info[1]
     scalars[0] = clearance
     return count

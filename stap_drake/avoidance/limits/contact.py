@@ -16,6 +16,29 @@ from stap_drake.numerics.jit import njit
 #: Braking damper profile: inside this time (s) at the allowed speed from ``damper_safety_m``
 #: the allowance is linear in the distance (the braking curve's slope is unbounded there).
 DAMPER_BRAKE_TAU_S = 0.05
+#: Priority by danger (:func:`danger_weight`): the horizon (s), the largest weight, and
+#: the least distance to the safety distance a time to reach it is taken from (m).
+DANGER_HORIZON_S = 0.5
+DANGER_MAX_WEIGHT = 100.0
+DANGER_MIN_GAP_M = 1e-3
+
+
+@njit(cache=True)
+def danger_weight(d, d_s, closing):
+    """A pair row's weight in ``[1, DANGER_MAX_WEIGHT]`` from its distance ``d`` (m), its
+    safety distance ``d_s`` (m) and its closing speed (m/s, positive approaching):
+
+        ``min(W, 1 + H max(closing, 0) / max(d - d_s, x_min))``,
+
+    ``H / t`` for the time ``t = (d - d_s) / closing`` the pair takes to reach ``d_s``
+    (``H = DANGER_HORIZON_S``, ``W = DANGER_MAX_WEIGHT``, ``x_min = DANGER_MIN_GAP_M``),
+    plus 1; 1 for a pair that does not close. Continuous in all three, so that the QP's
+    answer is continuous where the weights rank rows against each other. Scaling a row
+    ``G qdot >= h`` by ``w > 0`` leaves its feasible set as it was and weighs its slack
+    ``w^2`` times: where not every row can hold, the sooner contact is honoured first.
+    """
+    c = max(closing, 0.0)
+    return min(DANGER_MAX_WEIGHT, 1.0 + DANGER_HORIZON_S * c / max(d - d_s, DANGER_MIN_GAP_M))
 
 
 def contact_safety(speed, p) -> float:
@@ -149,8 +172,12 @@ def closest_dampers(points, space, p, band=None, qdot=None):
     safety distance growing with both sides' closing speed); otherwise the constant
     ``damper_brake_m_s2`` profile of :func:`damper_allowance` (:func:`row_bound`).
 
+    Each row is scaled by its :func:`danger_weight` (with ``qdot``).
+
     Returns:
-        ``(G, h)``: lists of rows (s, task units/rad) and bounds (task units/s).
+        ``(G, h, (d, d_s, closing))``: lists of rows (s, task units/rad) and bounds (task
+        units/s), and per row the pair's distance, safety distance (m) and closing speed
+        (m/s).
     """
     B, unit = space.B, space.unit
     bp = bound_parameters(p, unit)
@@ -161,13 +188,16 @@ def closest_dampers(points, space, p, band=None, qdot=None):
     lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
     qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
     info = np.zeros(2)
-    G, h = [], []
+    G, h, out = [], [], ([], [], [])
     for pt in points:
         g = np.ascontiguousarray(pt.n_hat @ pt.J_m)  # m/rad
-        G.append(g / unit)
         v_W = pt.row[3:6]
         n_v = float(pt.n_hat @ (B.T @ v_W))
         speed = float(np.linalg.norm(v_W))
         bound = row_bound(pt.cp.distance, n_v, speed, g, qd, lo, hi, pt.bias, False, bp, info)
-        h.append(bound / unit)
-    return G, h
+        wt = danger_weight(pt.cp.distance, info[0], info[1])
+        G.append(wt * g / unit)
+        h.append(wt * bound / unit)
+        for column, value in zip(out, (pt.cp.distance, info[0], info[1]), strict=True):
+            column.append(float(value))
+    return G, h, out

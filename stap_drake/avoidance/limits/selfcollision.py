@@ -23,7 +23,12 @@ obstacle speed to grow with).
 import numpy as np
 
 from stap_drake.avoidance.limits import braking
-from stap_drake.avoidance.limits.contact import BP_CAPACITY, bound_parameters, row_bound
+from stap_drake.avoidance.limits.contact import (
+    BP_CAPACITY,
+    bound_parameters,
+    danger_weight,
+    row_bound,
+)
 
 
 def segment_closest(p0, p1, q0, q1):
@@ -96,8 +101,10 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
             obstacle acceleration: both sides are the arm's); None: the constant profile.
 
     Returns:
-        ``(G, h, clearance)``: one row per pair within ``damper_influence_m``, and the
-        smallest distance over the watched pairs (m, inf without any).
+        ``(G, h, clearance, (d, d_s, closing))``: one row per pair within
+        ``damper_influence_m`` (scaled by its :func:`.contact.danger_weight`), the
+        smallest distance over the watched pairs (m, inf without any), and per row the
+        pair's distance, safety distance (m) and closing speed (m/s).
     """
     B, unit = space.B, space.unit
     d, n, J = model.self_clearance(q, pairs, p.damper_influence_m)
@@ -115,13 +122,15 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
     lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
     qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
     info = np.zeros(2)
-    G, h = [], []
+    G, h, out = [], [], ([], [], [])
     for k in np.nonzero(d < p.damper_influence_m)[0]:
         n_hat = B.T @ n[k]
         n_hat = n_hat / max(np.linalg.norm(n_hat), 1e-12)
         g = np.ascontiguousarray(n_hat @ (B.T @ J[k]))
-        G.append(g / unit)
-        h.append(
-            row_bound(float(d[k]), 0.0, 0.0, g, qd, lo, hi, float(bias[k]), True, bp, info) / unit
-        )
-    return G, h, float(d.min()) if len(d) else np.inf
+        bound = row_bound(float(d[k]), 0.0, 0.0, g, qd, lo, hi, float(bias[k]), True, bp, info)
+        wt = danger_weight(float(d[k]), info[0], info[1])
+        G.append(wt * g / unit)
+        h.append(wt * bound / unit)
+        for column, value in zip(out, (float(d[k]), info[0], info[1]), strict=True):
+            column.append(float(value))
+    return G, h, float(d.min()) if len(d) else np.inf, out
