@@ -80,7 +80,8 @@ def test_compiled_rows_match_the_python_path(path, sweep):
 
 def test_the_rows_change_with_the_arm_speed():
     """The braking barrier reads qdot: a faster approach gets a tighter bound (the rows'
-    ``info`` closing speed follows it), so the kernel cannot be ignoring the velocity."""
+    ``info`` closing speed follows it, and the danger weight grows), so the kernel
+    cannot be ignoring the velocity."""
     sc, fast, _ = _pair("diagrams/fig11.yaml", False)
     q = np.radians(sc.q0_deg)
     rows = _random_rows(sc, np.random.default_rng(3))
@@ -94,7 +95,10 @@ def test_the_rows_change_with_the_arm_speed():
     g = G[0] / np.linalg.norm(G[0])
     G2, h2, info2, _ = fast._kernel.rows(q, -0.3 * g, rows)  # towards the obstacle
     assert info2[0, 2] > info[0, 2] + 1e-3  # closing faster
-    assert h2[0] > h[0]  # a tighter bound: less approach allowed
+    assert np.linalg.norm(G2[0]) > np.linalg.norm(G[0])  # weighted up
+    # A tighter bound: less approach allowed (per unit row: the danger weight scales
+    # the row and its bound alike).
+    assert h2[0] / np.linalg.norm(G2[0]) > h[0] / np.linalg.norm(G[0])
 
 
 def test_qp_without_redundant_rows_is_the_same_solution():
