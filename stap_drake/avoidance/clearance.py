@@ -113,6 +113,7 @@ class ClearanceModel(PairQueries):
         self._pending = None
         self._segments = None  # arm_segments' shapes, listed on first use
         self._segments_at = None  # (q, arm_segments(q)) of the last call
+        self._segment_order = None  # segment_arrays' query indices and radii
         self._self_index = None  # (pair ids, their indices in the compiled query)
 
     def closest_arrays(self, q_arm, obstacles_rows, max_distance):
@@ -317,6 +318,30 @@ class ClearanceModel(PairQueries):
             out.append((p.T, Jv.reshape(2, 3, -1), radius))
         self._segments_at = (q_arm.copy(), out)
         return out
+
+    def segment_arrays(self, q_arm, obstacles_rows):
+        """:meth:`arm_segments` as arrays ``(p (k x 2 x 3), J (k x 2 x 3 x s), radii (k))``,
+        in the same order."""
+        q_arm = np.asarray(q_arm, dtype=float)
+        if self._compiled is not None and self._compiled.geo_ids:
+            if self._segment_order is None:
+                rank = {g: k for k, g in enumerate(self._compiled.geo_ids)}
+                shapes = self._shapes()
+                self._segment_order = (
+                    np.array([rank[gid] for *_, gid in shapes], dtype=np.int64),
+                    np.array([radius for _, _, radius, _ in shapes], dtype=float),
+                )
+            order, radii = self._segment_order
+            p, J = self._compiled.segments(q_arm)
+            return p[order], J[order], radii
+        segments = self.arm_segments(q_arm, obstacles_rows)
+        s = len(self._arm_v)
+        k = len(segments)
+        return (
+            np.array([seg[0] for seg in segments], dtype=float).reshape(k, 2, 3),
+            np.array([seg[1] for seg in segments], dtype=float).reshape(k, 2, 3, s),
+            np.array([seg[2] for seg in segments], dtype=float),
+        )
 
     def _shapes(self) -> list:
         """The arm's shapes of :meth:`arm_segments`, listed on first use."""

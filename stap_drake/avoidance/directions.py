@@ -2,31 +2,13 @@
 
 :func:`arm_motion_basis` finds the directions the arm moves its points in (the
 plane z = 0 for the planar arm, R^3 for a spatial one); the limits get their rows
-in that basis ``B``. :func:`escape_direction` is eq. 3's ``xdot_o`` direction;
-:func:`anchors_side` the side of an obstacle's path the chain's anchors are on.
+in that basis ``B``. :func:`escape_direction` is eq. 3's ``xdot_o`` direction.
 """
 
 import numpy as np
 
 from stap_drake.avoidance.clearance import ClearanceModel, ClosestPoint
 from stap_drake.ports import OBSTACLE_STRIDE
-
-
-def anchors_side(L, anchors, widths=None) -> np.ndarray:
-    """``sum_i L x_i / max(|L x_i|, w_i)`` over the anchors' offsets ``x_i`` from the
-    obstacle (``L``: the projector across its path; ``w_i``: how far across the path's
-    line is uncertain there, 0 where known): points to the side of the path where the
-    chain's root and end effector are; short (below 0.2 for two anchors) where they
-    lie on both sides. An anchor on the path adds nothing, and one within ``w_i`` of
-    it adds its distance over ``w_i`` (the side turns with it instead of flipping)."""
-    a = np.zeros(L.shape[0])
-    for i, x in enumerate(anchors):
-        lx = L @ x
-        n = float(np.linalg.norm(lx))
-        if n > 1e-9:
-            w = 0.0 if widths is None else float(widths[i])
-            a += lx / max(n, w)
-    return a
 
 
 def motion_projector(J: np.ndarray, rtol: float = 1e-6) -> np.ndarray:

@@ -6,7 +6,7 @@ from pydrake.geometry import Capsule, Cylinder, Sphere
 
 from stap_drake.avoidance import segments, spheres
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.task.chain import serial_chain
+from stap_drake.task.chain import chain_kinematics, serial_chain
 
 
 class SphereQuery:
@@ -17,8 +17,12 @@ class SphereQuery:
     cylinder or sphere, or an arm without a serial chain).
     """
 
-    def __init__(self, chain, geometry, offsets, radii, geo_bodies, num_joints, geo_ids=()):
+    def __init__(
+        self, chain, geometry, offsets, radii, geo_bodies, num_joints, geo_ids=(), T_E=None
+    ):
         self.chain = chain
+        #: The end-effector frame's pose in the last joint's frame (the chain's end).
+        self.T_E = np.eye(4) if T_E is None else np.ascontiguousarray(T_E, dtype=float)
         #: The arm geometry ids, in the query's order.
         self.geo_ids = list(geo_ids)
         self.geometry = geometry
@@ -77,6 +81,7 @@ class SphereQuery:
             geo_bodies=[model._geometry_body[g][0].index() for g in arm_ids],
             num_joints=len(model._arm_q),
             geo_ids=list(arm_ids),
+            T_E=chain.T_E,
         )
 
     def _centres(self, rows):
@@ -157,3 +162,9 @@ class SphereQuery:
             geo_XBG, geo_h, p, J,
         )  # fmt: skip
         return p, J
+
+    def ee_position(self, q_arm) -> np.ndarray:
+        """The end-effector frame's origin in the world at ``q_arm`` (the chain's end)."""
+        X_WE, J6 = np.empty((4, 4)), np.empty((6, self._s))
+        chain_kinematics(np.ascontiguousarray(q_arm, dtype=float), *self.chain, self.T_E, X_WE, J6)
+        return X_WE[:3, 3].copy()
