@@ -418,6 +418,18 @@ ROWS = [
         ],
         ["--arm-time-step", "(0, 0.01]"],
     ),
+    (
+        "deploy_vision_rt_priority",
+        [
+            "deploy-vision",
+            "diagrams/iiwa_moving_vision.yaml",
+            "--out",
+            "{tmp}/o",
+            "--rt-priority",
+            "500",
+        ],
+        ["--rt-priority", "SCHED_FIFO priority", "500"],
+    ),
     # --- perception: !Camera ---
     (
         "unknown_perception_tag",

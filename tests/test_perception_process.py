@@ -250,3 +250,27 @@ def test_killed_perception_holds_the_arm_without_collision_or_nan(killed_run):
         assert path < 0.02, f"end effector moved {1e3 * path:.1f} mm in the last second"
     assert not s["collided"], s["min_clearance_m"]
     _assert_finite(log)
+
+
+def test_deploy_vision_gives_both_loops_the_real_time_priority():
+    """``--rt-priority`` reaches the arm driver's command line and the planner's
+    ``!LcmHardware`` (the two 1 kHz loops), and not the vision processes."""
+    import argparse
+
+    from stap_drake.cli.vision import deploy_commands
+    from stap_drake.scenario import load_scenario
+
+    args = argparse.Namespace(
+        lcm_url="udpm://239.255.76.67:7667?ttl=0", image_lcm_url="udpm://239.255.76.68:7668?ttl=0",
+        scenario="diagrams/iiwa_moving_vision.yaml", scenario_name=None, scenario_text=None,
+        out="/tmp/x", arm_time_step=0.001, rt_priority=50,
+    )  # fmt: skip
+    cmds = deploy_commands(args, load_scenario("diagrams/iiwa_moving_vision.yaml"))
+    driver = cmds["arm-driver"]
+    assert driver[driver.index("--rt-priority") + 1] == "50"
+    assert "realtime_priority: 50" in cmds["simulate"][-1]
+    assert "--rt-priority" not in cmds["world-camera"] + cmds["perceive"]
+    args.rt_priority = 0
+    cmds = deploy_commands(args, load_scenario("diagrams/iiwa_moving_vision.yaml"))
+    assert "--rt-priority" not in cmds["arm-driver"]
+    assert "realtime_priority: 0" in cmds["simulate"][-1]

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from stap_drake.cli.options import add_out_arg, add_scenario_args, load
 from stap_drake.errors import ScenarioError
+from stap_drake.hardware.config import check_priority
 from stap_drake.perception.config import ESTIMATE_CHANNEL, IMAGE_CHANNEL, IMAGE_LCM_URL, Camera
 
 DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"
@@ -118,8 +119,10 @@ def deploy_commands(args, scenario) -> dict:
     text = ["--scenario-text", args.scenario_text] if args.scenario_text else []
     q0 = [f"{v:g}" for v in scenario.q0_deg]
     url = args.lcm_url
+    rt = args.rt_priority
     planner_text = (
-        f"{{hardware: !LcmHardware {{lcm_url: '{url}'}}, perception: !Lcm {{lcm_url: '{url}'}}}}"
+        f"{{hardware: !LcmHardware {{lcm_url: '{url}', realtime_priority: {rt}}},"
+        f" perception: !Lcm {{lcm_url: '{url}'}}}}"
     )
     simulate = py + ["simulate", *scen, "--out", args.out, "--realtime", "1.0"]
     if args.scenario_text:
@@ -130,7 +133,8 @@ def deploy_commands(args, scenario) -> dict:
     return {
         "arm-driver": py
         + ["arm-driver", *common, "--model", scenario.model, "--q0-deg", *q0]
-        + ["--time-step", f"{args.arm_time_step:g}"],
+        + ["--time-step", f"{args.arm_time_step:g}"]
+        + (["--rt-priority", str(rt)] if rt else []),
         "world-camera": py + ["world-camera", *scen, *text, *common, *cam_bus],
         "perceive": py + ["perceive", *scen, *text, *common, *cam_bus],
         "simulate": simulate,
@@ -156,6 +160,9 @@ def cmd_deploy_vision(args) -> int:
         raise ScenarioError(f"--arm-time-step: must be in (0, 0.01] s, got {args.arm_time_step}")
     if not 0 <= args.vision_nice <= 19:
         raise ScenarioError(f"--vision-nice: must be in 0..19, got {args.vision_nice}")
+    problem = check_priority(args.rt_priority, "--rt-priority")
+    if problem:
+        raise ScenarioError(problem)
     scenario = load(args)
     _camera(scenario, "deploy-vision")
     _check_url(args.lcm_url)
@@ -238,5 +245,12 @@ def add_subcommand(subparsers) -> None:
         type=int,
         default=5,
         help="niceness added to world-camera and perceive (default %(default)s)",
+    )
+    d.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the arm driver's and the planner's 1 kHz loops "
+        "(0: normal scheduling; docs/HARDWARE.md)",
     )
     d.set_defaults(func=cmd_deploy_vision)
