@@ -206,6 +206,22 @@ def test_out_of_reach_target_is_refused_with_strict_and_warned_without(tmp_path,
     assert json.loads((out / "summary.json").read_text())["target_reachable"] is False
 
 
+def test_out_of_reach_target_ends_at_rest_under_error_scaled_damping(tmp_path):
+    """``damping: error_scaled`` (iiwa_static's) gets the singularity floor beyond
+    ``epsilon``: measured |qdot| 0.009 rad/s over the last 2 s, where without the floor
+    it swung at 1.9 rad/s."""
+    path = _write(tmp_path)
+    r = run_scenario(
+        _far_scenario(path, planner="{damping: error_scaled}"), None, progress=False,
+        log_period_s=0.01,
+    )  # fmt: skip
+    assert _last_2_s_speed(r) < 0.05
+    assert r["target_reachable"] is False
+    off = _far_scenario(path, planner="{damping: error_scaled, singularity_damping_sigma: 0}")
+    r_off = run_scenario(off, None, progress=False, log_period_s=0.01)
+    assert _last_2_s_speed(r_off) > 0.5
+
+
 def test_out_of_reach_target_ends_at_rest_and_is_reported_unreachable(tmp_path):
     """The arm stops at the closest pose the damped least squares finds (the tool
     pointing down, as far out as it gets: 2.0 m short; measured |qdot| 0.005 rad/s over

@@ -34,8 +34,10 @@ The formulas, with the paper's equations (``shared/paper/stap_paper.txt``):
 scales the damping with the error; ``singularity_damping_sigma`` keeps the variable
 damping (:func:`~stap_drake.numerics.linalg._variable_damping`, with that threshold: zero
 away from singularities), scaled with the error as ``error_scaled`` is, as a floor under
-the constant damping (not under ``error_scaled``, whose last hundredths of a radian along
-a weak direction it slowed: 2 of the 1010/1020 held-out family no longer converged). Table 2's
+the constant damping; under ``error_scaled`` only beyond ``epsilon`` (full from 2
+``epsilon``: scaled as for the constant damping it slowed the last hundredths of a
+radian along a weak direction, and 2 of the 1010/1020 held-out family no longer
+converged; without it an out-of-reach target swung the arm at 1.9 rad/s). Table 2's
 ``lambda^2 = 0.01`` mm^2 bounds a weak direction's gain by ``1 / (2 lambda)`` = 5 rad/s
 per gain unit, so at the singular pose an out-of-reach target stretches the arm into,
 ``J* alpha`` of a 2 m error asks for hundreds of rad/s and flips sign across the
@@ -80,7 +82,6 @@ from stap_drake.numerics.params import (
     DAMPER_BOX_MIN_WIDTH,
     DAMPER_FILTER_HOLD,
     DAMPER_FILTER_MIN_WIDTH,
-    DAMPING_CONSTANT,
     DAMPING_ERROR_SCALED,
     DAMPING_VARIABLE,
     F_AVOID_BLOCK_ROWS,
@@ -268,7 +269,7 @@ def plan_core_into(
         )
     else:
         task_lambda_sq = np.full(n, lambda_sq)
-    if gains[G_SINGULARITY_SIGMA] > 0.0 and flags[F_DAMPING] == DAMPING_CONSTANT:
+    if gains[G_SINGULARITY_SIGMA] > 0.0 and flags[F_DAMPING] != DAMPING_VARIABLE:
         # The kinematic singularity (unweighted): joints pinned at their limits weigh the
         # weighted Jacobian down without any singularity, and must not be damped for it.
         floor = _variable_damping(
@@ -282,6 +283,11 @@ def plan_core_into(
         # large error the arm cannot reduce, not for the last hundredths of a radian along
         # a weak direction of a reachable target.
         scale = error_scaled_damping(1.0, _norm(alpha), gains[G_EPSILON])
+        if flags[F_DAMPING] == DAMPING_ERROR_SCALED:
+            # Under error_scaled only beyond epsilon (full from 2 epsilon): the error
+            # the arm cannot reduce is large; the last part of a reachable target's
+            # approach (|alpha| < epsilon) keeps its undamped rate.
+            scale = _clip(_norm(alpha) / gains[G_EPSILON] - 1.0, 0.0, 1.0)
         for i in range(n):
             task_lambda_sq[i] = max(task_lambda_sq[i], scale * floor[i])
 
