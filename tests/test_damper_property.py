@@ -69,7 +69,7 @@ def _scenario(q0_deg, target, obstacle=None, avoidance=True):
         f"{{model: planar7, q0_deg: {list(q0_deg)}, track_attitude: false,"
         f" duration_s: {SHORT_S}, {obstacles}"
         f" target: {{motion: !Static {{position: [{target[0]}, {target[1]}, 0.0]}}}},"
-        f" planner: {{avoidance: {str(avoidance).lower()}}}}}"
+        f" planner: {{avoidance: {str(avoidance).lower()}, damper_protective_stop: true}}}}"
     )
     return load_scenario(scenario_text=text)
 

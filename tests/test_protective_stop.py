@@ -64,10 +64,11 @@ def _ob(name, a, b, t1):
     )
 
 
-def _run(obstacles, duration):
+def _run(obstacles, duration, stop=True):
     text = (
         "{model: planar7, q0_deg: [10, 20, -20, 20, -20, 20, -20], track_attitude: false,"
         f" duration_s: {duration}, target: {{motion: !Static {{position: [0.56, 0.20, 0.0]}}}},"
+        f" planner: {{damper_protective_stop: {str(stop).lower()}}},"
         " obstacles: [" + ", ".join(obstacles) + "]}"
     )
     s = load_scenario(scenario_text=text)
@@ -106,6 +107,7 @@ def test_a_pair_already_within_its_safety_distance_escapes_without_a_stop():
     p, _ = link_middle(np.radians(q0), 3)
     text = (
         f"{{model: planar7, q0_deg: {q0}, track_attitude: false, duration_s: 1.5,"
+        " planner: {damper_protective_stop: true},"
         " obstacles: [{name: inside, shape: !Sphere {radius_m: 0.01},"
         f" motion: !Static {{position: [{p[0]}, {p[1]}, 0.0]}}}}]}}"
     )
@@ -122,3 +124,19 @@ def test_no_conflict_no_stop():
     print(f"\nmin clearance {r['min_clearance_m'] * 1e3:.1f} mm")
     assert r["min_clearance_m"] < 0.03  # the damper rows were active
     assert r["protective_stop_time_s"] is None and r["protective_stop_share"] == 0.0
+
+
+def test_the_stop_is_off_by_default():
+    """``damper_protective_stop`` is off unless asked (docs/AVOIDANCE.md): the squeeze
+    that commands a stop with it on commands none by default."""
+    squeeze = [_ob("up", MID + 0.2 * NORMAL, MID, 0.2), _ob("down", MID - 0.2 * NORMAL, MID, 0.2)]
+    text = (
+        "{model: planar7, q0_deg: [10, 20, -20, 20, -20, 20, -20], track_attitude: false,"
+        " duration_s: 0.5, target: {motion: !Static {position: [0.56, 0.20, 0.0]}},"
+        " obstacles: [" + ", ".join(squeeze) + "]}"
+    )
+    s = load_scenario(scenario_text=text)
+    assert s.planner.damper_protective_stop is False
+    r = run_scenario(s, None, progress=False, log_period_s=0.001)
+    assert r["protective_stop_time_s"] is None and r["protective_stop_share"] == 0.0
+    assert np.all(np.isfinite(r["log"]["q_d"]))

@@ -192,6 +192,11 @@ class PlannerParams:
     #: (``avoidance.limits.selfcollision``; adjacent links are SceneGraph's filtered
     #: pairs). They act while the avoidance runs (a scenario with obstacles).
     damper_self_collision: bool = True
+    #: Damper form: the protective stop (``numerics.stop``: brake at the acceleration
+    #: limits when a pair outside its safety distance is left short). Off by default:
+    #: on fresh crossings it fired at the start or mid-pass and held the arm in the
+    #: obstacle's way (docs/AVOIDANCE.md, "Priority by danger and the protective stop").
+    damper_protective_stop: bool = False
     #: Numeric core: "compiled" (numba, :mod:`stap_drake.numerics.core`) or "reference"
     #: (the same functions uncompiled, for a debugger); same results (tests/test_kernel.py).
     backend: str = "compiled"
