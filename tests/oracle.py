@@ -11,8 +11,8 @@ avoidance velocity, literal and stacked with its smooth bound), eqs. 7-8 (``alph
 ``beta``), eqs. 10-11 (super-twisting, sign or tanh), eq. 13 (the S-function), and
 the robust changes: null-space damping, the S-function off the output, limit shaping
 (the braking-curve band and the soft saturation), joint-limit weights (Chan & Dubey),
-variable damping (also as the singularity floor under the other two), error-scaled
-damping, joint centering (gradient projection and the constrained Newton step) and
+variable damping (also as the singularity floor under the other two; under error-scaled
+beyond epsilon only), error-scaled damping, joint centering (gradient projection and the constrained Newton step) and
 conditional integration.
 The damper QP is checked against daqp
 (``tests/test_qp.py``), not here.
@@ -140,11 +140,13 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
         lam_t[:] = error_scaled_damping(o["lambda_sq"], np.linalg.norm(alpha), o["epsilon"])
     elif o["damping"] == "variable":
         lam_t = variable_damping(Js, W, o["row_scale"], o["damp_max"], o["damp_sigma"])
-    if o["damping"] == "constant" and o["singularity_sigma"] > 0.0:
+    if o["damping"] != "variable" and o["singularity_sigma"] > 0.0:
         floor = variable_damping(
             Js, np.ones(s), o["row_scale"], o["damp_max"], o["singularity_sigma"]
         )
         scale = error_scaled_damping(1.0, np.linalg.norm(alpha), o["epsilon"])
+        if o["damping"] == "error_scaled":  # beyond epsilon only, full from 2 epsilon
+            scale = float(np.clip(np.linalg.norm(alpha) / o["epsilon"] - 1.0, 0.0, 1.0))
         lam_t = np.maximum(lam_t, scale * floor)
     J_star = dls_inverse(Js, lam_t, W)
     summed = o["avoidance"] == "literal"
