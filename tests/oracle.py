@@ -12,8 +12,8 @@ avoidance velocity, literal and stacked with its smooth bound), eqs. 7-8 (``alph
 the robust changes: null-space damping, the S-function off the output, limit shaping
 (the braking-curve band and the soft saturation), joint-limit weights (Chan & Dubey),
 variable damping (also as the singularity floor under the other two; under error-scaled
-beyond epsilon only), error-scaled damping, joint centering (gradient projection and the constrained Newton step) and
-conditional integration.
+beyond epsilon only), error-scaled damping, joint centering (gradient projection and
+the constrained Newton step) and conditional integration.
 The damper QP is checked against daqp
 (``tests/test_qp.py``), not here.
 """
