@@ -179,25 +179,51 @@ def closest_dampers(points, space, p, band=None, qdot=None):
         units/s), and per row the pair's distance, safety distance (m) and closing speed
         (m/s).
     """
-    B, unit = space.B, space.unit
-    bp = bound_parameters(p, unit)
-    capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
-    if not capacity_mode:
-        bp[BP_CAPACITY] = 0.0
-    s = space.s
-    lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
-    qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
-    info = np.zeros(2)
-    G, h, out = [], [], ([], [], [])
+    B = space.B
+    rows = RowBuilder(space, p, band, qdot)
     for pt in points:
-        g = np.ascontiguousarray(pt.n_hat @ pt.J_m)  # m/rad
         v_W = pt.row[3:6]
         n_v = float(pt.n_hat @ (B.T @ v_W))
-        speed = float(np.linalg.norm(v_W))
-        bound = row_bound(pt.cp.distance, n_v, speed, g, qd, lo, hi, pt.bias, False, bp, info)
-        wt = danger_weight(pt.cp.distance, info[0], info[1])
-        G.append(wt * g / unit)
-        h.append(wt * bound / unit)
-        for column, value in zip(out, (pt.cp.distance, info[0], info[1]), strict=True):
+        rows.add(pt.n_hat @ pt.J_m, pt.cp.distance, n_v, float(np.linalg.norm(v_W)), pt.bias)
+    return rows.G, rows.h, rows.info
+
+
+class RowBuilder:
+    """The Python path's damper rows: each row ``g`` (m/rad) with its :func:`row_bound`,
+    scaled by its :func:`danger_weight`, and its ``(d, d_s, closing)`` (the compiled
+    path, :mod:`.compiled`, does the same in one call).
+
+    Args:
+        space: the arm's directions (:class:`.space.ArmSpace`).
+        p: the planner parameters.
+        band, qdot: the joints' acceleration band and velocities (``damper_brake:
+            capacity``); None: the constant profile.
+    """
+
+    def __init__(self, space, p, band, qdot):
+        self._unit, s = space.unit, space.s
+        self._bp = bound_parameters(p, space.unit)
+        #: The braking barrier's capacity mode (band and velocities given).
+        self.capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
+        if not self.capacity_mode:
+            self._bp[BP_CAPACITY] = 0.0
+        self._lo, self._hi = band if self.capacity_mode else (np.zeros(s), np.zeros(s))
+        self._qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
+        self._scratch = np.zeros(2)
+        self.G, self.h, self.info = [], [], ([], [], [])
+
+    def add(self, g, d, n_v, speed, bias, own=False):
+        """One row: ``g`` (m/rad), the pair's distance ``d`` (m), the obstacle's speed
+        along the normal and its speed (m/s; 0 for ``own``, a pair of the arm's shapes)
+        and the bias (m/s^2)."""
+        g = np.ascontiguousarray(g, dtype=float)
+        info = self._scratch
+        bound = row_bound(
+            float(d), n_v, speed, g, self._qd, self._lo, self._hi, float(bias), own, self._bp,
+            info,
+        )  # fmt: skip
+        wt = danger_weight(float(d), info[0], info[1])
+        self.G.append(wt * g / self._unit)
+        self.h.append(wt * bound / self._unit)
+        for column, value in zip(self.info, (d, info[0], info[1]), strict=True):
             column.append(float(value))
-    return G, h, out

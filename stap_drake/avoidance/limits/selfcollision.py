@@ -23,12 +23,7 @@ obstacle speed to grow with).
 import numpy as np
 
 from stap_drake.avoidance.limits import braking
-from stap_drake.avoidance.limits.contact import (
-    BP_CAPACITY,
-    bound_parameters,
-    danger_weight,
-    row_bound,
-)
+from stap_drake.avoidance.limits.contact import RowBuilder
 
 
 def segment_closest(p0, p1, q0, q1):
@@ -106,31 +101,17 @@ def self_dampers(model, pairs, q, space, p, band=None, qdot=None):
         smallest distance over the watched pairs (m, inf without any), and per row the
         pair's distance, safety distance (m) and closing speed (m/s).
     """
-    B, unit = space.B, space.unit
+    B = space.B
     d, n, J = model.self_clearance(q, pairs, p.damper_influence_m)
-    bp = bound_parameters(p, unit)
-    capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
+    rows = RowBuilder(space, p, band, qdot)
     bias = np.zeros(len(d))
-    if capacity_mode:
+    if rows.capacity_mode:
         step = braking.BIAS_STEP_S
         d_minus = model.self_clearance(q - step * qdot, pairs, 0.0)[0]
         d_plus = model.self_clearance(q + step * qdot, pairs, 0.0)[0]
         bias = braking.second_difference(d_minus, d, d_plus, step)
-    else:
-        bp[BP_CAPACITY] = 0.0
-    s = space.s
-    lo, hi = band if capacity_mode else (np.zeros(s), np.zeros(s))
-    qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
-    info = np.zeros(2)
-    G, h, out = [], [], ([], [], [])
     for k in np.nonzero(d < p.damper_influence_m)[0]:
         n_hat = B.T @ n[k]
         n_hat = n_hat / max(np.linalg.norm(n_hat), 1e-12)
-        g = np.ascontiguousarray(n_hat @ (B.T @ J[k]))
-        bound = row_bound(float(d[k]), 0.0, 0.0, g, qd, lo, hi, float(bias[k]), True, bp, info)
-        wt = danger_weight(float(d[k]), info[0], info[1])
-        G.append(wt * g / unit)
-        h.append(wt * bound / unit)
-        for column, value in zip(out, (float(d[k]), info[0], info[1]), strict=True):
-            column.append(float(value))
-    return G, h, float(d.min()) if len(d) else np.inf, out
+        rows.add(n_hat @ (B.T @ J[k]), d[k], 0.0, 0.0, bias[k], own=True)
+    return rows.G, rows.h, float(d.min()) if len(d) else np.inf, rows.info
