@@ -144,3 +144,27 @@ def test_a_line_through_link_1_beside_the_axis_is_unavoidable():
     assert reason is not None and "joint(s) 1 " in reason and "iiwa_link_1" in reason
     s = _crossing([-0.5, 0.09, 0.3], [0.1, 0.0, 0.0], 8.0)
     assert prove_unavoidable(OracleScene(s), limits, 4.0, q0, np.zeros(7), 6.0) is None
+
+
+def test_a_verdict_is_shared_only_by_runs_that_left_the_arm_alike(tmp_path):
+    """row_fields with a cache folder judges a crossing and logged motion once: a second
+    law with the same log gets the stored verdict (``shared``); a log whose arm moved
+    by 1 mrad more than the key's rounding (1e-5 rad) is judged again."""
+    import dataclasses
+
+    from stap_drake.experiments.crossings.oracle import row_fields, verdict_key
+
+    s = _crossing([-0.5, 0.0, 0.05], [0.1, 0.0, 0.0], 8.0)
+    log = _rest_log(s)
+    first = row_fields(s, log, True, tmp_path)
+    assert first["avoidable"] is False and "shared" not in first["oracle"]
+    other_law = dataclasses.replace(s, planner=dataclasses.replace(s.planner, law="neo"))
+    again = row_fields(other_law, log, True, tmp_path)
+    assert again["oracle"]["shared"] is True
+    assert again["oracle"]["reason"] == first["oracle"]["reason"]
+    moved = {**log, "q": log["q"] + 1e-3}
+    assert verdict_key(s, moved) != verdict_key(s, log)
+    assert "shared" not in row_fields(s, moved, True, tmp_path)["oracle"]
+    assert len(list(tmp_path.glob("*.json"))) == 2
+    # No collision, no verdict and nothing stored.
+    assert row_fields(s, log, False, tmp_path) == {"avoidable": None, "oracle": None}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -26,15 +27,17 @@ def campaign(
 
     Runs are cached in ``out_dir/runs/`` as by :func:`stap_drake.experiments.study.runs.run_study`.
     With ``oracle`` every collided row gets the avoidability oracle's verdict
-    (:mod:`stap_drake.experiments.crossings.oracle`).
+    (:mod:`stap_drake.experiments.crossings.oracle`), judged once per crossing and logged
+    motion (``out_dir/oracle/``: laws that leave the arm alike share it).
 
     Returns:
         ``(document written to crossings.json, markdown table)``.
     """
     off = {} if oracle else {"oracle": False}
     params = [{"index": i, "law": law, **off} for law in laws for i in range(family.n)]
+    runner = functools.partial(run_crossing, oracle_dir=str(Path(out_dir) / "oracle"))
     records = run_study(
-        family, params, out_dir, executor=executor, progress=progress, runner=run_crossing
+        family, params, out_dir, executor=executor, progress=progress, runner=runner
     )
     rows_by_law = {law: [] for law in laws}
     failures = []

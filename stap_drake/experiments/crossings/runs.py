@@ -100,12 +100,14 @@ def _planner_limits(scenario: Scenario):
     )
 
 
-def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
+def run_crossing(family: CrossingFamily, params: dict, out_dir=None, oracle_dir=None) -> dict:
     """Runs crossing ``params["index"]`` of ``family`` with ``params["law"]`` (a study runner).
 
     Never raises: a failure is a record (see :func:`stap_drake.experiments.study.runs.run_one`).
     A collided run's row gets the avoidability oracle's verdict (``avoidable``, ``oracle``:
-    :mod:`stap_drake.experiments.crossings.oracle`) unless ``params["oracle"]`` is false.
+    :mod:`stap_drake.experiments.crossings.oracle`) unless ``params["oracle"]`` is false;
+    with ``oracle_dir`` verdicts are shared there between runs of the same crossing that
+    left the arm in the same motion (``oracle.row_fields``).
     """
     record = {"params": dict(params), "status": "failed", "error": None, "summary": None}
     try:
@@ -129,7 +131,7 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None) -> dict:
         if params.get("oracle", True):  # the avoidability oracle, on collided runs
             from stap_drake.experiments.crossings.oracle import row_fields
 
-            summary.update(row_fields(s, r["log"], summary["collided"]))
+            summary.update(row_fields(s, r["log"], summary["collided"], oracle_dir))
         record.update(status="ok", summary=summary)
     except Exception as e:  # a failed run is reported, not lost
         lines = str(e).strip().splitlines()

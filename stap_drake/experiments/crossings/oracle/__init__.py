@@ -39,7 +39,16 @@ from stap_drake.experiments.crossings.oracle.proof import prove_unavoidable, rea
 from stap_drake.experiments.crossings.oracle.scene import OracleScene
 from stap_drake.experiments.crossings.oracle.search import Motion, search
 
-__all__ = ["Limits", "OracleScene", "contact_diagnosis", "judge", "limits_of", "reach_box"]
+__all__ = [
+    "Limits",
+    "OracleScene",
+    "contact_diagnosis",
+    "judge",
+    "limits_of",
+    "reach_box",
+    "row_fields",
+    "verdict_key",
+]
 
 #: The start state is taken this long before the first contact, s.
 LEAD_S = 1.0
@@ -228,13 +237,52 @@ def judge(scenario, log, *, lead_s: float = LEAD_S, seed: int = 0) -> dict:
     }
 
 
-def row_fields(scenario, log, collided: bool) -> dict:
+def verdict_key(scenario, log) -> str:
+    """What the verdict depends on, hashed: the crossing (whichever law ran it) and the
+    logged arm motion (``q`` to 1e-5 rad, ``qdot`` to 1e-4 rad/s, clearance to 1e-6 m).
+
+    Two laws that left the arm in the same motion (e.g. two that never move it) get
+    the same key; a motion that differs beyond the rounding gets another (a boundary
+    straddled by the rounding only costs a second judgement).
+    """
+    import hashlib
+
+    crossing = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner, law=""))
+    h = hashlib.sha256(repr(crossing).encode())
+    for name, step in (("t", 1e-6), ("q", 1e-5), ("qdot", 1e-4), ("clearance_true_m", 1e-6)):
+        h.update(np.round(np.asarray(log[name], dtype=float) / step).astype(np.int64).tobytes())
+    return h.hexdigest()[:20]
+
+
+def row_fields(scenario, log, collided: bool, cache_dir=None) -> dict:
     """A campaign row's ``avoidable`` (None without a collision) and ``oracle`` (the
-    verdict's details). The oracle never fails a run: an error is an ``"unknown"``."""
+    verdict's details). The oracle never fails a run: an error is an ``"unknown"``.
+
+    With ``cache_dir`` a verdict is stored under :func:`verdict_key` and reused (its
+    ``shared`` set true) for a run with the same crossing and logged motion, e.g. by
+    another law: the judgement is a function of those alone.
+    """
     if not collided:
         return {"avoidable": None, "oracle": None}
+    cached = None
+    if cache_dir is not None:
+        import json
+        import os
+        from pathlib import Path
+
+        cached = Path(cache_dir) / f"{verdict_key(scenario, log)}.json"
+        try:
+            verdict = {**json.loads(cached.read_text()), "shared": True}
+            return {"avoidable": verdict["avoidable"], "oracle": verdict}
+        except (OSError, ValueError, KeyError):
+            pass  # not judged yet (or unreadable): judge it
     try:
         verdict = judge(scenario, log)
     except Exception as e:  # the run's figures stand without a verdict
         verdict = {"avoidable": "unknown", "reason": f"oracle failed: {type(e).__name__}: {e}"}
+    if cached is not None and not verdict["reason"].startswith("oracle failed"):
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(verdict))
+        os.replace(tmp, cached)  # atomic: a concurrent worker reads all or nothing
     return {"avoidable": verdict["avoidable"], "oracle": verdict}
