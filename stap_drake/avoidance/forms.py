@@ -205,10 +205,7 @@ class Avoidance:
             limits.append(
                 sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
             )
-        rows_ = stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
-        if not p.damper_protective_stop:  # no margins: the period commands no stop
-            rows_.distance = np.zeros(0)
-        return rows_
+        return stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
 
     def _kernel_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
         """:meth:`_damper_rows` with the contact and self-collision rows from the compiled
@@ -231,7 +228,7 @@ class Avoidance:
                 info = np.vstack([info, np.full((count, 3), np.nan)])
         return AvoidanceRows(
             self._form, G, h, 0.0, clearance, num_damper_rows=len(h),
-            distance=info[:, 0] if p.damper_protective_stop else np.zeros(0),
+            distance=info[:, 0],
             safety_distance=info[:, 1], closing_speed=info[:, 2],
         )  # fmt: skip
 

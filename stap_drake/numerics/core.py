@@ -93,6 +93,7 @@ from stap_drake.numerics.params import (
     F_LAW,
     F_LIMIT_SHAPING,
     F_NULL_SPACE_DAMPING,
+    F_PROTECTIVE_STOP,
     F_S_FUNCTION_ON_OUTPUT,
     G_AVOID_SPEED,
     G_CENTERING_RATE,
@@ -329,8 +330,9 @@ def plan_core_into(
     beta = null_term + (1.0 - gamma) * _dls_apply(Js, task_lambda_sq, winv, r)
     # The protective stop's trigger (no stop while a row is within its safety distance:
     # those rows demand the escape, and it must go on).
+    # Switched off (F_PROTECTIVE_STOP = 0): no shortfall is large enough.
     stop = False
-    tol = PROTECTIVE_STOP_SLACK_M_S * S[0]  # S[0] = 1 / task length unit
+    tol = PROTECTIVE_STOP_SLACK_M_S * S[0] if flags[F_PROTECTIVE_STOP] else np.inf
     escaping = damper and inside_safety(damper_margin)
     if damper and k_d > 0:
         # beta = eta_d (q_nom - qdot) with null-space damping: the QP corrects q_nom.

@@ -54,7 +54,9 @@ F_AVOID_BLOCK_ROWS = 6  # rows per obstacle point (AVOID_SUMMED)
 F_DAMPING = 7  # DAMPING_CODES
 F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
-NUM_FLAGS = 10
+#: damper form: the protective stop (numerics.stop) may be commanded; 0 = never
+F_PROTECTIVE_STOP = 10
+NUM_FLAGS = 11
 
 DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
 DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
@@ -152,4 +154,5 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_DAMPING] = DAMPING_CODES[params.damping]
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
+    flags[F_PROTECTIVE_STOP] = bool(params.damper_protective_stop)
     return gains, flags

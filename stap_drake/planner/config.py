@@ -193,7 +193,8 @@ class PlannerParams:
     #: pairs). They act while the avoidance runs (a scenario with obstacles).
     damper_self_collision: bool = True
     #: Damper form: the protective stop (``numerics.stop``: brake at the acceleration
-    #: limits when a pair outside its safety distance is left short). Off by default:
+    #: limits when a pair outside its safety distance is left short; the core's
+    #: ``F_PROTECTIVE_STOP``, the rows' margins are there either way). Off by default:
     #: on fresh crossings it fired at the start or mid-pass and held the arm in the
     #: obstacle's way (docs/AVOIDANCE.md, "Priority by danger and the protective stop").
     damper_protective_stop: bool = False
