@@ -245,3 +245,41 @@ def test_campaign_runs_on_a_dask_cluster(tmp_path):
     assert doc["failures"] == [] and len(doc["rows"]["drake_diffik"]) == 1
     assert len(list((tmp_path / "runs").glob("*.json"))) == 1
     assert (tmp_path / "crossings.md").is_file() and (tmp_path / "crossings.png").is_file()
+
+
+def test_campaigns_of_one_family_merge_into_one_table(ci_campaign, tmp_path, capsys):
+    """``crossings-merge``: the CI campaign (sta_tanh) and the same family run with
+    drake_diffik in another folder give one table with both laws and its ``best`` row;
+    a law in two folders, or another family, is one line and exit 2."""
+    import json
+
+    from stap_drake import cli
+
+    out, doc = ci_campaign
+    other = tmp_path / "diffik"
+    argv = ["crossings", "--n", str(CI_N), "--seed", str(CI_SEED), "--speed", *map(str, CI_SPEED)]
+    argv += ["--override", "{planner: {avoidance_form: damper}}", "--jobs", "2"]
+    argv += ["--oracle", "off", "--laws", "drake_diffik"]
+    assert cli.main([*argv, "--out", str(other)]) == 0
+    merged = tmp_path / "merged"
+    assert cli.main(["crossings-merge", str(out), str(other), "--out", str(merged)]) == 0
+    m = json.loads((merged / "crossings.json").read_text())
+    assert list(m["rows"]) == ["sta_tanh", "drake_diffik"]
+    assert m["rows"]["sta_tanh"] == doc["rows"]["sta_tanh"]
+    assert m["summaries"]["sta_tanh"] == doc["summaries"]["sta_tanh"]
+    best = (merged / "crossings.md").read_text().split("\n| best |")[1].split("\n")[0]
+    cells = [c.strip() for c in best.split("|")]
+    # sta_tanh avoids both crossings; drake_diffik (blind to the obstacle) collides.
+    n_diffik = m["summaries"]["drake_diffik"]["collisions"]
+    assert n_diffik > 0 and cells[1] == "sta_tanh"
+    capsys.readouterr()
+    assert cli.main(["crossings-merge", str(out), str(out), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "law 'sta_tanh' is in two" in err[0]
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    (moved / "crossings.json").write_text(
+        json.dumps({**m, "family": {**m["family"], "seed": CI_SEED + 1}, "rows": {"neo": []}})
+    )
+    assert cli.main(["crossings-merge", str(out), str(moved), "--out", str(tmp_path / "y")]) == 2
+    assert "another family" in capsys.readouterr().err

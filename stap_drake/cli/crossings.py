@@ -15,7 +15,7 @@ from stap_drake.cli.options import (
 )
 from stap_drake.cli.output import prepare_out
 from stap_drake.errors import ScenarioError
-from stap_drake.experiments.crossings.campaign import campaign
+from stap_drake.experiments.crossings.campaign import campaign, merge_campaigns
 from stap_drake.experiments.crossings.families import CrossingFamily, family_scenarios
 from stap_drake.experiments.study.params import parse_laws
 
@@ -57,8 +57,27 @@ def cmd_crossings(args) -> int:
     return 0
 
 
+def cmd_crossings_merge(args) -> int:
+    """``stap-drake crossings-merge``: one table from campaigns of one family."""
+    prepare_out(args.out)
+    _, table = merge_campaigns(args.dirs, args.out)
+    print(table, end="")
+    print(
+        f"wrote {Path(args.out) / 'crossings.md'}, crossings.json, crossings.png", file=sys.stderr
+    )
+    return 0
+
+
 def add_subcommand(subparsers) -> None:
-    """Adds ``crossings`` to the ``stap-drake`` command line."""
+    """Adds ``crossings`` and ``crossings-merge`` to the ``stap-drake`` command line."""
+    m = subparsers.add_parser(
+        "crossings-merge",
+        help="one table, json and plot from crossing campaigns of the same family "
+        "with different laws",
+    )
+    m.add_argument("dirs", nargs="+", metavar="DIR", help="the campaigns' --out folders")
+    add_out_arg(m)
+    m.set_defaults(func=cmd_crossings_merge)
     c = subparsers.add_parser("crossings", help="a seeded campaign of obstacle crossings")
     c.add_argument("--n", type=int, default=20, help="crossings in the family")
     c.add_argument("--seed", type=int, default=0, help="seed of the family")

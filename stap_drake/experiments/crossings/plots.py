@@ -32,7 +32,8 @@ def plot_campaign(rows_by_law: dict, path, title: str = "") -> None:
         title=f"back within {1e3 * RECOVERY_TOL_M:.0f} mm after the pass",
     )
     axes[2].set(xlabel="obstacle speed (m/s)", ylabel="max tracking error (mm)", title="max error")
-    axes[2].set_yscale("log")
+    # Linear below 1 mm: a law that never moves the arm has no error at all (0 mm).
+    axes[2].set_yscale("symlog", linthresh=1.0)
     # Below the axes: inside, it can hide the points that matter (a collision).
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=max(1, len(labels)), frameon=False)

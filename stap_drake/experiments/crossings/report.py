@@ -75,7 +75,49 @@ def markdown(summaries: dict, title: str) -> str:
             f"| {f(s.get('median_jerk_rms_rad_s3'), 1, '{:.4g}')} "
             f"| {_step_cell(s)} |"
         )
+    if len([s for s in summaries.values() if s.get("runs")]) > 1:
+        lines.append(best_row(summaries))
     return "\n".join(lines) + "\n"
+
+
+#: The planner's own laws; every other law in a campaign is a peer.
+PLANNER_LAWS = ("sta_tanh", "sta_sign", "fixed_proportion")
+
+
+def best_row(summaries: dict) -> str:
+    """The table's last row: the law that wins each column (ties named together).
+
+    Collisions count as a share of the runs and the worst clearance over every law;
+    back within 5 mm, the errors, the acceleration and the jerk only among the laws that
+    avoid at least one crossing (an arm that never moves has no error and no jerk); the
+    step by its median. A peer's win is marked "a peer wins".
+    """
+    ran = {law: s for law, s in summaries.items() if s.get("runs")}
+    moving = {law: s for law, s in ran.items() if s["collisions"] < s["runs"]}
+
+    def win(pool, value, lowest=True):
+        vals = {law: value(s) for law, s in pool.items() if value(s) is not None}
+        if not vals:
+            return "-"
+        best = min(vals.values()) if lowest else max(vals.values())
+        laws = [law for law, v in vals.items() if abs(v - best) <= 1e-12 * max(1.0, abs(best))]
+        cell = ", ".join(laws) + (" (tie)" if len(laws) > 1 else "")
+        return f"**{cell} (a peer wins)**" if not set(laws) & set(PLANNER_LAWS) else cell
+
+    cells = [
+        "best",
+        "-",
+        win(ran, lambda s: s["collisions"] / s["runs"]),
+        win(ran, lambda s: s["worst_clearance_m"], lowest=False),
+        win(moving, lambda s: s["recovered_share"], lowest=False),
+        "-",
+        win(moving, lambda s: s["median_max_error_m"]),
+        win(moving, lambda s: s["max_max_error_m"]),
+        win(moving, lambda s: s["median_accel_total_variation"]),
+        win(moving, lambda s: s.get("median_jerk_rms_rad_s3")),
+        win(ran, lambda s: s.get("median_step_median_s")),
+    ]
+    return "| " + " | ".join(cells) + " |"
 
 
 def _verdicts(s: dict) -> str:
