@@ -683,8 +683,11 @@ LCM_FAULTS = ("--drop", "0.1", "--duplicate", "0.05", "--reorder", "0.05", "--de
 LCM_PRIORITY = 50
 
 
-def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> dict:
-    """fig8 over LCM at 1 kHz, real time, against ``arm-driver`` in a second process.
+def bench_lcm(
+    duration_s: float, faults: bool, priority: int = LCM_PRIORITY, scenario_path=FIG8
+) -> dict:
+    """A scenario (fig8 unless told) over LCM at 1 kHz, real time, against
+    ``arm-driver`` in a second process.
 
     ``priority``: both loops under SCHED_FIFO at this priority (memory locked), as
     on a robot PC (:mod:`stap_drake.hardware.realtime`); 0: normal scheduling.
@@ -707,7 +710,7 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
         f"command_channel: {cmd_ch}, status_channel: {st_ch}, "
         f"realtime_priority: {priority}}}}}"
     )
-    scenario = load_scenario(FIG8, scenario_text=text)
+    scenario = load_scenario(Path(scenario_path), scenario_text=text)
     lcm, wait_and_seed = make_lcm_run_hooks(scenario.hardware)
     extra = list(LCM_FAULTS) if faults else []
     if faults:
@@ -759,9 +762,14 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
         "rejected_messages",
         "status_age_p99_s",
         "late_episodes",
+        "min_clearance_m",
+        "collided",
+        "tracking_rms_error_m",
     )
     out = {k: summary.get(k) for k in keys}
     out.update(duration_s=duration_s, faults=" ".join(extra) if faults else "none")
+    out["scenario"] = Path(scenario_path).stem
+    out["avoidance_form"] = scenario.planner.avoidance_form if scenario.obstacles else None
     out["realtime_priority"] = priority
     out["granted"] = fifo_allowed() if priority else False
     out["planner_process_cpu_per_period_us"] = cpu_per_period_us
@@ -769,7 +777,7 @@ def bench_lcm(duration_s: float, faults: bool, priority: int = LCM_PRIORITY) -> 
 
 
 def bench_lcm_in_process_of_its_own(
-    duration_s: float, faults: bool, priority: int = LCM_PRIORITY
+    duration_s: float, faults: bool, priority: int = LCM_PRIORITY, scenario_path=FIG8
 ) -> dict:
     """:func:`bench_lcm` in a fresh planner process, as a user runs the planner.
 
@@ -781,7 +789,8 @@ def bench_lcm_in_process_of_its_own(
     bench = str(Path(__file__).resolve().parent)
     code = (
         f"import json, sys; sys.path.insert(0, {bench!r}); import run; "
-        f"print(json.dumps(run.bench_lcm({float(duration_s)}, {bool(faults)}, {int(priority)})))"
+        f"print(json.dumps(run.bench_lcm({float(duration_s)}, {bool(faults)}, {int(priority)},"
+        f" {str(scenario_path)!r})))"
     )
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
@@ -1035,7 +1044,8 @@ def write_markdown(res: dict, path: Path):
             lines.append(f"- LCM {label}: skipped ({r['skipped']}).")
             continue
         lines.append(
-            f"- LCM at 1 kHz vs arm-driver, {r['duration_s']:.0f} s real time, {label}: "
+            f"- LCM at 1 kHz vs arm-driver, {r.get('scenario', 'fig8')}, "
+            f"{r['duration_s']:.0f} s real time, {label}: "
             f"missed **{100 * r['missed_deadline_share']:.3f}%** "
             f"({r['missed_deadlines']} of {r['planner_periods']}); lateness p50 / p99 / max "
             f"{1e3 * r['lateness_p50_s']:.2f} / **{1e3 * r['lateness_p99_s']:.2f}** / "
@@ -1071,6 +1081,17 @@ def write_markdown(res: dict, path: Path):
                     if "late_episode_window_steal_median_ms" in r
                     else ""
                 )
+            )
+            + (
+                f" Avoidance {r['avoidance_form']}: min clearance "
+                f"{1e3 * r['min_clearance_m']:.1f} mm"
+                + (
+                    f", tracking RMS {1e3 * r['tracking_rms_error_m']:.2f} mm."
+                    if r.get("tracking_rms_error_m") is not None
+                    else " (too short for a tracking window)."
+                )
+                if r.get("avoidance_form") and r.get("min_clearance_m") is not None
+                else ""
             )
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
@@ -1215,6 +1236,12 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
             lcm_seconds, faults=False, priority=0
         ),
     }
+    if FIG11.is_file():
+        # Two moving obstacles, the default (damper) avoidance: the planner's CPU
+        # per period when avoidance works, over the whole scripted scenario.
+        res["lcm"]["fig11_no_faults"] = bench_lcm_in_process_of_its_own(
+            min(lcm_seconds, load_scenario(FIG11).duration_s), faults=False, scenario_path=FIG11
+        )
     joints = (7, 14) if smoke else (7, 14, 28, 56)
     obstacles = (0, 1) if smoke else (0, 1, 2, 4, 8, 16)
     res["scaling"] = bench_scaling(joints, obstacles, max(n // 10, 10), max(warmup // 10, 2))
@@ -1270,7 +1297,8 @@ def main(argv=None) -> int:
         else:
             print(
                 f"LCM {label}: missed {100 * r['missed_deadline_share']:.2f}% of"
-                f" {r['planner_periods']} periods, lateness p99 {1e3 * r['lateness_p99_s']:.2f} ms"
+                f" {r['planner_periods']} periods, lateness p99 {1e3 * r['lateness_p99_s']:.2f} ms,"
+                f" planner CPU {r['planner_process_cpu_per_period_us']:.0f} µs per period"
             )
     for name, r in res["closed_loop"].items():
         for label, run_ in r.get("runs", {}).items():

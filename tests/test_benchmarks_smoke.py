@@ -82,11 +82,17 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
         assert math.isfinite(run["real_time_factor"]) and run["real_time_factor"] > 0.0
         assert run["ratio_to_arm_alone"] > 0.0
     # The LCM runs ran (or say why not: no loopback multicast on this host).
-    for label in ("no_faults", "status_faults", "no_faults_normal_priority"):
+    for label in ("no_faults", "status_faults", "no_faults_normal_priority", "fig11_no_faults"):
         r = res["lcm"][label]
         if "skipped" not in r:
             assert r["planner_periods"] > 0 and 0.0 <= r["missed_deadline_share"] <= 1.0, label
             assert 0.0 <= r["lateness_p50_s"] <= r["lateness_p99_s"], label
+            assert r["planner_process_cpu_per_period_us"] > 0.0, label
+    # fig11 over LCM runs the default (damper) avoidance against its two obstacles.
+    fig11 = res["lcm"]["fig11_no_faults"]
+    if "skipped" not in fig11:
+        assert fig11["scenario"] == "fig11" and fig11["avoidance_form"] == "damper"
+        assert fig11["min_clearance_m"] > 0.0 and not fig11["collided"]
     # The per-period budget: each diagram ran, and the closed loop costs more
     # CPU than the arm alone (it is the arm plus a planner).
     budget = res["loop_budget"]["us_per_period"]
