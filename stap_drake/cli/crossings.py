@@ -20,6 +20,13 @@ from stap_drake.experiments.crossings.families import CrossingFamily, family_sce
 from stap_drake.experiments.study.params import parse_laws
 
 
+def _print_table(table: str, out) -> int:
+    """The table on stdout, the files written on stderr; the exit code."""
+    print(table, end="")
+    print(f"wrote {Path(out) / 'crossings.md'}, crossings.json, crossings.png", file=sys.stderr)
+    return 0
+
+
 def cmd_crossings(args) -> int:
     """``stap-drake crossings``: a seeded crossing campaign.
 
@@ -50,22 +57,14 @@ def cmd_crossings(args) -> int:
     _, table = with_executor(
         args, lambda ex: campaign(family, laws, args.out, executor=ex, oracle=args.oracle == "on")
     )
-    print(table, end="")
-    print(
-        f"wrote {Path(args.out) / 'crossings.md'}, crossings.json, crossings.png", file=sys.stderr
-    )
-    return 0
+    return _print_table(table, args.out)
 
 
 def cmd_crossings_merge(args) -> int:
     """``stap-drake crossings-merge``: one table from campaigns of one family."""
     prepare_out(args.out)
     _, table = merge_campaigns(args.dirs, args.out)
-    print(table, end="")
-    print(
-        f"wrote {Path(args.out) / 'crossings.md'}, crossings.json, crossings.png", file=sys.stderr
-    )
-    return 0
+    return _print_table(table, args.out)
 
 
 def add_subcommand(subparsers) -> None:
