@@ -115,7 +115,7 @@ def test_a_pair_that_meets_its_allowance_stops_before_the_safety_distance(a_bar,
     never falls below ``d_s`` (1e-12 m for the rounding of the sums)."""
     p = PlannerParams(damper_brake="capacity")
     dT = p.period_s
-    c = share * braking.braking_allowance(x, a_bar, p, 1e9)  # tau large: the curve alone
+    c = share * braking.braking_allowance(x, a_bar, p, 1e-9)  # tau small: the curve alone
     travelled = c * dT  # the delay: one period at c
     while c > 0.0:
         c = max(c - a_bar * dT, 0.0)
@@ -134,3 +134,94 @@ def test_the_constant_profile_overshoots_where_the_arm_brakes_less_than_it_assum
     c_cap = braking.braking_allowance(x, a_bar, p, 0.05)
     assert c_const * dT + c_const**2 / (2 * a_bar) > 3 * x
     assert c_cap * dT + c_cap**2 / (2 * a_bar) == pytest.approx(x, abs=1e-12)
+
+
+def test_the_stop_allowance_is_the_capacity_allowance_while_no_joint_reaches_its_limit():
+    """Far from the speed limits the stop's capacity is the capacity now: the two
+    allowances agree to 1e-9 of the allowance (the bisection's resolution)."""
+    p = PlannerParams(damper_brake="capacity")
+    rng = np.random.default_rng(32)
+    for _ in range(50):
+        g = rng.normal(size=7) * 0.1
+        lo, hi = -rng.uniform(1.0, 20.0, 7), rng.uniform(1.0, 20.0, 7)
+        qdot, bias, x = rng.normal(size=7) * 0.3, rng.normal() * 0.2, rng.uniform(1e-4, 0.15)
+        band = (lo, hi, np.full(7, 1e6))
+        a_now = braking.capacity(g, (lo, hi), bias, p, 0.3)
+        want = braking.braking_allowance(x, a_now, p, 0.05)
+        got = braking.stop_allowance(x, g, band, qdot, bias, p, 0.3, 0.05)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
+def _delayed_stop_travel(c, g, a_sep, qdot, v_max, loss, share, dT, t_max=20.0):
+    """The approach of a pair closing at ``c`` that keeps ``c`` for one period and
+    then has every joint accelerate at ``share`` of its separating acceleration
+    ``a_sep`` (rad/s^2, signed) up to ``share`` of its speed headroom, in joint space,
+    period by period; None if it does not stop within ``t_max``."""
+    v0 = qdot.copy()
+    v = qdot.copy()
+    room = np.where(np.sign(a_sep) > 0, v_max - qdot, v_max + qdot)
+    travelled, t, closing = c * dT, 0.0, c
+    while closing > 0.0:
+        t += dT
+        if t > t_max:
+            return None
+        v = v + share * a_sep * dT
+        v = np.clip(v, v0 - share * room, v0 + share * room)
+        closing = c - g @ (v - v0) + loss * t
+        travelled += max(closing, 0.0) * dT
+    return travelled
+
+
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    x=st.floats(1e-4, 0.15),
+    fraction=st.floats(0.0, 1.0),
+    headroom=st.floats(0.0, 1.0),
+)
+@settings(max_examples=200, deadline=None)
+def test_the_stop_allowance_stops_the_pair_within_the_speed_limits(seed, x, fraction, headroom):
+    """The barrier's guarantee with the joints' speed limits, simulated in joint space:
+    a pair closing at any fraction of the stop allowance, the joints accelerating at
+    the band's edge until their speed limits (``headroom``: how far below them they
+    start), covers at most ``x`` (1e-12 m for the sums' rounding). Where the arm cannot
+    stop even at the floor capacity (``DAMPER_MIN_BRAKE_M_S2``), the allowance is the
+    floor's and no stop is promised: that case is not checked."""
+    p = PlannerParams(damper_brake="capacity")
+    rng = np.random.default_rng(seed)
+    g = rng.normal(size=7) * 0.15
+    lo, hi = -rng.uniform(1.0, 20.0, 7), rng.uniform(1.0, 20.0, 7)
+    v_max = rng.uniform(1.0, 3.0, 7)
+    a_sep = np.where(g > 0, hi, lo)
+    # Each joint moving in its separating direction, ``headroom`` of its limit left.
+    qdot = np.sign(g) * v_max * (1.0 - headroom * rng.uniform(0.0, 1.0, 7))
+    bias, a_o = rng.normal() * 0.1, 0.3
+    band = (lo, hi, v_max)
+    c_allow = braking.stop_allowance(x, g, band, qdot, bias, p, a_o, 1e-9)
+    floor = braking.braking_allowance(x, braking.DAMPER_MIN_BRAKE_M_S2, p, 1e-9)
+    if c_allow <= floor * (1.0 + 1e-9):
+        return  # the floor's allowance: no stop is promised
+    c = fraction * c_allow
+    travelled = _delayed_stop_travel(c, g, a_sep, qdot, v_max, abs(bias) + a_o,
+                                     p.damper_capacity_share, p.period_s)  # fmt: skip
+    assert travelled is not None and travelled <= x + 1e-12
+
+
+def test_the_capacity_now_overshoots_where_a_joint_reaches_its_speed_limit():
+    """The counter-check: the capacity now (one joint at 10 rad/s^2 along a 0.3 m lever,
+    at rest, its speed limit 2 rad/s) promises a stop that the speed limit cuts short:
+    with the share 0.5 the joint adds at most 0.3 m/s of separating speed, so a pair
+    closing at the capacity allowance 50 mm from d_s (0.386 m/s) never stops; the stop
+    allowance's pair does, within the 50 mm."""
+    p = PlannerParams(damper_brake="capacity")
+    x, dT, share = 0.05, p.period_s, p.damper_capacity_share
+    g = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    lo, hi, v_max = np.full(7, -10.0), np.full(7, 10.0), np.full(7, 2.0)
+    qdot = np.zeros(7)
+    a_sep = np.where(g > 0, hi, lo)
+    c_now = braking.braking_allowance(x, braking.capacity(g, (lo, hi), 0.0, p, 0.0), p, 1e-9)
+    assert c_now > share * 0.3 * 2.0
+    assert _delayed_stop_travel(c_now, g, a_sep, qdot, v_max, 0.0, share, dT) is None
+    c_stop = braking.stop_allowance(x, g, (lo, hi, v_max), qdot, 0.0, p, 0.0, 1e-9)
+    assert c_stop < share * 0.3 * 2.0
+    travelled = _delayed_stop_travel(c_stop, g, a_sep, qdot, v_max, 0.0, share, dT)
+    assert travelled is not None and travelled <= x + 1e-12

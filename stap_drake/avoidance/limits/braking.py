@@ -22,6 +22,19 @@ The allowance is the exact braking speed of a discrete stop with a one-period de
 
     c(x) = sqrt((a_bar dT)^2 + 2 a_bar x) - a_bar dT,
 
+with ``a_bar`` held over the whole stop (:func:`stop_allowance_core`): a joint adds
+separating speed at ``g_j a_j`` only until it reaches its speed limit, so over a stop
+from the closing speed ``c`` the arm adds ``f(t) = share * sum_j min(g_j a_j t, |g_j|
+room_j) - (|bias| + a_o) t`` by the time ``t`` (``room_j`` the joint's speed headroom in
+the separating direction), and the stop takes ``T(c)``, the first ``t`` with ``f(t) =
+c``. ``f`` is concave, so the approach during the stop is at most ``c T / 2``: the
+barrier plans with ``a_bar(c) = c / T(c)``, at most the capacity now, and the allowance
+solves ``c dT + c T(c) / 2 = x``. Where ``f`` peaks (the losses outgrow the joints that
+are still below their limits) a closing speed above the peak, less one period's change
+of ``f``, cannot be stopped: that pair plans with the floor below. Without it, the capacity now promised a stop that the
+joints' speed limits then cut short: on fast crossings the arm ran from the obstacle
+with a joint at its limit until the obstacle caught it.
+
 the discrete form of the barrier ``h = x - cdot^2 / (2 a_bar) >= 0`` (the planner's
 position-limit argument, :func:`~stap_drake.numerics.shaping.acceleration_band`), capped
 by ``x / tau`` (linear near ``d_s``) and ``x / tau`` inside it (move away). Where
@@ -51,7 +64,8 @@ BIAS_STEP_S = 1e-3
 
 
 def joint_band(q, qdot, limits, p):
-    """Each joint's planned-acceleration band ``(a_lo, a_hi)`` at the measured state.
+    """Each joint's planned-acceleration band ``(a_lo, a_hi)`` at the measured state,
+    and its speed limits ``v_max`` (for the stop's speed headroom).
 
     Args:
         q, qdot: measured joint positions and velocities.
@@ -64,13 +78,13 @@ def joint_band(q, qdot, limits, p):
         lo[j], hi[j] = acceleration_band(
             q[j], qdot[j], q_lo[j], q_hi[j], v_max[j], a_max[j], p.limit_shaping_tau_s, p.period_s
         )
-    return lo, hi
+    return lo, hi, np.ascontiguousarray(v_max, dtype=float)
 
 
 def capacity(g, band, bias, p, obstacle_accel) -> float:
     """``a_bar`` of a row ``g`` (m/rad): the module docstring's capacity, m/s^2, with
     ``obstacle_accel`` the bound ``a_o`` (0 for a pair of the arm's own links)."""
-    lo, hi = band
+    lo, hi = band[0], band[1]
     g = np.ascontiguousarray(g, dtype=float)
     return capacity_core(g, lo, hi, float(bias), p.damper_capacity_share, obstacle_accel)
 
@@ -83,6 +97,116 @@ def capacity_core(g, lo, hi, bias, share, obstacle_accel):
     for j in range(g.shape[0]):
         reach += max(g[j] * hi[j], g[j] * lo[j])
     return share * reach - abs(bias) - obstacle_accel
+
+
+#: Bisection steps of :func:`stop_allowance_core` (the allowance to 1e-9 of its bound).
+STOP_BISECTIONS = 32
+
+
+@njit(cache=True)
+def _stop_peak(e, t_break, order, share, loss, period_s):
+    """The largest closing speed the arm can stop, less one period's change of ``f``
+    (the module docstring's ``f``; its peak, inf where it rises for ever): a stop that
+    ends at the peak itself is missed between two periods."""
+    slope = -loss
+    for j in range(e.shape[0]):
+        slope += share * e[j]
+    margin = (slope + 2.0 * loss) * period_s
+    t_prev, f_prev = 0.0, 0.0
+    for j in order:
+        if slope <= 0.0:
+            return f_prev - margin
+        t_b = t_break[j]
+        if t_b > t_prev:
+            f_prev += slope * (t_b - t_prev)
+            t_prev = t_b
+        slope -= share * e[j]
+    if slope <= 0.0:
+        return f_prev - margin
+    return np.inf
+
+
+@njit(cache=True)
+def _stop_time(c, e, cap, t_break, order, share, loss, c_top):
+    """``T(c)``: the first ``t`` with ``share * sum_j min(e_j t, cap_j) - loss t = c``
+    (``t_break[j] = cap_j / e_j``, ``order`` sorting it), inf above ``c_top``
+    (:func:`_stop_peak`); 0 for ``c <= 0``."""
+    if c <= 0.0:
+        return 0.0
+    if c > c_top:
+        return np.inf
+    slope = -loss
+    for j in range(e.shape[0]):
+        slope += share * e[j]
+    t_prev, f_prev = 0.0, 0.0
+    for j in order:
+        t_b = t_break[j]
+        if t_b > t_prev:
+            if slope > 0.0 and f_prev + slope * (t_b - t_prev) >= c:
+                return t_prev + (c - f_prev) / slope
+            f_prev += slope * (t_b - t_prev)
+            t_prev = t_b
+        slope -= share * e[j]
+    if slope > 0.0:
+        return t_prev + (c - f_prev) / slope
+    return np.inf
+
+
+@njit(cache=True)
+def _stop_distance(c, e, cap, t_break, order, share, loss, c_top, period_s):
+    """``c dT + c T(c) / 2``: the approach over the delayed stop from ``c`` (m), ``T``
+    no longer than a stop at ``DAMPER_MIN_BRAKE_M_S2``."""
+    t = min(_stop_time(c, e, cap, t_break, order, share, loss, c_top), c / DAMPER_MIN_BRAKE_M_S2)
+    return c * period_s + 0.5 * c * t
+
+
+@njit(cache=True)
+def stop_allowance_core(x, g, lo, hi, qdot, v_max, bias, share, obstacle_accel, period_s, tau):
+    """The approach speed (m/s) allowed ``x`` (m) from the safety distance by the stop
+    that the joints' acceleration band ``[lo, hi]`` and speed limits ``v_max`` (at the
+    velocities ``qdot``) can make along ``g`` (m/rad): the module docstring's
+    ``c dT + c T(c) / 2 = x``, capped by ``x / tau``; ``x / tau`` for ``x <= 0``."""
+    if x <= 0.0:
+        return x / tau
+    s = g.shape[0]
+    e, cap, t_break = np.empty(s), np.empty(s), np.empty(s)
+    loss = abs(bias) + obstacle_accel
+    for j in range(s):
+        e[j] = max(g[j] * hi[j], g[j] * lo[j])
+        room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
+        cap[j] = abs(g[j]) * max(room, 0.0)
+        if e[j] <= 0.0:  # a joint that can only close: a constant loss, never capped
+            loss -= share * e[j]
+            e[j], cap[j], t_break[j] = 0.0, 0.0, 0.0
+        else:
+            t_break[j] = cap[j] / e[j]
+    order = np.argsort(t_break)
+    c_top = _stop_peak(e, t_break, order, share, loss, period_s)
+    reach = 0.0
+    for j in range(s):
+        reach += e[j]
+    c_hi = allowance_core(x, share * reach - loss, period_s, tau)
+    if _stop_distance(c_hi, e, cap, t_break, order, share, loss, c_top, period_s) <= x:
+        return c_hi
+    c_lo = 0.0
+    for _ in range(STOP_BISECTIONS):
+        mid = 0.5 * (c_lo + c_hi)
+        if _stop_distance(mid, e, cap, t_break, order, share, loss, c_top, period_s) <= x:
+            c_lo = mid
+        else:
+            c_hi = mid
+    return c_lo
+
+
+def stop_allowance(x, g, band, qdot, bias, p, obstacle_accel, tau) -> float:
+    """:func:`stop_allowance_core` with the band ``(lo, hi, v_max)`` of :func:`joint_band`
+    and the planner parameters ``p`` (m/s)."""
+    lo, hi, v_max = band
+    return stop_allowance_core(
+        float(x), np.ascontiguousarray(g, dtype=float), lo, hi,
+        np.ascontiguousarray(qdot, dtype=float), v_max, float(bias),
+        p.damper_capacity_share, obstacle_accel, p.period_s, tau,
+    )  # fmt: skip
 
 
 def braking_allowance(x, a_bar, p, tau) -> float:

@@ -175,8 +175,8 @@ def damper_rows(
     for k in range(count):
         for j in range(s):
             g_row[j] = G_out[k, j] * unit
-        h = row_bound(info_out[k, 0], row_nv[k], row_speed[k], g_row, qdot, lo, hi, bias[k],
-                      row_obs[k] < 0, bp, info)  # fmt: skip
+        h = row_bound(info_out[k, 0], row_nv[k], row_speed[k], g_row, qdot, lo, hi, v_max,
+                      bias[k], row_obs[k] < 0, bp, info)  # fmt: skip
         # Priority by danger: the row scaled by its weight (the same feasible set; its
         # slack weighs the weight squared).
         wt = danger_weight(info_out[k, 0], info[0], info[1])

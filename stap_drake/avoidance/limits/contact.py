@@ -115,14 +115,15 @@ def bound_parameters(p, unit) -> np.ndarray:
 
 
 @njit(cache=True)
-def row_bound(d, n_v, speed, g, qdot, lo, hi, bias, own, bp, info):
+def row_bound(d, n_v, speed, g, qdot, lo, hi, v_max, bias, own, bp, info):
     """The bound ``h`` (m/s) of one damper row ``g qdot >= h`` (``g = n^T J``, m/rad).
 
     With ``damper_brake: capacity`` (``bp[BP_CAPACITY]``) the braking barrier of
     :mod:`.braking`: ``h = n^T v_o - c(d - d_s)``, ``d_s`` growing with both sides'
-    closing speed, ``c`` the one-step braking speed of the capacity ``a_bar`` along
-    ``g`` (the joints' band ``[lo, hi]``, less ``|bias|`` and the obstacle's
-    acceleration); otherwise the constant profile of :func:`damper_allowance` with
+    closing speed, ``c`` the one-step braking speed of the stop the arm can make along
+    ``g`` (the joints' band ``[lo, hi]`` up to their speed limits ``v_max``, less
+    ``|bias|`` and the obstacle's acceleration: :func:`.braking.stop_allowance_core`);
+    otherwise the constant profile of :func:`damper_allowance` with
     ``d_s`` growing with the obstacle's speed alone. A pair of the arm's own shapes
     (``own``) has the fixed ``damper_safety_m`` and no obstacle: ``n_v = speed = 0``.
 
@@ -132,6 +133,7 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, bias, own, bp, info):
         speed: ``|v_o|`` (m/s).
         g: the row (m/rad); qdot: the measured joint velocities (rad/s).
         lo, hi: the joints' acceleration band (rad/s^2; read with the capacity only).
+        v_max: the joints' speed limits (rad/s; read with the capacity only).
         bias: ``qdot^T H_d qdot`` (m/s^2).
         own: a pair of the arm's own shapes.
         bp: :func:`bound_parameters`.
@@ -151,9 +153,11 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, bias, own, bp, info):
                 speed, approach, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME]
             )
             a_o = bp[BP_OBSTACLE_ACCEL]
-        a_bar = braking.capacity_core(g, lo, hi, bias, bp[BP_SHARE], a_o)
         info[0] = d_s
-        return n_v - braking.allowance_core(d - d_s, a_bar, bp[BP_PERIOD], DAMPER_BRAKE_TAU_S)
+        return n_v - braking.stop_allowance_core(
+            d - d_s, g, lo, hi, qdot, v_max, bias, bp[BP_SHARE], a_o, bp[BP_PERIOD],
+            DAMPER_BRAKE_TAU_S,
+        )  # fmt: skip
     if own:
         d_s = bp[BP_SAFETY]
     else:
@@ -207,7 +211,9 @@ class RowBuilder:
         self.capacity_mode = p.damper_brake == "capacity" and band is not None and qdot is not None
         if not self.capacity_mode:
             self._bp[BP_CAPACITY] = 0.0
-        self._lo, self._hi = band if self.capacity_mode else (np.zeros(s), np.zeros(s))
+        self._lo, self._hi, self._vmax = (
+            band if self.capacity_mode else (np.zeros(s), np.zeros(s), np.full(s, np.inf))
+        )
         self._qd = np.zeros(s) if qdot is None else np.ascontiguousarray(qdot, dtype=float)
         self._scratch = np.zeros(2)
         self.G, self.h, self.info = [], [], ([], [], [])
@@ -219,8 +225,8 @@ class RowBuilder:
         g = np.ascontiguousarray(g, dtype=float)
         info = self._scratch
         bound = row_bound(
-            float(d), n_v, speed, g, self._qd, self._lo, self._hi, float(bias), own, self._bp,
-            info,
+            float(d), n_v, speed, g, self._qd, self._lo, self._hi, self._vmax, float(bias), own,
+            self._bp, info,
         )  # fmt: skip
         wt = danger_weight(float(d), info[0], info[1])
         self.G.append(wt * g / self._unit)
