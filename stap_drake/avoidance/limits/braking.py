@@ -31,9 +31,9 @@ c``. ``f`` is concave, so the approach during the stop is at most ``c T / 2``: t
 barrier plans with ``a_bar(c) = c / T(c)``, at most the capacity now, and the allowance
 solves ``c dT + c T(c) / 2 = x``. Where ``f`` peaks (the losses outgrow the joints that
 are still below their limits) a closing speed above the peak, less one period's change
-of ``f``, cannot be stopped: that pair plans with the floor below. Without it, the capacity now promised a stop that the
-joints' speed limits then cut short: on fast crossings the arm ran from the obstacle
-with a joint at its limit until the obstacle caught it.
+of ``f``, cannot be stopped: that pair plans with the floor below. Without the speed
+limits, the capacity now promised a stop that they then cut short: on fast crossings
+the arm ran from the obstacle with a joint at its limit until the obstacle caught it.
 
 the discrete form of the barrier ``h = x - cdot^2 / (2 a_bar) >= 0`` (the planner's
 position-limit argument, :func:`~stap_drake.numerics.shaping.acceleration_band`), capped
@@ -169,6 +169,30 @@ def stop_allowance_core(x, g, lo, hi, qdot, v_max, bias, share, obstacle_accel, 
     if x <= 0.0:
         return x / tau
     s = g.shape[0]
+    # The common case without arrays: every joint still below its speed limit (with a
+    # period to spare) when the stop at the capacity now ends, so f is linear over the
+    # stop and its allowance is the capacity-now one.
+    loss, reach = abs(bias) + obstacle_accel, 0.0
+    for j in range(s):
+        e_j = max(g[j] * hi[j], g[j] * lo[j])
+        if e_j > 0.0:
+            reach += e_j
+        else:
+            loss -= share * e_j
+    a_now = share * reach - loss
+    c_now = allowance_core(x, a_now, period_s, tau)
+    if a_now <= DAMPER_MIN_BRAKE_M_S2:
+        return c_now  # the floor: no stop is promised
+    t_end = c_now / a_now + (1.0 + 2.0 * loss / a_now) * period_s
+    linear = True
+    for j in range(s):
+        e_j = max(g[j] * hi[j], g[j] * lo[j])
+        room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
+        if e_j > 0.0 and abs(g[j]) * max(room, 0.0) < e_j * t_end:
+            linear = False
+            break
+    if linear:
+        return c_now
     e, cap, t_break = np.empty(s), np.empty(s), np.empty(s)
     loss = abs(bias) + obstacle_accel
     for j in range(s):
