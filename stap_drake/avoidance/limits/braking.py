@@ -172,44 +172,34 @@ def stop_allowance_core(x, g, lo, hi, qdot, v_max, bias, share, obstacle_accel, 
     # The common case without arrays: every joint still below its speed limit (with a
     # period to spare) when the stop at the capacity now ends, so f is linear over the
     # stop and its allowance is the capacity-now one.
-    loss, reach = abs(bias) + obstacle_accel, 0.0
-    for j in range(s):
-        e_j = max(g[j] * hi[j], g[j] * lo[j])
-        if e_j > 0.0:
-            reach += e_j
-        else:
-            loss -= share * e_j
-    a_now = share * reach - loss
+    a_now = capacity_core(g, lo, hi, bias, share, obstacle_accel)
     c_now = allowance_core(x, a_now, period_s, tau)
     if a_now <= DAMPER_MIN_BRAKE_M_S2:
         return c_now  # the floor: no stop is promised
-    t_end = c_now / a_now + (1.0 + 2.0 * loss / a_now) * period_s
-    linear = True
+    # The first joint to reach its speed limit, and the losses with the joints that can
+    # only close (as the breakpoints below count them).
+    t_first, loss = np.inf, abs(bias) + obstacle_accel
     for j in range(s):
         e_j = max(g[j] * hi[j], g[j] * lo[j])
-        room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
-        if e_j > 0.0 and abs(g[j]) * max(room, 0.0) < e_j * t_end:
-            linear = False
-            break
-    if linear:
+        if e_j > 0.0:
+            room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
+            t_first = min(t_first, abs(g[j]) * max(room, 0.0) / e_j)
+        else:
+            loss -= share * e_j
+    if t_first >= c_now / a_now + (1.0 + 2.0 * loss / a_now) * period_s:
         return c_now
     e, cap, t_break = np.empty(s), np.empty(s), np.empty(s)
-    loss = abs(bias) + obstacle_accel
     for j in range(s):
         e[j] = max(g[j] * hi[j], g[j] * lo[j])
         room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
         cap[j] = abs(g[j]) * max(room, 0.0)
-        if e[j] <= 0.0:  # a joint that can only close: a constant loss, never capped
-            loss -= share * e[j]
+        if e[j] <= 0.0:  # a joint that can only close: in ``loss``, never capped
             e[j], cap[j], t_break[j] = 0.0, 0.0, 0.0
         else:
             t_break[j] = cap[j] / e[j]
     order = np.argsort(t_break)
     c_top = _stop_peak(e, t_break, order, share, loss, period_s)
-    reach = 0.0
-    for j in range(s):
-        reach += e[j]
-    c_hi = allowance_core(x, share * reach - loss, period_s, tau)
+    c_hi = c_now  # the capacity now bounds the stop's: f(t) <= a_now t
     if _stop_distance(c_hi, e, cap, t_break, order, share, loss, c_top, period_s) <= x:
         return c_hi
     c_lo = 0.0
