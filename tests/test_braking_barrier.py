@@ -138,7 +138,7 @@ def test_the_constant_profile_overshoots_where_the_arm_brakes_less_than_it_assum
 
 def test_the_stop_allowance_is_the_capacity_allowance_while_no_joint_reaches_its_limit():
     """Far from the speed limits the stop's capacity is the capacity now: the two
-    allowances agree to 1e-9 of the allowance (the bisection's resolution)."""
+    allowances agree to 1e-9 of the allowance (both closed forms; rounding only)."""
     p = PlannerParams(damper_brake="capacity")
     rng = np.random.default_rng(32)
     for _ in range(50):
@@ -150,6 +150,79 @@ def test_the_stop_allowance_is_the_capacity_allowance_while_no_joint_reaches_its
         want = braking.braking_allowance(x, a_now, p, 0.05)
         got = braking.stop_allowance(x, g, band, qdot, bias, p, 0.3, 0.05)
         assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
+def _reference_stop_allowance(x, g, lo, hi, qdot, v_max, bias, share, a_o, dT, tau):
+    """The module docstring's allowance by brute force: ``T(c)`` the first root of
+    ``f(t) = c`` by bisection over ``t`` (f evaluated from its definition), and the
+    largest ``c`` with ``c dT + c min(T(c), c / a_min) / 2 <= x`` by bisection over ``c``
+    (60 steps each: 1e-15 of the bracket)."""
+    e = np.maximum(g * hi, g * lo)
+    room = np.where(g > 0.0, v_max - qdot, v_max + qdot)
+    cap = np.abs(g) * np.maximum(room, 0.0)
+    a_now = share * e.sum() - abs(bias) - a_o
+    c_now = braking.allowance_core(x, a_now, dT, tau)
+    a_min = braking.DAMPER_MIN_BRAKE_M_S2
+    if a_now <= a_min:
+        return c_now
+    sep = e > 0.0
+    loss = abs(bias) + a_o - share * e[~sep].sum()
+
+    def f(t):
+        return share * np.minimum(e[sep] * t, cap[sep]).sum() - loss * t
+
+    t_breaks = np.concatenate([[0.0], cap[sep] / e[sep]])
+    t_peak = t_breaks[np.argmax([f(t) for t in t_breaks])]
+    rising = loss == 0.0 and np.all(np.isinf(t_breaks[1:]))
+    c_top = np.inf if rising else f(t_peak) - (a_now + 2.0 * loss) * dT
+
+    def approach(c):
+        if c > c_top:
+            t = c / a_min
+        else:
+            t_lo, t_hi = 0.0, t_peak if np.isfinite(t_peak) and not rising else c / a_min
+            while f(t_hi) < c:  # only where f rises for ever
+                t_hi *= 2.0
+            for _ in range(60):
+                mid = 0.5 * (t_lo + t_hi)
+                t_lo, t_hi = (mid, t_hi) if f(mid) < c else (t_lo, mid)
+            t = min(t_hi, c / a_min)
+        return c * dT + 0.5 * c * t
+
+    c_lo, c_hi = 0.0, c_now
+    if approach(c_hi) <= x:
+        return c_hi
+    for _ in range(60):
+        mid = 0.5 * (c_lo + c_hi)
+        c_lo, c_hi = (mid, c_hi) if approach(mid) <= x else (c_lo, mid)
+    return c_lo
+
+
+def test_the_stop_allowance_is_the_brute_force_one():
+    """The closed form (one walk over f's pieces, a quadratic root) against the
+    docstring's definition solved by brute force on 400 random rows near the speed
+    limits (joints that can only close, zero levers, every scale of x): 1e-9 of the
+    allowance, the reference's bisections and the pieces' rounding well inside it."""
+    p = PlannerParams(damper_brake="capacity")
+    rng = np.random.default_rng(33)
+    slow = 0
+    for _ in range(400):
+        g = rng.normal(size=7) * rng.choice([0.05, 0.15, 0.4])
+        g[rng.integers(7)] = 0.0
+        lo, hi = -rng.uniform(0.5, 20.0, 7), rng.uniform(0.5, 20.0, 7)
+        if rng.random() < 0.3:
+            hi[rng.integers(7)] = -1.0  # this joint's band can only go one way
+        v_max = rng.uniform(0.5, 3.0, 7)
+        qdot = rng.uniform(-1.0, 1.0, 7) * v_max * rng.choice([0.5, 1.0])
+        bias, a_o = rng.normal() * rng.choice([0.1, 1.0]), rng.choice([0.0, 0.3])
+        x, tau = 10 ** rng.uniform(-5, -0.5), rng.choice([1e-9, 0.05])
+        args = (x, g, lo, hi, qdot, v_max, bias, p.damper_capacity_share, a_o, p.period_s, tau)
+        want = _reference_stop_allowance(*args)
+        got = braking.stop_allowance(x, g, (lo, hi, v_max), qdot, bias, p, a_o, tau)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-13)
+        a_now = braking.capacity(g, (lo, hi), bias, p, a_o)
+        slow += want < braking.braking_allowance(x, a_now, p, tau) * (1.0 - 1e-6)
+    assert slow >= 40  # the speed limits bind on enough of the draws to test the walk
 
 
 def _delayed_stop_travel(c, g, a_sep, qdot, v_max, loss, share, dT, t_max=20.0):

@@ -99,65 +99,41 @@ def capacity_core(g, lo, hi, bias, share, obstacle_accel):
     return share * reach - abs(bias) - obstacle_accel
 
 
-#: Bisection steps of :func:`stop_allowance_core` (the allowance to 1e-9 of its bound).
-STOP_BISECTIONS = 32
+@njit(cache=True)
+def _joint_stop(g_j, lo_j, hi_j, qdot_j, v_max_j):
+    """A joint's separating acceleration along the row ``e_j = max(g_j hi_j, g_j lo_j)``
+    (m/s^2) and the separating speed its headroom can still add, ``cap_j`` (m/s)."""
+    room = v_max_j - qdot_j if g_j > 0.0 else v_max_j + qdot_j
+    return max(g_j * hi_j, g_j * lo_j), abs(g_j) * max(room, 0.0)
 
 
 @njit(cache=True)
-def _stop_peak(e, t_break, order, share, loss, period_s):
-    """The largest closing speed the arm can stop, less one period's change of ``f``
-    (the module docstring's ``f``; its peak, inf where it rises for ever): a stop that
-    ends at the peak itself is missed between two periods."""
-    slope = -loss
-    for j in range(e.shape[0]):
-        slope += share * e[j]
-    margin = (slope + 2.0 * loss) * period_s
-    t_prev, f_prev = 0.0, 0.0
-    for j in order:
-        if slope <= 0.0:
-            return f_prev - margin
-        t_b = t_break[j]
-        if t_b > t_prev:
-            f_prev += slope * (t_b - t_prev)
-            t_prev = t_b
-        slope -= share * e[j]
-    if slope <= 0.0:
-        return f_prev - margin
-    return np.inf
+def _next_break(g, lo, hi, qdot, v_max, t_last, j_last):
+    """The next joint to reach its speed limit after the one ``j_last`` that did at
+    ``t_last`` (ties by index), and its time ``cap_j / e_j``; ``(-1, inf)`` when no
+    separating joint is left. A selection, so the stop needs no arrays."""
+    best_j, best_t = -1, np.inf
+    for j in range(g.shape[0]):
+        e_j, cap_j = _joint_stop(g[j], lo[j], hi[j], qdot[j], v_max[j])
+        if e_j <= 0.0:
+            continue
+        t_j = cap_j / e_j
+        if t_j < t_last or (t_j == t_last and j <= j_last):
+            continue
+        if t_j < best_t:
+            best_j, best_t = j, t_j
+    return best_j, best_t
 
 
 @njit(cache=True)
-def _stop_time(c, e, cap, t_break, order, share, loss, c_top):
-    """``T(c)``: the first ``t`` with ``share * sum_j min(e_j t, cap_j) - loss t = c``
-    (``t_break[j] = cap_j / e_j``, ``order`` sorting it), inf above ``c_top``
-    (:func:`_stop_peak`); 0 for ``c <= 0``."""
-    if c <= 0.0:
-        return 0.0
-    if c > c_top:
-        return np.inf
-    slope = -loss
-    for j in range(e.shape[0]):
-        slope += share * e[j]
-    t_prev, f_prev = 0.0, 0.0
-    for j in order:
-        t_b = t_break[j]
-        if t_b > t_prev:
-            if slope > 0.0 and f_prev + slope * (t_b - t_prev) >= c:
-                return t_prev + (c - f_prev) / slope
-            f_prev += slope * (t_b - t_prev)
-            t_prev = t_b
-        slope -= share * e[j]
-    if slope > 0.0:
-        return t_prev + (c - f_prev) / slope
-    return np.inf
-
-
-@njit(cache=True)
-def _stop_distance(c, e, cap, t_break, order, share, loss, c_top, period_s):
-    """``c dT + c T(c) / 2``: the approach over the delayed stop from ``c`` (m), ``T``
-    no longer than a stop at ``DAMPER_MIN_BRAKE_M_S2``."""
-    t = min(_stop_time(c, e, cap, t_break, order, share, loss, c_top), c / DAMPER_MIN_BRAKE_M_S2)
-    return c * period_s + 0.5 * c * t
+def _segment_root(x, t_0, f_0, slope, period_s):
+    """The ``c`` with ``c dT + c T(c) / 2 = x`` where ``T(c) = t_0 + (c - f_0) / slope``
+    (one linear piece of ``f``): the positive root of
+    ``c^2 / (2 slope) + (dT + (t_0 - f_0 / slope) / 2) c - x = 0``."""
+    a = 0.5 / slope
+    b = period_s + 0.5 * (t_0 - f_0 / slope)
+    root = math.sqrt(b * b + 4.0 * a * x)
+    return 2.0 * x / (b + root) if b > 0.0 else (root - b) / (2.0 * a)
 
 
 @njit(cache=True)
@@ -165,51 +141,65 @@ def stop_allowance_core(x, g, lo, hi, qdot, v_max, bias, share, obstacle_accel, 
     """The approach speed (m/s) allowed ``x`` (m) from the safety distance by the stop
     that the joints' acceleration band ``[lo, hi]`` and speed limits ``v_max`` (at the
     velocities ``qdot``) can make along ``g`` (m/rad): the module docstring's
-    ``c dT + c T(c) / 2 = x``, capped by ``x / tau``; ``x / tau`` for ``x <= 0``."""
+    ``c dT + c T(c) / 2 = x``, capped by ``x / tau``; ``x / tau`` for ``x <= 0``.
+
+    In closed form: ``f`` is piecewise linear in ``t`` (a piece ends where a joint
+    reaches its speed limit), so ``T`` is piecewise linear in ``c`` and the approach
+    ``D(c) = c dT + c T(c) / 2`` piecewise quadratic. One walk over the pieces in time
+    order finds the piece where ``D`` passes ``x`` and its root (:func:`_segment_root`),
+    and the peak of ``f``. ``T`` is capped by the floor's ``c / DAMPER_MIN_BRAKE_M_S2``,
+    so the allowance is the larger of that root (at most the peak less one period's
+    change of ``f``: a stop that ends at the peak itself is missed between two periods)
+    and the floor's, capped by the capacity now's.
+    No arrays: it runs per row in the compiled period."""
     if x <= 0.0:
         return x / tau
-    s = g.shape[0]
-    # The common case without arrays: every joint still below its speed limit (with a
-    # period to spare) when the stop at the capacity now ends, so f is linear over the
-    # stop and its allowance is the capacity-now one.
     a_now = capacity_core(g, lo, hi, bias, share, obstacle_accel)
     c_now = allowance_core(x, a_now, period_s, tau)
     if a_now <= DAMPER_MIN_BRAKE_M_S2:
         return c_now  # the floor: no stop is promised
-    # The first joint to reach its speed limit, and the losses with the joints that can
-    # only close (as the breakpoints below count them).
-    t_first, loss = np.inf, abs(bias) + obstacle_accel
-    for j in range(s):
-        e_j = max(g[j] * hi[j], g[j] * lo[j])
-        if e_j > 0.0:
-            room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
-            t_first = min(t_first, abs(g[j]) * max(room, 0.0) / e_j)
-        else:
+    # The losses: the bias, the obstacle and the joints that can only close.
+    loss = abs(bias) + obstacle_accel
+    for j in range(g.shape[0]):
+        e_j, _ = _joint_stop(g[j], lo[j], hi[j], qdot[j], v_max[j])
+        if e_j <= 0.0:
             loss -= share * e_j
+    # The common case: every joint still below its speed limit (with a period to spare)
+    # when the stop at the capacity now ends, so f is linear over the stop and its
+    # allowance is the capacity-now one.
+    j, t_first = _next_break(g, lo, hi, qdot, v_max, -1.0, -1)
     if t_first >= c_now / a_now + (1.0 + 2.0 * loss / a_now) * period_s:
         return c_now
-    e, cap, t_break = np.empty(s), np.empty(s), np.empty(s)
-    for j in range(s):
-        e[j] = max(g[j] * hi[j], g[j] * lo[j])
-        room = v_max[j] - qdot[j] if g[j] > 0.0 else v_max[j] + qdot[j]
-        cap[j] = abs(g[j]) * max(room, 0.0)
-        if e[j] <= 0.0:  # a joint that can only close: in ``loss``, never capped
-            e[j], cap[j], t_break[j] = 0.0, 0.0, 0.0
-        else:
-            t_break[j] = cap[j] / e[j]
-    order = np.argsort(t_break)
-    c_top = _stop_peak(e, t_break, order, share, loss, period_s)
-    c_hi = c_now  # the capacity now bounds the stop's: f(t) <= a_now t
-    if _stop_distance(c_hi, e, cap, t_break, order, share, loss, c_top, period_s) <= x:
-        return c_hi
-    c_lo = 0.0
-    for _ in range(STOP_BISECTIONS):
-        mid = 0.5 * (c_lo + c_hi)
-        if _stop_distance(mid, e, cap, t_break, order, share, loss, c_top, period_s) <= x:
-            c_lo = mid
-        else:
-            c_hi = mid
-    return c_lo
+    # f's pieces in time order; ``slope`` starts at a_now (the separating joints' share
+    # less the losses).
+    slope, t_prev, f_prev = a_now, 0.0, 0.0
+    margin = (a_now + 2.0 * loss) * period_s
+    root, peak = np.inf, np.inf
+    while True:
+        if slope <= 0.0:
+            peak = f_prev
+            break
+        if f_prev - margin >= root:
+            break  # f is past the root already: its peak cannot cap it
+        if root == np.inf:
+            if j < 0:
+                root = _segment_root(x, t_prev, f_prev, slope, period_s)
+            else:
+                f_end = f_prev + slope * (t_first - t_prev)
+                if f_end * period_s + 0.5 * f_end * t_first > x:
+                    root = _segment_root(x, t_prev, f_prev, slope, period_s)
+        if j < 0:
+            break
+        if t_first > t_prev:
+            f_prev += slope * (t_first - t_prev)
+            t_prev = t_first
+        e_j, _ = _joint_stop(g[j], lo[j], hi[j], qdot[j], v_max[j])
+        slope -= share * e_j
+        j, t_first = _next_break(g, lo, hi, qdot, v_max, t_first, j)
+    c_stop = min(root, peak - margin)  # a stop that ends at the peak is missed
+    a = DAMPER_MIN_BRAKE_M_S2
+    c_floor = math.sqrt((a * period_s) ** 2 + 2.0 * a * x) - a * period_s
+    return min(c_now, max(c_stop, c_floor))
 
 
 def stop_allowance(x, g, band, qdot, bias, p, obstacle_accel, tau) -> float:
