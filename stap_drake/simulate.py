@@ -145,6 +145,8 @@ def run_scenario(
         "k_o": layout.get(diag, "k_o"),
         "clearance_m": layout.get(diag, "clearance_m"),
         "protective_stop": layout.get(diag, "protective_stop"),
+        "damper_qp_status": layout.get(diag, "damper_qp_status"),
+        "damper_qp_failures": layout.get(diag, "damper_qp_failures"),
         "ee_pose": ee,
         "target_pose": logs["target"].data().T,
         "status_age_s": logs["status_age"].data().ravel(),
@@ -201,6 +203,7 @@ def run_scenario(
         float(np.sum(series["planner_mode"] != 1.0) * np.median(np.diff(t))) if len(t) > 1 else 0.0
     )
     summary.update(protective_stop_metrics(t, series["protective_stop"]))
+    summary.update(qp_metrics(t, series["damper_qp_failures"]))
     if out_dir is not None:
         write_outputs(Path(out_dir), scenario, summary, series, meshcat if record else None, built)
     summary["log"] = series
@@ -214,6 +217,17 @@ def protective_stop_metrics(t, stop) -> dict:
     first = float(t[np.argmax(on)]) if on.any() else None
     share = float(np.mean(on)) if len(on) else 0.0
     return {"protective_stop_time_s": first, "protective_stop_share": share}
+
+
+def qp_metrics(t, failures) -> dict:
+    """``damper_qp_failures``: the periods whose damper QP was cut off at its iteration
+    limit or met a singular KKT system (the planner's running count, exact whatever the
+    log period); ``damper_qp_first_failure_s``: the first logged time with one (None:
+    never)."""
+    failures = np.asarray(failures)
+    count = int(failures[-1]) if len(failures) else 0
+    first = float(t[np.argmax(failures > 0.5)]) if count else None
+    return {"damper_qp_failures": count, "damper_qp_first_failure_s": first}
 
 
 def write_outputs(out: Path, scenario, summary, series, meshcat, built) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stap_drake.numerics.core import plan_core_into
+from stap_drake.numerics.core import out_size, plan_core_into
 from stap_drake.numerics.jit import uncompiled
 from stap_drake.numerics.params import AVOID_NONE, F_AVOIDANCE, NUM_FLAGS, NUM_GAINS
 
@@ -82,7 +82,7 @@ def plan_core(
     of ``z`` and ``w``, and the planned velocity command (s each; ``varrho`` a float).
     """
     n, s = J.shape
-    out = np.empty(n + 6 * s + 2)
+    out = np.empty(out_size(n, s))
     v_ref = np.zeros(s) if v_ref is None else np.asarray(v_ref, dtype=float)
     margin = _NO_MARGIN if damper_margin is None else np.asarray(damper_margin, dtype=float)
     plan_core_into(
@@ -127,17 +127,20 @@ class PlanCore:
     def __init__(self, into=None):
         self._out = np.empty(0)
         self.protective_stop = False
+        self.qp_status = 0
         self._into = plan_core_into if into is None else into
 
     def __call__(self, *args):
         n, s = args[1].shape
-        if self._out.size != n + 6 * s + 2:
-            self._out = np.empty(n + 6 * s + 2)
+        if self._out.size != out_size(n, s):
+            self._out = np.empty(out_size(n, s))
         v_ref = args[18] if len(args) > 18 and args[18] is not None else np.zeros(s)
         margin = args[19] if len(args) > 19 and args[19] is not None else _NO_MARGIN
         self._into(*args[:18], v_ref, margin, self._out)
         #: Whether the last call commanded a protective stop (damper form).
         self.protective_stop = bool(self._out[n + 6 * s + 1] > 0.5)
+        #: The worst status of the last call's damper QPs (:mod:`stap_drake.numerics.qp`).
+        self.qp_status = int(self._out[n + 6 * s + 2])
         return split_output(self._out.copy(), n, s)
 
 
@@ -179,5 +182,5 @@ def warm_up() -> None:
             flags,
             np.zeros(s),
             _NO_MARGIN,
-            np.empty(n + 6 * s + 2),
+            np.empty(out_size(n, s)),
         )

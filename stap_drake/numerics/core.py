@@ -116,6 +116,7 @@ from stap_drake.numerics.params import (
     LAW_FIXED_PROPORTION,
     LAW_STA_TANH,
 )
+from stap_drake.numerics.qp import QP_OPTIMAL
 from stap_drake.numerics.shaping import acceleration_band, integration_rate, soft_saturate_one
 from stap_drake.numerics.stop import (
     PROTECTIVE_STOP_SLACK_M_S,
@@ -167,10 +168,11 @@ def damper_filter(
     against ``DAMPER_FILTER_HOLD a_max`` (conditional integration, made continuous:
     what the filter holds back is not wound up). ``d = 0`` wherever the dampers already
     hold at ``qdot+``. Skipped for ``c <= 0``. Returns :func:`no_safe_motion` of the
-    solve (``margin``: ``d - d_s`` per row; ``tol``: its tolerance, task units/s).
+    solve (``margin``: ``d - d_s`` per row; ``tol``: its tolerance, task units/s) and
+    the solve's status (:data:`stap_drake.numerics.qp.QP_OPTIMAL` when skipped).
     """
     if c <= 0.0:
-        return False
+        return False, QP_OPTIMAL
     s = qdot_cmd.shape[0]
     h = period * c
     lo_x = np.empty(s)
@@ -181,12 +183,12 @@ def damper_filter(
         hi_x[j] = min(qdot_cmd[j] + h * a_hi[j], v_max[j])
         lo_x[j] = min(lo_x[j], hi_x[j] - DAMPER_FILTER_MIN_WIDTH)
         x_nom[j] = qdot_cmd[j] + h * wdot[j] / eta_d
-    d, sigma, _ = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
+    d, sigma, status = _damper_qp(Js, winv, x_nom, D, b, lo_x, hi_x)
     for j in range(s):
         wdot[j] = eta_d * _clip(wdot[j] / eta_d + d[j] / h, a_lo[j], a_hi[j])
         if zdot[j] * d[j] < 0.0:
             zdot[j] *= 1.0 - math.tanh(abs(d[j] / h) / (DAMPER_FILTER_HOLD * a_max[j]))
-    return no_safe_motion(D, sigma, x_nom + d, margin, tol)
+    return no_safe_motion(D, sigma, x_nom + d, margin, tol), status
 
 
 @njit(cache=True)
@@ -237,11 +239,14 @@ def plan_core_into(
             row; shorter than ``K``: the rest count as NaN). The protective stop's
             trigger (:func:`no_safe_motion`); no stop while any row is within its
             safety distance (the rows then demand the escape).
-        out: the results (length ``N + 6 s + 2``): ``alpha`` (N, in gain units),
-            then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``, ``qdot_cmd`` (s each),
-            then ``varrho``, then 1.0 where the period commands a protective stop
-            (damper form: no safe motion after a solve, :func:`no_safe_motion`;
-            :func:`protective_stop`), else 0.
+        out: the results (length :func:`out_size`, ``N + 6 s + 3``): ``alpha`` (N,
+            in gain units), then ``beta``, ``u``, ``v``, ``zdot``, ``wdot``,
+            ``qdot_cmd`` (s each), then ``varrho``, then 1.0 where the period commands
+            a protective stop (damper form: no safe motion after a solve,
+            :func:`no_safe_motion`; :func:`protective_stop`), else 0, then the worst
+            status of the period's damper QPs (:mod:`stap_drake.numerics.qp`: 0
+            optimal or none solved, 1 cut off at the iteration limit, 2 a singular
+            KKT system; either way the point returned is feasible).
             Returning seven arrays from numba costs far more than the maths (each
             is boxed into a new numpy object: ~10x the rest of the call);
             one caller-owned buffer avoids that.
@@ -332,6 +337,7 @@ def plan_core_into(
     # those rows demand the escape, and it must go on).
     # Switched off (F_PROTECTIVE_STOP = 0): no shortfall is large enough.
     stop = False
+    qp_status = QP_OPTIMAL
     tol = PROTECTIVE_STOP_SLACK_M_S * S[0] if flags[F_PROTECTIVE_STOP] else np.inf
     escaping = damper and inside_safety(damper_margin)
     if damper and k_d > 0:
@@ -339,7 +345,7 @@ def plan_core_into(
         lo_q, hi_q = damper_box(qdot, v_max, a_max, gains[G_DAMPER_HORIZON])
         q_nom = qdot + beta / eta_d
         D = J_obs[m_e:].copy()
-        d, sigma, _ = _damper_qp(Js, winv, q_nom, D, xdot_obs[m_e:].copy(), lo_q, hi_q)
+        d, sigma, qp_status = _damper_qp(Js, winv, q_nom, D, xdot_obs[m_e:].copy(), lo_q, hi_q)
         beta += eta_d * d
         stop = not escaping and no_safe_motion(D, sigma, q_nom + d, damper_margin, tol)
 
@@ -354,6 +360,7 @@ def plan_core_into(
             qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
         _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
         out[n + 6 * s + 1] = 0.0
+        out[n + 6 * s + 2] = qp_status
         return
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
@@ -386,17 +393,26 @@ def plan_core_into(
             zdot[j] = integration_rate(sw, x, lo, hi, t)
     if shaping and damper and k_d > 0:
         c = varrho * eta_d if s_on_output else 1.0
-        short = damper_filter(
+        short, filter_status = damper_filter(
             Js, winv, qdot_cmd, wdot, eta_d, zdot, c, band_lo, band_hi, v_max, a_max,
             J_obs[m_e:].copy(), xdot_obs[m_e:].copy(), period, damper_margin, tol,
         )  # fmt: skip
         stop = stop or (short and not escaping)
+        qp_status = max(qp_status, filter_status)
     # No safe motion ahead: brake at the acceleration limits.
     if stop:
         c = varrho * eta_d if s_on_output else 1.0
         protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period)
     _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
     out[n + 6 * s + 1] = 1.0 if stop else 0.0
+    out[n + 6 * s + 2] = qp_status
+
+
+@njit(cache=True)
+def out_size(n, s):
+    """The length of :func:`plan_core_into`'s ``out`` for ``n`` task rows and ``s``
+    joints."""
+    return n + 6 * s + 3
 
 
 @njit(cache=True)

@@ -36,7 +36,7 @@ def period_arguments(
     L, s = layout, len(q_lo)
     n = task.target_size
     # period_step writes the diagnostics in DiagnosticsLayout's order.
-    expected = (n, n + 4 * s + 6, n + 4 * s + 8)
+    expected = (n, n + 4 * s + 6, n + 4 * s + 10)
     if (L.slices["beta"].start, L.slices["fault"], L.size) != expected:
         raise RuntimeError("DiagnosticsLayout and stap_drake.planner.period disagree")
     kind = period.TASK_PLANAR if task.name == "planar" else period.TASK_SPATIAL

@@ -29,6 +29,9 @@ class Evaluation:
     valid: bool
     #: The damper form found no safe motion and commanded a protective stop.
     protective_stop: bool = False
+    #: The worst status of the period's damper QPs (:mod:`stap_drake.numerics.qp`: 0
+    #: optimal or none, 1 cut off at the iteration limit, 2 a singular KKT system).
+    qp_status: int = 0
 
 
 class DiagnosticsLayout:
@@ -48,6 +51,8 @@ class DiagnosticsLayout:
                 "mode",
                 "fault",
                 "protective_stop",
+                "damper_qp_status",
+                "damper_qp_failures",
             )
         ]
         self.slices = {}
@@ -63,9 +68,9 @@ class DiagnosticsLayout:
         """Entry ``name`` of a diagnostics vector (or of a (size, T) log)."""
         return data[self.slices[name]]
 
-    def planning(self, ev: Evaluation, w) -> np.ndarray:
+    def planning(self, ev: Evaluation, w, failures: float = 0.0) -> np.ndarray:
         """The diagnostics vector of a planning period's evaluation ``ev`` (``w`` the
-        integral it started from)."""
+        integral it started from; ``failures`` the damper QP failures before it)."""
         d = np.empty(self.size)
         d[self.slices["alpha"]] = ev.alpha
         d[self.slices["beta"]] = ev.beta
@@ -80,14 +85,18 @@ class DiagnosticsLayout:
         d[self.slices["mode"]] = MODE_PLANNING
         d[self.slices["fault"]] = 0.0
         d[self.slices["protective_stop"]] = 1.0 if ev.protective_stop else 0.0
+        d[self.slices["damper_qp_status"]] = ev.qp_status
+        d[self.slices["damper_qp_failures"]] = failures + (1.0 if ev.qp_status else 0.0)
         return d
 
-    def at_rest(self, mode: float) -> np.ndarray:
-        """The diagnostics vector of a seed or a hold in ``mode`` (nothing evaluated)."""
+    def at_rest(self, mode: float, failures: float = 0.0) -> np.ndarray:
+        """The diagnostics vector of a seed or a hold in ``mode`` (nothing evaluated;
+        ``failures``: the damper QP failures so far, carried)."""
         d = np.zeros(self.size)
         d[self.slices["position_error_m"]] = np.nan
         d[self.slices["attitude_error_rad"]] = np.nan
         d[self.slices["clearance_m"]] = -1.0
         d[self.slices["mode"]] = mode
         d[self.slices["fault"]] = 0.0 if mode == MODE_PLANNING else 1.0
+        d[self.slices["damper_qp_failures"]] = failures
         return d

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from stap_drake.numerics.core import plan_core_into
+from stap_drake.numerics.core import out_size, plan_core_into
 from stap_drake.numerics.jit import njit
 from stap_drake.numerics.params import (
     F_LAW,
@@ -270,7 +270,7 @@ def period_step(
         for j in range(s):
             J[i, j] = J_full[rows[i], j]
 
-    out = np.empty(n + 6 * s + 2)
+    out = np.empty(out_size(n, s))
     plan_core_into(
         e,
         J,
@@ -324,7 +324,8 @@ def period_step(
     held_out[2 * s + 1] = 0.0
     # DiagnosticsLayout: alpha (n_full), beta, u, w, v (s each), varrho,
     # position_error_m, attitude_error_rad, k_o, clearance_m, mode, fault,
-    # protective_stop.
+    # protective_stop, damper_qp_status, damper_qp_failures (a running count: its
+    # previous value is the state's, diag_out itself).
     for i in range(n_full):
         diag_out[i] = out[i] if i < n else 0.0
     o = n_full
@@ -342,6 +343,9 @@ def period_step(
     diag_out[o + 5] = 1.0
     diag_out[o + 6] = 0.0
     diag_out[o + 7] = out[n + 6 * s + 1]
+    qp_status = out[n + 6 * s + 2]
+    diag_out[o + 8] = qp_status
+    diag_out[o + 9] += 1.0 if qp_status != 0.0 else 0.0
     return STEP_OK
 
 
@@ -349,6 +353,7 @@ def warm_up() -> None:
     """Compiles (or loads from the cache) :func:`period_step` for the argument types
     the planner passes, so that the first period does not pay for it."""
     from stap_drake.numerics.params import NUM_FLAGS, NUM_GAINS
+    from stap_drake.planner.diagnostics import DiagnosticsLayout
 
     s, n = 2, 3
     f = np.zeros
@@ -391,5 +396,5 @@ def warm_up() -> None:
         f(s),
         f(s),
         f(2 * s + 2),
-        f(n + 4 * s + 8),
+        f(DiagnosticsLayout(s, n).size),
     )

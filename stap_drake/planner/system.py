@@ -256,6 +256,7 @@ class StapPlanner(LeafSystem):
             clearance,
             True,
             bool(getattr(self._core, "protective_stop", False)),
+            int(getattr(self._core, "qp_status", 0)),
         )
 
     # ---------------------------------------------------------------- events
@@ -282,7 +283,9 @@ class StapPlanner(LeafSystem):
         held = np.zeros(2 * s + 2)
         held[2 * s], held[2 * s + 1] = mode, 1.0
         state.get_mutable_discrete_state(self._held).set_value(held)
-        state.get_mutable_discrete_state(self._diag).set_value(self.layout.at_rest(mode))
+        diag = state.get_mutable_discrete_state(self._diag)
+        failures = float(self.layout.get(diag.get_value(), "damper_qp_failures"))
+        diag.set_value(self.layout.at_rest(mode, failures))
         if self._task_state is not None:
             state.get_mutable_discrete_state(self._task_state).set_value(
                 np.zeros(self.task.state_size)
@@ -391,7 +394,9 @@ class StapPlanner(LeafSystem):
         state.get_mutable_discrete_state(self._qdot_d).set_value(qdot)
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
         state.get_mutable_discrete_state(self._held).set_value(held_next)
-        state.get_mutable_discrete_state(self._diag).set_value(self.layout.planning(ev, w))
+        diag = state.get_mutable_discrete_state(self._diag)
+        failures = float(self.layout.get(diag.get_value(), "damper_qp_failures"))
+        diag.set_value(self.layout.planning(ev, w, failures))
         if task_state is not None:
             state.get_mutable_discrete_state(self._task_state).set_value(task_state)
 

@@ -70,6 +70,8 @@ def crossing_metrics(scenario: Scenario, result: dict) -> dict:
         "accel_total_variation": float(result["accel_total_variation_rad_s2"]),
         "step_time_s": float(result["wall_time_s"] / max(steps, 1.0)),
         "jerk_rms_rad_s3": float(result["jerk_rms_rad_s3"]),
+        "protective_stop_time_s": result.get("protective_stop_time_s"),
+        "damper_qp_failures": int(result.get("damper_qp_failures", 0)),
         # Wall time of every simulator step (the whole diagram's), when it was timed.
         **_step_percentiles(result.get("step_times_s")),
         "finite": bool(np.isfinite(log["q_d"]).all() and np.isfinite(log["qdot_d"]).all()),
