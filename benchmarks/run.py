@@ -76,12 +76,8 @@ CHAIN_REACH_M = sum(models.PLANAR7_LINK_LENGTHS_M)
 
 
 # ------------------------------------------------------------------ timing
-def time_calls(fn, n: int, warmup: int, before=None) -> dict:
-    """Median, p99 and max of ``fn()`` in microseconds (``before()`` is not timed)."""
-    for i in range(warmup):
-        if before is not None:
-            before(i)
-        fn()
+def _timed_samples(fn, n: int, before=None) -> np.ndarray:
+    """``n`` wall times of ``fn()`` (us; ``before(i)`` untimed)."""
     samples = np.empty(n)
     clock = time.perf_counter_ns
     for i in range(n):
@@ -90,13 +86,22 @@ def time_calls(fn, n: int, warmup: int, before=None) -> dict:
         t0 = clock()
         fn()
         samples[i] = clock() - t0
-    us = samples / 1e3
+    return samples / 1e3
+
+
+def _stats(us: np.ndarray) -> dict:
     return {
         "median_us": float(np.median(us)),
         "p99_us": float(np.percentile(us, 99)),
         "max_us": float(np.max(us)),
-        "n": n,
+        "n": int(us.size),
     }
+
+
+def time_calls(fn, n: int, warmup: int, before=None) -> dict:
+    """Median, p99 and max of ``fn()`` in microseconds (``before()`` is not timed)."""
+    _timed_samples(fn, warmup, before)
+    return _stats(_timed_samples(fn, n, before))
 
 
 # ------------------------------------------------------------------ arms and cases
@@ -299,13 +304,57 @@ def bench_damper_steps(n: int) -> dict:
     return out
 
 
-def damper_ratios(damper_step: dict, dik: dict) -> dict:
-    """Median damper step / Drake DIK step, per obstacle count (headline keys)."""
-    return {
-        f"damper_ratio_{k}_obstacles_median": damper_step[str(k)]["planner_step"]["median_us"]
-        / dik["median_us"]
-        for k in DAMPER_OBSTACLES
-    }
+#: Rounds of :func:`bench_damper_vs_dik`.
+INTERLEAVED_ROUNDS = 10
+
+
+def bench_damper_vs_dik(n: int, rounds: int = INTERLEAVED_ROUNDS) -> dict:
+    """The damper step with 1, 4 and 16 obstacles against Drake's DIK step, interleaved.
+
+    Timed one after the other, the two medians met different spells of the machine
+    (on a shared virtual machine a slow spell lasts 0.1-1 s): the same code gave a
+    4-obstacle ratio of 0.98-1.74 in four runs. Here each of ``rounds`` rounds times
+    ``n / rounds`` calls of every case in turn (the order rotated from round to round),
+    and the ratio is the median over the rounds of the round's damper median over the
+    round's DIK median, with its range over the rounds.
+    """
+    cases = {str(k): PlannerCase(7, k, form="damper") for k in DAMPER_OBSTACLES}
+    dik = DiffIkCase(PlannerCase(7, 0))
+    counter = iter(range(10**9))
+    fns = {k: (c.step, c.nudge) for k, c in cases.items()}
+    fns["dik"] = (lambda: dik.step(next(counter)), None)
+    per = max(n // rounds, 5)
+    for fn, before in fns.values():  # warm-up
+        _timed_samples(fn, max(per // 10, 2), before)
+    names = list(fns)
+    samples = {k: [] for k in names}
+    for r in range(rounds):
+        for k in names[r % len(names) :] + names[: r % len(names)]:
+            fn, before = fns[k]
+            samples[k].append(_timed_samples(fn, per, before))
+    dik_medians = np.array([np.median(x) for x in samples["dik"]])
+    out = {"rounds": rounds, "drake_diffik": _stats(np.concatenate(samples["dik"]))}
+    for k in cases:
+        ratios = np.array([np.median(x) for x in samples[k]]) / dik_medians
+        out[k] = {
+            "planner_step": _stats(np.concatenate(samples[k])),
+            "ratio_median": float(np.median(ratios)),
+            "ratio_min": float(np.min(ratios)),
+            "ratio_max": float(np.max(ratios)),
+        }
+    return out
+
+
+def damper_ratios(interleaved: dict) -> dict:
+    """The damper step / Drake DIK step, per obstacle count (headline keys), from
+    :func:`bench_damper_vs_dik`."""
+    out = {}
+    for k in DAMPER_OBSTACLES:
+        r = interleaved[str(k)]
+        out[f"damper_ratio_{k}_obstacles_median"] = r["ratio_median"]
+        out[f"damper_ratio_{k}_obstacles_range"] = [r["ratio_min"], r["ratio_max"]]
+        out[f"damper_{k}_obstacles_p99_us"] = r["planner_step"]["p99_us"]
+    return out
 
 
 def run_steps(out: Path, n: int) -> dict:
@@ -318,6 +367,7 @@ def run_steps(out: Path, n: int) -> dict:
         m = n if k < 16 else max(n // 5, 10)
         res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
     res["damper_step"] = bench_damper_steps(n)
+    res["damper_vs_dik"] = bench_damper_vs_dik(n)
     res["drake_diffik"] = bench_diffik(n, max(n // 10, 2))
     dik = res["drake_diffik"]
     res["headline"] = {
@@ -326,7 +376,7 @@ def run_steps(out: Path, n: int) -> dict:
             / dik["median_us"]
             for k in DAMPER_OBSTACLES
         },
-        **damper_ratios(res["damper_step"], dik),
+        **damper_ratios(res["damper_vs_dik"]),
         "diffik_median_us": dik["median_us"],
     }
     _check_finite(res)
@@ -1022,9 +1072,18 @@ def write_markdown(res: dict, path: Path):
         f"- Ratio with 1 / 4 / 16 obstacles: {h['ratio_1_obstacle_median']:.2f} / "
         f"**{h['ratio_4_obstacles_median']:.2f}** / {h['ratio_16_obstacles_median']:.2f}"
         " (goal with 4: <= 1).",
-        "- Damper form, ratio with 1 / 4 / 16 obstacles: "
-        + " / ".join(f"{h[f'damper_ratio_{k}_obstacles_median']:.2f}" for k in DAMPER_OBSTACLES)
-        + " (goal <= 0.5 / 1.0 / 2.0).",
+        "- Damper form, ratio with 1 / 4 / 16 obstacles (interleaved with Drake's DIK in"
+        f" {res['damper_vs_dik']['rounds']} rounds; median of the rounds, their range in"
+        " brackets): "
+        + " / ".join(
+            f"{h[f'damper_ratio_{k}_obstacles_median']:.2f}"
+            f" [{h[f'damper_ratio_{k}_obstacles_range'][0]:.2f}-"
+            f"{h[f'damper_ratio_{k}_obstacles_range'][1]:.2f}]"
+            for k in DAMPER_OBSTACLES
+        )
+        + " (goal <= 0.5 / 1.0 / 2.0); p99 "
+        + " / ".join(f"{h[f'damper_{k}_obstacles_p99_us']:.0f}" for k in DAMPER_OBSTACLES)
+        + " µs.",
         f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
         f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
         f"uncompiled reference backend (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
@@ -1109,11 +1168,21 @@ def write_markdown(res: dict, path: Path):
                 lines.append(f"| {what}, {k} obstacles | {_fmt(r[key])} |")
     for k, r in res.get("damper_step", {}).items():
         lines.append(f"| planner step, damper form, {k} obstacles | {_fmt(r['planner_step'])} |")
+        if k in res.get("damper_vs_dik", {}):
+            lines.append(
+                f"| planner step, damper form, {k} obstacles, interleaved with DIK |"
+                f" {_fmt(res['damper_vs_dik'][k]['planner_step'])} |"
+            )
         lines.append(
             f"| planner maths (no framework), damper form, {k} obstacles |"
             f" {_fmt(r['planner_maths'])} |"
         )
     lines.append(f"| Drake DoDifferentialInverseKinematics | {_fmt(res['drake_diffik'])} |")
+    if "damper_vs_dik" in res:
+        lines.append(
+            "| Drake DoDifferentialInverseKinematics, interleaved with the damper steps |"
+            f" {_fmt(res['damper_vs_dik']['drake_diffik'])} |"
+        )
     lines += [
         "",
         "## Where one step goes (7 joints, 0 obstacles)",
@@ -1195,6 +1264,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
         m = n if k < 16 else max(n // 5, 10)
         res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
     res["damper_step"] = bench_damper_steps(n)
+    res["damper_vs_dik"] = bench_damper_vs_dik(n)
     res["breakdown"] = bench_breakdown(n, warmup)
     res["drake_diffik"] = bench_diffik(n, warmup)
     step0 = res["step"]["0"]["planner_step"]
@@ -1209,7 +1279,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
         / dik["median_us"],
         "ratio_16_obstacles_median": res["step"]["16"]["planner_step"]["median_us"]
         / dik["median_us"],
-        **damper_ratios(res["damper_step"], dik),
+        **damper_ratios(res["damper_vs_dik"]),
         "planner_median_us": step0["median_us"],
         "planner_p99_us": step0["p99_us"],
         "planner_max_us": step0["max_us"],

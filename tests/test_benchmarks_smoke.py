@@ -58,6 +58,14 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
     assert set(res["damper_step"]) == {"1", "4", "16"}
     for k, r in res["damper_step"].items():
         _check_timing(r["planner_step"], f"damper_step[{k}].planner_step")
+    # The damper step interleaved with Drake's DIK: every round timed both.
+    inter = res["damper_vs_dik"]
+    _check_timing(inter["drake_diffik"], "damper_vs_dik.drake_diffik")
+    for k in ("1", "4", "16"):
+        r = inter[k]
+        _check_timing(r["planner_step"], f"damper_vs_dik[{k}].planner_step")
+        assert 0.0 < r["ratio_min"] <= r["ratio_median"] <= r["ratio_max"], k
+        assert res["headline"][f"damper_ratio_{k}_obstacles_median"] == r["ratio_median"]
     _check_timing(res["drake_diffik"], "drake_diffik")
     for name, r in res["breakdown"].items():
         _check_timing(r, f"breakdown[{name}]")
