@@ -304,12 +304,15 @@ def bench_damper_steps(n: int) -> dict:
     return out
 
 
-#: Rounds of :func:`bench_damper_vs_dik`.
+#: Rounds of :func:`bench_vs_dik`.
 INTERLEAVED_ROUNDS = 10
 
 
-def bench_damper_vs_dik(n: int, rounds: int = INTERLEAVED_ROUNDS) -> dict:
-    """The damper step with 1, 4 and 16 obstacles against Drake's DIK step, interleaved.
+def bench_vs_dik(
+    n: int, form: str, counts=DAMPER_OBSTACLES, rounds: int = INTERLEAVED_ROUNDS
+) -> dict:
+    """The planner step of ``form`` with ``counts`` obstacles against Drake's DIK step,
+    interleaved.
 
     Timed one after the other, the two medians met different spells of the machine
     (on a shared virtual machine a slow spell lasts 0.1-1 s): the same code gave a
@@ -318,7 +321,7 @@ def bench_damper_vs_dik(n: int, rounds: int = INTERLEAVED_ROUNDS) -> dict:
     and the ratio is the median over the rounds of the round's damper median over the
     round's DIK median, with its range over the rounds.
     """
-    cases = {str(k): PlannerCase(7, k, form="damper") for k in DAMPER_OBSTACLES}
+    cases = {str(k): PlannerCase(7, k, form=form) for k in counts}
     dik = DiffIkCase(PlannerCase(7, 0))
     counter = iter(range(10**9))
     fns = {k: (c.step, c.nudge) for k, c in cases.items()}
@@ -347,13 +350,32 @@ def bench_damper_vs_dik(n: int, rounds: int = INTERLEAVED_ROUNDS) -> dict:
 
 def damper_ratios(interleaved: dict) -> dict:
     """The damper step / Drake DIK step, per obstacle count (headline keys), from
-    :func:`bench_damper_vs_dik`."""
+    :func:`bench_vs_dik`."""
     out = {}
     for k in DAMPER_OBSTACLES:
         r = interleaved[str(k)]
         out[f"damper_ratio_{k}_obstacles_median"] = r["ratio_median"]
         out[f"damper_ratio_{k}_obstacles_range"] = [r["ratio_min"], r["ratio_max"]]
         out[f"damper_{k}_obstacles_p99_us"] = r["planner_step"]["p99_us"]
+    return out
+
+
+def robust_ratios(interleaved: dict) -> dict:
+    """The robust form's step / Drake DIK step (headline keys: 0 obstacles as
+    ``ratio_median``, and per obstacle count), from :func:`bench_vs_dik`."""
+    r0, dik = interleaved["0"], interleaved["drake_diffik"]
+    out = {
+        "ratio_median": r0["ratio_median"],
+        "ratio_range": [r0["ratio_min"], r0["ratio_max"]],
+        "ratio_p99": r0["planner_step"]["p99_us"] / dik["p99_us"],
+        "planner_median_us": r0["planner_step"]["median_us"],
+        "planner_p99_us": r0["planner_step"]["p99_us"],
+        "planner_max_us": r0["planner_step"]["max_us"],
+        "diffik_median_us": dik["median_us"],
+    }
+    for k in DAMPER_OBSTACLES:
+        key = "ratio_1_obstacle_median" if k == 1 else f"ratio_{k}_obstacles_median"
+        out[key] = interleaved[str(k)]["ratio_median"]
     return out
 
 
@@ -367,17 +389,12 @@ def run_steps(out: Path, n: int) -> dict:
         m = n if k < 16 else max(n // 5, 10)
         res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
     res["damper_step"] = bench_damper_steps(n)
-    res["damper_vs_dik"] = bench_damper_vs_dik(n)
+    res["damper_vs_dik"] = bench_vs_dik(n, "damper")
+    res["robust_vs_dik"] = bench_vs_dik(n, "robust", (0, *DAMPER_OBSTACLES))
     res["drake_diffik"] = bench_diffik(n, max(n // 10, 2))
-    dik = res["drake_diffik"]
     res["headline"] = {
-        **{
-            f"ratio_{k}_obstacles_median": res["step"][str(k)]["planner_step"]["median_us"]
-            / dik["median_us"]
-            for k in DAMPER_OBSTACLES
-        },
+        **robust_ratios(res["robust_vs_dik"]),
         **damper_ratios(res["damper_vs_dik"]),
-        "diffik_median_us": dik["median_us"],
     }
     _check_finite(res)
     (out / "results_steps.json").write_text(json.dumps(res, indent=2) + "\n")
@@ -1065,11 +1082,13 @@ def write_markdown(res: dict, path: Path):
         "",
         "## Headline",
         "",
-        f"- **Ratio planner step / Drake diff IK (median, 0 obstacles): {h['ratio_median']:.2f}**"
-        f" (goal <= 0.3); floor (Drake pose + Jacobian alone): {h['floor_ratio_median']:.2f}.",
+        "- **Ratio planner step / Drake diff IK (median, 0 obstacles, interleaved with DIK in"
+        f" {res['robust_vs_dik']['rounds']} rounds as below): {h['ratio_median']:.2f}**"
+        f" [{h['ratio_range'][0]:.2f}-{h['ratio_range'][1]:.2f}] (goal <= 0.3); floor"
+        f" (Drake pose + Jacobian alone, timed apart): {h['floor_ratio_median']:.2f}.",
         f"- Planner step p50 / p99 / max: {h['planner_median_us']:.1f} / "
         f"{h['planner_p99_us']:.1f} / {h['planner_max_us']:.1f} µs (goal p99 <= 100 µs).",
-        f"- Ratio with 1 / 4 / 16 obstacles: {h['ratio_1_obstacle_median']:.2f} / "
+        f"- Ratio with 1 / 4 / 16 obstacles (interleaved): {h['ratio_1_obstacle_median']:.2f} / "
         f"**{h['ratio_4_obstacles_median']:.2f}** / {h['ratio_16_obstacles_median']:.2f}"
         " (goal with 4: <= 1).",
         "- Damper form, ratio with 1 / 4 / 16 obstacles (interleaved with Drake's DIK in"
@@ -1264,26 +1283,15 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
         m = n if k < 16 else max(n // 5, 10)
         res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
     res["damper_step"] = bench_damper_steps(n)
-    res["damper_vs_dik"] = bench_damper_vs_dik(n)
+    res["damper_vs_dik"] = bench_vs_dik(n, "damper")
+    res["robust_vs_dik"] = bench_vs_dik(n, "robust", (0, *DAMPER_OBSTACLES))
     res["breakdown"] = bench_breakdown(n, warmup)
     res["drake_diffik"] = bench_diffik(n, warmup)
-    step0 = res["step"]["0"]["planner_step"]
-    dik = res["drake_diffik"]
     kin = res["breakdown"]["kinematics (Drake pose + Jacobian)"]
     res["headline"] = {
-        "ratio_median": step0["median_us"] / dik["median_us"],
-        "ratio_p99": step0["p99_us"] / dik["p99_us"],
-        "floor_ratio_median": kin["median_us"] / dik["median_us"],
-        "ratio_1_obstacle_median": res["step"]["1"]["planner_step"]["median_us"] / dik["median_us"],
-        "ratio_4_obstacles_median": res["step"]["4"]["planner_step"]["median_us"]
-        / dik["median_us"],
-        "ratio_16_obstacles_median": res["step"]["16"]["planner_step"]["median_us"]
-        / dik["median_us"],
+        **robust_ratios(res["robust_vs_dik"]),
+        "floor_ratio_median": kin["median_us"] / res["drake_diffik"]["median_us"],
         **damper_ratios(res["damper_vs_dik"]),
-        "planner_median_us": step0["median_us"],
-        "planner_p99_us": step0["p99_us"],
-        "planner_max_us": step0["max_us"],
-        "diffik_median_us": dik["median_us"],
     }
     res["closed_loop"] = {}
     for path in (FIG8, FIG11):
@@ -1347,7 +1355,7 @@ def main(argv=None) -> int:
             f"Drake diff IK {h['diffik_median_us']:.1f} µs; ratio robust / damper, 1 / 4 / 16"
             " obstacles: "
             + " / ".join(
-                f"{h[f'ratio_{k}_obstacles_median']:.2f}"
+                f"{h['ratio_1_obstacle_median' if k == 1 else f'ratio_{k}_obstacles_median']:.2f}"
                 f" / {h[f'damper_ratio_{k}_obstacles_median']:.2f}"
                 for k in DAMPER_OBSTACLES
             )

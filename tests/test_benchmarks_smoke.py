@@ -66,6 +66,8 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
         _check_timing(r["planner_step"], f"damper_vs_dik[{k}].planner_step")
         assert 0.0 < r["ratio_min"] <= r["ratio_median"] <= r["ratio_max"], k
         assert res["headline"][f"damper_ratio_{k}_obstacles_median"] == r["ratio_median"]
+    assert set(res["robust_vs_dik"]) == {"0", "1", "4", "16", "rounds", "drake_diffik"}
+    assert res["headline"]["ratio_median"] == res["robust_vs_dik"]["0"]["ratio_median"]
     _check_timing(res["drake_diffik"], "drake_diffik")
     for name, r in res["breakdown"].items():
         _check_timing(r, f"breakdown[{name}]")
