@@ -25,6 +25,8 @@ def _shapes(T, s, k):
         "clearance_m": (T,),
         "planner_mode": (T,),
         "protective_stop": (T,),
+        "damper_qp_status": (T,),
+        "damper_qp_failures": (T,),
         "ee_pose": (T, 3),
         "target_pose": (T, 3),
         "status_age_s": (T,),

@@ -68,9 +68,11 @@ class DiagnosticsLayout:
         """Entry ``name`` of a diagnostics vector (or of a (size, T) log)."""
         return data[self.slices[name]]
 
-    def planning(self, ev: Evaluation, w, failures: float = 0.0) -> np.ndarray:
+    def planning(self, ev: Evaluation, w, previous=None) -> np.ndarray:
         """The diagnostics vector of a planning period's evaluation ``ev`` (``w`` the
-        integral it started from; ``failures`` the damper QP failures before it)."""
+        integral it started from; ``previous`` the vector before it, which carries the
+        running count of damper QP failures; None: none so far)."""
+        failures = 0.0 if previous is None else previous[self.slices["damper_qp_failures"]]
         d = np.empty(self.size)
         d[self.slices["alpha"]] = ev.alpha
         d[self.slices["beta"]] = ev.beta
@@ -89,14 +91,15 @@ class DiagnosticsLayout:
         d[self.slices["damper_qp_failures"]] = failures + (1.0 if ev.qp_status else 0.0)
         return d
 
-    def at_rest(self, mode: float, failures: float = 0.0) -> np.ndarray:
+    def at_rest(self, mode: float, previous=None) -> np.ndarray:
         """The diagnostics vector of a seed or a hold in ``mode`` (nothing evaluated;
-        ``failures``: the damper QP failures so far, carried)."""
+        ``previous`` as for :meth:`planning`: its count of QP failures is carried)."""
         d = np.zeros(self.size)
         d[self.slices["position_error_m"]] = np.nan
         d[self.slices["attitude_error_rad"]] = np.nan
         d[self.slices["clearance_m"]] = -1.0
         d[self.slices["mode"]] = mode
         d[self.slices["fault"]] = 0.0 if mode == MODE_PLANNING else 1.0
-        d[self.slices["damper_qp_failures"]] = failures
+        if previous is not None:
+            d[self.slices["damper_qp_failures"]] = previous[self.slices["damper_qp_failures"]]
         return d

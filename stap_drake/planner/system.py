@@ -241,23 +241,12 @@ class StapPlanner(LeafSystem):
         )
         alpha_full = np.zeros(self.task.target_size)
         alpha_full[: len(alpha)] = alpha
+        core = self._core
         return Evaluation(
-            alpha_full,
-            beta,
-            u,
-            v,
-            float(varrho),
-            zdot,
-            wdot,
-            qdot_cmd,
-            e_pos,
-            e_att,
-            k_o,
-            clearance,
-            True,
-            bool(getattr(self._core, "protective_stop", False)),
-            int(getattr(self._core, "qp_status", 0)),
-        )
+            alpha_full, beta, u, v, float(varrho), zdot, wdot, qdot_cmd, e_pos, e_att, k_o,
+            clearance, True, bool(getattr(core, "protective_stop", False)),
+            int(getattr(core, "qp_status", 0)),
+        )  # fmt: skip
 
     # ---------------------------------------------------------------- events
     def _initialize(self, context, state):
@@ -284,8 +273,7 @@ class StapPlanner(LeafSystem):
         held[2 * s], held[2 * s + 1] = mode, 1.0
         state.get_mutable_discrete_state(self._held).set_value(held)
         diag = state.get_mutable_discrete_state(self._diag)
-        failures = float(self.layout.get(diag.get_value(), "damper_qp_failures"))
-        diag.set_value(self.layout.at_rest(mode, failures))
+        diag.set_value(self.layout.at_rest(mode, diag.get_value()))
         if self._task_state is not None:
             state.get_mutable_discrete_state(self._task_state).set_value(
                 np.zeros(self.task.state_size)
@@ -395,8 +383,7 @@ class StapPlanner(LeafSystem):
         state.get_mutable_discrete_state(self._q_d).set_value(q_next)
         state.get_mutable_discrete_state(self._held).set_value(held_next)
         diag = state.get_mutable_discrete_state(self._diag)
-        failures = float(self.layout.get(diag.get_value(), "damper_qp_failures"))
-        diag.set_value(self.layout.planning(ev, w, failures))
+        diag.set_value(self.layout.planning(ev, w, diag.get_value()))
         if task_state is not None:
             state.get_mutable_discrete_state(self._task_state).set_value(task_state)
 
