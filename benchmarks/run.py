@@ -271,10 +271,12 @@ class DiffIkCase:
 DAMPER_OBSTACLES = (1, 4, 16)
 
 
-def bench_step(num_obstacles: int, n: int, warmup: int, form="robust") -> dict:
+def bench_step(num_obstacles: int, n: int, warmup: int, form="robust", step=None) -> dict:
+    """The pieces of one planner step with ``num_obstacles`` spheres; ``planner_step``
+    is ``step`` (the interleaved rounds' samples, :func:`bench_vs_dik`), not timed again."""
     case = PlannerCase(7, num_obstacles, form=form)
     out = {
-        "planner_step": time_calls(case.step, n, warmup, before=case.nudge),
+        "planner_step": step,
         "planner_maths": time_calls(case.maths, n, warmup),
         "avoidance": case.avoidance is not None,
     }
@@ -294,13 +296,14 @@ def bench_step(num_obstacles: int, n: int, warmup: int, form="robust") -> dict:
     return out
 
 
-def bench_damper_steps(n: int) -> dict:
-    """The damper form's step (rows, QP, filter) with 1, 4 and 16 obstacles, as
-    ``res["step"]`` times the robust form's (fig8's)."""
+def bench_steps(n: int, form: str, interleaved: dict, counts) -> dict:
+    """:func:`bench_step` of ``form`` per obstacle count, the step itself from
+    ``interleaved`` (:func:`bench_vs_dik`)."""
     out = {}
-    for k in DAMPER_OBSTACLES:
+    for k in counts:
         m = n if k < 16 else max(n // 5, 10)
-        out[str(k)] = bench_step(k, m, max(m // 10, 2), form="damper")
+        step = interleaved[str(k)]["planner_step"]
+        out[str(k)] = bench_step(k, m, max(m // 10, 2), form=form, step=step)
     return out
 
 
@@ -384,13 +387,11 @@ def run_steps(out: Path, n: int) -> dict:
     into ``out / results_steps.json``: a quick check, not the full benchmark."""
     out.mkdir(parents=True, exist_ok=True)
     freeze_heap()
-    res = {"machine": machine(), "step": {}, "repeats": n}
-    for k in DAMPER_OBSTACLES:
-        m = n if k < 16 else max(n // 5, 10)
-        res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
-    res["damper_step"] = bench_damper_steps(n)
+    res = {"machine": machine(), "repeats": n}
     res["damper_vs_dik"] = bench_vs_dik(n, "damper")
     res["robust_vs_dik"] = bench_vs_dik(n, "robust", (0, *DAMPER_OBSTACLES))
+    res["step"] = bench_steps(n, "robust", res["robust_vs_dik"], DAMPER_OBSTACLES)
+    res["damper_step"] = bench_steps(n, "damper", res["damper_vs_dik"], DAMPER_OBSTACLES)
     res["drake_diffik"] = bench_diffik(n, max(n // 10, 2))
     res["headline"] = {
         **robust_ratios(res["robust_vs_dik"]),
@@ -1174,7 +1175,10 @@ def write_markdown(res: dict, path: Path):
         )
     lines += ["", "## Per call (µs)", "", "| what | median | p99 | max |", "|---|---|---|---|"]
     for k, r in res["step"].items():
-        lines.append(f"| planner step, sta_tanh, {k} obstacles | {_fmt(r['planner_step'])} |")
+        lines.append(
+            f"| planner step, sta_tanh, {k} obstacles (interleaved rounds) |"
+            f" {_fmt(r['planner_step'])} |"
+        )
         lines.append(
             f"| planner maths (no framework), {k} obstacles | {_fmt(r['planner_maths'])} |"
         )
@@ -1186,22 +1190,19 @@ def write_markdown(res: dict, path: Path):
             if key in r:
                 lines.append(f"| {what}, {k} obstacles | {_fmt(r[key])} |")
     for k, r in res.get("damper_step", {}).items():
-        lines.append(f"| planner step, damper form, {k} obstacles | {_fmt(r['planner_step'])} |")
-        if k in res.get("damper_vs_dik", {}):
-            lines.append(
-                f"| planner step, damper form, {k} obstacles, interleaved with DIK |"
-                f" {_fmt(res['damper_vs_dik'][k]['planner_step'])} |"
-            )
+        lines.append(
+            f"| planner step, damper form, {k} obstacles (interleaved rounds) |"
+            f" {_fmt(r['planner_step'])} |"
+        )
         lines.append(
             f"| planner maths (no framework), damper form, {k} obstacles |"
             f" {_fmt(r['planner_maths'])} |"
         )
     lines.append(f"| Drake DoDifferentialInverseKinematics | {_fmt(res['drake_diffik'])} |")
-    if "damper_vs_dik" in res:
-        lines.append(
-            "| Drake DoDifferentialInverseKinematics, interleaved with the damper steps |"
-            f" {_fmt(res['damper_vs_dik']['drake_diffik'])} |"
-        )
+    lines.append(
+        "| Drake DoDifferentialInverseKinematics, interleaved with the robust steps |"
+        f" {_fmt(res['robust_vs_dik']['drake_diffik'])} |"
+    )
     lines += [
         "",
         "## Where one step goes (7 joints, 0 obstacles)",
@@ -1278,13 +1279,10 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     # so far leaves the collector's generations, so that a periodic full
     # collection does not land in a timed step.
     freeze_heap()
-    res["step"] = {}
-    for k in (0, 1, 4, 16):
-        m = n if k < 16 else max(n // 5, 10)
-        res["step"][str(k)] = bench_step(k, m, max(m // 10, 2))
-    res["damper_step"] = bench_damper_steps(n)
     res["damper_vs_dik"] = bench_vs_dik(n, "damper")
     res["robust_vs_dik"] = bench_vs_dik(n, "robust", (0, *DAMPER_OBSTACLES))
+    res["step"] = bench_steps(n, "robust", res["robust_vs_dik"], (0, *DAMPER_OBSTACLES))
+    res["damper_step"] = bench_steps(n, "damper", res["damper_vs_dik"], DAMPER_OBSTACLES)
     res["breakdown"] = bench_breakdown(n, warmup)
     res["drake_diffik"] = bench_diffik(n, warmup)
     kin = res["breakdown"]["kinematics (Drake pose + Jacobian)"]

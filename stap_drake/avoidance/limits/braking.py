@@ -158,16 +158,18 @@ def stop_allowance_core(x, g, lo, hi, qdot, v_max, bias, share, obstacle_accel, 
     c_now = allowance_core(x, a_now, period_s, tau)
     if a_now <= DAMPER_MIN_BRAKE_M_S2:
         return c_now  # the floor: no stop is promised
-    # The losses: the bias, the obstacle and the joints that can only close.
-    loss = abs(bias) + obstacle_accel
-    for j in range(g.shape[0]):
-        e_j, _ = _joint_stop(g[j], lo[j], hi[j], qdot[j], v_max[j])
-        if e_j <= 0.0:
-            loss -= share * e_j
+    # In one pass: the losses (the bias, the obstacle and the joints that can only
+    # close) and the first joint to reach its speed limit (as :func:`_next_break`).
+    loss, j, t_first = abs(bias) + obstacle_accel, -1, np.inf
+    for k in range(g.shape[0]):
+        e_k, cap_k = _joint_stop(g[k], lo[k], hi[k], qdot[k], v_max[k])
+        if e_k <= 0.0:
+            loss -= share * e_k
+        elif cap_k / e_k < t_first:
+            j, t_first = k, cap_k / e_k
     # The common case: every joint still below its speed limit (with a period to spare)
     # when the stop at the capacity now ends, so f is linear over the stop and its
     # allowance is the capacity-now one.
-    j, t_first = _next_break(g, lo, hi, qdot, v_max, -1.0, -1)
     if t_first >= c_now / a_now + (1.0 + 2.0 * loss / a_now) * period_s:
         return c_now
     # f's pieces in time order; ``slope`` starts at a_now (the separating joints' share
