@@ -38,14 +38,14 @@ def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_the_fixed_margi
     p = _params().planner
     assert (p.damper_safety_min_m, p.damper_safety_time_s, p.damper_safety_m) == (
         0.001,
-        0.1,
+        0.15,
         0.015,
     )
     # Exact in double precision up to one rounding of d_0 + tau v (1e-15 m).
-    for v, d in ((0.0, 0.001), (0.02, 0.003), (0.05, 0.006), (0.10, 0.011)):
+    for v, d in ((0.0, 0.001), (0.02, 0.004), (0.05, 0.0085), (0.08, 0.013)):
         assert contact_safety(v, p) == pytest.approx(d, abs=1e-15)
-    # From 0.14 m/s on: the fixed margin's 15 mm.
-    assert contact_safety(0.14, p) == pytest.approx(0.015, abs=1e-15)
+    # From 0.0934 m/s on: the fixed margin's 15 mm.
+    assert contact_safety(0.094, p) == pytest.approx(0.015, abs=1e-15)
     assert contact_safety(0.2, p) == contact_safety(1.0, p) == 0.015
     # The fixed margin as an override: 15 mm at every speed.
     fixed = _params(FIXED_MARGIN).planner
@@ -54,7 +54,7 @@ def test_contact_safety_is_the_obstacles_travel_in_tau_capped_at_the_fixed_margi
 
 def test_a_slow_obstacle_may_close_in_where_the_fixed_margin_pushes_out():
     p = _params().planner
-    d, v = 0.009, 0.02  # 9 mm, 20 mm/s (fig11's obstacle 2): d_s 3 mm
+    d, v = 0.010, 0.02  # 10 mm, 20 mm/s (fig11's obstacle 2): d_s 4 mm
     assert damper_allowance(d, p, contact_safety(v, p)) > 0.1  # m/s towards the link
     assert damper_allowance(d, p, 0.015) < 0.0  # fixed margin: away from it
 

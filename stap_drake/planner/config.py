@@ -178,7 +178,7 @@ class PlannerParams:
     #: covers in ``tau``; this is ``d_0``, m. Equal to ``damper_safety_m``: a fixed margin.
     damper_safety_min_m: float = 0.001
     #: Damper form: ``tau`` of ``damper_safety_min_m``, s.
-    damper_safety_time_s: float = 0.1
+    damper_safety_time_s: float = 0.15
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
     #: (``avoidance.limits.sweep.sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0
