@@ -32,7 +32,9 @@
 #   limit shaping lets through, so it does not wind up while a joint is held at
 #   its speed limit and then stall the approach;
 # - joint_centering_speed_rad_s: 0.3 rad/s at a limit, a gradient-projection
-#   term in the task's null space that keeps the joints away from their limits.
+#   term in the task's null space that keeps the joints away from their limits;
+#   it fades with the task error (joint_centering_settles, the default), so the
+#   arm comes to rest at the target instead of creeping along its self-motion.
 # A third, also off by default:
 # - attitude_branch: joint_wrap: where the error's least-squares step would
 #   take the joints past their limits while the flange (or the base) is

@@ -12,8 +12,8 @@ avoidance velocity, literal and stacked with its smooth bound), eqs. 7-8 (``alph
 the robust changes: null-space damping, the S-function off the output, limit shaping
 (the braking-curve band and the soft saturation), joint-limit weights (Chan & Dubey),
 variable damping (also as the singularity floor under the other two; under error-scaled
-beyond epsilon only), error-scaled damping, joint centering (gradient projection and
-the constrained Newton step) and conditional integration.
+beyond epsilon only), error-scaled damping, joint centering (the gradient projection,
+settling or not, and the constrained Newton step) and conditional integration.
 The damper QP is checked against daqp
 (``tests/test_qp.py``), not here.
 """
@@ -155,7 +155,10 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
     if o["centering"] > 0.0 and o["centering_rate"] > 0.0:
         v_null = v_null + centering_step(Js, W, q, lo, hi, o["centering_rate"], o["centering"])
     elif o["centering"] > 0.0:
-        v_null = v_null + centering_velocity(Js, W, q, lo, hi, o["centering"])
+        fade = 1.0  # the settling gradient projection: faded with the task error
+        if o["centering_settles"] and o["epsilon"] > 0.0:
+            fade = min(np.linalg.norm(alpha) / o["epsilon"], 1.0)
+        v_null = v_null + fade * centering_velocity(Js, W, q, lo, hi, o["centering"])
     n_term = o["eta_d"] * (v_null - qdot) if o["null_space_damping"] else v_null
     T = (1.0 - gamma) * J_star  # eq. 8 with the priority gamma
     beta = T @ alpha + n_term - T @ Js @ n_term
@@ -188,6 +191,7 @@ def options(p, switches, avoidance, rows, row_scale):
         damp_max=p.damping_lambda_max_sq, damp_sigma=p.damping_sigma_threshold,
         centering=p.joint_centering_speed_rad_s, anti_windup=p.integral_anti_windup,
         centering_rate=p.joint_centering_rate_per_s, singularity_sigma=p.singularity_damping_sigma,
+        centering_settles=p.joint_centering_settles,
         null_space_damping=switches["null_space_damping"],
         s_on_output=switches["s_function_on_output"], shaping=switches["limit_shaping"],
         avoidance=avoidance, rows=rows, avoid_speed=p.max_avoidance_speed_rad_s,

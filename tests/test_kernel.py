@@ -47,10 +47,21 @@ ROW_SCALE = {n: np.where(np.arange(n) % 3 == 2, 1.0, 450.0) for n in (2, 3, 6)}
 
 
 def _params(
-    law, form, avoidance_form, weighting, lambda_sq, damping, relaxation, n, centering=0.0, aw=False
+    law,
+    form,
+    avoidance_form,
+    weighting,
+    lambda_sq,
+    damping,
+    relaxation,
+    n,
+    centering=0.0,
+    aw=False,
+    settles=True,
 ):
     p = PlannerParams(law=law, form=form, avoidance_form=avoidance_form)
     p.joint_centering_speed_rad_s = centering
+    p.joint_centering_settles = settles
     p.integral_anti_windup = aw
     p.joint_limit_weighting = weighting
     p.joint_limit_relaxation = relaxation
@@ -81,6 +92,7 @@ def inputs(draw):
     relaxation = draw(st.booleans())
     centering = draw(st.sampled_from([0.0, 0.3, 2.0]))
     anti_windup = draw(st.booleans())
+    settles = draw(st.booleans())
     p, (gains, flags) = _params(
         law,
         form,
@@ -92,6 +104,7 @@ def inputs(draw):
         n,
         centering,
         anti_windup,
+        settles,
     )
 
     q_lo = -rng.uniform(0.5, 3.0, s)

@@ -1,13 +1,14 @@
 """The arm comes to rest at a static target: |qdot| < 0.01 rad/s within 3 s of the arrival.
 
-With the joint centering as the constrained Newton step to the centre of the joint
-ranges at 2 /s, at most 0.6 rad/s (``linalg._joint_centering_step``, ``NEWTON``), on
-``diagrams/iiwa_static.yaml``'s planner; its own gradient projection
-(``joint_centering_rate_per_s: 0``, 0.3 rad/s at a limit) creeps along the
-self-motion at 0.05-0.15 /s. (Not the scenario's default: it costs two held-out
-convergences, docs/SPATIAL.md.) The family is
-:func:`stap_drake.experiments.rest.rest_family` (tuning seeds 3000-3019 were used to
-choose the rate and the speed bound; docs/SPATIAL.md has the held-out table).
+``diagrams/iiwa_static.yaml``'s planner as shipped: its gradient projection (0.3 rad/s at
+a limit) settles, faded with the task error (``joint_centering_settles``, on by
+default), so it finishes with the task. Without the fade
+(``joint_centering_settles: false``) it creeps along the self-motion at 0.05-0.15 /s
+for tens of seconds after the arrival. The constrained Newton step to the centre of
+the joint ranges (``joint_centering_rate_per_s: 2.0``, at most 0.6 rad/s,
+``linalg._joint_centering_step``, ``NEWTON``) is the opt-in alternative that also
+finishes. The family is :func:`stap_drake.experiments.rest.rest_family` (tuning seeds
+3000-3019 were used to choose both; docs/SPATIAL.md has the fresh tables).
 """
 
 import numpy as np
@@ -88,19 +89,28 @@ def cases():
     return rest_family(SEEDS)
 
 
-def test_family_comes_to_rest_within_3_s_of_arrival(cases):
+#: The shipped planner (settling gradient projection) and the opt-in Newton centering.
+SETTLING_FORMS = (None, NEWTON)
+
+
+@pytest.mark.parametrize("planner_text", SETTLING_FORMS, ids=["settling_gradient", "newton"])
+def test_family_comes_to_rest_within_3_s_of_arrival(cases, planner_text):
+    """At rest within 3 s of the arrival and less than 0.05 rad of drift after it. Measured:
+    at rest at the arrival on all three with either form, drift 0.005-0.007 rad (settling
+    gradient) and 0.006-0.009 rad (Newton). Without the fade, below: 0.59 and 0.80 rad,
+    still at 0.07-0.10 rad/s 6 s after the arrival."""
     for seed, (q0, x) in zip(SEEDS, cases, strict=True):
-        r = run_case(q0, x, NEWTON)
+        r = run_case(q0, x, planner_text)
         assert r["arrival_s"] is not None, (seed, r)
         assert r["rest_after_s"] is not None and r["rest_after_s"] <= REST_WITHIN_S, (seed, r)
         assert r["drift_rad"] < 0.05, (seed, r)
 
 
-def test_with_the_gradient_projection_the_same_family_creeps(cases):
-    """The check above fails with the old centering on the two creeping cases: still
+def test_without_the_fade_the_same_family_creeps(cases):
+    """The check above fails with the fade switched off on the two creeping cases: still
     moving 3 s after the arrival (``rest_after_s`` over 3 s, or None)."""
     creeping = 0
     for q0, x in cases[:2]:
-        r = run_case(q0, x)
+        r = run_case(q0, x, "{joint_centering_settles: false}")
         creeping += r["rest_after_s"] is None or r["rest_after_s"] > REST_WITHIN_S
     assert creeping == 2

@@ -86,6 +86,7 @@ from stap_drake.numerics.params import (
     DAMPING_VARIABLE,
     F_AVOID_BLOCK_ROWS,
     F_AVOIDANCE,
+    F_CENTERING_SETTLES,
     F_DAMPING,
     F_INTEGRAL_ANTI_WINDUP,
     F_JOINT_LIMIT_RELAXATION,
@@ -320,7 +321,16 @@ def plan_core_into(
             Js, winv, q, q_lo, q_hi, gains[G_CENTERING_RATE], gains[G_CENTERING_SPEED]
         )
     elif gains[G_CENTERING_SPEED] > 0.0:
-        v_null += _joint_centering_velocity(Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED])
+        # Settling: the gradient flow is slow along the self-motion (a time constant of
+        # 7-20 s on iiwa14), so at the arrival it is far from its fixed point; faded
+        # with the error it finishes when the task does.
+        fade = 1.0
+        if flags[F_CENTERING_SETTLES] and gains[G_EPSILON] > 0.0:
+            fade = _clip(_norm(alpha) / gains[G_EPSILON], 0.0, 1.0)
+        if fade > 0.0:
+            v_null += fade * _joint_centering_velocity(
+                Js, winv, q, q_lo, q_hi, gains[G_CENTERING_SPEED]
+            )
     if flags[F_NULL_SPACE_DAMPING]:
         null_term = eta_d * (v_null - qdot)
     else:

@@ -56,7 +56,9 @@ F_JOINT_LIMIT_RELAXATION = 8
 F_INTEGRAL_ANTI_WINDUP = 9  # z integrates only what the limit shaping lets through
 #: damper form: the protective stop (numerics.stop) may be commanded; 0 = never
 F_PROTECTIVE_STOP = 10
-NUM_FLAGS = 11
+#: The gradient centering fades with the task error (``joint_centering_settles``).
+F_CENTERING_SETTLES = 11
+NUM_FLAGS = 12
 
 DAMPING_CODES = {"constant": 0, "variable": 1, "error_scaled": 2}
 DAMPING_CONSTANT, DAMPING_VARIABLE, DAMPING_ERROR_SCALED = 0, 1, 2
@@ -155,4 +157,5 @@ def pack_params(params, switches: dict, avoidance_mode: int, block_rows: int, ro
     flags[F_JOINT_LIMIT_RELAXATION] = bool(params.joint_limit_relaxation)
     flags[F_INTEGRAL_ANTI_WINDUP] = bool(params.integral_anti_windup)
     flags[F_PROTECTIVE_STOP] = bool(params.damper_protective_stop)
+    flags[F_CENTERING_SETTLES] = bool(params.joint_centering_settles)
     return gains, flags

@@ -109,6 +109,12 @@ class PlannerParams:
     #: ranges on the self-motion at this rate, no joint faster than
     #: ``joint_centering_speed_rad_s`` (``linalg._joint_centering_step``; docs/SPATIAL.md).
     joint_centering_rate_per_s: float = 0.0
+    #: The gradient projection (``joint_centering_rate_per_s: 0``) settles: it is scaled
+    #: by ``min(1, |alpha| / epsilon)``, full while the task error is large and fading
+    #: with it, so that at a static target it stops with the task and the arm comes to
+    #: rest instead of creeping along its self-motion at 0.05-0.15 /s (docs/SPATIAL.md).
+    #: ``false``: it stays on at any error (a tracked moving target keeps it).
+    joint_centering_settles: bool = True
     #: The spatial task's attitude branch: ``shortest`` (default, the rotation vector of
     #: ``R_r R^T``, angle <= pi), ``limit_aware`` (the long way round where the short
     #: one would drive a joint into its limit), ``joint_wrap`` (the short one, and
