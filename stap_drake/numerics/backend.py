@@ -12,8 +12,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from stap_drake.numerics.core import out_size, plan_core_into
+from stap_drake.numerics.core import plan_core_into
 from stap_drake.numerics.jit import uncompiled
+from stap_drake.numerics.layout import (
+    OUT_BETA,
+    OUT_QDOT_CMD,
+    OUT_QP_STATUS,
+    OUT_STOP,
+    OUT_U,
+    OUT_V,
+    OUT_VARRHO,
+    OUT_WDOT,
+    OUT_ZDOT,
+    out_scalar_index,
+    out_size,
+    out_vector,
+)
 from stap_drake.numerics.params import AVOID_NONE, F_AVOIDANCE, NUM_FLAGS, NUM_GAINS
 
 #: Values of ``PlannerParams.backend``.
@@ -41,13 +55,13 @@ def split_output(out, n: int, s: int):
     """The results in ``out`` (see :func:`plan_core_into`) as :func:`plan_core` returns them."""
     return (
         out[:n],
-        out[n : n + s],
-        out[n + s : n + 2 * s],
-        out[n + 2 * s : n + 3 * s],
-        float(out[n + 6 * s]),
-        out[n + 3 * s : n + 4 * s],
-        out[n + 4 * s : n + 5 * s],
-        out[n + 5 * s : n + 6 * s],
+        out_vector(out, n, s, OUT_BETA),
+        out_vector(out, n, s, OUT_U),
+        out_vector(out, n, s, OUT_V),
+        float(out[out_scalar_index(n, s, OUT_VARRHO)]),
+        out_vector(out, n, s, OUT_ZDOT),
+        out_vector(out, n, s, OUT_WDOT),
+        out_vector(out, n, s, OUT_QDOT_CMD),
     )
 
 
@@ -138,9 +152,9 @@ class PlanCore:
         margin = args[19] if len(args) > 19 and args[19] is not None else _NO_MARGIN
         self._into(*args[:18], v_ref, margin, self._out)
         #: Whether the last call commanded a protective stop (damper form).
-        self.protective_stop = bool(self._out[n + 6 * s + 1] > 0.5)
+        self.protective_stop = bool(self._out[out_scalar_index(n, s, OUT_STOP)] > 0.5)
         #: The worst status of the last call's damper QPs (:mod:`stap_drake.numerics.qp`).
-        self.qp_status = int(self._out[n + 6 * s + 2])
+        self.qp_status = int(self._out[out_scalar_index(n, s, OUT_QP_STATUS)])
         return split_output(self._out.copy(), n, s)
 
 

@@ -67,6 +67,19 @@ from stap_drake.numerics.escape import (
 )
 from stap_drake.numerics.jit import njit
 from stap_drake.numerics.laws import s_function
+from stap_drake.numerics.layout import (
+    OUT_BETA,
+    OUT_QDOT_CMD,
+    OUT_QP_STATUS,
+    OUT_STOP,
+    OUT_U,
+    OUT_V,
+    OUT_VARRHO,
+    OUT_WDOT,
+    OUT_ZDOT,
+    out_scalar_index,
+    out_vector,
+)
 from stap_drake.numerics.linalg import (
     _clip,
     _dls_apply,
@@ -368,9 +381,7 @@ def plan_core_into(
     if law == LAW_FIXED_PROPORTION:
         for j in range(s):
             qdot_cmd[j] = gains[G_FIXED_GAIN] * beta[j]
-        _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
-        out[n + 6 * s + 1] = 0.0
-        out[n + 6 * s + 2] = qp_status
+        _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho, False, qp_status)
         return
     rho, k_a, k_r = gains[G_RHO], gains[G_K_A], gains[G_K_R]
     tau = gains[G_LIMIT_TAU]
@@ -413,26 +424,19 @@ def plan_core_into(
     if stop:
         c = varrho * eta_d if s_on_output else 1.0
         protective_stop(qdot_cmd, wdot, zdot, a_max, eta_d, c, period)
-    _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho)
-    out[n + 6 * s + 1] = 1.0 if stop else 0.0
-    out[n + 6 * s + 2] = qp_status
+    _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho, stop, qp_status)
 
 
 @njit(cache=True)
-def out_size(n, s):
-    """The length of :func:`plan_core_into`'s ``out`` for ``n`` task rows and ``s``
-    joints."""
-    return n + 6 * s + 3
-
-
-@njit(cache=True)
-def _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho):
+def _store(out, alpha, beta, u, v, zdot, wdot, qdot_cmd, varrho, stop, qp_status):
     n, s = alpha.shape[0], beta.shape[0]
     out[:n] = alpha
-    out[n : n + s] = beta
-    out[n + s : n + 2 * s] = u
-    out[n + 2 * s : n + 3 * s] = v
-    out[n + 3 * s : n + 4 * s] = zdot
-    out[n + 4 * s : n + 5 * s] = wdot
-    out[n + 5 * s : n + 6 * s] = qdot_cmd
-    out[n + 6 * s] = varrho
+    out_vector(out, n, s, OUT_BETA)[:] = beta
+    out_vector(out, n, s, OUT_U)[:] = u
+    out_vector(out, n, s, OUT_V)[:] = v
+    out_vector(out, n, s, OUT_ZDOT)[:] = zdot
+    out_vector(out, n, s, OUT_WDOT)[:] = wdot
+    out_vector(out, n, s, OUT_QDOT_CMD)[:] = qdot_cmd
+    out[out_scalar_index(n, s, OUT_VARRHO)] = varrho
+    out[out_scalar_index(n, s, OUT_STOP)] = 1.0 if stop else 0.0
+    out[out_scalar_index(n, s, OUT_QP_STATUS)] = qp_status

@@ -24,8 +24,19 @@ import math
 
 import numpy as np
 
-from stap_drake.numerics.core import out_size, plan_core_into
+from stap_drake.numerics.core import plan_core_into
 from stap_drake.numerics.jit import njit
+from stap_drake.numerics.layout import (
+    OUT_BETA,
+    OUT_QP_STATUS,
+    OUT_STOP,
+    OUT_VARRHO,
+    OUT_WDOT,
+    OUT_ZDOT,
+    out_scalar_index,
+    out_size,
+    out_vector,
+)
 from stap_drake.numerics.params import (
     F_LAW,
     F_S_FUNCTION_ON_OUTPUT,
@@ -294,10 +305,10 @@ def period_step(
         damper_margin,
         out,
     )
-    beta = out[n : n + s]
-    zdot = out[n + 3 * s : n + 4 * s]
-    wdot = out[n + 4 * s : n + 5 * s]
-    varrho = out[n + 6 * s]
+    beta = out_vector(out, n, s, OUT_BETA)
+    zdot = out_vector(out, n, s, OUT_ZDOT)
+    wdot = out_vector(out, n, s, OUT_WDOT)
+    varrho = out[out_scalar_index(n, s, OUT_VARRHO)]
     h = gains[G_PERIOD]
     eta_d = gains[G_ETA_D]
     qdot = np.empty(s)
@@ -342,8 +353,8 @@ def period_step(
     diag_out[o + 4] = clearance if math.isfinite(clearance) else -1.0
     diag_out[o + 5] = 1.0
     diag_out[o + 6] = 0.0
-    diag_out[o + 7] = out[n + 6 * s + 1]
-    qp_status = out[n + 6 * s + 2]
+    diag_out[o + 7] = out[out_scalar_index(n, s, OUT_STOP)]
+    qp_status = out[out_scalar_index(n, s, OUT_QP_STATUS)]
     diag_out[o + 8] = qp_status
     diag_out[o + 9] += 1.0 if qp_status != 0.0 else 0.0
     return STEP_OK
