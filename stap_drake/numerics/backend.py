@@ -15,18 +15,11 @@ import numpy as np
 from stap_drake.numerics.core import plan_core_into
 from stap_drake.numerics.jit import uncompiled
 from stap_drake.numerics.layout import (
-    OUT_BETA,
-    OUT_QDOT_CMD,
     OUT_QP_STATUS,
     OUT_STOP,
-    OUT_U,
-    OUT_V,
-    OUT_VARRHO,
-    OUT_WDOT,
-    OUT_ZDOT,
     out_scalar_index,
     out_size,
-    out_vector,
+    split_output,
 )
 from stap_drake.numerics.params import AVOID_NONE, F_AVOIDANCE, NUM_FLAGS, NUM_GAINS
 
@@ -49,20 +42,6 @@ def plan_core_function(backend: str):
     if backend == "reference":
         return PlanCore(uncompiled(plan_core_into))
     raise ValueError(f"backend {backend!r} is not one of {BACKENDS}")
-
-
-def split_output(out, n: int, s: int):
-    """The results in ``out`` (see :func:`plan_core_into`) as :func:`plan_core` returns them."""
-    return (
-        out[:n],
-        out_vector(out, n, s, OUT_BETA),
-        out_vector(out, n, s, OUT_U),
-        out_vector(out, n, s, OUT_V),
-        float(out[out_scalar_index(n, s, OUT_VARRHO)]),
-        out_vector(out, n, s, OUT_ZDOT),
-        out_vector(out, n, s, OUT_WDOT),
-        out_vector(out, n, s, OUT_QDOT_CMD),
-    )
 
 
 def plan_core(

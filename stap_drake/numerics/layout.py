@@ -4,7 +4,7 @@
 period: ``alpha`` (N, in gain units), then the ``s``-vectors ``OUT_BETA`` ..
 ``OUT_QDOT_CMD`` in that order (:func:`out_vector`), then the scalars ``OUT_VARRHO`` ..
 ``OUT_QP_STATUS`` (:func:`out_scalar_index`). The core, the compiled period and the
-Python backend read it only through these.
+Python backend read it only through these and :func:`split_output`.
 """
 
 from stap_drake.numerics.jit import njit
@@ -33,3 +33,18 @@ def out_scalar_index(n, s, k):
 def out_size(n, s):
     """The length of ``out`` for ``n`` task rows and ``s`` joints."""
     return out_scalar_index(n, s, _OUT_NUM_SCALARS)
+
+
+def split_output(out, n: int, s: int):
+    """The results in ``out`` as :func:`stap_drake.numerics.backend.plan_core` returns
+    them: ``(alpha, beta, u, v, varrho, zdot, wdot, qdot_cmd)``, views of ``out``."""
+    return (
+        out[:n],
+        out_vector(out, n, s, OUT_BETA),
+        out_vector(out, n, s, OUT_U),
+        out_vector(out, n, s, OUT_V),
+        float(out[out_scalar_index(n, s, OUT_VARRHO)]),
+        out_vector(out, n, s, OUT_ZDOT),
+        out_vector(out, n, s, OUT_WDOT),
+        out_vector(out, n, s, OUT_QDOT_CMD),
+    )
