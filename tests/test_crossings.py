@@ -205,6 +205,53 @@ def test_the_table_says_which_runs_had_no_recovery_window():
     assert (s["recovered"], s["no_window"]) == (1, 1)
     assert "| 1/3 (33 %; 1 without a window) |" in markdown({"sta_tanh": s}, "t")
     assert "without a window" not in markdown({"sta_tanh": summarize_rows(rows[:2])}, "t")
+    rows[0]["extended_to_s"] = 30.0  # it ran on past the family's duration for its window
+    assert "| 1/3 (33 %; 1 without a window; 1 run on for one) |" in markdown(
+        {"sta_tanh": summarize_rows(rows)}, "t"
+    )
+
+
+@pytest.mark.parametrize("model", ["planar7", "iiwa14"])
+def test_no_arm_posture_is_within_d_m_of_an_obstacle_that_has_departed(model):
+    """``departure_time``'s bound: at that time every crossing's obstacle is more than
+    ``d_m`` from the arm at 200 random postures within the joint limits (the bound is
+    on any posture, so any violation is a bug; 1e-9 m for the distance's rounding)."""
+    from stap_drake.avoidance.clearance import ClearanceModel
+    from stap_drake.experiments.crossings.families import departure_time
+
+    plant = make_controller_plant(model)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    rng = np.random.default_rng(5)
+    for s in make_crossings(4, 2130, speed_range=(0.03, 0.2), model=model):
+        t = departure_time(s)
+        m = s.obstacles[0].motion
+        assert t > 0.0
+        p = np.asarray(m.start) + t * np.asarray(m.velocity)
+        row = np.array([[*p, *m.velocity, s.obstacles[0].shape.radius_m]])
+        clearance = ClearanceModel(model, s.obstacles, s.ee_frame)
+        d = min(clearance.min_distance(rng.uniform(lo, hi), row) for _ in range(50))
+        assert d > s.planner.d_m_m - 1e-9, d
+
+
+def test_a_crossing_without_a_recovery_window_runs_on_until_it_has_one():
+    """Tuning seed 3600, crossing 72 (0.037 m/s): the displaced arm stays within d_m of
+    the slow obstacle past the family's duration (16.4 s pass, 18.2 s run), so at that
+    duration its row had no window. The campaign's run goes on (the same deterministic
+    run, longer) until it has one, and the row says so; without the extension
+    ``extended_to_s`` would be None and ``error_after_recovery_m`` too."""
+    from stap_drake.experiments.crossings.families import (
+        RECOVERY_S,
+        CrossingFamily,
+        family_scenarios,
+    )
+    from stap_drake.experiments.crossings.runs import run_crossing
+
+    family = CrossingFamily(n=100, seed=3600, speed_range=(0.03, 0.2))
+    duration = family_scenarios(family)[72].duration_s
+    row = run_crossing(family, {"index": 72, "law": "sta_tanh", "oracle": False})["summary"]
+    assert row["extended_to_s"] is not None and row["extended_to_s"] > duration
+    assert row["t_pass_s"] + RECOVERY_S <= row["extended_to_s"]
+    assert row["error_after_recovery_m"] is not None
 
 
 def test_the_campaign_runs_the_damper_form_unless_overridden():

@@ -243,6 +243,38 @@ def make_crossings(
     return out
 
 
+#: What the arm's collision geometry adds to its chain's reach (its links' radii and the
+#: tool beyond the end-effector frame), m: a bound for the shipped arms (iiwa14's
+#: thickest link is 0.08 m in radius) with room for a user's.
+GEOMETRY_REACH_M = 0.25
+
+
+def departure_time(s: Scenario) -> float:
+    """When every obstacle of crossing ``s`` is out of the arm's reach for good, s: its
+    distance from the arm's base above the chain's length (at any posture) plus
+    :data:`GEOMETRY_REACH_M`, its radius and ``d_m``, so that no clearance can be below
+    ``d_m`` after it and the pass (:func:`~.runs.crossing_metrics`) is no later. A run
+    that lasts until this plus :data:`RECOVERY_S` has a full recovery window."""
+    from stap_drake.kinematics import ArmKinematics
+
+    ee_frame = s.ee_frame or Scenario().ee_frame
+    plant = _checked_plant(s.model, ee_frame)
+    kin = ArmKinematics(plant, ee_frame)
+    chain = chain_points(plant, kin, np.radians(s.q0_deg), ee_frame)
+    reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum()) + GEOMETRY_REACH_M
+    t_out = 0.0
+    for o in s.obstacles:
+        start = np.asarray(o.motion.start, dtype=float) - chain[0]
+        v = np.asarray(o.motion.velocity, dtype=float)
+        radius = reach + o.shape.radius_m + s.planner.d_m_m
+        # |start + v t| = radius: the later root is where the straight path leaves.
+        a, b, c = v @ v, 2.0 * start @ v, start @ start - radius**2
+        disc = b * b - 4.0 * a * c
+        if a > 0.0 and disc > 0.0:
+            t_out = max(t_out, (-b + np.sqrt(disc)) / (2.0 * a))
+    return float(t_out)
+
+
 def family_scenarios(family: CrossingFamily) -> list[Scenario]:
     """The family's scenarios with :data:`CAMPAIGN_AVOIDANCE`, then ``family.override``,
     applied to each (:func:`make_crossings` alone keeps the global defaults)."""

@@ -33,6 +33,8 @@ def summarize_rows(rows: list[dict]) -> dict:
         # Runs that ended before a full RECOVERY_S window after the pass (counted as not
         # recovered: nothing says they were).
         "no_window": int(sum(r["error_after_recovery_m"] is None for r in ok)),
+        # Runs that went on past the family's duration to have that window (runs.py).
+        "extended": int(sum(r.get("extended_to_s") is not None for r in ok)),
         "median_recovery_time_s": float(np.median(rec)) if rec else None,
         "median_max_error_m": med("max_tracking_error_m"),
         "max_max_error_m": float(max(r["max_tracking_error_m"] for r in ok)),
@@ -68,7 +70,8 @@ def markdown(summaries: dict, title: str) -> str:
             f"| {law} | {s['runs']} | {s['collisions']}{_verdicts(s)} "
             f"| {f(s['worst_clearance_m'], 1e3)} "
             f"| {s['recovered']}/{s['runs']} ({100 * s['recovered_share']:.0f} %"
-            f"{f'; {nw} without a window' if (nw := s.get('no_window')) else ''}) "
+            f"{f'; {nw} without a window' if (nw := s.get('no_window')) else ''}"
+            f"{f'; {ne} run on for one' if (ne := s.get('extended')) else ''}) "
             f"| {f(s['median_recovery_time_s'], 1, '{:.2f}')} "
             f"| {f(s['median_max_error_m'], 1e3)} | {f(s['max_max_error_m'], 1e3)} "
             f"| {f(s['median_accel_total_variation'], 1, '{:.4g}')} "

@@ -7,10 +7,12 @@ import dataclasses
 import numpy as np
 
 from stap_drake.experiments.crossings.families import (
+    END_MARGIN_S,
     LOG_PERIOD_S,
     RECOVERY_S,
     RECOVERY_TOL_M,
     CrossingFamily,
+    departure_time,
     family_scenarios,
 )
 from stap_drake.metrics import contact_context
@@ -113,23 +115,13 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None, oracle_dir=
     """
     record = {"params": dict(params), "status": "failed", "error": None, "summary": None}
     try:
-        from stap_drake.simulate import run_scenario
-
         s = family_scenarios(family)[int(params["index"])]
         planner = dataclasses.replace(s.planner, law=params.get("law", s.planner.law))
         if "avoidance" in params:
             planner = dataclasses.replace(planner, avoidance=bool(params["avoidance"]))
         s = dataclasses.replace(s, planner=planner)
-        step_times: list = []
-        r = run_scenario(
-            s,
-            None,
-            progress=False,
-            log_period_s=params.get("log_period_s", LOG_PERIOD_S),
-            step_times=step_times,
-        )
-        r["step_times_s"] = step_times
-        summary = crossing_metrics(s, r)
+        log_period = params.get("log_period_s", LOG_PERIOD_S)
+        s, r, summary = _run_with_window(s, log_period)
         if params.get("oracle", True):  # the avoidability oracle, on collided runs
             from stap_drake.experiments.crossings.oracle import row_fields
 
@@ -139,6 +131,42 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None, oracle_dir=
         lines = str(e).strip().splitlines()
         record["error"] = f"{type(e).__name__}: {lines[0] if lines else ''}"
     return record
+
+
+def _run_with_window(s: Scenario, log_period_s: float):
+    """Runs crossing ``s`` until it has a full recovery window after the pass:
+    ``(scenario, result, metrics)``.
+
+    The family's duration is what the start posture predicts, but the arm reshapes
+    while it lets the obstacle by, and a slow obstacle can keep a displaced link within
+    ``d_m`` (herd it along) past the run's end. Such a run has no window, and counting
+    it as not recovered measured the duration, not the arm. It is run again (the same
+    deterministic run, longer): until its pass plus :data:`RECOVERY_S` and
+    :data:`END_MARGIN_S` (twice as long where it saw no pass), and where that still
+    leaves none, until the obstacles are out of the arm's reach for good
+    (:func:`departure_time`) plus the window. The row's
+    ``extended_to_s`` says how long it ran (None: the family's duration).
+    """
+    from stap_drake.simulate import run_scenario
+
+    extended = None
+    for attempt in range(3):
+        step_times: list = []
+        r = run_scenario(s, None, progress=False, log_period_s=log_period_s, step_times=step_times)
+        r["step_times_s"] = step_times
+        summary = crossing_metrics(s, r)
+        if summary["error_after_recovery_m"] is not None or attempt == 2:
+            break
+        t_pass, t_gone = summary["t_pass_s"], departure_time(s) + RECOVERY_S + 2 * LOG_PERIOD_S
+        if attempt == 0:  # the cheap guess first: the pass it saw, or twice as long
+            t_guess = t_pass + RECOVERY_S + END_MARGIN_S if t_pass is not None else 2 * s.duration_s
+            t_gone = min(t_gone, t_guess)
+        if not t_gone > s.duration_s + 1e-9:
+            break
+        extended = t_gone
+        s = dataclasses.replace(s, duration_s=float(t_gone))
+    summary["extended_to_s"] = extended
+    return s, r, summary
 
 
 def run_crossings(
