@@ -254,6 +254,28 @@ def test_a_crossing_without_a_recovery_window_runs_on_until_it_has_one():
     assert row["error_after_recovery_m"] is not None
 
 
+def test_a_spatial_crossing_is_back_within_the_window_at_the_spatial_task_rate():
+    """iiwa14 tuning seed 3680, crossing 98 (0.19 m/s): the arm swings 0.4-0.5 m out of
+    the obstacle's way. At the spatial crossings' task rate (``SPATIAL_ETA_P``, the
+    error's time constant 1/3 s) it is back within 5 mm 2 s after the pass (measured
+    2.5 mm); at Table 2's 1 s (``eta_p: 0.05``) the same crossing is still 57 mm off,
+    since the error decays as exp(-t / 1 s) from there. The 5 mm tolerance is the
+    campaign's; the margins either side are 2x and 10x."""
+    from stap_drake.experiments.crossings.families import CrossingFamily
+    from stap_drake.experiments.crossings.runs import run_crossing
+
+    rows = {}
+    for name, override in (("spatial", None), ("table2", "{planner: {eta_p: 0.05}}")):
+        family = CrossingFamily(
+            n=100, seed=3680, speed_range=(0.03, 0.2), model="iiwa14", override=override
+        )
+        params = {"index": 98, "law": "sta_tanh", "oracle": False}
+        rows[name] = run_crossing(family, params)["summary"]
+    assert rows["spatial"]["max_tracking_error_m"] > 0.3  # it did swing out of the way
+    assert rows["spatial"]["recovered"] and rows["spatial"]["error_after_recovery_m"] < 0.005
+    assert not rows["table2"]["recovered"] and rows["table2"]["error_after_recovery_m"] > 0.02
+
+
 def test_the_campaign_runs_the_damper_form_unless_overridden():
     """``stap-drake crossings`` measures the campaign's avoidance (the damper form,
     ``CAMPAIGN_AVOIDANCE``) by default; an override picks another form;

@@ -49,6 +49,13 @@ START_POSTURES_DEG = {"planar7": START_Q_DEG, "iiwa14": START_Q_DEG_IIWA14}
 TARGET_CIRCLE_M = 0.02
 TARGET_PERIOD_S = 6.0
 
+#: A spatial arm's crossings track with the shipped spatial scenarios' task rate
+#: (``diagrams/iiwa_moving.yaml``): ``eta_p`` 0.15, the error's time constant
+#: ``eta_d / eta_p`` 1/3 s. With Table 2's 1 s (planar7 keeps it) an iiwa14 that swung
+#: 0.1-0.7 m out of an obstacle's way cannot be back within 5 mm 2 s after the pass:
+#: its error decays as exp(-t / 1 s) (docs/AVOIDANCE.md, "The spatial table").
+SPATIAL_ETA_P = 0.15
+
 #: The avoidance every campaign crossing runs before ``CrossingFamily.override``: the
 #: damper form (docs/AVOIDANCE.md), the one that keeps the planar crossings collision-free
 #: and recovers the tracking on seeds it was not tuned on. The global default form
@@ -236,7 +243,9 @@ def make_crossings(
             )
             for k, (st, ve) in enumerate(zip(starts, vels, strict=True))
         ]
-        s.planner = dataclasses.replace(s.planner, lambda_sq=3.0)
+        s.planner = dataclasses.replace(
+            s.planner, lambda_sq=3.0, eta_p=s.planner.eta_p if planar else SPATIAL_ETA_P
+        )
         out.append(s)
     if len(out) < n:
         raise RuntimeError(f"could only generate {len(out)} of {n} crossings")
