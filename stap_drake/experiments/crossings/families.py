@@ -263,7 +263,8 @@ def departure_time(s: Scenario) -> float:
     distance from the arm's base above the chain's length (at any posture) plus
     :data:`GEOMETRY_REACH_M`, its radius and ``d_m``, so that no clearance can be below
     ``d_m`` after it and the pass (:func:`~.runs.crossing_metrics`) is no later. A run
-    that lasts until this plus :data:`RECOVERY_S` has a full recovery window."""
+    that lasts until this plus :data:`RECOVERY_S` has a full recovery window (inf for
+    an arm with a prismatic joint without position limits)."""
     from stap_drake.kinematics import ArmKinematics
 
     ee_frame = s.ee_frame or Scenario().ee_frame
@@ -271,6 +272,12 @@ def departure_time(s: Scenario) -> float:
     kin = ArmKinematics(plant, ee_frame)
     chain = chain_points(plant, kin, np.radians(s.q0_deg), ee_frame)
     reach = float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum()) + GEOMETRY_REACH_M
+    for j in plant.GetJointIndices():  # a prismatic joint lengthens the chain by its stroke
+        joint = plant.get_joint(j)
+        if joint.type_name() == "prismatic":
+            reach += float(joint.position_upper_limits()[0] - joint.position_lower_limits()[0])
+    if not np.isfinite(reach):
+        return float("inf")  # an unbounded stroke: no posture-free bound
     t_out = 0.0
     for o in s.obstacles:
         start = np.asarray(o.motion.start, dtype=float) - chain[0]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -161,7 +162,7 @@ def _run_with_window(s: Scenario, log_period_s: float):
         if attempt == 0:  # the cheap guess first: the pass it saw, or twice as long
             t_guess = t_pass + RECOVERY_S + END_MARGIN_S if t_pass is not None else 2 * s.duration_s
             t_gone = min(t_gone, t_guess)
-        if not t_gone > s.duration_s + 1e-9:
+        if not (math.isfinite(t_gone) and t_gone > s.duration_s + 1e-9):
             break
         extended = t_gone
         s = dataclasses.replace(s, duration_s=float(t_gone))
