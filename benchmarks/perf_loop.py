@@ -1,7 +1,8 @@
 """Where the closed loop's time goes inside Drake: a ``perf`` sample of one run.
 
 ``benchmarks/run.py`` splits a period with cProfile (Python) and with four
-diagrams timed side by side (``bench_loop_budget``). Neither sees inside the
+diagrams timed side by side (``bench_loop_budget``, in
+``benchmarks/stap_bench/loop_budget.py``). Neither sees inside the
 C++ of ``Simulator::AdvanceTo``. This script does: it runs a scenario as
 ``stap-drake simulate`` does (10 ms logging), attaches ``perf record`` with
 DWARF call graphs to that process for a few seconds of steady state, and

@@ -1,0 +1,56 @@
+"""Compile and start times: the planner and avoidance of fig11 built in fresh
+processes, with an empty numba cache, with a warm one, and on the uncompiled
+reference backend."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from stap_bench import FIG11, REPO
+
+_COMPILE_PROBE = """
+import time
+from pathlib import Path
+from stap_drake.hardware import make_controller_plant
+from stap_drake.scenario import load_scenario
+scenario = load_scenario(Path("{fig11}"))
+scenario.planner.backend = "{backend}"
+plant = make_controller_plant(scenario.model)
+t0 = time.perf_counter()
+# Everything compiled a run loads: the period (kinematics, task block, core) and the
+# avoidance (closed-form clearance, stacked rows).
+from stap_drake.avoidance.forms import make_avoidance
+from stap_drake.planner import StapPlanner
+avoidance = make_avoidance(scenario.planner, scenario.model, scenario.obstacles, scenario.ee_frame)
+StapPlanner(plant, scenario.planner, num_obstacles=len(scenario.obstacles), avoidance=avoidance)
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_compile() -> dict:
+    """Planner and avoidance construction (fig11) in fresh processes: compiled backend
+    with an empty numba cache (first run: compiles), again (cached), and the uncompiled
+    reference (the planner's numerics uncompiled; the avoidance's closed forms still load)."""
+    import tempfile
+
+    def probe(backend, cache_dir):
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+        code = _COMPILE_PROBE.format(backend=backend, fig11=FIG11)
+        proc = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        )
+        return float(proc.stdout.strip().splitlines()[-1])
+
+    with tempfile.TemporaryDirectory() as cache:
+        first = probe("compiled", cache)
+        second = probe("compiled", cache)
+        reference = probe("reference", cache)
+    return {
+        "first_run_compile_s": first,
+        "cached_start_s": second,
+        "reference_start_s": reference,
+        "cached_start_added_s": second - reference,
+    }
