@@ -38,7 +38,8 @@ def null_projector(J, lambda_sq, weights=None):
 
 def joint_limit_weights(q, lo, hi, qdot=None):
     """``w_i = 1 + |dH/dq_i|``, ``H = sum (hi - lo)^2 / (4 (hi - q)(q - lo))`` (Chan & Dubey),
-    relaxed to 1 moving away from the nearer limit; distances floored, gradient capped."""
+    relaxed to 1 where ``qdot`` (a direction) moves away from the nearer limit; distances
+    floored, gradient capped."""
     span = hi - lo
     d_hi, d_lo = np.maximum(hi - q, 1e-6 * span), np.maximum(q - lo, 1e-6 * span)
     grad = span**2 * (d_lo - d_hi) / (4.0 * d_hi**2 * d_lo**2)
@@ -134,7 +135,11 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
     alpha = o["eta_p"] * S * e + o["eta_d"] * S * (xdot_t - J @ qdot)  # eq. 7
     W = np.ones(s)
     if o["weighting"]:
-        W = joint_limit_weights(q, lo, hi, qdot if o["relaxation"] else None)
+        # Relaxed on the task's step: the unweighted DLS step of alpha.
+        step = Js.T @ np.linalg.solve(
+            Js @ Js.T + max(o["lambda_sq"], 1e-12) * np.eye(J.shape[0]), alpha
+        )
+        W = joint_limit_weights(q, lo, hi, step if o["relaxation"] else None)
     lam_t = np.full(J.shape[0], o["lambda_sq"])
     if o["damping"] == "error_scaled":
         lam_t[:] = error_scaled_damping(o["lambda_sq"], np.linalg.norm(alpha), o["epsilon"])

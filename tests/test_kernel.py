@@ -171,12 +171,14 @@ def _tolerance(args, lambda_sq):
     gains, flags = args[16], args[17]
     Js = S[:, None] * J
     weights = np.ones(q.size)
+    alpha = gains[params.G_ETA_P] * S * e + gains[params.G_ETA_D] * S * (xdot_t - J @ qdot)
     if flags[params.F_JOINT_LIMIT_WEIGHTING]:
-        relax = qdot if flags[params.F_JOINT_LIMIT_RELAXATION] else None
+        # Relaxed on the task's step, as the core and the oracle do.
+        step = Js.T @ np.linalg.solve(Js @ Js.T + max(lambda_sq, 1e-12) * np.eye(len(e)), alpha)
+        relax = step if flags[params.F_JOINT_LIMIT_RELAXATION] else None
         weights = oracle.joint_limit_weights(q, q_lo, q_hi, relax)
     lam = np.full(Js.shape[0], lambda_sq)
     if flags[params.F_DAMPING] == params.DAMPING_ERROR_SCALED:
-        alpha = gains[params.G_ETA_P] * S * e + gains[params.G_ETA_D] * S * (xdot_t - J @ qdot)
         lam[:] = oracle.error_scaled_damping(
             lambda_sq, float(np.linalg.norm(alpha)), gains[params.G_EPSILON]
         )

@@ -278,7 +278,11 @@ def plan_core_into(
             jq += J[i, j] * qdot[j]
         alpha[i] = eta_p * S[i] * e[i] + eta_d * S[i] * (xdot_t[i] - jq)
     if flags[F_JOINT_LIMIT_WEIGHTING]:
-        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, qdot, flags[F_JOINT_LIMIT_RELAXATION])
+        # Relaxed where the task moves a joint away from its nearer limit: the unweighted
+        # DLS step of the error (the weights do not feed back into it).
+        task_step = _dls_apply(Js, np.full(n, max(lambda_sq, 1e-12)), np.ones(s), alpha)
+        relax = flags[F_JOINT_LIMIT_RELAXATION]
+        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, task_step, relax)
     else:
         winv = np.ones(s)
     if flags[F_DAMPING] == DAMPING_ERROR_SCALED:

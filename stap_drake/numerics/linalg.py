@@ -189,16 +189,19 @@ def _joint_centering_step(Js, winv, q, q_lo, q_hi, rate, speed):
 
 
 @njit(cache=True)
-def _joint_limit_weights(q, lo, hi, qdot, relax):
+def _joint_limit_weights(q, lo, hi, direction, relax):
     """Joint-limit weights ``w_i = 1 + |dH/dq_i|`` (Chan & Dubey, 1995).
 
     ``H = sum_i (q_max - q_min)^2 / (4 (q_max - q_i)(q_i - q_min))`` grows
     without bound at a limit, so a joint near its limit gets a large weight
     and moves little. In the middle of the range ``w_i = 1``.
 
-    With ``relax``, the weight relaxes to 1 for a joint moving away from
-    its nearer limit (``dH/dq_i qdot_i < 0``, i.e. ``|dH/dq_i|`` decreasing), as
-    Chan & Dubey do, so that leaving a limit is not slowed down.
+    With ``relax``, the weight relaxes to 1 for a joint that ``direction`` moves away
+    from its nearer limit (``dH/dq_i direction_i < 0``), so that leaving a limit is not
+    slowed down. Chan & Dubey relax on the measured velocity; the planner passes the
+    direction the task asks for (the unweighted DLS step of its error): a joint at
+    rest against its limit is otherwise never relaxed, and the weighted inverse has
+    no motion for an error that only moving it off the limit reduces.
     """
     s = q.shape[0]
     out = np.empty(s)
@@ -208,7 +211,7 @@ def _joint_limit_weights(q, lo, hi, qdot, relax):
         d_lo = max(q[i] - lo[i], 1e-6 * span)
         grad = span * span * (d_lo - d_hi) / (4.0 * d_hi * d_hi * d_lo * d_lo)
         penalty = min(abs(grad), 1e6)
-        if relax and grad * qdot[i] < 0.0:
+        if relax and grad * direction[i] < 0.0:
             penalty = 0.0
         out[i] = 1.0 + penalty
     return out

@@ -92,8 +92,12 @@ class PlannerParams:
     task_length_unit_m: float = 0.001
     period_s: float = 0.001
     joint_limit_weighting: bool = True
-    #: Chan & Dubey's relaxation: a joint moving away from its nearer limit gets weight 1.
-    joint_limit_relaxation: bool = False
+    #: The weighting relaxes: a joint that the task's step (the unweighted DLS step of
+    #: its error) moves away from its nearer limit gets weight 1. Without it a joint at
+    #: rest against its limit keeps its weight (up to 1e6) and the arm can stop short of
+    #: a target that only moving it off reaches (docs/METHOD.md). ``false``: the
+    #: weights of the position alone.
+    joint_limit_relaxation: bool = True
     #: Time constant with which limit shaping steers a joint off a limit, s.
     limit_shaping_tau_s: float = 0.05
     #: Conditional integration of ``z`` against limit shaping (``numerics.core``):
