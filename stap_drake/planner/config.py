@@ -95,9 +95,9 @@ class PlannerParams:
     #: The weighting relaxes: a joint that the task's step (the unweighted DLS step of
     #: its error) moves away from its nearer limit gets weight 1. Without it a joint at
     #: rest against its limit keeps its weight (up to 1e6) and the arm can stop short of
-    #: a target that only moving it off reaches (docs/METHOD.md). ``false``: the
-    #: weights of the position alone.
-    joint_limit_relaxation: bool = True
+    #: a target that only moving it off reaches; with it one iiwa14 rest case no longer
+    #: arrives (docs/METHOD.md). Off by default: the weights of the position alone.
+    joint_limit_relaxation: bool = False
     #: Time constant with which limit shaping steers a joint off a limit, s.
     limit_shaping_tau_s: float = 0.05
     #: Conditional integration of ``z`` against limit shaping (``numerics.core``):
