@@ -280,8 +280,10 @@ def plan_core_into(
     if flags[F_JOINT_LIMIT_WEIGHTING]:
         # Relaxed where the task moves a joint away from its nearer limit: the unweighted
         # DLS step of the error (the weights do not feed back into it).
-        task_step = _dls_apply(Js, np.full(n, max(lambda_sq, 1e-12)), np.ones(s), alpha)
         relax = flags[F_JOINT_LIMIT_RELAXATION]
+        task_step = np.zeros(s)
+        if relax:
+            task_step = _dls_apply(Js, np.full(n, max(lambda_sq, 1e-12)), np.ones(s), alpha)
         winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, task_step, relax)
     else:
         winv = np.ones(s)
