@@ -49,6 +49,12 @@ def joint_limit_weights(q, lo, hi, qdot=None):
     return 1.0 + pen
 
 
+def relaxation_step(Js, alpha, lambda_sq):
+    """The direction the weights relax on: the unweighted DLS step of ``alpha``,
+    ``Js^T (Js Js^T + lambda^2 I)^-1 alpha`` (``lambda^2`` floored at 1e-12)."""
+    return Js.T @ np.linalg.solve(Js @ Js.T + max(lambda_sq, 1e-12) * np.eye(len(alpha)), alpha)
+
+
 def variable_damping(J, weights, row_scale, lambda_max_sq, sigma_threshold):
     """``lambda_n^2 = lambda_max^2 (1 - (sigma_min / sigma_t)^2)`` below the threshold, else 0,
     of the unit-free ``diag(1 / r) J W^-1/2``; returned as ``lambda_n^2 r_i^2`` per row."""
@@ -135,11 +141,8 @@ def plan_core(e, J, xdot_t, S, q, qdot, z, w, q_d, lo, hi, v_max, a_max, J_obs, 
     alpha = o["eta_p"] * S * e + o["eta_d"] * S * (xdot_t - J @ qdot)  # eq. 7
     W = np.ones(s)
     if o["weighting"]:
-        # Relaxed on the task's step: the unweighted DLS step of alpha.
-        step = Js.T @ np.linalg.solve(
-            Js @ Js.T + max(o["lambda_sq"], 1e-12) * np.eye(J.shape[0]), alpha
-        )
-        W = joint_limit_weights(q, lo, hi, step if o["relaxation"] else None)
+        step = relaxation_step(Js, alpha, o["lambda_sq"]) if o["relaxation"] else None
+        W = joint_limit_weights(q, lo, hi, step)
     lam_t = np.full(J.shape[0], o["lambda_sq"])
     if o["damping"] == "error_scaled":
         lam_t[:] = error_scaled_damping(o["lambda_sq"], np.linalg.norm(alpha), o["epsilon"])

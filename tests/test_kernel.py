@@ -86,26 +86,16 @@ def inputs(draw):
     law = draw(st.sampled_from(laws.LAWS))
     form = draw(st.sampled_from(["robust", "literal"]))
     avoidance_form = draw(st.sampled_from(["robust", "literal", "damper"]))
-    weighting = draw(st.booleans())
-    lambda_sq = draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0]))
-    damping = draw(st.sampled_from(["constant", "variable", "error_scaled"]))
-    relaxation = draw(st.booleans())
-    centering = draw(st.sampled_from([0.0, 0.3, 2.0]))
-    anti_windup = draw(st.booleans())
-    settles = draw(st.booleans())
-    p, (gains, flags) = _params(
-        law,
-        form,
-        avoidance_form,
-        weighting,
-        lambda_sq,
-        damping,
-        relaxation,
-        n,
-        centering,
-        anti_windup,
-        settles,
-    )
+    opts = {
+        "weighting": draw(st.booleans()),
+        "lambda_sq": draw(st.sampled_from([1e-4, 1e-2, 1.0, 100.0])),
+        "damping": draw(st.sampled_from(["constant", "variable", "error_scaled"])),
+        "relaxation": draw(st.booleans()),
+        "centering": draw(st.sampled_from([0.0, 0.3, 2.0])),
+        "aw": draw(st.booleans()),
+        "settles": draw(st.booleans()),
+    }
+    p, (gains, flags) = _params(law, form, avoidance_form, n=n, **opts)
 
     q_lo = -rng.uniform(0.5, 3.0, s)
     q_hi = rng.uniform(0.5, 3.0, s)
@@ -173,10 +163,9 @@ def _tolerance(args, lambda_sq):
     weights = np.ones(q.size)
     alpha = gains[params.G_ETA_P] * S * e + gains[params.G_ETA_D] * S * (xdot_t - J @ qdot)
     if flags[params.F_JOINT_LIMIT_WEIGHTING]:
-        # Relaxed on the task's step, as the core and the oracle do.
-        step = Js.T @ np.linalg.solve(Js @ Js.T + max(lambda_sq, 1e-12) * np.eye(len(e)), alpha)
-        relax = step if flags[params.F_JOINT_LIMIT_RELAXATION] else None
-        weights = oracle.joint_limit_weights(q, q_lo, q_hi, relax)
+        relax = flags[params.F_JOINT_LIMIT_RELAXATION]
+        step = oracle.relaxation_step(Js, alpha, lambda_sq) if relax else None
+        weights = oracle.joint_limit_weights(q, q_lo, q_hi, step)
     lam = np.full(Js.shape[0], lambda_sq)
     if flags[params.F_DAMPING] == params.DAMPING_ERROR_SCALED:
         lam[:] = oracle.error_scaled_damping(

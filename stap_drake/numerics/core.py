@@ -278,13 +278,13 @@ def plan_core_into(
             jq += J[i, j] * qdot[j]
         alpha[i] = eta_p * S[i] * e[i] + eta_d * S[i] * (xdot_t[i] - jq)
     if flags[F_JOINT_LIMIT_WEIGHTING]:
-        # Relaxed where the task moves a joint away from its nearer limit: the unweighted
-        # DLS step of the error (the weights do not feed back into it).
-        relax = flags[F_JOINT_LIMIT_RELAXATION]
-        task_step = np.zeros(s)
-        if relax:
-            task_step = _dls_apply(Js, np.full(n, max(lambda_sq, 1e-12)), np.ones(s), alpha)
-        winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, task_step, relax)
+        if flags[F_JOINT_LIMIT_RELAXATION]:
+            # Relaxed where the task moves a joint away from its nearer limit: the
+            # unweighted DLS step of the error (the weights do not feed back into it).
+            step = _dls_apply(Js, np.full(n, max(lambda_sq, 1e-12)), np.ones(s), alpha)
+            winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, step, True)
+        else:
+            winv = 1.0 / _joint_limit_weights(q, q_lo, q_hi, qdot, False)  # qdot unread
     else:
         winv = np.ones(s)
     if flags[F_DAMPING] == DAMPING_ERROR_SCALED:

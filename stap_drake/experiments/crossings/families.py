@@ -53,7 +53,7 @@ TARGET_PERIOD_S = 6.0
 #: (``diagrams/iiwa_moving.yaml``): ``eta_p`` 0.15, the error's time constant
 #: ``eta_d / eta_p`` 1/3 s. With Table 2's 1 s (planar7 keeps it) an iiwa14 that swung
 #: 0.1-0.7 m out of an obstacle's way cannot be back within 5 mm 2 s after the pass:
-#: its error decays as exp(-t / 1 s) (docs/AVOIDANCE.md, "The spatial table").
+#: its error decays as exp(-t / 1 s) (docs/AVOIDANCE.md, "Recovery after the pass").
 SPATIAL_ETA_P = 0.15
 
 #: The avoidance every campaign crossing runs before ``CrossingFamily.override``: the

@@ -158,14 +158,14 @@ def _run_with_window(s: Scenario, log_period_s: float):
         summary = crossing_metrics(s, r)
         if summary["error_after_recovery_m"] is not None or attempt == 2:
             break
-        t_pass, t_gone = summary["t_pass_s"], departure_time(s) + RECOVERY_S + 2 * LOG_PERIOD_S
+        t_pass, t_end = summary["t_pass_s"], departure_time(s) + RECOVERY_S + 2 * LOG_PERIOD_S
         if attempt == 0:  # the cheap guess first: the pass it saw, or twice as long
             t_guess = t_pass + RECOVERY_S + END_MARGIN_S if t_pass is not None else 2 * s.duration_s
-            t_gone = min(t_gone, t_guess)
-        if not (math.isfinite(t_gone) and t_gone > s.duration_s + 1e-9):
+            t_end = min(t_end, t_guess)
+        if not (math.isfinite(t_end) and t_end > s.duration_s + 1e-9):
             break
-        extended = t_gone
-        s = dataclasses.replace(s, duration_s=float(t_gone))
+        extended = t_end
+        s = dataclasses.replace(s, duration_s=float(t_end))
     summary["extended_to_s"] = extended
     return s, r, summary
 
@@ -174,14 +174,11 @@ def run_crossings(
     scenarios, *, avoidance: bool = True, law: str | None = None, log_period_s: float = 0.002
 ) -> list:
     """Runs each crossing in this process; returns one row of metrics per crossing."""
-    from stap_drake.simulate import run_scenario
-
     rows = []
     for i, s in enumerate(scenarios):
         planner = dataclasses.replace(s.planner, avoidance=avoidance)
         if law is not None:
             planner = dataclasses.replace(planner, law=law)
         s = dataclasses.replace(s, planner=planner)
-        r = run_scenario(s, None, progress=False, log_period_s=log_period_s)
-        rows.append({"index": i, **crossing_metrics(s, r)})
+        rows.append({"index": i, **_run_with_window(s, log_period_s)[2]})
     return rows
