@@ -17,6 +17,9 @@ the detector's noise.
   end effector's pose and the obstacles at rest, widened by the full cap; a
   message with a NaN is refused and counted; no output is ever non-finite.
   Without the widening (both terms 0) the radius stays the estimate's.
+- An estimate older than ``max_predict_s`` on a live stream keeps the
+  obstacle's velocity, and its sphere contains the true obstacle moving on
+  (to 1 um): reported frozen and at rest, it did neither.
 """
 
 import dataclasses
@@ -158,3 +161,29 @@ def test_without_widening_the_radius_stays_the_estimates(scenario):
     sim.AdvanceTo(0.1)
     rows = _out(src, sim, "obstacles").reshape(-1, 7)
     assert np.allclose(rows[:, 6], [o.shape.radius_m for o in scenario.obstacles], atol=1e-7)
+
+
+def test_an_estimate_older_than_the_prediction_keeps_moving_and_covers_the_truth(scenario):
+    """A live stream (``stale_timeout_s`` 1 s) whose estimate is older than
+    ``max_predict_s`` (0.3 s), as on a loaded machine: the obstacle keeps its
+    velocity (the planner's braking sees it approach) and the sphere it is
+    given contains the true obstacle moving on at that velocity, whatever the
+    age up to the timeout. Reported frozen and at rest, the true obstacle left
+    the 50 mm cap at 0.3 s + 0.05 m / 0.1 m/s = 0.8 s, and the braking saw a
+    static obstacle from 0.3 s on."""
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://", stale_timeout_s=1.0, max_predict_s=0.3)
+    src, sim, _ = _source(scenario, cfg, lcm)
+    speed = 0.1
+    values = _values(scenario, p_t=[0.5, 0.1, 0.6], v_t=[0, 0, 0], speed=speed)
+    lcm.Publish(cfg.estimate_channel, encode_estimate(0, values))
+    sim.Initialize()
+    r = scenario.obstacles[0].shape.radius_m
+    for age in (0.2, 0.5, 0.8, 0.95):
+        sim.AdvanceTo(age)
+        assert _out(src, sim, "perception_status")[1] < cfg.stale_timeout_s  # still live
+        row = _out(src, sim, "obstacles").reshape(-1, 7)[0]
+        assert np.allclose(row[3:6], [speed, 0, 0], atol=1e-6), age
+        truth = np.array([speed * age, 0.0, 1.2])
+        # Inside with 1 um to spare (the message's single precision).
+        assert np.linalg.norm(row[:3] - truth) + r <= row[6] + 1e-6, age

@@ -128,7 +128,9 @@ class Lcm:
     #: An estimate older than this is stale: the target is held at the end
     #: effector's pose from then on (the arm stops) and the obstacles are held.
     stale_timeout_s: float = 0.25
-    #: Items are predicted forward by their age at most this long (s).
+    #: Items are predicted forward by their age at most this long (s); an
+    #: obstacle's estimate older than this keeps its velocity and its radius
+    #: grows by its speed times the age beyond it.
     max_predict_s: float = 0.3
     #: Each obstacle's radius is widened by this many standard deviations of
     #: its position estimate ...

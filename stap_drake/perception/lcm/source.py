@@ -21,7 +21,12 @@ controller's time base), and each item is **predicted forward by its age**
 - **obstacles**: ``p + v age`` with velocity ``v``; the radius the planner
   avoids is the estimate's (already grown by the tracker while missed) plus
   ``uncertainty_sigmas`` times its position uncertainty plus its speed times
-  its age, the widening at most ``max_margin_growth_m``.
+  its age, that widening at most ``max_margin_growth_m``. An estimate older
+  than ``max_predict_s`` (possible where ``stale_timeout_s`` is longer) is
+  extrapolated no further but keeps its velocity, and its radius grows by its
+  speed times the age not extrapolated, uncapped: the sphere it can have
+  reached. (Reporting it at rest, frozen, let a loaded machine's 0.4-0.7 s
+  old estimates lag a 0.1 m/s sphere into the arm.)
 - **stale stream** (no estimate for ``stale_timeout_s``, e.g. the perception
   process died): the target becomes the end effector's pose at that moment
   (the arm holds where it is) and the obstacles are held, predicted no
@@ -274,11 +279,16 @@ class LcmEstimateSource(LeafSystem):
             p = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[0]])
             u = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[1]])
             speed = float(np.linalg.norm(u))
-            widen = cfg.uncertainty_sigmas * v[f"{o}.sigma_m"] + speed * age
             if stale:
-                widen = cfg.max_margin_growth_m
-            widen = min(widen, cfg.max_margin_growth_m)
-            u_out = np.zeros(3) if stale or age > cfg.max_predict_s else u
+                widen, u_out = cfg.max_margin_growth_m, np.zeros(3)
+            else:
+                # The travel not extrapolated (age beyond max_predict_s) is never capped,
+                # and the obstacle keeps its velocity: an old estimate is not a static one.
+                widen = min(
+                    cfg.uncertainty_sigmas * v[f"{o}.sigma_m"] + speed * age,
+                    cfg.max_margin_growth_m,
+                ) + speed * (age - predict)
+                u_out = u
             rows[i] = np.r_[p + predict * u, u_out, v[f"{o}.radius_m"] + widen]
             ages.append(v[f"{o}.age_s"] + age)
             all_seen &= v[f"{o}.seen"] > 0.5
