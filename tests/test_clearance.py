@@ -229,3 +229,65 @@ def test_compiled_avoidance_rows_equal_the_reference(arm, form):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
         assert fast.priority == pytest.approx(ref.priority, rel=1e-9, abs=1e-12)
     assert close > 100
+
+
+@pytest.mark.parametrize("arm", ["planar7", "iiwa14"])
+def test_a_row_radius_above_the_geometry_grows_it_in_every_query(arm):
+    """A perception source reports an uncertain obstacle with a larger radius (its
+    margins); every query measures against the geometry grown by the difference
+    ``delta`` (a Minkowski sum with a ball): the distance falls by exactly ``delta``,
+    the obstacle's witness moves ``delta`` along the normal, the pairs' distances fall
+    alike, and the damper kernel's clearance too. A row radius below the geometry's
+    changes nothing. Compiled spheres and SceneGraph (spheres and a cylinder) alike;
+    tolerance 1e-12 m (the same closed forms or the same SceneGraph pair, shifted).
+    Before 2026-12-24 every query but the sweep ignored the row's radius."""
+    rng = np.random.default_rng(24)
+    sc = Scenario()
+    sc.model = arm
+    sc.obstacles = [
+        ObstacleSpec("s", Sphere(0.04), Static([0.0, 0.0, 0.0])),
+        ObstacleSpec("c", Cylinder(0.02, 0.1), Static([0.0, 0.0, 0.0])),
+    ]
+    spheres_only = dataclasses.replace(sc, obstacles=sc.obstacles[:1])
+    compiled, reference = clearance_model(spheres_only), clearance_model(sc)
+    assert compiled._compiled is not None
+    dampers = avoidance(spheres_only)
+    assert dampers.compiled_rows and spheres_only.planner.avoidance_form == "damper"
+    lo = reference.plant.GetPositionLowerLimits()[reference._arm_q]
+    hi = reference.plant.GetPositionUpperLimits()[reference._arm_q]
+    checked = damped = 0
+    for trial in range(40):
+        q = rng.uniform(lo, hi)
+        p = rng.uniform([-0.4, -0.4, 0.0], [0.4, 0.4, 0.9]) * (
+            1.0 if arm == "iiwa14" else [1, 1, 0]
+        )
+        base = obstacle_rows(np.r_[p, 0, 0, 0, 0.04, p + [0.05, 0, 0], 0, 0, 0, 0.02])
+        delta = rng.uniform(0.005, 0.08, 2)
+        grown, shrunk = base.copy(), base.copy()
+        grown[:, 6] += delta
+        shrunk[:, 6] -= 0.5 * base[:, 6]
+        for model, rows_of in ((compiled, lambda r: r[:1]), (reference, lambda r: r)):
+            a = model.closest_points(q, rows_of(base))
+            b = model.closest_points(q, rows_of(grown))
+            c = model.closest_points(q, rows_of(shrunk))
+            for i, (x, y, z) in enumerate(zip(a, b, c, strict=True)):
+                where = f"{arm} trial {trial} obstacle {i} compiled {model is compiled}"
+                assert abs(y.distance - (x.distance - delta[i])) <= 1e-12, where
+                np.testing.assert_allclose(y.p_WB, x.p_WB + delta[i] * x.n_away_W, atol=1e-12)
+                np.testing.assert_allclose(y.p_WA, x.p_WA, atol=1e-12, err_msg=where)
+                assert z.distance == x.distance, where
+                checked += 1
+            near = max(p.distance for p in a) + 0.01
+            pa = model.pair_points(q, rows_of(base), near)
+            pb = dict(((i, int(cp.body_index)), cp.distance) for i, cp in
+                      model.pair_points(q, rows_of(grown), near + 0.1))  # fmt: skip
+            for i, cp in pa:
+                assert abs(pb[(i, int(cp.body_index))] - (cp.distance - delta[i])) <= 1e-12
+        # The damper kernel's clearance, where the sphere is its closest (not the arm itself).
+        s = len(q)
+        c0 = dampers.rows(q, base[:1], np.zeros(s)).clearance
+        if np.isfinite(c0) and abs(c0 - compiled.closest_points(q, base[:1])[0].distance) < 1e-12:
+            c1 = dampers.rows(q, grown[:1], np.zeros(s)).clearance
+            assert abs(c1 - (c0 - delta[0])) <= 1e-12, f"{arm} trial {trial}: damper clearance"
+            damped += 1
+    assert checked == 40 * 3 and damped >= 5

@@ -66,6 +66,8 @@ class ClearanceModel(PairQueries):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         self.arm, self._bodies = populate_scene(plant, model, obstacles)
+        #: Each obstacle geometry's radius (m): a row's larger radius widens it.
+        self._nominal_r = np.array([o.shape.radius_m for o in obstacles], dtype=float)
         plant.Finalize()
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
@@ -197,6 +199,17 @@ class ClearanceModel(PairQueries):
             self._query = self.plant.get_geometry_query_input_port().Eval(self._plant_context)
         return self._query
 
+    def widening(self, obstacles_rows) -> np.ndarray:
+        """Per obstacle, how much its row's radius exceeds its geometry's (m, >= 0).
+
+        A perception source reports an uncertain obstacle with a larger radius
+        (``perception``'s margins); every query measures against the geometry grown
+        by this much, a Minkowski sum with a ball: the signed distance falls by it
+        and the obstacle's witness point moves out along the normal.
+        """
+        rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        return np.maximum(rows[:, 6] - self._nominal_r, 0.0)
+
     def reachable(self, obstacles_rows, max_distance) -> np.ndarray:
         """Per obstacle: may any of its geometry be within ``max_distance`` of the arm?
 
@@ -207,7 +220,8 @@ class ClearanceModel(PairQueries):
         """
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         c = rows[self._cull_obs_i, :3] + self._cull_obs_c
-        lower = np.linalg.norm(c, axis=1) - self._cull_obs_r - self._arm_radius
+        grown = self.widening(rows)[self._cull_obs_i]
+        lower = np.linalg.norm(c, axis=1) - self._cull_obs_r - grown - self._arm_radius
         out = np.zeros(self.num_obstacles, dtype=bool)
         out[self._cull_obs_i[~(lower > max_distance)]] = True
         return out
@@ -228,7 +242,10 @@ class ClearanceModel(PairQueries):
     def closest_points_full(self, q_arm, obstacles_rows, max_distance=np.inf) -> list:
         """:meth:`closest_points` from SceneGraph's pairwise query, without the reach test."""
         self.set_configuration(q_arm, obstacles_rows)
-        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        grown = self.widening(obstacles_rows)
+        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(
+            max_distance + float(grown.max(initial=0.0))
+        )
         # First the winner per obstacle from ids and distances only (cheap),
         # then the witness geometry for the winners alone.
         winner: list = [None] * self.num_obstacles
@@ -240,10 +257,12 @@ class ClearanceModel(PairQueries):
             k = (pair.distance, rank)
             if key[i] is None or k < key[i]:
                 winner[i], key[i] = pair, k
-        return self._witnesses(winner, obstacles_rows)
+        best = self._witnesses(winner, obstacles_rows)
+        return [None if p is None or p.distance > max_distance else p for p in best]
 
     def _witnesses(self, winner, obstacles_rows) -> list:
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+        grown = self.widening(rows)
         best: list[ClosestPoint | None] = [None] * self.num_obstacles
         for i, pair in enumerate(winner):
             if pair is None:
@@ -271,9 +290,9 @@ class ClearanceModel(PairQueries):
                     .multiply(R_OG @ p_GB + p_OG)
                 )
             best[i] = ClosestPoint(
-                float(pair.distance),
+                float(pair.distance) - grown[i],
                 R_WB @ p_BA + X_WB.translation(),
-                p_WB,
+                p_WB + grown[i] * n_away,
                 body.index(),
                 p_BA,
                 n_away,

@@ -32,8 +32,8 @@ class PairQueries:
                 np.array(q_arm, dtype=float),
                 np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE).copy(),
             )
-            bodies, radii = self._compiled.geo_bodies, self._compiled.radii
             rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
+            bodies, radii = self._compiled.geo_bodies, self._compiled.radii_of(rows)
             out = []
             found = zip(*np.nonzero(np.isfinite(d)), strict=True)
             for i, g in sorted(found, key=lambda e: (e[0], int(bodies[e[1]]), e[1])):
@@ -44,7 +44,10 @@ class PairQueries:
                 )  # fmt: skip
             return out
         self.set_configuration(q_arm, obstacles_rows)
-        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(max_distance)
+        grown = self.widening(obstacles_rows)
+        pairs = self._query_object().ComputeSignedDistancePairwiseClosestPoints(
+            max_distance + float(grown.max(initial=0.0))
+        )
         keyed = []
         for pair in pairs:
             arm_a, i = self._id_info[pair.id_A][0], self._obs_index.get(pair.id_B)
@@ -53,7 +56,8 @@ class PairQueries:
             body = int(self._geometry_body[id_arm][0].index())
             keyed.append(((i, body, id_arm.get_value()), pair))
         keyed.sort(key=lambda e: e[0])
-        return [(k[0], self._witness(pair, obstacles_rows, k[0])) for k, pair in keyed]
+        out = [(k[0], self._witness(pair, obstacles_rows, k[0])) for k, pair in keyed]
+        return [(i, cp) for i, cp in out if cp.distance <= max_distance]
 
     def _witness(self, pair, obstacles_rows, i):
         """The :class:`ClosestPoint` of one SceneGraph pair of obstacle ``i``."""

@@ -87,6 +87,12 @@ class SphereQuery:
     def _centres(self, rows):
         return np.ascontiguousarray(rows[:, :3] + self.offsets)
 
+    def radii_of(self, rows):
+        """The obstacles' sphere radii for ``rows``: each row's radius where it is larger
+        than the geometry's (a perception source's widened estimate), else the
+        geometry's."""
+        return np.ascontiguousarray(np.maximum(self.radii, rows[:, 6]))
+
     def closest(self, q_arm, obstacles_rows, max_distance):
         """Per obstacle the closest arm geometry: ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)``
         (:func:`.spheres.sphere_clearance`; ``rows`` the obstacles' rows as an array)."""
@@ -101,7 +107,7 @@ class SphereQuery:
             *self.chain,
             *self.geometry,
             self._centres(rows),
-            self.radii,
+            self.radii_of(rows),
             float(max_distance),
             d,
             g,
@@ -128,7 +134,7 @@ class SphereQuery:
             *self.chain,
             *self.geometry,
             self._centres(rows),
-            self.radii,
+            self.radii_of(rows),
             float(max_distance),
             d,
             pA,

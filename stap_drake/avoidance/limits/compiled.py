@@ -242,7 +242,7 @@ class DamperKernel:
             *self._chain,
             *self._geometry,
             rows[:, :3] + self._query.offsets,
-            self._query.radii,
+            self._query.radii_of(rows),
             rows[:, 3:6],
             self._self,
             self._B,
