@@ -537,3 +537,59 @@ def test_iiwa_moving_vision_is_iiwa_moving_through_the_camera():
     assert isinstance(vision.perception, Camera)
     moving = load_scenario(str(REPO / "diagrams" / "iiwa_moving.yaml"))
     assert dataclasses.replace(vision, perception=Scripted()) == moving
+
+
+def test_a_partly_hidden_sphere_is_flagged_and_widened_by_the_bound_of_its_error():
+    """iiwa_moving_vision's sphere 2 as it closes on the elbow, at the arm's postures of
+    the shipped run at 12.13-12.3 s (copied from its log): the elbow hides part of it.
+    Each detection is flagged partial, is within ``partial_error_bound`` of the truth
+    (0.53 r = 21 mm for r = 40 mm; measured 10-16 mm, where a whole blob is within 5
+    mm), and the tracker widens the sphere by the bound for PARTIAL_HOLD_FRAMES frames
+    from the last partial one (its own and the next two), then not. Before
+    2026-12-24 nothing was widened there and the shipped run touched sphere 2 (-1.6 mm)."""
+    from stap_drake.perception.tracker import PARTIAL_HOLD_FRAMES
+
+    s = load_scenario(str(REPO / "diagrams" / "iiwa_moving_vision.yaml"))
+    cp = _camera(s, make_controller_plant(s.model))
+    ctx = cp.CreateDefaultContext()
+    det, tracker = cp.tracker._detector, cp.tracker
+    sensor_ctx = cp.camera.GetMyContextFromRoot(ctx)
+    bound = det.partial_error_bound(0.04)
+    assert bound == pytest.approx(0.04 * np.sqrt(1 - 0.85**2))
+    st = tracker.initial_state()
+    postures = {
+        12.134: [7.93, 31.89, -40.75, -69.21, 11.03, 82.69, -31.62],
+        12.234: [7.89, 31.69, -41.54, -69.0, 10.54, 83.09, -30.14],
+        12.3: [7.85, 31.54, -42.01, -68.83, 10.23, 83.45, -29.14],
+    }
+    errors = []
+    for t, q_deg in postures.items():
+        q = np.radians(q_deg)
+        cp.GetInputPort("arm_positions").FixValue(ctx, q)
+        ctx.SetTime(t)
+        truth = cp.GetOutputPort("truth.obstacles").Eval(ctx).reshape(-1, 7)[1, :3].copy()
+        rgb = np.asarray(cp.camera.color_image_output_port().Eval(sensor_ctx).data)[:, :, :3]
+        depth = np.asarray(cp.camera.depth_image_32F_output_port().Eval(sensor_ctx).data)
+        rng = np.random.default_rng(0)  # the same noise draws in every frame
+        found = det.detect(det.noisy(rgb, rng), depth[:, :, 0], rng)
+        assert found.obstacles[1] is not None and found.obstacles_partial[1], t
+        errors.append(np.linalg.norm(found.obstacles[1] - truth))
+        st.rng = np.random.default_rng(0)  # the tracker's detection is the one above
+        tracker.step(st, t, rgb, depth[:, :, 0], lambda q=q: q)
+        radius = tracker.estimates(st, t, blend=False)["obstacles"].reshape(-1, 7)[1, 6]
+        assert radius == pytest.approx(0.04 + bound, abs=1e-12), t
+    assert max(errors) <= bound, errors
+    assert max(errors) > 0.005, errors  # what a whole blob's bound would not cover
+    # Whole frames (the arm turned away) after the last partial one.
+    away = np.radians(IIWA_AWAY_DEG)
+    cp.GetInputPort("arm_positions").FixValue(ctx, away)
+    period = 1.0 / s.perception.frame_rate_hz
+    for k in range(1, PARTIAL_HOLD_FRAMES + 1):
+        t = 12.3 + k * period
+        ctx.SetTime(t)
+        rgb = np.asarray(cp.camera.color_image_output_port().Eval(sensor_ctx).data)[:, :, :3]
+        depth = np.asarray(cp.camera.depth_image_32F_output_port().Eval(sensor_ctx).data)
+        tracker.step(st, t, rgb, depth[:, :, 0], lambda: away)
+        radius = tracker.estimates(st, t, blend=False)["obstacles"].reshape(-1, 7)[1, 6]
+        held = k < PARTIAL_HOLD_FRAMES
+        assert radius == pytest.approx(0.04 + (bound if held else 0.0), abs=1e-12), k

@@ -84,6 +84,12 @@ class Camera:
     #: While an obstacle is missed its bounding radius grows by its estimated
     #: speed times the time since it was last seen, up to this much (m).
     max_radius_growth_m: float = 0.03
+    #: Widen an obstacle seen only partly (the arm hides part of it) by the bound of
+    #: a partial blob's centre error (``Detector.partial_error_bound``) for three
+    #: frames. None (default): with depth, the spatial RGB-D camera (measured 16 mm
+    #: off for a 40 mm sphere behind the elbow), not the planar top view (within
+    #: 2.4 mm on fig11_vision, where the 0.71 r bound doubled its jerk RMS).
+    widen_partly_hidden: bool | None = None
     #: The object. Planar: a flat disc of this radius, its top this far below
     #: the arm's plane (z = 0), with a marker bar along its x axis for the
     #: attitude. Spatial: a sphere of this radius whose surface is this far in
@@ -222,6 +228,11 @@ def validate_perception(
             raise error(f"{where(name)}: must be >= 0, got {getattr(p, name)}")
     if p.latency_s > 1.0:
         raise error(f"{where('latency_s')}: must be at most 1 s, got {p.latency_s}")
+    if p.widen_partly_hidden not in (None, True, False):
+        raise error(
+            f"{where('widen_partly_hidden')}: must be true, false or null, "
+            f"got {p.widen_partly_hidden!r}"
+        )
     for name in ("position_m", "look_at_m", "up_hint"):
         v = getattr(p, name)
         if v is not None and len(v) != 3:

@@ -27,7 +27,7 @@ Pixels are back-projected through the pinhole intrinsics and the camera pose:
   across the view) is treated the same way.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -203,6 +203,8 @@ class Detection:
     target_p: np.ndarray | None
     target_phi: float | None
     obstacles: list  # of np.ndarray (3,) or None
+    #: Per obstacle: located through a partly hidden blob's enclosing circle.
+    obstacles_partial: list = field(default_factory=list)
 
 
 class Detector:
@@ -359,11 +361,11 @@ class Detector:
         found = self._locate(
             self.clean(hue_mask(hsv, self._object_hue)), r, self._with_depth(depth, r, rng)
         )
-        obstacles = []
-        for hue, ro in zip(self._obstacle_hues, self._radii, strict=True):
-            b = self._locate(self.clean(hue_mask(hsv, hue)), ro, self._with_depth(depth, ro, rng))
-            obstacles.append(None if b is None else b[1])
-        return Detection(None if found is None else found[1], None, obstacles)
+        blobs = [
+            self._locate(self.clean(hue_mask(hsv, hue)), ro, self._with_depth(depth, ro, rng))
+            for hue, ro in zip(self._obstacle_hues, self._radii, strict=True)
+        ]
+        return Detection(None if found is None else found[1], None, *_obstacles(blobs))
 
     def _detect_planar(self, rgb) -> Detection:
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
@@ -377,11 +379,24 @@ class Detector:
             target_xy = p[:2]
             if self._track_attitude:
                 phi = self._attitude(marker, blob, p)
-        obstacles = []
-        for hue, r in zip(self._obstacle_hues, self._radii, strict=True):
-            b = self._locate(self.clean(hue_mask(hsv, hue)), r, self._on_plane(ARM_PLANE_Z_M))
-            obstacles.append(None if b is None else b[1])
-        return Detection(target_xy, phi, obstacles)
+        blobs = [
+            self._locate(self.clean(hue_mask(hsv, hue)), r, self._on_plane(ARM_PLANE_Z_M))
+            for hue, r in zip(self._obstacle_hues, self._radii, strict=True)
+        ]
+        return Detection(target_xy, phi, *_obstacles(blobs))
+
+    def partial_error_bound(self, radius_m: float) -> float:
+        """How far a partly hidden blob's centre can be from the item's (m).
+
+        Less than half of a disc of radius ``r`` is seen when the arm cuts it along a
+        chord of half-length ``c``: the enclosing circle is then the chord's, ``c``
+        in radius, centred ``sqrt(r^2 - c^2)`` from the disc's centre. A partial blob
+        is used only while ``c >= (1 - tolerance) r``, so the centre is off by at
+        most ``sqrt(1 - (1 - tolerance)^2) r``: 0.53 r with depth (measured on
+        iiwa_moving_vision: 16 mm for a 40 mm sphere, against 21 mm), 0.71 r without.
+        """
+        tol = DEPTH_RADIUS_TOLERANCE if self.spatial else RADIUS_TOLERANCE
+        return float(np.sqrt(1.0 - (1.0 - tol) ** 2) * radius_m)
 
     def _attitude(self, marker_mask, blob: Blob, p_object) -> float | None:
         """Object attitude: direction from the disc's centre to its marker bar's centroid.
@@ -402,3 +417,11 @@ class Detector:
         if np.linalg.norm(d) < 0.1 * self._cam.object_radius_m:
             return None  # the bar is hidden: its centroid says nothing
         return float(np.arctan2(d[1], d[0]))
+
+
+def _obstacles(blobs) -> tuple[list, list]:
+    """``(positions, partial flags)`` of located obstacle blobs (None: missed)."""
+    return (
+        [None if b is None else b[1] for b in blobs],
+        [b is not None and not b[0].whole for b in blobs],
+    )

@@ -40,6 +40,11 @@ from stap_drake.task.rotation import rotation_matrix
 
 #: Where an obstacle that has never been seen is reported (far above the arm).
 UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
+#: A partly hidden detection widens its obstacle for this many frames, its own and the
+#: next two (the filters follow a measurement within a frame or two; measured on
+#: iiwa_moving_vision: 3.3 mm of estimate error half a frame after the first whole
+#: blob, after 16 mm while the blobs were partial). ``Camera.widen_partly_hidden``.
+PARTIAL_HOLD_FRAMES = 3
 #: Noise of the attitude filter: detector std (rad) and the white angular
 #: acceleration's spectral density (rad^2/s^3).
 ATTITUDE_MEAS_STD_RAD = 0.05
@@ -55,6 +60,8 @@ class Snapshot:
     detection: Detection
     fallback_pose: np.ndarray
     measured_target: np.ndarray | None = None
+    #: Per obstacle, the widening for partly hidden detections (m).
+    partial_margin: list = field(default_factory=list)
 
 
 @dataclass
@@ -72,6 +79,8 @@ class TrackerState:
     attitude_detected: int = 0
     obstacles_detected: list = field(default_factory=list)
     last_phi: float = 0.0
+    #: Per obstacle, the capture time of its last partly hidden detection.
+    last_partial_t: list = field(default_factory=list)
 
 
 def status_size(num_obstacles: int) -> int:
@@ -188,6 +197,7 @@ class VisionTracker(LeafSystem):
             obstacles=[make_filter(cam, 3) for _ in range(self._n)],
             rng=np.random.default_rng(cam.seed),
             obstacles_detected=[0] * self._n,
+            last_partial_t=[-np.inf] * self._n,
             fallback_pose=np.zeros(6 if self._spatial else 3),
         )
 
@@ -253,6 +263,15 @@ class VisionTracker(LeafSystem):
             if p is not None and np.all(np.isfinite(p)):
                 st.obstacles[i].update(t, p)
                 st.obstacles_detected[i] += 1
+                if det.obstacles_partial[i]:
+                    st.last_partial_t[i] = t
+        hold = (PARTIAL_HOLD_FRAMES - 0.5) * self._frame_period
+        widen = self._cam.widen_partly_hidden
+        widen = self._spatial if widen is None else widen
+        partial_margin = [
+            self._detector.partial_error_bound(r) if widen and t - t_p < hold else 0.0
+            for r, t_p in zip(self._radii, st.last_partial_t, strict=True)
+        ]
         if st.target.t is None and arm_positions is not None:
             st.fallback_pose = np.asarray(self._task.pose(arm_positions()), dtype=float)
         snap = Snapshot(
@@ -263,6 +282,7 @@ class VisionTracker(LeafSystem):
             det,
             st.fallback_pose.copy(),
             z,
+            partial_margin,
         )
         st.history.append(snap)
         # Keep the newest snapshot already delivered, the one before it (the correction
@@ -359,7 +379,10 @@ class VisionTracker(LeafSystem):
             pose[2] = 0.0  # attitude untracked
         rows, ages = [], []
         prev_obstacles = prev.obstacles if prev else [None] * self._n
-        for f, f_prev, r in zip(snap.obstacles, prev_obstacles, self._radii, strict=True):
+        margins = snap.partial_margin or [0.0] * self._n
+        for f, f_prev, r, partial in zip(
+            snap.obstacles, prev_obstacles, self._radii, margins, strict=True
+        ):
             e = filtered(f, f_prev)
             if e is None:
                 rows.append(np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, r])
@@ -372,7 +395,7 @@ class VisionTracker(LeafSystem):
             if missed > 1e-9:
                 growth = min(np.linalg.norm(f.v) * missed, self._cam.max_radius_growth_m)
             all_seen &= f.t == snap.t_capture
-            rows.append(np.r_[e[0], e[1], r + growth])
+            rows.append(np.r_[e[0], e[1], r + growth + partial])
             ages.append(age)
         det = snap.detection
         d = [0.0, 0.0, 0.0, 0.0]
