@@ -487,11 +487,16 @@ def test_deadline_monitor_records_when_late_episodes_start():
     simulator.AdvanceTo(0.3)
     ctx = monitor.GetMyContextFromRoot(simulator.get_context())
     episodes = monitor.late_episodes(ctx)
-    # On a loaded machine another stall may add an episode; the one we caused is there.
-    ours = [e for e in episodes if 0.1 <= e[1] <= 0.11]
+    # On a loaded machine another stall may add an episode; the one we caused is there:
+    # the episode that holds the stalled tick at 0.1 s. It may begin up to 10 ms before
+    # it, where a tick already late by chance runs on into the stall (CI, 2026-12-24:
+    # late from 0.098 s, 17 ticks).
+    period = 0.002
+    ours = [e for e in episodes if 0.09 <= e[1] <= 0.1 + 1e-6 and e[1] + e[2] * period >= 0.1]
     assert len(ours) == 1, episodes
     wall, t, ticks, worst = ours[0]
-    assert before + 0.1 <= wall <= time.perf_counter()
+    # Paced at real time, the simulation is never ahead of the wall clock.
+    assert before + t <= wall <= time.perf_counter()
     # A 30 ms stall makes the next ticks late until the clock has caught up (late by
     # more than one 2 ms period: about 14 ticks). The catch-up runs on the wall clock, so
     # CPU stolen by the host during it adds ticks (19 measured with the host stealing
