@@ -5,6 +5,19 @@ import numpy as np
 from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Sphere
 
 
+def widening(rows, radii, out=None) -> np.ndarray:
+    """Per obstacle, how much its row's radius exceeds its geometry's ``radii`` (m, >= 0).
+
+    A perception source reports an uncertain obstacle with a larger radius
+    (``perception``'s margins); every clearance query measures against the geometry
+    grown by this much, a Minkowski sum with a ball: the signed distance falls by it
+    and the obstacle's witness point moves out along the normal. ``rows``: one
+    ``[p_WO (3), v_WO (3), radius]`` row per obstacle; ``out``: a buffer to fill.
+    """
+    out = np.subtract(rows[:, 6], radii, out=out)
+    return np.maximum(out, 0.0, out=out)
+
+
 def bounding_radius(shape) -> float:
     """Radius of a sphere about the geometry's origin that holds ``shape`` (inf: unknown)."""
     if isinstance(shape, Sphere):

@@ -11,7 +11,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
-from stap_drake.avoidance.bounds import arm_bounding_radius, bounding_radius
+from stap_drake.avoidance.bounds import arm_bounding_radius, bounding_radius, widening
 from stap_drake.avoidance.pairs import PairQueries
 from stap_drake.avoidance.query import SphereQuery
 from stap_drake.avoidance.world import arm_indices, arm_shapes, populate_scene
@@ -200,15 +200,9 @@ class ClearanceModel(PairQueries):
         return self._query
 
     def widening(self, obstacles_rows) -> np.ndarray:
-        """Per obstacle, how much its row's radius exceeds its geometry's (m, >= 0).
-
-        A perception source reports an uncertain obstacle with a larger radius
-        (``perception``'s margins); every query measures against the geometry grown
-        by this much, a Minkowski sum with a ball: the signed distance falls by it
-        and the obstacle's witness point moves out along the normal.
-        """
+        """:func:`~stap_drake.avoidance.bounds.widening` of this model's obstacles."""
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
-        return np.maximum(rows[:, 6] - self._nominal_r, 0.0)
+        return widening(rows, self._nominal_r)
 
     def reachable(self, obstacles_rows, max_distance) -> np.ndarray:
         """Per obstacle: may any of its geometry be within ``max_distance`` of the arm?

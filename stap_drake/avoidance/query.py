@@ -5,6 +5,7 @@ import numpy as np
 from pydrake.geometry import Capsule, Cylinder, Sphere
 
 from stap_drake.avoidance import segments, spheres
+from stap_drake.avoidance.bounds import widening
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task.chain import chain_kinematics, serial_chain
 
@@ -28,6 +29,7 @@ class SphereQuery:
         self.geometry = geometry
         self.offsets = offsets
         self.radii = radii
+        self._grown_radii = np.empty_like(radii)
         #: The arm body (index) of each arm geometry, in the query's order.
         self.geo_bodies = geo_bodies
         self._s = num_joints
@@ -88,10 +90,13 @@ class SphereQuery:
         return np.ascontiguousarray(rows[:, :3] + self.offsets)
 
     def radii_of(self, rows):
-        """The obstacles' sphere radii for ``rows``: each row's radius where it is larger
-        than the geometry's (a perception source's widened estimate), else the
-        geometry's."""
-        return np.ascontiguousarray(np.maximum(self.radii, rows[:, 6]))
+        """The obstacles' sphere radii for ``rows``: the geometry's grown by
+        :func:`~stap_drake.avoidance.bounds.widening` (a perception source's widened
+        estimate). One buffer, rewritten by every call (the control-rate path
+        allocates nothing)."""
+        out = widening(rows, self.radii, out=self._grown_radii)
+        out += self.radii
+        return out
 
     def closest(self, q_arm, obstacles_rows, max_distance):
         """Per obstacle the closest arm geometry: ``(d, g, p_A, p_B, n, J, x_B, p_BA, rows)``

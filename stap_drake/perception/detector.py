@@ -27,7 +27,7 @@ Pixels are back-projected through the pinhole intrinsics and the camera pose:
   across the view) is treated the same way.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -204,7 +204,7 @@ class Detection:
     target_phi: float | None
     obstacles: list  # of np.ndarray (3,) or None
     #: Per obstacle: located through a partly hidden blob's enclosing circle.
-    obstacles_partial: list = field(default_factory=list)
+    obstacles_partial: list
 
 
 class Detector:

@@ -148,6 +148,12 @@ class VisionTracker(LeafSystem):
         self._radii = np.array([o.shape.radius_m for o in obstacles], dtype=float)
         self._n = len(obstacles)
         self._frame_period = 1.0 / cam.frame_rate_hz
+        # Partly hidden obstacles widened for PARTIAL_HOLD_FRAMES (by default with depth).
+        widen = self._spatial if cam.widen_partly_hidden is None else cam.widen_partly_hidden
+        self._partial_bounds = [
+            detector.partial_error_bound(r) if widen else 0.0 for r in self._radii
+        ]
+        self._partial_hold_s = (PARTIAL_HOLD_FRAMES - 0.5) * self._frame_period
         self._latency = float(cam.latency_s)
         self._task = make_task(controller_plant, ee_frame)
         self._image = self.DeclareAbstractInputPort(
@@ -265,12 +271,9 @@ class VisionTracker(LeafSystem):
                 st.obstacles_detected[i] += 1
                 if det.obstacles_partial[i]:
                     st.last_partial_t[i] = t
-        hold = (PARTIAL_HOLD_FRAMES - 0.5) * self._frame_period
-        widen = self._cam.widen_partly_hidden
-        widen = self._spatial if widen is None else widen
         partial_margin = [
-            self._detector.partial_error_bound(r) if widen and t - t_p < hold else 0.0
-            for r, t_p in zip(self._radii, st.last_partial_t, strict=True)
+            bound if t - t_p < self._partial_hold_s else 0.0
+            for bound, t_p in zip(self._partial_bounds, st.last_partial_t, strict=True)
         ]
         if st.target.t is None and arm_positions is not None:
             st.fallback_pose = np.asarray(self._task.pose(arm_positions()), dtype=float)
@@ -379,9 +382,8 @@ class VisionTracker(LeafSystem):
             pose[2] = 0.0  # attitude untracked
         rows, ages = [], []
         prev_obstacles = prev.obstacles if prev else [None] * self._n
-        margins = snap.partial_margin or [0.0] * self._n
         for f, f_prev, r, partial in zip(
-            snap.obstacles, prev_obstacles, self._radii, margins, strict=True
+            snap.obstacles, prev_obstacles, self._radii, snap.partial_margin, strict=True
         ):
             e = filtered(f, f_prev)
             if e is None:
