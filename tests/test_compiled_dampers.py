@@ -78,6 +78,43 @@ def test_compiled_rows_match_the_python_path(path, sweep):
     assert total > 100  # the states put obstacles near the arm
 
 
+@pytest.mark.parametrize("path", ["diagrams/fig11.yaml", "diagrams/iiwa_moving.yaml"])
+def test_compiled_sweep_rows_match_the_python_path(path):
+    """The sweep rows, built in the kernel's call (``sweep_rows_at``), against
+    ``sweep_dampers`` on SceneGraph's shapes: obstacles 0.1-0.3 m from a random arm
+    shape heading for it at 0.05-0.3 m/s, so that many states have sweep rows (the
+    random states above rarely do). The same set of rows within ``TOL``; the sweep
+    rows are the ones without a pair's distance (NaN)."""
+    sc, fast, ref = _pair(path, True)
+    rng = np.random.default_rng(23)
+    q0 = np.radians(sc.q0_deg)
+    s, planar = len(q0), sc.model == "planar7"
+    swept = 0
+    for _ in range(60):
+        q = q0 + rng.normal(0.0, 0.3, s)
+        qdot = rng.normal(0.0, 0.3, s)
+        rows = _random_rows(sc, rng)
+        shapes = ref._model.arm_segments(q, rows)
+        p, _, r = shapes[rng.integers(len(shapes))]
+        u = rng.normal(size=3)
+        if planar:
+            u[2] = 0.0
+        u /= np.linalg.norm(u)
+        rows[0, :3] = p.mean(axis=0) + (r + rows[0, 6] + rng.uniform(0.1, 0.3)) * u
+        rows[0, 3:6] = -rng.uniform(0.05, 0.3) * u
+        a, b = fast.rows(q, rows, qdot), ref.rows(q, rows, qdot)
+        A = np.c_[a.J_obs, a.xdot_obs]
+        Bm = np.c_[b.J_obs, b.xdot_obs]
+        assert A.shape == Bm.shape
+        assert np.isnan(a.distance).sum() == np.isnan(b.distance).sum()
+        swept += int(np.isnan(a.distance).sum())
+        if len(A):
+            gap = np.abs(A[:, None, :] - Bm[None, :, :]).max(axis=2)
+            assert gap.min(axis=1).max() < TOL
+            assert gap.min(axis=0).max() < TOL
+    assert swept >= 10  # measured: 30 planar, 18 spatial
+
+
 def test_the_rows_change_with_the_arm_speed():
     """The braking barrier reads qdot: a faster approach gets a tighter bound (the rows'
     ``info`` closing speed follows it, and the danger weight grows), so the kernel

@@ -337,14 +337,7 @@ class ClearanceModel(PairQueries):
         in the same order."""
         q_arm = np.asarray(q_arm, dtype=float)
         if self._compiled is not None and self._compiled.geo_ids:
-            if self._segment_order is None:
-                rank = {g: k for k, g in enumerate(self._compiled.geo_ids)}
-                shapes = self._shapes()
-                self._segment_order = (
-                    np.array([rank[gid] for *_, gid in shapes], dtype=np.int64),
-                    np.array([radius for _, _, radius, _ in shapes], dtype=float),
-                )
-            order, radii = self._segment_order
+            order, radii = self.segment_order()
             p, J = self._compiled.segments(q_arm)
             return p[order], J[order], radii
         segments = self.arm_segments(q_arm, obstacles_rows)
@@ -355,6 +348,18 @@ class ClearanceModel(PairQueries):
             np.array([seg[1] for seg in segments], dtype=float).reshape(k, 2, 3, s),
             np.array([seg[2] for seg in segments], dtype=float),
         )
+
+    def segment_order(self):
+        """The shapes of :meth:`arm_segments` in the compiled query: ``(index in the
+        query's order (k), radius (k, m))``."""
+        if self._segment_order is None:
+            rank = {g: k for k, g in enumerate(self._compiled.geo_ids)}
+            shapes = self._shapes()
+            self._segment_order = (
+                np.array([rank[gid] for *_, gid in shapes], dtype=np.int64),
+                np.array([radius for _, _, radius, _ in shapes], dtype=float),
+            )
+        return self._segment_order
 
     def _shapes(self) -> list:
         """The arm's shapes of :meth:`arm_segments`, listed on first use."""

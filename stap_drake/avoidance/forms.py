@@ -95,9 +95,8 @@ class Avoidance:
                 self._model._compiled, p, self._space, self._limits, self._reach
             )
             self._kernel.watch(self._self_pairs)
-            self._sweep_buffers = sweep.sweep_buffers(
-                self._model.num_obstacles, len(self._model._compiled.geo_ids), self._s
-            )
+            if p.damper_sweep_horizon_s > 0.0 and self._model._compiled.geo_ids:
+                self._kernel.sweep(p, self._space, self._p_base, *self._model.segment_order())
             zeros = np.zeros(self._s)
             self._kernel.rows(zeros, zeros, np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE)))
         #: Robust and literal forms: the rows from the compiled query where it applies
@@ -208,28 +207,14 @@ class Avoidance:
         return stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
 
     def _kernel_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
-        """:meth:`_damper_rows` with the contact and self-collision rows from the compiled
-        kernel (:class:`.limits.compiled.DamperKernel`)."""
+        """:meth:`_damper_rows` from the compiled kernel (:class:`.limits.compiled.
+        DamperKernel`: the contact, self-collision and sweep rows)."""
         rows = np.asarray(obstacles_rows, dtype=float).reshape(-1, OBSTACLE_STRIDE)
         G, h, info, clearance = self._kernel.rows(q, qdot, rows)
-        G, h, info = G.copy(), h.copy(), info.copy()
-        p = self._p
-        if p.damper_sweep_horizon_s > 0.0 and rows[:, 3:6].any():  # a moving one
-            query = self._model._compiled
-            anchors = np.array([self._p_base, query.ee_position(q)])
-            G_s, h_s = self._sweep_buffers
-            count = sweep.sweep_rows_into(
-                *self._model.segment_arrays(q, rows), rows, anchors, self._space.P,
-                self._space.B, self._space.unit, p.damper_safety_m, p.damper_sweep_horizon_s,
-                p.damper_obstacle_velocity_std_m_s, G_s, h_s,
-            )  # fmt: skip
-            if count:  # sweep rows are no pair's: no distances (NaN)
-                G, h = np.vstack([G, G_s[:count]]), np.concatenate([h, h_s[:count]])
-                info = np.vstack([info, np.full((count, 3), np.nan)])
+        info = info.copy()
         return AvoidanceRows(
-            self._form, G, h, 0.0, clearance, num_damper_rows=len(h),
-            distance=info[:, 0],
-            safety_distance=info[:, 1], closing_speed=info[:, 2],
+            self._form, G.copy(), h.copy(), 0.0, clearance, num_damper_rows=len(h),
+            distance=info[:, 0], safety_distance=info[:, 1], closing_speed=info[:, 2],
         )  # fmt: skip
 
     def compute(self, q, obstacles_rows, qdot=None) -> AvoidanceTerm:

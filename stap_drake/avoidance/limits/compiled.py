@@ -15,7 +15,10 @@ bound (:func:`stap_drake.avoidance.limits.contact.row_bound`, one source for bot
   bias ``qdot^T H_d qdot`` by the central difference of that pair's distance;
 - one row per watched pair of the arm's own shapes, the same way;
 - each row scaled by its danger weight (:func:`stap_drake.avoidance.limits.contact.
-  danger_weight`).
+  danger_weight`);
+- with ``damper_sweep_horizon_s > 0`` and an obstacle moving, the sweep rows of
+  :func:`stap_drake.avoidance.limits.sweep.sweep_rows_into` after them, on the arm's
+  shapes and anchors from the same chain (:func:`sweep_rows_at`).
 
 Only reading the inputs and writing the rows' arrays stays in Python
 (:class:`DamperKernel`). ``tests/test_compiled_dampers.py`` checks the rows against
@@ -38,10 +41,12 @@ from stap_drake.avoidance.limits.contact import (
     danger_weight,
     row_bound,
 )
-from stap_drake.avoidance.segments import axis_ends, segment_gap
+from stap_drake.avoidance.limits.sweep import sweep_rows_into
+from stap_drake.avoidance.segments import axis_ends, segment_frames, segment_gap
 from stap_drake.avoidance.spheres import _geometry_frames, _point_jacobian, _sphere_vs_world
 from stap_drake.numerics.jit import njit
 from stap_drake.numerics.shaping import acceleration_band
+from stap_drake.task.chain import chain_kinematics
 
 
 @njit(cache=True)
@@ -188,8 +193,42 @@ def damper_rows(
     return count
 
 
+@njit(cache=True)
+def sweep_rows_at(q, A, axis, kind, qidx, T_E, geo_k, geo_XMB, geo_XBG, geo_h, seg_order,
+                  seg_r, rows, p_base, P, B, unit, d_s, horizon, v_std, G_out, h_out):  # fmt: skip
+    """The sweep rows at ``q`` into ``G_out``, ``h_out`` (task units); returns their number
+    (none while every obstacle's velocity is zero).
+
+    :func:`~stap_drake.avoidance.limits.sweep.sweep_rows_into` on the arm's shapes
+    (their axis ends and Jacobians, :func:`~stap_drake.avoidance.segments.segment_frames`,
+    in the order ``seg_order`` of ``ClearanceModel.arm_segments``, radii ``seg_r``) and
+    the chain's anchors (its welded root ``p_base`` and the end effector at ``q``).
+    """
+    moving = False
+    for i in range(rows.shape[0]):
+        moving = moving or rows[i, 3] != 0.0 or rows[i, 4] != 0.0 or rows[i, 5] != 0.0
+    if not moving:
+        return 0
+    G, s = geo_k.shape[0], q.shape[0]
+    p_all, J_all = np.empty((G, 2, 3)), np.empty((G, 2, 3, s))
+    segment_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_h, p_all, J_all)
+    k = seg_order.shape[0]
+    seg_p, seg_J = np.empty((k, 2, 3)), np.empty((k, 2, 3, s))
+    for i in range(k):
+        seg_p[i] = p_all[seg_order[i]]
+        seg_J[i] = J_all[seg_order[i]]
+    X_WE, J6 = np.empty((4, 4)), np.empty((6, s))
+    chain_kinematics(q, A, axis, kind, qidx, T_E, X_WE, J6)
+    anchors = np.empty((2, 3))
+    anchors[0] = p_base
+    anchors[1] = X_WE[:3, 3]
+    return sweep_rows_into(seg_p, seg_J, seg_r, rows, anchors, P, B, unit, d_s, horizon,
+                           v_std, G_out, h_out)  # fmt: skip
+
+
 class DamperKernel:
-    """:func:`damper_rows` with its constant arguments, for one avoidance.
+    """:func:`damper_rows` (and :func:`sweep_rows_at`) with their constant arguments, for
+    one avoidance.
 
     Args:
         query: the clearance model's compiled query (:class:`..query.SphereQuery`).
@@ -216,11 +255,15 @@ class DamperKernel:
             sorted(range(len(bodies)), key=lambda g: (bodies[g], g)), dtype=np.int64
         )
         self._s = space.s
+        self._unit = float(space.unit)
         self._scalars = np.zeros(1)
+        self._sweep = None
+        self._sweep_capacity = 0
         self._resize(0)
 
     def _resize(self, num_self):
         rows = len(self._query.radii) * len(self._query.geo_bodies) + num_self
+        rows += self._sweep_capacity
         self._G = np.zeros((rows, self._s))
         self._h = np.zeros(rows)
         self._info = np.zeros((rows, 3))
@@ -232,12 +275,49 @@ class DamperKernel:
         self._self = self._self.reshape(-1, 2)
         self._resize(len(self._self))
 
+    def sweep(self, p, space, p_base, shape_order, shape_radii):
+        """Adds the sweep rows (:func:`sweep_rows_at`) after the contact and self rows.
+
+        Args:
+            p: the planner parameters (``damper_safety_m``, ``damper_sweep_horizon_s``,
+                ``damper_obstacle_velocity_std_m_s``).
+            space: the arm's directions (its projector ``P`` and basis ``B``).
+            p_base: the chain's welded root in the world (m).
+            shape_order, shape_radii: the arm's shapes as ``ClearanceModel.arm_segments``
+                lists them: their index in the query's order, and their radii (m).
+        """
+        geo_k, geo_XMB, geo_XBG, _, _, geo_h = self._geometry
+        self._sweep = (
+            *self._chain,
+            np.ascontiguousarray(self._query.T_E, dtype=float),
+            geo_k,
+            geo_XMB,
+            geo_XBG,
+            geo_h,
+            np.ascontiguousarray(shape_order, dtype=np.int64),
+            np.ascontiguousarray(shape_radii, dtype=float),
+        )
+        self._sweep_tail = (
+            np.ascontiguousarray(p_base, dtype=float),
+            np.ascontiguousarray(space.P, dtype=float),
+            self._B,
+            self._unit,
+            float(p.damper_safety_m),
+            float(p.damper_sweep_horizon_s),
+            float(p.damper_obstacle_velocity_std_m_s),
+        )
+        self._sweep_capacity = max(len(self._query.radii) * len(shape_order), 1)
+        self._resize(len(self._self))
+
     def rows(self, q, qdot, obstacles_rows):
-        """``(G, h, info, clearance)`` of :func:`damper_rows` at the measured state (views
-        of the kernel's buffers, valid until the next call)."""
+        """``(G, h, info, clearance)`` at the measured state: the rows of
+        :func:`damper_rows`, then those of :func:`sweep_rows_at` (their ``info`` NaN: no
+        pair's) where :meth:`sweep` added them (views of the kernel's buffers, valid
+        until the next call)."""
         rows = np.asarray(obstacles_rows, dtype=float)
+        q = np.ascontiguousarray(q, dtype=float)
         count = damper_rows(
-            np.ascontiguousarray(q, dtype=float),
+            q,
             np.ascontiguousarray(qdot, dtype=float),
             *self._chain,
             *self._geometry,
@@ -256,4 +336,10 @@ class DamperKernel:
             self._info,
             self._scalars,
         )
+        if self._sweep is not None and rows[:, 3:6].any():  # a moving one
+            n = sweep_rows_at(
+                q, *self._sweep, rows, *self._sweep_tail, self._G[count:], self._h[count:]
+            )
+            self._info[count : count + n] = np.nan
+            count += n
         return self._G[:count], self._h[:count], self._info[:count], float(self._scalars[0])
