@@ -15,6 +15,9 @@ change: checked against the QP with every row.
 """
 
 import copy
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,3 +179,26 @@ def test_compiled_segments_match_the_plant(path):
             np.testing.assert_allclose(p, p_ref, atol=1e-12)
             np.testing.assert_allclose(J, J_ref, atol=1e-12)
             assert r == r_ref
+
+
+def test_the_sweep_rows_compile_before_the_first_period():
+    """Building the avoidance compiles (or loads from numba's cache) the sweep rows'
+    call, so that the first period with a moving obstacle does not compile it inside
+    the control loop (in a fresh checkout the benchmark's first fig11 run went at 1.16x
+    real time, the next at 3.67x). In a fresh process, where nothing else has called
+    it."""
+    code = (
+        "from stap_drake.avoidance.forms import make_avoidance\n"
+        "from stap_drake.avoidance.limits.compiled import sweep_rows_at\n"
+        "from stap_drake.scenario import load_scenario\n"
+        "sc = load_scenario('diagrams/fig11.yaml')\n"
+        "assert not sweep_rows_at.signatures\n"
+        "make_avoidance(sc.planner, sc.model, sc.obstacles, sc.ee_frame)\n"
+        "print(len(sweep_rows_at.signatures))\n"
+    )
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=repo, timeout=600
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"

@@ -97,8 +97,13 @@ class Avoidance:
             self._kernel.watch(self._self_pairs)
             if p.damper_sweep_horizon_s > 0.0 and self._model._compiled.geo_ids:
                 self._kernel.sweep(p, self._space, self._p_base, *self._model.segment_order())
+            # Compile (or load) the kernel's calls now, not in the first period: the
+            # contact rows at rest, then the sweep rows (only a moving obstacle gets them).
             zeros = np.zeros(self._s)
-            self._kernel.rows(zeros, zeros, np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE)))
+            moving = np.zeros((self._model.num_obstacles, OBSTACLE_STRIDE))
+            self._kernel.rows(zeros, zeros, moving)
+            moving[:, 3] = 1.0
+            self._kernel.rows(zeros, zeros, moving)
         #: Robust and literal forms: the rows from the compiled query where it applies
         #: (:mod:`stap_drake.avoidance.spheres`; same rows as :meth:`_reference_rows`).
         self.compiled_rows = self._model._compiled is not None
