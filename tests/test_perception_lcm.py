@@ -12,7 +12,8 @@ the detector's noise.
   ``test_perception.py`` is 3-5 mm with noise).
 - The source predicts an item forward by its age on its velocity (to 1e-6 m,
   the single precision of the message), holds a missed target with zero
-  velocity after ``target_hold_s`` (0.12 s here), widens an obstacle by ``sigmas * sigma +
+  velocity after ``target_hold_s`` (0.12 s here) of misses in the frames (the
+  latency is not a miss), widens an obstacle by ``sigmas * sigma +
   speed * age`` (capped), and once the stream is stale holds the target at the
   end effector's pose and the obstacles at rest, widened by the full cap; a
   message with a NaN is refused and counted; no output is ever non-finite.
@@ -147,6 +148,24 @@ def test_the_source_predicts_holds_widens_and_never_emits_nan(scenario):
     assert np.allclose(_out(src, sim, "obstacles").reshape(-1, 7), held)
     for name in ("target_pose", "target_velocity", "obstacles", "perception_status"):
         assert np.all(np.isfinite(_out(src, sim, name)))
+
+
+def test_a_target_seen_in_the_newest_frame_is_predicted_whatever_the_latency(scenario):
+    """The target detected in the newest frame, that frame 0.2 s old when used (the
+    deploy-vision pipeline's 0.12-0.17 s latency is above the default
+    ``target_hold_s``, 0.1 s): predicted ``p + v age`` with its velocity, not held.
+    Counting the latency as a miss held it at rest in 88-99 % of deploy-vision's
+    fresh periods. 1e-6 m: the message's single precision."""
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://")
+    assert cfg.target_hold_s < 0.2 < min(cfg.stale_timeout_s, cfg.max_predict_s)
+    src, sim, _ = _source(scenario, cfg, lcm)
+    p0, v0 = np.array([0.5, 0.1, 0.6]), np.array([0.1, -0.05, 0.02])
+    lcm.Publish(cfg.estimate_channel, encode_estimate(0, _values(scenario, p_t=p0, v_t=v0)))
+    sim.Initialize()
+    sim.AdvanceTo(0.2)
+    assert np.allclose(_out(src, sim, "target_pose")[:3], p0 + 0.2 * v0, atol=1e-6)
+    assert np.allclose(_out(src, sim, "target_velocity")[:3], v0, atol=1e-6)
 
 
 def test_without_widening_the_radius_stays_the_estimates(scenario):

@@ -143,7 +143,8 @@ class Lcm:
     uncertainty_sigmas: float = 3.0
     #: ... and by its speed times the estimate's age, in all by at most this (m).
     max_margin_growth_m: float = 0.05
-    #: The target is held (zero velocity) once it has been missed this long (s).
+    #: The target is held (zero velocity) once the frames have missed it this long (s,
+    #: at the newest frame's capture: the pipeline's latency does not count).
     target_hold_s: float = 0.1
 
 

@@ -13,11 +13,14 @@ stamps frames with the commands' time, a real camera must stamp them in the
 controller's time base), and each item is **predicted forward by its age**
 (at most ``max_predict_s``) on its filtered velocity:
 
-- **target**: detected within ``target_hold_s``, ``p + v age`` with velocity
-  ``v``; missed longer, held where it was last estimated with zero velocity
-  (the arm stops at it). Spatial: the attitude and angular velocity are the
-  script's (the camera measures none), as in ``!Camera``. Before the first
-  detection the target is the end effector's own pose.
+- **target**: detected within ``target_hold_s`` of the frame's capture, ``p + v
+  age`` with velocity ``v``; missed by the frames for longer, held where it was
+  last estimated with zero velocity (the arm stops at it). The pipeline's
+  latency is not a miss: counting it held a target detected in every frame
+  wherever the latency was above ``target_hold_s``. Spatial: the attitude and
+  angular velocity are the script's (the camera measures none), as in
+  ``!Camera``. Before the first detection the target is the end effector's own
+  pose.
 - **obstacles**: ``p + v age`` with velocity ``v``; the radius the planner
   avoids is the estimate's (already grown by the tracker while missed) plus
   ``uncertainty_sigmas`` times its position uncertainty plus its speed times
@@ -263,7 +266,7 @@ class LcmEstimateSource(LeafSystem):
             pose, vel = st.hold_pose.copy(), np.zeros(size)
         elif v["target.age_s"] >= 1e5:  # never seen: hold still where the arm is
             pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
-        elif target_age > cfg.target_hold_s:  # missed: held, zero velocity
+        elif v["target.age_s"] > cfg.target_hold_s:  # missed: held, zero velocity
             pose[:3] = p_t
         else:
             pose[:3], vel[:3] = p_t + predict * v_t, v_t  # planar: x, y, phi
