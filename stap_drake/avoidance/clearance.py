@@ -315,9 +315,8 @@ class ClearanceModel(PairQueries):
         if self._segments_at is not None and np.array_equal(self._segments_at[0], q_arm):
             return self._segments_at[1]  # the arm's shapes depend on its joints alone
         if self._compiled is not None and self._compiled.geo_ids:
-            rank = {g: k for k, g in enumerate(self._compiled.geo_ids)}
             p, J = self._compiled.segments(q_arm)
-            out = [(p[rank[gid]], J[rank[gid]], radius) for _, _, radius, gid in self._shapes()]
+            out = [(p[k], J[k], radius) for k, radius in zip(*self.segment_order(), strict=True)]
             self._segments_at = (q_arm.copy(), out)
             return out
         self.set_configuration(q_arm, obstacles_rows)

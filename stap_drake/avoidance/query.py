@@ -7,7 +7,7 @@ from pydrake.geometry import Capsule, Cylinder, Sphere
 from stap_drake.avoidance import segments, spheres
 from stap_drake.avoidance.bounds import widening
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.task.chain import chain_kinematics, serial_chain
+from stap_drake.task.chain import serial_chain
 
 
 class SphereQuery:
@@ -173,9 +173,3 @@ class SphereQuery:
             geo_XBG, geo_h, p, J,
         )  # fmt: skip
         return p, J
-
-    def ee_position(self, q_arm) -> np.ndarray:
-        """The end-effector frame's origin in the world at ``q_arm`` (the chain's end)."""
-        X_WE, J6 = np.empty((4, 4)), np.empty((6, self._s))
-        chain_kinematics(np.ascontiguousarray(q_arm, dtype=float), *self.chain, self.T_E, X_WE, J6)
-        return X_WE[:3, 3].copy()

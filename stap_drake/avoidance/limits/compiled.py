@@ -197,18 +197,13 @@ def damper_rows(
 def sweep_rows_at(q, A, axis, kind, qidx, T_E, geo_k, geo_XMB, geo_XBG, geo_h, seg_order,
                   seg_r, rows, p_base, P, B, unit, d_s, horizon, v_std, G_out, h_out):  # fmt: skip
     """The sweep rows at ``q`` into ``G_out``, ``h_out`` (task units); returns their number
-    (none while every obstacle's velocity is zero).
+    (:meth:`DamperKernel.rows` calls it only while an obstacle moves).
 
     :func:`~stap_drake.avoidance.limits.sweep.sweep_rows_into` on the arm's shapes
     (their axis ends and Jacobians, :func:`~stap_drake.avoidance.segments.segment_frames`,
     in the order ``seg_order`` of ``ClearanceModel.arm_segments``, radii ``seg_r``) and
     the chain's anchors (its welded root ``p_base`` and the end effector at ``q``).
     """
-    moving = False
-    for i in range(rows.shape[0]):
-        moving = moving or rows[i, 3] != 0.0 or rows[i, 4] != 0.0 or rows[i, 5] != 0.0
-    if not moving:
-        return 0
     G, s = geo_k.shape[0], q.shape[0]
     p_all, J_all = np.empty((G, 2, 3)), np.empty((G, 2, 3, s))
     segment_frames(q, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_h, p_all, J_all)
