@@ -222,6 +222,11 @@ ROWS = [
         ["planner.damper_safety_time_s", ">= 0", "-0.1"],
     ),
     (
+        "negative_damper_response_time",
+        sim("{planner: {damper_response_time_s: -0.04}}"),
+        ["planner.damper_response_time_s", ">= 0", "-0.04"],
+    ),
+    (
         "negative_damper_sweep_horizon",
         sim("{planner: {damper_sweep_horizon_s: -1.0}}"),
         ["planner.damper_sweep_horizon_s", ">= 0", "-1.0"],

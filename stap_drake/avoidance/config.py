@@ -69,6 +69,7 @@ def check_avoidance(params, where: str = "planner") -> None:
         )
     for name in (
         "damper_safety_time_s",
+        "damper_response_time_s",
         "damper_accel_horizon_s",
         "damper_obstacle_accel_m_s2",
         "damper_obstacle_velocity_std_m_s",

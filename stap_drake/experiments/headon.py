@@ -12,7 +12,10 @@ Measured per case: the smallest SceneGraph clearance (from ``q``), the smallest
 clearance less the obstacle's share of the safety distance at that period,
 ``min(d_s,max, d_0 + t_s |v_o|)`` (``d_s`` also grows with the link's approach speed:
 this share is ``d_s`` wherever the link does not approach, a lower bound elsewhere),
-and whether and when the planner commanded a protective stop.
+the same while the obstacle still moves along its drive (towards the link's start: the
+waypoints' spline overshoots the middle and comes back, and a receding obstacle's
+speed widens ``d_s`` under a link the planner has no reason to push), and whether and
+when the planner commanded a protective stop.
 
 Run it as ``python -m stap_drake.experiments.headon OUT_DIR``: writes
 ``OUT_DIR/headon.json`` and ``OUT_DIR/headon.md``. No seeds: the cases are fixed.
@@ -96,6 +99,8 @@ def run_case(link: int, side: int, speed: float, planner_text: str | None = None
     d_s = np.minimum(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * v_o)
     clearance = log["clearance_true_m"]
     below = clearance - d_s
+    middle, normal = link_middle(np.radians(Q0_DEG), link)
+    approaching = log["obstacles"][:, 3:5] @ (-side * normal) > 0.0
     return {
         "link": link,
         "side": side,
@@ -103,6 +108,7 @@ def run_case(link: int, side: int, speed: float, planner_text: str | None = None
         "min_clearance_m": float(np.min(clearance)),
         "min_clearance_less_d_s_m": float(np.min(below)),
         "d_s_at_min_m": float(d_s[int(np.argmin(below))]),
+        "min_clearance_less_d_s_approaching_m": float(np.min(below[approaching])),
         "protective_stop_time_s": r["protective_stop_time_s"],
         "protective_stop_share": r["protective_stop_share"],
         "final_position_error_m": r["final_position_error_m"],
@@ -121,10 +127,14 @@ def all_cases():
 
 def counts(rows) -> dict:
     """How many runs fell below ``d_s`` (the obstacle's share, 1e-4 m of slack for the
-    distance query's round-off and the 1 ms sampling), below 0, and stopped."""
+    distance query's round-off and the 1 ms sampling), below it while the obstacle
+    approached, below 0, and stopped."""
     return {
         "runs": len(rows),
         "below_d_s": sum(r["min_clearance_less_d_s_m"] < -1e-4 for r in rows),
+        "below_d_s_approaching": sum(
+            r["min_clearance_less_d_s_approaching_m"] < -1e-4 for r in rows
+        ),
         "below_0": sum(r["min_clearance_m"] < 0.0 for r in rows),
         "protective_stops": sum(r["protective_stop_time_s"] is not None for r in rows),
         "worst_clearance_m": min(r["min_clearance_m"] for r in rows),
@@ -137,20 +147,23 @@ def table_md(rows, totals) -> str:
     lines = [
         "# Head-on test (planar7, fixed cases, no seeds)",
         "",
-        f"{totals['runs']} runs: {totals['below_d_s']} below d_s, {totals['below_0']} below 0,"
+        f"{totals['runs']} runs: {totals['below_d_s']} below d_s"
+        f" ({totals['below_d_s_approaching']} while the obstacle approaches),"
+        f" {totals['below_0']} below 0,"
         f" {totals['protective_stops']} with a protective stop; worst clearance"
         f" {totals['worst_clearance_m'] * 1e3:.2f} mm, worst clearance - d_s"
         f" {totals['worst_clearance_less_d_s_m'] * 1e3:.2f} mm.",
         "",
         "| link | side | speed (m/s) | min clearance (mm) | min (clearance - d_s) (mm)"
-        " | stop at (s) | final error (mm) |",
-        "|---|---|---|---|---|---|---|",
+        " | the same, approaching (mm) | stop at (s) | final error (mm) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         stop = r["protective_stop_time_s"]
         lines.append(
             f"| {r['link']} | {r['side']:+d} | {r['speed_m_s']:.3f}"
             f" | {r['min_clearance_m'] * 1e3:.2f} | {r['min_clearance_less_d_s_m'] * 1e3:.2f}"
+            f" | {r['min_clearance_less_d_s_approaching_m'] * 1e3:.2f}"
             f" | {'-' if stop is None else f'{stop:.3f}'}"
             f" | {r['final_position_error_m'] * 1e3:.2f} |"
         )

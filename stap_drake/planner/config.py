@@ -189,6 +189,12 @@ class PlannerParams:
     damper_safety_min_m: float = 0.001
     #: Damper form: ``tau`` of ``damper_safety_min_m``, s.
     damper_safety_time_s: float = 0.15
+    #: Damper form, ``damper_brake: capacity``: the arm's response time to a planned
+    #: velocity (its joint servos' lag), s. A contact pair's safety distance grows by it
+    #: times the pair's closing speed, outside the ``damper_safety_m`` cap: the servos
+    #: reach a braking plan that much late, and the pair closes the difference
+    #: (``avoidance.limits.braking.safety_distance``; 0: the arm follows the plan at once).
+    damper_response_time_s: float = 0.04
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it
     #: (``avoidance.limits.sweep.sweep_dampers``), s; 0: none (contact dampers only).
     damper_sweep_horizon_s: float = 1.0

@@ -230,24 +230,33 @@ def allowance_core(x, a_bar, period_s, tau):
     return min(math.sqrt((a * period_s) ** 2 + 2.0 * a * x) - a * period_s, x / tau)
 
 
-def safety_distance(obstacle_speed, arm_approach, p) -> float:
-    """``min(d_s,max, d_0 + t_s (|v_o| + max(0, arm_approach)))`` (m; the arm's
-    approach speed along the normal, m/s)."""
+def safety_distance(obstacle_speed, arm_approach, p, closing=0.0) -> float:
+    """``min(d_s,max, d_0 + t_s (|v_o| + max(0, arm_approach))) + t_r max(0, closing)``
+    (m; the arm's approach speed along the normal and the pair's closing speed, m/s).
+
+    ``t_r`` (``damper_response_time_s``) is the arm's response time to a planned
+    velocity: its servos reach a new planned velocity that much late, so a pair that
+    the plan stops at ``d_s`` closes about ``t_r`` times its closing speed further. That
+    share stays outside the cap ``d_s,max``: it is what the lag takes, whatever the
+    margin for the obstacle's speed.
+    """
     return safety_core(
         obstacle_speed,
         arm_approach,
+        closing,
         p.damper_safety_m,
         p.damper_safety_min_m,
         p.damper_safety_time_s,
+        p.damper_response_time_s,
     )
 
 
 @njit(cache=True)
-def safety_core(obstacle_speed, arm_approach, d_max, d_0, t_s):
-    """:func:`safety_distance` with ``damper_safety_m``, ``damper_safety_min_m`` and
-    ``damper_safety_time_s`` as numbers (compiled)."""
+def safety_core(obstacle_speed, arm_approach, closing, d_max, d_0, t_s, t_r):
+    """:func:`safety_distance` with ``damper_safety_m``, ``damper_safety_min_m``,
+    ``damper_safety_time_s`` and ``damper_response_time_s`` as numbers (compiled)."""
     speed = obstacle_speed + max(arm_approach, 0.0)
-    return min(d_max, d_0 + t_s * speed)
+    return min(d_max, d_0 + t_s * speed) + t_r * max(closing, 0.0)
 
 
 def second_difference(d_minus, d, d_plus, step) -> float:

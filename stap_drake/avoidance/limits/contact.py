@@ -53,7 +53,7 @@ def contact_safety(speed, p) -> float:
     of two links, held at ``d_s`` from both) are narrower.
     """
     return braking.safety_core(
-        speed, 0.0, p.damper_safety_m, p.damper_safety_min_m, p.damper_safety_time_s
+        speed, 0.0, 0.0, p.damper_safety_m, p.damper_safety_min_m, p.damper_safety_time_s, 0.0
     )
 
 
@@ -93,8 +93,9 @@ def constant_allowance(x, a_b):
     BP_PERIOD,
     BP_INFLUENCE,
     BP_UNIT,
+    BP_RESPONSE,
     BP_SIZE,
-) = range(11)
+) = range(12)
 
 
 def bound_parameters(p, unit) -> np.ndarray:
@@ -111,6 +112,7 @@ def bound_parameters(p, unit) -> np.ndarray:
     out[BP_PERIOD] = p.period_s
     out[BP_INFLUENCE] = p.damper_influence_m
     out[BP_UNIT] = unit
+    out[BP_RESPONSE] = p.damper_response_time_s
     return out
 
 
@@ -150,8 +152,9 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, v_max, bias, own, bp, info):
             a_o = 0.0
         else:
             d_s = braking.safety_core(
-                speed, approach, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME]
-            )
+                speed, approach, info[1], bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME],
+                bp[BP_RESPONSE],
+            )  # fmt: skip
             a_o = bp[BP_OBSTACLE_ACCEL]
         info[0] = d_s
         return n_v - braking.stop_allowance_core(
@@ -161,7 +164,9 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, v_max, bias, own, bp, info):
     if own:
         d_s = bp[BP_SAFETY]
     else:
-        d_s = braking.safety_core(speed, 0.0, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME])
+        d_s = braking.safety_core(
+            speed, 0.0, 0.0, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME], 0.0
+        )
     info[0] = d_s
     return n_v - constant_allowance(d - d_s, bp[BP_BRAKE])
 
