@@ -8,6 +8,9 @@ settings they replaced (docs/AVOIDANCE.md, "what was tried"):
   no sweep dampers;
 - ``FIXED_MARGIN``: the shipped form with a fixed 15 mm safety distance (not growing
   with the obstacle's speed).
+
+Both keep the arm's response time (``damper_response_time_s``): ``t_r n^T v_o`` on top
+of the 15 mm while an obstacle approaches.
 """
 
 from stap_drake.avoidance.clearance import ClearanceModel

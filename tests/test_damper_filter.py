@@ -105,7 +105,9 @@ def _hard(override):
 def test_the_braking_dampers_clear_a_hard_crossing():
     # The filter holds the plan at d_s = 15 mm; the arm (which lags the plan by ~3 mrad,
     # ~1 mm at a link) and the 5 ms log samples lose at most 1.5 mm of it (measured
-    # 14.9 mm; the same dampers on the reference only, without the filter: 12.7 mm).
+    # 15.3 mm; 13.6 mm without the response time's share of d_s; the same dampers on the
+    # reference only, without the filter: 12.7 mm). A share of the arm's own measured
+    # approach speed in d_s drove the joints round a limit cycle here (3.8 mm).
     r = _hard(DAMPERS_WITHOUT_SWEEP)
     assert not r["collided"] and r["min_clearance_m"] >= 0.015 - 1.5e-3, r["min_clearance_m"]
     assert r["finite"]

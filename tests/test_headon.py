@@ -24,10 +24,11 @@ def test_the_arms_response_time_keeps_the_servo_lag_outside_the_safety_distance(
     """The end effector's link against an obstacle at 0.233 m/s: the plan brakes at
     ``d_s``, and the simulated servos (PD, ``kd / kp`` = 20 ms) reach that plan late. With
     ``damper_response_time_s: 0`` the link closes 0.9 mm inside ``d_s`` while the obstacle
-    still approaches (measured -0.91 mm); with the default (40 ms times the closing
-    speed on top of ``d_s``) it stays outside. Tolerance 0.1 mm, the campaign's count
-    (:func:`counts`: the query's round-off and the 1 ms sampling); the failing side asks
-    for 0.5 mm so that the test fails only if the lag is really gone."""
+    still approaches (measured -0.91 mm); with the default (40 ms times the obstacle's
+    approach speed on top of ``d_s``) it stays outside (measured +5.7 mm). Tolerance
+    0.1 mm, the campaign's count (:func:`counts`: the query's round-off and the 1 ms
+    sampling); the failing side asks for 0.5 mm so that the test fails only if the lag
+    is really gone."""
     off = run_case(7, -1, 0.233, "{damper_response_time_s: 0.0}")
     on = run_case(7, -1, 0.233)
     print(f"\noff: {off}\non: {on}")

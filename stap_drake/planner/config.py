@@ -191,8 +191,9 @@ class PlannerParams:
     damper_safety_time_s: float = 0.15
     #: Damper form, ``damper_brake: capacity``: the arm's response time to a planned
     #: velocity (its joint servos' lag), s. A contact pair's safety distance grows by it
-    #: times the pair's closing speed, outside the ``damper_safety_m`` cap: the servos
-    #: reach a braking plan that much late, and the pair closes the difference
+    #: times the obstacle's approach speed along the normal, outside the
+    #: ``damper_safety_m`` cap: the servos reach an evasion that much late, and the
+    #: pair closes the difference
     #: (``avoidance.limits.braking.safety_distance``; 0: the arm follows the plan at once).
     damper_response_time_s: float = 0.04
     #: Damper form: sweep dampers clear each obstacle's path this far ahead of it

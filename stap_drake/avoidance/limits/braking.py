@@ -230,20 +230,23 @@ def allowance_core(x, a_bar, period_s, tau):
     return min(math.sqrt((a * period_s) ** 2 + 2.0 * a * x) - a * period_s, x / tau)
 
 
-def safety_distance(obstacle_speed, arm_approach, p, closing=0.0) -> float:
-    """``min(d_s,max, d_0 + t_s (|v_o| + max(0, arm_approach))) + t_r max(0, closing)``
-    (m; the arm's approach speed along the normal and the pair's closing speed, m/s).
+def safety_distance(obstacle_speed, arm_approach, p, obstacle_approach=0.0) -> float:
+    """``min(d_s,max, d_0 + t_s (|v_o| + max(0, arm_approach))) + t_r max(0, n^T v_o)``
+    (m; the arm's approach speed along the normal and the obstacle's, m/s).
 
     ``t_r`` (``damper_response_time_s``) is the arm's response time to a planned
-    velocity: its servos reach a new planned velocity that much late, so a pair that
-    the plan stops at ``d_s`` closes about ``t_r`` times its closing speed further. That
-    share stays outside the cap ``d_s,max``: it is what the lag takes, whatever the
-    margin for the obstacle's speed.
+    velocity: its servos reach a new planned velocity that much late, so a link that
+    the plan moves out of an approaching obstacle's way at its speed ``n^T v_o`` closes
+    about ``t_r n^T v_o`` further. That share stays outside the cap ``d_s,max``: it is
+    what the lag takes, whatever the margin for the obstacle's speed. It reads the
+    obstacle's speed alone: a share of the arm's own measured speed would make the
+    bound on the next velocity a function of this one, with a gain of ``t_r / tau``
+    (0.8 at the defaults), and the rows would drive the joints round a limit cycle.
     """
     return safety_core(
         obstacle_speed,
         arm_approach,
-        closing,
+        obstacle_approach,
         p.damper_safety_m,
         p.damper_safety_min_m,
         p.damper_safety_time_s,
@@ -252,11 +255,11 @@ def safety_distance(obstacle_speed, arm_approach, p, closing=0.0) -> float:
 
 
 @njit(cache=True)
-def safety_core(obstacle_speed, arm_approach, closing, d_max, d_0, t_s, t_r):
+def safety_core(obstacle_speed, arm_approach, obstacle_approach, d_max, d_0, t_s, t_r):
     """:func:`safety_distance` with ``damper_safety_m``, ``damper_safety_min_m``,
     ``damper_safety_time_s`` and ``damper_response_time_s`` as numbers (compiled)."""
     speed = obstacle_speed + max(arm_approach, 0.0)
-    return min(d_max, d_0 + t_s * speed) + t_r * max(closing, 0.0)
+    return min(d_max, d_0 + t_s * speed) + t_r * max(obstacle_approach, 0.0)
 
 
 def second_difference(d_minus, d, d_plus, step) -> float:

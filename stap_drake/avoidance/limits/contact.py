@@ -122,7 +122,8 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, v_max, bias, own, bp, info):
 
     With ``damper_brake: capacity`` (``bp[BP_CAPACITY]``) the braking barrier of
     :mod:`.braking`: ``h = n^T v_o - c(d - d_s)``, ``d_s`` growing with both sides'
-    closing speed, ``c`` the one-step braking speed of the stop the arm can make along
+    approach speeds (the obstacle's also beyond the cap: the arm's response time),
+    ``c`` the one-step braking speed of the stop the arm can make along
     ``g`` (the joints' band ``[lo, hi]`` up to their speed limits ``v_max``, less
     ``|bias|`` and the obstacle's acceleration: :func:`.braking.stop_allowance_core`);
     otherwise the constant profile of :func:`damper_allowance` with
@@ -152,7 +153,7 @@ def row_bound(d, n_v, speed, g, qdot, lo, hi, v_max, bias, own, bp, info):
             a_o = 0.0
         else:
             d_s = braking.safety_core(
-                speed, approach, info[1], bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME],
+                speed, approach, n_v, bp[BP_SAFETY], bp[BP_SAFETY_MIN], bp[BP_SAFETY_TIME],
                 bp[BP_RESPONSE],
             )  # fmt: skip
             a_o = bp[BP_OBSTACLE_ACCEL]
