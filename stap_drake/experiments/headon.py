@@ -86,6 +86,7 @@ def run_case(link: int, side: int, speed: float, planner_text: str | None = None
     ``planner_text``: planner overrides (YAML flow text of the ``planner`` mapping's
     fields, e.g. ``"{damper_brake: constant}"``); None: the defaults.
     """
+    from stap_drake.avoidance.limits.contact import contact_safety
     from stap_drake.scenario import load_scenario
     from stap_drake.simulate import run_scenario
 
@@ -96,10 +97,10 @@ def run_case(link: int, side: int, speed: float, planner_text: str | None = None
     r = run_scenario(scenario, None, progress=False, log_period_s=0.001)
     log, p = r["log"], scenario.planner
     v_o = np.linalg.norm(log["obstacles"][:, 3:6], axis=1)
-    d_s = np.minimum(p.damper_safety_m, p.damper_safety_min_m + p.damper_safety_time_s * v_o)
+    d_s = np.array([contact_safety(float(v), p) for v in v_o])
     clearance = log["clearance_true_m"]
     below = clearance - d_s
-    middle, normal = link_middle(np.radians(Q0_DEG), link)
+    _, normal = link_middle(np.radians(Q0_DEG), link)
     approaching = log["obstacles"][:, 3:5] @ (-side * normal) > 0.0
     return {
         "link": link,
