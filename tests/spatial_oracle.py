@@ -19,6 +19,7 @@ from stap_drake.task.branches import (
     FLIP_CODE_0,
     FLIP_PATH_GAIN,
     FLIP_REST_SPEED_RAD_S,
+    STALL_MARGIN_RAD,
     WRAP_ACCEL_FRACTION,
     WRAP_NEAR_LIMIT_RAD,
     WRAP_SPEED_FRACTION,
@@ -248,7 +249,9 @@ def joint_wrap(
     if code == 0:
         A = J @ J.T + BRANCH_PREDICTION_LAMBDA_SQ * np.eye(6)
         q_b = q + J.T @ np.linalg.solve(A, e_full)
-        if limit_violation(q_b, q_lo, q_hi) > BRANCH_MARGIN_RAD:
+        rest = at_rest(qdot)
+        margin = STALL_MARGIN_RAD if rest else BRANCH_MARGIN_RAD
+        if limit_violation(q_b, q_lo, q_hi) > margin:
             for slot in (1, 0):
                 j = int(idx[slot])
                 if j < 0:
@@ -269,7 +272,7 @@ def joint_wrap(
                         break
                 if code:
                     break
-            if code == 0 and flip is not None and at_rest(qdot):
+            if code == 0 and flip is not None and rest:
                 code = start_flip(q, e_full, q_lo, q_hi, state, flip, kin)
                 if code:
                     state[0], state[1], state[2] = code, 0.0, 0.0

@@ -114,3 +114,19 @@ def test_without_the_fade_the_same_family_creeps(cases):
         r = run_case(q0, x, "{joint_centering_settles: false}")
         creeping += r["rest_after_s"] is None or r["rest_after_s"] > REST_WITHIN_S
     assert creeping == 2
+
+
+def test_an_arm_stopped_against_one_limit_flips_and_arrives():
+    """Rest case 3795 (fresh when first run, looked at since): the approach ends with
+    joint 1 at 169.9 deg of its 170, 2 mm and 0.12 rad short, at rest. The target's
+    configuration is the shoulder triple's other branch (joint 1 at 4 deg), which no
+    local step reaches. The damped step's prediction leaves the limits by only 0.026
+    rad there, under ``BRANCH_MARGIN_RAD`` (0.1), so before ``STALL_MARGIN_RAD`` the
+    flip never started and the run ended at 25 s without an arrival (measured on
+    0a14d18). Now the flip starts at rest: measured, arrival at 13.3 s, at rest at
+    once, 0.001 rad of drift. The bar, 20 s, is the run's length less the 6 s the
+    experiment runs on after an arrival, with room for a slower flip."""
+    ((q0, x),) = rest_family([3795])
+    r = run_case(q0, x)
+    assert r["arrival_s"] is not None and r["arrival_s"] < 20.0, r
+    assert r["rest_after_s"] is not None and r["rest_after_s"] <= REST_WITHIN_S, r

@@ -55,6 +55,14 @@ FLIP_CHECK_SAMPLES = 5
 #: fails in passing during the approach) the prediction is a linear step taken far
 #: from where the arm will stop.
 FLIP_REST_SPEED_RAD_S = 0.05
+#: ``joint_wrap`` and ``joint_flip`` on an arm at rest (every joint slower than
+#: ``FLIP_REST_SPEED_RAD_S``): the prediction need only leave the limits by more than
+#: this (rad) to start the search. An arm stopped against one limit short of the target
+#: (measured, rest case 3795: joint 1 at 169.9 deg of 170, 0.12 rad of attitude left,
+#: the prediction 0.026 rad past the limit) is at a constrained minimum as surely as one
+#: pinned far past it; ``BRANCH_MARGIN_RAD`` is for the moving arm, whose linear
+#: prediction fails in passing. A converged arm's prediction is its zero error's.
+STALL_MARGIN_RAD = 0.01
 #: ``joint_flip``: gain of the path's feedback in the null space, 1/s (Table 2's
 #: ``eta_p / eta_d``, the task's own ratio of position to velocity gain).
 FLIP_PATH_GAIN = 1.0

@@ -69,7 +69,8 @@ kinematics, so ``q_b + 2 pi n e_j`` reaches the same pose as the predicted
 end point ``q_b`` (the damped least-squares step above, of the short error);
 unbounded Newton from those end states lands on the flange 2 pi past the
 other side, all joints inside their limits. ``joint_wrap`` tests that: when
-``q_b`` leaves the limits by more than ``BRANCH_MARGIN_RAD``, one *wrap joint*
+``q_b`` leaves the limits by more than ``BRANCH_MARGIN_RAD`` (``STALL_MARGIN_RAD``
+once the arm is at rest: stopped against a limit short of the target), one *wrap joint*
 ``j`` is blocked (within ``WRAP_NEAR_LIMIT_RAD`` of the limit ``q_b,j``
 crosses) and wrapping it by ``2 pi n`` (n = +-1) puts every joint inside, it winds
 joint ``j`` the other way round, as a tracking problem: the target is moved
@@ -109,7 +110,7 @@ failures, the flip with the most margin converged in 10 (2.4-7.9 s). It is a mov
 between two branches of the inverse kinematics through the triple's singularity (``q_b
 = 0``), which no local step makes. ``joint_flip`` makes it as the wrap does, as
 tracking: where the prediction ``q_b`` leaves the limits by more than
-``BRANCH_MARGIN_RAD``, no wrap clears it, the arm is at rest (every joint slower than
+``STALL_MARGIN_RAD``, no wrap clears it, the arm is at rest (every joint slower than
 ``FLIP_REST_SPEED_RAD_S``: a constrained minimum, not the approach, during which the
 prediction fails in passing) and a triple has a blocked joint, a flip ``q_f`` inside
 the limits and the same prediction from ``q_f`` inside them

@@ -16,6 +16,7 @@ from stap_drake.task.branches import (
     BRANCH_PREDICTION_LAMBDA_SQ,
     FLIP_CODE_0,
     FLIP_REST_SPEED_RAD_S,
+    STALL_MARGIN_RAD,
     WRAP_ACCEL_FRACTION,
     WRAP_NEAR_LIMIT_RAD,
     WRAP_SPEED_FRACTION,
@@ -122,7 +123,12 @@ def joint_wrap(
     if code == 0:
         lam = np.full(6, BRANCH_PREDICTION_LAMBDA_SQ)
         dq = dls_apply(J_full, lam, np.ones(s), e_full)
-        if step_violation(q, dq, q_lo, q_hi) > BRANCH_MARGIN_RAD:
+        rest = True
+        for j in range(s):
+            if abs(qdot[j]) >= FLIP_REST_SPEED_RAD_S:
+                rest = False
+        margin = STALL_MARGIN_RAD if rest else BRANCH_MARGIN_RAD
+        if step_violation(q, dq, q_lo, q_hi) > margin:
             for slot in (1, 0):
                 j = wrap_idx[slot]
                 if j < 0:
@@ -142,10 +148,6 @@ def joint_wrap(
                         break
                 if code != 0:
                     break
-            rest = True
-            for j in range(s):
-                if abs(qdot[j]) >= FLIP_REST_SPEED_RAD_S:
-                    rest = False
             if code == 0 and flip_triples.shape[0] > 0 and rest:
                 code = start_flip(
                     q,
