@@ -89,7 +89,7 @@ def run(out: Path, smoke: bool, lcm_seconds: float = 60.0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     n, warmup = (20, 5) if smoke else (3000, 300)
     res = {"smoke": smoke, "machine": machine()}
-    res["compile"] = bench_compile()
+    res["compile"] = bench_compile(fresh_cache=not smoke)
     # As the real-time runs do (stap_drake.simulate, arm-driver): what is built
     # so far leaves the collector's generations, so that a periodic full
     # collection does not land in a timed step.

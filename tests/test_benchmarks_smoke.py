@@ -83,8 +83,10 @@ def test_results_have_expected_keys_and_finite_positive_timings(smoke):
     ):
         assert math.isfinite(h[key]) and h[key] > 0.0, key
     assert any("ratio" in key for key in h)
-    for key in ("first_run_compile_s", "cached_start_s", "reference_start_s"):
+    for key in ("cached_start_s", "reference_start_s"):
         assert res["compile"][key] > 0.0, key
+    # The empty-cache compile (about 105 s on 2 cores) is the full run's alone.
+    assert res["compile"]["first_run_compile_s"] is None
     fig8 = res["closed_loop"]["fig8"]
     assert fig8["runs"], "no closed-loop run"
     assert fig8["arm_alone_real_time_factor"] > 0.0

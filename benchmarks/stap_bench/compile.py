@@ -29,25 +29,50 @@ print(time.perf_counter() - t0)
 """
 
 
-def bench_compile() -> dict:
+def probe_start(backend: str, cache_dir: str) -> float:
+    """Seconds to build fig11's planner and avoidance in a fresh process on ``backend``,
+    with ``cache_dir`` as numba's cache (empty string: the package's own)."""
+    env = dict(os.environ)
+    if cache_dir:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    else:
+        env.pop("NUMBA_CACHE_DIR", None)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    code = _COMPILE_PROBE.format(backend=backend, fig11=FIG11)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    return float(proc.stdout.strip().splitlines()[-1])
+
+
+def bench_compile(fresh_cache: bool = True) -> dict:
     """Planner and avoidance construction (fig11) in fresh processes: compiled backend
     with an empty numba cache (first run: compiles), again (cached), and the uncompiled
-    reference (the planner's numerics uncompiled; the avoidance's closed forms still load)."""
+    reference (the planner's numerics uncompiled; the avoidance's closed forms still load).
+
+    ``fresh_cache=False`` (``--smoke``) skips the empty cache, whose compile is most of
+    the smoke run's time (105 s of about 200 on a 2-core machine): the cached start and
+    the reference are measured in the package's own cache, and ``first_run_compile_s``
+    is None.
+    """
     import tempfile
 
-    def probe(backend, cache_dir):
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
-        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-        code = _COMPILE_PROBE.format(backend=backend, fig11=FIG11)
-        proc = subprocess.run(
-            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
-        )
-        return float(proc.stdout.strip().splitlines()[-1])
+    if not fresh_cache:
+        cache = os.environ.get("NUMBA_CACHE_DIR", "")
+        probe_start("compiled", cache)  # fills the package's cache where it is cold
+        second = probe_start("compiled", cache)
+        reference = probe_start("reference", cache)
+        return {
+            "first_run_compile_s": None,
+            "cached_start_s": second,
+            "reference_start_s": reference,
+            "cached_start_added_s": second - reference,
+        }
 
     with tempfile.TemporaryDirectory() as cache:
-        first = probe("compiled", cache)
-        second = probe("compiled", cache)
-        reference = probe("reference", cache)
+        first = probe_start("compiled", cache)
+        second = probe_start("compiled", cache)
+        reference = probe_start("reference", cache)
     return {
         "first_run_compile_s": first,
         "cached_start_s": second,

@@ -96,7 +96,13 @@ def write_markdown(res: dict, path: Path):
         + " (goal <= 0.5 / 1.0 / 2.0); p99 "
         + " / ".join(f"{h[f'damper_{k}_obstacles_p99_us']:.0f}" for k in DAMPER_OBSTACLES)
         + " µs.",
-        f"- Kernel compile, first run in a fresh cache: {c['first_run_compile_s']:.2f} s; "
+        "- Kernel compile, first run in a fresh cache: "
+        + (
+            "not measured (--smoke)"
+            if c["first_run_compile_s"] is None
+            else f"{c['first_run_compile_s']:.2f} s"
+        )
+        + "; "
         f"cached start {c['cached_start_s']:.2f} s vs {c['reference_start_s']:.2f} s for the "
         f"uncompiled reference backend (**adds {c['cached_start_added_s']:.2f} s**, goal <= 1 s).",
     ]
