@@ -263,7 +263,11 @@ def obstacle_metrics(scenario: Scenario, series: dict) -> dict:
         return {"max_tracking_deviation_m": None}
     out = {}
     model = ClearanceModel(
-        scenario.model, scenario.obstacles, scenario.ee_frame, scenario.planner.backend
+        scenario.model,
+        scenario.obstacles,
+        scenario.ee_frame,
+        scenario.planner.backend,
+        bound_boxes=False,
     )
     d = np.array(
         [

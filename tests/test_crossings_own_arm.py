@@ -63,11 +63,9 @@ def test_the_lines_cross_the_arms_own_links_at_its_own_start(arm):
 
 
 def _campaign(arm, out, avoidance: str, capsys) -> list[dict]:
-    """One crossing of 3 s (the obstacle, 0.08-0.1 m/s, reaches its link at 1.6-2 s;
-    one, not two: on this arm the avoidance's self-collision rows take the Python path,
-    about 3.7 ms a period, and two cost 4 min of CI)."""
+    """Two crossings of 3 s (the obstacle, 0.08-0.1 m/s, reaches its link at 1.6-2 s)."""
     argv = [
-        "crossings", "--model", str(arm), "--ee-frame", "tool", "--n", "1",
+        "crossings", "--model", str(arm), "--ee-frame", "tool", "--n", "2",
         "--seed", str(SEED), "--speed", "0.08", "0.1", "--jobs", "1",
         "--override", f"{{duration_s: 3.0, planner: {{avoidance: {avoidance}}}}}",
         "--out", str(out), "--oracle", "off",
@@ -79,13 +77,13 @@ def _campaign(arm, out, avoidance: str, capsys) -> list[dict]:
     assert doc["failures"] == [] and doc["family"]["ee_frame"] == "tool"
     assert (out / "crossings.md").is_file() and (out / "crossings.png").is_file()
     rows = doc["rows"]["sta_tanh"]
-    assert len(rows) == 1
+    assert len(rows) == 2
     return rows
 
 
 def test_crossings_command_runs_a_users_arm(arm, tmp_path, capsys):
-    """With the campaign's avoidance the crossing does not collide (measured: 13.8 mm);
-    the same crossing without avoidance runs into the arm (-49.8 mm), so it could fail."""
+    """With the campaign's avoidance no crossing collides; the same crossings without
+    avoidance run into the arm (measured: -49.8 and -46.5 mm), so they could fail."""
     on = _campaign(arm, tmp_path / "on", "true", capsys)
     assert all(not r["collided"] and r["min_clearance_m"] > 0.0 for r in on), on
     assert all(r["finite"] for r in on)

@@ -58,11 +58,24 @@ class ClearanceModel(PairQueries):
         obstacles: the obstacle specs (``Scenario.obstacles``): names and shapes.
         ee_frame: the arm's end-effector frame (the end of its serial chain).
         backend: ``planner.backend``; "reference" always asks SceneGraph (numpy).
+        bound_boxes: the compiled query bounds an arm's boxes by cylinders (the
+            planner's avoidance); False for exact distances (what a run reports).
     """
 
     _point_type = ClosestPoint
 
-    def __init__(self, model: str, obstacles, ee_frame: str = "ee", backend: str = "compiled"):
+    def __init__(
+        self,
+        model: str,
+        obstacles,
+        ee_frame: str = "ee",
+        backend: str = "compiled",
+        bound_boxes: bool = True,
+    ):
+        #: The compiled query takes an arm's box as its bounding cylinder (a lower bound on
+        #: the distance, :func:`~stap_drake.avoidance.world.capsule_of`); False keeps a
+        #: box exact, on SceneGraph (a model with a box then has no compiled query).
+        self.bound_boxes = bool(bound_boxes)
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
         self.arm, self._bodies = populate_scene(plant, model, obstacles)

@@ -6,6 +6,7 @@ from pydrake.geometry import Capsule, Cylinder, Sphere
 
 from stap_drake.avoidance import segments, spheres
 from stap_drake.avoidance.bounds import widening
+from stap_drake.avoidance.world import capsule_of
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task.chain import serial_chain
 
@@ -15,7 +16,9 @@ class SphereQuery:
 
     Build it with :meth:`build`, which returns None where the closed forms do not
     apply (an obstacle that is not one sphere, an arm shape other than capsule,
-    cylinder or sphere, or an arm without a serial chain).
+    cylinder, sphere or box, a box where the model does not bound boxes, or an arm
+    without a serial chain). A box is its bounding cylinder
+    (:func:`~stap_drake.avoidance.world.capsule_of`).
     """
 
     def __init__(
@@ -53,11 +56,13 @@ class SphereQuery:
             body, X_BG = model._geometry_body[gid]
             shape = inspector.GetShape(gid)
             entry = chain.bodies.get(int(body.index()))
-            if entry is None or type(shape) not in kinds:
+            capsule = capsule_of(shape, X_BG, model.bound_boxes)
+            if entry is None or capsule is None:
                 return None
             k, X_MB = entry
-            half = 0.0 if isinstance(shape, Sphere) else 0.5 * shape.length()
-            geo.append((k, X_MB, X_BG.GetAsMatrix4(), kinds[type(shape)], shape.radius(), half))
+            X_BC, half, radius = capsule
+            kind = kinds.get(type(shape), spheres.GEOM_CYLINDER)  # a box: its bounding cylinder
+            geo.append((k, X_MB, X_BC.GetAsMatrix4(), kind, radius, half))
         per_obstacle = {}
         for gid in obs_ids:
             shape = inspector.GetShape(gid)

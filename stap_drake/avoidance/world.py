@@ -9,6 +9,7 @@ nothing in this plant is simulated.
 """
 
 import numpy as np
+from pydrake.geometry import Box as DrakeBox
 from pydrake.geometry import Capsule as DrakeCapsule
 from pydrake.geometry import Cylinder as DrakeCylinder
 from pydrake.geometry import Sphere as DrakeSphere
@@ -81,10 +82,44 @@ def arm_indices(plant: MultibodyPlant, arm, kind: str) -> list:
     return out
 
 
+#: The rotation taking a capsule's axis (z) onto a box's x, y or z axis.
+_AXIS_ROTATIONS = (
+    RotationMatrix.MakeYRotation(0.5 * np.pi),
+    RotationMatrix.MakeXRotation(-0.5 * np.pi),
+    RotationMatrix(),
+)
+
+
+def capsule_of(shape, X_BG, boxes: bool = True):
+    """An arm shape's axis and radius ``(X_BC, half_length, radius)`` in its body's frame
+    (the axis along the z of ``X_BC``), or None for a shape without one.
+
+    A capsule and a cylinder are themselves, a sphere has length 0. With ``boxes`` a box
+    is bounded by the cylinder round its longest edge through its centre, as long as
+    that edge, with the half diagonal of the other two edges as its radius: the box lies
+    inside it, so a distance to that cylinder is a lower bound on the distance to the
+    box, short of it by at most the half diagonal less the half edge (0.41 of it for a
+    square section) on the side faces and exact on the end faces. The compiled query
+    takes it as that cylinder; the self-collision and sweep rows take every cylinder as
+    the capsule through its end circles' centres.
+    """
+    if isinstance(shape, DrakeCapsule | DrakeCylinder):
+        return X_BG, 0.5 * shape.length(), shape.radius()
+    if isinstance(shape, DrakeSphere):
+        return X_BG, 0.0, shape.radius()
+    if boxes and isinstance(shape, DrakeBox):
+        size = np.array([shape.width(), shape.depth(), shape.height()])
+        k = int(np.argmax(size))
+        rest = np.delete(size, k)
+        X_BC = X_BG @ RigidTransform(_AXIS_ROTATIONS[k], np.zeros(3))
+        return X_BC, 0.5 * size[k], 0.5 * float(np.hypot(*rest))
+    return None
+
+
 def arm_shapes(arm_ids, geometry_body, inspector) -> list:
-    """The arm's capsules, cylinders (as the capsule through their end circles' centres)
-    and spheres (capsules of length 0) as ``(body, ends (3 x 2) in the body, radius,
-    geometry id)``.
+    """The arm's shapes as capsules (:func:`capsule_of`: a cylinder, or a box's bounding
+    one, as the capsule through its end circles' centres) as ``(body, ends
+    (3 x 2) in the body, radius, geometry id)``.
 
     In model order (bodies, then geometry ids): the QP sees the rows built on them in a
     fixed order whatever the order of ``arm_ids``.
@@ -92,14 +127,11 @@ def arm_shapes(arm_ids, geometry_body, inspector) -> list:
     out = []
     for gid in sorted(arm_ids, key=lambda g: g.get_value()):
         body, X_BG = geometry_body[gid]
-        shape = inspector.GetShape(gid)
-        if isinstance(shape, DrakeCapsule | DrakeCylinder):
-            half, radius = 0.5 * shape.length(), shape.radius()
-        elif isinstance(shape, DrakeSphere):
-            half, radius = 0.0, shape.radius()
-        else:
+        capsule = capsule_of(inspector.GetShape(gid), X_BG)
+        if capsule is None:
             continue
-        ends = np.column_stack([X_BG @ [0.0, 0.0, -half], X_BG @ [0.0, 0.0, half]])
+        X_BC, half, radius = capsule
+        ends = np.column_stack([X_BC @ [0.0, 0.0, -half], X_BC @ [0.0, 0.0, half]])
         out.append((body, ends, radius, gid))
     out.sort(key=lambda e: int(e[0].index()))
     return out

@@ -178,7 +178,7 @@ def make_crossings(
     links = _link_segments(plant, kin, q0, ee_frame)
     fixed = [] if planar else _fixed_points(plant, kin, q0, ee_frame=ee_frame)
     base = chain_points(plant, kin, q0, ee_frame)[0]
-    clearance = ClearanceModel(model, _probe_scenario(model).obstacles, ee_frame)
+    clearance = ClearanceModel(model, _probe_scenario(model).obstacles, ee_frame, bound_boxes=False)
     chain = _chain_points(plant, kin, q0, ee_frame) if planar else None
     rng = np.random.default_rng(seed)
     out = []
