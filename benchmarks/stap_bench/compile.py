@@ -57,22 +57,18 @@ def bench_compile(fresh_cache: bool = True) -> dict:
     """
     import tempfile
 
-    if not fresh_cache:
-        cache = os.environ.get("NUMBA_CACHE_DIR", "")
-        probe_start("compiled", cache)  # fills the package's cache where it is cold
+    def starts(cache):
+        first = probe_start("compiled", cache)  # compiles into an empty cache
         second = probe_start("compiled", cache)
-        reference = probe_start("reference", cache)
-        return {
-            "first_run_compile_s": None,
-            "cached_start_s": second,
-            "reference_start_s": reference,
-            "cached_start_added_s": second - reference,
-        }
+        return first, second, probe_start("reference", cache)
 
-    with tempfile.TemporaryDirectory() as cache:
-        first = probe_start("compiled", cache)
-        second = probe_start("compiled", cache)
-        reference = probe_start("reference", cache)
+    if fresh_cache:
+        with tempfile.TemporaryDirectory() as cache:
+            first, second, reference = starts(cache)
+    else:
+        # The package's own cache: the first probe fills it where it is cold.
+        _, second, reference = starts(os.environ.get("NUMBA_CACHE_DIR", ""))
+        first = None
     return {
         "first_run_compile_s": first,
         "cached_start_s": second,
