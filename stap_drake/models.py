@@ -291,22 +291,39 @@ SERVO_GAINS = {"planar7": (400.0, 8.0), "iiwa14": (20000.0, 400.0)}
 
 #: Servo bandwidth (Hz) and damping ratio for a model without an entry above.
 _SERVO_HZ, _SERVO_ZETA = 20.0, 0.7
+#: Seeded configurations over which a joint's largest inertia is taken.
+_SERVO_POSTURES = 64
 
 
 @functools.lru_cache(maxsize=32)
-def servo_gains(model: str) -> tuple[float, float]:
-    """``(kp, kd)`` of a model's simulated joint servos.
+def servo_gains(model: str):
+    """``(kp, kd)`` of a model's simulated joint servos: two floats, or two arrays with
+    one value per joint (in velocity order).
 
-    The shipped arms have measured values (:data:`SERVO_GAINS`); another arm
-    gets a 20 Hz, damping-ratio-0.7 servo on the largest diagonal entry of its
-    mass matrix at q = 0 (gravity is compensated by the drivers).
+    The shipped arms have measured values (:data:`SERVO_GAINS`); another arm gets a
+    20 Hz, damping-ratio-0.7 servo per joint on the largest inertia that joint sees:
+    its diagonal entry of the mass matrix, the largest over ``_SERVO_POSTURES`` seeded
+    configurations within the joint limits and q = 0 (gravity is compensated by the
+    drivers). One servo for all joints on the largest entry at q = 0 (before
+    2026-12-25) made the light wrist joints stiff enough to be ill-conditioned: on
+    tests/test_own_arm.py's arm (kp 41119 N m/rad on every joint) Drake's SAP solver
+    failed to converge 12 ms into a run that held still. The entries at q = 0 alone
+    are no bound: there the arm stands straight along the first joint's axis (88 N
+    m/rad for that joint, which then could not hold the bent arm).
     """
     if model in SERVO_GAINS:
         return SERVO_GAINS[model]
     plant = MultibodyPlant(0.0)
     add_arm(plant, model)
     plant.Finalize()
-    m = float(np.max(np.diag(plant.CalcMassMatrix(plant.CreateDefaultContext()))))
+    context = plant.CreateDefaultContext()
+    m = np.diag(plant.CalcMassMatrix(context)).copy()
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    lo, hi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)  # a joint without limits
+    rng = np.random.default_rng(0)
+    for _ in range(_SERVO_POSTURES):
+        plant.SetPositions(context, rng.uniform(lo, hi))
+        m = np.maximum(m, np.diag(plant.CalcMassMatrix(context)))
     omega = 2.0 * np.pi * _SERVO_HZ
     return m * omega**2, 2.0 * _SERVO_ZETA * omega * m
 

@@ -24,7 +24,7 @@ class SimHardware:
     bus_period_s: float = 0.001
     #: Joint driver gains (N m/rad, N m s/rad), as a position/velocity servo;
     #: None: the model's (``stap_drake.models.servo_gains``: 400 / 8 for planar7,
-    #: 20000 / 400 for iiwa14).
+    #: 20000 / 400 for iiwa14, 20 Hz per joint for another arm).
     kp: float | None = None
     kd: float | None = None
 

@@ -93,7 +93,8 @@ def make_driven_plant(
     Args:
         model: the arm (see :func:`stap_drake.models.add_arm`).
         time_step_s: the plant's discrete step (s).
-        kp: driver stiffness (N m/rad); kd: driver damping (N m s/rad).
+        kp: driver stiffness (N m/rad); kd: driver damping (N m s/rad): one value for
+            every joint, or one per joint in velocity order (:func:`servo_gains`).
         sampled_output_ports: Drake's default (True) stores the outputs at each
             step; kept for the test that shows the choice changes nothing.
 
@@ -105,10 +106,21 @@ def make_driven_plant(
     instance = add_arm(plant, model)
     add_missing_actuators(plant, instance)
     plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    kp, kd = np.asarray(kp, dtype=float), np.asarray(kd, dtype=float)
+    # Per-joint gains are in velocity order, which is known once a plant is finalized:
+    # the controller plant's, by joint name.
+    order = None
+    if kp.ndim or kd.ndim:
+        arm = make_controller_plant(model)
+        order = {arm.get_joint(j).name(): arm.get_joint(j).velocity_start()
+                 for j in arm.GetJointIndices(arm.GetModelInstanceByName(
+                     plant.GetModelInstanceName(instance)))}  # fmt: skip
     for i in range(plant.num_actuators()):
-        plant.get_mutable_joint_actuator(JointActuatorIndex(i)).set_controller_gains(
-            PdControllerGains(p=kp, d=kd)
-        )
+        actuator = plant.get_mutable_joint_actuator(JointActuatorIndex(i))
+        j = order[actuator.joint().name()] if order is not None else 0
+        p_j = float(kp[j]) if kp.ndim else float(kp)
+        d_j = float(kd[j]) if kd.ndim else float(kd)
+        actuator.set_controller_gains(PdControllerGains(p=p_j, d=d_j))
     plant.Finalize()
     return plant, instance
 

@@ -52,7 +52,7 @@ class ArmDriver:
             ``stap_drake.models.resolve_model``).
         q0: initial joint positions (rad).
         time_step_s: plant time step.
-        kp, kd: joint servo gains (N m/rad, N m s/rad).
+        kp, kd: joint servo gains (N m/rad, N m s/rad): one value, or one per joint.
         max_jump_rad: commands farther than this from the current position are refused.
         command_timeout_s: commands further apart get no velocity feed-forward, and the
             set point is never extrapolated longer than this.
