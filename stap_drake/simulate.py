@@ -9,6 +9,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import EventStatus
 
 from stap_drake.diagram import build_diagram, initial_positions
+from stap_drake.errors import SimulationError
 from stap_drake.hardware import SimHardwareInterface
 from stap_drake.hardware.config import LcmHardware
 from stap_drake.hardware.realtime import freeze_heap, realtime_scheduling
@@ -110,7 +111,16 @@ def run_scenario(
         simulator.Initialize()
         try:
             for k in range(1, steps + 1):
-                simulator.AdvanceTo(T * k / steps)
+                try:
+                    simulator.AdvanceTo(T * k / steps)
+                except RuntimeError as e:
+                    if "SAP solver failed" not in str(e):
+                        raise
+                    raise SimulationError(
+                        f"{str(e).split('. Reasons')[0]} s (the simulated arm's "
+                        "plant diverged: its servo gains, hardware: !SimHardware {kp, kd}, "
+                        "may be too stiff for the model's inertias)"
+                    ) from e
                 if bar is not None:
                     bar.update_to(T * k / steps)
         finally:

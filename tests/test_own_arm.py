@@ -236,3 +236,57 @@ def test_out_of_reach_target_ends_at_rest_and_is_reported_unreachable(tmp_path):
     off = _far_scenario(path, planner="{singularity_damping_sigma: 0}")
     r_off = run_scenario(off, None, progress=False, log_period_s=0.01)
     assert _last_2_s_speed(r_off) > 0.5
+
+
+#: The start posture of the arm's crossing family 3100 (``make_crossings``), deg.
+HOLD_DEG = [-37.443, 38.245, 9.779, -78.975, -25.135, -81.644, -31.728]
+
+
+def _hold_scenario(path, hardware: str = ""):
+    """0.1 s holding ``HOLD_DEG``, the target its tool pose rounded to 9 digits (as a user
+    copies it into a YAML file), no obstacle."""
+    target = [round(v, 9) for v in _tool_pose(path, HOLD_DEG)]
+    return load_scenario(
+        scenario_text=f"{{model: '{path}', ee_frame: tool, q0_deg: {HOLD_DEG}, "
+        f"duration_s: 0.1, target: {{motion: !Static {{position: {target}}}}}{hardware}}}"
+    )
+
+
+def test_the_model_servo_design_simulates_an_arm_that_holds_still(tmp_path):
+    """The arm's simulated servos (``models.servo_gains``: 20 Hz per joint on the largest
+    inertia it sees) hold it still: the run completes and the arm stays within 0.1 mm of
+    its start (the target is nanometres away). The design before, one servo for every
+    joint on the largest entry of the mass matrix at q = 0 (41119 N m/rad, 458 N m s/rad
+    on this arm), made the light wrist joints so stiff that Drake's SAP solver failed to
+    converge at 12 ms: the same run with those gains raises, below."""
+    path = _write(tmp_path)
+    r = run_scenario(_hold_scenario(path), None, progress=False, log_period_s=0.001)
+    q = np.asarray(r["log"]["q"])
+    assert np.max(np.abs(q - np.radians(HOLD_DEG))) < 1e-4
+    with pytest.raises(RuntimeError, match="SAP solver failed to converge"):
+        old = ", hardware: !SimHardware {kp: 41118.6, kd: 458.1}"
+        run_scenario(_hold_scenario(path, old), None, progress=False)
+
+
+def test_a_plant_that_diverges_is_one_line_and_exit_4(tmp_path, capsys):
+    """The same diverging run from the command line: one line naming the solver's failure,
+    its time and what to look at, exit status 4 (``cli.options.EXIT_SIMULATION``), no
+    traceback and no output folder."""
+    from stap_drake import cli
+    from stap_drake.cli.options import EXIT_SIMULATION
+
+    path = _write(tmp_path)
+    target = [round(v, 9) for v in _tool_pose(path, HOLD_DEG)]
+    yaml = tmp_path / "hold.yaml"
+    yaml.write_text(
+        f"model: '{path}'\nee_frame: tool\nq0_deg: {HOLD_DEG}\nduration_s: 0.1\n"
+        f"target: {{motion: !Static {{position: {target}}}}}\n"
+        "hardware: !SimHardware {kp: 41118.6, kd: 458.1}\n"
+    )
+    out = tmp_path / "out"
+    assert cli.main(["simulate", str(yaml), "--out", str(out)]) == EXIT_SIMULATION
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    assert err[0].startswith("stap-drake: simulation error: The SAP solver failed")
+    assert "kp, kd" in err[0]
+    assert not out.exists()

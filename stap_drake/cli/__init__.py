@@ -4,8 +4,8 @@ vision processes (world-camera, perceive, deploy-vision)."""
 import argparse
 import sys
 
-from stap_drake.cli.options import EXIT_BAD_INPUT, EXIT_HARDWARE
-from stap_drake.errors import ScenarioError
+from stap_drake.cli.options import EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_SIMULATION
+from stap_drake.errors import ScenarioError, SimulationError
 from stap_drake.hardware.lcm.status import HardwareError
 
 
@@ -47,6 +47,9 @@ def main(argv=None) -> int:
     except HardwareError as e:
         print(f"stap-drake: hardware error: {e}", file=sys.stderr)
         return EXIT_HARDWARE
+    except SimulationError as e:
+        print(f"stap-drake: simulation error: {e}", file=sys.stderr)
+        return EXIT_SIMULATION
     except KeyboardInterrupt:
         print("stap-drake: interrupted", file=sys.stderr)
         return 130

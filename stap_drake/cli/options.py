@@ -13,6 +13,8 @@ from stap_drake.scenario import Scenario, load_scenario
 
 EXIT_BAD_INPUT = 2
 EXIT_HARDWARE = 3
+#: The simulated plant failed during the run (``stap_drake.simulate.SimulationError``).
+EXIT_SIMULATION = 4
 #: ``--out`` of the commands that cache their runs.
 CACHED_OUT_HELP = "output folder (runs are cached in OUT/runs/)"
 
