@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JointActuatorIndex
 
 from stap_drake.experiments.crossings.families import make_crossings
 from stap_drake.models import add_arm
@@ -290,3 +291,21 @@ def test_a_plant_that_diverges_is_one_line_and_exit_4(tmp_path, capsys):
     assert err[0].startswith("stap-drake: simulation error: The SAP solver failed")
     assert "kp, kd" in err[0]
     assert not out.exists()
+
+
+def test_per_joint_servo_gains_reach_their_own_joints(tmp_path):
+    """Each actuator of the driven plant gets its own joint's gains (by velocity index),
+    and the wrist's are far below the shoulder's (the point of the per-joint design:
+    on this arm 36479 N m/rad on joint 1 and 12.6 N m/rad on joint 7)."""
+    from stap_drake.hardware.sim import make_driven_plant
+    from stap_drake.models import servo_gains
+
+    path = str(_write(tmp_path))
+    kp, kd = servo_gains(path)
+    assert kp.shape == kd.shape == (7,) and kp[-1] < 1e-2 * kp[0]
+    plant, _ = make_driven_plant(path, 0.001, kp, kd)
+    for i in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(i))
+        j = actuator.joint().velocity_start()
+        gains = actuator.get_controller_gains()
+        assert (gains.p, gains.d) == (kp[j], kd[j]), actuator.name()

@@ -112,9 +112,10 @@ def make_driven_plant(
     order = None
     if kp.ndim or kd.ndim:
         arm = make_controller_plant(model)
-        order = {arm.get_joint(j).name(): arm.get_joint(j).velocity_start()
-                 for j in arm.GetJointIndices(arm.GetModelInstanceByName(
-                     plant.GetModelInstanceName(instance)))}  # fmt: skip
+        joints = arm.GetJointIndices(
+            arm.GetModelInstanceByName(plant.GetModelInstanceName(instance))
+        )
+        order = {arm.get_joint(j).name(): arm.get_joint(j).velocity_start() for j in joints}
     for i in range(plant.num_actuators()):
         actuator = plant.get_mutable_joint_actuator(JointActuatorIndex(i))
         j = order[actuator.joint().name()] if order is not None else 0
