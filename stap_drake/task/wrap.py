@@ -123,12 +123,10 @@ def joint_wrap(
     if code == 0:
         lam = np.full(6, BRANCH_PREDICTION_LAMBDA_SQ)
         dq = dls_apply(J_full, lam, np.ones(s), e_full)
-        rest = True
-        for j in range(s):
-            if abs(qdot[j]) >= FLIP_REST_SPEED_RAD_S:
-                rest = False
-        margin = STALL_MARGIN_RAD if rest else BRANCH_MARGIN_RAD
-        if step_violation(q, dq, q_lo, q_hi) > margin:
+        violation = step_violation(q, dq, q_lo, q_hi)
+        # At rest the search starts at the smaller margin (read only past it).
+        rest = violation > STALL_MARGIN_RAD and np.max(np.abs(qdot)) < FLIP_REST_SPEED_RAD_S
+        if violation > BRANCH_MARGIN_RAD or rest:
             for slot in (1, 0):
                 j = wrap_idx[slot]
                 if j < 0:
