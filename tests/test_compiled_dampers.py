@@ -181,24 +181,29 @@ def test_compiled_segments_match_the_plant(path):
             assert r == r_ref
 
 
-def test_the_sweep_rows_compile_before_the_first_period():
-    """Building the avoidance compiles (or loads from numba's cache) the sweep rows'
-    call, so that the first period with a moving obstacle does not compile it inside
-    the control loop (in a fresh checkout the benchmark's first fig11 run went at 1.16x
-    real time, the next at 3.67x). In a fresh process, where nothing else has called
-    it."""
+def test_the_rows_compile_before_the_first_period():
+    """Building the avoidance compiles (or loads from numba's cache) the period's rows
+    call (:func:`period_rows`, the sweep rows in it) in the one specialization the
+    planner's compiled period then runs, so that the first period with a moving obstacle
+    does not compile it inside the control loop (in a fresh checkout the benchmark's
+    first fig11 run went at 1.16x real time, the next at 3.67x). In a fresh process,
+    where nothing else has called it: one signature after building the avoidance, and
+    still one after a simulated run of fig11 (a second would be a compile in the loop)."""
     code = (
         "from stap_drake.avoidance.forms import make_avoidance\n"
-        "from stap_drake.avoidance.limits.compiled import sweep_rows_at\n"
+        "from stap_drake.avoidance.limits.compiled import period_rows\n"
         "from stap_drake.scenario import load_scenario\n"
-        "sc = load_scenario('diagrams/fig11.yaml')\n"
-        "assert not sweep_rows_at.signatures\n"
+        "from stap_drake.simulate import run_scenario\n"
+        "sc = load_scenario('diagrams/fig11.yaml', scenario_text='{duration_s: 0.2}')\n"
+        "assert not period_rows.signatures\n"
         "make_avoidance(sc.planner, sc.model, sc.obstacles, sc.ee_frame)\n"
-        "print(len(sweep_rows_at.signatures))\n"
+        "print(len(period_rows.signatures))\n"
+        "run_scenario(sc, progress=False)\n"
+        "print(len(period_rows.signatures))\n"
     )
     repo = Path(__file__).resolve().parents[1]
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=repo, timeout=600
     )
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "1"
+    assert out.stdout.split() == ["1", "1"]

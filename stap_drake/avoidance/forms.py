@@ -96,7 +96,7 @@ class Avoidance:
             )
             self._kernel.watch(self._self_pairs)
             if p.damper_sweep_horizon_s > 0.0 and self._model._compiled.geo_ids:
-                self._kernel.sweep(p, self._space, self._p_base, *self._model.segment_order())
+                self._kernel.sweep(p, self._p_base, *self._model.segment_order())
             # Compile (or load) the kernel's calls now, not in the first period: the
             # contact rows at rest, then the sweep rows (only a moving obstacle gets them).
             zeros = np.zeros(self._s)
@@ -177,13 +177,7 @@ class Avoidance:
         if qdot is None:
             qdot = np.zeros(self._s)
         qdot = np.asarray(qdot, dtype=float)
-        if self._self_pairs and not self._self_checked:
-            # The pairs within the safety distance at the first configuration seen (the
-            # start, collision-free by the scenario) are the model's own overlaps there.
-            self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, p)
-            self._self_checked = True
-            if self._kernel is not None:
-                self._kernel.watch(self._self_pairs)
+        self._check_self_pairs(q)
         if self._kernel is not None:
             return self._kernel_rows(q, obstacles_rows, qdot)
         if p.damper_brake == "capacity":
@@ -210,6 +204,25 @@ class Avoidance:
                 sweep.sweep_dampers(self._model, space, p, q, obstacles_rows, self._anchors)
             )
         return stack_rows(self._form, self._s, [], [], 0.0, clearance, dampers=limits)
+
+    def _check_self_pairs(self, q):
+        """Drops the self pairs within the safety distance at the first configuration
+        seen (the start, collision-free by the scenario): the model's own overlaps there."""
+        if self._self_pairs and not self._self_checked:
+            self._self_pairs = selfcollision.apart_at(self._model, self._self_pairs, q, self._p)
+            self._self_checked = True
+            if self._kernel is not None:
+                self._kernel.watch(self._self_pairs)
+
+    def damper_kernel(self, q):
+        """The damper form's compiled kernel (:class:`.limits.compiled.DamperKernel`),
+        which the planner's compiled period calls directly for the rows :meth:`rows`
+        gives; None where there is none (another form, or the Python path). ``q``: the
+        measured joint positions (the first call checks the self pairs there, as
+        :meth:`rows` does)."""
+        if self._kernel is not None:
+            self._check_self_pairs(q)
+        return self._kernel
 
     def _kernel_rows(self, q, obstacles_rows, qdot) -> AvoidanceRows:
         """:meth:`_damper_rows` from the compiled kernel (:class:`.limits.compiled.

@@ -145,6 +145,9 @@ class StapPlanner(LeafSystem):
         #: The constant arguments of the compiled period, or None (see
         #: :func:`stap_drake.planner.compiled.period_arguments`).
         self._fast = None
+        #: The damper form's compiled kernel, which the compiled period calls directly
+        #: (None: not looked up yet; False: none, the avoidance's rows instead).
+        self._damper = None
         if params.backend == "compiled":
             self._fast = period_arguments(
                 task, self.layout, self._q_lo, self._q_hi, self._v_max, self._a_max
@@ -402,15 +405,30 @@ class StapPlanner(LeafSystem):
         q_d = dv.get_mutable_value(self._q_d)
         J_obs, xdot_obs, k_o, clearance, gamma, margin = self._no_avoidance
         if self._avoidance is not None and self._num_obstacles > 0:
-            if not (status[0] >= 0.5 and math.isfinite(xs.sum())):
+            if not status[0] >= 0.5:
                 return 1
-            obstacles = np.reshape(self._obstacles.Eval(context), (-1, OBSTACLE_STRIDE))
             s = self._s
-            rows_ = self._avoidance.rows(xs[:s], obstacles, xs[s:])
-            J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
-            xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
-            margin = np.ascontiguousarray(rows_.margin, dtype=float)
-            k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+            q, qdot = xs[:s], xs[s:]
+            if self._damper is None:
+                self._damper = self._avoidance.damper_kernel(q) or False
+            if self._damper:
+                # The damper rows in one compiled call, into the kernel's buffers (it
+                # checks that the state is finite).
+                kernel = self._damper
+                count = kernel.period(q, qdot, self._obstacles.Eval(context))
+                if count < 0:
+                    return 1
+                J_obs, xdot_obs, margin = kernel.G[:count], kernel.h[:count], kernel.margin[:count]
+                k_o, clearance, gamma = 0.0, kernel.clearance, count
+            else:
+                if not math.isfinite(xs.sum()):
+                    return 1
+                obstacles = np.reshape(self._obstacles.Eval(context), (-1, OBSTACLE_STRIDE))
+                rows_ = self._avoidance.rows(q, obstacles, qdot)
+                J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
+                xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
+                margin = np.ascontiguousarray(rows_.margin, dtype=float)
+                k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
         task_state = (
             dv.get_mutable_value(self._task_state) if self._task_state is not None else _NO_STATE
         )

@@ -20,9 +20,10 @@ bound (:func:`stap_drake.avoidance.limits.contact.row_bound`, one source for bot
   :func:`stap_drake.avoidance.limits.sweep.sweep_rows_into` after them, on the arm's
   shapes and anchors from the same chain (:func:`sweep_rows_at`).
 
-Only reading the inputs and writing the rows' arrays stays in Python
-(:class:`DamperKernel`). ``tests/test_compiled_dampers.py`` checks the rows against
-the Python path.
+:func:`period_rows` does all of it from the ports' arrays into the buffers of a
+:class:`DamperKernel`, in one call; the planner's compiled period makes that call and
+then :func:`stap_drake.planner.period.period_step`, so only reading the ports stays in
+Python. ``tests/test_compiled_dampers.py`` checks the rows against the Python path.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from stap_drake.avoidance.segments import axis_ends, segment_frames, segment_gap
 from stap_drake.avoidance.spheres import _geometry_frames, _point_jacobian, _sphere_vs_world
 from stap_drake.numerics.jit import njit
 from stap_drake.numerics.shaping import acceleration_band
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task.chain import chain_kinematics
 
 
@@ -221,9 +223,55 @@ def sweep_rows_at(q, A, axis, kind, qidx, T_E, geo_k, geo_XMB, geo_XBG, geo_h, s
                            v_std, G_out, h_out)  # fmt: skip
 
 
+@njit(cache=True)
+def period_rows(
+    q, qdot, obstacles, offsets, base_radii, A, axis, kind, qidx, T_E, geo_k, geo_XMB,
+    geo_XBG, geo_kind, geo_r, geo_h, self_pairs, B, P, q_lo, q_hi, v_max, a_max,
+    shaping_tau, reach, bp, order, sweep_on, seg_order, seg_r, p_base, d_s, horizon, v_std,
+    centres, radii, G_out, h_out, info_out, margin_out, scalars,
+):  # fmt: skip
+    """Every damper row of one period from the ``obstacles`` port's vector: the
+    obstacles' sphere centres (``offsets`` from their rows' positions) and radii (the
+    geometry's ``base_radii`` grown by :func:`~stap_drake.avoidance.bounds.widening`),
+    :func:`damper_rows` and, with ``sweep_on`` and an obstacle moving,
+    :func:`sweep_rows_at` after them (their ``info`` NaN: no pair's), and per row its
+    margin ``d - d_s`` into ``margin_out`` (m; NaN for a sweep row).
+
+    Returns the number of rows, or -1 (nothing written) where ``q`` or ``qdot`` is not
+    finite; ``scalars[0]`` is the smallest signed distance within ``reach``. The
+    planner's compiled period calls it directly (one call, no array allocated outside
+    it); :meth:`DamperKernel.rows` is the same call.
+    """
+    for j in range(q.shape[0]):
+        if not (math.isfinite(q[j]) and math.isfinite(qdot[j])):
+            return -1
+    rows = obstacles.reshape((-1, OBSTACLE_STRIDE))
+    moving = False
+    for i in range(rows.shape[0]):
+        for a in range(3):
+            centres[i, a] = rows[i, a] + offsets[i, a]
+            moving = moving or rows[i, 3 + a] != 0.0
+        grown = rows[i, 6] - base_radii[i]
+        if grown < 0.0:  # as np.maximum: a NaN stays NaN
+            grown = 0.0
+        radii[i] = grown + base_radii[i]
+    count = damper_rows(q, qdot, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind,
+                        geo_r, geo_h, centres, radii, rows[:, 3:6], self_pairs, B, q_lo,
+                        q_hi, v_max, a_max, shaping_tau, reach, bp, order, G_out, h_out,
+                        info_out, scalars)  # fmt: skip
+    if sweep_on and moving:
+        n = sweep_rows_at(q, A, axis, kind, qidx, T_E, geo_k, geo_XMB, geo_XBG, geo_h,
+                          seg_order, seg_r, rows, p_base, P, B, bp[BP_UNIT], d_s, horizon,
+                          v_std, G_out[count:], h_out[count:])  # fmt: skip
+        info_out[count : count + n] = np.nan
+        count += n
+    for k in range(count):
+        margin_out[k] = info_out[k, 0] - info_out[k, 1]
+    return count
+
+
 class DamperKernel:
-    """:func:`damper_rows` (and :func:`sweep_rows_at`) with their constant arguments, for
-    one avoidance.
+    """:func:`period_rows` with its constant arguments and its buffers, for one avoidance.
 
     Args:
         query: the clearance model's compiled query (:class:`..query.SphereQuery`).
@@ -235,106 +283,113 @@ class DamperKernel:
 
     def __init__(self, query, p, space, limits, reach):
         self._query = query
-        self._chain = query.chain
-        self._geometry = query.geometry
-        self._B = np.ascontiguousarray(space.B, dtype=float)
-        self._limits = tuple(np.ascontiguousarray(x, dtype=float) for x in limits)
-        self._tau = float(p.limit_shaping_tau_s)
-        self._reach = float(reach)
-        self._bp = bound_parameters(p, space.unit)
+        bp = bound_parameters(p, space.unit)
         if p.damper_brake != "capacity":
-            self._bp[BP_CAPACITY] = 0.0
-        self._self = np.zeros((0, 2), dtype=np.int64)
+            bp[BP_CAPACITY] = 0.0
         bodies = [int(b) for b in query.geo_bodies]
-        self._order = np.array(
-            sorted(range(len(bodies)), key=lambda g: (bodies[g], g)), dtype=np.int64
-        )
+        order = np.array(sorted(range(len(bodies)), key=lambda g: (bodies[g], g)), dtype=np.int64)
         self._s = space.s
-        self._unit = float(space.unit)
+        self._self = np.zeros((0, 2), dtype=np.int64)
+        m = len(query.radii)
+        self._centres, self._radii = np.zeros((m, 3)), np.zeros(m)
         self._scalars = np.zeros(1)
-        self._sweep = None
+        # period_rows' arguments before and after the self pairs (which watch() sets)
+        # and the sweep's (which sweep() sets; off until then).
+        self._head = (
+            np.ascontiguousarray(query.offsets, dtype=float).reshape(-1, 3),
+            np.ascontiguousarray(query.radii, dtype=float),
+            *query.chain,
+            np.ascontiguousarray(query.T_E, dtype=float),
+            *query.geometry,
+        )
+        self._middle = (
+            np.ascontiguousarray(space.B, dtype=float),
+            np.ascontiguousarray(space.P, dtype=float),
+            *(np.ascontiguousarray(x, dtype=float) for x in limits),
+            float(p.limit_shaping_tau_s),
+            float(reach),
+            bp,
+            order,
+        )
+        self._sweep = (False, np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(3), 0.0, 0.0, 0.0)
         self._sweep_capacity = 0
-        self._resize(0)
+        self._resize()
 
-    def _resize(self, num_self):
-        rows = len(self._query.radii) * len(self._query.geo_bodies) + num_self
+    def _resize(self):
+        rows = len(self._query.radii) * len(self._query.geo_bodies) + len(self._self)
         rows += self._sweep_capacity
-        self._G = np.zeros((rows, self._s))
-        self._h = np.zeros(rows)
-        self._info = np.zeros((rows, 3))
+        self.G = np.zeros((rows, self._s))
+        self.h = np.zeros(rows)
+        self.info = np.zeros((rows, 3))
+        self.margin = np.zeros(rows)
+        self._buffers = (
+            self._centres,
+            self._radii,
+            self.G,
+            self.h,
+            self.info,
+            self.margin,
+            self._scalars,
+        )
 
     def watch(self, pair_ids):
         """The self pairs (geometry ids, :func:`..selfcollision.self_pairs`) to watch."""
         rank = {g: k for k, g in enumerate(self._query.geo_ids)}
         self._self = np.array([[rank[a], rank[b]] for a, b in pair_ids], dtype=np.int64)
         self._self = self._self.reshape(-1, 2)
-        self._resize(len(self._self))
+        self._resize()
 
-    def sweep(self, p, space, p_base, shape_order, shape_radii):
+    def sweep(self, p, p_base, shape_order, shape_radii):
         """Adds the sweep rows (:func:`sweep_rows_at`) after the contact and self rows.
 
         Args:
             p: the planner parameters (``damper_safety_m``, ``damper_sweep_horizon_s``,
                 ``damper_obstacle_velocity_std_m_s``).
-            space: the arm's directions (its projector ``P`` and basis ``B``).
             p_base: the chain's welded root in the world (m).
             shape_order, shape_radii: the arm's shapes as ``ClearanceModel.arm_segments``
                 lists them: their index in the query's order, and their radii (m).
         """
-        geo_k, geo_XMB, geo_XBG, _, _, geo_h = self._geometry
         self._sweep = (
-            *self._chain,
-            np.ascontiguousarray(self._query.T_E, dtype=float),
-            geo_k,
-            geo_XMB,
-            geo_XBG,
-            geo_h,
+            True,
             np.ascontiguousarray(shape_order, dtype=np.int64),
             np.ascontiguousarray(shape_radii, dtype=float),
-        )
-        self._sweep_tail = (
             np.ascontiguousarray(p_base, dtype=float),
-            np.ascontiguousarray(space.P, dtype=float),
-            self._B,
-            self._unit,
             float(p.damper_safety_m),
             float(p.damper_sweep_horizon_s),
             float(p.damper_obstacle_velocity_std_m_s),
         )
         self._sweep_capacity = max(len(self._query.radii) * len(shape_order), 1)
-        self._resize(len(self._self))
+        self._resize()
+
+    def period(self, q, qdot, obstacles) -> int:
+        """:func:`period_rows` at the measured state: the number of rows, which are the
+        first ones of :attr:`G`, :attr:`h`, :attr:`info` and :attr:`margin` (rewritten by
+        every call), or -1 for a non-finite state; :attr:`clearance` the smallest signed
+        distance.
+
+        Args:
+            q, qdot: the measured joint positions and velocities (contiguous float arrays).
+            obstacles: the ``obstacles`` port's vector (contiguous, one row per obstacle).
+        """
+        return period_rows(
+            q, qdot, obstacles, *self._head, self._self, *self._middle, *self._sweep,
+            *self._buffers,
+        )  # fmt: skip
+
+    @property
+    def clearance(self) -> float:
+        """The smallest signed distance to an obstacle within reach at the last
+        :meth:`period` (m; inf without any)."""
+        return float(self._scalars[0])
 
     def rows(self, q, qdot, obstacles_rows):
-        """``(G, h, info, clearance)`` at the measured state: the rows of
-        :func:`damper_rows`, then those of :func:`sweep_rows_at` (their ``info`` NaN: no
-        pair's) where :meth:`sweep` added them (views of the kernel's buffers, valid
-        until the next call)."""
-        rows = np.asarray(obstacles_rows, dtype=float)
-        q = np.ascontiguousarray(q, dtype=float)
-        count = damper_rows(
-            q,
+        """``(G, h, info, clearance)`` at the measured state: :meth:`period` on any array
+        shapes (views of the kernel's buffers, valid until the next call)."""
+        count = self.period(
+            np.ascontiguousarray(q, dtype=float),
             np.ascontiguousarray(qdot, dtype=float),
-            *self._chain,
-            *self._geometry,
-            rows[:, :3] + self._query.offsets,
-            self._query.radii_of(rows),
-            rows[:, 3:6],
-            self._self,
-            self._B,
-            *self._limits,
-            self._tau,
-            self._reach,
-            self._bp,
-            self._order,
-            self._G,
-            self._h,
-            self._info,
-            self._scalars,
+            np.ascontiguousarray(obstacles_rows, dtype=float).reshape(-1),
         )
-        if self._sweep is not None and rows[:, 3:6].any():  # a moving one
-            n = sweep_rows_at(
-                q, *self._sweep, rows, *self._sweep_tail, self._G[count:], self._h[count:]
-            )
-            self._info[count : count + n] = np.nan
-            count += n
-        return self._G[:count], self._h[:count], self._info[:count], float(self._scalars[0])
+        if count < 0:
+            raise ValueError("damper rows: the joint positions or velocities are not finite")
+        return self.G[:count], self.h[:count], self.info[:count], self.clearance
