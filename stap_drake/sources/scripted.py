@@ -211,6 +211,7 @@ class ScriptedSource(LeafSystem):
     def __init__(self, target, obstacles):
         super().__init__()
         self._target = MotionFn(target.motion)
+        self._last_t, self._last = None, None
         self._obstacles = [MotionFn(o.motion) for o in obstacles]
         self._radii = [float(o.shape.radius_m) for o in obstacles]
         n = motion_size(target.motion)
@@ -220,11 +221,20 @@ class ScriptedSource(LeafSystem):
             "obstacles", OBSTACLE_STRIDE * len(obstacles), self._calc_obstacles
         )
 
+    def _target_at(self, t: float):
+        """The target's ``(pose, velocity)`` at ``t``, computed once for both ports: the
+        script is a function of time alone, so the last time's pair is reused (the ports
+        copy it out)."""
+        if t != self._last_t:
+            self._last = self._target(t)
+            self._last_t = t
+        return self._last
+
     def _calc_pose(self, context, output: BasicVector):
-        output.SetFromVector(self._target(context.get_time())[0])
+        output.SetFromVector(self._target_at(context.get_time())[0])
 
     def _calc_velocity(self, context, output: BasicVector):
-        output.SetFromVector(self._target(context.get_time())[1])
+        output.SetFromVector(self._target_at(context.get_time())[1])
 
     def _calc_obstacles(self, context, output: BasicVector):
         t = context.get_time()
