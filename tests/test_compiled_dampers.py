@@ -207,3 +207,57 @@ def test_the_rows_compile_before_the_first_period():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", "1"]
+
+
+@pytest.mark.parametrize("path", ["diagrams/fig11.yaml", "diagrams/iiwa_moving.yaml"])
+@pytest.mark.parametrize("stop", [False, True])
+def test_the_planners_one_call_rows_update_as_the_avoidance_rows_do(path, stop):
+    """The planner's compiled period takes the damper rows straight from the kernel's
+    buffers (:meth:`DamperKernel.period`); through :meth:`Avoidance.rows` (an
+    ``AvoidanceRows``: copies, its margins from numpy) the same update must follow, bit
+    for bit, on random arm states near moving obstacles. A wrong slice, count or
+    clearance in the one-call path changes the QP's rows and so the commands; a wrong
+    margin only with the protective stop on (the margins are its trigger), hence both."""
+    from stap_drake.hardware.sim import make_controller_plant
+    from stap_drake.planner.diagnostics import MODE_PLANNING
+    from stap_drake.planner.system import StapPlanner
+
+    sc = load_scenario(path)
+    sc.planner.damper_protective_stop = stop
+    avoidance = make_avoidance(sc.planner, sc.model, sc.obstacles, sc.ee_frame)
+    plant = make_controller_plant(sc.model)
+    planner = StapPlanner(
+        plant, sc.planner, num_obstacles=len(sc.obstacles), avoidance=avoidance,
+        ee_frame=sc.ee_frame,
+    )  # fmt: skip
+    s = plant.num_positions()
+    rng = np.random.default_rng(5)
+    q0 = np.radians(sc.q0_deg)
+    pose = planner.task.pose(q0)
+    rows_seen = 0
+    for _ in range(30):
+        q = q0 + rng.normal(0.0, 0.3, s)
+        qdot = rng.normal(0.0, 0.5, s)
+        rows = _random_rows(sc, rng)
+        ctx = planner.CreateDefaultContext()
+        planner.GetInputPort("measured_state").FixValue(ctx, np.r_[q, qdot])
+        planner.GetInputPort("target_pose").FixValue(ctx, pose + rng.normal(0, 0.02, len(pose)))
+        planner.GetInputPort("target_velocity").FixValue(ctx, np.zeros(len(pose)))
+        planner.GetInputPort("obstacles").FixValue(ctx, rows.ravel())
+        planner.GetInputPort("status_valid").FixValue(ctx, [1.0])
+        planner.ExecuteInitializationEvents(ctx)
+        ctx.SetContinuousState(rng.normal(0.0, 0.05, 2 * s))
+        ctx.SetDiscreteState(0, q)
+        ctx.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
+        out = []
+        for one_call in (True, False):
+            planner._damper = None if one_call else False  # False: through Avoidance.rows
+            state = ctx.Clone().get_mutable_state()
+            planner._update(ctx, state)
+            dv = state.get_discrete_state()
+            out.append([dv.get_value(i).copy() for i in range(dv.num_groups())])
+        assert planner._damper is False  # the second pass did take the rows path
+        for a, b in zip(*out, strict=True):
+            np.testing.assert_array_equal(a, b)
+        rows_seen += len(avoidance.rows(q, rows, qdot).xdot_obs)
+    assert rows_seen > 30  # the states do put obstacles within the rows' reach
