@@ -85,6 +85,28 @@ def test_primitive_source_gives_the_scripted_values(name, text, python_parts):
             np.testing.assert_array_equal(a, b, err_msg=f"t = {t}")
 
 
+def test_a_scripted_target_is_its_script_at_every_time_asked():
+    """The source computes the target's pose and velocity once per time for both
+    ports; asked in any order (forwards, the same time twice, one port alone, back in
+    time, from another context), each port is still the script at that time."""
+    from stap_drake.sources.scripted import MotionFn
+
+    sc = load_scenario(DIAGRAMS / "fig11.yaml")  # a circling target: the Python part
+    source = ScriptedSource(sc.target, sc.obstacles)
+    script = MotionFn(sc.target.motion)
+    pose, vel = source.GetOutputPort("target_pose"), source.GetOutputPort("target_velocity")
+    contexts = [source.CreateDefaultContext(), source.CreateDefaultContext()]
+    asked = [(1.0, "pv"), (1.0, "vp"), (2.5, "v"), (2.5, "p"), (0.3, "p"), (7.0, "pv")]
+    asked += [(0.3, "v"), (7.0, "v")]
+    for k, (t, ports) in enumerate(asked):
+        ctx = contexts[k % 2]
+        ctx.SetTime(t)
+        want = script(t)
+        for port in ports:
+            got = (pose if port == "p" else vel).Eval(ctx)
+            np.testing.assert_array_equal(got, want[0 if port == "p" else 1], err_msg=f"{t}")
+
+
 def _times(motion):
     """The break times of a motion relative to its start (none for a static one)."""
     return getattr(motion, "times_s", [0.0]) if hasattr(motion, "start_time_s") else []
