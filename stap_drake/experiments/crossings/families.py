@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -293,7 +295,26 @@ def departure_time(s: Scenario) -> float:
 
 def family_scenarios(family: CrossingFamily) -> list[Scenario]:
     """The family's scenarios with :data:`CAMPAIGN_AVOIDANCE`, then ``family.override``,
-    applied to each (:func:`make_crossings` alone keeps the global defaults)."""
+    applied to each (:func:`make_crossings` alone keeps the global defaults).
+
+    Built once per process and family (:func:`_built`); every call returns copies, so
+    a caller may change them."""
+    return [copy.deepcopy(s) for s in _built(family)]
+
+
+def family_scenario(family: CrossingFamily, index: int) -> Scenario:
+    """Crossing ``index`` of :func:`family_scenarios` (a copy), without copying the others:
+    what one run of a campaign needs."""
+    return copy.deepcopy(_built(family)[index])
+
+
+@functools.lru_cache(maxsize=4)
+def _built(family: CrossingFamily) -> tuple[Scenario, ...]:
+    """:func:`family_scenarios`, kept. Each run of a campaign (in its worker process)
+    asks for its own crossing; building the whole family for each one (the start
+    postures' exit-time queries) cost about 5 s a run on a 200-crossing planar family,
+    twice the run itself, and grew with the family. A failed build raises every time
+    (``lru_cache`` keeps no exception)."""
     from stap_drake.scenario import override_scenario
 
     scenarios = make_crossings(
@@ -308,4 +329,4 @@ def family_scenarios(family: CrossingFamily) -> list[Scenario]:
     scenarios = [override_scenario(s, CAMPAIGN_AVOIDANCE, where="crossings") for s in scenarios]
     if family.override:
         scenarios = [override_scenario(s, family.override, where="--override") for s in scenarios]
-    return scenarios
+    return tuple(scenarios)

@@ -14,7 +14,7 @@ from stap_drake.experiments.crossings.families import (
     RECOVERY_TOL_M,
     CrossingFamily,
     departure_time,
-    family_scenarios,
+    family_scenario,
 )
 from stap_drake.metrics import contact_context
 from stap_drake.scenario import Scenario
@@ -116,7 +116,7 @@ def run_crossing(family: CrossingFamily, params: dict, out_dir=None, oracle_dir=
     """
     record = {"params": dict(params), "status": "failed", "error": None, "summary": None}
     try:
-        s = family_scenarios(family)[int(params["index"])]
+        s = family_scenario(family, int(params["index"]))
         planner = dataclasses.replace(s.planner, law=params.get("law", s.planner.law))
         if "avoidance" in params:
             planner = dataclasses.replace(planner, avoidance=bool(params["avoidance"]))
