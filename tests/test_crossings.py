@@ -294,6 +294,28 @@ def test_the_campaign_runs_the_damper_form_unless_overridden():
     assert (s.planner.avoidance_form, s.planner.k_a) == ("damper", 10.0)
 
 
+def test_a_family_is_built_once_and_handed_out_as_copies(monkeypatch):
+    """A campaign's runs each ask for their own crossing; the family is built once per
+    process (not once per run: that made a campaign O(n^2)), and what each call returns
+    is a copy, so a run that changes its scenario changes nobody else's."""
+    from stap_drake.experiments.crossings import families
+
+    built = []
+    real = families.make_crossings
+    monkeypatch.setattr(
+        families, "make_crossings", lambda *a, **k: built.append(1) or real(*a, **k)
+    )
+    family = families.CrossingFamily(n=3, seed=12345)
+    first = families.family_scenarios(family)
+    first[1].duration_s = -1.0
+    first[1].planner.k_a = -1.0
+    again = families.family_scenario(family, 1)
+    assert len(built) == 1
+    assert again.duration_s > 0 and again.planner.k_a > 0
+    assert families.family_scenarios(family)[1] == again
+    assert len(built) == 1
+
+
 def test_campaign_runs_on_a_dask_cluster(tmp_path):
     """``--dask-scheduler ADDR``: the campaign's runs go to the cluster (an in-process
     LocalCluster here) and land in the same outputs and run cache as on the pool. One
