@@ -251,12 +251,12 @@ def test_the_planners_one_call_rows_update_as_the_avoidance_rows_do(path, stop):
         ctx.SetDiscreteState(2, np.r_[np.zeros(2 * s), MODE_PLANNING, 0.0])
         out = []
         for one_call in (True, False):
-            planner._damper = None if one_call else False  # False: through Avoidance.rows
+            planner._rows.kernel = None if one_call else False  # False: Avoidance.rows
             state = ctx.Clone().get_mutable_state()
             planner._update(ctx, state)
             dv = state.get_discrete_state()
             out.append([dv.get_value(i).copy() for i in range(dv.num_groups())])
-        assert planner._damper is False  # the second pass did take the rows path
+        assert planner._rows.kernel is False  # the second pass did take the rows path
         for a, b in zip(*out, strict=True):
             np.testing.assert_array_equal(a, b)
         rows_seen += len(avoidance.rows(q, rows, qdot).xdot_obs)

@@ -2,12 +2,16 @@
 
 :func:`period_arguments` reads, once, what :func:`stap_drake.planner.period.period_step`
 takes besides the period's inputs: the arm's serial chain, the task's kind, rows and
-scaling, the limits, and the spatial task's wrap joints and flip triples.
+scaling, the limits, and the spatial task's wrap joints and flip triples;
+:class:`PeriodRows` reads the avoidance's rows for it each period.
 """
+
+import math
 
 import numpy as np
 
 from stap_drake.planner.diagnostics import DiagnosticsLayout
+from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.task import TaskSpace
 
 
@@ -74,3 +78,53 @@ def period_arguments(
         *wrap,
         *flip,
     )
+
+
+class PeriodRows:
+    """The avoidance's rows as the compiled period takes them: ``(J_obs, xdot_obs, k_o,
+    clearance, gamma, margin)``, or None where the measured state is not finite (the
+    period then holds).
+
+    The damper form's come straight from its kernel's buffers, in one compiled call
+    that also checks the state
+    (:meth:`~stap_drake.avoidance.limits.compiled.DamperKernel.period`); any other
+    form's (or the damper form's on the Python path) through ``Avoidance.rows``.
+    ``tests/test_compiled_dampers.py`` checks that both give the same update.
+
+    Args:
+        avoidance: the planner's avoidance (:class:`stap_drake.avoidance.Avoidance`).
+        s: the number of joints.
+    """
+
+    def __init__(self, avoidance, s: int):
+        self._avoidance = avoidance
+        self._s = s
+        #: The damper kernel the rows come from (None: not looked up yet, at the first
+        #: period, where the avoidance checks its self pairs; False: none).
+        self.kernel = None
+
+    def __call__(self, xs, obstacles):
+        """The rows at the measured state ``xs = [q, qdot]`` and the ``obstacles``
+        port's vector."""
+        s = self._s
+        q, qdot = xs[:s], xs[s:]
+        if self.kernel is None:
+            self.kernel = self._avoidance.damper_kernel(q) or False
+        kernel = self.kernel
+        if kernel:
+            count = kernel.period(q, qdot, obstacles)
+            if count < 0:
+                return None
+            G, h, margin = kernel.G[:count], kernel.h[:count], kernel.margin[:count]
+            return G, h, 0.0, kernel.clearance, float(count), margin
+        if not math.isfinite(xs.sum()):
+            return None
+        rows = self._avoidance.rows(q, np.reshape(obstacles, (-1, OBSTACLE_STRIDE)), qdot)
+        return (
+            np.ascontiguousarray(rows.J_obs, dtype=float),
+            np.ascontiguousarray(rows.xdot_obs, dtype=float),
+            rows.k_o,
+            rows.clearance,
+            rows.priority,
+            np.ascontiguousarray(rows.margin, dtype=float),
+        )

@@ -10,7 +10,7 @@ from pydrake.systems.framework import LeafSystem
 
 from stap_drake.numerics import laws
 from stap_drake.numerics.params import AVOID_NONE, pack_params
-from stap_drake.planner.compiled import period_arguments
+from stap_drake.planner.compiled import PeriodRows, period_arguments
 from stap_drake.planner.config import PlannerParams, check_planner
 from stap_drake.planner.diagnostics import (
     MODE_HOLDING,
@@ -145,9 +145,10 @@ class StapPlanner(LeafSystem):
         #: The constant arguments of the compiled period, or None (see
         #: :func:`stap_drake.planner.compiled.period_arguments`).
         self._fast = None
-        #: The damper form's compiled kernel, which the compiled period calls directly
-        #: (None: not looked up yet; False: none, the avoidance's rows instead).
-        self._damper = None
+        #: The avoidance's rows as the compiled period reads them (None: no avoidance).
+        self._rows = None
+        if avoidance is not None and num_obstacles > 0:
+            self._rows = PeriodRows(avoidance, s)
         if params.backend == "compiled":
             self._fast = period_arguments(
                 task, self.layout, self._q_lo, self._q_hi, self._v_max, self._a_max
@@ -404,31 +405,11 @@ class StapPlanner(LeafSystem):
         zw = context.get_continuous_state_vector().CopyToVector()
         q_d = dv.get_mutable_value(self._q_d)
         J_obs, xdot_obs, k_o, clearance, gamma, margin = self._no_avoidance
-        if self._avoidance is not None and self._num_obstacles > 0:
-            if not status[0] >= 0.5:
+        if self._rows is not None:
+            rows = self._rows(xs, self._obstacles.Eval(context)) if status[0] >= 0.5 else None
+            if rows is None:
                 return 1
-            s = self._s
-            q, qdot = xs[:s], xs[s:]
-            if self._damper is None:
-                self._damper = self._avoidance.damper_kernel(q) or False
-            if self._damper:
-                # The damper rows in one compiled call, into the kernel's buffers (it
-                # checks that the state is finite).
-                kernel = self._damper
-                count = kernel.period(q, qdot, self._obstacles.Eval(context))
-                if count < 0:
-                    return 1
-                J_obs, xdot_obs, margin = kernel.G[:count], kernel.h[:count], kernel.margin[:count]
-                k_o, clearance, gamma = 0.0, kernel.clearance, count
-            else:
-                if not math.isfinite(xs.sum()):
-                    return 1
-                obstacles = np.reshape(self._obstacles.Eval(context), (-1, OBSTACLE_STRIDE))
-                rows_ = self._avoidance.rows(q, obstacles, qdot)
-                J_obs = np.ascontiguousarray(rows_.J_obs, dtype=float)
-                xdot_obs = np.ascontiguousarray(rows_.xdot_obs, dtype=float)
-                margin = np.ascontiguousarray(rows_.margin, dtype=float)
-                k_o, clearance, gamma = rows_.k_o, rows_.clearance, rows_.priority
+            J_obs, xdot_obs, k_o, clearance, gamma, margin = rows
         task_state = (
             dv.get_mutable_value(self._task_state) if self._task_state is not None else _NO_STATE
         )
