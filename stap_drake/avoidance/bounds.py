@@ -4,6 +4,8 @@ farther from the arm's than the query's reach cannot hold a pair within it."""
 import numpy as np
 from pydrake.geometry import Box, Capsule, Cylinder, Ellipsoid, Sphere
 
+from stap_drake.numerics.jit import njit
+
 
 def widening(rows, radii, out=None) -> np.ndarray:
     """Per obstacle, how much its row's radius exceeds its geometry's ``radii`` (m, >= 0).
@@ -13,9 +15,21 @@ def widening(rows, radii, out=None) -> np.ndarray:
     grown by this much, a Minkowski sum with a ball: the signed distance falls by it
     and the obstacle's witness point moves out along the normal. ``rows``: one
     ``[p_WO (3), v_WO (3), radius]`` row per obstacle; ``out``: a buffer to fill.
+    :func:`widening_into` is the same on arrays, for compiled callers.
     """
-    out = np.subtract(rows[:, 6], radii, out=out)
-    return np.maximum(out, 0.0, out=out)
+    rows = np.asarray(rows, dtype=float)
+    if out is None:
+        out = np.empty(rows.shape[0])
+    return widening_into(rows, np.asarray(radii, dtype=float), out)
+
+
+@njit(cache=True)
+def widening_into(rows, radii, out):
+    """:func:`widening` into ``out`` (a NaN radius stays NaN); returns ``out``."""
+    for i in range(rows.shape[0]):
+        grown = rows[i, 6] - radii[i]
+        out[i] = 0.0 if grown < 0.0 else grown
+    return out
 
 
 def bounding_radius(shape) -> float:

@@ -32,6 +32,7 @@ import math
 
 import numpy as np
 
+from stap_drake.avoidance.bounds import widening_into
 from stap_drake.avoidance.limits.braking import BIAS_STEP_S
 from stap_drake.avoidance.limits.contact import (
     BP_CAPACITY,
@@ -246,15 +247,13 @@ def period_rows(
         if not (math.isfinite(q[j]) and math.isfinite(qdot[j])):
             return -1
     rows = obstacles.reshape((-1, OBSTACLE_STRIDE))
+    widening_into(rows, base_radii, radii)
     moving = False
     for i in range(rows.shape[0]):
         for a in range(3):
             centres[i, a] = rows[i, a] + offsets[i, a]
             moving = moving or rows[i, 3 + a] != 0.0
-        grown = rows[i, 6] - base_radii[i]
-        if grown < 0.0:  # as np.maximum: a NaN stays NaN
-            grown = 0.0
-        radii[i] = grown + base_radii[i]
+        radii[i] += base_radii[i]
     count = damper_rows(q, qdot, A, axis, kind, qidx, geo_k, geo_XMB, geo_XBG, geo_kind,
                         geo_r, geo_h, centres, radii, rows[:, 3:6], self_pairs, B, q_lo,
                         q_hi, v_max, a_max, shaping_tau, reach, bp, order, G_out, h_out,
