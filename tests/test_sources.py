@@ -160,3 +160,57 @@ def test_fig8_runs_the_same_with_either_source(monkeypatch):
     ref = run_scenario(sc, None, progress=False)["log"]
     for key in ("q", "q_d", "qdot_d"):
         np.testing.assert_array_equal(fast[key], ref[key])
+
+
+def _motions():
+    from stap_drake.sources.config import Circle, ConstantVelocity, Static
+
+    return {
+        "planar circle": Circle(
+            center=[0.2, 0.3, 0.0], radius_m=0.04, period_s=4.0, start_time_s=1.0, phase_rad=0.3
+        ),
+        "tilted circle": Circle(
+            center=[0.5, 0.1, 0.6],
+            radius_m=0.1,
+            period_s=5.0,
+            start_time_s=0.5,
+            ramp_s=2.0,
+            normal=[1.0, 0.2, 0.3],
+        ),  # fmt: skip
+        "constant velocity": ConstantVelocity(
+            start=[0.1, 0.2, 0.3], velocity=[0.01, -0.02, 0.0], start_time_s=2.0
+        ),
+        "static": Static(position=[0.1, 0.2, 0.3]),
+    }
+
+
+@pytest.mark.parametrize("name", list(_motions()))
+def test_a_motion_is_a_function_of_time_alone(name):
+    """A motion works out its constant parts once (its arrays, a circle's plane); what
+    it returns is the caller's to keep: changing a returned array in place changes
+    nothing the motion returns later. The velocity is the position's time derivative
+    (central difference over 1 us: truncation ~1e-12 m/s at these speeds and
+    curvatures, rounding ~1e-10 m/s, so 1e-8 m/s); a circle stays on its circle."""
+    from stap_drake.sources.scripted import MotionFn
+
+    m = _motions()[name]
+    fn = MotionFn(m)
+    times = np.linspace(0.0, 9.0, 37) + 0.0123
+    first = [tuple(x.copy() for x in fn(t)) for t in times]
+    for t in times:  # scribble over what it returned
+        p, v = fn(t)
+        p += 1.0
+        v -= 1.0
+    h = 1e-6
+    for t, (p0, v0) in zip(times, first, strict=True):
+        p, v = fn(t)
+        np.testing.assert_array_equal(p, p0, err_msg=f"t = {t}")
+        np.testing.assert_array_equal(v, v0, err_msg=f"t = {t}")
+        fd = (fn(t + h)[0] - fn(t - h)[0]) / (2 * h)
+        np.testing.assert_allclose(v, fd, atol=1e-8, err_msg=f"t = {t}")
+        if "circle" in name:
+            c = np.asarray(m.center, dtype=float)
+            assert abs(np.linalg.norm(p - c) - m.radius_m) < 1e-12
+            if len(c) == 3:
+                n = np.asarray(m.normal, dtype=float)
+                assert abs(np.dot(p - c, n / np.linalg.norm(n))) < 1e-12

@@ -105,84 +105,108 @@ class MotionFn:
 
     A 6-vector motion is a spatial pose: its first three entries move as a
     3-vector motion does, the rotation vector as :class:`AttitudeFn` says.
+    What does not change with time (the motion's kind, its vectors as arrays, a
+    circle's plane) is worked out once here; a call evaluates only what moves.
     """
 
     def __init__(self, motion):
         self._m = motion
-        self._spatial = motion_size(motion) == 6
-        if self._spatial:
+        if motion_size(motion) == 6:
             self._pos = MotionFn(_position_part(motion))
             self._att = AttitudeFn(motion)
-            return
-        if isinstance(motion, Waypoints):
+            self._call = self._spatial
+        elif isinstance(motion, Static):
+            self._p = np.asarray(motion.position, dtype=float)
+            self._call = self._static
+        elif isinstance(motion, ConstantVelocity):
+            self._p = np.asarray(motion.start, dtype=float)
+            self._v = np.asarray(motion.velocity, dtype=float)
+            self._call = self._constant_velocity
+        elif isinstance(motion, Waypoints):
             self._pp = waypoint_spline(motion)
             self._dpp = self._pp.derivative(1)
+            self._call = self._waypoints
+        elif isinstance(motion, Circle):
+            self._circle = _CircleFn(motion)
+            self._call = self._circle
+        else:
+            raise TypeError(f"unknown motion {type(motion).__name__}")
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        m = self._m
-        if self._spatial:
-            (p, v), (r, w) = self._pos(t), self._att(t)
-            return np.concatenate([p, r]), np.concatenate([v, w])
-        if isinstance(m, Static):
-            p = np.asarray(m.position, dtype=float)
-            return p.copy(), np.zeros_like(p)
-        if isinstance(m, ConstantVelocity):
-            # Right-continuous, as Drake's trajectories are: moving from the start on.
-            v = np.asarray(m.velocity, dtype=float)
-            if t < m.start_time_s:
-                return np.asarray(m.start, dtype=float), 0.0 * v
-            return np.asarray(m.start, dtype=float) + v * (t - m.start_time_s), v
-        if isinstance(m, Waypoints):
-            # Held at rest outside the spline's times (its end velocities are zero).
-            pp = self._pp
-            tc = min(max(t, pp.start_time()), pp.end_time())
-            v = self._dpp.value(tc).ravel()
-            if t < pp.start_time() or t >= pp.end_time():
-                v = np.zeros_like(v)
-            return pp.value(tc).ravel(), v
-        tau = max(0.0, t - m.start_time_s)
-        if isinstance(m, Circle):
-            return _circle(m, tau)
-        raise TypeError(f"unknown motion {type(m).__name__}")
+        return self._call(t)
+
+    def _spatial(self, t):
+        (p, v), (r, w) = self._pos(t), self._att(t)
+        return np.concatenate([p, r]), np.concatenate([v, w])
+
+    def _static(self, t):
+        return self._p.copy(), np.zeros_like(self._p)
+
+    def _constant_velocity(self, t):
+        # Right-continuous, as Drake's trajectories are: moving from the start on.
+        if t < self._m.start_time_s:
+            return self._p.copy(), 0.0 * self._v
+        return self._p + self._v * (t - self._m.start_time_s), self._v.copy()
+
+    def _waypoints(self, t):
+        # Held at rest outside the spline's times (its end velocities are zero).
+        pp = self._pp
+        tc = min(max(t, pp.start_time()), pp.end_time())
+        v = self._dpp.value(tc).ravel()
+        if t < pp.start_time() or t >= pp.end_time():
+            v = np.zeros_like(v)
+        return pp.value(tc).ravel(), v
 
 
-def _circle(m: Circle, tau: float):
+class _CircleFn:
     """Circle whose angular speed ramps with a C1 smoothstep over ``ramp_s``.
 
     The circle lies in the xy plane, or, for a 3-D centre with another
     ``normal``, in the plane through the centre perpendicular to it (phase 0
     on the direction of world x projected into that plane, or of world y).
     """
-    omega = 2.0 * np.pi / m.period_s
-    T = m.ramp_s
-    if T > 0 and tau < T:
-        s = tau / T
-        # theta(tau) = omega * integral of smoothstep(3s^2 - 2s^3) dt
-        theta = omega * T * (s**3 - 0.5 * s**4)
-        theta_dot = omega * (3 * s**2 - 2 * s**3)
-    else:
-        theta = omega * (T * 0.5 + (tau - T)) if T > 0 else omega * tau
-        theta_dot = omega
-    a = m.phase_rad + theta
-    c = np.asarray(m.center, dtype=float)
-    n = np.asarray(m.normal, dtype=float)
-    if len(c) == 3 and (n[0] != 0.0 or n[1] != 0.0):
-        n = n / np.linalg.norm(n)
-        ex = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        e1 = ex - np.dot(ex, n) * n
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(n, e1)
-        r = m.radius_m
-        p = c + r * (np.cos(a) * e1 + np.sin(a) * e2)
-        v = r * theta_dot * (-np.sin(a) * e1 + np.cos(a) * e2)
+
+    def __init__(self, m: Circle):
+        self._start, self._phase = m.start_time_s, m.phase_rad
+        self._omega = 2.0 * np.pi / m.period_s
+        self._T, self._r = m.ramp_s, m.radius_m
+        self._c = np.asarray(m.center, dtype=float)
+        n = np.asarray(m.normal, dtype=float)
+        # The circle's plane: (e1, e2), or None for the xy plane.
+        self._plane = None
+        if len(self._c) == 3 and (n[0] != 0.0 or n[1] != 0.0):
+            n = n / np.linalg.norm(n)
+            ex = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+            e1 = ex - np.dot(ex, n) * n
+            e1 /= np.linalg.norm(e1)
+            self._plane = (e1, np.cross(n, e1))
+
+    def __call__(self, t: float):
+        tau = max(0.0, t - self._start)
+        omega, T, r = self._omega, self._T, self._r
+        if T > 0 and tau < T:
+            s = tau / T
+            # theta(tau) = omega * integral of smoothstep(3s^2 - 2s^3) dt
+            theta = omega * T * (s**3 - 0.5 * s**4)
+            theta_dot = omega * (3 * s**2 - 2 * s**3)
+        else:
+            theta = omega * (T * 0.5 + (tau - T)) if T > 0 else omega * tau
+            theta_dot = omega
+        a = self._phase + theta
+        cos_a, sin_a = np.cos(a), np.sin(a)
+        c = self._c
+        if self._plane is not None:
+            e1, e2 = self._plane
+            p = c + r * (cos_a * e1 + sin_a * e2)
+            v = r * theta_dot * (-sin_a * e1 + cos_a * e2)
+            return p, v
+        p = c.copy()
+        p[0] += r * cos_a
+        p[1] += r * sin_a
+        v = np.zeros_like(c)
+        v[0] = -r * sin_a * theta_dot
+        v[1] = r * cos_a * theta_dot
         return p, v
-    p = c.copy()
-    p[0] += m.radius_m * np.cos(a)
-    p[1] += m.radius_m * np.sin(a)
-    v = np.zeros_like(c)
-    v[0] = -m.radius_m * np.sin(a) * theta_dot
-    v[1] = m.radius_m * np.cos(a) * theta_dot
-    return p, v
 
 
 class ScriptedSource(LeafSystem):
