@@ -438,4 +438,6 @@ class StapPlanner(LeafSystem):
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         # The rates the period's evaluation found (zero while seeding or holding).
-        derivatives.SetFromVector(context.get_discrete_state(self._held).get_value()[: 2 * self._s])
+        # (get_discrete_state().get_value(i): no BasicVector wrapper, at every step.)
+        held = context.get_discrete_state().get_value(self._held)
+        derivatives.SetFromVector(held[: 2 * self._s])

@@ -321,10 +321,10 @@ class StatusGate(LeafSystem):
             abstract_value.SetFrom(self._cpp.CreateDefaultValue())
 
     def _calc_age(self, context, output):
-        w = context.get_discrete_state(self._watchdog).value()
+        w = context.get_discrete_state().get_value(self._watchdog)
         output.SetAtIndex(0, self._age_at(context, w))
 
     def _calc_valid(self, context, output):
-        w = context.get_discrete_state(self._watchdog).value()
+        w = context.get_discrete_state().get_value(self._watchdog)
         fresh = w[self._HAS] > 0.5 and self._age_at(context, w) <= self._timeout
         output.SetAtIndex(0, 1.0 if fresh else 0.0)
