@@ -206,3 +206,38 @@ def test_an_estimate_older_than_the_prediction_keeps_moving_and_covers_the_truth
         truth = np.array([speed * age, 0.0, 1.2])
         # Inside with 1 um to spare (the message's single precision).
         assert np.linalg.norm(row[:3] - truth) + r <= row[6] + 1e-6, age
+
+
+def test_the_sources_state_is_copied_by_sharing_what_is_never_changed_in_place(scenario):
+    """Drake copies the source's abstract state at every poll (twice); a deep copy of the
+    newest record and of the list of ages grew with the run. Every field is replaced,
+    never changed in place, so a copy shares them: here after 20 estimates and a stale
+    hold, a deep copy holds the very same record, ages and held pose, and each of them
+    refuses a change in place (so no later poll can change a copy behind its back). The
+    counts still see every estimate."""
+    import copy
+
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://", stale_timeout_s=0.25)
+    src, sim, _ = _source(scenario, cfg, lcm)
+    p0, v0 = np.array([0.5, 0.1, 0.6]), np.array([0.1, -0.05, 0.02])
+    for k in range(20):
+        values = _values(scenario, p_t=p0, v_t=v0)
+        values["frame"] = float(k + 1)
+        lcm.Publish(cfg.estimate_channel, encode_estimate(round(k * 0.01 * 1e6), values))
+        if k == 0:
+            sim.Initialize()  # waits for the first estimate
+        sim.AdvanceTo(0.01 * (k + 1))
+    sim.AdvanceTo(0.7)  # stale: the pose is held
+    st = src.estimates.estimate_state(sim.get_context())
+    assert st.received == 20 and len(st.ages) == 20 and st.hold_pose is not None
+    twin = copy.deepcopy(st)
+    assert twin is not st
+    assert twin.values is st.values and twin.ages is st.ages and twin.hold_pose is st.hold_pose
+    with pytest.raises(TypeError):
+        st.values["frame"] = 0.0
+    with pytest.raises(ValueError):
+        st.hold_pose[0] = 0.0
+    assert isinstance(st.ages, tuple) and isinstance(st.obstacles_seen, tuple)
+    counts = src.frame_counts(sim.get_context())
+    assert counts["frames"] == 20 and len(counts["estimate_age_at_receipt_s"]) == 20

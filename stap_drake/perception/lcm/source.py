@@ -43,8 +43,11 @@ is the scenario's script on the planner's clock, for the run's metrics.
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -69,19 +72,29 @@ UNSEEN_OBSTACLE_P_W = np.array([0.0, 0.0, 10.0])
 
 @dataclass
 class EstimateState:
-    """What the source remembers (the Context's abstract state)."""
+    """What the source remembers (the Context's abstract state).
 
-    values: dict | None = None  # the newest record
+    Every field is replaced, never changed in place: the newest record (a read-only
+    mapping), tuples, and a read-only held pose. So a copy shares them, and Drake's
+    copies of the state (two per poll, of the whole abstract value) cost the same at
+    any point of a run. A deep copy of the record and of the growing age list took
+    40-185 us each over a 20 s run at 30 frames/s, every 5 ms poll.
+    """
+
+    values: Mapping | None = None  # the newest record
     capture_utime: int = 0  # its frame's scene time (us)
     age_at_receipt_s: float = 0.0
     t_receipt: float = 0.0
     received: int = 0
     rejected: int = 0
     target_seen: int = 0
-    obstacles_seen: list = field(default_factory=list)
-    hold_pose: np.ndarray | None = None  # latched while stale
+    obstacles_seen: tuple = ()
+    hold_pose: np.ndarray | None = None  # latched while stale (read-only)
     stale_time_s: float = 0.0
-    ages: list = field(default_factory=list)  # age at receipt of each record
+    ages: tuple = ()  # age at receipt of each record
+
+    def __deepcopy__(self, memo):
+        return copy.copy(self)
 
 
 class LcmEstimateSource(LeafSystem):
@@ -114,7 +127,7 @@ class LcmEstimateSource(LeafSystem):
         self._required = self._required_names()
         self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
         self._state = self.DeclareAbstractState(
-            AbstractValue.Make(EstimateState(obstacles_seen=[0] * self._n))
+            AbstractValue.Make(EstimateState(obstacles_seen=(0,) * self._n))
         )
         deps = {self.time_ticket(), self.all_state_ticket(), self._q.ticket()}
         self._out = self.DeclareCacheEntry(
@@ -186,8 +199,6 @@ class LcmEstimateSource(LeafSystem):
         state.get_mutable_abstract_state(0).set_value(st)
 
     def _copy(self, context) -> EstimateState:
-        import copy
-
         return copy.copy(context.get_abstract_state(0).get_value())
 
     def _take(self, st: EstimateState, t: float) -> None:
@@ -208,19 +219,19 @@ class LcmEstimateSource(LeafSystem):
             st.values["frame"],
         ):
             return  # not newer than what we have
-        st.values, st.capture_utime = values, utime
+        st.values, st.capture_utime = MappingProxyType(values), utime
         transit = (time.time() - values["publish_wall_mod_s"]) % WALL_MODULUS_S
         st.age_at_receipt_s = values["pipeline_s"] + (
             transit if transit < 0.5 * WALL_MODULUS_S else 0.0
         )
         st.t_receipt = t
         st.received += 1
-        st.ages = [*st.ages, st.age_at_receipt_s]
+        st.ages = (*st.ages, st.age_at_receipt_s)
         st.target_seen += int(values["target.seen"] > 0.5)
-        st.obstacles_seen = [
+        st.obstacles_seen = tuple(
             c + int(values[f"{o}.seen"] > 0.5)
             for c, o in zip(st.obstacles_seen, self._names, strict=True)
-        ]
+        )
 
     def _poll(self, context, state):
         st = self._copy(context)
@@ -229,7 +240,9 @@ class LcmEstimateSource(LeafSystem):
         self._take(st, t)
         if self._age(st, t) > self._cfg.stale_timeout_s:
             if st.hold_pose is None:  # hold where the arm is
-                st.hold_pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
+                pose = np.array(self._task.pose(self._q.Eval(context)), dtype=float)
+                pose.setflags(write=False)
+                st.hold_pose = pose
             st.stale_time_s += self._cfg.poll_period_s
         else:
             st.hold_pose = None
