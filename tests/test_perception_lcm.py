@@ -241,3 +241,26 @@ def test_the_sources_state_is_copied_by_sharing_what_is_never_changed_in_place(s
     assert isinstance(st.ages, tuple) and isinstance(st.obstacles_seen, tuple)
     counts = src.frame_counts(sim.get_context())
     assert counts["frames"] == 20 and len(counts["estimate_age_at_receipt_s"]) == 20
+
+
+def test_a_spatial_targets_attitude_is_its_script_read_from_the_truth(scenario):
+    """The camera measures no attitude: a fresh spatial estimate carries the script's
+    attitude and angular velocity, which the source reads from the truth's ports (the
+    script is evaluated once per time for both), so they agree exactly, at rest before
+    the script moves and while it turns."""
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://", stale_timeout_s=10.0, max_predict_s=10.0)
+    src, sim, _ = _source(scenario, cfg, lcm)
+    p0, v0 = np.array([0.5, 0.1, 0.6]), np.zeros(3)
+    for k, t in enumerate((0.5, 3.0, 5.0)):
+        values = _values(scenario, p_t=p0, v_t=v0)
+        values["frame"] = float(k + 1)
+        lcm.Publish(cfg.estimate_channel, encode_estimate(round(t * 1e6), values))
+        if k == 0:
+            sim.Initialize()
+        sim.AdvanceTo(t + 0.01)
+        for port in ("target_pose", "target_velocity"):
+            got, truth = _out(src, sim, port), _out(src, sim, f"truth.{port}")
+            np.testing.assert_array_equal(got[3:], truth[3:], err_msg=f"{port} at {t} s")
+        if t > 2.5:  # the script turns from 2 s on
+            assert np.linalg.norm(_out(src, sim, "target_velocity")[3:]) > 1e-3

@@ -2,7 +2,7 @@
 
 ::
 
-    truth (ScriptedSource) --target_pose, obstacles--> scene_positions --> scene_poses
+    truth (scripted source) --target_pose, obstacles--> scene_positions --> scene_poses
     arm_positions ----------------------------------^          |
     camera_scene_graph (RenderEngineVtk) <---------------------+
     camera (RgbdSensor) --color_image (+ depth_image)--> tracker (VisionTracker) --> estimates
@@ -37,7 +37,7 @@ from stap_drake.perception.config import DEPTH_RANGE_M, camera_view
 from stap_drake.perception.detector import Detector, Pinhole, camera_pose
 from stap_drake.perception.scene import PerceptionScene, PerceptionScenePositions, is_spatial
 from stap_drake.perception.tracker import VisionTracker
-from stap_drake.sources.scripted import ScriptedSource
+from stap_drake.sources.scripted import make_scripted_source
 
 RENDERER = "vtk"
 #: Near and far clipping planes of the colour and depth cameras (m).
@@ -99,7 +99,7 @@ class CameraPerception(Diagram):
         cam = camera
         s = controller_plant.num_positions()
         builder = DiagramBuilder()
-        truth = builder.AddNamedSystem("truth", ScriptedSource(target, obstacles))
+        truth = builder.AddNamedSystem("truth", make_scripted_source(target, obstacles))
         scene_graph = builder.AddNamedSystem("camera_scene_graph", SceneGraph())
         scene_graph.AddRenderer(RENDERER, MakeRenderEngineVtk(RenderEngineVtkParams()))
         scene = PerceptionScene(cam, model, target, obstacles, scene_graph)

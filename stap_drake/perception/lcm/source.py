@@ -3,8 +3,8 @@
 ::
 
     LCM estimate channel --> estimates (LcmEstimateSource) --> target_pose, target_velocity,
-    arm_positions ---------^                                   obstacles, perception_status
-    truth (ScriptedSource) --> truth.target_pose, truth.target_velocity, truth.obstacles
+    arm_positions ---------^ ^                                 obstacles, perception_status
+    truth (scripted source) -+-> truth.target_pose, truth.target_velocity, truth.obstacles
 
 Every ``poll_period_s`` the bus is looked at and the newest estimate record
 (:mod:`.messages`) is kept. At any planner time ``t`` its age is ``t`` minus
@@ -63,7 +63,7 @@ from stap_drake.perception.lcm.messages import (
 )
 from stap_drake.perception.scene import is_spatial
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.sources.scripted import MotionFn, ScriptedSource
+from stap_drake.sources.scripted import make_scripted_source
 from stap_drake.task import make_task
 
 #: Where an obstacle is reported before any estimate (far above the arm), as ``!Camera``.
@@ -100,9 +100,26 @@ class EstimateState:
 class LcmEstimateSource(LeafSystem):
     """The newest estimate on the bus, predicted to the planner's time.
 
+    .. pydrake_system::
+
+        name: estimates
+        input_ports:
+        - arm_positions
+        - script_pose
+        - script_velocity
+        output_ports:
+        - target_pose
+        - target_velocity
+        - obstacles
+        - perception_status
+
+    ``script_pose`` and ``script_velocity`` are the target's script (the scripted
+    source's ``target_*``): a spatial target takes its attitude and angular velocity
+    from them, as the camera measures none.
+
     Args:
         config: the ``Lcm`` perception config.
-        target: the ``TargetSpec`` (its script's attitude, spatial task).
+        target: the ``TargetSpec`` (its size; spatial or planar).
         obstacles: the ``ObstacleSpec`` list (names and radii).
         controller_plant: the arm alone (the end effector's pose).
         ee_frame: the end-effector frame.
@@ -116,9 +133,28 @@ class LcmEstimateSource(LeafSystem):
         self._names = [o.name for o in obstacles]
         self._radii = np.array([o.shape.radius_m for o in obstacles], dtype=float)
         self._n = len(obstacles)
-        self._script = MotionFn(target.motion)
         self._task = make_task(controller_plant, ee_frame)
         self._pose_size = 6 if self._spatial else 3
+        # The record's names each output reads, and the rows of obstacles never seen.
+        pos_names, vel_names = target_axes(self._spatial)
+        self._target_keys = (
+            tuple(f"target.{a}" for a in pos_names),
+            tuple(f"target.{a}" for a in vel_names),
+        )
+        self._obstacle_keys = [
+            (
+                tuple(f"{o}.{a}" for a in OBSTACLE_AXES[0]),
+                tuple(f"{o}.{a}" for a in OBSTACLE_AXES[1]),
+                f"{o}.age_s",
+                f"{o}.sigma_m",
+                f"{o}.radius_m",
+                f"{o}.seen",
+            )
+            for o in self._names
+        ]
+        self._unseen_rows = np.zeros((self._n, OBSTACLE_STRIDE))
+        self._unseen_rows[:, :3] = UNSEEN_OBSTACLE_P_W
+        self._unseen_rows[:, 6] = self._radii
         self._lcm = DrakeLcm(config.lcm_url) if lcm is None else lcm
         self._latest: list[bytes] = []
         self._lcm.Subscribe(
@@ -126,10 +162,13 @@ class LcmEstimateSource(LeafSystem):
         )
         self._required = self._required_names()
         self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
+        self._script_pose = self.DeclareVectorInputPort("script_pose", self._pose_size)
+        self._script_velocity = self.DeclareVectorInputPort("script_velocity", self._pose_size)
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(EstimateState(obstacles_seen=(0,) * self._n))
         )
         deps = {self.time_ticket(), self.all_state_ticket(), self._q.ticket()}
+        deps |= {self._script_pose.ticket(), self._script_velocity.ticket()}
         self._out = self.DeclareCacheEntry(
             description="predicted estimates",
             value_producer=self._producer(),
@@ -261,8 +300,9 @@ class LcmEstimateSource(LeafSystem):
         cfg = self._cfg
         size = self._pose_size
         pose, vel = np.zeros(size), np.zeros(size)
-        rows = [np.r_[UNSEEN_OBSTACLE_P_W, 0, 0, 0, r] for r in self._radii]
-        status = np.r_[0.0, 1e6, np.full(self._n, 1e6)]
+        rows = self._unseen_rows.copy()
+        status = np.full(2 + self._n, 1e6)
+        status[0] = 0.0
         v = st.values
         if v is None:
             pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
@@ -271,9 +311,9 @@ class LcmEstimateSource(LeafSystem):
         age = self._age(st, t)
         stale = st.hold_pose is not None
         predict = 0.0 if stale else min(age, cfg.max_predict_s)
-        pos_names, vel_names = target_axes(self._spatial)
-        p_t = np.array([v[f"target.{a}"] for a in pos_names])
-        v_t = np.array([v[f"target.{a}"] for a in vel_names])
+        pos_keys, vel_keys = self._target_keys
+        p_t = np.array([v[k] for k in pos_keys])
+        v_t = np.array([v[k] for k in vel_keys])
         target_age = v["target.age_s"] + age
         if stale:
             pose, vel = st.hold_pose.copy(), np.zeros(size)
@@ -284,32 +324,34 @@ class LcmEstimateSource(LeafSystem):
         else:
             pose[:3], vel[:3] = p_t + predict * v_t, v_t  # planar: x, y, phi
         if self._spatial and not stale and v["target.age_s"] < 1e5:
-            x_s, w_s = self._script(t)
-            pose[3:], vel[3:] = x_s[3:6], w_s[3:6]
-        ages, all_seen = [], v["target.seen"] > 0.5
-        for i, o in enumerate(self._names):
-            if v[f"{o}.age_s"] >= 1e5:
-                ages.append(1e6)
+            pose[3:] = self._script_pose.Eval(context)[3:6]
+            vel[3:] = self._script_velocity.Eval(context)[3:6]
+        all_seen = v["target.seen"] > 0.5
+        for i, (p_keys, u_keys, age_key, sigma_key, radius_key, seen_key) in enumerate(
+            self._obstacle_keys
+        ):
+            if v[age_key] >= 1e5:
                 all_seen = False
                 continue
-            p = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[0]])
-            u = np.array([v[f"{o}.{a}"] for a in OBSTACLE_AXES[1]])
+            p = np.array([v[k] for k in p_keys])
+            u = np.array([v[k] for k in u_keys])
             speed = float(np.linalg.norm(u))
             if stale:
-                widen, u_out = cfg.max_margin_growth_m, np.zeros(3)
+                widen, u_out = cfg.max_margin_growth_m, 0.0
             else:
                 # The travel not extrapolated (age beyond max_predict_s) is never capped,
                 # and the obstacle keeps its velocity: an old estimate is not a static one.
                 widen = min(
-                    cfg.uncertainty_sigmas * v[f"{o}.sigma_m"] + speed * age,
+                    cfg.uncertainty_sigmas * v[sigma_key] + speed * age,
                     cfg.max_margin_growth_m,
                 ) + speed * (age - predict)
                 u_out = u
-            rows[i] = np.r_[p + predict * u, u_out, v[f"{o}.radius_m"] + widen]
-            ages.append(v[f"{o}.age_s"] + age)
-            all_seen &= v[f"{o}.seen"] > 0.5
-        fresh = not stale and all_seen
-        status = np.r_[float(fresh), target_age, ages]
+            rows[i, :3] = p + predict * u
+            rows[i, 3:6] = u_out
+            rows[i, 6] = v[radius_key] + widen
+            status[2 + i] = v[age_key] + age
+            all_seen &= v[seen_key] > 0.5
+        status[0], status[1] = float(not stale and all_seen), target_age
         value.set_value(_finished(pose, vel, rows, status))
 
     def _copier(self, name):
@@ -320,7 +362,8 @@ class LcmEstimateSource(LeafSystem):
 
 
 def _finished(pose, vel, rows, status) -> dict:
-    """The outputs, any non-finite entry replaced by 0 (no NaN can leave the source)."""
+    """The outputs (``rows``: one obstacle per row), any non-finite entry replaced by 0
+    (no NaN can leave the source)."""
 
     def fin(x):
         x = np.asarray(x, dtype=float)
@@ -329,7 +372,7 @@ def _finished(pose, vel, rows, status) -> dict:
     return {
         "target_pose": fin(pose),
         "target_velocity": fin(vel),
-        "obstacles": fin(np.concatenate(rows)) if rows else np.zeros(0),
+        "obstacles": fin(rows.ravel()),
         "perception_status": fin(status),
     }
 
@@ -355,7 +398,7 @@ class LcmPerception(Diagram):
     def __init__(self, config, target, obstacles, controller_plant, *, ee_frame, lcm=None):
         super().__init__()
         builder = DiagramBuilder()
-        truth = builder.AddNamedSystem("truth", ScriptedSource(target, obstacles))
+        truth = builder.AddNamedSystem("truth", make_scripted_source(target, obstacles))
         est = builder.AddNamedSystem(
             "estimates",
             LcmEstimateSource(
@@ -363,6 +406,8 @@ class LcmPerception(Diagram):
             ),
         )
         builder.ExportInput(est.GetInputPort("arm_positions"), "arm_positions")
+        builder.Connect(truth.GetOutputPort("target_pose"), est.GetInputPort("script_pose"))
+        builder.Connect(truth.GetOutputPort("target_velocity"), est.GetInputPort("script_velocity"))
         for name in ("target_pose", "target_velocity", "obstacles", "perception_status"):
             builder.ExportOutput(est.GetOutputPort(name), name)
         for name in ("target_pose", "target_velocity", "obstacles"):
