@@ -208,6 +208,45 @@ def test_an_estimate_older_than_the_prediction_keeps_moving_and_covers_the_truth
         assert np.linalg.norm(row[:3] - truth) + r <= row[6] + 1e-6, age
 
 
+def test_a_live_stream_of_late_estimates_is_not_stale(scenario):
+    """Stale means no new estimate for ``stale_timeout_s`` (the perception process died
+    or stalled), not an old one: on a loaded machine every estimate arrives 0.4 s after
+    its capture (above the default 0.25 s), one every 0.1 s. Those are predicted and
+    widened, not held: the obstacle keeps its velocity and the target follows the
+    estimates (counting the latency as staleness held the obstacles at rest for 14-16
+    s of deploy-vision's 20, while they moved on into the held arm). Once the
+    estimates stop, the stream is stale 0.25 s after the last one arrived."""
+    lcm = DrakeLcm("memq://")
+    cfg = Lcm(lcm_url="memq://")
+    latency, speed = 0.4, 0.1
+    assert latency > cfg.stale_timeout_s
+    src, sim, ee_pose = _source(scenario, cfg, lcm)
+    v0 = np.array([0.05, 0.0, 0.0])
+    arrived = 0.0
+    for k in range(12):
+        arrived = 0.5 + 0.1 * k
+        capture = arrived - latency
+        p_t = np.array([0.5, 0.1, 0.6]) + v0 * capture
+        values = _values(scenario, p_t=p_t, v_t=v0, speed=speed)
+        values["frame"] = float(k + 1)
+        lcm.Publish(cfg.estimate_channel, encode_estimate(round(capture * 1e6), values))
+        if k == 0:
+            sim.get_mutable_context().SetTime(arrived)
+            sim.Initialize()
+        sim.AdvanceTo(arrived + 0.05)
+        status = _out(src, sim, "perception_status")
+        assert status[0] == 1.0 and status[1] > cfg.stale_timeout_s, k  # fresh, yet old
+        row = _out(src, sim, "obstacles").reshape(-1, 7)[0]
+        assert np.allclose(row[3:6], [speed, 0, 0], atol=1e-6), k  # still moving
+        pose = _out(src, sim, "target_pose")
+        assert np.allclose(pose[:3], p_t + cfg.max_predict_s * v0, atol=1e-6), k
+    assert src.frame_counts(sim.get_context())["stale_time_s"] == 0.0
+    sim.AdvanceTo(arrived + cfg.stale_timeout_s + 0.02)
+    assert _out(src, sim, "perception_status")[0] == 0.0
+    assert np.allclose(_out(src, sim, "target_pose"), ee_pose, atol=1e-9)
+    assert np.all(_out(src, sim, "obstacles").reshape(-1, 7)[:, 3:6] == 0.0)
+
+
 def test_the_sources_state_is_copied_by_sharing_what_is_never_changed_in_place(scenario):
     """Drake copies the source's abstract state at every poll (twice); a deep copy of the
     newest record and of the list of ages grew with the run. Every field is replaced,

@@ -20,9 +20,9 @@ runs at ~0.1 of real time, and the world follows the planner's clock):
   raised "failed to converge" while tracking in 2 of 4 runs of 20 s (none of
   the four 10 s runs of this module): if this test fails with the driver's
   traceback, that is the driver under load, not perception;
-- ``stale_timeout_s: 1.0``: on this machine estimates arrive 0.2-1 s
-  (planner time) after capture; the default 0.25 s would hold the arm most
-  of the run.
+- ``stale_timeout_s: 1.0``: under this load the estimates arrive at 1-10 Hz,
+  so a gap of more than the default 0.25 s between two of them is common;
+  1 s keeps a slow but live stream from counting as stale.
 
 What is asserted (bounds and why):
 

@@ -131,8 +131,10 @@ class Lcm:
     poll_period_s: float = 0.005
     #: How long to wait for the first estimate before starting (s).
     first_estimate_timeout_s: float = 20.0
-    #: An estimate older than this is stale: the target is held at the end
-    #: effector's pose from then on (the arm stops) and the obstacles are held.
+    #: A stream that has given no new estimate for this long (s) is stale: the
+    #: target is held at the end effector's pose from then on (the arm stops) and
+    #: the obstacles are held. (An estimate's age, the pipeline's latency, is
+    #: predicted over and widened for, not counted here.)
     stale_timeout_s: float = 0.25
     #: Items are predicted forward by their age at most this long (s); an
     #: obstacle's estimate older than this keeps its velocity and its radius

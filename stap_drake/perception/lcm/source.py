@@ -277,7 +277,10 @@ class LcmEstimateSource(LeafSystem):
         t = context.get_time()
         drain(self._lcm)
         self._take(st, t)
-        if self._age(st, t) > self._cfg.stale_timeout_s:
+        # Stale: no new estimate for stale_timeout_s (the perception process died or
+        # stalled). An estimate's own age (the pipeline's latency) is not staleness: it
+        # is what the prediction and the widening of _calc are for.
+        if self._silence(st, t) > self._cfg.stale_timeout_s:
             if st.hold_pose is None:  # hold where the arm is
                 pose = np.array(self._task.pose(self._q.Eval(context)), dtype=float)
                 pose.setflags(write=False)
@@ -286,6 +289,11 @@ class LcmEstimateSource(LeafSystem):
         else:
             st.hold_pose = None
         state.get_mutable_abstract_state(0).set_value(st)
+
+    @staticmethod
+    def _silence(st: EstimateState, t: float) -> float:
+        """How long (planner time) the stream has given no new estimate at ``t``."""
+        return t - st.t_receipt if st.values is not None else 1e6
 
     @staticmethod
     def _age(st: EstimateState, t: float) -> float:
