@@ -193,13 +193,11 @@ class LcmEstimateSource(LeafSystem):
         return ValueProducer(allocate=lambda: AbstractValue.Make(None), calc=self._calc)
 
     def _required_names(self) -> list[str]:
-        pos, vel = target_axes(self._spatial)
+        """Every name the outputs read (a record without one is rejected)."""
         names = ["frame", "pipeline_s", "publish_wall_mod_s"]
-        names += ["target.seen", "target.age_s", "target.sigma_m"]
-        names += [f"target.{a}" for a in pos + vel]
-        for o in self._names:
-            names += [f"{o}.{a}" for a in OBSTACLE_AXES[0] + OBSTACLE_AXES[1]]
-            names += [f"{o}.seen", f"{o}.age_s", f"{o}.sigma_m", f"{o}.radius_m"]
+        names += ["target.seen", "target.age_s", "target.sigma_m", *sum(self._target_keys, ())]
+        for p_keys, u_keys, *scalars in self._obstacle_keys:
+            names += [*p_keys, *u_keys, *scalars]
         return names
 
     # ---------------------------------------------------------------- state
@@ -268,8 +266,8 @@ class LcmEstimateSource(LeafSystem):
         st.ages = (*st.ages, st.age_at_receipt_s)
         st.target_seen += int(values["target.seen"] > 0.5)
         st.obstacles_seen = tuple(
-            c + int(values[f"{o}.seen"] > 0.5)
-            for c, o in zip(st.obstacles_seen, self._names, strict=True)
+            c + int(values[keys[-1]] > 0.5)
+            for c, keys in zip(st.obstacles_seen, self._obstacle_keys, strict=True)
         )
 
     def _poll(self, context, state):
