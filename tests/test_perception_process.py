@@ -274,3 +274,9 @@ def test_deploy_vision_gives_both_loops_the_real_time_priority():
     cmds = deploy_commands(args, load_scenario("diagrams/iiwa_moving_vision.yaml"))
     assert "--rt-priority" not in cmds["arm-driver"]
     assert "realtime_priority: 0" in cmds["simulate"][-1]
+    # SCHED_FIFO 50 unless told: both loops kept every deadline in 4 of 4 runs there,
+    # 2 of 5 at normal priority (docs/PERCEPTION.md).
+    from stap_drake.cli import build_parser
+
+    parsed = build_parser().parse_args(["deploy-vision", "s.yaml", "--out", "o"])
+    assert parsed.rt_priority == 50

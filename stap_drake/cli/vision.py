@@ -249,8 +249,9 @@ def add_subcommand(subparsers) -> None:
     d.add_argument(
         "--rt-priority",
         type=int,
-        default=0,
+        default=50,
         help="SCHED_FIFO priority of the arm driver's and the planner's 1 kHz loops "
-        "(0: normal scheduling; docs/HARDWARE.md)",
+        "(default %(default)s; 0: normal scheduling; without CAP_SYS_NICE the loops say so "
+        "in one line and run at normal priority; docs/HARDWARE.md)",
     )
     d.set_defaults(func=cmd_deploy_vision)
