@@ -335,7 +335,7 @@ def test_fig11_vision_is_collision_free_and_tracks_the_truth(fig11_vision_run):
     assert r["estimate_error_rms_mm"] < 2.0 and r["obstacle_estimate_error_rms_mm"] < 3.0
     # Tracking measured against the truth, not the estimate.
     log = r["log"]
-    from stap_drake.sources.scripted import MotionFn
+    from stap_drake.sources.motion import MotionFn
 
     truth = MotionFn(load_scenario(FIG11_VISION).target.motion)
     k = len(log["t"]) // 2

@@ -37,7 +37,7 @@ from stap_drake.perception.lcm.perceive import Perceiver
 from stap_drake.perception.lcm.source import LcmPerception
 from stap_drake.perception.lcm.world import WorldCamera
 from stap_drake.scenario import load_scenario
-from stap_drake.sources.scripted import MotionFn
+from stap_drake.sources.motion import MotionFn
 
 SCENARIO = "diagrams/iiwa_moving_vision.yaml"
 

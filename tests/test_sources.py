@@ -53,6 +53,12 @@ obstacles:
     shape: {radius_m: 0.02}
 """
 
+SPATIAL_LINE_TARGET = """
+target:
+  motion: !ConstantVelocity {start: [0.5, 0.1, 0.6, 0.0, 3.1, 0.0],
+                             velocity: [0.01, -0.02, 0.005, 0.1, 0.0, -0.05], start_time_s: 1.5}
+"""
+
 #: Times across every break of the scripts above (start, waypoints, end), exactly on
 #: them and just either side, before the start and long after the end.
 TIMES = sorted(
@@ -70,7 +76,9 @@ TIMES = sorted(
         ("fig8", MOVING_OBSTACLES, 0),
         ("fig11", None, 1),  # its target circles
         ("fig8", CIRCLING_OBSTACLE, 1),
-        ("iiwa_moving", None, 1),  # a spatial target whose attitude moves on SO(3)
+        # Spatial targets whose attitude moves on SO(3): Python for the attitude alone.
+        ("iiwa_moving", None, 1),
+        ("iiwa_static", SPATIAL_LINE_TARGET, 1),
     ],
 )
 def test_primitive_source_gives_the_scripted_values(name, text, python_parts):
@@ -79,7 +87,9 @@ def test_primitive_source_gives_the_scripted_values(name, text, python_parts):
     assert isinstance(fast, PrimitiveSource)
     assert fast.python_parts == python_parts
     ref = ScriptedSource(sc.target, sc.obstacles)
-    breaks = {o.motion.start_time_s + t for o in sc.obstacles for t in _times(o.motion)}
+    motions = [o.motion for o in sc.obstacles] + [sc.target.motion]
+    breaks = {m.start_time_s + t for m in motions for t in _times(m)}
+    breaks |= {t + d for t in breaks for d in (-1e-9, 1e-9)}
     for t in sorted(set(TIMES) | breaks):
         for a, b in zip(_outputs(fast, t), _outputs(ref, t), strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"t = {t}")
@@ -89,7 +99,7 @@ def test_a_scripted_target_is_its_script_at_every_time_asked():
     """The source computes the target's pose and velocity once per time for both
     ports; asked in any order (forwards, the same time twice, one port alone, back in
     time, from another context), each port is still the script at that time."""
-    from stap_drake.sources.scripted import MotionFn
+    from stap_drake.sources.motion import MotionFn
 
     sc = load_scenario(DIAGRAMS / "fig11.yaml")  # a circling target: the Python part
     source = ScriptedSource(sc.target, sc.obstacles)
@@ -191,7 +201,7 @@ def test_a_motion_is_a_function_of_time_alone(name):
     nothing the motion returns later. The velocity is the position's time derivative
     (central difference over 1 us: truncation ~1e-12 m/s at these speeds and
     curvatures, rounding ~1e-10 m/s, so 1e-8 m/s); a circle stays on its circle."""
-    from stap_drake.sources.scripted import MotionFn
+    from stap_drake.sources.motion import MotionFn
 
     m = _motions()[name]
     fn = MotionFn(m)
@@ -214,3 +224,17 @@ def test_a_motion_is_a_function_of_time_alone(name):
             if len(c) == 3:
                 n = np.asarray(m.normal, dtype=float)
                 assert abs(np.dot(p - c, n / np.linalg.norm(n))) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "name, text", [("iiwa_moving", None), ("iiwa_static", SPATIAL_LINE_TARGET)]
+)
+def test_a_moving_spatial_target_runs_python_only_for_its_attitude(name, text):
+    """Its position is polynomial in time: a Drake TrajectorySource gives it, and only
+    the attitude (on SO(3)) is an AttitudeSource; no ScriptedSource is left."""
+    sc = load_scenario(DIAGRAMS / f"{name}.yaml", scenario_text=text)
+    fast = make_scripted_source(sc.target, sc.obstacles)
+    names = {sys.get_name(): type(sys).__name__ for sys in fast.GetSystems()}
+    assert names["target_position"] == "TrajectorySource"
+    assert names["target_attitude"] == "AttitudeSource"
+    assert "ScriptedSource" not in names.values()

@@ -7,7 +7,7 @@ from stap_drake.hardware import make_controller_plant
 from stap_drake.kinematics import ArmKinematics, pose_error
 from stap_drake.scenario import ScenarioError, load_scenario
 from stap_drake.sources.config import Circle, ConstantVelocity, Static, Waypoints
-from stap_drake.sources.scripted import MotionFn
+from stap_drake.sources.motion import MotionFn
 from stap_drake.task import (
     PlanarTask,
     SpatialTask,

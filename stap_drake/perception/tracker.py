@@ -34,7 +34,7 @@ from stap_drake.perception.detector import Detection, Detector
 from stap_drake.perception.filters import make_filter
 from stap_drake.perception.scene import object_offset
 from stap_drake.ports import OBSTACLE_STRIDE
-from stap_drake.sources.scripted import MotionFn
+from stap_drake.sources.motion import MotionFn
 from stap_drake.task import make_task
 from stap_drake.task.rotation import rotation_matrix
 

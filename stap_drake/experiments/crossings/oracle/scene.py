@@ -23,7 +23,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from stap_drake.avoidance.bounds import arm_bounding_radius, bounding_radius
 from stap_drake.avoidance.world import arm_indices, populate_scene
-from stap_drake.sources.scripted import MotionFn
+from stap_drake.sources.motion import MotionFn
 
 
 class OracleScene:
