@@ -20,6 +20,22 @@ from stap_drake.sources.config import Circle, ConstantVelocity, Static, Waypoint
 from stap_drake.sources.motion import AttitudeFn, MotionFn, position_part, waypoint_spline
 
 
+class _OncePerTime:
+    """A function of time alone, evaluated once per time: the last time's value is
+    reused, so a pair of ports (pose and velocity) costs one evaluation (the ports copy
+    the value out)."""
+
+    def __init__(self, fn):
+        self._fn = fn
+        self._t, self._value = None, None
+
+    def __call__(self, t: float):
+        if t != self._t:
+            self._value = self._fn(t)
+            self._t = t
+        return self._value
+
+
 class ScriptedSource(LeafSystem):
     """Target pose/velocity and obstacle states from the scenario's scripts.
 
@@ -45,8 +61,7 @@ class ScriptedSource(LeafSystem):
 
     def __init__(self, target, obstacles):
         super().__init__()
-        self._target = MotionFn(target.motion)
-        self._last_t, self._last = None, None
+        self._target_at = _OncePerTime(MotionFn(target.motion))
         self._obstacles = [MotionFn(o.motion) for o in obstacles]
         self._radii = [float(o.shape.radius_m) for o in obstacles]
         n = motion_size(target.motion)
@@ -55,15 +70,6 @@ class ScriptedSource(LeafSystem):
         self.DeclareVectorOutputPort(
             "obstacles", OBSTACLE_STRIDE * len(obstacles), self._calc_obstacles
         )
-
-    def _target_at(self, t: float):
-        """The target's ``(pose, velocity)`` at ``t``, computed once for both ports: the
-        script is a function of time alone, so the last time's pair is reused (the ports
-        copy it out)."""
-        if t != self._last_t:
-            self._last = self._target(t)
-            self._last_t = t
-        return self._last
 
     def _calc_pose(self, context, output: BasicVector):
         output.SetFromVector(self._target_at(context.get_time())[0])
@@ -98,17 +104,9 @@ class AttitudeSource(LeafSystem):
 
     def __init__(self, motion):
         super().__init__()
-        self._fn = AttitudeFn(motion)
-        self._last_t, self._last = None, None
+        self._at = _OncePerTime(AttitudeFn(motion))
         self.DeclareVectorOutputPort("rotation_vector", 3, self._calc_rotation)
         self.DeclareVectorOutputPort("angular_velocity", 3, self._calc_angular_velocity)
-
-    def _at(self, t: float):
-        """``(rotation vector, angular velocity)`` at ``t``, once per time for both ports."""
-        if t != self._last_t:
-            self._last = self._fn(t)
-            self._last_t = t
-        return self._last
 
     def _calc_rotation(self, context, output: BasicVector):
         output.SetFromVector(self._at(context.get_time())[0])
