@@ -34,6 +34,7 @@ from stap_drake.hardware.sim import make_controller_plant
 from stap_drake.perception.config import Lcm
 from stap_drake.perception.lcm.messages import encode_estimate
 from stap_drake.perception.lcm.perceive import Perceiver
+from stap_drake.perception.lcm.predict import predict_into
 from stap_drake.perception.lcm.source import LcmPerception
 from stap_drake.perception.lcm.world import WorldCamera
 from stap_drake.scenario import load_scenario
@@ -148,6 +149,10 @@ def test_the_source_predicts_holds_widens_and_never_emits_nan(scenario):
     assert np.allclose(_out(src, sim, "obstacles").reshape(-1, 7), held)
     for name in ("target_pose", "target_velocity", "obstacles", "perception_status"):
         assert np.all(np.isfinite(_out(src, sim, name)))
+    # Predicted, missed, NaN-refused and stale periods all ran the one compiled
+    # specialization the source warmed up (another argument type would have compiled
+    # a second one, in the loop: a stall of seconds on a machine without the cache).
+    assert len(predict_into.signatures) == 1
 
 
 def test_a_target_seen_in_the_newest_frame_is_predicted_whatever_the_latency(scenario):

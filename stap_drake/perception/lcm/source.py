@@ -61,6 +61,16 @@ from stap_drake.perception.lcm.messages import (
     drain,
     target_axes,
 )
+from stap_drake.perception.lcm.predict import (
+    NEVER_S,
+    POSE_GIVEN,
+    POSE_MISSED,
+    POSE_PREDICTED,
+    RecordNumbers,
+    predict_into,
+    record_numbers,
+    warm_up,
+)
 from stap_drake.perception.scene import is_spatial
 from stap_drake.ports import OBSTACLE_STRIDE
 from stap_drake.sources.scripted import make_scripted_source
@@ -82,6 +92,7 @@ class EstimateState:
     """
 
     values: Mapping | None = None  # the newest record
+    numbers: RecordNumbers | None = None  # its numbers (taken out once)
     capture_utime: int = 0  # its frame's scene time (us)
     age_at_receipt_s: float = 0.0
     t_receipt: float = 0.0
@@ -152,9 +163,23 @@ class LcmEstimateSource(LeafSystem):
             )
             for o in self._names
         ]
-        self._unseen_rows = np.zeros((self._n, OBSTACLE_STRIDE))
-        self._unseen_rows[:, :3] = UNSEEN_OBSTACLE_P_W
-        self._unseen_rows[:, 6] = self._radii
+        # The outputs before any estimate, in one buffer: the pose (set from the arm) and
+        # velocity 0, every obstacle unseen (far above the arm, its own radius), the
+        # status [0, 1e6, 1e6...].
+        size = self._pose_size
+        self._status_at = 2 * size + OBSTACLE_STRIDE * self._n
+        self._blank = np.zeros(self._status_at + 2 + self._n)
+        unseen = self._blank[2 * size : self._status_at].reshape(self._n, OBSTACLE_STRIDE)
+        unseen[:, :3] = UNSEEN_OBSTACLE_P_W
+        unseen[:, 6] = self._radii
+        self._blank[self._status_at + 1 :] = 1e6
+        self._blank.setflags(write=False)
+        # predict_into's arguments it does not read. Every array argument keeps one type
+        # (the given pose read-only, the script's ports writable as Eval gives them), so
+        # numba runs the one specialization warm_up compiled, never compiling in the loop.
+        self._no_pose, self._no_script = np.zeros(size), np.zeros(size)
+        self._no_pose.setflags(write=False)
+        warm_up(self._blank, size, self._n, self._no_pose, self._no_script)
         self._lcm = DrakeLcm(config.lcm_url) if lcm is None else lcm
         self._latest: list[bytes] = []
         self._lcm.Subscribe(
@@ -257,6 +282,7 @@ class LcmEstimateSource(LeafSystem):
         ):
             return  # not newer than what we have
         st.values, st.capture_utime = MappingProxyType(values), utime
+        st.numbers = record_numbers(values, self._target_keys, self._obstacle_keys)
         transit = (time.time() - values["publish_wall_mod_s"]) % WALL_MODULUS_S
         st.age_at_receipt_s = values["pipeline_s"] + (
             transit if transit < 0.5 * WALL_MODULUS_S else 0.0
@@ -302,85 +328,52 @@ class LcmEstimateSource(LeafSystem):
     # ---------------------------------------------------------------- outputs
     def _calc(self, context, value):
         st = context.get_abstract_state(0).get_value()
-        t = context.get_time()
-        cfg = self._cfg
-        size = self._pose_size
-        pose, vel = np.zeros(size), np.zeros(size)
-        rows = self._unseen_rows.copy()
-        status = np.full(2 + self._n, 1e6)
-        status[0] = 0.0
-        v = st.values
-        if v is None:
-            pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
-            value.set_value(_finished(pose, vel, rows, status))
+        t, cfg, a = context.get_time(), self._cfg, st.numbers
+        out = self._blank.copy()  # [pose, velocity, obstacle rows, status]
+        if a is None:  # no estimate yet: the arm's own pose
+            out[: self._pose_size] = self._task.pose(self._q.Eval(context))
+            value.set_value(self._views(np.where(np.isfinite(out), out, 0.0)))
             return
         age = self._age(st, t)
         stale = st.hold_pose is not None
         predict = 0.0 if stale else min(age, cfg.max_predict_s)
-        pos_keys, vel_keys = self._target_keys
-        p_t = np.array([v[k] for k in pos_keys])
-        v_t = np.array([v[k] for k in vel_keys])
-        target_age = v["target.age_s"] + age
+        pose = self._no_pose
         if stale:
-            pose, vel = st.hold_pose.copy(), np.zeros(size)
-        elif v["target.age_s"] >= 1e5:  # never seen: hold still where the arm is
-            pose = np.asarray(self._task.pose(self._q.Eval(context)), dtype=float)
-        elif v["target.age_s"] > cfg.target_hold_s:  # missed: held, zero velocity
-            pose[:3] = p_t
+            mode, pose = POSE_GIVEN, st.hold_pose
+        elif a.target_age >= NEVER_S:  # never seen: hold still where the arm is
+            mode = POSE_GIVEN
+            pose = np.array(self._task.pose(self._q.Eval(context)), dtype=float)
+            pose.setflags(write=False)
+        elif a.target_age > cfg.target_hold_s:  # missed: held, zero velocity
+            mode = POSE_MISSED
         else:
-            pose[:3], vel[:3] = p_t + predict * v_t, v_t  # planar: x, y, phi
-        if self._spatial and not stale and v["target.age_s"] < 1e5:
-            pose[3:] = self._script_pose.Eval(context)[3:6]
-            vel[3:] = self._script_velocity.Eval(context)[3:6]
-        all_seen = v["target.seen"] > 0.5
-        for i, (p_keys, u_keys, age_key, sigma_key, radius_key, seen_key) in enumerate(
-            self._obstacle_keys
-        ):
-            if v[age_key] >= 1e5:
-                all_seen = False
-                continue
-            p = np.array([v[k] for k in p_keys])
-            u = np.array([v[k] for k in u_keys])
-            speed = float(np.linalg.norm(u))
-            if stale:
-                widen, u_out = cfg.max_margin_growth_m, 0.0
-            else:
-                # The travel not extrapolated (age beyond max_predict_s) is never capped,
-                # and the obstacle keeps its velocity: an old estimate is not a static one.
-                widen = min(
-                    cfg.uncertainty_sigmas * v[sigma_key] + speed * age,
-                    cfg.max_margin_growth_m,
-                ) + speed * (age - predict)
-                u_out = u
-            rows[i, :3] = p + predict * u
-            rows[i, 3:6] = u_out
-            rows[i, 6] = v[radius_key] + widen
-            status[2 + i] = v[age_key] + age
-            all_seen &= v[seen_key] > 0.5
-        status[0], status[1] = float(not stale and all_seen), target_age
-        value.set_value(_finished(pose, vel, rows, status))
+            mode = POSE_PREDICTED
+        script = self._spatial and not stale and a.target_age < NEVER_S
+        script_pose = self._script_pose.Eval(context) if script else self._no_script
+        script_velocity = self._script_velocity.Eval(context) if script else self._no_script
+        predict_into(
+            out, self._pose_size, mode, pose, a.p_t, a.v_t, float(predict), script,
+            script_pose, script_velocity, a.P, a.U, a.speed, a.age, a.sigma, a.radius, a.known,
+            a.seen, float(a.target_age), float(a.target_seen), float(age), stale,
+            float(cfg.uncertainty_sigmas), float(cfg.max_margin_growth_m),
+        )  # fmt: skip
+        value.set_value(self._views(out))
+
+    def _views(self, out) -> dict:
+        """The four outputs as views of the one buffer ``out`` (finite)."""
+        size, at = self._pose_size, self._status_at
+        return {
+            "target_pose": out[:size],
+            "target_velocity": out[size : 2 * size],
+            "obstacles": out[2 * size : at],
+            "perception_status": out[at:],
+        }
 
     def _copier(self, name):
         def calc(context, output: BasicVector):
             output.SetFromVector(self._out.Eval(context)[name])
 
         return calc
-
-
-def _finished(pose, vel, rows, status) -> dict:
-    """The outputs (``rows``: one obstacle per row), any non-finite entry replaced by 0
-    (no NaN can leave the source)."""
-
-    def fin(x):
-        x = np.asarray(x, dtype=float)
-        return np.where(np.isfinite(x), x, 0.0)
-
-    return {
-        "target_pose": fin(pose),
-        "target_velocity": fin(vel),
-        "obstacles": fin(rows.ravel()),
-        "perception_status": fin(status),
-    }
 
 
 class LcmPerception(Diagram):
