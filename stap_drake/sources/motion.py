@@ -43,6 +43,8 @@ class AttitudeFn:
       geodesic ``R(t) = exp(s(u) log(R_k+1 R_k^T)) R_k``, with the smoothstep
       ``s(u) = 3u^2 - 2u^3`` over the segment, so the angular velocity
       ``s'(u) log(...) / T_k`` is continuous and zero at each waypoint.
+
+    The motion's kind is dispatched once, here, as in :class:`MotionFn`.
     """
 
     def __init__(self, motion):
@@ -50,30 +52,37 @@ class AttitudeFn:
         if isinstance(motion, Static | Circle):
             held = motion.position if isinstance(motion, Static) else motion.center
             self._held = rotation_vector(rotation_matrix(held[3:]))
+            self._call = self._static
         elif isinstance(motion, ConstantVelocity):
             self._R0 = rotation_matrix(motion.start[3:])
             self._w = np.asarray(motion.velocity[3:], dtype=float)
+            self._call = self._constant_velocity
         elif isinstance(motion, Waypoints):
             self._times = np.asarray(motion.times_s, dtype=float)
             self._Rs = [rotation_matrix(p[3:]) for p in motion.points]
             self._deltas = [
                 rotation_vector(b @ a.T) for a, b in zip(self._Rs, self._Rs[1:], strict=False)
             ]
+            self._call = self._waypoints
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        return self._call(t)
+
+    def _static(self, t):
+        return self._held.copy(), np.zeros(3)
+
+    def _constant_velocity(self, t):
         m = self._m
-        zero = np.zeros(3)
-        if isinstance(m, Static | Circle):
-            return self._held.copy(), zero
-        tau = max(0.0, t - m.start_time_s)
-        if isinstance(m, ConstantVelocity):
-            R = rotation_matrix(self._w * tau) @ self._R0
-            return rotation_vector(R), (self._w.copy() if t > m.start_time_s else zero)
+        R = rotation_matrix(self._w * max(0.0, t - m.start_time_s)) @ self._R0
+        return rotation_vector(R), (self._w.copy() if t > m.start_time_s else np.zeros(3))
+
+    def _waypoints(self, t):
+        tau = max(0.0, t - self._m.start_time_s)
         times = self._times
         if tau <= times[0]:
-            return rotation_vector(self._Rs[0]), zero
+            return rotation_vector(self._Rs[0]), np.zeros(3)
         if tau >= times[-1]:
-            return rotation_vector(self._Rs[-1]), zero
+            return rotation_vector(self._Rs[-1]), np.zeros(3)
         k = int(np.searchsorted(times, tau, side="right") - 1)
         T = times[k + 1] - times[k]
         u = (tau - times[k]) / T

@@ -31,8 +31,8 @@ NEVER_S = 1e5
 class RecordNumbers:
     """One record's numbers (read-only arrays): the target's position and velocity (3
     each), its age since detection (s) and seen flag; per obstacle its position and
-    velocity (n x 3), speed (m/s), age (s), position uncertainty and radius (m), seen
-    flag and whether it was ever estimated (``age < NEVER_S``)."""
+    velocity (n x 3), speed (m/s), age (s, ``NEVER_S`` or more: never estimated),
+    position uncertainty and radius (m) and seen flag."""
 
     p_t: np.ndarray
     v_t: np.ndarray
@@ -45,7 +45,6 @@ class RecordNumbers:
     sigma: np.ndarray
     radius: np.ndarray
     seen: np.ndarray
-    known: np.ndarray
 
 
 def _frozen(a) -> np.ndarray:
@@ -66,29 +65,25 @@ def record_numbers(values, target_keys, obstacle_keys) -> RecordNumbers:
     n = len(obstacle_keys)
     P = np.array([[values[k] for k in keys[0]] for keys in obstacle_keys]).reshape(n, 3)
     U = np.array([[values[k] for k in keys[1]] for keys in obstacle_keys]).reshape(n, 3)
-    age = _frozen([values[keys[2]] for keys in obstacle_keys])
-    known = ~(age >= NEVER_S)
-    known.setflags(write=False)
     return RecordNumbers(
         p_t=_frozen([values[k] for k in target_keys[0]]),
         v_t=_frozen([values[k] for k in target_keys[1]]),
-        target_age=values["target.age_s"],
-        target_seen=values["target.seen"],
+        target_age=float(values["target.age_s"]),
+        target_seen=float(values["target.seen"]),
         P=_frozen(P),
         U=_frozen(U),
         # Each speed with np.linalg.norm of its own velocity.
         speed=_frozen([float(np.linalg.norm(u)) for u in U]),
-        age=age,
+        age=_frozen([values[keys[2]] for keys in obstacle_keys]),
         sigma=_frozen([values[keys[3]] for keys in obstacle_keys]),
         radius=_frozen([values[keys[4]] for keys in obstacle_keys]),
         seen=_frozen([values[keys[5]] for keys in obstacle_keys]),
-        known=known,
     )
 
 
 @njit(cache=True)
 def predict_into(out, size, mode, pose, p_t, v_t, predict, script, script_pose,
-                 script_velocity, P, U, speed, obs_age, sigma, radius, known, seen,
+                 script_velocity, P, U, speed, obs_age, sigma, radius, seen,
                  target_age, target_seen, age, stale, sigmas, cap):  # fmt: skip
     """The outputs ``[pose, velocity, obstacle rows, status]`` of one period into
     ``out``, which holds them before any estimate (velocity 0, the unseen obstacles'
@@ -103,7 +98,7 @@ def predict_into(out, size, mode, pose, p_t, v_t, predict, script, script_pose,
         predict: how far the items are predicted (s).
         script: whether the attitude and angular velocity are the script's
             (``script_pose[3:6]``, ``script_velocity[3:6]``).
-        P, U, speed, obs_age, sigma, radius, known, seen: the obstacles'
+        P, U, speed, obs_age, sigma, radius, seen: the obstacles'
             (:class:`RecordNumbers`).
         target_age, target_seen: the target's age since detection and seen flag.
         age: the record's age at the planner's time (s).
@@ -129,7 +124,7 @@ def predict_into(out, size, mode, pose, p_t, v_t, predict, script, script_pose,
     at = 2 * size + OBSTACLE_STRIDE * n
     all_seen = target_seen > 0.5
     for i in range(n):
-        if not known[i]:  # never estimated: its unseen row
+        if obs_age[i] >= NEVER_S:  # never estimated: its unseen row
             all_seen = False
             continue
         if stale:
@@ -150,15 +145,3 @@ def predict_into(out, size, mode, pose, p_t, v_t, predict, script, script_pose,
     for j in range(out.shape[0]):
         if not math.isfinite(out[j]):
             out[j] = 0.0
-
-
-def warm_up(out, size: int, n: int, pose, script) -> None:
-    """Compiles (or loads from the cache) :func:`predict_into` for the argument types
-    the source passes (``out`` its blank buffer, ``pose`` read-only, ``script``
-    writable, the numbers as :func:`record_numbers` makes them, for ``n`` obstacles)
-    before a run: a compile in the loop would stall a period by seconds."""
-    v3, vn, vn3 = _frozen(np.zeros(3)), _frozen(np.zeros(n)), _frozen(np.zeros((n, 3)))
-    known = np.zeros(n, dtype=bool)
-    known.setflags(write=False)
-    predict_into(out.copy(), size, POSE_GIVEN, pose, v3, v3, 0.0, False, script, script,
-                 vn3, vn3, vn, vn, vn, vn, known, vn, 0.0, 0.0, 0.0, False, 0.0, 0.0)  # fmt: skip

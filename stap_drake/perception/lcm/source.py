@@ -69,7 +69,6 @@ from stap_drake.perception.lcm.predict import (
     RecordNumbers,
     predict_into,
     record_numbers,
-    warm_up,
 )
 from stap_drake.perception.scene import is_spatial
 from stap_drake.ports import OBSTACLE_STRIDE
@@ -174,18 +173,25 @@ class LcmEstimateSource(LeafSystem):
         unseen[:, 6] = self._radii
         self._blank[self._status_at + 1 :] = 1e6
         self._blank.setflags(write=False)
-        # predict_into's arguments it does not read. Every array argument keeps one type
-        # (the given pose read-only, the script's ports writable as Eval gives them), so
-        # numba runs the one specialization warm_up compiled, never compiling in the loop.
+        # predict_into's arguments it does not read. Every argument keeps one type (the
+        # given pose read-only, the script's ports writable as Eval gives them, the
+        # numbers as record_numbers makes them, floats), so numba runs the one
+        # specialization compiled here, on a record of zeros, never compiling in the loop.
         self._no_pose, self._no_script = np.zeros(size), np.zeros(size)
         self._no_pose.setflags(write=False)
-        warm_up(self._blank, size, self._n, self._no_pose, self._no_script)
+        self._max_predict = float(config.max_predict_s)
+        self._sigmas = float(config.uncertainty_sigmas)
+        self._cap = float(config.max_margin_growth_m)
         self._lcm = DrakeLcm(config.lcm_url) if lcm is None else lcm
         self._latest: list[bytes] = []
         self._lcm.Subscribe(
             config.estimate_channel, lambda data: self._latest.__setitem__(slice(None), [data])
         )
         self._required = self._required_names()
+        zeros = record_numbers(
+            dict.fromkeys(self._required, 0.0), self._target_keys, self._obstacle_keys
+        )
+        self._predict(self._blank.copy(), POSE_GIVEN, self._no_pose, zeros, 0.0, 0.0, False)
         self._q = self.DeclareVectorInputPort("arm_positions", controller_plant.num_positions())
         self._script_pose = self.DeclareVectorInputPort("script_pose", self._pose_size)
         self._script_velocity = self.DeclareVectorInputPort("script_velocity", self._pose_size)
@@ -336,7 +342,7 @@ class LcmEstimateSource(LeafSystem):
             return
         age = self._age(st, t)
         stale = st.hold_pose is not None
-        predict = 0.0 if stale else min(age, cfg.max_predict_s)
+        predict = 0.0 if stale else min(age, self._max_predict)
         pose = self._no_pose
         if stale:
             mode, pose = POSE_GIVEN, st.hold_pose
@@ -348,16 +354,23 @@ class LcmEstimateSource(LeafSystem):
             mode = POSE_MISSED
         else:
             mode = POSE_PREDICTED
-        script = self._spatial and not stale and a.target_age < NEVER_S
-        script_pose = self._script_pose.Eval(context) if script else self._no_script
-        script_velocity = self._script_velocity.Eval(context) if script else self._no_script
-        predict_into(
-            out, self._pose_size, mode, pose, a.p_t, a.v_t, float(predict), script,
-            script_pose, script_velocity, a.P, a.U, a.speed, a.age, a.sigma, a.radius, a.known,
-            a.seen, float(a.target_age), float(a.target_seen), float(age), stale,
-            float(cfg.uncertainty_sigmas), float(cfg.max_margin_growth_m),
-        )  # fmt: skip
+        if self._spatial and not stale and a.target_age < NEVER_S:  # the script's attitude
+            script = (self._script_pose.Eval(context), self._script_velocity.Eval(context))
+        else:
+            script = None
+        self._predict(out, mode, pose, a, predict, age, stale, script)
         value.set_value(self._views(out))
+
+    def _predict(self, out, mode, pose, a: RecordNumbers, predict, age, stale, script=None):
+        """:func:`predict_into` with the source's constants; ``script``: the script's
+        ``(pose, velocity)`` for the attitude, or None."""
+        has_script = script is not None
+        script_pose, script_velocity = script if has_script else (self._no_script,) * 2
+        predict_into(
+            out, self._pose_size, mode, pose, a.p_t, a.v_t, predict, has_script, script_pose,
+            script_velocity, a.P, a.U, a.speed, a.age, a.sigma, a.radius, a.seen, a.target_age,
+            a.target_seen, age, stale, self._sigmas, self._cap,
+        )  # fmt: skip
 
     def _views(self, out) -> dict:
         """The four outputs as views of the one buffer ``out`` (finite)."""
